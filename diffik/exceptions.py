@@ -1,0 +1,94 @@
+"""Every exception diffik raises, in one place.
+
+All derive from :class:`DiffIKError`, so ``except diffik.DiffIKError`` catches
+anything the library raises on purpose. Input errors also derive from
+``ValueError`` so that generic callers that expect one keep working.
+Messages name the bad value and what was expected.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+
+class DiffIKError(Exception):
+    """Base class of every diffik exception."""
+
+
+class InvalidInput(DiffIKError, ValueError):
+    """An argument has the wrong shape, is non-finite, or is out of range."""
+
+
+class UnknownScene(InvalidInput):
+    """A scene name that is neither a shipped scene nor a readable MJCF path."""
+
+    def __init__(self, name: str, available: Iterable[str]):
+        self.name = name
+        self.available = sorted(available)
+        super().__init__(
+            f"unknown scene {name!r}: expected one of {', '.join(self.available)}, "
+            "'planarN' (a generated N-link planar arm) or a path to an MJCF file"
+        )
+
+
+class UnknownSolver(InvalidInput):
+    """A solver name that is not installed or not known."""
+
+    def __init__(self, name: str, available: Iterable[str]):
+        self.name = name
+        self.available = sorted(available)
+        super().__init__(
+            f"unknown solver {name!r}: installed solvers are {', '.join(self.available)}"
+        )
+
+
+class UnknownFrame(InvalidInput):
+    """A frame (site, body, geom) name that the model does not have."""
+
+    def __init__(self, name: str, frame_type: str, available: Iterable[str]):
+        self.name = name
+        self.frame_type = frame_type
+        self.available = sorted(available)
+        super().__init__(
+            f"unknown {frame_type} {name!r}: the model's {frame_type}s are "
+            f"{', '.join(self.available) or '(none)'}"
+        )
+
+
+class UnsupportedJoint(InvalidInput):
+    """A joint type diffik does not support (free and ball joints)."""
+
+
+class LimitsNotSupported(DiffIKError):
+    """A backend that cannot honour inequality rows was given some."""
+
+
+class InfeasibleLimits(DiffIKError):
+    """The hard limits contradict each other: no velocity satisfies them all."""
+
+
+class SolverFailure(DiffIKError):
+    """A backend failed to solve a level.
+
+    Attributes:
+        solver: the solver name.
+        level: index of the level that failed (0 is the highest priority), or
+            ``None`` when the whole hierarchy is solved in one call.
+        problem: the problem handed to the solver (for debugging), if any.
+        detail: what the solver reported.
+    """
+
+    def __init__(
+        self,
+        solver: str,
+        level: int | None,
+        detail: str,
+        problem: Any = None,
+    ):
+        self.solver = solver
+        self.level = level
+        self.problem = problem
+        self.detail = detail
+        where = "the hierarchy" if level is None else f"level {level + 1}"
+        super().__init__(f"solver {solver!r} failed on {where}: {detail}")

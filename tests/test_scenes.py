@@ -1,0 +1,84 @@
+"""Scenes: the shipped MJCF files, the planar generator, load_scene's errors."""
+
+import mink
+import mujoco
+import numpy as np
+import pytest
+
+import diffik
+from diffik.scenes import PLANAR3_LINKS, PLANAR7_LINKS, SCENES_DIR, planar_arm_xml
+
+
+def test_planar3_is_the_seed_arm() -> None:
+    model = diffik.load_scene("planar3")
+    assert model.nq == model.nv == model.nu == 3
+    np.testing.assert_array_equal(diffik.planar_links(model), [5.0, 4.0, 3.0])
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    # Stretched along x: the tip is at the arm's reach, 12 m.
+    np.testing.assert_allclose(data.site("tip").xpos, [12.0, 0.0, 0.0], atol=1e-12)
+    # Radians: a range of +-3.5 stays +-3.5 (degrees would give +-0.061).
+    np.testing.assert_allclose(model.jnt_range, [[-3.5, 3.5]] * 3)
+    for j in range(3):
+        np.testing.assert_array_equal(model.jnt_axis[j], [0.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize(
+    ("name", "links"), [("planar3", PLANAR3_LINKS), ("planar7", PLANAR7_LINKS)]
+)
+def test_checked_in_scenes_match_the_generator(name: str, links: tuple[float, ...]) -> None:
+    text = (SCENES_DIR / f"{name}.xml").read_text()
+    assert text == planar_arm_xml(links, name=name)
+
+
+def test_generated_planar_name_and_ranges() -> None:
+    model = diffik.load_scene("planar12")
+    assert model.nq == 12
+    np.testing.assert_allclose(diffik.planar_links(model).sum(), 12.0)
+    xml = planar_arm_xml([1.0, 2.0], ranges=[(-1.0, 0.5), (-0.25, 2.0)], vmax=[1.0, 2.0])
+    model = mujoco.MjModel.from_xml_string(xml)
+    np.testing.assert_allclose(model.jnt_range, [[-1.0, 0.5], [-0.25, 2.0]])
+    np.testing.assert_allclose(diffik.velocity_limit(model).limit, [1.0, 2.0])
+    np.testing.assert_allclose(diffik.velocity_limit(model, scale=0.5).limit, [0.5, 1.0])
+
+
+def test_load_scene_by_path() -> None:
+    model = diffik.load_scene(SCENES_DIR / "planar7.xml")
+    assert model.nq == 7
+
+
+def test_unknown_scene_lists_the_scenes() -> None:
+    with pytest.raises(
+        diffik.UnknownScene,
+        match=r"unknown scene 'nope': expected one of .*planar3.*planar7",
+    ):
+        diffik.load_scene("nope")
+    with pytest.raises(diffik.UnknownScene, match=r"missing\.xml"):
+        diffik.load_scene("missing.xml")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"links": []}, "non-empty"),
+        ({"links": [1.0, -2.0]}, "positive and finite"),
+        ({"links": [1.0, float("nan")]}, "positive and finite"),
+        ({"links": [1.0], "ranges": [(1.0, -1.0)]}, "lower < upper"),
+        ({"links": [1.0, 1.0], "ranges": [(-1.0, 1.0)]}, "2 \\(lower, upper\\) pairs"),
+        ({"links": [1.0], "vmax": 0.0}, "vmax must be positive"),
+    ],
+)
+def test_generator_rejects_bad_input(kwargs: dict, message: str) -> None:
+    with pytest.raises(diffik.InvalidInput, match=message):
+        planar_arm_xml(**kwargs)
+
+
+def test_velocity_limit_needs_the_numeric() -> None:
+    model = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body><joint name="a"/><geom size="0.1"/></body></worldbody></mujoco>'
+    )
+    with pytest.raises(diffik.InvalidInput, match="diffik_vmax"):
+        diffik.velocity_limit(model)
+    with pytest.raises(diffik.InvalidInput, match="diffik_links"):
+        diffik.planar_links(model)
+    assert isinstance(diffik.velocity_limit(diffik.load_scene("planar3")), mink.VelocityLimit)
