@@ -131,8 +131,8 @@ def planar_arm_xml(
   <worldbody>
     <light name="top" pos="0 0 {3 * reach:g}" dir="0 0 -1" directional="true"/>
     <camera name="top" pos="0 0 {2.6 * reach:g}" xyaxes="1 0 0 0 1 0"/>
-    <geom name="floor" type="plane" pos="0 0 -{2 * radius:g}" size="{1.2 * reach:g} {1.2 * reach:g} 0.1"
-          rgba="0.92 0.92 0.92 1"/>
+    <geom name="floor" type="plane" pos="0 0 -{2 * radius:g}"
+          size="{1.2 * reach:g} {1.2 * reach:g} 0.1" rgba="0.92 0.92 0.92 1"/>
     <geom name="base" type="cylinder" size="{2 * radius:g} {radius:g}" rgba="0.2 0.2 0.2 1"/>
 {chr(10).join(body)}
   </worldbody>

@@ -18,8 +18,8 @@
   <worldbody>
     <light name="top" pos="0 0 36" dir="0 0 -1" directional="true"/>
     <camera name="top" pos="0 0 31.2" xyaxes="1 0 0 0 1 0"/>
-    <geom name="floor" type="plane" pos="0 0 -0.4" size="14.4 14.4 0.1"
-          rgba="0.92 0.92 0.92 1"/>
+    <geom name="floor" type="plane" pos="0 0 -0.4"
+          size="14.4 14.4 0.1" rgba="0.92 0.92 0.92 1"/>
     <geom name="base" type="cylinder" size="0.4 0.2" rgba="0.2 0.2 0.2 1"/>
     <body name="link1" pos="0 0 0">
       <joint name="joint1" type="hinge" axis="0 0 1" range="-3.5 3.5"/>
