@@ -92,3 +92,7 @@ class SolverFailure(DiffIKError):
         self.detail = detail
         where = "the hierarchy" if level is None else f"level {level + 1}"
         super().__init__(f"solver {solver!r} failed on {where}: {detail}")
+
+
+class TargetNotSet(DiffIKError):
+    """A task was evaluated before its target was given (call ``set_target`` first)."""
