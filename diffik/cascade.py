@@ -1,0 +1,199 @@
+r"""The cascade backend: one QP per level through any ``qpsolvers`` solver.
+
+Null-space form. After levels ``1..k-1`` the step is ``dq*_{k-1}`` and the
+freedom they leave is ``dq = dq*_{k-1} + Z z``, ``Z`` (nv, r) an orthonormal
+basis of the null space of the stacked equality rows ``A_1..A_{k-1}`` (this is
+what locking ``A_j dq = A_j dq*_j`` means). Level ``k`` solves, over ``z`` (r,)
+and the slacks ``s`` (p_k,) of its inequality rows,
+
+.. math::
+
+    \min_{z, s}\ & \tfrac12 |A_k Z z - r_k|^2 + \tfrac12 |s|^2
+                  + \tfrac{\mu}{2} |z|^2, \qquad r_k = b_k - A_k dq^*_{k-1} \\
+    \text{s.t.}\ & C_k Z z - s \le d_k - C_k dq^*_{k-1} \\
+                 & C_j Z z \le d_j + s^*_j - C_j dq^*_{k-1}   \quad (j < k) \\
+                 & G Z z \le h - G dq^*_{k-1}
+
+with ``mu = damping^2 + regularization``. With no inequality active and
+``regularization = 0`` this is exactly the damped closed form
+``z = (A_k Z)^# r_k`` (because ``Z`` is orthonormal, ``(A_k P) ^# = Z (A_k Z)^#``).
+``regularization`` (default :data:`REGULARIZATION`) keeps the Hessian positive
+definite for every solver (quadprog, cvxopt need it). The locked slacks are
+``s*_k = max(C_k dq*_k - d_k, 0)`` evaluated at the accepted step, so ``z = 0``
+is feasible for every lower level: an infeasible level never makes a lower QP
+infeasible. After the last level the remaining freedom goes to the minimum
+norm ``dq`` (a QP over ``z`` when inequality rows exist, ``z = -Z^T dq`` when not).
+
+Why the null-space form and not the equality form (``A_j dq = A_j dq*_j`` as QP
+equalities over all of ``dq``): the QPs shrink level by level (the seed's
+level 2 has 1 unknown instead of 3), the locks are exact by construction
+instead of solver-tolerance equalities, numerically redundant locked rows
+(two levels asking the same direction, a rank-deficient Jacobian) cannot make
+a solver fail, and interior-point solvers (clarabel, ecos, cvxopt) lose
+accuracy on equality-constrained problems with linearly dependent rows. The
+price is one SVD per level with rows, a few microseconds at these sizes.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import qpsolvers
+import scipy.sparse as sp
+
+from .exceptions import InfeasibleLimits, InvalidInput, SolverFailure
+from .projector import RCOND
+
+if TYPE_CHECKING:
+    from .hierarchy import Hierarchy
+
+#: Tikhonov weight ``mu`` [1] on ``|z|^2`` that keeps each level's Hessian positive definite.
+REGULARIZATION = 1e-10
+
+#: Solvers that take dense matrices (the others get ``scipy.sparse.csc_matrix``).
+DENSE = frozenset(qpsolvers.dense_solvers)
+
+
+def _solve_qp(
+    solver: str,
+    level: int | None,
+    p: np.ndarray,
+    q: np.ndarray,
+    g: np.ndarray | None,
+    h: np.ndarray | None,
+    settings: dict[str, Any],
+) -> np.ndarray:
+    """One QP ``min 1/2 x^T p x + q^T x s.t. g x <= h``, or :class:`SolverFailure`."""
+    if g is not None and not g.shape[0]:
+        g = h = None
+    if solver not in DENSE:
+        p_m: Any = sp.csc_matrix(p)
+        g_m: Any = None if g is None else sp.csc_matrix(g)
+    else:
+        p_m, g_m = p, g
+    problem = qpsolvers.Problem(p_m, q, g_m, h)
+    try:
+        solution = qpsolvers.solve_problem(problem, solver=solver, **settings)
+    except Exception as exc:  # qpsolvers and the solvers raise many kinds
+        first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+        raise SolverFailure(solver, level, f"{type(exc).__name__}: {first}", problem) from exc
+    x = solution.x
+    if not solution.found or x is None or not np.all(np.isfinite(x)):
+        detail = "no solution found"
+        extra = getattr(solution, "extras", None)
+        if isinstance(extra, dict) and "info" in extra:
+            detail += f" ({extra['info']})"
+        raise SolverFailure(solver, level, detail, problem)
+    return np.asarray(x, dtype=float)
+
+
+def _null_basis(a: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (r, r - rank) of the null space of ``a`` (m, r)."""
+    _, s, vt = np.linalg.svd(a, full_matrices=True)
+    rank = int(np.count_nonzero(s > RCOND * s[0])) if s.size else 0
+    return vt[rank:].T
+
+
+def _check_feasible(hierarchy: Hierarchy) -> None:
+    """Raise :class:`InfeasibleLimits` if no ``dq`` satisfies ``G dq <= h``."""
+    import scipy.optimize
+
+    res = scipy.optimize.linprog(
+        np.zeros(hierarchy.nv),
+        A_ub=hierarchy.G,
+        b_ub=hierarchy.h,
+        bounds=[(None, None)] * hierarchy.nv,
+        method="highs",
+    )
+    if res.status == 2:
+        raise InfeasibleLimits(
+            f"the hard limits {', '.join(hierarchy.limit_names)} contradict each other: "
+            "no step satisfies G dq <= h"
+        )
+
+
+def solve_cascade(
+    hierarchy: Hierarchy,
+    solver: str,
+    damping: float = 0.0,
+    regularization: float = REGULARIZATION,
+    **settings: Any,
+) -> np.ndarray:
+    """Solve ``hierarchy`` level by level with the qpsolvers solver ``solver``.
+
+    Args:
+        hierarchy: the problem.
+        solver: a qpsolvers solver name.
+        damping: damping ``l >= 0`` of each level (as the closed form's).
+        regularization: extra ``mu`` on ``|z|^2`` for a positive-definite Hessian.
+        settings: passed to the solver untouched.
+
+    Returns:
+        (nv,) the step ``dq`` [rad].
+
+    Raises:
+        SolverFailure: the solver failed on a level (carries the level and problem).
+        InfeasibleLimits: the hard rows alone are infeasible.
+    """
+    for name, value in (("damping", damping), ("regularization", regularization)):
+        if not (np.isfinite(value) and value >= 0.0):
+            raise InvalidInput(f"{name} must be finite and >= 0, got {value!r}")
+    mu = damping * damping + regularization
+    nv = hierarchy.nv
+    dq = np.zeros(nv)
+    z_basis = np.eye(nv)
+    g_lock, h_lock = hierarchy.G, hierarchy.h
+    for k, lv in enumerate(hierarchy.levels):
+        m, p = lv.A.shape[0], lv.C.shape[0]
+        r = z_basis.shape[1]
+        if (m == 0 and p == 0) or r == 0:
+            if p:
+                s_star = np.maximum(lv.C @ dq - lv.d, 0.0)
+                g_lock = np.vstack([g_lock, lv.C])
+                h_lock = np.concatenate([h_lock, lv.d + s_star])
+            continue
+        a = lv.A @ z_basis
+        hess = a.T @ a
+        hess.flat[:: r + 1] += mu
+        grad = -(a.T @ (lv.b - lv.A @ dq))
+        g = g_lock @ z_basis
+        h = h_lock - g_lock @ dq
+        if p:
+            c = lv.C @ z_basis
+            big = np.zeros((r + p, r + p))
+            big[:r, :r] = hess
+            big[r:, r:] = np.eye(p)
+            hess, grad = big, np.concatenate([grad, np.zeros(p)])
+            g = np.block([[g, np.zeros((g.shape[0], p))], [c, -np.eye(p)]])
+            h = np.concatenate([h, lv.d - lv.C @ dq])
+        try:
+            x = _solve_qp(solver, k, hess, grad, g, h, settings)
+        except SolverFailure:
+            if k == 0 and hierarchy.G.shape[0]:
+                _check_feasible(hierarchy)
+            raise
+        dq = dq + z_basis @ x[:r]
+        if p:
+            s_star = np.maximum(lv.C @ dq - lv.d, 0.0)
+            g_lock = np.vstack([g_lock, lv.C])
+            h_lock = np.concatenate([h_lock, lv.d + s_star])
+        if m:
+            z_basis = z_basis @ _null_basis(a)
+    r = z_basis.shape[1]
+    if r:
+        if g_lock.shape[0]:
+            hess = np.eye(r) * (1.0 + regularization)
+            x = _solve_qp(
+                solver,
+                len(hierarchy.levels) - 1,
+                hess,
+                z_basis.T @ dq,
+                g_lock @ z_basis,
+                h_lock - g_lock @ dq,
+                settings,
+            )
+            dq = dq + z_basis @ x
+        else:
+            dq = dq - z_basis @ (z_basis.T @ dq)
+    return dq

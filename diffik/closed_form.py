@@ -1,0 +1,103 @@
+r"""The closed-form backend: the recursive task-priority projector.
+
+For a hierarchy of equality rows only, level ``k`` asking ``A_k dq = b_k``,
+
+.. math::
+
+    dq_k = dq_{k-1} + (A_k P_{k-1})^\# (b_k - A_k dq_{k-1}), \qquad
+    P_k = P_{k-1} - (A_k P_{k-1})^+ (A_k P_{k-1}),
+
+with ``X^# = X^T (X X^T + l^2 I)^{-1}`` the damped pseudo-inverse (Chiaverini
+1997; ``l = damping``, 0 gives the Moore-Penrose one with the relative cut-off
+:data:`diffik.projector.RCOND`). It is the exact lexicographic least-squares
+optimum and, after the last level, the minimum-norm one.
+
+Inequality rows inside a level cannot be honoured by a projector: they are
+refused with :class:`~diffik.exceptions.LimitsNotSupported`. Hard limits are
+accepted only when the step satisfies them all (to :data:`LIMIT_TOL`): the
+unconstrained lexicographic optimum is then also the constrained one, so the
+answer is exact; otherwise the call is refused the same way.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .exceptions import LimitsNotSupported
+from .projector import RCOND
+
+if TYPE_CHECKING:
+    from .hierarchy import Hierarchy
+
+#: Slack [rad] allowed on ``G dq <= h`` before the closed form refuses hard limits.
+LIMIT_TOL = 1e-9
+
+
+def _refuse(what: str) -> LimitsNotSupported:
+    from .backends import available_solvers
+
+    others = [s for s in available_solvers() if s != "closed-form"]
+    return LimitsNotSupported(
+        f"the closed-form backend cannot honour {what}; "
+        f"use one of the QP backends: {', '.join(others)}"
+    )
+
+
+def solve_closed_form(
+    hierarchy: Hierarchy, solver: str = "closed-form", damping: float = 0.0, **options: Any
+) -> np.ndarray:
+    """Solve ``hierarchy`` by the recursive projector.
+
+    Args:
+        hierarchy: levels of equality rows (inequality rows are refused).
+        solver: ignored (always ``"closed-form"``).
+        damping: Chiaverini's damping ``l >= 0`` of every level's pseudo-inverse.
+        options: none are accepted.
+
+    Returns:
+        (nv,) the step ``dq`` [rad].
+
+    Raises:
+        LimitsNotSupported: a level has inequality rows, or the step violates a hard limit.
+    """
+    from .exceptions import InvalidInput
+
+    if options:
+        raise InvalidInput(
+            f"the closed-form backend takes only 'damping', got {', '.join(sorted(options))}"
+        )
+    if not (np.isfinite(damping) and damping >= 0.0):
+        raise InvalidInput(f"damping must be finite and >= 0, got {damping!r}")
+    for k, lv in enumerate(hierarchy.levels):
+        if lv.C.shape[0]:
+            raise _refuse(f"the inequality rows of level {k + 1} ({', '.join(lv.names)})")
+    nv = hierarchy.nv
+    dq = np.zeros(nv)
+    proj: np.ndarray | None = None  # None stands for the identity
+    for lv in hierarchy.levels:
+        if not lv.A.shape[0]:
+            continue
+        ap = lv.A if proj is None else lv.A @ proj
+        u, s, vt = np.linalg.svd(ap, full_matrices=False)
+        cut = RCOND * s[0] if s.size else 0.0
+        rank = int(np.count_nonzero(s > cut))
+        if damping > 0.0:
+            inv = s / (s * s + damping * damping)
+        else:
+            inv = np.divide(1.0, s, out=np.zeros_like(s), where=s > cut)
+        dq = dq + (vt.T * inv) @ (u.T @ (lv.b - lv.A @ dq))
+        v = vt[:rank]
+        proj = (np.eye(nv) if proj is None else proj) - v.T @ v
+    if hierarchy.G.shape[0]:
+        viol = hierarchy.G @ dq - hierarchy.h
+        if np.any(viol > LIMIT_TOL * np.maximum(1.0, np.abs(hierarchy.h))):
+            bad = int(np.argmax(viol))
+            name = next(
+                n
+                for n, sl in zip(hierarchy.limit_names, hierarchy.limit_slices, strict=True)
+                if sl.start <= bad < sl.stop
+            )
+            raise _refuse(f"the active hard limit {name} (row {bad} exceeded by {viol[bad]:.3g})")
+    return dq
