@@ -9,6 +9,8 @@ friends: the angular rows are in the world frame, unlike ``mink``'s
 
 from __future__ import annotations
 
+import math
+
 import mink
 import mujoco
 import numpy as np
@@ -97,6 +99,10 @@ class FrameRef:
             3, 3
         )
 
+    def xmat(self, configuration: mink.Configuration) -> np.ndarray:
+        """World rotation matrix R flattened row-major (9,) (a view into MjData)."""
+        return getattr(configuration.data, self._mat)[self.resolve(configuration.model)]
+
     def jacobian(self, configuration: mink.Configuration) -> np.ndarray:
         """``[J_p; J_w]`` (6, nv): MuJoCo's world-aligned Jacobian of p and of the
         angular velocity, ``pdot = J_p qdot``, ``omega = J_w qdot`` (world frame).
@@ -113,6 +119,40 @@ def rotation_log(r: np.ndarray) -> np.ndarray:
     phi = np.empty(3)
     mujoco.mju_quat2Vel(phi, quat, 1.0)
     return phi
+
+
+def so3_ljacinv(phi: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    r"""Inverse left Jacobian of SO(3) at the rotation vector ``phi`` (3,), shape (3, 3).
+
+    .. math::
+
+        J_l^{-1}(\phi) = I - \tfrac12 [\phi]_\times + \beta [\phi]_\times^2, \qquad
+        \beta = \frac{1}{\theta^2} - \frac{\cot(\theta/2)}{2\theta}, \quad \theta = |\phi|
+
+    (``beta -> 1/12`` as ``theta -> 0``; finite up to ``theta = pi``). It maps a world
+    angular velocity to the rate of ``log(R R_ref^T)``: ``dphi = J_l^{-1}(phi) omega dt``.
+    Same values as ``mink.SO3.ljacinv`` (which overflows for ``theta`` below about 1e-8),
+    with fewer calls: it runs every control step. Written into ``out`` (3, 3) if given.
+    """
+    x, y, z = phi.tolist()
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-4:  # Series: 1/12 + t^2/720 + t^4/30240, error below 1e-18 here.
+        beta = 1.0 / 12.0 + t2 * (1.0 / 720.0 + t2 / 30240.0)
+    else:
+        t = math.sqrt(t2)
+        beta = 1.0 / t2 - 0.5 / (t * math.tan(0.5 * t))
+    # I - S/2 + beta (phi phi^T - t2 I), S = [phi]x.
+    d = 1.0 - beta * t2
+    bx, by, bz = beta * x, beta * y, beta * z
+    res = np.empty((3, 3)) if out is None else out
+    # fmt: off
+    res.flat[:] = (
+        d + bx * x, 0.5 * z + bx * y, -0.5 * y + bx * z,
+        -0.5 * z + bx * y, d + by * y, 0.5 * x + by * z,
+        0.5 * y + bx * z, -0.5 * x + by * z, d + bz * z,
+    )
+    # fmt: on
+    return res
 
 
 def check_rotation(orientation: np.ndarray | mink.SO3) -> np.ndarray:

@@ -23,7 +23,7 @@ import numpy as np
 
 from .checks import check_cost, check_gain, check_vector, is_numeric
 from .exceptions import InvalidInput, TargetNotSet, UnsupportedJoint
-from .frames import FrameRef, check_rotation, parse_axes, rotation_log
+from .frames import FrameRef, check_rotation, parse_axes, so3_ljacinv
 
 _SUPPORTED_JOINTS = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
@@ -100,6 +100,9 @@ class VelocityTask(mink.Task):
         self._has_rot = self._rot_out.size > 0
         self._p_ref: np.ndarray | None = None
         self._r_ref: np.ndarray | None = None
+        self._quat, self._quat_err, self._quat_ref_conj = np.zeros(4), np.zeros(4), np.zeros(4)
+        self._phi_buf = np.zeros(3)
+        self._ljinv, self._jrot = np.zeros((3, 3)), np.zeros((3, 0))
         self._velocity = np.zeros(6)
         self._ff = np.zeros(k)
 
@@ -124,6 +127,8 @@ class VelocityTask(mink.Task):
             self._p_ref = check_vector(position, "position", 3)
         if orientation is not None:
             self._r_ref = check_rotation(orientation)
+            mujoco.mju_mat2Quat(self._quat_ref_conj, self._r_ref.ravel())
+            mujoco.mju_negQuat(self._quat_ref_conj, self._quat_ref_conj.copy())
         self._velocity = np.zeros(6) if velocity is None else check_vector(velocity, "velocity", 6)
         self._ff = self._velocity[self.rows]
 
@@ -152,9 +157,13 @@ class VelocityTask(mink.Task):
     # Task interface. -------------------------------------------------------------------
 
     def _phi(self, configuration: mink.Configuration) -> np.ndarray:
+        """``log(R R_ref^T)`` (3,) [rad] through quaternions (into a buffer)."""
         if self._r_ref is None:
             raise TargetNotSet(self._missing("orientation"))
-        return rotation_log(self.frame.rotation(configuration) @ self._r_ref.T)
+        mujoco.mju_mat2Quat(self._quat, self.frame.xmat(configuration))
+        mujoco.mju_mulQuat(self._quat_err, self._quat, self._quat_ref_conj)
+        mujoco.mju_quat2Vel(self._phi_buf, self._quat_err, 1.0)
+        return self._phi_buf
 
     def _missing(self, what: str) -> str:
         return (
@@ -184,8 +193,11 @@ class VelocityTask(mink.Task):
         jac = self.frame.jacobian(configuration)
         out = jac[self.rows]
         if self._has_rot:
-            jr = mink.SO3.ljacinv(self._phi(configuration)) @ jac[3:]
-            out[self._rot_out] = jr[self._rot_sel]
+            if self._jrot.shape[1] != jac.shape[1]:
+                self._jrot = np.empty((3, jac.shape[1]))
+            so3_ljacinv(self._phi(configuration), self._ljinv)
+            mujoco.mju_mulMatMat(self._jrot, self._ljinv, jac[3:])
+            out[self._rot_out] = self._jrot[self._rot_sel]
         return out
 
     def compute_feedforward(self, configuration: mink.Configuration, dt: float) -> np.ndarray:
