@@ -96,3 +96,12 @@ class SolverFailure(DiffIKError):
 
 class TargetNotSet(DiffIKError):
     """A task was evaluated before its target was given (call ``set_target`` first)."""
+
+
+class UnsupportedActuator(InvalidInput):
+    """An actuator the simulation cannot drive from a joint velocity (actuated mode needs
+    position or velocity servos on hinge or slide joints)."""
+
+
+class SimulationUnstable(DiffIKError):
+    """MuJoCo reported non-finite or huge accelerations during a simulated run."""
