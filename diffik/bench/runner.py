@@ -1,0 +1,212 @@
+"""The sweep: scenarios x methods x solvers, in one process, a process pool, or on Dask.
+
+Scenarios are independent, so each one is a job (:class:`~diffik.bench.timing.Job`)
+run whole in one worker: all its methods in one process, their timings
+compared only with each other (each row records its worker). Jobs run
+
+- in this process (``workers=1``, the default),
+- in ``workers`` processes (``concurrent.futures.ProcessPoolExecutor``, spawned), or
+- on a Dask distributed cluster at ``scheduler`` (``dask.distributed.Client``),
+  for sweeps that outgrow one machine.
+
+Rows already in the CSV (same scenario, method, solver and run) are not
+measured again; rows are appended as each job finishes, so an interrupted
+sweep resumes where it stopped. A progress bar (tqdm) counts blocks.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import importlib
+import multiprocessing
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from ..exceptions import InvalidInput, UnknownSolver
+from . import store
+from .timing import Job, JobResult, run_scenario
+
+#: The module that defines the real scenarios and methods.
+DEFAULT_CATALOGUE = "diffik.bench.scenarios"
+#: File names inside the output directory.
+CSV_NAME = "results.csv"
+TRACES_NAME = "traces.json"
+
+
+@dataclass(frozen=True)
+class SweepOptions:
+    """What to run and where.
+
+    Attributes:
+        out: output directory (CSV, traces, report, figures).
+        scenarios: scenario names to run, or None for all.
+        solvers: keep only methods with these solver names (the timing baseline
+            always runs), or None for all.
+        quick: use each scenario's short settings (``quick_steps``, ``quick_runs``)
+            and the catalogue's quick method list.
+        workers: number of worker processes (1: this process).
+        scheduler: address of a Dask scheduler (``tcp://host:port``), or None.
+        catalogue: module with the scenarios and methods.
+        progress: show a progress bar on stderr.
+        report: write report.md, headline.md and the figures afterwards.
+    """
+
+    out: Path
+    scenarios: tuple[str, ...] | None = None
+    solvers: tuple[str, ...] | None = None
+    quick: bool = False
+    workers: int = 1
+    scheduler: str | None = None
+    catalogue: str = DEFAULT_CATALOGUE
+    progress: bool = True
+    report: bool = True
+
+
+@dataclass
+class SweepResult:
+    """What a sweep did.
+
+    Attributes:
+        csv_path: the CSV holding every row (old and new).
+        rows_written: rows measured and appended by this sweep.
+        measured: scenarios measured (wholly or partly) by this sweep.
+        skipped: scenarios whose rows were all in the CSV already.
+        session: identifier written into this sweep's rows.
+        report_path: report.md, if written.
+    """
+
+    csv_path: Path
+    rows_written: int = 0
+    measured: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    session: str = ""
+    report_path: Path | None = None
+
+
+def _session() -> str:
+    return f"{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}-{os.getpid()}"
+
+
+def plan(
+    options: SweepOptions, done: set[store.Key], session: str = ""
+) -> tuple[list[Job], list[str]]:
+    """The jobs still to run, and the scenarios skipped because they are fully measured.
+
+    Raises:
+        InvalidInput: an unknown scenario name (the message lists the known ones).
+        UnknownSolver: an unknown solver name (the message lists the known ones).
+    """
+    catalogue = importlib.import_module(options.catalogue)
+    names: list[str] = list(catalogue.scenario_names())
+    chosen = names if options.scenarios is None else list(options.scenarios)
+    for name in chosen:
+        if name not in names:
+            raise InvalidInput(f"unknown scenario {name!r}: expected one of {', '.join(names)}")
+    if options.solvers is not None:
+        known = list(catalogue.solver_names())
+        for solver in options.solvers:
+            if solver not in known:
+                raise UnknownSolver(solver, known)
+    jobs: list[Job] = []
+    skipped: list[str] = []
+    for name in chosen:
+        scenario = catalogue.get_scenario(name)
+        keys = list(catalogue.method_keys(scenario, quick=options.quick))
+        baseline, rest = keys[0], keys[1:]
+        if options.solvers is not None:
+            rest = [k for k in rest if k[1] in options.solvers]
+        runs = scenario.quick_runs if options.quick else scenario.runs
+        steps = scenario.quick_steps if options.quick else scenario.steps
+        wanted = [baseline, *rest]
+        todo = [k for k in wanted if any((name, *k, r) not in done for r in range(runs))]
+        if not todo:
+            skipped.append(name)
+            continue
+        methods = (baseline, *[k for k in todo if k != baseline])
+        skip = frozenset(
+            (m, s, r) for m, s in methods for r in range(runs) if (name, m, s, r) in done
+        )
+        jobs.append(Job(options.catalogue, name, methods, runs, steps, session, skip))
+    return jobs, skipped
+
+
+def _inline(jobs: Sequence[Job], bar: tqdm) -> Iterator[JobResult]:
+    for job in jobs:
+        yield run_scenario(job, progress=bar.update)
+
+
+def _pool(jobs: Sequence[Job], workers: int, bar: tqdm) -> Iterator[JobResult]:
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {pool.submit(run_scenario, job): job for job in jobs}
+        for future in concurrent.futures.as_completed(futures):
+            job = futures[future]
+            bar.update(len(job.methods) * job.runs)
+            yield future.result()
+
+
+def _dask(jobs: Sequence[Job], address: str, bar: tqdm) -> Iterator[JobResult]:
+    try:
+        from distributed import Client, as_completed
+    except ImportError as exc:  # pragma: no cover - dask is an optional extra
+        raise InvalidInput(
+            "--scheduler needs dask.distributed: pip install 'diffik[dask]'"
+        ) from exc
+    with Client(address) as client:
+        futures = client.map(run_scenario, list(jobs), pure=False)
+        sizes = {f.key: len(j.methods) * j.runs for f, j in zip(futures, jobs, strict=True)}
+        for future in as_completed(futures):
+            bar.update(sizes[future.key])
+            yield future.result()
+
+
+def sweep(options: SweepOptions) -> SweepResult:
+    """Run the benchmark sweep and (optionally) write the report.
+
+    Raises:
+        InvalidInput: bad options (unknown scenario, ``workers < 1``, a CSV with
+            other columns).
+        UnknownSolver: an unknown solver name.
+    """
+    if options.workers < 1:
+        raise InvalidInput(f"workers must be >= 1, got {options.workers!r}")
+    out = Path(options.out)
+    csv_path = out / CSV_NAME
+    result = SweepResult(csv_path=csv_path, session=_session())
+    done = store.measured_keys(store.read_rows(csv_path))
+    jobs, result.skipped = plan(options, done, result.session)
+    total = sum(len(job.methods) * job.runs for job in jobs)
+    with tqdm(total=total, unit="block", disable=not options.progress, desc="diffik bench") as bar:
+        if options.scheduler is not None:
+            results: Iterator[JobResult] = _dask(jobs, options.scheduler, bar)
+        elif options.workers > 1 and len(jobs) > 1:
+            results = _pool(jobs, options.workers, bar)
+        else:
+            results = _inline(jobs, bar)
+        for job_result in results:
+            result.rows_written += store.append_rows(csv_path, job_result.rows)
+            store.write_traces(out / TRACES_NAME, job_result.traces)
+            result.measured.append(job_result.scenario)
+    if options.report:
+        from .report import write_report
+
+        result.report_path = write_report(out, store.read_rows(csv_path))
+    return result
+
+
+def summary(result: SweepResult) -> dict[str, Any]:
+    """The sweep's outcome as JSON-ready data (for ``diffik bench --json``)."""
+    return {
+        "csv": str(result.csv_path),
+        "report": None if result.report_path is None else str(result.report_path),
+        "rows_written": result.rows_written,
+        "measured": sorted(result.measured),
+        "skipped": sorted(result.skipped),
+        "session": result.session,
+    }

@@ -1,0 +1,295 @@
+"""One scenario in one process: blocks of consecutive steps, order rotated between rounds.
+
+:func:`run_scenario` is the unit of work of the sweep (one worker, one
+scenario, every method of it), so every timing ratio it reports compares
+numbers measured in the same process. Each round ``r`` (= run ``r``) runs one
+block per method: a fresh episode of ``steps`` consecutive control steps. The
+method order is rotated by one between rounds, so no method always runs first
+(cold caches) or last. Before round 0 every method runs a short untimed
+warm-up block.
+
+Timed, per step: ``episode.begin_step(k)`` + ``method.step(episode)`` (wall
+time, ``time.perf_counter``). Untimed: the evaluation of the step on the
+scenario's rows, level 1 solved alone at the same state (leakage), the
+primary error, the integration.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import math
+import os
+import socket
+import sys
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import metrics
+from .protocol import Method, Scenario
+
+#: At most this many levels get their own residual columns in the CSV.
+MAX_LEVELS = 4
+#: Tolerances of the convergence rule (the seed's: |dx| < 1e-3 and |dq| < 1e-3).
+CONVERGE_TOL = 1e-3
+
+MethodKey = tuple[str, str]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One scenario to measure, as plain picklable data.
+
+    Attributes:
+        catalogue: module providing ``get_scenario(name)`` and ``make_method(method, solver)``.
+        scenario: the scenario's name.
+        methods: ``(method, solver)`` pairs to run, the timing baseline first.
+        runs: number of rounds (runs 0 .. runs - 1).
+        steps: control steps per block.
+        session: identifier of the sweep that made the job (goes into each row).
+        skip: ``(method, solver, run)`` rows already measured: run but not reported.
+        warmup: untimed steps per method before round 0.
+    """
+
+    catalogue: str
+    scenario: str
+    methods: tuple[MethodKey, ...]
+    runs: int
+    steps: int
+    session: str = ""
+    skip: frozenset[tuple[str, str, int]] = frozenset()
+    warmup: int = 3
+
+
+@dataclass
+class Block:
+    """What one block (one method, one run) recorded, step by step."""
+
+    times: list[float] = field(default_factory=list)
+    residuals: list[tuple[float, ...]] = field(default_factory=list)
+    alone: list[float] = field(default_factory=list)
+    violations: list[float] = field(default_factory=list)
+    errors: list[float] = field(default_factory=list)
+    step_norms: list[float] = field(default_factory=list)
+    failures: int = 0
+    steps: int = 0
+    note: str = ""
+
+
+@dataclass
+class JobResult:
+    """Rows (one per method and run) and the residual traces of run 0."""
+
+    scenario: str
+    rows: list[dict[str, Any]]
+    traces: list[dict[str, Any]]
+    worker: str
+
+
+@contextlib.contextmanager
+def quiet_output() -> Iterator[None]:
+    """Silence warnings and the C-level stdout of chatty solvers (osqp's polish notes).
+
+    File descriptor 1 goes to /dev/null for the duration, so a solver printing
+    from C cannot break the progress bar or ``--json`` output.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            sys.stdout.flush()
+            saved = os.dup(1)
+        except (OSError, ValueError, AttributeError):  # no real fd 1 (embedded interpreters)
+            yield
+            return
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 1)
+            yield
+        finally:
+            sys.stdout.flush()
+            os.dup2(saved, 1)
+            os.close(saved)
+            os.close(devnull)
+
+
+def worker_id() -> str:
+    """``host:pid``, or the Dask worker's address and pid inside a Dask worker."""
+    if "distributed" in sys.modules:
+        try:
+            from distributed import get_worker
+
+            return f"{get_worker().address}/{os.getpid()}"
+        except (ImportError, ValueError):
+            pass
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _failure(block: Block, exc: BaseException) -> None:
+    block.failures += 1
+    if not block.note:
+        block.note = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:200]
+
+
+def run_block(scenario: Scenario, method: Method, run: int, steps: int) -> Block:
+    """Run ``steps`` consecutive control steps of a fresh episode with ``method``.
+
+    A step that raises or returns a non-finite ``dq`` counts as a failure; the
+    arm then holds still (``dq = 0``) and the run goes on. The benchmark must
+    survive any solver, so any ``Exception`` is caught here and its first
+    message kept in the row's note.
+    """
+    block = Block()
+    episode = scenario.build(run)
+    method.prepare(episode)
+    clock = time.perf_counter
+    update = bool(getattr(method, "uses_configuration", True))
+    for k in range(steps):
+        block.steps += 1
+        t0 = clock()
+        try:
+            episode.begin_step(k, update)
+            dq = np.asarray(method.step(episode), dtype=float)
+            elapsed = clock() - t0
+            if not np.all(np.isfinite(dq)):
+                raise FloatingPointError("the step is not finite")
+        except Exception as exc:  # a benchmark reports failures, never dies of one
+            _failure(block, exc)
+            dq = np.zeros(0)
+        else:
+            block.times.append(elapsed)
+        evaluation = episode.evaluate(dq) if dq.size else None
+        if evaluation is not None:
+            block.residuals.append(evaluation.residuals)
+            block.violations.append(evaluation.violation)
+            try:
+                dq1 = np.asarray(method.step_primary(episode), dtype=float)
+                alone = episode.evaluate(dq1).residuals[0] if np.all(np.isfinite(dq1)) else None
+            except Exception:  # leakage is then unknown for this step
+                alone = None
+            block.alone.append(math.nan if alone is None else alone)
+        block.errors.append(episode.primary_error())
+        block.step_norms.append(float(np.linalg.norm(dq)) if dq.size else math.inf)
+        if dq.size:
+            episode.advance(dq)
+    return block
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def block_row(scenario: Scenario, key: MethodKey, run: int, block: Block) -> dict[str, Any]:
+    """The CSV row of one block: times in [us], residuals, leakage, violation, convergence."""
+    row: dict[str, Any] = {
+        "scenario": scenario.name,
+        "scene": scenario.scene,
+        "method": key[0],
+        "solver": key[1],
+        "run": run,
+        "levels": scenario.nlevels,
+        "nlinks": scenario.nlinks,
+        "steps": block.steps,
+        "success_rate": (block.steps - block.failures) / block.steps if block.steps else 0.0,
+    }
+    if block.times:
+        stats = metrics.step_time_stats(block.times)
+        row.update(
+            t_median_us=1e6 * stats.median,
+            t_p95_us=1e6 * stats.p95,
+            t_p99_us=1e6 * stats.p99,
+            t_mean_us=1e6 * stats.mean,
+        )
+    else:
+        row.update(t_median_us=math.nan, t_p95_us=math.nan, t_p99_us=math.nan, t_mean_us=math.nan)
+    res = (
+        np.array(block.residuals, dtype=float)
+        if block.residuals
+        else np.zeros((0, scenario.nlevels))
+    )
+    for level in range(MAX_LEVELS):
+        have = res.shape[0] > 0 and level < res.shape[1]
+        row[f"res{level + 1}_median"] = float(np.median(res[:, level])) if have else math.nan
+        row[f"res{level + 1}_final"] = float(res[-1, level]) if have else math.nan
+    alone = np.array(block.alone, dtype=float)
+    known = np.isfinite(alone)
+    row["leakage"] = (
+        metrics.leakage(res[known, 0], alone[known]) if res.shape[0] and known.any() else math.nan
+    )
+    row["violation"] = max(block.violations) if block.violations else math.nan
+    errors = np.array(block.errors, dtype=float)
+    norms = None if scenario.tracking else np.array(block.step_norms, dtype=float)
+    finite = np.isfinite(errors)
+    converged = None
+    if finite.all():
+        safe_norms = None if norms is None else np.where(np.isfinite(norms), norms, 1e300)
+        converged = metrics.steps_to_converge(errors, safe_norms, CONVERGE_TOL, CONVERGE_TOL)
+    row["steps_to_converge"] = _nan(converged)
+    row["final_error"] = float(errors[-1]) if errors.size else math.nan
+    row["note"] = block.note
+    return row
+
+
+def _rotate(items: Sequence[Any], r: int) -> list[Any]:
+    shift = r % len(items) if items else 0
+    return list(items[shift:]) + list(items[:shift])
+
+
+def run_scenario(job: Job, progress: Callable[[int], None] | None = None) -> JobResult:
+    """Measure every method of one scenario in this process (the sweep's unit of work).
+
+    Args:
+        job: what to run; ``job.methods[0]`` is the timing baseline of the ratios.
+        progress: called with 1 after each block, if given.
+
+    Returns:
+        One row per ``(method, solver, run)`` not in ``job.skip``, each with the
+        baseline's median step time of the same run and the ratio to it, plus
+        the residual traces of run 0 when the scenario asks for them.
+    """
+    catalogue = importlib.import_module(job.catalogue)
+    scenario: Scenario = catalogue.get_scenario(job.scenario)
+    methods: list[tuple[MethodKey, Method]] = [
+        (key, catalogue.make_method(*key)) for key in job.methods
+    ]
+    worker = worker_id()
+    blocks: dict[tuple[MethodKey, int], Block] = {}
+    with quiet_output():
+        for _, method in methods:
+            if job.warmup > 0:
+                run_block(scenario, method, 0, job.warmup)
+        for run in range(job.runs):
+            for key, method in _rotate(methods, run):
+                blocks[key, run] = run_block(scenario, method, run, job.steps)
+                if progress is not None:
+                    progress(1)
+    baseline = job.methods[0]
+    rows: list[dict[str, Any]] = []
+    traces: list[dict[str, Any]] = []
+    for (key, run), block in blocks.items():
+        base = blocks[baseline, run]
+        base_median = float(np.median(base.times)) * 1e6 if base.times else math.nan
+        if (key[0], key[1], run) not in job.skip:
+            row = block_row(scenario, key, run, block)
+            row["baseline_median_us"] = base_median
+            row["ratio_to_baseline"] = row["t_median_us"] / base_median
+            row["worker"] = worker
+            row["session"] = job.session
+            rows.append(row)
+        if scenario.trace and run == 0:
+            traces.append(
+                {
+                    "scenario": scenario.name,
+                    "method": key[0],
+                    "solver": key[1],
+                    "residuals": [list(r) for r in block.residuals],
+                    "alone": block.alone,
+                    "errors": block.errors,
+                }
+            )
+    rows.sort(key=lambda r: (r["method"], r["solver"], r["run"]))
+    return JobResult(scenario.name, rows, traces, worker)
