@@ -149,7 +149,9 @@ def test_set_target_from_configuration_gives_zero_error(arm7) -> None:
     task = VelocityTask("tip", axes="pose")
     task.set_target_from_configuration(configuration)
     np.testing.assert_allclose(task.compute_error(configuration), np.zeros(6), atol=1e-12)
-    np.testing.assert_allclose(task.target_position, configuration.data.site("tip").xpos)
+    target = task.target_position
+    assert target is not None
+    np.testing.assert_allclose(target, configuration.data.site("tip").xpos)
     np.testing.assert_array_equal(task.target_velocity, np.zeros(6))
 
 
