@@ -43,28 +43,78 @@ class SolverSpec:
     note: str = ""
 
 
-#: Tight threshold [rad]: a solver is "tight" when it meets the closed form this well.
+#: Tight threshold: a solver is "tight" when its tolerance is this or better.
 TIGHT = 1e-6
 
-#: Settings and tolerances per solver. "measured" is the worst ``|dq - dq_cf|_inf``
-#: over the test problems (planar3, planar7, random array hierarchies).
+#: Settings and tolerances per solver. A tolerance ``tol`` means the tests accept
+#: ``|dq - dq_ref|_inf <= tol * max(1, |dq_ref|_inf)`` [rad]. "measured" is the worst
+#: relative disagreement with the closed form over 344 problems without active
+#: inequalities (benchmarks/solver_accuracy.py: random hierarchies of 2 to 4 levels,
+#: nv 3 to 10, projected condition numbers below 100; the seed's levels on planar3 and
+#: planar7, seed and masked; arm7 pose over posture). ``regularization`` is the
+#: cascade's own option (the weight on the directions a level leaves free, relative to
+#: sigma_1^2; it never biases a level's optimum when no inequality is active); the
+#: iterative solvers converge better and detect no false unboundedness with 1e-6.
 SOLVERS: dict[str, SolverSpec] = {
-    "hdaqp": SolverSpec({}, 1e-8, True, "one daqp.solve call"),
+    # DAQP's hierarchy stops at primal_tol = 1e-6 by default (measured 3.3e-6).
+    "hdaqp": SolverSpec({"primal_tol": 1e-10}, 1e-7, True, "measured 2.1e-9"),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
-    "daqp": SolverSpec({}, 1e-8, True, "dual active set, exact to round-off"),
-    "quadprog": SolverSpec({}, 1e-8, True, "Goldfarb-Idnani, exact to round-off"),
-    "proxqp": SolverSpec({"eps_abs": 1e-10, "eps_rel": 0.0}, 1e-6, True, ""),
-    "osqp": SolverSpec(
-        {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 100000}, 1e-6, True, ""
+    "daqp": SolverSpec({}, 1e-9, True, "measured 3.6e-13"),
+    "quadprog": SolverSpec({}, 1e-9, True, "measured 2.1e-13"),
+    "pyqpmad": SolverSpec({}, 1e-9, True, "measured 2.1e-13"),
+    "cvxopt": SolverSpec({}, 1e-9, True, "measured 2.8e-13"),
+    "clarabel": SolverSpec({}, 1e-7, True, "measured 8.0e-9 at its defaults"),
+    "piqp": SolverSpec({"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-7, True, "measured 5.7e-9"),
+    "qpalm": SolverSpec(
+        {"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-7, True, "measured 1.7e-10 (2.0e-4 at defaults)"
     ),
-    "clarabel": SolverSpec({"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10}, 1e-6, True, ""),
-    "piqp": SolverSpec({"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-6, True, ""),
-    "highs": SolverSpec({}, 1e-6, True, ""),
-    "scs": SolverSpec({"eps_abs": 1e-9, "eps_rel": 1e-9}, 1e-5, False, ""),
-    "qpalm": SolverSpec({"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-6, True, ""),
-    "ecos": SolverSpec({}, 1e-6, True, ""),
-    "cvxopt": SolverSpec({}, 1e-6, True, ""),
-    "pyqpmad": SolverSpec({}, 1e-8, True, ""),
+    "scs": SolverSpec(
+        {"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-7, True, "measured 9.6e-10 (1.2e-2 at defaults)"
+    ),
+    # OSQP flags the nearly flat directions as dual infeasible unless told not to.
+    "osqp": SolverSpec(
+        {
+            "eps_abs": 1e-10,
+            "eps_rel": 1e-10,
+            "eps_dual_inf": 1e-30,
+            "polish": True,
+            "max_iter": 100000,
+            "regularization": 1e-6,
+        },
+        1e-7,
+        True,
+        "measured 3.7e-11",
+    ),
+    # ProxQP's preconditioner triggers false dual-infeasibility reports (21 of 344);
+    # it still reports levels with Hessian eigenvalues below ~1e-4 dual infeasible.
+    "proxqp": SolverSpec(
+        {"eps_abs": 1e-10, "eps_rel": 0.0, "compute_preconditioner": False},
+        1e-7,
+        True,
+        "measured 1.2e-8; fails on near-singular levels",
+    ),
+    # HiGHS regularizes its QPs by 1e-7 by default (measured 7.1e-5); without, it
+    # still stops near 1e-5 whatever its tolerances.
+    "highs": SolverSpec(
+        {
+            "qp_regularization_value": 0.0,
+            "dual_feasibility_tolerance": 1e-10,
+            "primal_feasibility_tolerance": 1e-10,
+            "optimality_tolerance": 1e-10,
+            "kkt_tolerance": 1e-10,
+        },
+        1e-4,
+        False,
+        "measured 8.5e-6",
+    ),
+    # ECOS solves the QP as an SOCP through a Cholesky factor of the Hessian: it needs
+    # a strongly regularized Hessian and stays near 1e-5.
+    "ecos": SolverSpec(
+        {"abstol": 1e-10, "reltol": 1e-10, "feastol": 1e-10, "regularization": 1e-3},
+        1e-4,
+        False,
+        "measured 1.1e-5",
+    ),
 }
 
 #: Backends that solve a whole hierarchy natively in one call.
@@ -114,7 +164,12 @@ def get_backend(solver: str) -> tuple[str, Callable[..., np.ndarray]]:
     if backend == "hdaqp":
         from .hdaqp import solve_hdaqp
 
-        return backend, solve_hdaqp
+        hd_defaults = SOLVERS["hdaqp"].settings
+
+        def run_hdaqp(hierarchy: Hierarchy, name: str, **options: Any) -> np.ndarray:
+            return solve_hdaqp(hierarchy, name, **{**hd_defaults, **options})
+
+        return backend, run_hdaqp
     if backend == "closed-form":
         from .closed_form import solve_closed_form
 

@@ -49,10 +49,16 @@ if TYPE_CHECKING:
     from .hierarchy import Hierarchy
 
 #: Tikhonov weight ``mu`` [1] on ``|z|^2`` that keeps each level's Hessian positive definite.
-REGULARIZATION = 1e-10
+REGULARIZATION = 1e-9
 
 #: Solvers that take dense matrices (the others get ``scipy.sparse.csc_matrix``).
 DENSE = frozenset(qpsolvers.dense_solvers)
+
+#: qpsolvers hands unconstrained problems of these solvers to SciPy's LSQR instead
+#: (inaccurate on our nearly singular Hessians); they get the far box ``|x|_inf <= FAR``.
+NO_UNCONSTRAINED = frozenset({"clarabel", "scs"})
+#: The far box [rad]: far beyond any step of a time step, never active.
+FAR = 1e6
 
 
 def _solve_qp(
@@ -67,12 +73,15 @@ def _solve_qp(
     """One QP ``min 1/2 x^T p x + q^T x s.t. g x <= h``, or :class:`SolverFailure`."""
     if g is not None and not g.shape[0]:
         g = h = None
+    lb = ub = None
+    if g is None and solver in NO_UNCONSTRAINED:
+        lb, ub = np.full(q.shape, -FAR), np.full(q.shape, FAR)
     if solver not in DENSE:
         p_m: Any = sp.csc_matrix(p)
         g_m: Any = None if g is None else sp.csc_matrix(g)
     else:
         p_m, g_m = p, g
-    problem = qpsolvers.Problem(p_m, q, g_m, h)
+    problem = qpsolvers.Problem(p_m, q, g_m, h, lb=lb, ub=ub)
     try:
         solution = qpsolvers.solve_problem(problem, solver=solver, **settings)
     except Exception as exc:  # qpsolvers and the solvers raise many kinds
@@ -88,11 +97,21 @@ def _solve_qp(
     return np.asarray(x, dtype=float)
 
 
-def _null_basis(a: np.ndarray) -> np.ndarray:
-    """Orthonormal basis (r, r - rank) of the null space of ``a`` (m, r)."""
-    _, s, vt = np.linalg.svd(a, full_matrices=True)
-    rank = int(np.count_nonzero(s > RCOND * s[0])) if s.size else 0
-    return vt[rank:].T
+def _split(a: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Rank-revealing split of ``a = A_k Z`` (m, r).
+
+    Singular values below ``RCOND * max(sigma_1, scale)`` (``scale`` the norm of
+    ``A_k`` itself) are round-off of rows that lie in the higher levels' span:
+    they are dropped, as the closed form's truncated pseudo-inverse drops them.
+
+    Returns:
+        ``(a_eff, null, sigma_1)``: the truncated ``a`` (m, r), an orthonormal basis
+        (r, r - rank) of its null space, and its largest singular value.
+    """
+    u, s, vt = np.linalg.svd(a, full_matrices=True)
+    rank = int(np.count_nonzero(s > RCOND * max(s[0], scale))) if s.size else 0
+    a_eff = (u[:, :rank] * s[:rank]) @ vt[:rank]
+    return a_eff, vt[rank:].T, float(s[0]) if s.size else 0.0
 
 
 def _check_feasible(hierarchy: Hierarchy) -> None:
@@ -139,7 +158,6 @@ def solve_cascade(
     for name, value in (("damping", damping), ("regularization", regularization)):
         if not (np.isfinite(value) and value >= 0.0):
             raise InvalidInput(f"{name} must be finite and >= 0, got {value!r}")
-    mu = damping * damping + regularization
     nv = hierarchy.nv
     dq = np.zeros(nv)
     z_basis = np.eye(nv)
@@ -153,9 +171,15 @@ def solve_cascade(
                 g_lock = np.vstack([g_lock, lv.C])
                 h_lock = np.concatenate([h_lock, lv.d + s_star])
             continue
-        a = lv.A @ z_basis
-        hess = a.T @ a
-        hess.flat[:: r + 1] += mu
+        if m:
+            a, null, s1 = _split(lv.A @ z_basis, float(np.linalg.norm(lv.A)))
+        else:
+            a, null, s1 = np.zeros((0, r)), np.eye(r), 0.0
+        # Damping on all of z (the damped closed form); the positive-definite
+        # regularization only on the directions level k leaves free, so it
+        # never biases the level's own optimum (only breaks ties among optima).
+        hess = a.T @ a + (regularization * max(1.0, s1 * s1)) * (null @ null.T)
+        hess.flat[:: r + 1] += damping * damping
         grad = -(a.T @ (lv.b - lv.A @ dq))
         g = g_lock @ z_basis
         h = h_lock - g_lock @ dq
@@ -179,7 +203,7 @@ def solve_cascade(
             g_lock = np.vstack([g_lock, lv.C])
             h_lock = np.concatenate([h_lock, lv.d + s_star])
         if m:
-            z_basis = z_basis @ _null_basis(a)
+            z_basis = z_basis @ null
     r = z_basis.shape[1]
     if r:
         if g_lock.shape[0]:

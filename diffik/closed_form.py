@@ -81,7 +81,8 @@ def solve_closed_form(
             continue
         ap = lv.A if proj is None else lv.A @ proj
         u, s, vt = np.linalg.svd(ap, full_matrices=False)
-        cut = RCOND * s[0] if s.size else 0.0
+        # Relative to the level's own scale: A_k P_{k-1} of round-off size is no freedom.
+        cut = RCOND * max(s[0], float(np.linalg.norm(lv.A))) if s.size else 0.0
         rank = int(np.count_nonzero(s > cut))
         if damping > 0.0:
             inv = s / (s * s + damping * damping)

@@ -39,12 +39,19 @@ from typing import Any
 import mink
 import numpy as np
 
-from .exceptions import InvalidInput
+from .exceptions import InvalidInput, SolverFailure
+from .rows import (
+    check_dt,
+    check_rows,
+    default_limits,
+    entry_name,
+    equality_rows,
+    inequality_rows,
+    stack,
+)
 
 #: A hard row ``i`` counts as active when ``G_i dq >= h_i - ACTIVE_TOL * max(1, |h_i|)``.
 ACTIVE_TOL = 1e-6
-
-_DEFAULT_LIMITS: dict[int, tuple[Any, list[Any]]] = {}
 
 
 @dataclass
@@ -117,11 +124,11 @@ class Hierarchy:
                 raise InvalidInput(
                     f"level {k + 1}: expected (A, b) or (A, b, C, d), got {len(lv)} arrays"
                 )
-            a, b = _rows(lv[0], lv[1], nv, f"level {k + 1} (A, b)")
+            a, b = check_rows(lv[0], lv[1], nv, f"level {k + 1} (A, b)")
             c_in, d_in = (lv[2], lv[3]) if len(lv) == 4 else (None, None)
-            c, d = _rows(c_in, d_in, nv, f"level {k + 1} (C, d)")
+            c, d = check_rows(c_in, d_in, nv, f"level {k + 1} (C, d)")
             out.append(Level(a, b, c, d, ("array",)))
-        g, hh = _rows(G, h, nv, "hard rows (G, h)")
+        g, hh = check_rows(G, h, nv, "hard rows (G, h)")
         names = ("array",) if g.shape[0] else ()
         slices = (slice(0, g.shape[0]),) if g.shape[0] else ()
         return cls(out, g, hh, names, slices, nv)
@@ -173,112 +180,6 @@ class IKResult:
     fallback: str | None = field(default=None)
 
 
-def _rows(a: Any, b: Any, nv: int, what: str) -> tuple[np.ndarray, np.ndarray]:
-    """Validated ``(M, v)`` row block of shapes (m, nv), (m,); ``None`` gives m = 0."""
-    if a is None and b is None:
-        return np.zeros((0, nv)), np.zeros(0)
-    m = np.atleast_2d(np.asarray(a, dtype=float))
-    v = np.atleast_1d(np.asarray(b, dtype=float))
-    if m.ndim != 2 or m.shape[1] != nv:
-        raise InvalidInput(f"{what}: the matrix must have shape (m, {nv}), got {np.shape(a)}")
-    if v.shape != (m.shape[0],):
-        raise InvalidInput(f"{what}: the vector must have shape ({m.shape[0]},), got {v.shape}")
-    if not np.all(np.isfinite(m)):
-        raise InvalidInput(f"{what}: the matrix must be finite, got {m!r}")
-    if np.any(np.isnan(v)) or np.any(v == -np.inf):
-        raise InvalidInput(f"{what}: the vector must be finite (or +inf for a bound), got {v!r}")
-    return m, v
-
-
-def _entry_name(entry: Any) -> str:
-    return type(entry).__name__
-
-
-def _equality_rows(
-    task: Any, configuration: mink.Configuration, dt: float, where: str
-) -> tuple[np.ndarray, np.ndarray]:
-    nv = configuration.model.nv
-    try:
-        e = np.asarray(task.compute_error(configuration), dtype=float)
-        jac = np.asarray(task.compute_jacobian(configuration), dtype=float)
-        ff = (
-            np.asarray(task.compute_feedforward(configuration, dt), dtype=float)
-            if hasattr(task, "compute_feedforward")
-            else None
-        )
-    except mink.exceptions.MinkError as exc:
-        raise InvalidInput(f"{where}: {exc}") from exc
-    k = e.shape[0] if e.ndim == 1 else -1
-    if k < 0 or jac.shape != (k, nv):
-        raise InvalidInput(
-            f"{where}: the error must have shape (k,) and the Jacobian (k, {nv}) "
-            f"(nv = {nv} of the model), got {e.shape} and {jac.shape}"
-        )
-    if not (np.all(np.isfinite(e)) and np.all(np.isfinite(jac))):
-        raise InvalidInput(f"{where}: the error and Jacobian must be finite, got e = {e!r}")
-    gain = float(task.gain)
-    if not np.isfinite(gain):
-        raise InvalidInput(f"{where}: the gain must be finite, got {task.gain!r}")
-    cost = np.asarray(task.cost, dtype=float)
-    if cost.ndim == 0:
-        cost = np.full(k, float(cost))
-    if cost.shape != (k,) or not np.all(np.isfinite(cost)):
-        raise InvalidInput(f"{where}: cost must be a finite scalar or shape ({k},), got {cost!r}")
-    b = -gain * e
-    if ff is not None:
-        if ff.shape != (k,) or not np.all(np.isfinite(ff)):
-            raise InvalidInput(f"{where}: the feed-forward must be finite of shape ({k},)")
-        b = b + ff
-    keep = cost != 0.0
-    if not keep.all():
-        return cost[keep, None] * jac[keep], cost[keep] * b[keep]
-    return cost[:, None] * jac, cost * b
-
-
-def _inequality_rows(
-    entry: Any, configuration: mink.Configuration, dt: float, where: str
-) -> tuple[np.ndarray, np.ndarray]:
-    nv = configuration.model.nv
-    try:
-        con = entry.compute_qp_inequalities(configuration, dt)
-    except mink.exceptions.MinkError as exc:
-        raise InvalidInput(f"{where}: {exc}") from exc
-    if con.G is None and con.h is None:
-        return np.zeros((0, nv)), np.zeros(0)
-    g, h = _rows(con.G, con.h, nv, where)
-    cost = float(getattr(entry, "cost", 1.0))
-    if not np.isfinite(cost) or cost < 0:
-        raise InvalidInput(f"{where}: cost must be a finite scalar >= 0, got {cost!r}")
-    keep = np.isfinite(h)
-    if cost == 0.0:
-        keep[:] = False
-    if not keep.all():
-        g, h = g[keep], h[keep]
-    return cost * g, cost * h
-
-
-def _default_limits(model: Any) -> list[Any]:
-    """``[mink.ConfigurationLimit(model)]``, built once per model."""
-    cached = _DEFAULT_LIMITS.get(id(model))
-    if cached is None or cached[0] is not model:
-        if len(_DEFAULT_LIMITS) > 16:
-            _DEFAULT_LIMITS.clear()
-        cached = (model, [mink.ConfigurationLimit(model)])
-        _DEFAULT_LIMITS[id(model)] = cached
-    return cached[1]
-
-
-def check_dt(dt: Any) -> float:
-    """``dt`` as a float, or :class:`InvalidInput` unless finite and positive [s]."""
-    try:
-        value = float(dt)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"dt must be a positive finite number [s], got {dt!r}") from None
-    if not (np.isfinite(value) and value > 0.0):
-        raise InvalidInput(f"dt must be a positive finite number [s], got {dt!r}")
-    return value
-
-
 def build_hierarchy(
     configuration: mink.Configuration,
     levels: Sequence[Sequence[Any]],
@@ -314,40 +215,34 @@ def build_hierarchy(
             )
         eqs, ineqs = [], []
         for i, entry in enumerate(level):
-            where = f"level {k + 1}, entry {i + 1} ({_entry_name(entry)})"
+            where = f"level {k + 1}, entry {i + 1} ({entry_name(entry)})"
             if hasattr(entry, "compute_qp_inequalities"):
-                ineqs.append(_inequality_rows(entry, configuration, dt, where))
+                ineqs.append(inequality_rows(entry, configuration, dt, where))
             elif hasattr(entry, "compute_error") and hasattr(entry, "compute_jacobian"):
-                eqs.append(_equality_rows(entry, configuration, dt, where))
+                eqs.append(equality_rows(entry, configuration, dt, where))
             else:
                 raise InvalidInput(
                     f"{where}: {entry!r} is neither a task (compute_error, compute_jacobian) "
                     "nor an inequality task (compute_qp_inequalities)"
                 )
-        a, b = _stack(eqs) if eqs else empty
-        c, d = _stack(ineqs) if ineqs else empty
-        out.append(Level(a, b, c, d, tuple(_entry_name(e) for e in level)))
+        a, b = stack(eqs) if eqs else empty
+        c, d = stack(ineqs) if ineqs else empty
+        out.append(Level(a, b, c, d, tuple(entry_name(e) for e in level)))
     if limits is None:
-        limits = _default_limits(configuration.model)
+        limits = default_limits(configuration.model)
     g_list, names, slices, start = [], [], [], 0
     for i, limit in enumerate(limits):
-        where = f"limit {i + 1} ({_entry_name(limit)})"
+        where = f"limit {i + 1} ({entry_name(limit)})"
         if not hasattr(limit, "compute_qp_inequalities"):
             raise InvalidInput(f"{where}: {limit!r} has no compute_qp_inequalities")
-        g, h = _inequality_rows(limit, configuration, dt, where)
+        g, h = inequality_rows(limit, configuration, dt, where)
         if g.shape[0]:
             g_list.append((g, h))
-            names.append(_entry_name(limit))
+            names.append(entry_name(limit))
             slices.append(slice(start, start + g.shape[0]))
             start += g.shape[0]
-    g, h = _stack(g_list) if g_list else empty
+    g, h = stack(g_list) if g_list else empty
     return Hierarchy(out, g, h, tuple(names), tuple(slices), nv)
-
-
-def _stack(blocks: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    if len(blocks) == 1:
-        return blocks[0]
-    return np.vstack([m for m, _ in blocks]), np.concatenate([v for _, v in blocks])
 
 
 def level_residuals(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[float, ...]:
@@ -397,8 +292,6 @@ def solve_hierarchy(
     dq = run(hierarchy, solver, **options)
     elapsed = time.perf_counter() - start
     if not np.all(np.isfinite(dq)):
-        from .exceptions import SolverFailure
-
         raise SolverFailure(solver, None, f"non-finite step {dq!r}", hierarchy)
     return HierarchySolution(
         dq,
