@@ -44,8 +44,8 @@ def planar_arm_xml(
     vmax: Sequence[float] | float = PLANAR_VMAX,
     name: str | None = None,
     timestep: float = 0.001,
-    kp: float = 2000.0,
-    kv: float = 200.0,
+    kp: float = 1e5,
+    kv: float = 100.0,
 ) -> str:
     """MJCF text of a planar arm.
 
@@ -55,8 +55,14 @@ def planar_arm_xml(
         vmax: joint velocity limits [rad/s], one per joint or one for all.
         name: model name; default ``planar{n}``.
         timestep: physics time step [s].
-        kp: position-servo stiffness [N m / rad] of every joint's actuator.
-        kv: position-servo damping [N m s / rad].
+        kp: position-servo stiffness [N m / rad] of every joint's actuator. 1e5 gives a
+            servo bandwidth ``sqrt(kp / I)`` of about 40 rad/s even for planar3's
+            heaviest (stretched) pose, ``I`` about 66 kg m^2, well above the loop's 10 /s.
+        kv: position-servo damping [N m s / rad]. Kept small: MuJoCo's Euler integrator
+            treats actuator damping explicitly (kv = 2000 diverges), so most of the
+            damping sits in the joints (``damping="1000"``, integrated implicitly), and
+            ``armature="0.1"`` [kg m^2] lifts the smallest mass-matrix eigenvalue for the
+            explicit stiffness margin ``dt sqrt(kp / I_min) < 2``.
 
     Returns:
         The MJCF document as a string.
@@ -122,7 +128,7 @@ def planar_arm_xml(
     <numeric name="diffik_vmax" data="{vmax_data}"/>
   </custom>
   <default>
-    <joint damping="0.05" armature="0.01"/>
+    <joint damping="1000" armature="0.1"/>
     <geom contype="0" conaffinity="0"/>
   </default>
   <visual>

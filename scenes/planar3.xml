@@ -9,7 +9,7 @@
     <numeric name="diffik_vmax" data="3.14159 3.14159 3.14159"/>
   </custom>
   <default>
-    <joint damping="0.05" armature="0.01"/>
+    <joint damping="1000" armature="0.1"/>
     <geom contype="0" conaffinity="0"/>
   </default>
   <visual>
@@ -36,8 +36,8 @@
     </body>
   </worldbody>
   <actuator>
-    <position name="servo1" joint="joint1" kp="2000" kv="200" ctrlrange="-3.5 3.5"/>
-    <position name="servo2" joint="joint2" kp="2000" kv="200" ctrlrange="-3.5 3.5"/>
-    <position name="servo3" joint="joint3" kp="2000" kv="200" ctrlrange="-3.5 3.5"/>
+    <position name="servo1" joint="joint1" kp="100000" kv="100" ctrlrange="-3.5 3.5"/>
+    <position name="servo2" joint="joint2" kp="100000" kv="100" ctrlrange="-3.5 3.5"/>
+    <position name="servo3" joint="joint3" kp="100000" kv="100" ctrlrange="-3.5 3.5"/>
   </actuator>
 </mujoco>
