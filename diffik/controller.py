@@ -1,0 +1,351 @@
+r"""The controller of a MuJoCo loop: levels, limits, backend and control period.
+
+Every control period ``dt`` [s] the :class:`Controller` reads ``q`` from an ``MjData``,
+sets each bound task's target for the current time (:mod:`diffik.trajectories`), solves
+the hierarchy with :func:`diffik.solve_ik_result` and returns a :class:`StepRecord`:
+the command ``v`` (nv,) [rad/s] and what the step did.
+
+**Gains.** mink's task gains are per step: a level asks ``J dq = dt xdot - a e``. The
+seed's ``a = 0.8`` is per iteration; in a loop at ``1 / dt`` Hz the same gain is a
+feedback rate of ``a / dt`` (800 /s at 1 kHz), far beyond what a servo can follow.
+:func:`seed_levels` therefore takes a *rate* ``lambda`` [1/s] and sets ``a = lambda dt``:
+the error then decays as ``exp(-lambda t)`` whatever the control period.
+
+**Limits.** :func:`default_limits`: the joint range (``mink.ConfigurationLimit``) and, when
+the scene declares ``diffik_vmax``, the velocity limit ``|v| <= vmax``. The velocity limit
+is what makes the seed's singular start ``q = 0`` safe: without it the first steps near
+the singularity are huge and the arm ends pinned at its joint limits.
+
+:class:`ServoDriver` turns the command into actuator controls for the actuated mode.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import mink
+import mujoco
+import numpy as np
+
+from .exceptions import InvalidInput, UnsupportedActuator
+from .hierarchy import check_dt, solve_ik_result
+from .scenes import velocity_limit
+from .tasks import JointTargetTask, VelocityTask
+from .trajectories import JointTrajectory, TargetSample, Trajectory
+
+#: Default control period [s]: 1 kHz, the planar scenes' physics time step, so the
+#: actuated mode takes one ``mj_step`` per control step (a common joint-servo rate).
+DEFAULT_DT = 1e-3
+#: Default feedback rate of both seed levels [1/s]: per-step gain ``10 * dt``, a 0.1 s
+#: time constant, well inside the servo bandwidth of the planar scenes.
+DEFAULT_RATE = 10.0
+#: The seed's clamp of the position error [m].
+SEED_MAX_MOVE = 2.0
+
+
+def has_velocity_limits(model: mujoco.MjModel) -> bool:
+    """Whether the scene declares ``diffik_vmax`` (one velocity limit per joint)."""
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, "diffik_vmax") >= 0
+
+
+def default_limits(model: mujoco.MjModel) -> list[Any]:
+    """``[ConfigurationLimit, VelocityLimit]`` (the latter if the scene declares vmax)."""
+    limits: list[Any] = [mink.ConfigurationLimit(model)]
+    if has_velocity_limits(model):
+        limits.append(velocity_limit(model))
+    return limits
+
+
+def is_planar(model: mujoco.MjModel) -> bool:
+    """Whether the scene is a planar arm from :func:`diffik.planar_arm_xml`."""
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, "diffik_links") >= 0
+
+
+def seed_levels(
+    model: mujoco.MjModel,
+    dt: float = DEFAULT_DT,
+    rate: float = DEFAULT_RATE,
+    frame: str = "tip",
+    axes: str | None = None,
+    max_move: float | None = SEED_MAX_MOVE,
+    formulation: str = "seed",
+) -> tuple[VelocityTask, JointTargetTask]:
+    """The seed's two levels for a loop: tip task, then joint targets (targets unset).
+
+    Args:
+        model: the scene.
+        dt: control period [s].
+        rate: feedback rate ``lambda`` [1/s] of both levels; per-step gain ``lambda dt``.
+        frame: the site the first level moves.
+        axes: its rows; default ``"xy"`` on planar arms, ``"pose"`` otherwise.
+        max_move: the seed's clamp of the position error [m], or None.
+        formulation: ``"seed"`` or ``"masked"`` (see :class:`diffik.JointTargetTask`).
+
+    Returns:
+        ``(tip, joints)``: use ``levels = [[tip], [joints]]``. ``joints`` starts with
+        ``q_des = 0`` and every joint masked.
+
+    Raises:
+        InvalidInput: ``rate`` not positive, or ``rate * dt > 1``.
+    """
+    dt = check_dt(dt)
+    if not (isinstance(rate, (int, float)) and np.isfinite(rate) and rate > 0):
+        raise InvalidInput(f"rate must be positive and finite [1/s], got {rate!r}")
+    if rate * dt > 1.0:
+        raise InvalidInput(
+            f"rate * dt must be at most 1 (a per-step gain), got {rate!r} * {dt!r} = {rate * dt}"
+        )
+    gain = float(rate * dt)
+    axes = axes if axes is not None else ("xy" if is_planar(model) else "pose")
+    tip = VelocityTask(frame, axes=axes, gain=gain, max_move=max_move)
+    joints = JointTargetTask(model, np.zeros(model.nq), gain=gain, formulation=formulation)
+    return tip, joints
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """What one control step did.
+
+    Attributes:
+        t: time [s].
+        q: (nq,) the configuration read from ``MjData``.
+        v: (nv,) the command [rad/s].
+        tip_position: (3,) the frame's world position [m].
+        tip_quat: (4,) its world orientation, quaternion ``(w, x, y, z)``.
+        target: the bound Cartesian target's sample at ``t``, or None.
+        level_residuals: per level, see :class:`diffik.IKResult`.
+        active_limits: names of the hard limits with a row active.
+        solve_time: build + solve wall time [s].
+        step_time: wall time of the whole step (read, targets, solve) [s].
+        backend: the backend that solved it.
+        fallback: the safe answer used instead of a solve, if any.
+    """
+
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    tip_position: np.ndarray
+    tip_quat: np.ndarray
+    target: TargetSample | None
+    level_residuals: tuple[float, ...]
+    active_limits: tuple[str, ...]
+    solve_time: float
+    step_time: float
+    backend: str
+    fallback: str | None
+
+
+class Controller:
+    """Strict-priority differential IK at a fixed control period.
+
+    Args:
+        model: the MuJoCo model.
+        levels: levels of tasks, highest priority first (as for :func:`diffik.solve_ik`).
+        dt: control period [s].
+        solver: backend name (:func:`diffik.backends.available_solvers`).
+        limits: hard limits; default :func:`default_limits`, ``[]`` for none.
+        frame: the site whose pose the records report.
+        options: backend options, passed to :func:`diffik.solve_ik_result`.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        levels: Sequence[Sequence[Any]],
+        dt: float = DEFAULT_DT,
+        solver: str = "hdaqp",
+        limits: Sequence[Any] | None = None,
+        frame: str = "tip",
+        **options: Any,
+    ):
+        self.model = model
+        self.dt = check_dt(dt)
+        self.levels = [list(level) for level in levels]
+        self.solver = solver
+        self.limits = default_limits(model) if limits is None else list(limits)
+        self.options = options
+        self.configuration = mink.Configuration(model)
+        self.frame = frame
+        self._site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, frame)
+        if self._site < 0:
+            from .exceptions import UnknownFrame
+
+            sites = [model.site(i).name for i in range(model.nsite)]
+            raise UnknownFrame(frame, "site", sites)
+        self._cartesian: list[tuple[Any, Trajectory]] = []
+        self._joint: list[tuple[Any, JointTrajectory]] = []
+        self._quat = np.zeros(4)
+
+    @property
+    def limit_names(self) -> tuple[str, ...]:
+        """Class names of the hard limits, in order."""
+        return tuple(type(limit).__name__ for limit in self.limits)
+
+    def bind(self, task: Any, trajectory: Trajectory | JointTrajectory) -> None:
+        """Set ``task``'s target from ``trajectory`` at the start of every step.
+
+        The first Cartesian trajectory bound is the one the records report as target.
+        """
+        if isinstance(trajectory, Trajectory):
+            self._cartesian.append((task, trajectory))
+        elif isinstance(trajectory, JointTrajectory):
+            self._joint.append((task, trajectory))
+        else:
+            raise InvalidInput(
+                f"trajectory must be a diffik.trajectories Trajectory or JointTrajectory, "
+                f"got {trajectory!r}"
+            )
+
+    @property
+    def target_trajectory(self) -> Trajectory | None:
+        """The reported Cartesian trajectory (the first bound), or None."""
+        return self._cartesian[0][1] if self._cartesian else None
+
+    def step(self, data: mujoco.MjData, t: float | None = None) -> StepRecord:
+        """One control step from the state in ``data`` at time ``t`` (default ``data.time``).
+
+        Returns:
+            The record; its ``v`` (nv,) [rad/s] is the command for the next ``dt``.
+        """
+        start = time.perf_counter()
+        now = float(data.time if t is None else t)
+        self.configuration.update(data.qpos)
+        sample = None
+        for k, (task, trajectory) in enumerate(self._cartesian):
+            s = trajectory.apply(task, now)
+            sample = s if k == 0 else sample
+        for task, joint_trajectory in self._joint:
+            joint_trajectory.apply(task, now)
+        result = solve_ik_result(
+            self.configuration, self.levels, self.dt, self.solver, self.limits, **self.options
+        )
+        cdata = self.configuration.data
+        mujoco.mju_mat2Quat(self._quat, cdata.site_xmat[self._site])
+        return StepRecord(
+            t=now,
+            q=cdata.qpos.copy(),
+            v=result.v,
+            tip_position=cdata.site_xpos[self._site].copy(),
+            tip_quat=self._quat.copy(),
+            target=sample,
+            level_residuals=result.level_residuals,
+            active_limits=result.active_limits,
+            solve_time=result.solve_time,
+            step_time=time.perf_counter() - start,
+            backend=result.backend,
+            fallback=result.fallback,
+        )
+
+
+_POSITION, _VELOCITY = "position", "velocity"
+_JOINTS = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+
+
+class ServoDriver:
+    r"""Turns the controller's velocity into controls for the scene's joint servos.
+
+    The kind of each actuator is read from its gain and bias (MuJoCo's
+    ``force = gain * ctrl + bias_0 + bias_1 * length + bias_2 * velocity``):
+
+    - position servo (``<position kp kv>``: gain ``kp``, bias ``(0, -kp, -kv)``): it is fed
+      a reference ``q_ref`` integrated from the command, ``q_ref += v dt`` (clipped to the
+      joint range), plus the velocity feed-forward ``(kv + d) / kp * v`` that cancels the
+      servo's and the joint's damping ``d`` at the commanded speed. With the joint
+      damping, the torque on the joint is then
+
+      .. math:: \tau = k_p (q_{ref} - q) + (k_v + d)(v - \dot q),
+
+      a PD servo that tracks both ``q_ref`` and ``v``: on a ramp it has no lag from the
+      damping, only from inertia, and at rest ``q = q_ref`` exactly (no gravity in the
+      joint's axis, or gravity compensated).
+    - velocity servo (``<velocity kv>``: gain ``kv``, bias ``(0, 0, -kv)``): fed ``v``.
+
+    A gear ``g`` scales lengths: the controls are ``g q_cmd`` and ``g v``.
+
+    Every actuator must act on one hinge or slide joint; each joint at most one actuator.
+
+    Raises:
+        UnsupportedActuator: another kind of actuator (motor, tendon, site, ...).
+    """
+
+    def __init__(self, model: mujoco.MjModel):
+        self.model = model
+        nu = model.nu
+        if nu == 0:
+            raise UnsupportedActuator(
+                "the actuated mode needs actuators: the model declares none "
+                "(use the kinematic mode, or add position or velocity servos)"
+            )
+        self.kinds: list[str] = []
+        self.dof = np.zeros(nu, dtype=int)
+        self.qadr = np.zeros(nu, dtype=int)
+        self.gear = np.ones(nu)
+        self.lead = np.zeros(nu)
+        self.lower = np.full(nu, -np.inf)
+        self.upper = np.full(nu, np.inf)
+        for i in range(nu):
+            name = model.actuator(i).name or str(i)
+            kind = self._kind(i, name)
+            jnt = int(model.actuator_trnid[i, 0])
+            gear = float(model.actuator_gear[i, 0])
+            self.kinds.append(kind)
+            self.dof[i], self.qadr[i], self.gear[i] = (
+                model.jnt_dofadr[jnt],
+                model.jnt_qposadr[jnt],
+                gear,
+            )
+            if model.jnt_limited[jnt]:
+                self.lower[i], self.upper[i] = model.jnt_range[jnt]
+            if kind == _POSITION:
+                kp, kv = float(model.actuator_gainprm[i, 0]), -float(model.actuator_biasprm[i, 2])
+                damping = float(model.dof_damping[self.dof[i]])
+                self.lead[i] = (kv * gear**2 + damping) / (kp * gear**2)
+        self.is_position = np.array([k == _POSITION for k in self.kinds])
+        if len(set(self.dof.tolist())) != nu:
+            raise UnsupportedActuator("each joint may be driven by one actuator only")
+        self.q_ref = np.zeros(nu)
+
+    def _kind(self, i: int, name: str) -> str:
+        m = self.model
+        if int(m.actuator_trntype[i]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+            raise UnsupportedActuator(f"actuator {name!r} does not act on a joint")
+        jnt = int(m.actuator_trnid[i, 0])
+        if int(m.jnt_type[jnt]) not in _JOINTS:
+            raise UnsupportedActuator(f"actuator {name!r} drives a joint that is not hinge/slide")
+        gain, bias = m.actuator_gainprm[i, :3], m.actuator_biasprm[i, :3]
+        fixed = int(m.actuator_gaintype[i]) == int(mujoco.mjtGain.mjGAIN_FIXED)
+        affine = int(m.actuator_biastype[i]) == int(mujoco.mjtBias.mjBIAS_AFFINE)
+        if fixed and affine and int(m.actuator_dyntype[i]) == int(mujoco.mjtDyn.mjDYN_NONE):
+            if gain[0] > 0 and np.isclose(bias[1], -gain[0]) and bias[0] == 0 and bias[2] <= 0:
+                return _POSITION
+            if gain[0] > 0 and bias[0] == 0 and bias[1] == 0 and np.isclose(bias[2], -gain[0]):
+                return _VELOCITY
+        raise UnsupportedActuator(
+            f"actuator {name!r} is neither a position servo (gain kp, bias 0, -kp, -kv) nor "
+            f"a velocity servo (gain kv, bias 0, 0, -kv): gain {gain.tolist()}, "
+            f"bias {bias.tolist()}"
+        )
+
+    def reset(self, data: mujoco.MjData) -> None:
+        """Start the position references at the measured joint positions."""
+        self.q_ref = np.clip(data.qpos[self.qadr], self.lower, self.upper)
+
+    def command(self, v: np.ndarray, dt: float) -> np.ndarray:
+        """The controls (nu,) for a command ``v`` (nv,) [rad/s] held for ``dt`` [s]."""
+        vel = v[self.dof]
+        self.q_ref = np.clip(self.q_ref + vel * dt, self.lower, self.upper)
+        q_cmd = np.clip(self.q_ref + self.lead * vel, self.lower, self.upper)
+        ctrl = self.gear * np.where(self.is_position, q_cmd, vel)
+        limited = self.model.actuator_ctrllimited.astype(bool)
+        if limited.any():
+            rng = self.model.actuator_ctrlrange
+            ctrl[limited] = np.clip(ctrl[limited], rng[limited, 0], rng[limited, 1])
+        return ctrl
+
+    @property
+    def commanded_positions(self) -> np.ndarray:
+        """The position references ``q_ref`` (nu,) [rad] after the last command."""
+        return self.q_ref.copy()
