@@ -28,6 +28,13 @@ from .frames import FrameRef, check_rotation, parse_axes, so3_ljacinv
 _SUPPORTED_JOINTS = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as a slice if it is a run of consecutive integers, else unchanged."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
+
+
 class VelocityTask(mink.Task):
     r"""End-effector task in world coordinates: feed-forward velocity plus pose feedback.
 
@@ -91,13 +98,15 @@ class VelocityTask(mink.Task):
             cost=check_cost(cost, k, f"one per axis of {axes!r}"), gain=check_gain(gain)
         )
         # Where the position / orientation rows go in the output, and which of x, y, z.
+        # (Slices where the rows are consecutive: cheaper than index arrays every step.)
         is_pos = self.rows < 3
-        self._pos_out = np.flatnonzero(is_pos)
-        self._pos_sel = self.rows[is_pos]
-        self._rot_out = np.flatnonzero(~is_pos)
-        self._rot_sel = self.rows[~is_pos] - 3
-        self._has_pos = self._pos_out.size > 0
-        self._has_rot = self._rot_out.size > 0
+        self._rows = _as_slice(self.rows)
+        self._pos_out = _as_slice(np.flatnonzero(is_pos))
+        self._pos_sel = _as_slice(self.rows[is_pos])
+        self._rot_out = _as_slice(np.flatnonzero(~is_pos))
+        self._rot_sel = _as_slice(self.rows[~is_pos] - 3)
+        self._has_pos = bool(np.any(is_pos))
+        self._has_rot = not bool(np.all(is_pos))
         self._p_ref: np.ndarray | None = None
         self._r_ref: np.ndarray | None = None
         self._quat, self._quat_err, self._quat_ref_conj = np.zeros(4), np.zeros(4), np.zeros(4)
@@ -191,7 +200,7 @@ class VelocityTask(mink.Task):
     def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
         """``d e / d q`` of the unclamped error (k, nv): rows of ``[J_p; J_l^-1(phi) J_w]``."""
         jac = self.frame.jacobian(configuration)
-        out = jac[self.rows]
+        out = np.array(jac[self._rows])
         if self._has_rot:
             if self._jrot.shape[1] != jac.shape[1]:
                 self._jrot = np.empty((3, jac.shape[1]))
