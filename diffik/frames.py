@@ -60,6 +60,13 @@ def parse_axes(axes: str) -> np.ndarray:
     return np.array(rows, dtype=np.intp)
 
 
+def as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as a slice if it is a run of consecutive integers, else unchanged."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
+
+
 class FrameRef:
     """A named site, body or geom, resolved once per model (ids cached)."""
 

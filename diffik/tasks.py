@@ -23,16 +23,9 @@ import numpy as np
 
 from .checks import check_cost, check_gain, check_vector, is_numeric
 from .exceptions import InvalidInput, TargetNotSet, UnsupportedJoint
-from .frames import FrameRef, check_rotation, parse_axes, so3_ljacinv
+from .frames import FrameRef, as_slice, check_rotation, parse_axes, so3_ljacinv
 
 _SUPPORTED_JOINTS = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
-
-
-def _as_slice(index: np.ndarray) -> slice | np.ndarray:
-    """``index`` as a slice if it is a run of consecutive integers, else unchanged."""
-    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
-        return slice(int(index[0]), int(index[0]) + index.size)
-    return index
 
 
 class VelocityTask(mink.Task):
@@ -100,11 +93,11 @@ class VelocityTask(mink.Task):
         # Where the position / orientation rows go in the output, and which of x, y, z.
         # (Slices where the rows are consecutive: cheaper than index arrays every step.)
         is_pos = self.rows < 3
-        self._rows = _as_slice(self.rows)
-        self._pos_out = _as_slice(np.flatnonzero(is_pos))
-        self._pos_sel = _as_slice(self.rows[is_pos])
-        self._rot_out = _as_slice(np.flatnonzero(~is_pos))
-        self._rot_sel = _as_slice(self.rows[~is_pos] - 3)
+        self._rows = as_slice(self.rows)
+        self._pos_out = as_slice(np.flatnonzero(is_pos))
+        self._pos_sel = as_slice(self.rows[is_pos])
+        self._rot_out = as_slice(np.flatnonzero(~is_pos))
+        self._rot_sel = as_slice(self.rows[~is_pos] - 3)
         self._has_pos = bool(np.any(is_pos))
         self._has_rot = not bool(np.all(is_pos))
         self._p_ref: np.ndarray | None = None
