@@ -93,6 +93,8 @@ class Scenario:
         soft_inequalities: True if a level holds inequality tasks (the weighted
             peer cannot express those and is not run).
         trace: keep the per-step residual traces of run 0 for the figures.
+        group: scenarios with the same non-empty group run in one worker, one
+            after the other, so their timings can be compared (the scaling arms).
     """
 
     name: str
@@ -109,3 +111,4 @@ class Scenario:
     nlevels: int = 2
     soft_inequalities: bool = False
     trace: bool = False
+    group: str = ""

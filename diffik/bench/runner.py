@@ -2,7 +2,9 @@
 
 Scenarios are independent, so each one is a job (:class:`~diffik.bench.timing.Job`)
 run whole in one worker: all its methods in one process, their timings
-compared only with each other (each row records its worker). Jobs run
+compared only with each other (each row records its worker). Scenarios of one
+``group`` (the scaling arms, the 2/3/4-level hierarchies) run in the same
+worker one after the other, so they can be compared too. Groups run
 
 - in this process (``workers=1``, the default),
 - in ``workers`` processes (``concurrent.futures.ProcessPoolExecutor``, spawned), or
@@ -30,7 +32,7 @@ from tqdm import tqdm
 
 from ..exceptions import InvalidInput, UnknownSolver
 from . import store
-from .timing import Job, JobResult, run_scenario
+from .timing import Job, JobResult, run_group
 
 #: The module that defines the real scenarios and methods.
 DEFAULT_CATALOGUE = "diffik.bench.scenarios"
@@ -55,6 +57,7 @@ class SweepOptions:
         catalogue: module with the scenarios and methods.
         progress: show a progress bar on stderr.
         report: write report.md, headline.md and the figures afterwards.
+        notes: markdown for the report's closing note, or None.
     """
 
     out: Path
@@ -66,6 +69,7 @@ class SweepOptions:
     catalogue: str = DEFAULT_CATALOGUE
     progress: bool = True
     report: bool = True
+    notes: str | None = None
 
 
 @dataclass
@@ -117,7 +121,7 @@ def plan(
     skipped: list[str] = []
     for name in chosen:
         scenario = catalogue.get_scenario(name)
-        keys = list(catalogue.method_keys(scenario, quick=options.quick))
+        keys = list(catalogue.method_keys(scenario, quick=options.quick and not options.solvers))
         baseline, rest = keys[0], keys[1:]
         if options.solvers is not None:
             rest = [k for k in rest if k[1] in options.solvers]
@@ -136,22 +140,36 @@ def plan(
     return jobs, skipped
 
 
-def _inline(jobs: Sequence[Job], bar: tqdm) -> Iterator[JobResult]:
+Group = tuple[Job, ...]
+
+
+def _blocks(group: Group) -> int:
+    return sum(len(job.methods) * job.runs for job in group)
+
+
+def groups(jobs: Sequence[Job], group_of: dict[str, str]) -> list[Group]:
+    """Jobs bundled by their scenario's group (a scenario without one is its own group)."""
+    bundles: dict[str, list[Job]] = {}
     for job in jobs:
-        yield run_scenario(job, progress=bar.update)
+        bundles.setdefault(group_of.get(job.scenario) or job.scenario, []).append(job)
+    return [tuple(b) for b in bundles.values()]
 
 
-def _pool(jobs: Sequence[Job], workers: int, bar: tqdm) -> Iterator[JobResult]:
+def _inline(work: Sequence[Group], bar: tqdm) -> Iterator[list[JobResult]]:
+    for group in work:
+        yield run_group(group, progress=bar.update)
+
+
+def _pool(work: Sequence[Group], workers: int, bar: tqdm) -> Iterator[list[JobResult]]:
     context = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = {pool.submit(run_scenario, job): job for job in jobs}
+        futures = {pool.submit(run_group, group): group for group in work}
         for future in concurrent.futures.as_completed(futures):
-            job = futures[future]
-            bar.update(len(job.methods) * job.runs)
+            bar.update(_blocks(futures[future]))
             yield future.result()
 
 
-def _dask(jobs: Sequence[Job], address: str, bar: tqdm) -> Iterator[JobResult]:
+def _dask(work: Sequence[Group], address: str, bar: tqdm) -> Iterator[list[JobResult]]:
     try:
         from distributed import Client, as_completed
     except ImportError as exc:  # pragma: no cover - dask is an optional extra
@@ -159,8 +177,8 @@ def _dask(jobs: Sequence[Job], address: str, bar: tqdm) -> Iterator[JobResult]:
             "--scheduler needs dask.distributed: pip install 'diffik[dask]'"
         ) from exc
     with Client(address) as client:
-        futures = client.map(run_scenario, list(jobs), pure=False)
-        sizes = {f.key: len(j.methods) * j.runs for f, j in zip(futures, jobs, strict=True)}
+        futures = client.map(run_group, list(work), pure=False)
+        sizes = {f.key: _blocks(g) for f, g in zip(futures, work, strict=True)}
         for future in as_completed(futures):
             bar.update(sizes[future.key])
             yield future.result()
@@ -181,22 +199,25 @@ def sweep(options: SweepOptions) -> SweepResult:
     result = SweepResult(csv_path=csv_path, session=_session())
     done = store.measured_keys(store.read_rows(csv_path))
     jobs, result.skipped = plan(options, done, result.session)
-    total = sum(len(job.methods) * job.runs for job in jobs)
+    catalogue = importlib.import_module(options.catalogue)
+    work = groups(jobs, {j.scenario: catalogue.get_scenario(j.scenario).group for j in jobs})
+    total = sum(_blocks(group) for group in work)
     with tqdm(total=total, unit="block", disable=not options.progress, desc="diffik bench") as bar:
         if options.scheduler is not None:
-            results: Iterator[JobResult] = _dask(jobs, options.scheduler, bar)
-        elif options.workers > 1 and len(jobs) > 1:
-            results = _pool(jobs, options.workers, bar)
+            results: Iterator[list[JobResult]] = _dask(work, options.scheduler, bar)
+        elif options.workers > 1 and len(work) > 1:
+            results = _pool(work, options.workers, bar)
         else:
-            results = _inline(jobs, bar)
-        for job_result in results:
-            result.rows_written += store.append_rows(csv_path, job_result.rows)
-            store.write_traces(out / TRACES_NAME, job_result.traces)
-            result.measured.append(job_result.scenario)
+            results = _inline(work, bar)
+        for group_results in results:
+            for job_result in group_results:
+                result.rows_written += store.append_rows(csv_path, job_result.rows)
+                store.write_traces(out / TRACES_NAME, job_result.traces)
+                result.measured.append(job_result.scenario)
     if options.report:
         from .report import write_report
 
-        result.report_path = write_report(out, store.read_rows(csv_path))
+        result.report_path = write_report(out, store.read_rows(csv_path), notes=options.notes)
     return result
 
 

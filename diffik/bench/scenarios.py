@@ -213,13 +213,14 @@ def _catalogue() -> dict[str, Scenario]:
             Scenario(f"scale-planar{n}", f"planar{n} ({n} links), seed levels, to (3, 3)",
                      f"planar{n}", _planar(f"planar{n}", lambda count: np.full(count, 2.0 / count),
                                            (3.0, 3.0)), 60, 15,
-                     tags=frozenset({"scaling", "limits"}), nlinks=n)
+                     tags=frozenset({"scaling", "limits"}), nlinks=n, group="scaling")
         )  # fmt: skip
     for count in (2, 3, 4):
         out.append(
             Scenario(f"levels-{count}", f"planar7 with {count} levels, to (3, 3)", "planar7",
                      _planar("planar7", np.full(7, 0.3), (3.0, 3.0), extra=_levels(count)),
-                     60, 15, tags=frozenset({"levels", "limits"}), nlinks=7, nlevels=count)
+                     60, 15, tags=frozenset({"levels", "limits"}), nlinks=7, nlevels=count,
+                     group="levels")
         )  # fmt: skip
     return {s.name: s for s in out}
 

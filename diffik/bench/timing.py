@@ -293,3 +293,10 @@ def run_scenario(job: Job, progress: Callable[[int], None] | None = None) -> Job
             )
     rows.sort(key=lambda r: (r["method"], r["solver"], r["run"]))
     return JobResult(scenario.name, rows, traces, worker)
+
+
+def run_group(
+    jobs: Sequence[Job], progress: Callable[[int], None] | None = None
+) -> list[JobResult]:
+    """Run several scenarios one after the other in this process (a group shares a worker)."""
+    return [run_scenario(job, progress) for job in jobs]
