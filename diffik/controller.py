@@ -16,7 +16,7 @@ the scene declares ``diffik_vmax``, the velocity limit ``|v| <= vmax``. The velo
 is what makes the seed's singular start ``q = 0`` safe: without it the first steps near
 the singularity are huge and the arm ends pinned at its joint limits.
 
-:class:`ServoDriver` turns the command into actuator controls for the actuated mode.
+:class:`diffik.simulation.ServoDriver` turns the command into actuator controls.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import mink
 import mujoco
 import numpy as np
 
-from .exceptions import InvalidInput, UnsupportedActuator
+from .exceptions import InvalidInput, UnknownFrame
 from .hierarchy import check_dt, solve_ik_result
 from .scenes import velocity_limit
 from .tasks import JointTargetTask, VelocityTask
@@ -169,10 +169,8 @@ class Controller:
         self.options = options
         self.configuration = mink.Configuration(model)
         self.frame = frame
-        self._site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, frame)
-        if self._site < 0:
-            from .exceptions import UnknownFrame
-
+        self.site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, frame)
+        if self.site_id < 0:
             sites = [model.site(i).name for i in range(model.nsite)]
             raise UnknownFrame(frame, "site", sites)
         self._cartesian: list[tuple[Any, Trajectory]] = []
@@ -223,12 +221,12 @@ class Controller:
             self.configuration, self.levels, self.dt, self.solver, self.limits, **self.options
         )
         cdata = self.configuration.data
-        mujoco.mju_mat2Quat(self._quat, cdata.site_xmat[self._site])
+        mujoco.mju_mat2Quat(self._quat, cdata.site_xmat[self.site_id])
         return StepRecord(
             t=now,
             q=cdata.qpos.copy(),
             v=result.v,
-            tip_position=cdata.site_xpos[self._site].copy(),
+            tip_position=cdata.site_xpos[self.site_id].copy(),
             tip_quat=self._quat.copy(),
             target=sample,
             level_residuals=result.level_residuals,
@@ -238,114 +236,3 @@ class Controller:
             backend=result.backend,
             fallback=result.fallback,
         )
-
-
-_POSITION, _VELOCITY = "position", "velocity"
-_JOINTS = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
-
-
-class ServoDriver:
-    r"""Turns the controller's velocity into controls for the scene's joint servos.
-
-    The kind of each actuator is read from its gain and bias (MuJoCo's
-    ``force = gain * ctrl + bias_0 + bias_1 * length + bias_2 * velocity``):
-
-    - position servo (``<position kp kv>``: gain ``kp``, bias ``(0, -kp, -kv)``): it is fed
-      a reference ``q_ref`` integrated from the command, ``q_ref += v dt`` (clipped to the
-      joint range), plus the velocity feed-forward ``(kv + d) / kp * v`` that cancels the
-      servo's and the joint's damping ``d`` at the commanded speed. With the joint
-      damping, the torque on the joint is then
-
-      .. math:: \tau = k_p (q_{ref} - q) + (k_v + d)(v - \dot q),
-
-      a PD servo that tracks both ``q_ref`` and ``v``: on a ramp it has no lag from the
-      damping, only from inertia, and at rest ``q = q_ref`` exactly (no gravity in the
-      joint's axis, or gravity compensated).
-    - velocity servo (``<velocity kv>``: gain ``kv``, bias ``(0, 0, -kv)``): fed ``v``.
-
-    A gear ``g`` scales lengths: the controls are ``g q_cmd`` and ``g v``.
-
-    Every actuator must act on one hinge or slide joint; each joint at most one actuator.
-
-    Raises:
-        UnsupportedActuator: another kind of actuator (motor, tendon, site, ...).
-    """
-
-    def __init__(self, model: mujoco.MjModel):
-        self.model = model
-        nu = model.nu
-        if nu == 0:
-            raise UnsupportedActuator(
-                "the actuated mode needs actuators: the model declares none "
-                "(use the kinematic mode, or add position or velocity servos)"
-            )
-        self.kinds: list[str] = []
-        self.dof = np.zeros(nu, dtype=int)
-        self.qadr = np.zeros(nu, dtype=int)
-        self.gear = np.ones(nu)
-        self.lead = np.zeros(nu)
-        self.lower = np.full(nu, -np.inf)
-        self.upper = np.full(nu, np.inf)
-        for i in range(nu):
-            name = model.actuator(i).name or str(i)
-            kind = self._kind(i, name)
-            jnt = int(model.actuator_trnid[i, 0])
-            gear = float(model.actuator_gear[i, 0])
-            self.kinds.append(kind)
-            self.dof[i], self.qadr[i], self.gear[i] = (
-                model.jnt_dofadr[jnt],
-                model.jnt_qposadr[jnt],
-                gear,
-            )
-            if model.jnt_limited[jnt]:
-                self.lower[i], self.upper[i] = model.jnt_range[jnt]
-            if kind == _POSITION:
-                kp, kv = float(model.actuator_gainprm[i, 0]), -float(model.actuator_biasprm[i, 2])
-                damping = float(model.dof_damping[self.dof[i]])
-                self.lead[i] = (kv * gear**2 + damping) / (kp * gear**2)
-        self.is_position = np.array([k == _POSITION for k in self.kinds])
-        if len(set(self.dof.tolist())) != nu:
-            raise UnsupportedActuator("each joint may be driven by one actuator only")
-        self.q_ref = np.zeros(nu)
-
-    def _kind(self, i: int, name: str) -> str:
-        m = self.model
-        if int(m.actuator_trntype[i]) != int(mujoco.mjtTrn.mjTRN_JOINT):
-            raise UnsupportedActuator(f"actuator {name!r} does not act on a joint")
-        jnt = int(m.actuator_trnid[i, 0])
-        if int(m.jnt_type[jnt]) not in _JOINTS:
-            raise UnsupportedActuator(f"actuator {name!r} drives a joint that is not hinge/slide")
-        gain, bias = m.actuator_gainprm[i, :3], m.actuator_biasprm[i, :3]
-        fixed = int(m.actuator_gaintype[i]) == int(mujoco.mjtGain.mjGAIN_FIXED)
-        affine = int(m.actuator_biastype[i]) == int(mujoco.mjtBias.mjBIAS_AFFINE)
-        if fixed and affine and int(m.actuator_dyntype[i]) == int(mujoco.mjtDyn.mjDYN_NONE):
-            if gain[0] > 0 and np.isclose(bias[1], -gain[0]) and bias[0] == 0 and bias[2] <= 0:
-                return _POSITION
-            if gain[0] > 0 and bias[0] == 0 and bias[1] == 0 and np.isclose(bias[2], -gain[0]):
-                return _VELOCITY
-        raise UnsupportedActuator(
-            f"actuator {name!r} is neither a position servo (gain kp, bias 0, -kp, -kv) nor "
-            f"a velocity servo (gain kv, bias 0, 0, -kv): gain {gain.tolist()}, "
-            f"bias {bias.tolist()}"
-        )
-
-    def reset(self, data: mujoco.MjData) -> None:
-        """Start the position references at the measured joint positions."""
-        self.q_ref = np.clip(data.qpos[self.qadr], self.lower, self.upper)
-
-    def command(self, v: np.ndarray, dt: float) -> np.ndarray:
-        """The controls (nu,) for a command ``v`` (nv,) [rad/s] held for ``dt`` [s]."""
-        vel = v[self.dof]
-        self.q_ref = np.clip(self.q_ref + vel * dt, self.lower, self.upper)
-        q_cmd = np.clip(self.q_ref + self.lead * vel, self.lower, self.upper)
-        ctrl = self.gear * np.where(self.is_position, q_cmd, vel)
-        limited = self.model.actuator_ctrllimited.astype(bool)
-        if limited.any():
-            rng = self.model.actuator_ctrlrange
-            ctrl[limited] = np.clip(ctrl[limited], rng[limited, 0], rng[limited, 1])
-        return ctrl
-
-    @property
-    def commanded_positions(self) -> np.ndarray:
-        """The position references ``q_ref`` (nu,) [rad] after the last command."""
-        return self.q_ref.copy()

@@ -5,165 +5,138 @@ Two modes, one control step every ``dt = controller.dt`` [s]:
 - ``"kinematic"``: ``q`` is integrated exactly with the command,
   ``q <- q (+) v dt`` (``mj_integratePos``; forward kinematics runs when the controller
   reads ``q`` back). No dynamics: the limits the controller imposes hold exactly.
-- ``"actuated"``: the controller drives the scene's servos
-  (:class:`~diffik.controller.ServoDriver`) and the physics advances with ``mj_step``
-  at the model's time step; ``dt`` must be an integer multiple of it. The controller reads
-  the simulated ``q`` every control step.
+- ``"actuated"``: the controller drives the scene's servos (:class:`ServoDriver`) and
+  the physics advances with ``mj_step`` at the model's time step; ``dt`` must be an
+  integer multiple of it. The controller reads the simulated ``q`` every control step.
 
-:func:`simulate` returns a :class:`RunLog`: preallocated arrays, one row a control step,
-saved to CSV or npz with the run's settings as JSON; :func:`summarize` reduces it to the
-figures ``diffik run`` prints.
+:func:`simulate` returns a :class:`~diffik.run_log.RunLog`: preallocated arrays, one row
+a control step, saved to CSV or npz with the run's settings as JSON.
 """
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
 
-from .controller import Controller, ServoDriver
-from .exceptions import InvalidInput, SimulationUnstable
+from .controller import Controller
+from .exceptions import InvalidInput, SimulationUnstable, UnsupportedActuator
+from .run_log import RunLog
 
 MODES = ("kinematic", "actuated")
 
 
-@dataclass
-class RunLog:
-    """Every control step of a run, as arrays (row ``k`` is step ``k``, time ``t[k]``).
+_POSITION, _VELOCITY = "position", "velocity"
+_JOINTS = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
-    Attributes:
-        t: (N,) time [s] at which the step read the state.
-        q: (N, nq) the configuration read [rad].
-        v: (N, nv) the command [rad/s].
-        qvel: (N, nv) the measured joint velocity [rad/s] (the command, kinematic mode).
-        ctrl: (N, nu) the controls sent (actuated mode; (N, 0) in kinematic mode).
-        q_ref: (N, nu) the position references after the step (actuated mode).
-        tip_position: (N, 3) the frame's world position [m].
-        tip_quat: (N, 4) its orientation ``(w, x, y, z)``.
-        target_position: (N, 3) the target [m] (NaN rows when no target was bound).
-        target_quat: (N, 4) the target orientation (NaN when position-only).
-        level_residuals: (N, L) each level's residual.
-        active: (N, nlimits) whether each hard limit had a row active.
-        solve_time: (N,) build + solve wall time [s].
-        step_time: (N,) whole controller step wall time [s].
-        backend: (N,) the backend that solved each step.
-        fallback: (N,) the fallback used ("" for none).
-        limit_names: the hard limits' names (columns of ``active``).
-        metadata: the run's settings (scene, mode, solver, dt, ...), JSON-ready.
+
+class ServoDriver:
+    r"""Turns the controller's velocity into controls for the scene's joint servos.
+
+    The kind of each actuator is read from its gain and bias (MuJoCo's
+    ``force = gain * ctrl + bias_0 + bias_1 * length + bias_2 * velocity``):
+
+    - position servo (``<position kp kv>``: gain ``kp``, bias ``(0, -kp, -kv)``): it is fed
+      a reference ``q_ref`` integrated from the command, ``q_ref += v dt`` (clipped to the
+      joint range), plus the velocity feed-forward ``(kv + d) / kp * v`` that cancels the
+      servo's and the joint's damping ``d`` at the commanded speed. With the joint
+      damping, the torque on the joint is then
+
+      .. math:: \tau = k_p (q_{ref} - q) + (k_v + d)(v - \dot q),
+
+      a PD servo that tracks both ``q_ref`` and ``v``: on a ramp it has no lag from the
+      damping, only from inertia, and at rest ``q = q_ref`` exactly (no gravity in the
+      joint's axis, or gravity compensated).
+    - velocity servo (``<velocity kv>``: gain ``kv``, bias ``(0, 0, -kv)``): fed ``v``.
+
+    A gear ``g`` scales lengths: the controls are ``g q_cmd`` and ``g v``.
+
+    Every actuator must act on one hinge or slide joint; each joint at most one actuator.
+
+    Raises:
+        UnsupportedActuator: another kind of actuator (motor, tendon, site, ...).
     """
 
-    t: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
-    qvel: np.ndarray
-    ctrl: np.ndarray
-    q_ref: np.ndarray
-    tip_position: np.ndarray
-    tip_quat: np.ndarray
-    target_position: np.ndarray
-    target_quat: np.ndarray
-    level_residuals: np.ndarray
-    active: np.ndarray
-    solve_time: np.ndarray
-    step_time: np.ndarray
-    backend: np.ndarray
-    fallback: np.ndarray
-    limit_names: tuple[str, ...] = ()
-    metadata: dict[str, Any] = field(default_factory=dict)
+    def __init__(self, model: mujoco.MjModel):
+        self.model = model
+        nu = model.nu
+        if nu == 0:
+            raise UnsupportedActuator(
+                "the actuated mode needs actuators: the model declares none "
+                "(use the kinematic mode, or add position or velocity servos)"
+            )
+        self.kinds: list[str] = []
+        self.dof = np.zeros(nu, dtype=int)
+        self.qadr = np.zeros(nu, dtype=int)
+        self.gear = np.ones(nu)
+        self.lead = np.zeros(nu)
+        self.lower = np.full(nu, -np.inf)
+        self.upper = np.full(nu, np.inf)
+        for i in range(nu):
+            name = model.actuator(i).name or str(i)
+            kind = self._kind(i, name)
+            jnt = int(model.actuator_trnid[i, 0])
+            gear = float(model.actuator_gear[i, 0])
+            self.kinds.append(kind)
+            self.dof[i], self.qadr[i], self.gear[i] = (
+                model.jnt_dofadr[jnt],
+                model.jnt_qposadr[jnt],
+                gear,
+            )
+            if model.jnt_limited[jnt]:
+                self.lower[i], self.upper[i] = model.jnt_range[jnt]
+            if kind == _POSITION:
+                kp, kv = float(model.actuator_gainprm[i, 0]), -float(model.actuator_biasprm[i, 2])
+                damping = float(model.dof_damping[self.dof[i]])
+                self.lead[i] = (kv * gear**2 + damping) / (kp * gear**2)
+        self.is_position = np.array([k == _POSITION for k in self.kinds])
+        if len(set(self.dof.tolist())) != nu:
+            raise UnsupportedActuator("each joint may be driven by one actuator only")
+        self.q_ref = np.zeros(nu)
 
-    ARRAYS = (
-        "t q v qvel ctrl q_ref tip_position tip_quat target_position target_quat "
-        "level_residuals active solve_time step_time backend fallback"
-    ).split()
+    def _kind(self, i: int, name: str) -> str:
+        m = self.model
+        if int(m.actuator_trntype[i]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+            raise UnsupportedActuator(f"actuator {name!r} does not act on a joint")
+        jnt = int(m.actuator_trnid[i, 0])
+        if int(m.jnt_type[jnt]) not in _JOINTS:
+            raise UnsupportedActuator(f"actuator {name!r} drives a joint that is not hinge/slide")
+        gain, bias = m.actuator_gainprm[i, :3], m.actuator_biasprm[i, :3]
+        fixed = int(m.actuator_gaintype[i]) == int(mujoco.mjtGain.mjGAIN_FIXED)
+        affine = int(m.actuator_biastype[i]) == int(mujoco.mjtBias.mjBIAS_AFFINE)
+        if fixed and affine and int(m.actuator_dyntype[i]) == int(mujoco.mjtDyn.mjDYN_NONE):
+            if gain[0] > 0 and np.isclose(bias[1], -gain[0]) and bias[0] == 0 and bias[2] <= 0:
+                return _POSITION
+            if gain[0] > 0 and bias[0] == 0 and bias[1] == 0 and np.isclose(bias[2], -gain[0]):
+                return _VELOCITY
+        raise UnsupportedActuator(
+            f"actuator {name!r} is neither a position servo (gain kp, bias 0, -kp, -kv) nor "
+            f"a velocity servo (gain kv, bias 0, 0, -kv): gain {gain.tolist()}, "
+            f"bias {bias.tolist()}"
+        )
 
-    @classmethod
-    def empty(cls, n: int, nq: int, nv: int, nu: int, nlevels: int, limits: tuple[str, ...]):
-        """Preallocated arrays for ``n`` steps."""
-        z = np.zeros
-        return cls(
-            z(n), z((n, nq)), z((n, nv)), z((n, nv)), z((n, nu)), z((n, nu)),
-            z((n, 3)), z((n, 4)), np.full((n, 3), np.nan), np.full((n, 4), np.nan),
-            z((n, nlevels)), z((n, len(limits)), dtype=bool), z(n), z(n),
-            np.full(n, "", dtype="U16"), np.full(n, "", dtype="U32"), limits,
-        )  # fmt: skip
+    def reset(self, data: mujoco.MjData) -> None:
+        """Start the position references at the measured joint positions."""
+        self.q_ref = np.clip(data.qpos[self.qadr], self.lower, self.upper)
+
+    def command(self, v: np.ndarray, dt: float) -> np.ndarray:
+        """The controls (nu,) for a command ``v`` (nv,) [rad/s] held for ``dt`` [s]."""
+        vel = v[self.dof]
+        self.q_ref = np.clip(self.q_ref + vel * dt, self.lower, self.upper)
+        q_cmd = np.clip(self.q_ref + self.lead * vel, self.lower, self.upper)
+        ctrl = self.gear * np.where(self.is_position, q_cmd, vel)
+        limited = self.model.actuator_ctrllimited.astype(bool)
+        if limited.any():
+            rng = self.model.actuator_ctrlrange
+            ctrl[limited] = np.clip(ctrl[limited], rng[limited, 0], rng[limited, 1])
+        return ctrl
 
     @property
-    def steps(self) -> int:
-        """Number of control steps."""
-        return int(self.t.size)
-
-    @property
-    def tip_error(self) -> np.ndarray:
-        """(N,) distance from the frame to the target [m]."""
-        return np.linalg.norm(self.tip_position - self.target_position, axis=1)
-
-    @property
-    def orientation_error(self) -> np.ndarray:
-        """(N,) angle between frame and target orientations [rad] (NaN if position-only)."""
-        dots = np.abs(np.sum(self.tip_quat * self.target_quat, axis=1))
-        return 2.0 * np.arccos(np.clip(dots, 0.0, 1.0))
-
-    def columns(self) -> dict[str, np.ndarray]:
-        """The log as named 1-D columns (one per array column), for CSV."""
-        out: dict[str, np.ndarray] = {}
-        for name in self.ARRAYS:
-            arr = getattr(self, name)
-            if arr.ndim == 1:
-                out[name] = arr
-            else:
-                for j in range(arr.shape[1]):
-                    out[f"{name}_{j}"] = arr[:, j]
-        return out
-
-    def save(self, path: str | Path) -> Path:
-        """Write ``.npz`` (arrays + ``metadata`` JSON) or ``.csv`` (``# {json}`` header).
-
-        Raises:
-            InvalidInput: another suffix.
-        """
-        path = Path(path)
-        meta = json.dumps({**self.metadata, "limit_names": list(self.limit_names)})
-        if path.suffix == ".npz":
-            np.savez_compressed(path, metadata=np.array(meta), **self._arrays())
-        elif path.suffix == ".csv":
-            cols = self.columns()
-            with path.open("w") as f:
-                f.write(f"# {meta}\n")
-                f.write(",".join(cols) + "\n")
-                rows = zip(*[c.tolist() for c in cols.values()], strict=True)
-                for row in rows:
-                    f.write(",".join(_cell(x) for x in row) + "\n")
-        else:
-            raise InvalidInput(f"log file must end in .npz or .csv, got {str(path)!r}")
-        return path
-
-    def _arrays(self) -> dict[str, np.ndarray]:
-        return {name: getattr(self, name) for name in self.ARRAYS}
-
-    @classmethod
-    def load(cls, path: str | Path) -> RunLog:
-        """Read a log written by :meth:`save` (``.npz``)."""
-        path = Path(path)
-        if path.suffix != ".npz":
-            raise InvalidInput(f"RunLog.load reads .npz files, got {str(path)!r}")
-        with np.load(path) as npz:
-            meta = json.loads(str(npz["metadata"]))
-            arrays = {name: npz[name] for name in cls.ARRAYS}
-        names = tuple(meta.pop("limit_names", ()))
-        return cls(**arrays, limit_names=names, metadata=meta)
-
-
-def _cell(x: Any) -> str:
-    if isinstance(x, (bool, np.bool_)):
-        return str(int(x))
-    if isinstance(x, float):
-        return repr(x)
-    return str(x)
+    def commanded_positions(self) -> np.ndarray:
+        """The position references ``q_ref`` (nu,) [rad] after the last command."""
+        return self.q_ref.copy()
 
 
 def control_substeps(model: mujoco.MjModel, dt: float) -> int:

@@ -204,7 +204,7 @@ class LineTrajectory(Trajectory):
 
     def __init__(
         self,
-        waypoints: Sequence[Sequence[float]] | np.ndarray,
+        waypoints: Sequence[Any] | np.ndarray,
         speed: float,
         start_time: float = 0.0,
         orientation: Any = None,
