@@ -4,7 +4,7 @@ For a tip target ``t`` (2,) the set ``{q : p(q) = t}`` has dimension ``n - 2`` w
 ``J`` has full rank; for the seed's 3-link arm it is a closed curve on the torus
 ``T^3`` (angles modulo ``2 pi``). Two ways to draw it:
 
-- :func:`sweep` (the seed's second experiment): a joint's desired value swept over
+- :func:`sweep_manifold` (the seed's second experiment): a joint's desired value swept over
   ``linspace(-pi, pi, points)``, each position-level solve (mask: that joint only)
   warm-started from the previous result, then every angle wrapped to ``(-pi, pi]``.
   Its points are only as accurate as the solver's stopping rule.
@@ -32,7 +32,7 @@ from .planar import _fk_jacobian, check_links, planar_fk, planar_reach
 from .position_ik import SEED_SETTINGS, PositionIKSettings, check_vector, solve_position_ik
 from .position_recovery import levenberg_marquardt
 
-__all__ = ["ManifoldResult", "sweep", "torus_distance", "trace_manifold", "wrap_angle"]
+__all__ = ["ManifoldResult", "sweep_manifold", "torus_distance", "trace_manifold", "wrap_angle"]
 
 TWO_PI = 2.0 * np.pi
 
@@ -146,7 +146,7 @@ def _summary(unwrapped: np.ndarray, closing: np.ndarray | None) -> tuple[float, 
     return length, np.rint((closing - unwrapped[0]) / TWO_PI).astype(int)
 
 
-def sweep(
+def sweep_manifold(
     links: Sequence[float] | np.ndarray,
     target: Sequence[float] | np.ndarray,
     joint: int = 2,

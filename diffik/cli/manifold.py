@@ -22,7 +22,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ..manifold import sweep, trace_manifold
+from ..manifold import sweep_manifold, trace_manifold
 from .common import CLIError, parse_vector
 from .ik import add_settings_arguments, planar_scene_links, settings_from
 
@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         if not 1 <= args.joint <= n:
             raise CLIError(f"--joint: expected a joint number in 1..{n}, got {args.joint}")
         settings = settings_from(args)
-        result = sweep(links, target, args.joint - 1, args.points, start, settings)
+        result = sweep_manifold(links, target, args.joint - 1, args.points, start, settings)
     else:
         if n != 3:
             raise CLIError(
