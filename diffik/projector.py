@@ -10,10 +10,19 @@ freedom the higher ones leave (Nakamura 1987; Siciliano and Slotine 1991):
     dq_k &= dq_{k-1} + (A_k P_{k-1})^+ (b_k - A_k dq_{k-1}),
                                                   & P_k &= P_{k-1} - (A_k P_{k-1})^+ (A_k P_{k-1})
 
-With ``damping = l > 0`` every pseudo-inverse becomes the damped one
-``X^# = X^T (X X^T + l^2 I)^{-1}`` (Chiaverini 1997), which stays bounded at
-and near singularities; the projectors are then kept exact (built from the
-undamped pseudo-inverse), so the priority order still holds.
+``dq_p`` is the lexicographic least-squares optimum of the levels and, among
+those, the one of minimum norm; ``P_p`` projects onto the freedom left.
+
+With ``damping = l > 0`` every pseudo-inverse in the ``dq`` recursion becomes the
+damped one ``X^# = X^T (X X^T + l^2 I)^{-1}`` (Chiaverini 1997): its gain
+``sigma / (sigma^2 + l^2) <= 1 / (2 l)`` stays bounded at and near singularities.
+The projectors stay exact (built from the undamped rank), so a lower level still
+cannot disturb a higher one to first order.
+
+Rank decisions: a singular value of ``A_k P_{k-1}`` counts when it exceeds
+``RCOND`` times the larger of its top singular value and the norm of ``A_k``
+itself, so a level that lies in the span of higher ones (``A_k P_{k-1}`` of
+round-off size) leaves no spurious freedom and gets no huge step.
 
 Nothing here depends on MuJoCo.
 """
@@ -21,42 +30,79 @@ Nothing here depends on MuJoCo.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import scipy.linalg
 
 from .exceptions import InvalidInput
 
+__all__ = ["RCOND", "gradient_projection", "nullspace_projector", "pinv", "task_priority"]
+
 #: Relative singular-value cut-off of the undamped pseudo-inverses.
 RCOND = 1e-10
 
 
-def pinv(x: np.ndarray, damping: float = 0.0, rcond: float = RCOND) -> np.ndarray:
-    """Pseudo-inverse of ``x`` (m, n), damped when ``damping > 0``.
+def _matrix(x: Any, name: str) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{name} must be a 2-D array of numbers, got {x!r}") from None
+    if a.ndim != 2:
+        raise InvalidInput(f"{name} must be 2-D (m, n), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidInput(f"{name} must be finite, got {a.tolist()}")
+    return a
 
-    ``damping = 0``: the Moore-Penrose pseudo-inverse, singular values below
-    ``rcond * max(sigma)`` treated as zero. ``damping = l > 0``:
-    ``x^T (x x^T + l^2 I)^-1``, computed through the SVD as
-    ``sigma / (sigma^2 + l^2)``.
+
+def _check_damping(damping: float) -> None:
+    if not (np.isfinite(damping) and damping >= 0.0):
+        raise InvalidInput(f"damping must be finite and >= 0, got {damping!r}")
+
+
+def pinv(
+    x: np.ndarray, damping: float = 0.0, rcond: float = RCOND, scale: float | None = None
+) -> np.ndarray:
+    """Pseudo-inverse (n, m) of ``x`` (m, n), damped when ``damping > 0``.
+
+    Args:
+        x: the matrix.
+        damping: ``l >= 0``. 0: the Moore-Penrose pseudo-inverse, singular values
+            at or below ``rcond * max(sigma_1, scale)`` treated as zero. ``l > 0``:
+            ``x^T (x x^T + l^2 I)^-1``, through the SVD as ``sigma / (sigma^2 + l^2)``.
+        rcond: relative cut-off of the undamped inverse.
+        scale: a reference magnitude for the cut-off (default ``sigma_1``).
     """
-    if x.size == 0:
-        return np.zeros((x.shape[1], x.shape[0]))
-    u, s, vt = np.linalg.svd(x, full_matrices=False)
+    a = _matrix(x, "x")
+    _check_damping(damping)
+    if a.size == 0:
+        return np.zeros((a.shape[1], a.shape[0]))
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
     if damping > 0.0:
         inv = s / (s * s + damping * damping)
     else:
-        cut = rcond * (s[0] if s.size else 0.0)
+        cut = rcond * max(float(s[0]), 0.0 if scale is None else float(scale))
         inv = np.divide(1.0, s, out=np.zeros_like(s), where=s > cut)
     return (vt.T * inv) @ u.T
 
 
-def _check_level(a: np.ndarray, b: np.ndarray, nv: int, k: int) -> None:
-    if a.ndim != 2 or a.shape[1] != nv:
+def _level(level: Any, k: int, nv: int) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        a_k, b_k = level
+    except (TypeError, ValueError):
+        raise InvalidInput(f"level {k + 1} must be a pair (A, b), got {level!r}") from None
+    a = _matrix(a_k, f"level {k + 1}: A")
+    try:
+        b = np.asarray(b_k, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"level {k + 1}: b must be numbers, got {b_k!r}") from None
+    if a.shape[1] != nv:
         raise InvalidInput(f"level {k + 1}: A must have shape (m, {nv}), got {a.shape}")
     if b.shape != (a.shape[0],):
         raise InvalidInput(f"level {k + 1}: b must have shape ({a.shape[0]},), got {b.shape}")
-    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-        raise InvalidInput(f"level {k + 1}: A and b must be finite")
+    if not np.all(np.isfinite(b)):
+        raise InvalidInput(f"level {k + 1}: b must be finite, got {b.tolist()}")
+    return a, b
 
 
 def task_priority(
@@ -67,30 +113,43 @@ def task_priority(
     """The recursive task-priority solution.
 
     Args:
-        levels: ``[(A_1, b_1), ..., (A_p, b_p)]``, ``A_k`` of shape (m_k, nv).
+        levels: ``[(A_1, b_1), ..., (A_p, b_p)]``, ``A_k`` of shape (m_k, nv),
+            ``b_k`` of shape (m_k,), highest priority first.
         damping: Chiaverini's damping ``l >= 0`` [same units as A].
         nv: number of unknowns, needed only when ``levels`` is empty.
 
     Returns:
-        ``(dq, P)``: the solution (nv,), and the projector (nv, nv) onto the
-        freedom all levels leave. After the last level ``dq`` is the
-        minimum-norm solution among the lexicographic optima.
+        ``(dq, P)``: the solution (nv,) and the orthogonal projector (nv, nv)
+        onto the freedom all levels leave. Undamped, ``dq`` is the minimum-norm
+        lexicographic least-squares solution.
     """
-    if not np.isfinite(damping) or damping < 0.0:
-        raise InvalidInput(f"damping must be finite and >= 0, got {damping!r}")
+    _check_damping(damping)
     if nv is None:
         if not levels:
-            raise InvalidInput("levels is empty: pass at least one (A, b) level or nv")
-        nv = np.asarray(levels[0][0]).shape[-1]
+            raise InvalidInput("levels is empty: pass at least one (A, b) level, or nv")
+        try:
+            nv = int(np.shape(levels[0][0])[-1])
+        except (TypeError, IndexError, KeyError):
+            raise InvalidInput(f"level 1 must be a pair (A, b), got {levels[0]!r}") from None
+    if isinstance(nv, bool) or not isinstance(nv, int | np.integer) or nv < 1:
+        raise InvalidInput(f"nv must be a positive integer, got {nv!r}")
     dq = np.zeros(nv)
     proj = np.eye(nv)
-    for k, (a_k, b_k) in enumerate(levels):
-        a = np.asarray(a_k, dtype=float)
-        b = np.asarray(b_k, dtype=float)
-        _check_level(a, b, nv, k)
+    for k, level in enumerate(levels):
+        a, b = _level(level, k, nv)
+        if a.shape[0] == 0:
+            continue
         ap = a @ proj
-        dq = dq + pinv(ap, damping) @ (b - a @ dq)
-        proj = proj - pinv(ap) @ ap
+        u, s, vt = np.linalg.svd(ap, full_matrices=False)
+        cut = RCOND * max(float(s[0]), float(np.linalg.norm(a)))
+        keep = s > cut
+        if damping > 0.0:
+            inv = s / (s * s + damping * damping)
+        else:
+            inv = np.divide(1.0, s, out=np.zeros_like(s), where=keep)
+        dq = dq + (vt.T * inv) @ (u.T @ (b - a @ dq))
+        basis = vt[keep]
+        proj = proj - basis.T @ basis
     return dq, proj
 
 
@@ -104,22 +163,43 @@ def gradient_projection(
     """The seed's two-level form ``dq = alpha J^+ dx + beta (I - J^+ J) z``.
 
     It equals :func:`task_priority` with levels ``(J, alpha dx)`` and
-    ``(I, beta z)``.
+    ``(I, beta z)``: the second level asks every joint for ``beta z`` and gets
+    its projection onto ``null(J)``.
+
+    Args:
+        jacobian: ``J`` (m, nv).
+        dx: the task step (m,).
+        z: the joint-space step asked of the null space (nv,).
+        alpha: gain of the task step.
+        beta: gain of the null-space step.
     """
-    j = np.asarray(jacobian, dtype=float)
+    j = _matrix(jacobian, "jacobian")
+    m, nv = j.shape
+    task = np.asarray(dx, dtype=float)
+    joint = np.asarray(z, dtype=float)
+    if task.shape != (m,) or joint.shape != (nv,):
+        raise InvalidInput(
+            f"dx must have shape ({m},) and z shape ({nv},), got {task.shape} and {joint.shape}"
+        )
+    if not (np.all(np.isfinite(task)) and np.all(np.isfinite(joint))):
+        raise InvalidInput("dx and z must be finite")
+    if not (np.isfinite(alpha) and np.isfinite(beta)):
+        raise InvalidInput(f"alpha and beta must be finite, got {alpha!r} and {beta!r}")
     j_pinv = pinv(j)
-    nv = j.shape[1]
-    return alpha * j_pinv @ dx + beta * (np.eye(nv) - j_pinv @ j) @ z
+    return alpha * j_pinv @ task + beta * (np.eye(nv) - j_pinv @ j) @ joint
 
 
-def nullspace_projector(jacobian: np.ndarray) -> np.ndarray:
-    """The seed's projector ``N (N^T N)^-1 N^T``, ``N`` a null-space basis of J.
+def nullspace_projector(jacobian: np.ndarray, rcond: float = RCOND) -> np.ndarray:
+    """The seed's projector ``N (N^T N)^-1 N^T``, ``N`` a basis of ``null(J)`` (nv, nv).
 
-    A cross-check of ``I - J^+ J``: both are the orthogonal projector onto
-    the null space of ``jacobian`` (shape (nv, nv)).
+    ``N`` is ``scipy.linalg.null_space(J, rcond)`` (orthonormal, so ``N^T N = I``
+    up to rounding). A cross-check of ``I - J^+ J``: both are the orthogonal
+    projector onto the null space of ``jacobian`` (m, nv), at singular poses too.
     """
-    j = np.asarray(jacobian, dtype=float)
-    basis = scipy.linalg.null_space(j, rcond=RCOND)
+    j = _matrix(jacobian, "jacobian")
+    if j.shape[0] == 0:
+        return np.eye(j.shape[1])
+    basis = scipy.linalg.null_space(j, rcond=rcond)
     if basis.shape[1] == 0:
         return np.zeros((j.shape[1], j.shape[1]))
     return basis @ np.linalg.solve(basis.T @ basis, basis.T)
