@@ -67,18 +67,27 @@ def step_time_figure(rows: Sequence[Row], keys: Sequence[Key], path: Path) -> Pa
     return _save(fig, path)
 
 
-def scaling_figure(rows: Sequence[Row], path: Path) -> Path:
-    """Median step time [us] against the number of links, one line per method."""
+def scaling_figure(rows: Sequence[Row], path: Path) -> Path | None:
+    """Median step time [us] against the number of links, one line per method (None: no data)."""
     scaling = sorted(
-        {(int(r["nlinks"]), r["scenario"]) for r in rows if str(r["scenario"]).startswith("scale-")}
+        {
+            (int(r["nlinks"]), str(r["scenario"]))
+            for r in rows
+            if str(r["scenario"]).startswith("scale-")
+        }
     )
-    fig = Figure(figsize=(6.5, 4.5))
-    ax = fig.add_subplot(1, 1, 1)
+    lines = []
     for key in HEADLINE_KEYS:
         points = [(n, _median(select(rows, s, key), "t_median_us")) for n, s in scaling]
         points = [(n, t) for n, t in points if math.isfinite(t)]
         if points:
-            ax.plot(*zip(*points, strict=True), marker="o", label=label(key))
+            lines.append((key, points))
+    if not lines:
+        return None
+    fig = Figure(figsize=(6.5, 4.5))
+    ax = fig.add_subplot(1, 1, 1)
+    for key, points in lines:
+        ax.plot(*zip(*points, strict=True), marker="o", label=label(key))
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("number of links (planar arm)")
@@ -153,7 +162,7 @@ def write_figures(
 ) -> dict[str, Path]:
     """Write every figure under ``out``; returns ``{title: path}`` of those written."""
     out.mkdir(parents=True, exist_ok=True)
-    written = {
+    figures: dict[str, Path | None] = {
         "Step time per backend": step_time_figure(rows, keys, out / "step_time.png"),
         "Step time against the number of links": scaling_figure(rows, out / "scaling.png"),
         "Leakage: mink's weights against diffik's strict levels": leakage_figure(
@@ -161,7 +170,6 @@ def write_figures(
         ),
     }
     for scenario in ("seed", "joint-limit"):
-        path = trace_figure(traces, scenario, out / f"residual_traces_{scenario}.png")
-        if path is not None:
-            written[f"Residual traces, {scenario}"] = path
-    return written
+        path = out / f"residual_traces_{scenario}.png"
+        figures[f"Residual traces, {scenario}"] = trace_figure(traces, scenario, path)
+    return {title: path for title, path in figures.items() if path is not None}

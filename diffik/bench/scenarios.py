@@ -10,7 +10,7 @@ scene's velocity limits (``diffik.velocity_limit``).
 =================  ====================================================================
 seed               planar3 from q = 0 (singular) to the seed's target (3, 3)
 circle             planar3 tracking a circle (feed-forward plus feedback)
-joint-limit        planar3 with joint 2 limited to +-1 rad: the target (3, 3) drives it
+joint-limit        planar3 with joint 2 limited to +-1.5 rad: the target (3, 3) drives it
                    into its limit
 singular           planar3 from nearly stretched to a target at 99.6 % of the reach
 unreachable        planar3 toward the seed's unreachable (20, 0)
@@ -81,7 +81,7 @@ def _tip(links: tuple[float, ...], q: np.ndarray) -> tuple[float, float]:
 @functools.cache
 def _model(scene: str) -> mujoco.MjModel:
     if scene == "planar3-limited":
-        ranges = [(-3.5, 3.5), (-1.0, 1.0), (-3.5, 3.5)]
+        ranges = [(-3.5, 3.5), (-1.5, 1.5), (-3.5, 3.5)]
         return mujoco.MjModel.from_xml_string(
             planar_arm_xml(PLANAR3_LINKS, ranges=ranges, name=scene)
         )
@@ -191,7 +191,7 @@ def _catalogue() -> dict[str, Scenario]:
                  _planar("planar3", CIRCLE_Q0, _tip(PLANAR3_LINKS, CIRCLE_Q0),
                          circle=(2.0, np.pi)), 120, 30,
                  tracking=True, tags=planar | {"limits"}, nlinks=3, trace=True),
-        Scenario("joint-limit", "planar3, joint 2 limited to +-1 rad, target (3, 3)",
+        Scenario("joint-limit", "planar3, joint 2 limited to +-1.5 rad, target (3, 3)",
                  "planar3-limited", _planar("planar3-limited", np.zeros(3), (3.0, 3.0)), 80, 20,
                  tags=planar | {"limits"}, nlinks=3, trace=True),
         Scenario("singular", "planar3 nearly stretched, target at 99.6 % of the reach",
