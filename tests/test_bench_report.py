@@ -114,6 +114,18 @@ def test_metric_table_medians_and_normalized_sgm(rows: list[dict[str, Any]]) -> 
     assert tables.method_keys(rows)[:3] == [BASELINE, targets.CLOSED_FORM, targets.HDAQP]
 
 
+def test_breakdown_table_lists_the_headline_methods(rows: list[dict[str, Any]]) -> None:
+    split = [{**r, "t_update_us": 2.0, "t_build_us": 5.0, "t_solve_us": 9.0} for r in rows]
+    text = report.breakdown_table(split)
+    assert text is not None
+    lines = text.splitlines()
+    assert lines[0] == "| scenario | method | update | build | solve | step |"
+    assert "| seed | hdaqp | 2.0 | 5.0 | 9.0 | 30.0 |" in lines
+    assert "| arm7-poses | numpy-pinv | 2.0 | 5.0 | 9.0 | 30.0 |" in lines
+    assert not any("quadprog" in line for line in lines)  # only the headline methods
+    assert report.breakdown_table([]) is None
+
+
 def test_write_report_and_headline(tmp_path: Path, rows: list[dict[str, Any]]) -> None:
     trace = {
         "scenario": "seed",

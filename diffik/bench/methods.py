@@ -20,15 +20,17 @@ r"""The methods the benchmark compares, each a ``(method, solver)`` pair.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import mink
 import mujoco
 import numpy as np
+import qpsolvers
 from mink.tasks import BaseTask, Objective
 
 from ..exceptions import InvalidInput
-from ..hierarchy import solve_ik_result
+from ..hierarchy import build_hierarchy, solve_hierarchy, solve_ik_result
 from .episode import MujocoEpisode, SeedStep
 
 #: The baseline's key.
@@ -119,6 +121,14 @@ class Diffik:
             episode.configuration, episode.levels[:1], episode.dt, self.solver, self._limits
         ).dq
 
+    def breakdown(self, episode: MujocoEpisode) -> tuple[float, float]:
+        """``(build, solve)`` [s]: ``build_hierarchy`` and ``solve_hierarchy`` of this step."""
+        t0 = time.perf_counter()
+        hierarchy = build_hierarchy(episode.configuration, episode.levels, episode.dt, self._limits)
+        t1 = time.perf_counter()
+        solve_hierarchy(hierarchy, self.solver)
+        return t1 - t0, time.perf_counter() - t1
+
 
 class WeightedCost(BaseTask):
     r"""A task as a mink cost with weight ``w``: rows ``w c J dq = w c (f - a e)``.
@@ -182,6 +192,14 @@ class MinkWeighted:
 
     def step_primary(self, episode: MujocoEpisode) -> np.ndarray:
         return self._solve(episode, self._primary)
+
+    def breakdown(self, episode: MujocoEpisode) -> tuple[float, float]:
+        """``(build, solve)`` [s]: ``mink.build_ik`` and ``qpsolvers.solve_problem``."""
+        t0 = time.perf_counter()
+        problem = mink.build_ik(episode.configuration, self._tasks, episode.dt, limits=self._limits)
+        t1 = time.perf_counter()
+        qpsolvers.solve_problem(problem, solver=self.solver)
+        return t1 - t0, time.perf_counter() - t1
 
 
 def make_method(method: str, solver: str) -> NumpyPinv | Diffik | MinkWeighted:

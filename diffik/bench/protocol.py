@@ -9,7 +9,9 @@ level 1 alone at the same state (for the priority leakage).
 The runner times ``episode.begin_step(k)`` (configuration update, targets for
 step ``k``) plus ``method.step(episode)`` (building the levels and solving),
 and evaluates everything else untimed. Both are protocols, so the runner and
-its tests work with hand-made fakes as well as with MuJoCo scenes.
+its tests work with hand-made fakes as well as with MuJoCo scenes. A method may
+also define ``breakdown(episode) -> (build, solve)``: the same step built and
+solved again with a clock around each half [s], for the report's breakdown.
 """
 
 from __future__ import annotations

@@ -68,6 +68,12 @@ METHOD_TEXT = (
     f"{TIME_SHIFT_US:g} us; a method with no time on a scenario counts {FAILURE_PENALTY:g} "
     "times that scenario's slowest."
 )
+BREAKDOWN_TEXT = (
+    "update: targets and `configuration.update` (timed with the step); build: "
+    "`diffik.build_hierarchy` (mink: `mink.build_ik`, its tasks and limits); solve: "
+    "`diffik.solve_hierarchy` (mink: `qpsolvers.solve_problem`). Build and solve are measured "
+    "by building and solving the same step again, so they need not add up to the step."
+)
 STANDING_LIMITATIONS = (
     "Timings come from a shared 2-core machine: medians are robust, p99s are not; ratios are "
     "only formed between rows of one worker and one run.",
@@ -197,6 +203,26 @@ def _metric_sections(
     return md
 
 
+#: Scenarios and methods of the time breakdown table.
+BREAKDOWN_SCENARIOS = ("seed", "arm7-seed", "arm7-poses", "scale-planar3", "scale-planar50")
+
+
+def breakdown_table(rows: Sequence[Row]) -> str | None:
+    """Median update, build and solve times [us] next to the whole step, or None without data."""
+    from .targets import CASCADE_DAQP, CLOSED_FORM, HDAQP, MINK_DAQP
+
+    body = []
+    for s in BREAKDOWN_SCENARIOS:
+        for key in (HDAQP, CASCADE_DAQP, CLOSED_FORM, MINK_DAQP, BASELINE):
+            sel = select(rows, s, key)
+            if sel:
+                cells = [aggregate(sel, c) for c in ("t_update_us", "t_build_us", "t_solve_us")]
+                total = aggregate(sel, "t_median_us")
+                body.append([s, label(key), *map(fmt_time, cells), fmt_time(total)])
+    head = ["scenario", "method", "update", "build", "solve", "step"]
+    return table(head, body, "llrrrr") if body else None
+
+
 def write_report(
     out: Path,
     rows: Sequence[Row],
@@ -242,6 +268,9 @@ def write_report(
     ]
     md += ["## Targets", "", table(["target", "measured", "bound", "", "how"], checks_body), ""]
     md += ["## Results by metric", "", *_metric_sections(rows, keys, scenarios)]
+    split = breakdown_table(rows)
+    if split:
+        md += ["### Where the time goes (medians [us])", "", BREAKDOWN_TEXT, "", split, ""]
     if figures:
         md += ["## Figures", ""]
         for title, path in figures.items():

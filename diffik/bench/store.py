@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..exceptions import InvalidInput
-from .timing import MAX_LEVELS
+from .records import MAX_LEVELS
 
 #: The CSV's columns, in order. Times are in microseconds [us].
 COLUMNS: tuple[str, ...] = (
@@ -33,6 +33,9 @@ COLUMNS: tuple[str, ...] = (
     "t_p95_us",
     "t_p99_us",
     "t_mean_us",
+    "t_update_us",
+    "t_build_us",
+    "t_solve_us",
     "baseline_median_us",
     "ratio_to_baseline",
     *(f"res{k}_{kind}" for k in range(1, MAX_LEVELS + 1) for kind in ("median", "final")),

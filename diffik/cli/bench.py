@@ -26,7 +26,8 @@ from .common import CLIError
 REPO = SCENES_DIR.parent
 DEFAULT_OUT = REPO / "benchmarks" / "results"
 QUICK_OUT = REPO / "out" / "bench-quick"
-DEFAULT_NOTES = REPO / "benchmarks" / "notes.md"
+#: The closing note of the checked-in report (used when writing into DEFAULT_OUT).
+DEFAULT_NOTES = DEFAULT_OUT / "notes.md"
 
 
 def register(subparsers: Any) -> None:
@@ -50,7 +51,11 @@ def register(subparsers: Any) -> None:
         type=Path,
         help=f"output directory (default {DEFAULT_OUT}; with --quick {QUICK_OUT})",
     )
-    parser.add_argument("--notes", type=Path, help=f"closing note (default {DEFAULT_NOTES})")
+    parser.add_argument(
+        "--notes",
+        type=Path,
+        help=f"closing note (markdown; default {DEFAULT_NOTES} for the default --out)",
+    )
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
@@ -62,9 +67,10 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(func=run)
 
 
-def _notes(path: Path | None) -> str | None:
+def _notes(path: Path | None, out: Path) -> str | None:
     if path is None:
-        return DEFAULT_NOTES.read_text() if DEFAULT_NOTES.is_file() else None
+        default = out.resolve() == DEFAULT_OUT.resolve() and DEFAULT_NOTES.is_file()
+        return DEFAULT_NOTES.read_text() if default else None
     if not path.is_file():
         raise CLIError(f"--notes: no such file {str(path)!r}")
     return path.read_text()
@@ -100,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise CLIError(f"--workers: expected a positive integer, got {args.workers}")
     out = args.out or (QUICK_OUT if args.quick else DEFAULT_OUT)
-    notes = _notes(args.notes)
+    notes = _notes(args.notes, out)
     if args.report_only:
         rows = store.read_rows(out / runner.CSV_NAME)
         if not rows:
