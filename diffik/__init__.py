@@ -2,16 +2,19 @@
 
 __version__ = "0.1.0"
 
+from .controller import Controller, StepRecord, default_limits, seed_levels
 from .exceptions import (
     DiffIKError,
     InfeasibleLimits,
     InvalidInput,
     LimitsNotSupported,
+    SimulationUnstable,
     SolverFailure,
     TargetNotSet,
     UnknownFrame,
     UnknownScene,
     UnknownSolver,
+    UnsupportedActuator,
     UnsupportedJoint,
 )
 
@@ -43,6 +46,7 @@ from .position_ik import (
     solve_position_ik,
 )
 from .projector import gradient_projection, nullspace_projector, pinv, task_priority
+from .run_log import RunLog, RunSummary, summarize
 from .scenes import (
     load_scene,
     planar_arm_xml,
@@ -50,12 +54,24 @@ from .scenes import (
     scene_names,
     velocity_limit,
 )
+from .simulation import ServoDriver, simulate
 from .tasks import JointTargetTask, VelocityTask
+from .trajectories import (
+    CircleTrajectory,
+    FixedTarget,
+    JointTarget,
+    JointWaypoints,
+    LineTrajectory,
+    TargetSample,
+)
 
 __all__ = [
     "SEED_SETTINGS",
     "TIGHT_SETTINGS",
+    "CircleTrajectory",
+    "Controller",
     "DiffIKError",
+    "FixedTarget",
     "HalfPlaneTask",
     "Hierarchy",
     "HierarchySolution",
@@ -63,22 +79,33 @@ __all__ = [
     "InfeasibleLimits",
     "InvalidInput",
     "JointRangeTask",
+    "JointTarget",
     "JointTargetTask",
+    "JointWaypoints",
     "Level",
     "LimitsNotSupported",
+    "LineTrajectory",
     "ManifoldResult",
     "PositionIKResult",
     "PositionIKSettings",
+    "RunLog",
+    "RunSummary",
+    "ServoDriver",
+    "SimulationUnstable",
     "SolverFailure",
+    "StepRecord",
     "TargetNotSet",
+    "TargetSample",
     "UnknownFrame",
     "UnknownScene",
     "UnknownSolver",
+    "UnsupportedActuator",
     "UnsupportedJoint",
     "VelocityTask",
     "__version__",
     "build_hierarchy",
     "closest_reachable",
+    "default_limits",
     "gradient_projection",
     "load_scene",
     "nullspace_projector",
@@ -90,10 +117,13 @@ __all__ = [
     "planar_links",
     "planar_reach",
     "scene_names",
+    "seed_levels",
+    "simulate",
     "solve_hierarchy",
     "solve_ik",
     "solve_ik_result",
     "solve_position_ik",
+    "summarize",
     "sweep_manifold",
     "task_priority",
     "torus_distance",
