@@ -156,29 +156,34 @@ def backend_of(solver: str) -> str:
     raise UnknownSolver(solver, available_solvers())
 
 
+_RUNNERS: dict[str, tuple[str, Callable[..., np.ndarray]]] = {}
+
+
 def get_backend(solver: str) -> tuple[str, Callable[..., np.ndarray]]:
-    """``(backend name, run)`` with ``run(hierarchy, solver, **options) -> dq``."""
+    """``(backend name, run)`` with ``run(hierarchy, solver, **options) -> dq``.
+
+    ``run`` applies the solver's tabled settings (:data:`SOLVERS`) under the caller's
+    options. Built once per name.
+    """
+    cached = _RUNNERS.get(solver) if isinstance(solver, str) else None
+    if cached is not None:
+        return cached
     if not isinstance(solver, str):
         raise UnknownSolver(repr(solver), available_solvers())
     backend = backend_of(solver)
+    impl: Callable[..., np.ndarray]
     if backend == "hdaqp":
-        from .hdaqp import solve_hdaqp
-
-        hd_defaults = SOLVERS["hdaqp"].settings
-
-        def run_hdaqp(hierarchy: Hierarchy, name: str, **options: Any) -> np.ndarray:
-            return solve_hdaqp(hierarchy, name, **{**hd_defaults, **options})
-
-        return backend, run_hdaqp
-    if backend == "closed-form":
-        from .closed_form import solve_closed_form
-
-        return backend, solve_closed_form
-    from .cascade import solve_cascade
-
+        from .hdaqp import solve_hdaqp as impl
+    elif backend == "closed-form":
+        from .closed_form import solve_closed_form as impl
+    else:
+        from .cascade import solve_cascade as impl
     defaults = SOLVERS.get(solver, SolverSpec()).settings
 
     def run(hierarchy: Hierarchy, name: str, **options: Any) -> np.ndarray:
-        return solve_cascade(hierarchy, name, **{**defaults, **options})
+        if options:
+            return impl(hierarchy, name, **{**defaults, **options})
+        return impl(hierarchy, name, **defaults)
 
+    _RUNNERS[solver] = (backend, run)
     return backend, run

@@ -31,6 +31,7 @@ plain arrays: it can be built and solved without MuJoCo.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,13 +41,14 @@ import mink
 import numpy as np
 
 from .exceptions import InvalidInput, SolverFailure
+from .hard_limits import hard_rows
 from .rows import (
     check_dt,
     check_rows,
     default_limits,
-    entry_name,
     equality_rows,
     inequality_rows,
+    label,
     stack,
 )
 
@@ -89,6 +91,12 @@ class Hierarchy:
         limit_names: class name of each hard limit.
         limit_slices: the rows of ``G`` each limit contributed.
         nv: dimension of the tangent space.
+        box: ``(lb, ub)`` (nv,) each when the hard rows include box limits
+            (ConfigurationLimit, VelocityLimit) whose intersection is
+            ``lb <= dq <= ub``; ``None`` otherwise. Redundant with ``G, h``: a
+            backend may use it as simple bounds.
+        general: indices of the rows of ``G`` that ``box`` does not cover
+            (``None``: all of them).
     """
 
     levels: list[Level]
@@ -97,6 +105,8 @@ class Hierarchy:
     limit_names: tuple[str, ...]
     limit_slices: tuple[slice, ...]
     nv: int
+    box: tuple[np.ndarray, np.ndarray] | None = None
+    general: np.ndarray | None = None
 
     @classmethod
     def from_arrays(
@@ -180,6 +190,20 @@ class IKResult:
     fallback: str | None = field(default=None)
 
 
+_EMPTY: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _empty(nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """Shared read-only ``(zeros((0, nv)), zeros(0))``."""
+    pair = _EMPTY.get(nv)
+    if pair is None:
+        pair = np.zeros((0, nv)), np.zeros(0)
+        for x in pair:
+            x.setflags(write=False)
+        _EMPTY[nv] = pair
+    return pair
+
+
 def build_hierarchy(
     configuration: mink.Configuration,
     levels: Sequence[Sequence[Any]],
@@ -201,48 +225,44 @@ def build_hierarchy(
     """
     dt = check_dt(dt)
     nv = configuration.model.nv
-    if isinstance(levels, (str, bytes)) or not isinstance(levels, Sequence) or not levels:
+    if type(levels) not in (list, tuple) and (
+        isinstance(levels, (str, bytes)) or not isinstance(levels, Sequence)
+    ):
+        levels = ()
+    if not levels:
         raise InvalidInput(
             f"levels must be a non-empty sequence of levels (each a list of tasks), got {levels!r}"
         )
-    empty = np.zeros((0, nv)), np.zeros(0)
+    empty = _empty(nv)
     out: list[Level] = []
     for k, level in enumerate(levels):
-        if not isinstance(level, Sequence) or isinstance(level, (str, bytes)) or not level:
+        if type(level) not in (list, tuple) and (
+            not isinstance(level, Sequence) or isinstance(level, (str, bytes))
+        ):
+            level = ()
+        if not level:
             raise InvalidInput(
-                f"level {k + 1} must be a non-empty sequence of tasks, got {level!r}"
+                f"level {k + 1} must be a non-empty sequence of tasks, got {levels[k]!r}"
                 " (wrap a single task in a list: [[task]])"
             )
         eqs, ineqs = [], []
         for i, entry in enumerate(level):
-            where = f"level {k + 1}, entry {i + 1} ({entry_name(entry)})"
             if hasattr(entry, "compute_qp_inequalities"):
-                ineqs.append(inequality_rows(entry, configuration, dt, where))
+                ineqs.append(inequality_rows(entry, configuration, dt, (k, i)))
             elif hasattr(entry, "compute_error") and hasattr(entry, "compute_jacobian"):
-                eqs.append(equality_rows(entry, configuration, dt, where))
+                eqs.append(equality_rows(entry, configuration, dt, (k, i)))
             else:
                 raise InvalidInput(
-                    f"{where}: {entry!r} is neither a task (compute_error, compute_jacobian) "
-                    "nor an inequality task (compute_qp_inequalities)"
+                    f"{label((k, i), entry)}: {entry!r} is neither a task (compute_error, "
+                    "compute_jacobian) nor an inequality task (compute_qp_inequalities)"
                 )
         a, b = stack(eqs) if eqs else empty
         c, d = stack(ineqs) if ineqs else empty
-        out.append(Level(a, b, c, d, tuple(entry_name(e) for e in level)))
+        out.append(Level(a, b, c, d, tuple([type(e).__name__ for e in level])))
     if limits is None:
         limits = default_limits(configuration.model)
-    g_list, names, slices, start = [], [], [], 0
-    for i, limit in enumerate(limits):
-        where = f"limit {i + 1} ({entry_name(limit)})"
-        if not hasattr(limit, "compute_qp_inequalities"):
-            raise InvalidInput(f"{where}: {limit!r} has no compute_qp_inequalities")
-        g, h = inequality_rows(limit, configuration, dt, where)
-        if g.shape[0]:
-            g_list.append((g, h))
-            names.append(entry_name(limit))
-            slices.append(slice(start, start + g.shape[0]))
-            start += g.shape[0]
-    g, h = stack(g_list) if g_list else empty
-    return Hierarchy(out, g, h, tuple(names), tuple(slices), nv)
+    hard = hard_rows(configuration, limits, dt)
+    return Hierarchy(out, hard.G, hard.h, hard.names, hard.slices, nv, hard.box, hard.general)
 
 
 def level_residuals(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[float, ...]:
@@ -268,6 +288,19 @@ def active_limits(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[str, ...]:
     )
 
 
+def _solve_dq(hierarchy: Hierarchy, solver: str, options: dict[str, Any]) -> tuple[str, np.ndarray]:
+    """``(backend, dq)``: run the backend named by ``solver`` and check its answer."""
+    from .backends import get_backend
+
+    backend, run = get_backend(solver)
+    if not hierarchy.levels:
+        raise InvalidInput("the hierarchy has no levels: expected at least one")
+    dq = run(hierarchy, solver, **options)
+    if not math.isfinite(dq.sum()):
+        raise SolverFailure(solver, None, f"non-finite step {dq!r}", hierarchy)
+    return backend, dq
+
+
 def solve_hierarchy(
     hierarchy: Hierarchy, solver: str = "hdaqp", **options: Any
 ) -> HierarchySolution:
@@ -276,23 +309,17 @@ def solve_hierarchy(
     Args:
         hierarchy: the problem.
         solver: ``"hdaqp"``, ``"closed-form"`` or any installed qpsolvers name.
-        options: backend options (``damping``) and solver settings, passed through.
+        options: backend options (``damping``, the cascade's ``regularization``) and
+            solver settings, passed through (they override :data:`diffik.backends.SOLVERS`).
 
     Raises:
         UnknownSolver: ``solver`` is not available here.
         LimitsNotSupported: the closed form was given inequality rows.
         SolverFailure: the solver failed on a level.
     """
-    from .backends import get_backend
-
-    backend, run = get_backend(solver)
-    if not hierarchy.levels:
-        raise InvalidInput("the hierarchy has no levels: expected at least one")
     start = time.perf_counter()
-    dq = run(hierarchy, solver, **options)
+    backend, dq = _solve_dq(hierarchy, solver, options)
     elapsed = time.perf_counter() - start
-    if not np.all(np.isfinite(dq)):
-        raise SolverFailure(solver, None, f"non-finite step {dq!r}", hierarchy)
     return HierarchySolution(
         dq,
         level_residuals(hierarchy, dq),
@@ -323,16 +350,15 @@ def solve_ik_result(
     """
     start = time.perf_counter()
     hierarchy = build_hierarchy(configuration, levels, dt, limits)
-    sol = solve_hierarchy(hierarchy, solver, **options)
+    backend, dq = _solve_dq(hierarchy, solver, options)
     elapsed = time.perf_counter() - start
-    dt = float(dt)
     return IKResult(
-        sol.dq / dt,
-        sol.dq,
-        sol.level_residuals,
-        sol.active_limits,
-        sol.backend,
-        sol.solver,
+        dq / float(dt),
+        dq,
+        level_residuals(hierarchy, dq),
+        active_limits(hierarchy, dq),
+        backend,
+        solver,
         elapsed,
     )
 
@@ -347,8 +373,12 @@ def solve_ik(
 ) -> np.ndarray:
     """Like ``mink.solve_ik`` with strict priority levels: the velocity ``v = dq / dt``.
 
+    The same solve as :func:`solve_ik_result` without the report (residuals, active
+    limits), the cheapest call for a control loop that does not log them.
+
     Returns:
         (nv,) tangent velocity [rad/s]; integrate it with
         ``configuration.integrate_inplace(v, dt)``.
     """
-    return solve_ik_result(configuration, levels, dt, solver, limits, **options).v
+    hierarchy = build_hierarchy(configuration, levels, dt, limits)
+    return _solve_dq(hierarchy, solver, options)[1] / float(dt)

@@ -8,6 +8,7 @@ and mink's own errors (a task without a target) become :class:`InvalidInput`.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import mink
@@ -36,64 +37,109 @@ def check_rows(a: Any, b: Any, nv: int, what: str) -> tuple[np.ndarray, np.ndarr
 
 
 def entry_name(entry: Any) -> str:
+    """The class name of a task or limit, for reports."""
     return type(entry).__name__
 
 
+Where = str | tuple[int, int]
+"""Where an entry sits, for messages: a label, or ``(level, entry)`` (0-based;
+level -1 for the hard limits), formatted only when a message is raised."""
+
+
+def label(where: Where, entry: Any) -> str:
+    """``"level 2, entry 1 (PostureTask)"`` or ``"limit 1 (VelocityLimit)"``."""
+    if isinstance(where, str):
+        return where
+    k, i = where
+    if k < 0:
+        return f"limit {i + 1} ({entry_name(entry)})"
+    return f"level {k + 1}, entry {i + 1} ({entry_name(entry)})"
+
+
 def equality_rows(
-    task: Any, configuration: mink.Configuration, dt: float, where: str
+    task: Any, configuration: mink.Configuration, dt: float, where: Where
 ) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, b)`` of an equality task: ``A = diag(c) J``, ``b = c * (f - a e)``.
+
+    Rows of cost 0 are dropped.
+
+    The hot path: each of ``compute_error``, ``compute_jacobian`` and
+    ``compute_feedforward`` is called once; one finiteness check on the result.
+    """
     nv = configuration.model.nv
     try:
-        e = np.asarray(task.compute_error(configuration), dtype=float)
-        jac = np.asarray(task.compute_jacobian(configuration), dtype=float)
+        e = task.compute_error(configuration)
+        jac = task.compute_jacobian(configuration)
         ff = (
-            np.asarray(task.compute_feedforward(configuration, dt), dtype=float)
+            task.compute_feedforward(configuration, dt)
             if hasattr(task, "compute_feedforward")
             else None
         )
     except mink.exceptions.MinkError as exc:
-        raise InvalidInput(f"{where}: {exc}") from exc
+        raise InvalidInput(f"{label(where, task)}: {exc}") from exc
+    if type(e) is not np.ndarray or type(jac) is not np.ndarray:
+        e, jac = np.asarray(e, dtype=float), np.asarray(jac, dtype=float)
     k = e.shape[0] if e.ndim == 1 else -1
-    if k < 0 or jac.shape != (k, nv):
+    if jac.shape != (k, nv):
         raise InvalidInput(
-            f"{where}: the error must have shape (k,) and the Jacobian (k, {nv}) "
+            f"{label(where, task)}: the error must have shape (k,) and the Jacobian (k, {nv}) "
             f"(nv = {nv} of the model), got {e.shape} and {jac.shape}"
         )
-    if not (np.all(np.isfinite(e)) and np.all(np.isfinite(jac))):
-        raise InvalidInput(f"{where}: the error and Jacobian must be finite, got e = {e!r}")
-    gain = float(task.gain)
-    if not np.isfinite(gain):
-        raise InvalidInput(f"{where}: the gain must be finite, got {task.gain!r}")
-    cost = np.asarray(task.cost, dtype=float)
-    if cost.ndim == 0:
-        cost = np.full(k, float(cost))
-    if cost.shape != (k,) or not np.all(np.isfinite(cost)):
-        raise InvalidInput(f"{where}: cost must be a finite scalar or shape ({k},), got {cost!r}")
-    b = -gain * e
+    cost = task.cost
+    if type(cost) is not np.ndarray or cost.shape != (k,):
+        cost = np.asarray(cost, dtype=float)
+        if cost.ndim == 0:
+            cost = np.full(k, float(cost))
+        if cost.shape != (k,):
+            raise InvalidInput(
+                f"{label(where, task)}: cost must be a scalar or of shape ({k},), got {cost!r}"
+            )
+    b = e * (-float(task.gain))
     if ff is not None:
-        if ff.shape != (k,) or not np.all(np.isfinite(ff)):
-            raise InvalidInput(f"{where}: the feed-forward must be finite of shape ({k},)")
-        b = b + ff
-    keep = cost != 0.0
-    if not keep.all():
-        return cost[keep, None] * jac[keep], cost[keep] * b[keep]
-    return cost[:, None] * jac, cost * b
+        if type(ff) is not np.ndarray or ff.shape != (k,):
+            ff = np.asarray(ff, dtype=float)
+            if ff.shape != (k,):
+                raise InvalidInput(
+                    f"{label(where, task)}: the feed-forward must have shape ({k},), got {ff.shape}"
+                )
+        b += ff
+    if np.count_nonzero(cost) == k:
+        a, b = cost[:, None] * jac, cost * b
+    else:
+        keep = cost != 0.0
+        a, b = cost[keep, None] * jac[keep], cost[keep] * b[keep]
+    if not math.isfinite(np.add.reduce(a, None) + np.add.reduce(b)):
+        what = {
+            "error": e,
+            "Jacobian": jac,
+            "cost": cost,
+            "gain": task.gain,
+            "feed-forward": ff if ff is not None else 0.0,
+        }
+        bad = [n for n, v in what.items() if not np.all(np.isfinite(v))]
+        raise InvalidInput(
+            f"{label(where, task)}: the task's {', '.join(bad) or 'rows'} must be finite, got "
+            + "; ".join(f"{n} = {what[n]!r}" for n in bad)
+        )
+    return a, b
 
 
 def inequality_rows(
-    entry: Any, configuration: mink.Configuration, dt: float, where: str
+    entry: Any, configuration: mink.Configuration, dt: float, where: Where
 ) -> tuple[np.ndarray, np.ndarray]:
     nv = configuration.model.nv
     try:
         con = entry.compute_qp_inequalities(configuration, dt)
     except mink.exceptions.MinkError as exc:
-        raise InvalidInput(f"{where}: {exc}") from exc
+        raise InvalidInput(f"{label(where, entry)}: {exc}") from exc
     if con.G is None and con.h is None:
         return np.zeros((0, nv)), np.zeros(0)
-    g, h = check_rows(con.G, con.h, nv, where)
+    g, h = check_rows(con.G, con.h, nv, label(where, entry))
     cost = float(getattr(entry, "cost", 1.0))
     if not np.isfinite(cost) or cost < 0:
-        raise InvalidInput(f"{where}: cost must be a finite scalar >= 0, got {cost!r}")
+        raise InvalidInput(
+            f"{label(where, entry)}: cost must be a finite scalar >= 0, got {cost!r}"
+        )
     keep = np.isfinite(h)
     if cost == 0.0:
         keep[:] = False
@@ -115,11 +161,13 @@ def default_limits(model: Any) -> list[Any]:
 
 def check_dt(dt: Any) -> float:
     """``dt`` as a float, or :class:`InvalidInput` unless finite and positive [s]."""
+    if type(dt) is float and 0.0 < dt < math.inf:
+        return dt
     try:
         value = float(dt)
     except (TypeError, ValueError):
         raise InvalidInput(f"dt must be a positive finite number [s], got {dt!r}") from None
-    if not (np.isfinite(value) and value > 0.0):
+    if not (math.isfinite(value) and value > 0.0):
         raise InvalidInput(f"dt must be a positive finite number [s], got {dt!r}")
     return value
 
