@@ -30,6 +30,7 @@ import mink
 import mujoco
 import numpy as np
 
+from .backends import backend_of
 from .exceptions import InvalidInput, UnknownFrame
 from .hierarchy import check_dt, solve_ik_result
 from .scenes import velocity_limit
@@ -164,6 +165,7 @@ class Controller:
         self.model = model
         self.dt = check_dt(dt)
         self.levels = [list(level) for level in levels]
+        backend_of(solver)  # UnknownSolver now, not at the first step
         self.solver = solver
         self.limits = default_limits(model) if limits is None else list(limits)
         self.options = options
@@ -213,7 +215,7 @@ class Controller:
         self.configuration.update(data.qpos)
         sample = None
         for k, (task, trajectory) in enumerate(self._cartesian):
-            s = trajectory.apply(task, now)
+            s = trajectory.apply(task, now, self.dt)
             sample = s if k == 0 else sample
         for task, joint_trajectory in self._joint:
             joint_trajectory.apply(task, now)

@@ -92,9 +92,16 @@ class RunLog:
 
     @property
     def orientation_error(self) -> np.ndarray:
-        """(N,) angle between frame and target orientations [rad] (NaN if position-only)."""
-        dots = np.abs(np.sum(self.tip_quat * self.target_quat, axis=1))
-        return 2.0 * np.arccos(np.clip(dots, 0.0, 1.0))
+        """(N,) angle between frame and target orientations [rad] (NaN if position-only).
+
+        ``2 atan2(|v|, |w|)`` of the relative quaternion ``(w, v) = conj(q_ref) q``,
+        accurate near zero (``arccos`` of the dot product loses half the digits).
+        """
+        w0, v0 = self.target_quat[:, :1], self.target_quat[:, 1:]
+        w1, v1 = self.tip_quat[:, :1], self.tip_quat[:, 1:]
+        w = np.abs(np.sum(self.target_quat * self.tip_quat, axis=1))
+        vec = w0 * v1 - w1 * v0 - np.cross(v0, v1)
+        return 2.0 * np.arctan2(np.linalg.norm(vec, axis=1), w)
 
     def columns(self) -> dict[str, np.ndarray]:
         """The log as named 1-D columns (one per array column), for CSV."""

@@ -94,10 +94,20 @@ class Trajectory(ABC):
     def sample(self, t: float) -> TargetSample:
         """The target at time ``t`` [s]."""
 
-    def apply(self, task: Any, t: float) -> TargetSample:
-        """Set ``task``'s target (position, orientation, velocity) to the sample at ``t``."""
+    def apply(self, task: Any, t: float, dt: float | None = None) -> TargetSample:
+        """Set ``task``'s target (position, orientation, velocity) to the sample at ``t``.
+
+        With a control period ``dt`` [s], the linear feed-forward is the secant
+        ``(p(t + dt) - p(t)) / dt`` rather than ``pdot(t)``: a level met exactly then moves
+        the tip by ``p(t + dt) - p(t)``, so the tracking error carries no ``dt^2 pddot / 2``
+        per step (on a circle that term alone would leave a lag of ``dt r w^2 / (2 a)``).
+        """
         s = self.sample(t)
-        task.set_target(position=s.position, orientation=s.orientation, velocity=s.velocity)
+        velocity = s.velocity
+        if dt is not None and self.moving:
+            velocity = velocity.copy()
+            velocity[:3] = (self.sample(t + dt).position - s.position) / dt
+        task.set_target(position=s.position, orientation=s.orientation, velocity=velocity)
         return s
 
     @property

@@ -232,9 +232,8 @@ def _text(r: dict[str, Any], controller: Any) -> str:
         if r["converged"]
         else f"no (within {r['duration']:.3f} s)"
     )
-    rule = f"tip error < {crit['tol']:g} m" + (
-        "" if crit["moving"] else f", |v| < {crit['vtol']:g}"
-    )
+    still = "" if crit["moving"] else f", |v| < {crit['vtol']:g} rad/s"
+    rule = f"tip error < {crit['tol']:g} m{still}"
     levels = ", ".join(
         f"level {k + 1} ({'+'.join(type(t).__name__ for t in lv)}) {_fmt(x)}"
         for k, (lv, x) in enumerate(zip(controller.levels, r["level_residuals"], strict=True))
