@@ -32,6 +32,7 @@ along the self-motion manifold. A failed solve returns the best point it saw.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -41,7 +42,12 @@ import numpy as np
 
 from .exceptions import InvalidInput
 from .planar import _fk_jacobian, check_links, closest_reachable, planar_reach
-from .position_recovery import is_stationary, levenberg_marquardt, projected_descent
+from .position_recovery import (
+    escape_saddle,
+    is_stationary,
+    levenberg_marquardt,
+    projected_descent,
+)
 from .projector import pinv
 
 __all__ = [
@@ -182,19 +188,27 @@ def _step(
     ``scipy.linalg.null_space``'s rank (eps max(m, n) relative), ``N (N^T N)^-1 N^T``.
     """
     u, sv, vt = np.linalg.svd(jac)
-    top = sv[0]
+    top = float(sv[0])
     if s.damping > 0.0:
         inv = sv / (sv * sv + s.damping * s.damping)
     else:
-        inv = np.divide(1.0, sv, out=np.zeros_like(sv), where=sv > 1e-15 * top)
+        inv = np.array([1.0 / x if x > 1e-15 * top else 0.0 for x in sv.tolist()])
     j_pinv = (vt[: sv.size].T * inv) @ u.T
-    basis = vt[int(np.sum(sv > top * _EPS * max(jac.shape))) :].T
-    proj = basis @ np.linalg.inv(basis.T @ basis) @ basis.T
+    basis = vt[int(np.count_nonzero(sv > top * _EPS * max(jac.shape))) :].T
+    gram = basis.T @ basis
+    if gram.shape == (1, 1):  # the common case, without LAPACK's overhead
+        proj = (basis * (1.0 / gram[0, 0])) @ basis.T
+    else:
+        proj = basis @ np.linalg.inv(gram) @ basis.T
     projected = proj @ err_q
     primary = s.alpha * j_pinv @ dx
     if s.secondary == "seed":
         return primary, s.beta * projected, projected
-    return primary, pinv(mask[:, None] * proj) @ (s.beta * err_q - mask * primary), projected
+    # Levenberg-Marquardt damping |r|: bounded where a masked target is unattainable
+    # (M P loses rank at the closest attainable value), undamped as r -> 0.
+    residual = s.beta * err_q - mask * primary
+    damping = float(np.linalg.norm(residual))
+    return primary, pinv(mask[:, None] * proj, damping=damping) @ residual, projected
 
 
 @dataclass
@@ -233,7 +247,7 @@ class _Problem:
         while len(self.trace) < s.max_iterations:
             tip, jac = _fk_jacobian(self.lengths, q)
             dx = self.target - tip
-            err = float(np.linalg.norm(dx))
+            err = math.sqrt(float(dx @ dx))
             self.trace.append(err)
             if err < self.best_err:
                 self.best_q, self.best_err = q.copy(), err
@@ -243,11 +257,11 @@ class _Problem:
             primary, secondary, projected = _step(jac, dx, err_q, self.weights, s)
             dq = primary + secondary
             q = q + dq
-            step = float(np.linalg.norm(dq))
+            step = math.sqrt(float(dq @ dq))
             if (
                 err < s.tip_tol
                 and step < s.step_tol
-                and (s.secondary_tol is None or np.linalg.norm(projected) < s.secondary_tol)
+                and (s.secondary_tol is None or math.sqrt(projected @ projected) < s.secondary_tol)
             ):
                 return q, "converged"
             if err >= s.tip_tol and is_stationary(jac, dx):
@@ -278,6 +292,8 @@ class _Problem:
             return q, "closest" if outcome == "converged" else outcome
         tol = min(s.tip_tol, 1e-10 * r_max)
         q, _, outcome = lm(lengths, self.target, self.best_q, tol, budget)
+        if outcome == "stationary":
+            q, outcome = escape_saddle(lengths, self.target, q, tol, s.max_iterations, trace)
         if outcome != "converged":
             return q, outcome
         return projected_descent(

@@ -1,6 +1,6 @@
 r"""What the position-level solver does when the seed's iteration stalls.
 
-Two robust pieces, on the analytic planar kinematics:
+Three robust pieces, on the analytic planar kinematics:
 
 1. :func:`levenberg_marquardt`: the tip alone to a goal,
    ``dq = J^T (J J^T + mu |dx|^2 I)^{-1} dx`` (``dx`` clamped to ``max_move``), a step
@@ -9,8 +9,10 @@ Two robust pieces, on the analytic planar kinematics:
    Sugihara 2011). It converges to a reachable goal, also to a singular one on
    the workspace boundary (the closest point of an unreachable target), and stops
    at a pose where the tip cannot approach the goal, ``|J^T dx|`` below
-   ``1e-9 sigma_max(J) |dx|``. It is also the corrector of the manifold tracer.
-2. :func:`projected_descent`: with the tip on the target, descend the secondary
+   ``1e-9 |J| |dx|``. It is also the corrector of the manifold tracer.
+2. :func:`escape_saddle`: from a pose where the tip cannot approach a reachable
+   goal to first order, Levenberg-Marquardt from small null-space perturbations.
+3. :func:`projected_descent`: with the tip on the target, descend the secondary
    objective along the self-motion manifold: the secondary step ``d`` (the seed's
    ``beta P M e``, or the masked level-2 step), scaled by ``g``, then corrected
    back to the manifold; kept only if the objective fell (then ``g`` doubles up
@@ -33,10 +35,11 @@ STATIONARY = 1e-9
 
 
 def is_stationary(jac: np.ndarray, dx: np.ndarray) -> bool:
-    """Whether ``dx`` (2,) is orthogonal to the range of ``jac`` (2, n), to ``STATIONARY``."""
-    return bool(
-        np.linalg.norm(jac.T @ dx) <= STATIONARY * np.linalg.norm(jac, 2) * np.linalg.norm(dx)
-    )
+    """Whether ``dx`` (2,) is orthogonal to the range of ``jac`` (2, n), to ``STATIONARY``.
+
+    Relative to the Frobenius norm of ``jac`` (cheaper than sigma_max, within sqrt 2).
+    """
+    return bool(np.linalg.norm(jac.T @ dx) <= STATIONARY * np.linalg.norm(jac) * np.linalg.norm(dx))
 
 
 def levenberg_marquardt(
@@ -84,6 +87,40 @@ def levenberg_marquardt(
         if since >= stall_iterations:
             return q, err, "no progress"
     return q, err, "iteration cap"
+
+
+def escape_saddle(
+    lengths: np.ndarray,
+    goal: np.ndarray,
+    q: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    trace: list[float],
+    radius: float = 0.1,
+) -> tuple[np.ndarray, str]:
+    """Leave a saddle of the distance to a reachable goal: ``J^T dx = 0``, ``dx != 0``.
+
+    First order sees no way down there (the seed's start ``q = 0`` with the goal
+    on the x axis); second order does, along the null space of ``J``. Try
+    :func:`levenberg_marquardt` from ``q +- radius v`` for each unit null-space
+    direction ``v`` [rad]; the first that converges wins.
+
+    Returns:
+        ``(q, outcome)``: ``"converged"``, ``"stationary"`` (no escape) or ``"iteration cap"``.
+    """
+    _, sv, vt = np.linalg.svd(_fk_jacobian(lengths, q)[1])
+    for direction in vt[int(np.sum(sv > 1e-12 * sv[0])) :]:
+        for sign in (1.0, -1.0):
+            budget = max_iterations - len(trace)
+            if budget <= 0:
+                return q, "iteration cap"
+            start = q + sign * radius * direction
+            escaped, _, outcome = levenberg_marquardt(
+                lengths, goal, start, tol, budget, trace=trace
+            )
+            if outcome == "converged":
+                return escaped, outcome
+    return q, "stationary"
 
 
 def projected_descent(
