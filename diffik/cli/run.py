@@ -184,15 +184,14 @@ def run(args: argparse.Namespace) -> int:
     }
     log = simulate(controller, args.duration, args.mode, q0, meta)
     summary = summarize(log, model, args.tol, args.vtol, moving=traj is not None and traj.moving)
-    files = _write(args, model, log, summary)
     result = summary.to_dict()
     result.update(
         scene=str(args.scene),
         mode=args.mode,
         final_q=log.q[-1].tolist(),
         controller_time_per_1000_steps=1000.0 * summary.controller_time / summary.steps,
-        files=[str(f) for f in files],
     )
+    result["files"] = [str(f) for f in _write(args, model, log, result)]
     if args.json:
         print(json.dumps(result))
     else:
@@ -202,14 +201,16 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary.converged else 1
 
 
-def _write(args: argparse.Namespace, model: mujoco.MjModel, log: Any, summary: Any) -> list[Path]:
+def _write(
+    args: argparse.Namespace, model: mujoco.MjModel, log: Any, result: dict[str, Any]
+) -> list[Path]:
     files: list[Path] = []
     if args.out is not None:
         from ..run_figures import write_run_figures
 
         args.out.mkdir(parents=True, exist_ok=True)
         files += [log.save(args.out / "log.npz"), log.save(args.out / "log.csv")]
-        (args.out / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
+        (args.out / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
         files.append(args.out / "summary.json")
         names = [f"level {k + 1}" for k in range(log.level_residuals.shape[1])]
         files += write_run_figures(log, model, args.out, names)
