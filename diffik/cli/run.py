@@ -44,7 +44,7 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "run",
         help="run the controller in a MuJoCo loop (the main job)",
-        description=__doc__,
+        description=(__doc__ or "").replace("``", ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scene", default="planar3", help="scene name or MJCF path (default planar3)")
