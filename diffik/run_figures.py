@@ -22,6 +22,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .controller import is_planar
+from .plots import plot_arm
 from .run_log import RunLog, joint_vmax
 from .scenes import joint_names, planar_links
 
@@ -29,36 +30,33 @@ from .scenes import joint_names, planar_links
 FLOOR = 1e-16
 
 
-def _draw_arm(ax: Any, links: np.ndarray, q: np.ndarray, **style: Any) -> None:
-    """A planar arm: links as a polyline from the base, joints as dots."""
-    angles = np.cumsum(q)
-    pts = np.zeros((links.size + 1, 2))
-    pts[1:, 0] = np.cumsum(links * np.cos(angles))
-    pts[1:, 1] = np.cumsum(links * np.sin(angles))
-    ax.plot(pts[:, 0], pts[:, 1], marker="o", markersize=3, **style)
-
-
 def arm_poses_figure(log: RunLog, model: mujoco.MjModel, path: Path, poses: int = 8) -> Path | None:
-    """The arm at ``poses`` evenly spaced steps (planar scenes only; else None)."""
+    """The arm at ``poses`` steps evenly spaced along the tip's path (planar scenes only).
+
+    Spacing by path length rather than time keeps the poses apart while the arm moves
+    and does not stack them once it rests. Returns None for non-planar scenes.
+    """
     if not is_planar(model):
         return None
     links = planar_links(model)
-    reach = float(links.sum())
     fig = Figure(figsize=(6, 6))
     ax = fig.add_subplot(1, 1, 1)
-    rows = np.unique(np.linspace(0, log.steps - 1, poses).round().astype(int))
+    travel = np.concatenate(
+        [[0.0], np.cumsum(np.linalg.norm(np.diff(log.tip_position, axis=0), axis=1))]
+    )
+    marks = np.linspace(0.0, travel[-1], poses) if travel[-1] > 0 else np.zeros(1)
+    rows = np.unique(
+        np.append(np.searchsorted(travel, marks), log.steps - 1).clip(0, log.steps - 1)
+    )
     for j, k in enumerate(rows):
         shade = 0.85 - 0.75 * j / max(len(rows) - 1, 1)
-        _draw_arm(ax, links, log.q[k], color=(shade, shade, 0.9), linewidth=2)
+        plot_arm(ax, links, log.q[k], color=(shade, shade, 0.9), markersize=3)
         x, y = (float(c) for c in log.tip_position[k, :2])
-        ax.annotate(f"{log.t[k]:.2f} s", (x, y), fontsize=7)
+        ax.annotate(
+            f"{log.t[k]:.2f} s", (x, y), fontsize=7, xytext=(4, -8), textcoords="offset points"
+        )
     ax.plot(*log.tip_position[:, :2].T, color="tab:red", linewidth=1, label="tip path")
-    _plot_target_xy(ax, log)
-    ax.set_xlim(-1.05 * reach, 1.05 * reach)
-    ax.set_ylim(-1.05 * reach, 1.05 * reach)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    _plot_target_xy(ax, log)  # plot_arm sized the axes to the reach, equal aspect
     ax.set_title(f"Arm poses over {log.t[-1]:.2f} s ({_mode(log)})")
     ax.legend(loc="lower left", fontsize=8)
     fig.savefig(path, dpi=110, bbox_inches="tight")
