@@ -10,8 +10,9 @@ Three robust pieces, on the analytic planar kinematics:
    the workspace boundary (the closest point of an unreachable target), and stops
    at a pose where the tip cannot approach the goal, ``|J^T dx|`` below
    ``1e-9 |J| |dx|``. It is also the corrector of the manifold tracer.
-2. :func:`escape_saddle`: from a pose where the tip cannot approach a reachable
-   goal to first order, Levenberg-Marquardt from small null-space perturbations.
+2. :func:`escape_saddle`: from a pose where the tip cannot approach the goal to
+   first order (a saddle or a maximum of the distance), Levenberg-Marquardt from
+   small perturbations.
 3. :func:`projected_descent`: with the tip on the target, descend the secondary
    objective along the self-motion manifold: the secondary step ``d`` (the seed's
    ``beta P M e``, or the masked level-2 step), scaled by ``g``, then corrected
@@ -98,18 +99,20 @@ def escape_saddle(
     trace: list[float],
     radius: float = 0.1,
 ) -> tuple[np.ndarray, str]:
-    """Leave a saddle of the distance to a reachable goal: ``J^T dx = 0``, ``dx != 0``.
+    """Leave a stationary point of the distance to a goal: ``J^T dx = 0``, ``dx != 0``.
 
     First order sees no way down there (the seed's start ``q = 0`` with the goal
-    on the x axis); second order does, along the null space of ``J``. Try
-    :func:`levenberg_marquardt` from ``q +- radius v`` for each unit null-space
-    direction ``v`` [rad]; the first that converges wins.
+    on the x axis, ahead of the tip or behind the base); second order does. Try
+    :func:`levenberg_marquardt` from ``q +- radius v`` for each right singular
+    vector ``v`` of ``J`` [rad], null-space directions first; the first that
+    converges wins.
 
     Returns:
         ``(q, outcome)``: ``"converged"``, ``"stationary"`` (no escape) or ``"iteration cap"``.
     """
     _, sv, vt = np.linalg.svd(_fk_jacobian(lengths, q)[1])
-    for direction in vt[int(np.sum(sv > 1e-12 * sv[0])) :]:
+    rank = int(np.sum(sv > 1e-12 * sv[0]))
+    for direction in np.vstack([vt[rank:], vt[:rank]]):  # null-space directions first
         for sign in (1.0, -1.0):
             budget = max_iterations - len(trace)
             if budget <= 0:

@@ -125,6 +125,14 @@ def test_unreachable_target_ends_at_the_closest_point() -> None:
         assert result.error == pytest.approx(8.0, abs=1e-3)
 
 
+def test_target_behind_the_stretched_arm() -> None:
+    # At q = 0 the tip is at the farthest point from (-13, 0): a maximum, J^T dx = 0.
+    result = diffik.solve_position_ik(LINKS, [-13.0, 0.0])
+    assert not result.converged and result.reason.endswith("closest point returned")
+    np.testing.assert_allclose(result.tip, [-12.0, 0.0], atol=1e-6)
+    assert len(result.error_trace) == result.iterations <= SEED_SETTINGS.max_iterations
+
+
 @settings(derandomize=True, max_examples=25, deadline=None)
 @given(
     st.floats(-np.pi, np.pi),
