@@ -173,27 +173,16 @@ def test_arm7_reaches_twenty_random_reachable_poses(tmp_path: Path) -> None:
 
 #: The loop integrates per-step differences: a per-step bias d shifts the fixed point by
 #: d / gain (gain 0.01), and the velocity-saturated transient amplifies more. Active-set
-#: solvers and polished ADMM meet hdaqp to 1e-6 [rad] along the whole seed run (measured:
-#: daqp 6e-7, quadprog and pyqpmad 3e-11, osqp 9e-9, scs 2e-9). Interior-point solvers
-#: are looser when the velocity limit is active (per step up to 6e-5 rad, measured):
-#: along the run they meet it to IPM_TRAJECTORY [rad] (measured 2e-3 cvxopt, 5e-4
-#: clarabel, 2e-4 piqp, 6e-5 proxqp).
+#: solvers and ADMM with tight settings meet hdaqp to 1e-6 [rad] along the whole seed run
+#: (measured: daqp 6e-7, quadprog and pyqpmad 8e-11, osqp 1e-9, qpalm 9e-9, scs 2e-9).
+#: Interior-point solvers are looser when the velocity limit is active (per step up to
+#: 6e-5 rad, measured): along the run they meet it to IPM_TRAJECTORY [rad] (measured
+#: 1.9e-3 cvxopt, 4.9e-4 clarabel, 1.7e-4 piqp, 5.5e-5 proxqp).
 TRAJECTORY = 1e-6
 IPM_TRAJECTORY = 5e-3
 IPM = ("clarabel", "cvxopt", "piqp", "proxqp")
-KNOWN_FAILURES = {"qpalm": "no solution found on level 2 (reported to the backends' owner)"}
-
-
-def _solver_params() -> list:
-    out = []
-    for s in tight_solvers():
-        if s in ("hdaqp", "closed-form"):  # the reference; the closed form refuses limits
-            continue
-        marks = []
-        if s in KNOWN_FAILURES:
-            marks = [pytest.mark.xfail(raises=diffik.SolverFailure, strict=True)]
-        out.append(pytest.param(s, marks=marks))
-    return out
+#: The reference, and the closed form (which refuses the limits' inequality rows).
+NOT_COMPARED = ("hdaqp", "closed-form")
 
 
 @pytest.fixture(scope="module")
@@ -201,7 +190,7 @@ def reference(model):
     return seed_run(model, 0.5)[0]
 
 
-@pytest.mark.parametrize("solver", _solver_params())
+@pytest.mark.parametrize("solver", [s for s in tight_solvers() if s not in NOT_COMPARED])
 def test_tight_solvers_give_the_same_trajectory(model, reference, solver) -> None:
     log, *_ = seed_run(model, 0.5, solver=solver)
     bound = IPM_TRAJECTORY if solver in IPM else TRAJECTORY
