@@ -97,6 +97,7 @@ def escape_saddle(
     tol: float,
     max_iterations: int,
     trace: list[float],
+    target: np.ndarray | None = None,
     radius: float = 0.1,
 ) -> tuple[np.ndarray, str]:
     """Leave a stationary point of the distance to a goal: ``J^T dx = 0``, ``dx != 0``.
@@ -105,7 +106,7 @@ def escape_saddle(
     on the x axis, ahead of the tip or behind the base); second order does. Try
     :func:`levenberg_marquardt` from ``q +- radius v`` for each right singular
     vector ``v`` of ``J`` [rad], null-space directions first; the first that
-    converges wins.
+    converges wins. ``trace`` gets the tip error to ``target`` (default ``goal``).
 
     Returns:
         ``(q, outcome)``: ``"converged"``, ``"stationary"`` (no escape) or ``"iteration cap"``.
@@ -119,7 +120,7 @@ def escape_saddle(
                 return q, "iteration cap"
             start = q + sign * radius * direction
             escaped, _, outcome = levenberg_marquardt(
-                lengths, goal, start, tol, budget, trace=trace
+                lengths, goal, start, tol, budget, trace=trace, target=target
             )
             if outcome == "converged":
                 return escaped, outcome
