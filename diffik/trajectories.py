@@ -279,10 +279,6 @@ class JointTrajectory(ABC):
         task.set_target(q_des, mask)
         return q_des, mask
 
-    def describe(self) -> dict[str, Any]:
-        """The settings, JSON-ready."""
-        return {"kind": type(self).__name__}
-
 
 def _vector(value: Any, name: str, n: int | None = None) -> np.ndarray:
     try:
@@ -315,10 +311,6 @@ class JointTarget(JointTrajectory):
         _time(t)
         return self.q_des, self.mask
 
-    def describe(self) -> dict[str, Any]:
-        mask = None if self.mask is None else self.mask.tolist()
-        return {"kind": "joint_target", "q_des": self.q_des.tolist(), "mask": mask}
-
 
 class JointWaypoints(JointTrajectory):
     """Joint targets interpolated linearly between ``(times[i], q_des[i])``, held outside.
@@ -345,12 +337,3 @@ class JointWaypoints(JointTrajectory):
         t = _time(t)
         q = np.array([np.interp(t, self.times, col) for col in self.q_des.T])
         return q, self.mask
-
-    def describe(self) -> dict[str, Any]:
-        mask = None if self.mask is None else self.mask.tolist()
-        return {
-            "kind": "joint_waypoints",
-            "times": self.times.tolist(),
-            "q_des": self.q_des.tolist(),
-            "mask": mask,
-        }

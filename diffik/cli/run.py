@@ -128,8 +128,8 @@ def _trajectory(args: argparse.Namespace, planar: bool, tip0: np.ndarray, rot0: 
     return LineTrajectory(points, speed, orientation=rot0)
 
 
-def build(model: mujoco.MjModel, args: argparse.Namespace) -> tuple[Any, np.ndarray]:
-    """The controller (levels and targets bound) and start joints ``q0`` for ``args``."""
+def build(model: mujoco.MjModel, args: argparse.Namespace) -> tuple[Any, np.ndarray, Any]:
+    """The controller (levels and targets bound), start joints ``q0``, joint target."""
     from ..controller import Controller, default_limits, is_planar, seed_levels
     from ..trajectories import JointTarget
 
@@ -154,8 +154,9 @@ def build(model: mujoco.MjModel, args: argparse.Namespace) -> tuple[Any, np.ndar
     q_des = _vec(args.q_des, "--q-des", model.nq)
     q_des = q_des if q_des is not None else (np.zeros(model.nq) if planar else q0)
     mask = _vec(args.mask, "--mask", model.nv)
-    controller.bind(joints, JointTarget(q_des, np.ones(model.nv) if mask is None else mask))
-    return controller, q0
+    joint_target = JointTarget(q_des, np.ones(model.nv) if mask is None else mask)
+    controller.bind(joints, joint_target)
+    return controller, q0, joint_target
 
 
 def run(args: argparse.Namespace) -> int:
@@ -170,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     if args.video is not None and args.video.suffix.lower() not in (".mp4", ".gif"):
         raise CLIError(f"--video: expected a .mp4 or .gif file, got {str(args.video)!r}")
     model = load_scene(args.scene)
-    controller, q0 = build(model, args)
+    controller, q0, joint_target = build(model, args)
     traj = controller.target_trajectory
     meta = {
         "scene": str(args.scene),
@@ -181,6 +182,8 @@ def run(args: argparse.Namespace) -> int:
         "levels": [[type(t).__name__ for t in level] for level in controller.levels],
         "limits": list(controller.limit_names),
         "formulation": args.formulation,
+        "q_des": joint_target.q_des.tolist(),
+        "mask": joint_target.mask.tolist(),
     }
     log = simulate(controller, args.duration, args.mode, q0, meta)
     summary = summarize(log, model, args.tol, args.vtol, moving=traj is not None and traj.moving)
