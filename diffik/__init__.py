@@ -2,6 +2,7 @@
 
 __version__ = "0.1.0"
 
+from .continuation import trace_manifold
 from .controller import Controller, StepRecord, default_limits, seed_levels
 from .exceptions import (
     DiffIKError,
@@ -30,7 +31,7 @@ from .hierarchy import (
     solve_ik_result,
 )
 from .inequality_tasks import HalfPlaneTask, JointRangeTask
-from .manifold import ManifoldResult, sweep_manifold, torus_distance, trace_manifold, wrap_angle
+from .manifold import ManifoldResult, sweep_manifold, torus_distance, wrap_angle
 from .planar import (
     closest_reachable,
     planar_fk,

@@ -34,6 +34,8 @@ __all__ = [
     "planar_jacobian",
     "planar_joint_positions",
     "planar_reach",
+    "torus_distance",
+    "wrap_angle",
 ]
 
 
@@ -137,6 +139,19 @@ def planar_reach(links: Sequence[float] | np.ndarray) -> tuple[float, float]:
     lengths = check_links(links)
     total = float(lengths.sum())
     return max(0.0, 2.0 * float(lengths.max()) - total), total
+
+
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_angle(q: np.ndarray) -> np.ndarray:
+    """Angles wrapped to ``(-pi, pi]`` [rad], any shape."""
+    return np.pi - np.mod(np.pi - np.asarray(q, dtype=float), TWO_PI)
+
+
+def torus_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance on the torus (angles modulo 2 pi) [rad], over the last axis."""
+    return np.linalg.norm(wrap_angle(np.asarray(a) - np.asarray(b)), axis=-1)
 
 
 def _fk_jacobian(lengths: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ..manifold import sweep_manifold, trace_manifold
+from ..continuation import trace_manifold
+from ..manifold import sweep_manifold
 from .common import CLIError, parse_vector
 from .ik import add_settings_arguments, planar_scene_links, settings_from
 
