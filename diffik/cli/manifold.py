@@ -22,8 +22,11 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..continuation import trace_manifold
 from ..manifold import sweep_manifold
+from ..planar import planar_reach
 from .common import CLIError, parse_vector
 from .ik import add_settings_arguments, planar_scene_links, settings_from
 
@@ -55,6 +58,13 @@ def run(args: argparse.Namespace) -> int:
     links = planar_scene_links(args.scene)
     n = links.size
     target = parse_vector(args.target, "--target", 2)
+    r_min, r_max = planar_reach(links)
+    distance = float(np.linalg.norm(target))
+    if not r_min <= distance <= r_max:
+        raise CLIError(
+            f"--target: expected a reachable point, {r_min:g} <= |target| <= {r_max:g} m, "
+            f"got {args.target!r} (|target| = {distance:.6g} m)"
+        )
     start = None if args.start is None else parse_vector(args.start, "--start", n)
     if args.points < 2:
         raise CLIError(f"--points: expected an integer >= 2, got {args.points}")
