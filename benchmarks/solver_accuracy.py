@@ -8,19 +8,25 @@ for each available solver with its tabled settings, the worst relative
   rank-deficient or infeasible, seeded);
 - the seed's two levels on planar3 and planar7 at 50 random configurations each
   (seed and masked formulations);
-- arm7 with a pose task over a posture task at 50 random configurations.
+- arm7 with a pose task over a posture task at 50 random configurations;
+
+and, with limits, the worst error of the level residuals over 50 random two-level
+problems with an active box (nv 3 or 4), against an exhaustive active-set search.
 
 Usage: ``python benchmarks/solver_accuracy.py [solver ...]``.
 """
 
 from __future__ import annotations
 
+import itertools
 import sys
 import warnings
 from collections.abc import Iterator
+from typing import Any
 
 import mink
 import numpy as np
+import scipy.linalg
 
 import diffik
 from diffik.backends import available_solvers, tolerance
@@ -97,26 +103,103 @@ def _well_posed(h: Hierarchy) -> Iterator[Hierarchy]:
         yield h
 
 
-def measure(solvers: list[str], count: int = 50) -> dict[str, float]:
-    """Worst ``|dq - dq_cf|_inf / max(1, |dq_cf|_inf)`` per solver (``inf``: it failed)."""
+def _box_reference(
+    a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray, lb: np.ndarray, ub: np.ndarray
+) -> tuple[float, float]:
+    """``(r1, r2)`` of a two-level box problem by exhaustive active-set search (nv <= 4)."""
+    best1, best2 = np.inf, np.inf
+    n = lb.size
+    patterns = list(itertools.product((0, 1, 2), repeat=n))  # 0 free, 1 at lb, 2 at ub
+
+    def solve(pattern: tuple[int, ...], eq: tuple[np.ndarray, np.ndarray] | None) -> Any:
+        fixed = np.array([p != 0 for p in pattern])
+        x = np.where(np.array(pattern) == 1, lb, ub).astype(float)
+        free = ~fixed
+        rhs2 = b2 - a2[:, fixed] @ x[fixed] if eq is not None else b1 - a1[:, fixed] @ x[fixed]
+        m2 = a2[:, free] if eq is not None else a1[:, free]
+        base = np.zeros(int(free.sum()))
+        null = np.eye(base.size)
+        if eq is not None:
+            rhs1 = eq[1] - eq[0][:, fixed] @ x[fixed]
+            a1f = eq[0][:, free]
+            if base.size:
+                base = np.linalg.lstsq(a1f, rhs1, rcond=None)[0]
+                null = scipy.linalg.null_space(a1f)
+            if np.linalg.norm(a1f @ base - rhs1) > 1e-9 * max(1.0, np.linalg.norm(rhs1)):
+                return None
+        if null.shape[1]:
+            base = base + null @ np.linalg.lstsq(m2 @ null, rhs2 - m2 @ base, rcond=None)[0]
+        x[free] = base
+        return x if np.all(x >= lb - 1e-9) and np.all(x <= ub + 1e-9) else None
+
+    x1 = None
+    for pat in patterns:
+        x = solve(pat, None)
+        if x is not None and np.linalg.norm(a1 @ x - b1) < best1 - 1e-12:
+            best1, x1 = float(np.linalg.norm(a1 @ x - b1)), x
+    assert x1 is not None
+    y1 = a1 @ x1
+    for pat in patterns:
+        x = solve(pat, (a1, y1))
+        if x is not None:
+            best2 = min(best2, float(np.linalg.norm(a2 @ x - b2)))
+    return best1, best2
+
+
+def box_problems(count: int, seed: int = 2) -> list[tuple[Hierarchy, tuple[float, float]]]:
+    """Two-level random problems with an active box, with their exact residuals."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        nv = int(rng.integers(3, 5))
+        a1 = rng.normal(size=(int(rng.integers(1, nv)), nv))
+        a2 = rng.normal(size=(nv, nv))
+        b1, b2 = 3.0 * rng.normal(size=a1.shape[0]), 3.0 * rng.normal(size=nv)
+        lb, ub = -rng.uniform(0.2, 1.0, nv), rng.uniform(0.2, 1.0, nv)
+        g = np.vstack([np.eye(nv), -np.eye(nv)])
+        h = Hierarchy.from_arrays([(a1, b1), (a2, b2)], G=g, h=np.concatenate([ub, -lb]))
+        out.append((h, _box_reference(a1, b1, a2, b2, lb, ub)))
+    return out
+
+
+def measure(solvers: list[str], count: int = 50) -> dict[str, tuple[float, float, int]]:
+    """Per solver: worst relative error without limits, and with an active box.
+
+    Without limits: ``|dq - dq_cf|_inf / max(1, |dq_cf|_inf)``. With the box: the worst
+    ``|r_k - r_k_ref| / max(1, r_ref, |b|_inf)`` of the two levels' residuals; and the
+    number of problems the solver failed on (out of 394).
+    """
     problems = [*random_hierarchies(4 * count), *scene_hierarchies(count)]
     refs = [diffik.solve_hierarchy(p, "closed-form").dq for p in problems]
-    worst: dict[str, float] = {}
+    boxed = box_problems(count)
+    worst: dict[str, tuple[float, float, int]] = {}
     for solver in solvers:
-        err = 0.0
+        free = limited = 0.0
+        fails = 0
         for p, ref in zip(problems, refs, strict=True):
             try:
                 dq = diffik.solve_hierarchy(p, solver).dq
             except diffik.DiffIKError:
-                err = np.inf
-                break
-            err = max(err, float(np.abs(dq - ref).max() / max(1.0, np.abs(ref).max())))
-        worst[solver] = err
+                fails += 1
+                continue
+            free = max(free, float(np.abs(dq - ref).max() / max(1.0, np.abs(ref).max())))
+        for h, (r1, r2) in boxed if solver != "closed-form" else []:
+            try:
+                res = diffik.solve_hierarchy(h, solver).level_residuals
+            except diffik.DiffIKError:
+                fails += 1
+                continue
+            scale = max(1.0, r1, r2, *np.abs(h.levels[0].b), *np.abs(h.levels[1].b))
+            limited = max(limited, abs(res[0] - r1) / scale, abs(res[1] - r2) / scale)
+        worst[solver] = (free, limited, fails)
     return worst
 
 
 if __name__ == "__main__":
     warnings.simplefilter("ignore")
     names = sys.argv[1:] or available_solvers()
-    for name, err in measure(names).items():
-        print(f"{name:12s} worst relative error {err:.1e}   tabled tolerance {tolerance(name):.0e}")
+    for name, (free, limited, fails) in measure(names).items():
+        print(
+            f"{name:12s} worst relative error {free:.1e} free, {limited:.1e} with limits, "
+            f"{fails} failures; tabled tolerance {tolerance(name):.0e}"
+        )

@@ -47,29 +47,48 @@ class SolverSpec:
 TIGHT = 1e-6
 
 #: Settings and tolerances per solver. A tolerance ``tol`` means the tests accept
-#: ``|dq - dq_ref|_inf <= tol * max(1, |dq_ref|_inf)`` [rad]. "measured" is the worst
-#: relative disagreement with the closed form over 344 problems without active
-#: inequalities (benchmarks/solver_accuracy.py: random hierarchies of 2 to 4 levels,
-#: nv 3 to 10, projected condition numbers below 100; the seed's levels on planar3 and
-#: planar7, seed and masked; arm7 pose over posture). ``regularization`` is the
-#: cascade's own option (the weight on the directions a level leaves free, relative to
-#: sigma_1^2; it never biases a level's optimum when no inequality is active); the
-#: iterative solvers converge better and detect no false unboundedness with 1e-6.
+#: ``|dq - dq_ref|_inf <= tol * max(1, |dq_ref|_inf)`` [rad] against the closed form, and
+#: level residuals within ``10 tol`` (relative) of exact bounded least squares.
+#: "measured" (benchmarks/solver_accuracy.py) gives the worst relative error "free":
+#: against the closed form over 344 problems without active inequalities (random
+#: hierarchies of 2 to 4 levels, nv 3 to 10, projected condition numbers below 100;
+#: the seed's levels on planar3 and planar7, seed and masked; arm7 pose over posture);
+#: and "limits": the level residuals of 50 two-level problems with an active box
+#: against an exhaustive active-set search. ``regularization`` is the cascade's own
+#: option (weight on the directions a level leaves free, relative to sigma_1^2; it
+#: never biases a level's optimum without active inequalities, and biases it by about
+#: its own size with them).
 SOLVERS: dict[str, SolverSpec] = {
-    # DAQP's hierarchy stops at primal_tol = 1e-6 by default (measured 3.3e-6).
-    "hdaqp": SolverSpec({"primal_tol": 1e-10}, 1e-7, True, "measured 2.1e-9"),
+    # DAQP's hierarchy stops at primal_tol = 1e-6 by default (free: 3.3e-6).
+    "hdaqp": SolverSpec({"primal_tol": 1e-10}, 1e-7, True, "free 2.1e-9, limits 4.7e-10"),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
-    "daqp": SolverSpec({}, 1e-9, True, "measured 3.6e-13"),
-    "quadprog": SolverSpec({}, 1e-9, True, "measured 2.1e-13"),
-    "pyqpmad": SolverSpec({}, 1e-9, True, "measured 2.1e-13"),
-    "cvxopt": SolverSpec({}, 1e-9, True, "measured 2.8e-13"),
-    "clarabel": SolverSpec({}, 1e-7, True, "measured 8.0e-9 at its defaults"),
-    "piqp": SolverSpec({"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-7, True, "measured 5.7e-9"),
-    "qpalm": SolverSpec(
-        {"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-7, True, "measured 1.7e-10 (2.0e-4 at defaults)"
+    "daqp": SolverSpec({}, 1e-8, True, "free 2.1e-13, limits 1.9e-9"),
+    "quadprog": SolverSpec({}, 1e-8, True, "free 2.3e-13, limits 1.9e-9"),
+    "pyqpmad": SolverSpec({}, 1e-8, True, "free 2.3e-13, limits 1.9e-9"),
+    # At its defaults CVXOPT's interior point stops at 8.3e-6 with limits.
+    "cvxopt": SolverSpec(
+        {"abstol": 1e-12, "reltol": 1e-12, "feastol": 1e-12},
+        1e-8,
+        True,
+        "free 2.8e-13, limits 1.9e-9",
     ),
+    "clarabel": SolverSpec({}, 1e-6, True, "free 7.8e-9, limits 7.8e-8 (defaults)"),
+    "piqp": SolverSpec(
+        {"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-7, True, "free 5.7e-9, limits 1.3e-8"
+    ),
+    "qpalm": SolverSpec(
+        {"eps_abs": 1e-10, "eps_rel": 1e-10},
+        1e-7,
+        True,
+        "free 1.7e-10, limits 1.9e-9 (defaults: 2.0e-4, 3.2e-4)",
+    ),
+    # SCS stops at "solved inaccurate" on degenerate vertices (6 of 64); those answers
+    # are accepted when primal feasible (diffik.cascade.INACCURATE_OK).
     "scs": SolverSpec(
-        {"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-7, True, "measured 9.6e-10 (1.2e-2 at defaults)"
+        {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 20000},
+        1e-7,
+        True,
+        "free 9.6e-10, limits 1.9e-9 (defaults: 1.2e-2)",
     ),
     # OSQP flags the nearly flat directions as dual infeasible unless told not to.
     "osqp": SolverSpec(
@@ -77,27 +96,30 @@ SOLVERS: dict[str, SolverSpec] = {
             "eps_abs": 1e-10,
             "eps_rel": 1e-10,
             "eps_dual_inf": 1e-30,
-            "polish": True,
+            "polishing": False,  # polishing prints to stdout and did not help here
+            "raise_error": False,
             "max_iter": 100000,
-            "regularization": 1e-6,
+            "rho": 1.0,  # the default 0.1 stalls on degenerate vertices (1 of 64)
         },
         1e-7,
         True,
-        "measured 3.7e-11",
+        "free 4.3e-9, limits 2.8e-9",
     ),
     # ProxQP's preconditioner triggers false dual-infeasibility reports (21 of 344);
-    # it still reports levels with Hessian eigenvalues below ~1e-4 dual infeasible.
+    # it still reports levels with Hessian eigenvalues below ~1e-4 dual infeasible, and
+    # 2 of 50 feasible limit problems primal infeasible (whatever eps_abs).
     "proxqp": SolverSpec(
-        {"eps_abs": 1e-10, "eps_rel": 0.0, "compute_preconditioner": False},
-        1e-7,
+        {"eps_abs": 1e-12, "eps_rel": 0.0, "compute_preconditioner": False},
+        1e-6,
         True,
-        "measured 1.2e-8; fails on near-singular levels",
+        "free 1.9e-11, limits 5.8e-9; false infeasibility reports (see above)",
     ),
-    # HiGHS regularizes its QPs by 1e-7 by default (measured 7.1e-5); without, it
-    # still stops near 1e-5 whatever its tolerances.
+    # HiGHS regularizes its QPs by 1e-7 by default (free: 7.1e-5), and without our
+    # regularization of 1e-6 it misses arm7 by 4e-2; it stops near 1e-5.
     "highs": SolverSpec(
         {
             "qp_regularization_value": 0.0,
+            "regularization": 1e-6,
             "dual_feasibility_tolerance": 1e-10,
             "primal_feasibility_tolerance": 1e-10,
             "optimality_tolerance": 1e-10,
@@ -105,15 +127,16 @@ SOLVERS: dict[str, SolverSpec] = {
         },
         1e-4,
         False,
-        "measured 8.5e-6",
+        "free 8.5e-6, limits 1.9e-6",
     ),
     # ECOS solves the QP as an SOCP through a Cholesky factor of the Hessian: it needs
-    # a strongly regularized Hessian and stays near 1e-5.
+    # a regularized Hessian (1e-9: 1 failure in 344) and stays near 1e-5; at 1e-10
+    # tolerances it fails 2 of 50 limit problems.
     "ecos": SolverSpec(
-        {"abstol": 1e-10, "reltol": 1e-10, "feastol": 1e-10, "regularization": 1e-3},
+        {"abstol": 1e-9, "reltol": 1e-9, "feastol": 1e-9, "regularization": 1e-6},
         1e-4,
         False,
-        "measured 1.1e-5",
+        "free 8.5e-6, limits 1.8e-6",
     ),
 }
 

@@ -57,6 +57,10 @@ DENSE = frozenset(qpsolvers.dense_solvers)
 #: qpsolvers hands unconstrained problems of these solvers to SciPy's LSQR instead
 #: (inaccurate on our nearly singular Hessians); they get the far box ``|x|_inf <= FAR``.
 NO_UNCONSTRAINED = frozenset({"clarabel", "scs"})
+#: Solvers whose "solved inaccurate" answers are accepted when primal feasible to
+#: INACCURATE_FEAS (relative).
+INACCURATE_OK = frozenset({"osqp", "scs"})
+INACCURATE_FEAS = 1e-7
 #: The far box [rad]: far beyond any step of a time step, never active.
 FAR = 1e6
 
@@ -88,13 +92,37 @@ def _solve_qp(
         first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
         raise SolverFailure(solver, level, f"{type(exc).__name__}: {first}", problem) from exc
     x = solution.x
-    if not solution.found or x is None or not np.all(np.isfinite(x)):
-        detail = "no solution found"
-        extra = getattr(solution, "extras", None)
-        if isinstance(extra, dict) and "info" in extra:
-            detail += f" ({extra['info']})"
-        raise SolverFailure(solver, level, detail, problem)
+    if x is None or not np.all(np.isfinite(x)):
+        raise SolverFailure(solver, level, f"no solution found ({_status(solution)})", problem)
+    if not solution.found and not _acceptable(solver, solution, g, h, x):
+        raise SolverFailure(solver, level, f"no solution found ({_status(solution)})", problem)
     return np.asarray(x, dtype=float)
+
+
+def _status(solution: qpsolvers.Solution) -> str:
+    """The solver's own status word, when qpsolvers kept it."""
+    extras = solution.extras if isinstance(solution.extras, dict) else {}
+    info = extras.get("info", extras if "status" in extras else None)
+    if info is None:
+        return "no status"
+    if isinstance(info, dict):
+        return str(info.get("status", info.get("status_val", "no status")))
+    return str(getattr(info, "status", info))
+
+
+def _acceptable(
+    solver: str, solution: qpsolvers.Solution, g: np.ndarray | None, h: np.ndarray | None, x: Any
+) -> bool:
+    """Accept the ADMM solvers' "solved inaccurate" answers that are primal feasible.
+
+    OSQP and SCS stop at "solved inaccurate" on degenerate active sets (measured: 6 of
+    64 limit problems for SCS at eps 1e-10); their tolerances in the table cover it.
+    """
+    if solver not in INACCURATE_OK or "inaccurate" not in _status(solution):
+        return False
+    if g is None or h is None:
+        return True
+    return bool(np.all(g @ x <= h + INACCURATE_FEAS * np.maximum(1.0, np.abs(h))))
 
 
 def _split(a: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray, float]:
@@ -181,8 +209,7 @@ def solve_cascade(
         hess = a.T @ a + (regularization * max(1.0, s1 * s1)) * (null @ null.T)
         hess.flat[:: r + 1] += damping * damping
         grad = -(a.T @ (lv.b - lv.A @ dq))
-        g = g_lock @ z_basis
-        h = h_lock - g_lock @ dq
+        g, h = _locked_rows(g_lock, h_lock, z_basis, dq)
         if p:
             c = lv.C @ z_basis
             big = np.zeros((r + p, r + p))
@@ -206,18 +233,32 @@ def solve_cascade(
             z_basis = z_basis @ null
     r = z_basis.shape[1]
     if r:
-        if g_lock.shape[0]:
+        g, h = _locked_rows(g_lock, h_lock, z_basis, dq)
+        if g.shape[0]:
             hess = np.eye(r) * (1.0 + regularization)
-            x = _solve_qp(
-                solver,
-                len(hierarchy.levels) - 1,
-                hess,
-                z_basis.T @ dq,
-                g_lock @ z_basis,
-                h_lock - g_lock @ dq,
-                settings,
-            )
+            x = _solve_qp(solver, len(hierarchy.levels) - 1, hess, z_basis.T @ dq, g, h, settings)
             dq = dq + z_basis @ x
         else:
             dq = dq - z_basis @ (z_basis.T @ dq)
     return dq
+
+
+def _locked_rows(
+    g_lock: np.ndarray, h_lock: np.ndarray, z_basis: np.ndarray, dq: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The inequality rows ``G dq <= h`` seen by ``z`` in ``dq* + Z z``: ``G Z z <= h - G dq*``.
+
+    Rows that ``Z`` cannot move (``G_i Z = 0``, their direction is locked by the higher
+    levels) are dropped: they hold or not whatever ``z``. The right-hand side is kept
+    ``>= 0`` so ``z = 0`` stays feasible when ``dq*`` exceeds a row by the solver's own
+    tolerance; the row then forbids any further excess.
+    """
+    if not g_lock.shape[0]:
+        return g_lock[:, : z_basis.shape[1]], h_lock
+    g = g_lock @ z_basis
+    h = np.maximum(h_lock - g_lock @ dq, 0.0)
+    scale = np.einsum("ij,ij->i", g_lock, g_lock)
+    moving = np.einsum("ij,ij->i", g, g) > 1e-20 * scale
+    if not moving.all():
+        g, h = g[moving], h[moving]
+    return g, h
