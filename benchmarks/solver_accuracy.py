@@ -125,7 +125,7 @@ def _box_reference(
             if base.size:
                 base = np.linalg.lstsq(a1f, rhs1, rcond=None)[0]
                 null = scipy.linalg.null_space(a1f)
-            if np.linalg.norm(a1f @ base - rhs1) > 1e-9 * max(1.0, np.linalg.norm(rhs1)):
+            if np.linalg.norm(a1f @ base - rhs1) > 1e-9 * max(1.0, float(np.linalg.norm(rhs1))):
                 return None
         if null.shape[1]:
             base = base + null @ np.linalg.lstsq(m2 @ null, rhs2 - m2 @ base, rcond=None)[0]
@@ -154,7 +154,8 @@ def box_problems(count: int, seed: int = 2) -> list[tuple[Hierarchy, tuple[float
         nv = int(rng.integers(3, 5))
         a1 = rng.normal(size=(int(rng.integers(1, nv)), nv))
         a2 = rng.normal(size=(nv, nv))
-        b1, b2 = 3.0 * rng.normal(size=a1.shape[0]), 3.0 * rng.normal(size=nv)
+        b1 = 3.0 * rng.normal(size=a1.shape[0])
+        b2 = 3.0 * rng.normal(size=nv)
         lb, ub = -rng.uniform(0.2, 1.0, nv), rng.uniform(0.2, 1.0, nv)
         g = np.vstack([np.eye(nv), -np.eye(nv)])
         h = Hierarchy.from_arrays([(a1, b1), (a2, b2)], G=g, h=np.concatenate([ub, -lb]))

@@ -111,7 +111,7 @@ class Hierarchy:
     @classmethod
     def from_arrays(
         cls,
-        levels: Sequence[tuple[np.ndarray, ...]],
+        levels: Sequence[Sequence[Any]],
         G: np.ndarray | None = None,
         h: np.ndarray | None = None,
         nv: int | None = None,

@@ -7,6 +7,7 @@ SciPy's bounded least squares.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import mink
 import numpy as np
@@ -63,14 +64,14 @@ def random_hierarchies(count: int, seed: int) -> Iterator[Hierarchy]:
 
 
 def seed_levels(
-    model: object, formulation: str = "seed", mask: np.ndarray | None = None
-) -> list[list[object]]:
+    model: Any, formulation: str = "seed", mask: np.ndarray | None = None
+) -> list[list[Any]]:
     """The seed's two levels: the tip (x, y) over the joint target q_des = 0."""
-    n = model.nv  # type: ignore[attr-defined]
+    n = model.nv
     tip = diffik.VelocityTask("tip", axes="xy", gain=SEED_GAIN, max_move=SEED_MAX_MOVE)
     tip.set_target(position=SEED_TARGET)
     joints = diffik.JointTargetTask(
-        model,  # type: ignore[arg-type]
+        model,
         np.zeros(n),
         mask=np.ones(n) if mask is None else mask,
         gain=SEED_GAIN,

@@ -8,6 +8,8 @@ recursive formula and the seed's own step written in numpy.
 
 from __future__ import annotations
 
+from typing import Any
+
 import mink
 import numpy as np
 import pytest
@@ -73,12 +75,14 @@ def test_random_hierarchies_equal_the_closed_form(solver: str) -> None:
         assert sol.active_limits == ()
 
 
-def _scene_cases(scene: str, formulation: str, seed: int) -> list[tuple[mink.Configuration, list]]:
+def _scene_cases(
+    scene: str, formulation: str, seed: int
+) -> list[tuple[mink.Configuration, list[list[Any]]]]:
     model = diffik.load_scene(scene)
     n = model.nv
     mask = np.ones(n) if formulation == "seed" else (np.arange(n) % 2 == 0).astype(float)
     rng = np.random.default_rng(seed)
-    cases = []
+    cases: list[tuple[mink.Configuration, np.ndarray]] = []
     while len(cases) < 4:
         q = rng.uniform(-2.5, 2.5, n)
         cfg = mink.Configuration(model)
@@ -127,7 +131,7 @@ def test_arm7_pose_over_posture_equals_the_closed_form(solver: str) -> None:
     )
     posture = mink.PostureTask(model, cost=0.3, gain=0.5)
     posture.set_target(np.zeros(7))
-    levels = [[pose], [posture]]
+    levels: list[list[Any]] = [[pose], [posture]]
     ref = diffik.solve_ik_result(cfg, levels, 0.01, "closed-form", limits=[])
     res = diffik.solve_ik_result(cfg, levels, 0.01, solver, limits=[])
     assert relative_error(res.dq, ref.dq) <= tolerance(solver)

@@ -57,7 +57,7 @@ def _lexicographic_reference(
         a1f, a2f = a1[:, free], a2[:, free]
         if free.any():
             x0 = np.linalg.lstsq(a1f, rhs1, rcond=None)[0]
-            if np.linalg.norm(a1f @ x0 - rhs1) > 1e-9 * max(1.0, np.linalg.norm(rhs1)):
+            if np.linalg.norm(a1f @ x0 - rhs1) > 1e-9 * max(1.0, float(np.linalg.norm(rhs1))):
                 continue
             null = scipy.linalg.null_space(a1f)
             if null.shape[1]:
@@ -65,7 +65,7 @@ def _lexicographic_reference(
                 x0 = x0 + null @ w
         else:
             x0 = np.zeros(0)
-            if np.linalg.norm(rhs1) > 1e-9 * max(1.0, np.linalg.norm(y1)):
+            if np.linalg.norm(rhs1) > 1e-9 * max(1.0, float(np.linalg.norm(y1))):
                 continue
         x = value.copy()
         x[free] = x0
@@ -81,7 +81,8 @@ def _array_cases(count: int, seed: int) -> list[diffik.Hierarchy]:
         nv = int(rng.integers(3, 5))
         a1 = rng.normal(size=(int(rng.integers(1, nv)), nv))
         a2 = rng.normal(size=(nv, nv))
-        b1, b2 = 3.0 * rng.normal(size=a1.shape[0]), 3.0 * rng.normal(size=nv)
+        b1 = 3.0 * rng.normal(size=a1.shape[0])
+        b2 = 3.0 * rng.normal(size=nv)
         lb, ub = -rng.uniform(0.2, 1.0, nv), rng.uniform(0.2, 1.0, nv)
         g, h = _box_rows(lb, ub)
         cases.append(diffik.Hierarchy.from_arrays([(a1, b1), (a2, b2)], G=g, h=h))
@@ -144,8 +145,8 @@ def test_box_fast_path_rows_equal_minks() -> None:
     posture = mink.PostureTask(model, cost=1.0)
     posture.set_target(np.zeros(7))
     h = diffik.build_hierarchy(cfg, [[posture]], 0.02, limits)
-    g = np.vstack([lim.compute_qp_inequalities(cfg, 0.02).G for lim in limits])
-    hh = np.concatenate([lim.compute_qp_inequalities(cfg, 0.02).h for lim in limits])
+    g = np.vstack([np.asarray(lim.compute_qp_inequalities(cfg, 0.02).G) for lim in limits])
+    hh = np.concatenate([np.asarray(lim.compute_qp_inequalities(cfg, 0.02).h) for lim in limits])
     np.testing.assert_array_equal(h.G, g)
     np.testing.assert_allclose(h.h, hh, rtol=0, atol=1e-14)
     assert h.limit_names == ("ConfigurationLimit", "VelocityLimit")
