@@ -175,9 +175,9 @@ def test_arm7_reaches_twenty_random_reachable_poses(tmp_path: Path) -> None:
 #: d / gain (gain 0.01), and the velocity-saturated transient amplifies more. Active-set
 #: solvers and ADMM with tight settings meet hdaqp to 1e-6 [rad] along the whole seed run
 #: (measured: daqp 6e-7, quadprog and pyqpmad 8e-11, osqp 1e-9, qpalm 9e-9, scs 2e-9).
-#: Interior-point solvers are looser when the velocity limit is active (per step up to
-#: 6e-5 rad, measured): along the run they meet it to IPM_TRAJECTORY [rad] (measured
-#: 1.9e-3 cvxopt, 4.9e-4 clarabel, 1.7e-4 piqp, 5.5e-5 proxqp).
+#: Interior-point solvers are looser when the velocity limit is active (clarabel and piqp
+#: up to 3e-5 rad per step, measured): along the run they meet it to IPM_TRAJECTORY [rad]
+#: (measured 4.9e-4 clarabel, 1.7e-4 piqp, 6e-7 proxqp, 3e-7 cvxopt).
 TRAJECTORY = 1e-6
 IPM_TRAJECTORY = 5e-3
 IPM = ("clarabel", "cvxopt", "piqp", "proxqp")
