@@ -81,7 +81,7 @@ def _array_cases(count: int, seed: int) -> list[diffik.Hierarchy]:
         nv = int(rng.integers(3, 5))
         a1 = rng.normal(size=(int(rng.integers(1, nv)), nv))
         a2 = rng.normal(size=(nv, nv))
-        b1: np.ndarray = rng.normal(scale=3.0, size=a1.shape[0])
+        b1 = rng.normal(scale=3.0, size=int(a1.shape[0]))
         b2 = rng.normal(scale=3.0, size=nv)
         lb, ub = -rng.uniform(0.2, 1.0, nv), rng.uniform(0.2, 1.0, nv)
         g, h = _box_rows(lb, ub)
