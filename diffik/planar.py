@@ -21,6 +21,7 @@ and ``r_min = max(0, 2 max(l) - sum(l))``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -157,15 +158,21 @@ def torus_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _fk_jacobian(lengths: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tip (2,) and Jacobian (2, n) of one pose, unchecked: the solvers' inner loop.
 
-    ``lengths`` (n,) and ``q`` (n,) must already be validated float arrays.
+    ``lengths`` (n,) and ``q`` (n,) must already be validated float arrays. Scalar
+    ``math`` on lists: for a handful of links it is several times faster than numpy.
     """
-    theta = np.cumsum(q)
-    lc = lengths * np.cos(theta)
-    ls = lengths * np.sin(theta)
-    jac = np.empty((2, lengths.size))
-    jac[0] = -np.cumsum(ls[::-1])[::-1]
-    jac[1] = np.cumsum(lc[::-1])[::-1]
-    return np.array([lc.sum(), ls.sum()]), jac
+    xs, ys, theta = [], [], 0.0
+    for length, angle in zip(lengths.tolist(), q.tolist(), strict=True):
+        theta += angle
+        xs.append(length * math.cos(theta))
+        ys.append(length * math.sin(theta))
+    n = len(xs)
+    jx, jy, sx, sy = [0.0] * n, [0.0] * n, 0.0, 0.0
+    for i in range(n - 1, -1, -1):
+        sx += xs[i]
+        sy += ys[i]
+        jx[i], jy[i] = -sy, sx
+    return np.array([sum(xs), sum(ys)]), np.array([jx, jy])
 
 
 def closest_reachable(links: Sequence[float] | np.ndarray, target: np.ndarray) -> np.ndarray:

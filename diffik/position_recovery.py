@@ -40,7 +40,8 @@ def is_stationary(jac: np.ndarray, dx: np.ndarray) -> bool:
 
     Relative to the Frobenius norm of ``jac`` (cheaper than sigma_max, within sqrt 2).
     """
-    return bool(np.linalg.norm(jac.T @ dx) <= STATIONARY * np.linalg.norm(jac) * np.linalg.norm(dx))
+    g = jac.T @ dx
+    return bool(g @ g <= STATIONARY**2 * float((jac * jac).sum()) * float(dx @ dx))
 
 
 def levenberg_marquardt(
