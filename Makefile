@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/diffik ik --scene planar3 --target 3,3 --out out/demo
+	$(BIN)/diffik run --scene planar3 --target 3,3 --duration 3 --out out/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2
