@@ -145,6 +145,16 @@ def test_bad_arguments_exit_2_with_one_line(
     assert message in err and "Traceback" not in err
 
 
+def test_unreadable_scene_file_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<mujoco><worldbody><body>\n</mujoco>\n")
+    status, out, err = _run(["ik", "--scene", str(broken)], capsys)
+    assert status == 2 and out == "" and err.count("\n") == 1
+    assert err.startswith(f"diffik ik: error: --scene '{broken}': could not load it: XML")
+
+
 def test_console_script() -> None:
     script = Path(sys.executable).with_name("diffik")
     done = subprocess.run(

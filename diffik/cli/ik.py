@@ -9,7 +9,7 @@ Examples::
 
     diffik ik                                     # the seed's experiment 1, planar3
     diffik ik --target 20,0 --json                # unreachable: the closest point
-    diffik ik --q-des 0,1,0 --mask 0,1,0 --preset tight --out out/ik
+    diffik ik --q-des 0,2,0 --mask 0,1,0 --preset tight --out out/ik
 
 Exit status: 0 converged, 1 ran but did not converge, 2 bad arguments or an error.
 """
@@ -40,7 +40,8 @@ def planar_scene_links(scene: str) -> np.ndarray:
     except UnknownScene as exc:
         raise CLIError(f"--scene: {exc}") from None
     except ValueError as exc:  # MuJoCo's parse errors
-        raise CLIError(f"--scene {scene!r}: could not load it: {exc}".splitlines()[0]) from None
+        detail = " ".join(str(exc).split())[:300]
+        raise CLIError(f"--scene {scene!r}: could not load it: {detail}") from None
     try:
         return planar_links(model)
     except InvalidInput:
