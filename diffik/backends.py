@@ -33,7 +33,7 @@ class SolverSpec:
     Attributes:
         settings: default keyword settings passed to the solver.
         tolerance: the worst ``|dq - dq_closed_form|_inf`` [rad] the tests accept.
-        tight: whether the solver meets the closed form to 1e-6 or better.
+        tight: whether the solver meets the closed form to 1e-6 or better, reliably.
         note: what was measured, and why the settings.
     """
 
@@ -63,7 +63,9 @@ SOLVERS: dict[str, SolverSpec] = {
     "hdaqp": SolverSpec({"primal_tol": 1e-10}, 1e-7, True, "free 2.1e-9, limits 4.7e-10"),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
     "daqp": SolverSpec({}, 1e-8, True, "free 2.1e-13, limits 1.9e-9"),
-    "quadprog": SolverSpec({}, 1e-8, True, "free 2.3e-13, limits 1.9e-9"),
+    # Goldfarb-Idnani fails on degenerate vertices unless they are opened by 1e-10 rad
+    # (diffik.cascade._locked_rows: 9 of 80 arm steps at the velocity limit, then 0).
+    "quadprog": SolverSpec({"relax": 1e-10}, 1e-8, True, "free 2.3e-13, limits 1.9e-9"),
     "pyqpmad": SolverSpec({}, 1e-8, True, "free 2.3e-13, limits 1.9e-9"),
     # At its defaults CVXOPT's interior point stops at 8.3e-6 with limits.
     "cvxopt": SolverSpec(
@@ -107,11 +109,13 @@ SOLVERS: dict[str, SolverSpec] = {
     ),
     # ProxQP's preconditioner triggers false dual-infeasibility reports (21 of 344);
     # it still reports levels with Hessian eigenvalues below ~1e-4 dual infeasible, and
-    # 2 of 50 feasible limit problems primal infeasible (whatever eps_abs).
+    # feasible limit problems primal infeasible: 2 of 50 box problems, 5 of 30 steps of
+    # a 3-link arm at its velocity limit (with the preconditioner: 3 and 0; no setting
+    # tried avoids both). Accurate when it answers, but not reliable: not "tight".
     "proxqp": SolverSpec(
         {"eps_abs": 1e-12, "eps_rel": 0.0, "compute_preconditioner": False},
         1e-6,
-        True,
+        False,
         "free 1.9e-11, limits 5.8e-9; false infeasibility reports (see above)",
     ),
     # HiGHS regularizes its QPs by 1e-7 by default (free: 7.1e-5), and without our

@@ -42,7 +42,8 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
-from .exceptions import InfeasibleLimits, InvalidInput, SolverFailure
+from .exceptions import InvalidInput, SolverFailure
+from .hard_limits import check_feasible
 from .projector import RCOND
 
 if TYPE_CHECKING:
@@ -61,6 +62,8 @@ NO_UNCONSTRAINED = frozenset({"clarabel", "scs"})
 #: INACCURATE_FEAS (relative).
 INACCURATE_OK = frozenset({"osqp", "scs"})
 INACCURATE_FEAS = 1e-7
+#: Excess of ``G dq* - h`` (relative) still counted as meeting a locked row.
+SLACK_TOL = 1e-6
 #: The far box [rad]: far beyond any step of a time step, never active.
 FAR = 1e6
 
@@ -142,29 +145,12 @@ def _split(a: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray, float]:
     return a_eff, vt[rank:].T, float(s[0]) if s.size else 0.0
 
 
-def _check_feasible(hierarchy: Hierarchy) -> None:
-    """Raise :class:`InfeasibleLimits` if no ``dq`` satisfies ``G dq <= h``."""
-    import scipy.optimize
-
-    res = scipy.optimize.linprog(
-        np.zeros(hierarchy.nv),
-        A_ub=hierarchy.G,
-        b_ub=hierarchy.h,
-        bounds=[(None, None)] * hierarchy.nv,
-        method="highs",
-    )
-    if res.status == 2:
-        raise InfeasibleLimits(
-            f"the hard limits {', '.join(hierarchy.limit_names)} contradict each other: "
-            "no step satisfies G dq <= h"
-        )
-
-
 def solve_cascade(
     hierarchy: Hierarchy,
     solver: str,
     damping: float = 0.0,
     regularization: float = REGULARIZATION,
+    relax: float = 0.0,
     **settings: Any,
 ) -> np.ndarray:
     """Solve ``hierarchy`` level by level with the qpsolvers solver ``solver``.
@@ -173,7 +159,10 @@ def solve_cascade(
         hierarchy: the problem.
         solver: a qpsolvers solver name.
         damping: damping ``l >= 0`` of each level (as the closed form's).
-        regularization: extra ``mu`` on ``|z|^2`` for a positive-definite Hessian.
+        regularization: weight ``mu`` (relative to ``sigma_1^2``) on the directions a
+            level leaves free, for a positive-definite Hessian.
+        relax: floor [rad] of the locked rows' slack ``h - G dq*`` (see
+            :func:`_locked_rows`); 0 by default, quadprog's table entry sets 1e-10.
         settings: passed to the solver untouched.
 
     Returns:
@@ -183,13 +172,13 @@ def solve_cascade(
         SolverFailure: the solver failed on a level (carries the level and problem).
         InfeasibleLimits: the hard rows alone are infeasible.
     """
-    for name, value in (("damping", damping), ("regularization", regularization)):
+    for name, value in (("damping", damping), ("regularization", regularization), ("relax", relax)):
         if not (np.isfinite(value) and value >= 0.0):
             raise InvalidInput(f"{name} must be finite and >= 0, got {value!r}")
     nv = hierarchy.nv
     dq = np.zeros(nv)
     z_basis = np.eye(nv)
-    g_lock, h_lock = hierarchy.G, hierarchy.h
+    g_lock, h_lock = _hard_rows(hierarchy)
     for k, lv in enumerate(hierarchy.levels):
         m, p = lv.A.shape[0], lv.C.shape[0]
         r = z_basis.shape[1]
@@ -209,7 +198,7 @@ def solve_cascade(
         hess = a.T @ a + (regularization * max(1.0, s1 * s1)) * (null @ null.T)
         hess.flat[:: r + 1] += damping * damping
         grad = -(a.T @ (lv.b - lv.A @ dq))
-        g, h = _locked_rows(g_lock, h_lock, z_basis, dq)
+        g, h = _locked_rows(g_lock, h_lock, z_basis, dq, relax)
         if p:
             c = lv.C @ z_basis
             big = np.zeros((r + p, r + p))
@@ -222,7 +211,7 @@ def solve_cascade(
             x = _solve_qp(solver, k, hess, grad, g, h, settings)
         except SolverFailure:
             if k == 0 and hierarchy.G.shape[0]:
-                _check_feasible(hierarchy)
+                check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
             raise
         dq = dq + z_basis @ x[:r]
         if p:
@@ -233,7 +222,7 @@ def solve_cascade(
             z_basis = z_basis @ null
     r = z_basis.shape[1]
     if r:
-        g, h = _locked_rows(g_lock, h_lock, z_basis, dq)
+        g, h = _locked_rows(g_lock, h_lock, z_basis, dq, relax)
         if g.shape[0]:
             hess = np.eye(r) * (1.0 + regularization)
             x = _solve_qp(solver, len(hierarchy.levels) - 1, hess, z_basis.T @ dq, g, h, settings)
@@ -243,20 +232,46 @@ def solve_cascade(
     return dq
 
 
+def _hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
+    """The hard rows with the box limits merged: one upper and one lower row per dof.
+
+    ConfigurationLimit and VelocityLimit give two parallel rows per dof and direction;
+    active together they are linearly dependent, which active-set solvers (quadprog)
+    fail on. ``hierarchy.box`` is their intersection.
+    """
+    if hierarchy.box is None:
+        return hierarchy.G, hierarchy.h
+    lb, ub = hierarchy.box
+    eye = np.eye(hierarchy.nv)
+    up, low = np.isfinite(ub), np.isfinite(lb)
+    general = hierarchy.general
+    g_gen = hierarchy.G if general is None else hierarchy.G[general]
+    h_gen = hierarchy.h if general is None else hierarchy.h[general]
+    return (
+        np.vstack([g_gen, eye[up], -eye[low]]),
+        np.concatenate([h_gen, ub[up], -lb[low]]),
+    )
+
+
 def _locked_rows(
-    g_lock: np.ndarray, h_lock: np.ndarray, z_basis: np.ndarray, dq: np.ndarray
+    g_lock: np.ndarray, h_lock: np.ndarray, z_basis: np.ndarray, dq: np.ndarray, relax: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """The inequality rows ``G dq <= h`` seen by ``z`` in ``dq* + Z z``: ``G Z z <= h - G dq*``.
 
     Rows that ``Z`` cannot move (``G_i Z = 0``, their direction is locked by the higher
     levels) are dropped: they hold or not whatever ``z``. The right-hand side is kept
     ``>= 0`` so ``z = 0`` stays feasible when ``dq*`` exceeds a row by the solver's own
-    tolerance; the row then forbids any further excess.
+    tolerance; the row then forbids any further excess. ``relax > 0`` floors it at
+    ``relax`` instead: a vertex where more rows are active than ``z`` has dimensions
+    (all joints at their velocity limit) is degenerate, and quadprog's dual active set
+    reports it inconsistent (measured: 9 of 80 arm steps; 0 with ``relax = 1e-10``).
     """
     if not g_lock.shape[0]:
         return g_lock[:, : z_basis.shape[1]], h_lock
     g = g_lock @ z_basis
-    h = np.maximum(h_lock - g_lock @ dq, 0.0)
+    h = h_lock - g_lock @ dq
+    small = h > -SLACK_TOL * np.maximum(1.0, np.abs(h_lock))  # met, up to a solver's tolerance
+    h = np.where(small, np.maximum(h, relax), h)
     scale = np.einsum("ij,ij->i", g_lock, g_lock)
     moving = np.einsum("ij,ij->i", g, g) > 1e-20 * scale
     if not moving.all():

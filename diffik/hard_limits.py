@@ -25,7 +25,7 @@ from typing import Any, cast
 import mink
 import numpy as np
 
-from .exceptions import InvalidInput
+from .exceptions import InfeasibleLimits, InvalidInput
 from .rows import entry_name, inequality_rows, label
 
 _PLANS: dict[int, tuple[Any, _BoxPlan | None]] = {}
@@ -234,3 +234,20 @@ def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: floa
     g = np.vstack([b[0] for b in blocks]) if len(blocks) > 1 else blocks[0][0]
     h = np.concatenate([b[1] for b in blocks]) if len(blocks) > 1 else blocks[0][1]
     return HardRows(g, h, tuple(names), tuple(slices), None, np.arange(g.shape[0]))
+
+
+def check_feasible(g: np.ndarray, h: np.ndarray, names: Sequence[str]) -> None:
+    """Raise :class:`InfeasibleLimits` if no ``dq`` satisfies ``g dq <= h``.
+
+    A linear program (HiGHS through SciPy): called only after a solver failed, to tell
+    contradictory limits from a solver's own failure.
+    """
+    import scipy.optimize
+
+    res = scipy.optimize.linprog(
+        np.zeros(g.shape[1]), A_ub=g, b_ub=h, bounds=[(None, None)] * g.shape[1], method="highs"
+    )
+    if res.status == 2:
+        raise InfeasibleLimits(
+            f"the hard limits {', '.join(names)} contradict each other: no step satisfies G dq <= h"
+        )

@@ -30,7 +30,8 @@ from typing import TYPE_CHECKING, Any
 import daqp
 import numpy as np
 
-from .exceptions import InfeasibleLimits, InvalidInput, SolverFailure
+from .exceptions import InvalidInput, SolverFailure
+from .hard_limits import check_feasible
 
 if TYPE_CHECKING:
     from .hierarchy import Hierarchy
@@ -39,8 +40,6 @@ _EQ = 5  # DAQP's sense flag of an equality row
 _INF = 1e30  # DAQP's infinity
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
-#: DAQP exit flags that mean the hard group is infeasible.
-INFEASIBLE = (-1,)
 #: Rows whose squared norms differ by more than this (relative) are lifted.
 EQUAL_NORMS = 1e-12
 
@@ -208,8 +207,10 @@ def solve_hdaqp(
         (nv,) the step ``dq`` [rad].
 
     Raises:
-        SolverFailure: DAQP's exit flag is not a success.
-        InfeasibleLimits: DAQP reports the hard rows infeasible.
+        SolverFailure: DAQP's exit flag is not a success (1 or 2).
+        InfeasibleLimits: it failed and the hard rows alone are infeasible (a linear
+            program decides; DAQP's hierarchical exit flag 3 covers both this and an
+            iteration limit).
     """
     if damping != 0.0:
         raise InvalidInput(
@@ -231,10 +232,7 @@ def solve_hdaqp(
     except (TypeError, ValueError) as exc:
         raise SolverFailure("hdaqp", None, f"{type(exc).__name__}: {exc}", problem) from exc
     if flag not in SUCCESS:
-        if flag in INFEASIBLE and hierarchy.G.shape[0]:
-            raise InfeasibleLimits(
-                f"the hard limits {', '.join(hierarchy.limit_names)} contradict each other "
-                f"(DAQP exit flag {flag}): no step satisfies G dq <= h"
-            )
+        if hierarchy.G.shape[0]:
+            check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
         raise SolverFailure("hdaqp", None, f"DAQP exit flag {flag}", problem)
     return np.asarray(x[: hierarchy.nv], dtype=float)

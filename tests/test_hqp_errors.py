@@ -1,0 +1,157 @@
+"""Every input error and solver failure: its exception type and its message."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mink
+import numpy as np
+import pytest
+from hqp_helpers import seed_levels
+
+import diffik
+from diffik.backends import available_solvers
+
+
+@pytest.fixture
+def planar3() -> tuple[mink.Configuration, list[list[Any]]]:
+    model = diffik.load_scene("planar3")
+    cfg = mink.Configuration(model)
+    cfg.update(np.array([0.3, 0.5, -0.4]))
+    return cfg, seed_levels(model)
+
+
+class WrongShape:
+    """A task whose Jacobian is for another model (nv = 5)."""
+
+    gain, cost = 1.0, 1.0
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return np.zeros(2)
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        return np.zeros((2, 5))
+
+
+class NonFinite(WrongShape):
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return np.array([np.nan, 0.0])
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        return np.ones((2, 3))
+
+
+def test_empty_hierarchy_and_empty_level(planar3: Any) -> None:
+    cfg, levels = planar3
+    with pytest.raises(diffik.InvalidInput, match=r"levels must be a non-empty sequence.*\[\]"):
+        diffik.solve_ik(cfg, [], 0.01)
+    with pytest.raises(diffik.InvalidInput, match=r"level 2 must be a non-empty sequence"):
+        diffik.solve_ik(cfg, [levels[0], []], 0.01)
+    with pytest.raises(diffik.InvalidInput, match=r"level 1 must be .*wrap a single task"):
+        diffik.solve_ik(cfg, [levels[0][0]], 0.01)
+    with pytest.raises(diffik.InvalidInput, match="the hierarchy has no levels"):
+        diffik.solve_hierarchy(diffik.Hierarchy([], np.zeros((0, 3)), np.zeros(0), (), (), 3))
+
+
+def test_entry_that_is_no_task(planar3: Any) -> None:
+    cfg, levels = planar3
+    with pytest.raises(
+        diffik.InvalidInput, match=r"level 2, entry 2 \(str\): 'posture' is neither a task"
+    ):
+        diffik.solve_ik(cfg, [levels[0], [levels[1][0], "posture"]], 0.01)
+    with pytest.raises(diffik.InvalidInput, match=r"limit 1 \(int\): 3 has no compute_qp"):
+        diffik.solve_ik(cfg, levels, 0.01, limits=[3])
+
+
+def test_jacobian_that_does_not_match_the_model(planar3: Any) -> None:
+    cfg, levels = planar3
+    with pytest.raises(
+        diffik.InvalidInput,
+        match=r"level 2, entry 1 \(WrongShape\).*Jacobian \(k, 3\) \(nv = 3 of the model\), "
+        r"got \(2,\) and \(2, 5\)",
+    ):
+        diffik.solve_ik(cfg, [levels[0], [WrongShape()]], 0.01)
+
+
+def test_non_finite_values(planar3: Any) -> None:
+    cfg, levels = planar3
+    with pytest.raises(
+        diffik.InvalidInput, match=r"level 1, entry 1 \(NonFinite\): the task's error must be"
+    ):
+        diffik.solve_ik(cfg, [[NonFinite()]], 0.01)
+    for dt in (0.0, -0.01, np.inf, np.nan, "fast"):
+        with pytest.raises(diffik.InvalidInput, match=r"dt must be a positive finite number"):
+            diffik.solve_ik(cfg, levels, dt)  # type: ignore[arg-type]
+    with pytest.raises(diffik.InvalidInput, match=r"level 1 \(A, b\): the matrix must be finite"):
+        diffik.Hierarchy.from_arrays([(np.array([[np.inf, 0.0]]), np.zeros(1))])
+    with pytest.raises(diffik.InvalidInput, match=r"must have shape \(m, 2\), got \(1, 3\)"):
+        diffik.Hierarchy.from_arrays([(np.eye(2), np.zeros(2)), (np.ones((1, 3)), np.zeros(1))])
+
+
+def test_task_without_target_is_an_input_error(planar3: Any) -> None:
+    cfg, levels = planar3
+    posture = mink.PostureTask(cfg.model, cost=1.0)
+    with pytest.raises(diffik.InvalidInput, match=r"level 2, entry 1 \(PostureTask\): .*target"):
+        diffik.solve_ik(cfg, [levels[0], [posture]], 0.01)
+
+
+def test_unknown_solver(planar3: Any) -> None:
+    cfg, levels = planar3
+    with pytest.raises(diffik.UnknownSolver, match=r"unknown solver 'mosek'") as info:
+        diffik.solve_ik(cfg, levels, 0.01, "mosek")
+    assert info.value.available == sorted(available_solvers())
+    assert isinstance(info.value, ValueError)
+
+
+def test_closed_form_refuses_inequalities_and_names_the_qp_backends(planar3: Any) -> None:
+    cfg, levels = planar3
+    wall = diffik.HalfPlaneTask("tip", normal=[0.0, 1.0], offset=0.0)
+    with pytest.raises(
+        diffik.LimitsNotSupported,
+        match=r"inequality rows of level 1 \(HalfPlaneTask\); use one of the QP backends: "
+        r"hdaqp, .*daqp",
+    ):
+        diffik.solve_ik(cfg, [[wall], *levels], 0.01, "closed-form", limits=[])
+    tight = [diffik.velocity_limit(cfg.model, scale=0.01)]
+    with pytest.raises(diffik.LimitsNotSupported, match=r"active hard limit VelocityLimit"):
+        diffik.solve_ik(cfg, levels, 0.01, "closed-form", limits=tight)
+    # Inactive limits are fine: the unconstrained optimum is then the constrained one.
+    loose = [diffik.velocity_limit(cfg.model, scale=100.0)]
+    np.testing.assert_allclose(
+        diffik.solve_ik(cfg, levels, 0.01, "closed-form", limits=loose),
+        diffik.solve_ik(cfg, levels, 0.01, "hdaqp", limits=loose),
+        atol=1e-7,
+    )
+
+
+def test_hdaqp_refuses_damping(planar3: Any) -> None:
+    cfg, levels = planar3
+    with pytest.raises(diffik.InvalidInput, match=r"hdaqp backend cannot damp.*damping=0.1"):
+        diffik.solve_ik(cfg, levels, 0.01, "hdaqp", damping=0.1)
+    with pytest.raises(diffik.InvalidInput, match=r"damping must be finite and >= 0, got -1"):
+        diffik.solve_ik(cfg, levels, 0.01, "daqp", damping=-1.0)
+
+
+def test_iteration_limit_is_a_solver_failure_with_level_and_problem(planar3: Any) -> None:
+    cfg, levels = planar3
+    limits = [diffik.velocity_limit(cfg.model, scale=0.05)]
+    with pytest.raises(diffik.SolverFailure, match=r"solver 'osqp' failed on level 1") as info:
+        diffik.solve_ik(cfg, levels, 0.01, "osqp", limits=limits, max_iter=1)
+    assert info.value.level == 0
+    assert info.value.solver == "osqp"
+    assert info.value.problem is not None and info.value.problem.P.shape == (3, 3)
+    with pytest.raises(diffik.SolverFailure, match=r"'hdaqp' failed on the hierarchy: DAQP"):
+        diffik.solve_ik(cfg, levels, 0.01, "hdaqp", limits=limits, iter_limit=1)
+
+
+INFEASIBLE = diffik.Hierarchy.from_arrays(
+    [(np.eye(2), np.zeros(2))],
+    G=np.array([[1.0, 0.0], [-1.0, 0.0]]),
+    h=np.array([-1.0, -1.0]),  # x <= -1 and x >= 1
+)
+
+
+@pytest.mark.parametrize("solver", ["hdaqp", "daqp", "quadprog", "clarabel"])
+def test_contradictory_hard_limits(solver: str) -> None:
+    with pytest.raises(diffik.InfeasibleLimits, match=r"hard limits array contradict each other"):
+        diffik.solve_hierarchy(INFEASIBLE, solver)
