@@ -43,6 +43,12 @@ class SolverSpec:
     note: str = ""
 
 
+#: Solvers that need a positive-definite Hessian: the Goldfarb-Idnani dual methods
+#: (quadprog, pyqpmad), DAQP's dual active set, and ECOS through qpsolvers' Cholesky
+#: (SOCP) reformulation. The others accept semi-definite ones.
+POSITIVE_DEFINITE = frozenset({"daqp", "hdaqp", "quadprog", "pyqpmad", "ecos"})
+
+
 #: Tight threshold: a solver is "tight" when its tolerance is this or better.
 TIGHT = 1e-6
 
@@ -146,6 +152,36 @@ SOLVERS: dict[str, SolverSpec] = {
 
 #: Backends that solve a whole hierarchy natively in one call.
 NATIVE = ("hdaqp",)
+
+
+def describe() -> list[dict[str, Any]]:
+    """One record per available solver: what ``diffik solvers`` prints.
+
+    Keys: ``name``, ``backend``, ``native_hierarchy`` (one call for the whole
+    hierarchy), ``positive_definite`` (needs a positive-definite Hessian),
+    ``matrices`` ("dense", "sparse" or "none"), ``tolerance``, ``tight``, ``note``.
+    """
+    rows = []
+    for name in available_solvers():
+        sp = spec(name)
+        backend = backend_of(name)
+        if backend == "cascade":
+            matrices = "dense" if name in qpsolvers.dense_solvers else "sparse"
+        else:
+            matrices = "dense" if backend == "hdaqp" else "none"
+        rows.append(
+            {
+                "name": name,
+                "backend": backend,
+                "native_hierarchy": name in NATIVE,
+                "positive_definite": name in POSITIVE_DEFINITE,
+                "matrices": matrices,
+                "tolerance": sp.tolerance,
+                "tight": name in tight_solvers(),
+                "note": sp.note,
+            }
+        )
+    return rows
 
 
 def _qp_names() -> list[str]:
