@@ -77,8 +77,10 @@ def methods(scene: str, dt: float) -> dict[str, Step]:
     setup = planar3_setup if scene == "planar3" else arm7_setup
     cfg, levels, limits, _ = setup()
     low = levels[1][0]
-    low_cost = np.array(low.cost, dtype=float)
-    weighted = _weighted(levels)
+    # mink gets its own copies of the tasks, the lower one weighted 1e-2.
+    _, mink_levels, _, _ = setup()
+    mink_levels[1][0].cost = 1e-2 * np.asarray(mink_levels[1][0].cost, dtype=float)
+    weighted = _weighted(mink_levels)
     tip = levels[0][0]
     nv = cfg.model.nv
     eye = np.eye(nv)
@@ -93,11 +95,7 @@ def methods(scene: str, dt: float) -> dict[str, Step]:
 
     def mink_step(q: np.ndarray) -> Any:
         cfg.update(q)
-        low.cost = 1e-2 * low_cost
-        try:
-            return mink.solve_ik(cfg, weighted, dt, "daqp", limits=limits)
-        finally:
-            low.cost = low_cost
+        return mink.solve_ik(cfg, weighted, dt, "daqp", limits=limits)
 
     site = cfg.model.site("tip").id
     target_p = np.asarray(tip.target_position, dtype=float)

@@ -3,51 +3,69 @@ r"""The cascade backend: one QP per level through any ``qpsolvers`` solver.
 Null-space form. After levels ``1..k-1`` the step is ``dq*_{k-1}`` and the
 freedom they leave is ``dq = dq*_{k-1} + Z z``, ``Z`` (nv, r) an orthonormal
 basis of the null space of the stacked equality rows ``A_1..A_{k-1}`` (this is
-what locking ``A_j dq = A_j dq*_j`` means). Level ``k`` solves, over ``z`` (r,)
-and the slacks ``s`` (p_k,) of its inequality rows,
+what locking ``A_j dq = A_j dq*_j`` means). With ``A_k Z = U S V^T`` (singular
+values below ``RCOND`` of the level's scale dropped, as the closed form drops
+them), level ``k`` solves, over ``z`` (r,) and the slacks ``s`` (p_k,) of its
+inequality rows,
 
 .. math::
 
-    \min_{z, s}\ & \tfrac12 |A_k Z z - r_k|^2 + \tfrac12 |s|^2
-                  + \tfrac{\mu}{2} |z|^2, \qquad r_k = b_k - A_k dq^*_{k-1} \\
+    \min_{z, s}\ & \tfrac12 |A_k Z z - r_k|^2 + \tfrac{l^2}{2} |z|^2
+                  + \tfrac{\mu}{2} |N^T z|^2 + \tfrac12 |s|^2,
+                  \qquad r_k = b_k - A_k dq^*_{k-1} \\
     \text{s.t.}\ & C_k Z z - s \le d_k - C_k dq^*_{k-1} \\
                  & C_j Z z \le d_j + s^*_j - C_j dq^*_{k-1}   \quad (j < k) \\
                  & G Z z \le h - G dq^*_{k-1}
 
-with ``mu = damping^2 + regularization``. With no inequality active and
-``regularization = 0`` this is exactly the damped closed form
-``z = (A_k Z)^# r_k`` (because ``Z`` is orthonormal, ``(A_k P) ^# = Z (A_k Z)^#``).
-``regularization`` (default :data:`REGULARIZATION`) keeps the Hessian positive
-definite for every solver (quadprog, cvxopt need it). The locked slacks are
-``s*_k = max(C_k dq*_k - d_k, 0)`` evaluated at the accepted step, so ``z = 0``
-is feasible for every lower level: an infeasible level never makes a lower QP
-infeasible. After the last level the remaining freedom goes to the minimum
-norm ``dq`` (a QP over ``z`` when inequality rows exist, ``z = -Z^T dq`` when not).
+with ``l = damping`` and ``N`` the null space of ``A_k Z``. With no inequality
+active this is exactly the damped closed form ``z = (A_k Z)^# r_k`` (``Z`` is
+orthonormal, so ``(A_k P)^# = Z (A_k Z)^#``): ``mu = regularization * sigma_1^2``
+acts only on the directions level ``k`` leaves free, to keep the Hessian positive
+definite for every solver, and there it only breaks ties. The locked slacks are
+``s*_k = max(C_k dq*_k - d_k, 0)`` at the accepted step, so ``z = 0`` is feasible
+for every lower level: an infeasible level never makes a lower QP infeasible.
+After the last level the remaining freedom goes to the minimum-norm ``dq`` (a QP
+over ``z`` when inequality rows exist, ``z = -Z^T dq`` when not). Box limits
+enter merged (one row per dof and side), never as parallel duplicates.
 
 Why the null-space form and not the equality form (``A_j dq = A_j dq*_j`` as QP
-equalities over all of ``dq``): the QPs shrink level by level (the seed's
-level 2 has 1 unknown instead of 3), the locks are exact by construction
-instead of solver-tolerance equalities, numerically redundant locked rows
-(two levels asking the same direction, a rank-deficient Jacobian) cannot make
-a solver fail, and interior-point solvers (clarabel, ecos, cvxopt) lose
-accuracy on equality-constrained problems with linearly dependent rows. The
-price is one SVD per level with rows, a few microseconds at these sizes.
+equalities over all of ``dq``, ``eps |dq|^2`` for definiteness), measured by
+benchmarks/cascade_forms.py on the 344 problems of benchmarks/solver_accuracy.py
+(worst relative error against the closed form, failures, time per problem) and
+on its 50 box problems (failures):
+
+========  ================================  ================================
+solver    null-space form                   equality form
+========  ================================  ================================
+daqp      5.7e-13, 0, 123 us; box 0         7.8e-6, 1, 177 us; box 0
+quadprog  4.8e-13, 0, 105 us; box 0         5.4e-6, 109, 138 us; box 13
+osqp      4.3e-9, 0, 1.5 ms; box 0          1.3e-1, 42, 3.6 ms; box 0
+clarabel  8.0e-9, 0, 1.3 ms; box 0          1.9, 75, 1.0 ms; box 0
+========  ================================  ================================
+
+The equality form's locked rows are numerically redundant whenever a level is
+rank-deficient or repeats a higher direction (quadprog: "constraints are
+inconsistent"), its ``eps |dq|^2`` biases every level, and its QPs do not shrink;
+the null-space form is exact by construction, smaller, and faster with the
+active-set solvers. Its price is one SVD per level, 2 us at these sizes.
 """
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import qpsolvers
 import scipy.sparse as sp
 
+from .closed_form import svd
 from .exceptions import InvalidInput, SolverFailure
 from .hard_limits import check_feasible
 from .projector import RCOND
 
 if TYPE_CHECKING:
-    from .hierarchy import Hierarchy
+    from .hierarchy import Hierarchy, Level
 
 #: Tikhonov weight ``mu`` [1] on ``|z|^2`` that keeps each level's Hessian positive definite.
 REGULARIZATION = 1e-9
@@ -95,7 +113,7 @@ def _solve_qp(
         first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
         raise SolverFailure(solver, level, f"{type(exc).__name__}: {first}", problem) from exc
     x = solution.x
-    if x is None or not np.all(np.isfinite(x)):
+    if x is None or not math.isfinite(float(np.add.reduce(x))):
         raise SolverFailure(solver, level, f"no solution found ({_status(solution)})", problem)
     if not solution.found and not _acceptable(solver, solution, g, h, x):
         raise SolverFailure(solver, level, f"no solution found ({_status(solution)})", problem)
@@ -128,23 +146,6 @@ def _acceptable(
     return bool(np.all(g @ x <= h + INACCURATE_FEAS * np.maximum(1.0, np.abs(h))))
 
 
-def _split(a: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Rank-revealing split of ``a = A_k Z`` (m, r).
-
-    Singular values below ``RCOND * max(sigma_1, scale)`` (``scale`` the norm of
-    ``A_k`` itself) are round-off of rows that lie in the higher levels' span:
-    they are dropped, as the closed form's truncated pseudo-inverse drops them.
-
-    Returns:
-        ``(a_eff, null, sigma_1)``: the truncated ``a`` (m, r), an orthonormal basis
-        (r, r - rank) of its null space, and its largest singular value.
-    """
-    u, s, vt = np.linalg.svd(a, full_matrices=True)
-    rank = int(np.count_nonzero(s > RCOND * max(s[0], scale))) if s.size else 0
-    a_eff = (u[:, :rank] * s[:rank]) @ vt[:rank]
-    return a_eff, vt[rank:].T, float(s[0]) if s.size else 0.0
-
-
 def solve_cascade(
     hierarchy: Hierarchy,
     solver: str,
@@ -173,34 +174,43 @@ def solve_cascade(
         InfeasibleLimits: the hard rows alone are infeasible.
     """
     for name, value in (("damping", damping), ("regularization", regularization), ("relax", relax)):
-        if not (np.isfinite(value) and value >= 0.0):
+        if not (math.isfinite(value) and value >= 0.0):
             raise InvalidInput(f"{name} must be finite and >= 0, got {value!r}")
     nv = hierarchy.nv
+    lam2 = damping * damping
     dq = np.zeros(nv)
-    z_basis = np.eye(nv)
+    z_basis: np.ndarray | None = None  # None: the identity (nothing locked yet)
     g_lock, h_lock = _hard_rows(hierarchy)
     for k, lv in enumerate(hierarchy.levels):
         m, p = lv.A.shape[0], lv.C.shape[0]
-        r = z_basis.shape[1]
+        r = nv if z_basis is None else z_basis.shape[1]
         if (m == 0 and p == 0) or r == 0:
             if p:
-                s_star = np.maximum(lv.C @ dq - lv.d, 0.0)
-                g_lock = np.vstack([g_lock, lv.C])
-                h_lock = np.concatenate([h_lock, lv.d + s_star])
+                g_lock, h_lock = _lock_slacks(lv, dq, g_lock, h_lock)
             continue
+        # Level k's Hessian in z from one SVD of A_k Z = U S V^T (truncated at the rank):
+        # V diag(s^2 + l^2 on the row space, mu + l^2 on the null space) V^T, i.e. the
+        # damped closed form's, with the regularization mu only on the free directions.
         if m:
-            a, null, s1 = _split(lv.A @ z_basis, float(np.linalg.norm(lv.A)))
+            x = lv.A if z_basis is None else lv.A @ z_basis
+            u, sv, vt = svd(x)
+            s_list = sv.tolist()
+            scale = math.sqrt(float(np.vdot(lv.A, lv.A)))
+            rank = sum(1 for v in s_list if v > RCOND * max(s_list[0], scale))
+            mu = regularization * max(1.0, s_list[0] ** 2 if s_list else 0.0)
+            diag = np.full(r, mu + lam2)
+            diag[:rank] = sv[:rank] ** 2 + lam2
+            hess = (vt.T * diag) @ vt
+            resid = lv.b - lv.A @ dq
+            grad = -(vt[:rank].T @ (sv[:rank] * (u[:, :rank].T @ resid)))
+            null = vt[rank:].T
         else:
-            a, null, s1 = np.zeros((0, r)), np.eye(r), 0.0
-        # Damping on all of z (the damped closed form); the positive-definite
-        # regularization only on the directions level k leaves free, so it
-        # never biases the level's own optimum (only breaks ties among optima).
-        hess = a.T @ a + (regularization * max(1.0, s1 * s1)) * (null @ null.T)
-        hess.flat[:: r + 1] += damping * damping
-        grad = -(a.T @ (lv.b - lv.A @ dq))
+            hess = np.eye(r) * (regularization + lam2)
+            grad = np.zeros(r)
+            null = None
         g, h = _locked_rows(g_lock, h_lock, z_basis, dq, relax)
         if p:
-            c = lv.C @ z_basis
+            c = lv.C if z_basis is None else lv.C @ z_basis
             big = np.zeros((r + p, r + p))
             big[:r, :r] = hess
             big[r:, r:] = np.eye(p)
@@ -213,13 +223,13 @@ def solve_cascade(
             if k == 0 and hierarchy.G.shape[0]:
                 check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
             raise
-        dq = dq + z_basis @ x[:r]
+        dq = dq + (x[:r] if z_basis is None else z_basis @ x[:r])
         if p:
-            s_star = np.maximum(lv.C @ dq - lv.d, 0.0)
-            g_lock = np.vstack([g_lock, lv.C])
-            h_lock = np.concatenate([h_lock, lv.d + s_star])
-        if m:
-            z_basis = z_basis @ null
+            g_lock, h_lock = _lock_slacks(lv, dq, g_lock, h_lock)
+        if null is not None:
+            z_basis = null if z_basis is None else z_basis @ null
+    if z_basis is None:
+        z_basis = np.eye(nv)
     r = z_basis.shape[1]
     if r:
         g, h = _locked_rows(g_lock, h_lock, z_basis, dq, relax)
@@ -232,6 +242,27 @@ def solve_cascade(
     return dq
 
 
+def _lock_slacks(
+    lv: Level, dq: np.ndarray, g_lock: np.ndarray, h_lock: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Add level ``lv``'s inequality rows, with the slacks it achieved, to the locks."""
+    s_star = np.maximum(lv.C @ dq - lv.d, 0.0)
+    return np.vstack([g_lock, lv.C]), np.concatenate([h_lock, lv.d + s_star])
+
+
+_BOX_ROWS: dict[int, np.ndarray] = {}
+
+
+def _box_rows(nv: int) -> np.ndarray:
+    """``[I; -I]`` (2 nv, nv), built once per size (writable: DAQP refuses read-only
+    buffers; nothing here writes to it)."""
+    rows = _BOX_ROWS.get(nv)
+    if rows is None:
+        rows = np.vstack([np.eye(nv), -np.eye(nv)])
+        _BOX_ROWS[nv] = rows
+    return rows
+
+
 def _hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
     """The hard rows with the box limits merged: one upper and one lower row per dof.
 
@@ -242,9 +273,11 @@ def _hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
     if hierarchy.box is None:
         return hierarchy.G, hierarchy.h
     lb, ub = hierarchy.box
+    general = hierarchy.general
+    if general is not None and not general.size and math.isfinite(lb.sum() - ub.sum()):
+        return _box_rows(hierarchy.nv), np.concatenate([ub, -lb])
     eye = np.eye(hierarchy.nv)
     up, low = np.isfinite(ub), np.isfinite(lb)
-    general = hierarchy.general
     g_gen = hierarchy.G if general is None else hierarchy.G[general]
     h_gen = hierarchy.h if general is None else hierarchy.h[general]
     return (
@@ -254,26 +287,37 @@ def _hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _locked_rows(
-    g_lock: np.ndarray, h_lock: np.ndarray, z_basis: np.ndarray, dq: np.ndarray, relax: float
+    g_lock: np.ndarray,
+    h_lock: np.ndarray,
+    z_basis: np.ndarray | None,
+    dq: np.ndarray,
+    relax: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The inequality rows ``G dq <= h`` seen by ``z`` in ``dq* + Z z``: ``G Z z <= h - G dq*``.
 
     Rows that ``Z`` cannot move (``G_i Z = 0``, their direction is locked by the higher
     levels) are dropped: they hold or not whatever ``z``. The right-hand side is kept
-    ``>= 0`` so ``z = 0`` stays feasible when ``dq*`` exceeds a row by the solver's own
-    tolerance; the row then forbids any further excess. ``relax > 0`` floors it at
-    ``relax`` instead: a vertex where more rows are active than ``z`` has dimensions
-    (all joints at their velocity limit) is degenerate, and quadprog's dual active set
-    reports it inconsistent (measured: 9 of 80 arm steps; 0 with ``relax = 1e-10``).
+    ``>= 0`` so ``z = 0`` stays feasible when ``dq*`` exceeds a row by no more than
+    ``SLACK_TOL`` (relative; a solver's own tolerance); the row then forbids any further
+    excess. Larger excesses are kept: the solver then reports the infeasibility.
+    ``relax > 0`` floors it at ``relax`` instead: a vertex where more rows are active
+    than ``z`` has dimensions (all joints at their velocity limit) is degenerate, and
+    quadprog's dual active set reports it inconsistent (measured: 9 of 80 arm steps; 0
+    with ``relax = 1e-10``). ``z_basis = None`` means nothing is locked (``Z = I``); at
+    ``dq* = 0`` too the rows are returned as they are.
     """
     if not g_lock.shape[0]:
-        return g_lock[:, : z_basis.shape[1]], h_lock
-    g = g_lock @ z_basis
+        return g_lock[:, : dq.size if z_basis is None else z_basis.shape[1]], h_lock
+    if z_basis is None and not dq.any():
+        return g_lock, h_lock
     h = h_lock - g_lock @ dq
-    small = h > -SLACK_TOL * np.maximum(1.0, np.abs(h_lock))  # met, up to a solver's tolerance
-    h = np.where(small, np.maximum(h, relax), h)
-    scale = np.einsum("ij,ij->i", g_lock, g_lock)
-    moving = np.einsum("ij,ij->i", g, g) > 1e-20 * scale
+    if h.min() < relax:
+        small = h > -SLACK_TOL * np.maximum(1.0, np.abs(h_lock))  # met, to a solver's tolerance
+        h = np.where(small, np.maximum(h, relax), h)
+    if z_basis is None:
+        return g_lock, h
+    g = g_lock @ z_basis
+    moving = np.add.reduce(g * g, 1) > 1e-20 * np.add.reduce(g_lock * g_lock, 1)
     if not moving.all():
         g, h = g[moving], h[moving]
     return g, h

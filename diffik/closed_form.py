@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.linalg.lapack as lapack
 
-from .exceptions import LimitsNotSupported
+from .exceptions import InvalidInput, LimitsNotSupported
 from .projector import RCOND
 
 if TYPE_CHECKING:
@@ -75,38 +75,46 @@ def solve_closed_form(
     Raises:
         LimitsNotSupported: a level has inequality rows, or the step violates a hard limit.
     """
-    from .exceptions import InvalidInput
-
     if options:
         raise InvalidInput(
             f"the closed-form backend takes only 'damping', got {', '.join(sorted(options))}"
         )
-    if not (np.isfinite(damping) and damping >= 0.0):
+    if damping != 0.0 and not (math.isfinite(damping) and damping > 0.0):
         raise InvalidInput(f"damping must be finite and >= 0, got {damping!r}")
-    for k, lv in enumerate(hierarchy.levels):
+    levels = hierarchy.levels
+    for k, lv in enumerate(levels):
         if lv.C.shape[0]:
             raise _refuse(f"the inequality rows of level {k + 1} ({', '.join(lv.names)})")
-    nv = hierarchy.nv
-    dq = np.zeros(nv)
+    dq: np.ndarray | None = None  # None: still zero
     basis: np.ndarray | None = None  # orthonormal basis of the freedom left; None: all
-    for lv in hierarchy.levels:
-        m = lv.A.shape[0]
-        if not m:
+    lam2 = damping * damping
+    for lv in levels:
+        a = lv.A
+        if not a.shape[0]:
             continue
-        x = lv.A if basis is None else lv.A @ basis
-        if not x.shape[1]:
+        if basis is None:
+            x = a
+        elif basis.shape[1]:
+            x = a @ basis
+        else:
             break
         u, s, vt = svd(x)
-        scale = s[0] if basis is None else max(s[0], math.sqrt(np.einsum("ij,ij", lv.A, lv.A)))
-        rank = int(np.count_nonzero(s > RCOND * scale))
+        sv = s.tolist()  # a few values: Python floats are cheaper than numpy scalars
+        # Relative to the level's own scale: A_k P_{k-1} of round-off size is no freedom.
+        scale = sv[0] if basis is None else max(sv[0], math.sqrt(float(np.vdot(a, a))))
+        cut = RCOND * scale
+        rank = sum(1 for v in sv if v > cut)
         if rank:
+            y = u[:, :rank].T @ (lv.b if dq is None else lv.b - a @ dq)
             s_r = s[:rank]
-            inv = s_r / (s_r * s_r + damping * damping) if damping > 0.0 else 1.0 / s_r
-            r = lv.b - lv.A @ dq
-            step = vt[:rank].T @ (inv * (u[:, :rank].T @ r))
-            dq += step if basis is None else basis @ step
-        null = vt[rank:].T
-        basis = null if basis is None else basis @ null
+            y *= s_r / (s_r * s_r + lam2) if lam2 else 1.0 / s_r
+            step = vt[:rank].T @ y
+            if basis is not None:
+                step = basis @ step
+            dq = step if dq is None else dq + step
+        basis = vt[rank:].T if basis is None else basis @ vt[rank:].T
+    if dq is None:
+        dq = np.zeros(hierarchy.nv)
     if hierarchy.G.shape[0]:
         viol = hierarchy.G @ dq - hierarchy.h
         if np.any(viol > LIMIT_TOL * np.maximum(1.0, np.abs(hierarchy.h))):

@@ -20,7 +20,7 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import mink
 import numpy as np
@@ -30,11 +30,12 @@ from .rows import entry_name, inequality_rows, label
 
 _PLANS: dict[int, tuple[Any, _BoxPlan | None]] = {}
 _STACKS: dict[tuple[int, ...], tuple[tuple[Any, ...], _Stack]] = {}
+#: The stack used last (a control loop passes the same limits every step).
+_LAST: list[tuple[tuple[Any, ...], _Stack] | None] = [None]
 
 
-@dataclass(frozen=True)
-class HardRows:
-    """The hard rows of a step.
+class HardRows(NamedTuple):
+    """The hard rows of a step (a named tuple: cheap to build every step).
 
     Attributes:
         G: (r, nv) rows; (0, nv) when none.
@@ -76,8 +77,7 @@ class _Stack:
     per_dt: np.ndarray | None = None  # the part proportional to dt
     slope: np.ndarray | None = None
     rows: np.ndarray | None = None
-    last_dt: float = -1.0
-    base: np.ndarray | None = None
+    base: tuple[float, np.ndarray] | None = None
 
 
 def _index(idx: np.ndarray) -> np.ndarray | slice:
@@ -125,9 +125,17 @@ def _plan(limit: Any, nv: int, model: Any) -> _BoxPlan | None:
 
 def _box_stack(limits: Sequence[Any], nv: int, model: Any) -> _Stack | None:
     """The cached stack when every limit is a box limit with rows, else ``None``."""
-    key = tuple(id(lim) for lim in limits)
+    last = _LAST[0]
+    if last is not None and len(last[0]) == len(limits):
+        for a, b in zip(last[0], limits, strict=True):
+            if a is not b:
+                break
+        else:
+            return last[1]
+    key = tuple([id(lim) for lim in limits])
     cached = _STACKS.get(key)
     if cached is not None and all(a is b for a, b in zip(cached[0], limits, strict=True)):
+        _LAST[0] = cached
         return cached[1]
     plans = []
     for lim in limits:
@@ -165,20 +173,21 @@ def _box_stack(limits: Sequence[Any], nv: int, model: Any) -> _Stack | None:
         stack.rows = np.tile(np.arange(nv), 2 * len(plans))
     if len(_STACKS) > 64:
         _STACKS.clear()
-    _STACKS[key] = (tuple(limits), stack)
+    _STACKS[key] = _LAST[0] = (tuple(limits), stack)
     return stack
 
 
 def _full_box(stack: _Stack, q: np.ndarray, dt: float, nv: int) -> HardRows:
     """The vectorized case: every box limit covers all dofs, in order."""
-    if dt != stack.last_dt or stack.base is None:
-        stack.base = cast(np.ndarray, stack.const) + dt * cast(np.ndarray, stack.per_dt)
-        stack.last_dt = dt
-    h = stack.base + cast(np.ndarray, stack.slope) * q[cast(np.ndarray, stack.rows)]
+    cached = stack.base  # (dt, base): read and replaced whole, so threads cannot mix them
+    if cached is None or cached[0] != dt:
+        cached = (dt, cast(np.ndarray, stack.const) + dt * cast(np.ndarray, stack.per_dt))
+        stack.base = cached
+    h = cached[1] + cast(np.ndarray, stack.slope) * q[cast(np.ndarray, stack.rows)]
     blocks = h.reshape(len(stack.plans), 2, nv)
-    ub = blocks[:, 0].min(axis=0)
-    lb = -blocks[:, 1].min(axis=0)
-    if not math.isfinite(h.sum()):
+    ub = np.minimum.reduce(blocks[:, 0], axis=0)
+    lb = -np.minimum.reduce(blocks[:, 1], axis=0)
+    if not math.isfinite(np.add.reduce(h)):
         raise InvalidInput(f"the configuration q must be finite, got {q!r}")
     return HardRows(stack.g, h, stack.names, stack.slices, (lb, ub), stack.general)
 

@@ -97,14 +97,14 @@ def _check(
                 assert np.all(h.G @ r.dq <= h.h + 10 * tolerance(solver))
 
 
-@settings(derandomize=True, max_examples=12, deadline=None)
+@settings(derandomize=True, max_examples=30, deadline=None)
 @given(arms())
 def test_lower_levels_never_change_higher_residuals(arm: dict[str, Any]) -> None:
     cfg, top, rng = _setup(arm)
     _check(cfg, top, rng, FREE_SOLVERS, [], dt=0.01)
 
 
-@settings(derandomize=True, max_examples=12, deadline=None)
+@settings(derandomize=True, max_examples=30, deadline=None)
 @given(arms())
 def test_strictness_holds_with_active_limits(arm: dict[str, Any]) -> None:
     cfg, top, rng = _setup(arm)
