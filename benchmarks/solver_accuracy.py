@@ -25,6 +25,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import mink
+import mujoco
 import numpy as np
 import scipy.linalg
 
@@ -163,17 +164,50 @@ def box_problems(count: int, seed: int = 2) -> list[tuple[Hierarchy, tuple[float
     return out
 
 
-def measure(solvers: list[str], count: int = 50) -> dict[str, tuple[float, float, int]]:
+def arm_steps() -> list[tuple[mink.Configuration, list[list[Any]], list[Any]]]:
+    """320 steps of planar arms at their velocity limit: degenerate vertices.
+
+    Arms of 3, 6 (twice) and 9 links, vmax 0.8 rad/s, dt 0.05 s, random configurations
+    and targets; levels: the tip over a random joint target, and that plus a posture.
+    """
+    steps = []
+    for links in ([1.0] * 6, [1.0, 1.0, 1.0, 1.5, 1.75, 0.5], [0.5, 1.0, 1.0], [1.0] * 9):
+        model = mujoco.MjModel.from_xml_string(diffik.planar_arm_xml(links, vmax=0.8))
+        limits = [mink.ConfigurationLimit(model), diffik.velocity_limit(model)]
+        n, reach = model.nv, float(sum(links))
+        for seed in range(40):
+            rng = np.random.default_rng(seed)
+            cfg = mink.Configuration(model)
+            cfg.update(rng.uniform(-2.5, 2.5, n))
+            tip = VelocityTask("tip", axes="xy", gain=0.8, max_move=0.5 * reach)
+            angle, radius = rng.uniform(0, 2 * np.pi), rng.uniform(0.2, 1.2) * reach
+            tip.set_target(position=[radius * np.cos(angle), radius * np.sin(angle), 0.0])
+            for with_posture in (False, True):
+                mask = (rng.random(n) < 0.6).astype(float)
+                mask[0] = 1.0
+                joints = JointTargetTask(model, rng.uniform(-2, 2, n), mask=mask, gain=0.8)
+                levels: list[list[Any]] = [[tip], [joints]]
+                if with_posture:
+                    posture = mink.PostureTask(model, cost=rng.uniform(0.1, 2.0, n), gain=0.5)
+                    posture.set_target(rng.uniform(-1, 1, n))
+                    levels.append([posture])
+                steps.append((cfg, levels, limits))
+    return steps
+
+
+def measure(solvers: list[str], count: int = 50) -> dict[str, tuple[float, float, int, int]]:
     """Per solver: worst relative error without limits, and with an active box.
 
     Without limits: ``|dq - dq_cf|_inf / max(1, |dq_cf|_inf)``. With the box: the worst
     ``|r_k - r_k_ref| / max(1, r_ref, |b|_inf)`` of the two levels' residuals; and the
-    number of problems the solver failed on (out of 394).
+    number of problems the solver failed on (out of 394); its failures on the 320
+    arm steps of :func:`arm_steps`.
     """
     problems = [*random_hierarchies(4 * count), *scene_hierarchies(count)]
     refs = [diffik.solve_hierarchy(p, "closed-form").dq for p in problems]
     boxed = box_problems(count)
-    worst: dict[str, tuple[float, float, int]] = {}
+    arms = arm_steps()
+    worst: dict[str, tuple[float, float, int, int]] = {}
     for solver in solvers:
         free = limited = 0.0
         fails = 0
@@ -192,15 +226,22 @@ def measure(solvers: list[str], count: int = 50) -> dict[str, tuple[float, float
                 continue
             scale = max(1.0, r1, r2, *np.abs(h.levels[0].b), *np.abs(h.levels[1].b))
             limited = max(limited, abs(res[0] - r1) / scale, abs(res[1] - r2) / scale)
-        worst[solver] = (free, limited, fails)
+        arm_fails = 0
+        for cfg, levels, limits in arms if solver != "closed-form" else []:
+            try:
+                diffik.solve_ik(cfg, levels, 0.05, solver, limits=limits)
+            except diffik.DiffIKError:
+                arm_fails += 1
+        worst[solver] = (free, limited, fails, arm_fails)
     return worst
 
 
 if __name__ == "__main__":
     warnings.simplefilter("ignore")
     names = sys.argv[1:] or available_solvers()
-    for name, (free, limited, fails) in measure(names).items():
+    for name, (free, limited, fails, arm) in measure(names).items():
         print(
             f"{name:12s} worst relative error {free:.1e} free, {limited:.1e} with limits, "
-            f"{fails} failures; tabled tolerance {tolerance(name):.0e}"
+            f"{fails} failures; arm: {arm} failures in 320; tabled tolerance "
+            f"{tolerance(name):.0e}"
         )

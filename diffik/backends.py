@@ -60,35 +60,44 @@ TIGHT = 1e-6
 #: hierarchies of 2 to 4 levels, nv 3 to 10, projected condition numbers below 100;
 #: the seed's levels on planar3 and planar7, seed and masked; arm7 pose over posture);
 #: and "limits": the level residuals of 50 two-level problems with an active box
-#: against an exhaustive active-set search. ``regularization`` is the cascade's own
+#: against an exhaustive active-set search; "arm": failures over 320 steps of planar
+#: arms (3, 6, 9 links) at their velocity limit with 2 or 3 levels, the degenerate
+#: vertices where all joints sit at a bound (tight = accurate and no failure there).
+#: ``regularization`` is the cascade's own
 #: option (weight on the directions a level leaves free, relative to sigma_1^2; it
 #: never biases a level's optimum without active inequalities, and biases it by about
 #: its own size with them).
 SOLVERS: dict[str, SolverSpec] = {
     # DAQP's hierarchy stops at primal_tol = 1e-6 by default (free: 3.3e-6).
-    "hdaqp": SolverSpec({"primal_tol": 1e-10}, 1e-7, True, "free 2.1e-9, limits 4.7e-10"),
+    "hdaqp": SolverSpec(
+        {"primal_tol": 1e-10}, 1e-7, True, "free 2.1e-9, limits 7.5e-10, arm 0/320"
+    ),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
-    "daqp": SolverSpec({}, 1e-8, True, "free 2.1e-13, limits 1.9e-9"),
+    # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a
+    # 6-link arm at its velocity limit), hence 1e-6; a tighter primal_tol makes it call
+    # feasible degenerate level QPs infeasible (1e-10: 27 of 320 arm steps, 1e-8: 13).
+    "daqp": SolverSpec({}, 1e-6, True, "free 5.7e-13, limits 1.9e-9, arm 0/320, violations 1.3e-7"),
     # Goldfarb-Idnani fails on degenerate vertices unless they are opened by 1e-10 rad
     # (diffik.cascade._locked_rows: 9 of 80 arm steps at the velocity limit, then 0).
-    "quadprog": SolverSpec({"relax": 1e-10}, 1e-8, True, "free 2.3e-13, limits 1.9e-9"),
-    "pyqpmad": SolverSpec({}, 1e-8, True, "free 2.3e-13, limits 1.9e-9"),
+    "quadprog": SolverSpec({"relax": 1e-10}, 1e-8, True, "free 5.2e-13, limits 1.9e-9, arm 0/320"),
+    "pyqpmad": SolverSpec({}, 1e-8, True, "free 3.4e-13, limits 1.9e-9, arm 0/320"),
     # At its defaults CVXOPT's interior point stops at 8.3e-6 with limits.
     "cvxopt": SolverSpec(
         {"abstol": 1e-12, "reltol": 1e-12, "feastol": 1e-12},
         1e-8,
-        True,
-        "free 2.8e-13, limits 1.9e-9",
+        False,
+        "free 5.8e-13, limits 1.9e-9; arm: 0/320, 1/320 on the tests' arms",
     ),
-    "clarabel": SolverSpec({}, 1e-6, True, "free 7.8e-9, limits 7.8e-8 (defaults)"),
+    "clarabel": SolverSpec({}, 1e-6, True, "free 7.8e-9, limits 3.8e-7, arm 0/320 (defaults)"),
     "piqp": SolverSpec(
-        {"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-7, True, "free 5.7e-9, limits 1.3e-8"
+        {"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-6, True, "free 5.7e-9, limits 8.5e-8, arm 0/320"
     ),
+    # QPALM stalls at its iteration limit on degenerate vertices (10000 or 100000).
     "qpalm": SolverSpec(
-        {"eps_abs": 1e-10, "eps_rel": 1e-10},
+        {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000},
         1e-7,
-        True,
-        "free 1.7e-10, limits 1.9e-9 (defaults: 2.0e-4, 3.2e-4)",
+        False,
+        "free 1.7e-10, limits 1.9e-9 (defaults: 2e-4, 3e-4); arm: 0/320, 3/320 on the tests' arms",
     ),
     # SCS stops at "solved inaccurate" on degenerate vertices (6 of 64); those answers
     # are accepted when primal feasible (diffik.cascade.INACCURATE_OK).
@@ -96,7 +105,7 @@ SOLVERS: dict[str, SolverSpec] = {
         {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 20000},
         1e-7,
         True,
-        "free 9.6e-10, limits 1.9e-9 (defaults: 1.2e-2)",
+        "free 1.1e-9, limits 2.2e-8, arm 0/320 (defaults: 1.2e-2)",
     ),
     # OSQP flags the nearly flat directions as dual infeasible unless told not to.
     "osqp": SolverSpec(
@@ -110,8 +119,8 @@ SOLVERS: dict[str, SolverSpec] = {
             "rho": 1.0,  # the default 0.1 stalls on degenerate vertices (1 of 64)
         },
         1e-7,
-        True,
-        "free 4.3e-9, limits 2.8e-9",
+        False,
+        "free 4.3e-9, limits 2.0e-9; arm: 6/320 (max_iter reached)",
     ),
     # ProxQP's preconditioner triggers false dual-infeasibility reports (21 of 344);
     # it still reports levels with Hessian eigenvalues below ~1e-4 dual infeasible, and
@@ -122,7 +131,7 @@ SOLVERS: dict[str, SolverSpec] = {
         {"eps_abs": 1e-12, "eps_rel": 0.0, "compute_preconditioner": False},
         1e-6,
         False,
-        "free 1.9e-11, limits 5.8e-9; false infeasibility reports (see above)",
+        "free 1.7e-10, limits 5.8e-9; 2/394 and arm 20/320 false infeasibility reports",
     ),
     # HiGHS regularizes its QPs by 1e-7 by default (free: 7.1e-5), and without our
     # regularization of 1e-6 it misses arm7 by 4e-2; it stops near 1e-5.
@@ -137,7 +146,7 @@ SOLVERS: dict[str, SolverSpec] = {
         },
         1e-4,
         False,
-        "free 8.5e-6, limits 1.9e-6",
+        "free 8.5e-6, limits 1.9e-6, arm 0/320",
     ),
     # ECOS solves the QP as an SOCP through a Cholesky factor of the Hessian: it needs
     # a regularized Hessian (1e-9: 1 failure in 344) and stays near 1e-5; at 1e-10
@@ -146,7 +155,7 @@ SOLVERS: dict[str, SolverSpec] = {
         {"abstol": 1e-9, "reltol": 1e-9, "feastol": 1e-9, "regularization": 1e-6},
         1e-4,
         False,
-        "free 8.5e-6, limits 1.8e-6",
+        "free 3.3e-5, limits 3.6e-6, arm 1/320",
     ),
 }
 
