@@ -80,6 +80,9 @@ NO_UNCONSTRAINED = frozenset({"clarabel", "scs"})
 #: INACCURATE_FEAS (relative).
 INACCURATE_OK = frozenset({"osqp", "scs"})
 INACCURATE_FEAS = 1e-7
+#: Tie-break weight on ``z`` at a level of inequality rows only (relative to the rows'
+#: mean squared norm; it biases the level's violation by about ``mu |z|``).
+INEQUALITY_REG = 1e-9
 #: Excess of ``G dq* - h`` (relative) still counted as meeting a locked row.
 SLACK_TOL = 1e-6
 #: The far box [rad]: far beyond any step of a time step, never active.
@@ -205,7 +208,13 @@ def solve_cascade(
             grad = -(vt[:rank].T @ (sv[:rank] * (u[:, :rank].T @ resid)))
             null = vt[rank:].T
         else:
-            hess = np.eye(r) * (regularization + lam2)
+            # Only inequality rows: nothing scales z but their norm. An absolute 1e-9
+            # made DAQP's dual method fail on contradicting half-planes (|C|^2 ~ 100);
+            # relative to |C|^2 it does not. The weight biases the level's violation by
+            # about mu |z*| (a soft row met within ~1e-8 of its bound at most here).
+            c_scale = float(np.vdot(lv.C, lv.C)) / p
+            mu = max(regularization, INEQUALITY_REG) * max(1.0, c_scale)
+            hess = np.eye(r) * (mu + lam2)
             grad = np.zeros(r)
             null = None
         g, h = _locked_rows(g_lock, h_lock, z_basis, dq, relax)
