@@ -100,7 +100,7 @@ SOLVERS: dict[str, SolverSpec] = {
         "free 1.7e-10, limits 1.9e-9 (defaults: 2e-4, 3e-4); arm: 0/320, 3/320 on the tests' arms",
     ),
     # SCS stops at "solved inaccurate" on degenerate vertices (6 of 64); those answers
-    # are accepted when primal feasible (diffik.cascade.INACCURATE_OK).
+    # are accepted when primal feasible (diffik.qp.INACCURATE_OK).
     "scs": SolverSpec(
         {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 20000},
         1e-7,

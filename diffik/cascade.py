@@ -56,13 +56,12 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import qpsolvers
-import scipy.sparse as sp
 
 from .closed_form import svd
 from .exceptions import InvalidInput, SolverFailure
 from .hard_limits import check_feasible
 from .projector import RCOND
+from .qp import solve_qp
 
 if TYPE_CHECKING:
     from .hierarchy import Hierarchy, Level
@@ -70,83 +69,11 @@ if TYPE_CHECKING:
 #: Tikhonov weight ``mu`` [1] on ``|z|^2`` that keeps each level's Hessian positive definite.
 REGULARIZATION = 1e-9
 
-#: Solvers that take dense matrices (the others get ``scipy.sparse.csc_matrix``).
-DENSE = frozenset(qpsolvers.dense_solvers)
-
-#: qpsolvers hands unconstrained problems of these solvers to SciPy's LSQR instead
-#: (inaccurate on our nearly singular Hessians); they get the far box ``|x|_inf <= FAR``.
-NO_UNCONSTRAINED = frozenset({"clarabel", "scs"})
-#: Solvers whose "solved inaccurate" answers are accepted when primal feasible to
-#: INACCURATE_FEAS (relative).
-INACCURATE_OK = frozenset({"osqp", "scs"})
-INACCURATE_FEAS = 1e-7
 #: Tie-break weight on ``z`` at a level of inequality rows only (relative to the rows'
 #: mean squared norm; it biases the level's violation by about ``mu |z|``).
 INEQUALITY_REG = 1e-9
 #: Excess of ``G dq* - h`` (relative) still counted as meeting a locked row.
 SLACK_TOL = 1e-6
-#: The far box [rad]: far beyond any step of a time step, never active.
-FAR = 1e6
-
-
-def _solve_qp(
-    solver: str,
-    level: int | None,
-    p: np.ndarray,
-    q: np.ndarray,
-    g: np.ndarray | None,
-    h: np.ndarray | None,
-    settings: dict[str, Any],
-) -> np.ndarray:
-    """One QP ``min 1/2 x^T p x + q^T x s.t. g x <= h``, or :class:`SolverFailure`."""
-    if g is not None and not g.shape[0]:
-        g = h = None
-    lb = ub = None
-    if g is None and solver in NO_UNCONSTRAINED:
-        lb, ub = np.full(q.shape, -FAR), np.full(q.shape, FAR)
-    if solver not in DENSE:
-        p_m: Any = sp.csc_matrix(p)
-        g_m: Any = None if g is None else sp.csc_matrix(g)
-    else:
-        p_m, g_m = p, g
-    problem = qpsolvers.Problem(p_m, q, g_m, h, lb=lb, ub=ub)
-    try:
-        solution = qpsolvers.solve_problem(problem, solver=solver, **settings)
-    except Exception as exc:  # qpsolvers and the solvers raise many kinds
-        first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
-        raise SolverFailure(solver, level, f"{type(exc).__name__}: {first}", problem) from exc
-    x = solution.x
-    if x is None or not math.isfinite(float(np.add.reduce(x))):
-        raise SolverFailure(solver, level, f"no solution found ({_status(solution)})", problem)
-    if not solution.found and not _acceptable(solver, solution, g, h, x):
-        raise SolverFailure(solver, level, f"no solution found ({_status(solution)})", problem)
-    return np.asarray(x, dtype=float)
-
-
-def _status(solution: qpsolvers.Solution) -> str:
-    """The solver's own status word, when qpsolvers kept it."""
-    extras = solution.extras if isinstance(solution.extras, dict) else {}
-    info = extras.get("info", extras if "status" in extras else None)
-    if info is None:
-        return "no status"
-    if isinstance(info, dict):
-        return str(info.get("status", info.get("status_val", "no status")))
-    return str(getattr(info, "status", info))
-
-
-def _acceptable(
-    solver: str, solution: qpsolvers.Solution, g: np.ndarray | None, h: np.ndarray | None, x: Any
-) -> bool:
-    """Accept the ADMM solvers' "solved inaccurate" answers that are primal feasible.
-
-    OSQP and SCS stop at "solved inaccurate" on degenerate active sets (measured: 6 of
-    64 limit problems for SCS at eps 1e-10); their tolerances in the table cover it.
-    """
-    if solver not in INACCURATE_OK or "inaccurate" not in _status(solution):
-        return False
-    if g is None or h is None:
-        return True
-    return bool(np.all(g @ x <= h + INACCURATE_FEAS * np.maximum(1.0, np.abs(h))))
 
 
 def solve_cascade(
@@ -227,7 +154,7 @@ def solve_cascade(
             g = np.block([[g, np.zeros((g.shape[0], p))], [c, -np.eye(p)]])
             h = np.concatenate([h, lv.d - lv.C @ dq])
         try:
-            x = _solve_qp(solver, k, hess, grad, g, h, settings)
+            x = solve_qp(solver, k, hess, grad, g, h, settings)
         except SolverFailure:
             if k == 0 and hierarchy.G.shape[0]:
                 check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
@@ -244,7 +171,7 @@ def solve_cascade(
         g, h = _locked_rows(g_lock, h_lock, z_basis, dq, relax)
         if g.shape[0]:
             hess = np.eye(r) * (1.0 + regularization)
-            x = _solve_qp(solver, len(hierarchy.levels) - 1, hess, z_basis.T @ dq, g, h, settings)
+            x = solve_qp(solver, len(hierarchy.levels) - 1, hess, z_basis.T @ dq, g, h, settings)
             dq = dq + z_basis @ x
         else:
             dq = dq - z_basis @ (z_basis.T @ dq)
