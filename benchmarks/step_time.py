@@ -13,6 +13,10 @@ Peers: ``mink.solve_ik`` with daqp, the same tasks as weighted costs (posture co
 numpy projector step: FK through the MuJoCo configuration, ``J`` by
 ``configuration.get_frame_jacobian``, ``dq = pinv(J) dx + (I - pinv(J) J) z``.
 
+Two more rows break the diffik step down: "fk+tasks" (the update and the tasks' own
+error, Jacobian and feed-forward calls) and "fk+build" (the update and
+``build_hierarchy`` with the limits, no solve).
+
 Protocol: every method runs a block of ``--block`` consecutive steps over the same
 ``--block`` configurations (a short seeded walk), the order of the methods rotated
 between rounds; per-step times are the block time over its length; medians and p99
@@ -119,11 +123,28 @@ def methods(scene: str, dt: float) -> dict[str, Step]:
         z = low.gain * (q_des - cfg.q)
         return tip.gain * (jp @ dx) + (eye - jp @ jac) @ z
 
+    def build_step(q: np.ndarray) -> Any:
+        cfg.update(q)
+        return diffik.build_hierarchy(cfg, levels, dt, limits)
+
+    def tasks_step(q: np.ndarray) -> Any:
+        cfg.update(q)
+        for level in levels:
+            for task in level:
+                task.compute_error(cfg)
+                task.compute_jacobian(cfg)
+                if hasattr(task, "compute_feedforward"):
+                    task.compute_feedforward(cfg, dt)
+
     out["mink-daqp"] = mink_step
     out["hdaqp"] = diffik_step("hdaqp", limits)
     out["cascade-daqp"] = diffik_step("daqp", limits)
     out["closed-form"] = diffik_step("closed-form", [])
     out["numpy-pinv"] = numpy_step
+    # The breakdown: FK + the tasks' own error and Jacobian calls, and FK + building the
+    # hierarchy with the limits (tasks, validation, rows), without solving.
+    out["fk+tasks"] = tasks_step
+    out["fk+build"] = build_step
     return out
 
 
