@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from diffik.bench import store
+from diffik.bench import scenarios, store
 from diffik.cli import main
 
 
@@ -17,17 +17,16 @@ def test_quick_bench_on_the_seed_end_to_end(
             "--json", "--no-progress"]  # fmt: skip
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["rows_written"] == 2 * 2  # baseline and hdaqp, two quick runs
+    runs = scenarios.get_scenario("seed").quick_runs
+    assert runs >= 2
+    assert summary["rows_written"] == 2 * runs  # baseline and hdaqp
     assert summary["measured"] == ["seed"] and summary["skipped"] == []
     rows = store.read_rows(tmp_path / "results.csv")
-    assert {(r["method"], r["run"]) for r in rows} == {
-        ("numpy-pinv", 0),
-        ("numpy-pinv", 1),
-        ("hdaqp", 0),
-        ("hdaqp", 1),
-    }
+    expected = {(m, run) for m in ("numpy-pinv", "hdaqp") for run in range(runs)}
+    assert {(r["method"], r["run"]) for r in rows} == expected
     for r in rows:
-        assert r["steps"] == 20 and r["success_rate"] == 1.0
+        assert r["steps"] == scenarios.get_scenario("seed").quick_steps
+        assert r["success_rate"] == 1.0
         assert r["t_median_us"] > 0 and r["t_p99_us"] >= r["t_p95_us"] >= r["t_median_us"]
     hdaqp = [r for r in rows if r["method"] == "hdaqp"]
     base = [r for r in rows if r["method"] == "numpy-pinv"]
@@ -48,7 +47,7 @@ def test_quick_bench_on_the_seed_end_to_end(
     assert main(argv) == 0
     again = json.loads(capsys.readouterr().out)
     assert again["rows_written"] == 0 and again["skipped"] == ["seed"]
-    assert len(store.read_rows(tmp_path / "results.csv")) == 4
+    assert len(store.read_rows(tmp_path / "results.csv")) == 2 * runs
 
 
 def test_bench_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

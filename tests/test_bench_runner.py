@@ -133,3 +133,26 @@ def test_dask_cluster_on_loopback(tmp_path: Path) -> None:
     leak = [r["leakage"] for r in rows if r["method"] == "weighted" and r["run"] == 1]
     assert leak == pytest.approx([bench_fakes.expected_leakage_weighted(1, 6)] * 2)
     assert np.isfinite([r["t_median_us"] for r in rows if r["method"] != "flaky"]).all()
+
+
+def test_quiet_output_silences_file_descriptor_one(capfd: pytest.CaptureFixture[str]) -> None:
+    from diffik.bench.timing import quiet_output
+
+    os.write(1, b"before\n")
+    with quiet_output():
+        os.write(1, b"from C, e.g. osqp's polish note\n")
+        print("from python")
+    os.write(1, b"after\n")
+    assert capfd.readouterr().out == "before\nafter\n"
+
+
+def test_a_block_stops_at_its_time_budget() -> None:
+    scenario = bench_fakes.get_scenario("line")
+    method = bench_fakes.FakeMethod("exact", "s1")
+    block = run_block(scenario, method, run=0, steps=6, budget=-1.0)
+    assert block.steps == 0 and block.times == []
+    assert block.note == "stopped after 0 of 6 steps: block budget -1 s"
+    result = run_scenario(Job(CATALOGUE, "line", (("base", "numpy"),), 1, 6, budget=-1.0))
+    (row,) = result.rows
+    assert row["steps"] == 0 and row["success_rate"] == 0.0 and np.isnan(row["t_median_us"])
+    assert run_block(scenario, method, run=0, steps=6, budget=60.0).steps == 6

@@ -39,6 +39,10 @@ BASELINE = ("numpy-pinv", "numpy")
 MINK_WEIGHTS = (1e-3, 1e-2, 1e-1)
 #: Solvers the weighted peer runs with (osqp for reference: loose by default).
 MINK_SOLVERS = ("daqp", "osqp")
+#: Settings the benchmark adds so that no single QP can stall the sweep: HiGHS,
+#: with diffik's tight settings, has been seen to run for minutes on one arm7
+#: step (arm7-seed, run 2, step 4); with a time limit it reports a failure instead.
+SAFETY_SETTINGS: dict[str, dict[str, Any]] = {"highs": {"time_limit": 1.0}}
 
 
 def mink_method_name(weight: float) -> str:
@@ -107,18 +111,29 @@ class Diffik:
     def __init__(self, method: str, solver: str):
         self.method, self.solver = method, solver
         self._drop_limits = solver == "closed-form"
+        self._options = SAFETY_SETTINGS.get(solver, {})
 
     def prepare(self, episode: MujocoEpisode) -> None:
         self._limits = [] if self._drop_limits else episode.limits
 
     def step(self, episode: MujocoEpisode) -> np.ndarray:
         return solve_ik_result(
-            episode.configuration, episode.levels, episode.dt, self.solver, self._limits
+            episode.configuration,
+            episode.levels,
+            episode.dt,
+            self.solver,
+            self._limits,
+            **self._options,
         ).dq
 
     def step_primary(self, episode: MujocoEpisode) -> np.ndarray:
         return solve_ik_result(
-            episode.configuration, episode.levels[:1], episode.dt, self.solver, self._limits
+            episode.configuration,
+            episode.levels[:1],
+            episode.dt,
+            self.solver,
+            self._limits,
+            **self._options,
         ).dq
 
     def breakdown(self, episode: MujocoEpisode) -> tuple[float, float]:
@@ -126,7 +141,7 @@ class Diffik:
         t0 = time.perf_counter()
         hierarchy = build_hierarchy(episode.configuration, episode.levels, episode.dt, self._limits)
         t1 = time.perf_counter()
-        solve_hierarchy(hierarchy, self.solver)
+        solve_hierarchy(hierarchy, self.solver, **self._options)
         return t1 - t0, time.perf_counter() - t1
 
 

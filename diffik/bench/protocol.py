@@ -105,8 +105,8 @@ class Scenario:
     build: Callable[[int], Episode]
     steps: int
     quick_steps: int
-    runs: int = 3
-    quick_runs: int = 2
+    runs: int = 5
+    quick_runs: int = 3
     tracking: bool = False
     tags: frozenset[str] = field(default_factory=frozenset)
     nlinks: int = 0

@@ -97,7 +97,7 @@ def block_row(scenario: Scenario, key: MethodKey, run: int, block: Block) -> dic
     norms = None if scenario.tracking else np.array(block.step_norms, dtype=float)
     finite = np.isfinite(errors)
     converged = None
-    if finite.all():
+    if errors.size and finite.all():
         safe_norms = None if norms is None else np.where(np.isfinite(norms), norms, 1e300)
         converged = metrics.steps_to_converge(errors, safe_norms, CONVERGE_TOL, CONVERGE_TOL)
     row["steps_to_converge"] = _nan(converged)

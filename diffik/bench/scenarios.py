@@ -212,7 +212,7 @@ def _catalogue() -> dict[str, Scenario]:
         out.append(
             Scenario(f"scale-planar{n}", f"planar{n} ({n} links), seed levels, to (3, 3)",
                      f"planar{n}", _planar(f"planar{n}", lambda count: np.full(count, 2.0 / count),
-                                           (3.0, 3.0)), 60, 15,
+                                           (3.0, 3.0)), 40, 15, runs=3,
                      tags=frozenset({"scaling", "limits"}), nlinks=n, group="scaling")
         )  # fmt: skip
     for count in (2, 3, 4):

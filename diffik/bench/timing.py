@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import io
 import math
 import os
 import socket
@@ -33,6 +34,11 @@ import numpy as np
 from .protocol import Method, Scenario
 from .records import Block, MethodKey, block_row
 
+#: Default wall-time budget of one block [s].
+BLOCK_BUDGET = 20.0
+#: The breakdown (build and solve again) runs on every this many steps.
+BREAKDOWN_EVERY = 4
+
 
 @dataclass(frozen=True)
 class Job:
@@ -47,6 +53,8 @@ class Job:
         session: identifier of the sweep that made the job (goes into each row).
         skip: ``(method, solver, run)`` rows already measured: run but not reported.
         warmup: untimed steps per method before round 0.
+        budget: wall-time budget of one block [s] (timed and untimed parts): a
+            block that exceeds it stops early, and its row says so.
     """
 
     catalogue: str
@@ -57,6 +65,7 @@ class Job:
     session: str = ""
     skip: frozenset[tuple[str, str, int]] = frozenset()
     warmup: int = 3
+    budget: float = BLOCK_BUDGET
 
 
 @dataclass
@@ -71,7 +80,7 @@ class JobResult:
 
 @contextlib.contextmanager
 def quiet_output() -> Iterator[None]:
-    """Silence warnings and the C-level stdout of chatty solvers (osqp's polish notes).
+    """Silence warnings, Python's stdout and the C-level stdout of chatty solvers (osqp).
 
     File descriptor 1 goes to /dev/null for the duration, so a solver printing
     from C cannot break the progress bar or ``--json`` output.
@@ -87,7 +96,8 @@ def quiet_output() -> Iterator[None]:
         devnull = os.open(os.devnull, os.O_WRONLY)
         try:
             os.dup2(devnull, 1)
-            yield
+            with contextlib.redirect_stdout(io.StringIO()):
+                yield
         finally:
             sys.stdout.flush()
             os.dup2(saved, 1)
@@ -113,13 +123,16 @@ def _failure(block: Block, exc: BaseException) -> None:
         block.note = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:200]
 
 
-def run_block(scenario: Scenario, method: Method, run: int, steps: int) -> Block:
+def run_block(
+    scenario: Scenario, method: Method, run: int, steps: int, budget: float = BLOCK_BUDGET
+) -> Block:
     """Run ``steps`` consecutive control steps of a fresh episode with ``method``.
 
     A step that raises or returns a non-finite ``dq`` counts as a failure; the
     arm then holds still (``dq = 0``) and the run goes on. The benchmark must
     survive any solver, so any ``Exception`` is caught here and its first
-    message kept in the row's note.
+    message kept in the row's note. A block that runs longer than ``budget``
+    [s] stops after the step in progress (a solver can take seconds a step).
     """
     block = Block()
     episode = scenario.build(run)
@@ -127,7 +140,13 @@ def run_block(scenario: Scenario, method: Method, run: int, steps: int) -> Block
     clock = time.perf_counter
     update = bool(getattr(method, "uses_configuration", True))
     breakdown = getattr(method, "breakdown", None)
+    start = clock()
     for k in range(steps):
+        if clock() - start > budget:
+            block.note = (block.note + "; " if block.note else "") + (
+                f"stopped after {k} of {steps} steps: block budget {budget:g} s"
+            )
+            break
         block.steps += 1
         t0 = clock()
         try:
@@ -143,7 +162,7 @@ def run_block(scenario: Scenario, method: Method, run: int, steps: int) -> Block
         else:
             block.times.append(elapsed)
             block.update_times.append(t1 - t0)
-            if breakdown is not None:
+            if breakdown is not None and k % BREAKDOWN_EVERY == 0:
                 try:
                     build, solve = breakdown(episode)
                 except Exception:  # the breakdown is informative only
@@ -195,10 +214,10 @@ def run_scenario(job: Job, progress: Callable[[int], None] | None = None) -> Job
     with quiet_output():
         for _, method in methods:
             if job.warmup > 0:
-                run_block(scenario, method, 0, job.warmup)
+                run_block(scenario, method, 0, job.warmup, job.budget)
         for run in range(job.runs):
             for key, method in _rotate(methods, run):
-                blocks[key, run] = run_block(scenario, method, run, job.steps)
+                blocks[key, run] = run_block(scenario, method, run, job.steps, job.budget)
                 if progress is not None:
                     progress(1)
     baseline = job.methods[0]
