@@ -14,24 +14,16 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.backends import tolerance
+from diffik.backends import tight_solvers, tolerance
 from diffik.inequality_tasks import HalfPlaneTask, JointRangeTask
 from diffik.tasks import JointTargetTask, VelocityTask
 
 LINKS = np.array([5.0, 4.0, 3.0])
 #: DAQP's native hierarchy and one cascade solver.
 SOLVERS = ["hdaqp", "daqp"]
-#: A level of inequality rows only, contradicting each other. The daqp cascade reports
-#: "no solution found" on it (diffik.cascade at this commit; reported to its owner): it
-#: is expected to fail with SolverFailure only, any wrong answer still fails the test.
-CONTRADICTING_SOLVERS = [
-    "hdaqp",
-    "quadprog",
-    pytest.param(
-        "daqp",
-        marks=pytest.mark.xfail(raises=diffik.SolverFailure, reason="daqp cascade fails"),
-    ),
-]
+#: A level of inequality rows only, contradicting each other: every solver must find the
+#: least violation (the daqp cascade once reported "no solution found" here).
+CONTRADICTING_SOLVERS = [s for s in tight_solvers() if s != "closed-form"]
 
 
 def planar_fk(q: np.ndarray) -> np.ndarray:
