@@ -35,7 +35,7 @@ def rows() -> list[dict[str, Any]]:
                   converge=(14.0, math.nan)[run]),
             timed("seed", targets.CASCADE_DAQP, run, 90.0, base),
             timed("seed", targets.CLOSED_FORM, run, 0.5 * base, base),
-            timed("arm7-poses", targets.HDAQP, run, 300.0, 30.0, p99=(800.0, 1200.0)[run],
+            timed("arm7-poses", targets.HDAQP, run, 300.0, 30.0, p99=(900.0, 1300.0)[run],
                   levels=3, res3_final=0.25),
             timed("arm7-poses", BASELINE, run, 30.0, 30.0, levels=3),
             timed("scale-planar3", targets.HDAQP, run, 10.0, 5.0, nlinks=3),
@@ -62,7 +62,8 @@ def test_targets_pair_runs_of_one_worker(rows: list[dict[str, Any]]) -> None:
     assert found[2].value == pytest.approx(0.9) and found[2].met is True
     assert found[4].value == pytest.approx(0.5) and found[4].met is True
     p99 = by_name(found)[names[5]]
-    assert p99.value == 1200.0 and p99.met is False
+    assert p99.value == 1100.0 and p99.met is False  # the median over runs
+    assert "worst run 1300 us" in p99.detail
     scaling = by_name(found)[names[6]]
     assert scaling.value == pytest.approx(4.0) and scaling.met is False
     leak = found[7]
@@ -143,7 +144,7 @@ def test_write_report_and_headline(tmp_path: Path, rows: list[dict[str, Any]]) -
         assert section in text, section
     assert "| mujoco | " in text and "| qpsolvers | " in text and "| CPU | " in text
     assert "**Target missed**: arm7, three levels (pose, posture, damping), all limits" in text
-    assert "measured 1200 us, bound 1000 us" in text
+    assert "measured 1100 us, bound 1000 us" in text
     assert "cascade/quadprog failed 75 % of the steps of seed: `SolverFailure" in text
     assert "Why: the machine was busy." in text
     level3 = text.split("### Level 3 residual at the last step")[1].split("###")[0]
@@ -155,7 +156,13 @@ def test_write_report_and_headline(tmp_path: Path, rows: list[dict[str, Any]]) -
     assert headline[0] == "| target | measured | bound |  |"
     assert len(headline) == 2 + 8
     assert headline[2].endswith("| 0.30 | 0.50 | met |")
-    assert "| 1200 us | 1000 us | **missed** |" in "\n".join(headline)
+    assert "| 1100 us | 1000 us | **missed** |" in "\n".join(headline)
+
+
+def test_scenarios_are_reported_in_catalogue_order(rows: list[dict[str, Any]]) -> None:
+    shuffled = [*reversed(rows), full_row(scenario="zz-unknown")]
+    order = report.scenario_order(shuffled)
+    assert order == ["seed", "arm7-poses", "scale-planar3", "scale-planar50", "zz-unknown"]
 
 
 def test_cpu_model_reads_proc_cpuinfo(tmp_path: Path) -> None:

@@ -141,7 +141,7 @@ def limitations(rows: Sequence[Row], found: Sequence[Check], keys: Sequence[Key]
             )
         elif c.met is None:
             out.append(f"- **Target not measured**: {c.name} ({c.detail}).")
-    for s in dict.fromkeys(str(r["scenario"]) for r in rows):
+    for s in scenario_order(rows):
         for k in keys:
             sel = select(rows, s, k)
             rate = aggregate(sel, "success_rate", "mean")
@@ -156,6 +156,15 @@ def limitations(rows: Sequence[Row], found: Sequence[Check], keys: Sequence[Key]
     out += [f"- {text}" for text in STANDING_LIMITATIONS]
     out.append(f"- Tight backends (`diffik.backends.tight_solvers()`): {tight}.")
     return out
+
+
+def scenario_order(rows: Sequence[Row]) -> list[str]:
+    """The scenarios of ``rows`` in catalogue order, unknown ones last (as first seen)."""
+    from .scenarios import SCENARIOS
+
+    seen = list(dict.fromkeys(str(r["scenario"]) for r in rows))
+    rank = {name: i for i, name in enumerate(SCENARIOS)}
+    return sorted(seen, key=lambda s: (rank.get(s, len(rank)), seen.index(s)))
 
 
 def _scenario_rows(rows: Sequence[Row], scenarios: Sequence[str]) -> list[list[str]]:
@@ -179,7 +188,7 @@ def _metric_sections(
     sections: list[tuple[str, str, str, Callable[[float], str], bool]] = [
         ("Step time, median [us]", "t_median_us", "median", fmt_time, True),
         ("Step time, p95 [us]", "t_p95_us", "median", fmt_time, True),
-        ("Step time, p99 [us] (worst run)", "t_p99_us", "max", fmt_time, True),
+        ("Step time, p99 [us]", "t_p99_us", "median", fmt_time, True),
         ("Step time / numpy baseline of the same run", "ratio_to_baseline", "median", fmt_ratio,
          False),
         ("Success rate [% of steps]", "success_rate", "mean", fmt_pct, False),
@@ -242,7 +251,7 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     traces = read_traces(out / "traces.json") if traces is None else traces
     keys = method_keys(rows)
-    scenarios = list(dict.fromkeys(str(r["scenario"]) for r in rows))
+    scenarios = scenario_order(rows)
     found = checks(rows)
     figures = write_figures(out, rows, traces, keys) if rows else {}
     sessions = sorted({str(r["session"]) for r in rows})

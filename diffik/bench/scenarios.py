@@ -205,14 +205,14 @@ def _catalogue() -> dict[str, Scenario]:
                  "arm7", _arm7(pose=False), 80, 20, tags=frozenset({"arm7", "limits"}),
                  nlinks=7),
         Scenario("arm7-poses", "arm7: pose, posture, damping, all limits, random poses",
-                 "arm7", _arm7(pose=True), 80, 20, tags=frozenset({"arm7", "limits"}),
+                 "arm7", _arm7(pose=True), 150, 20, tags=frozenset({"arm7", "limits"}),
                  nlinks=7, nlevels=3),
     ]  # fmt: skip
     for n in SCALING_LINKS:
         out.append(
             Scenario(f"scale-planar{n}", f"planar{n} ({n} links), seed levels, to (3, 3)",
                      f"planar{n}", _planar(f"planar{n}", lambda count: np.full(count, 2.0 / count),
-                                           (3.0, 3.0)), 40, 15, runs=3,
+                                           (3.0, 3.0)), 60, 15,
                      tags=frozenset({"scaling", "limits"}), nlinks=n, group="scaling")
         )  # fmt: skip
     for count in (2, 3, 4):

@@ -1,8 +1,8 @@
 """Markdown tables of the benchmark: aggregation over runs, formatting, normalized sgm.
 
 Over the runs of one (scenario, method, solver), a cell shows the median of
-the runs' values, except where the table says otherwise (worst p99, worst
-leakage, worst violation, mean success rate). Time tables end with the
+the runs' values, except where the table says otherwise (worst leakage, worst
+violation, mean success rate). Time tables end with the
 shifted geometric mean over scenarios (shift :data:`TIME_SHIFT_US`),
 normalized so that the best method is 1.0; a method with no time on a
 scenario counts :data:`FAILURE_PENALTY` times that scenario's slowest.
