@@ -132,6 +132,17 @@ def test_weighted_peer_is_the_weighted_least_squares_step() -> None:
     expected = np.linalg.solve(hess, a1.T @ b1 + w * w * a2.T @ b2)
     np.testing.assert_allclose(peer.step(ep), expected, atol=1e-9)
     assert isinstance(peer._tasks[0], mink.tasks.BaseTask)
+    # With a feed-forward (the circle), the cost rows are still diffik's level rows.
+    circle = episode("circle")
+    circle.begin_step(3)
+    level1 = circle.hierarchy().levels[0]
+    assert np.linalg.norm(circle.levels[0][0].compute_feedforward(circle.configuration, 0.05)) > 0
+    jac, rhs, mu = WeightedCost(circle.levels[0][0], 1.0, circle.dt).compute_qp_residual(
+        circle.configuration
+    )
+    np.testing.assert_allclose(jac, level1.A)
+    np.testing.assert_allclose(rhs, level1.b)
+    assert mu == 0.0
 
 
 def test_method_keys_cover_every_installed_solver() -> None:
