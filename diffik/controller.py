@@ -31,8 +31,9 @@ import mujoco
 import numpy as np
 
 from .backends import backend_of
+from .chatter import ChatterGuard
 from .exceptions import InvalidInput, UnknownFrame
-from .hierarchy import check_dt, solve_ik_result
+from .hierarchy import build_hierarchy, check_dt, solve_built
 from .scenes import velocity_limit
 from .tasks import JointTargetTask, VelocityTask
 from .trajectories import JointTrajectory, TargetSample, Trajectory
@@ -149,7 +150,18 @@ class Controller:
         solver: backend name (:func:`diffik.backends.available_solvers`).
         limits: hard limits; default :func:`default_limits`, ``[]`` for none.
         frame: the site whose pose the records report.
-        options: backend options, passed to :func:`diffik.solve_ik_result`.
+        fallback: when the solver fails, command the safe answer of
+            :mod:`diffik.fallback` (another solver, the clipped closed form, zero
+            velocity) and record which in ``StepRecord.fallback``, instead of raising
+            mid-motion. On by default; ``False`` raises as :func:`diffik.solve_ik_result`.
+        chatter_guard: damp level 1 while the command chatters near a singularity
+            (:mod:`diffik.chatter`); off, the loop is the bare strict hierarchy.
+        options: backend options, passed to the solver.
+
+    Raises:
+        InvalidInput: ``model`` is not a MuJoCo model, ``levels`` is not a non-empty
+            sequence of non-empty levels, or a bad ``dt``.
+        UnknownSolver, UnknownFrame: as named.
     """
 
     def __init__(
@@ -160,11 +172,17 @@ class Controller:
         solver: str = "hdaqp",
         limits: Sequence[Any] | None = None,
         frame: str = "tip",
+        fallback: bool = True,
+        chatter_guard: bool = True,
         **options: Any,
     ):
+        if not isinstance(model, mujoco.MjModel):
+            raise InvalidInput(f"model must be a mujoco.MjModel, got {type(model).__name__}")
         self.model = model
         self.dt = check_dt(dt)
-        self.levels = [list(level) for level in levels]
+        self.levels = _check_levels(levels)
+        self.fallback = bool(fallback)
+        self.guard = ChatterGuard() if chatter_guard else None
         backend_of(solver)  # UnknownSolver now, not at the first step
         self.solver = solver
         self.limits = default_limits(model) if limits is None else list(limits)
@@ -178,6 +196,11 @@ class Controller:
         self._cartesian: list[tuple[Any, Trajectory]] = []
         self._joint: list[tuple[Any, JointTrajectory]] = []
         self._quat = np.zeros(4)
+
+    def reset(self) -> None:
+        """Forget the step history (the chatter guard's): call before a new run."""
+        if self.guard is not None:
+            self.guard.reset()
 
     @property
     def limit_names(self) -> tuple[str, ...]:
@@ -212,6 +235,11 @@ class Controller:
         """
         start = time.perf_counter()
         now = float(data.time if t is None else t)
+        if data.qpos.shape != (self.model.nq,):
+            raise InvalidInput(
+                f"data.qpos has shape {data.qpos.shape}: expected ({self.model.nq},), "
+                "an MjData of the controller's model"
+            )
         self.configuration.update(data.qpos)
         sample = None
         for k, (task, trajectory) in enumerate(self._cartesian):
@@ -219,10 +247,14 @@ class Controller:
             sample = s if k == 0 else sample
         for task, joint_trajectory in self._joint:
             joint_trajectory.apply(task, now)
-        result = solve_ik_result(
-            self.configuration, self.levels, self.dt, self.solver, self.limits, **self.options
+        built = build_hierarchy(self.configuration, self.levels, self.dt, self.limits)
+        solve_on = built if self.guard is None else self.guard.prepare(built)
+        result = solve_built(
+            built, self.dt, self.solver, self.options, self.fallback, solve_on, start
         )
         cdata = self.configuration.data
+        if self.guard is not None:
+            self.guard.observe(cdata.qpos, result.dq, built)
         mujoco.mju_mat2Quat(self._quat, cdata.site_xmat[self.site_id])
         return StepRecord(
             t=now,
@@ -238,3 +270,21 @@ class Controller:
             backend=result.backend,
             fallback=result.fallback,
         )
+
+
+def _check_levels(levels: Any) -> list[list[Any]]:
+    """``levels`` as lists, or InvalidInput unless a non-empty sequence of non-empty ones."""
+    ok = isinstance(levels, Sequence) and not isinstance(levels, (str, bytes)) and len(levels)
+    out = []
+    for k, level in enumerate(levels if ok else ()):
+        if not isinstance(level, Sequence) or isinstance(level, (str, bytes)) or not level:
+            raise InvalidInput(
+                f"level {k + 1} must be a non-empty sequence of tasks, got {level!r}"
+                " (wrap a single task in a list: [[task]])"
+            )
+        out.append(list(level))
+    if not ok:
+        raise InvalidInput(
+            f"levels must be a non-empty sequence of levels (each a list of tasks), got {levels!r}"
+        )
+    return out

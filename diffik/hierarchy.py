@@ -40,9 +40,12 @@ from typing import Any
 import mink
 import numpy as np
 
-from .exceptions import InvalidInput, SolverFailure
+from .exceptions import InfeasibleLimits, InvalidInput
+from .fallback import Outcome, solve_with_fallback
 from .hard_limits import hard_rows
+from .limit_conflicts import explain_infeasible
 from .problem import Hierarchy, Level
+from .range_recovery import recover_range
 from .rows import (
     check_dt,
     default_limits,
@@ -62,6 +65,7 @@ __all__ = [
     "build_hierarchy",
     "check_dt",
     "level_residuals",
+    "solve_built",
     "solve_hierarchy",
     "solve_ik",
     "solve_ik_result",
@@ -82,6 +86,7 @@ class HierarchySolution:
         backend: ``"cascade"``, ``"hdaqp"`` or ``"closed-form"``.
         solver: the solver name as asked.
         solve_time: wall time of the solve [s].
+        fallback: the safe answer used instead (see :mod:`diffik.fallback`), if any.
     """
 
     dq: np.ndarray
@@ -90,6 +95,7 @@ class HierarchySolution:
     backend: str
     solver: str
     solve_time: float
+    fallback: str | None = None
 
 
 @dataclass(frozen=True)
@@ -101,10 +107,11 @@ class IKResult:
         dq: (nv,) tangent step [rad].
         level_residuals: per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``.
         active_limits: names of hard limits with at least one row active.
-        backend: ``"cascade"``, ``"hdaqp"`` or ``"closed-form"``.
+        backend: ``"cascade"``, ``"hdaqp"`` or ``"closed-form"`` (``"none"``: zero velocity).
         solver: the solver name as asked.
         solve_time: wall time of build and solve [s].
-        fallback: which safe answer was used instead of a solve, if any.
+        fallback: which safe answer was used instead of the asked solver's:
+            ``None``, ``"solver:<name>"``, ``"clipped"`` or ``"zero"`` (:mod:`diffik.fallback`).
     """
 
     v: np.ndarray
@@ -146,11 +153,23 @@ def build_hierarchy(
         dt: integration time step [s].
         limits: hard limits; default ``[mink.ConfigurationLimit(model)]``, ``[]`` for none.
 
+    A joint outside its range gets position-limit rows clipped to what the velocity
+    limits allow, so it recovers toward the range (:mod:`diffik.range_recovery`).
+
     Raises:
         InvalidInput: an empty hierarchy or level, an entry that is neither kind of
-            task, a Jacobian that does not match ``nv``, non-finite values, ``dt <= 0``.
+            task, a Jacobian that does not match ``nv``, non-finite values (``q``
+            included), ``dt <= 0``, a ``configuration`` that is not a mink one.
     """
     dt = check_dt(dt)
+    data = getattr(configuration, "data", None)
+    if data is None or not hasattr(configuration, "model"):
+        raise InvalidInput(
+            f"configuration must be a mink.Configuration (with model and data), "
+            f"got {type(configuration).__name__}"
+        )
+    if not math.isfinite(float(np.add.reduce(data.qpos))):
+        raise InvalidInput(f"the configuration q must be finite, got {data.qpos!r}")
     nv = configuration.model.nv
     if type(levels) not in (list, tuple) and (
         isinstance(levels, (str, bytes)) or not isinstance(levels, Sequence)
@@ -188,7 +207,7 @@ def build_hierarchy(
         out.append(Level(a, b, c, d, tuple([type(e).__name__ for e in level])))
     if limits is None:
         limits = default_limits(configuration.model)
-    hard = hard_rows(configuration, limits, dt)
+    hard = recover_range(hard_rows(configuration, limits, dt), limits)
     return Hierarchy(out, hard.G, hard.h, hard.names, hard.slices, nv, hard.box, hard.general)
 
 
@@ -215,45 +234,53 @@ def active_limits(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[str, ...]:
     )
 
 
-def _solve_dq(hierarchy: Hierarchy, solver: str, options: dict[str, Any]) -> tuple[str, np.ndarray]:
-    """``(backend, dq)``: run the backend named by ``solver`` and check its answer."""
+def _solve_dq(
+    hierarchy: Hierarchy, solver: str, options: dict[str, Any], fallback: bool = False
+) -> Outcome:
+    """Run the backend ``solver`` names, check its answer (finite, within the hard
+    limits, :func:`diffik.fallback.check_step`), and fall back if asked."""
     from .backends import get_backend
 
-    backend, run = get_backend(solver)
+    get_backend(solver)  # UnknownSolver before anything else
     if not hierarchy.levels:
         raise InvalidInput("the hierarchy has no levels: expected at least one")
-    dq = run(hierarchy, solver, **options)
-    if not math.isfinite(dq.sum()):
-        raise SolverFailure(solver, None, f"non-finite step {dq!r}", hierarchy)
-    return backend, dq
+    try:
+        return solve_with_fallback(hierarchy, solver, options, fallback)
+    except InfeasibleLimits as exc:
+        raise explain_infeasible(hierarchy, exc) from exc
 
 
 def solve_hierarchy(
-    hierarchy: Hierarchy, solver: str = "hdaqp", **options: Any
+    hierarchy: Hierarchy, solver: str = "hdaqp", fallback: bool = False, **options: Any
 ) -> HierarchySolution:
     """Solve a hierarchy with the backend ``solver`` names (see :mod:`diffik.backends`).
 
     Args:
         hierarchy: the problem.
         solver: ``"hdaqp"``, ``"closed-form"`` or any installed qpsolvers name.
+        fallback: on a failure, take the safe answer of :mod:`diffik.fallback` instead
+            of raising.
         options: backend options (``damping``, the cascade's ``regularization``) and
             solver settings, passed through (they override :data:`diffik.backends.SOLVERS`).
 
     Raises:
         UnknownSolver: ``solver`` is not available here.
-        LimitsNotSupported: the closed form was given inequality rows.
-        SolverFailure: the solver failed on a level.
+        LimitsNotSupported: the closed form was given inequality rows (without fallback).
+        SolverFailure: the solver failed, or its step is non-finite or violates a hard
+            limit beyond tolerance (without fallback).
+        InfeasibleLimits: the hard limits contradict each other (named in the message).
     """
     start = time.perf_counter()
-    backend, dq = _solve_dq(hierarchy, solver, options)
+    out = _solve_dq(hierarchy, solver, options, fallback)
     elapsed = time.perf_counter() - start
     return HierarchySolution(
-        dq,
-        level_residuals(hierarchy, dq),
-        active_limits(hierarchy, dq),
-        backend,
+        out.dq,
+        level_residuals(hierarchy, out.dq),
+        active_limits(hierarchy, out.dq),
+        out.backend,
         solver,
         elapsed,
+        out.fallback,
     )
 
 
@@ -263,6 +290,7 @@ def solve_ik_result(
     dt: float,
     solver: str = "hdaqp",
     limits: Sequence[Any] | None = None,
+    fallback: bool = False,
     **options: Any,
 ) -> IKResult:
     """Build and solve the hierarchy; return the velocity and a report.
@@ -273,20 +301,46 @@ def solve_ik_result(
         dt: integration time step [s].
         solver: backend name (see :func:`diffik.backends.available_solvers`).
         limits: hard limits; default ``[mink.ConfigurationLimit(model)]``.
+        fallback: on a solver failure take the safe answer of :mod:`diffik.fallback`
+            (reported in ``IKResult.fallback``) instead of raising. Off by default: a
+            library call that silently changes solver is surprising; the controller
+            turns it on.
         options: backend options and solver settings.
+
+    Raises:
+        The errors of :func:`build_hierarchy` and :func:`solve_hierarchy`.
     """
     start = time.perf_counter()
     hierarchy = build_hierarchy(configuration, levels, dt, limits)
-    backend, dq = _solve_dq(hierarchy, solver, options)
-    elapsed = time.perf_counter() - start
+    return solve_built(hierarchy, dt, solver, options, fallback, start=start)
+
+
+def solve_built(
+    hierarchy: Hierarchy,
+    dt: float,
+    solver: str,
+    options: dict[str, Any],
+    fallback: bool = False,
+    solve_on: Hierarchy | None = None,
+    start: float | None = None,
+) -> IKResult:
+    """Solve a built hierarchy into an :class:`IKResult` (the report on ``hierarchy``).
+
+    ``solve_on`` (default ``hierarchy``) is the problem actually solved: the controller's
+    chatter guard hands a damped copy (:mod:`diffik.chatter`) with the same limits.
+    """
+    start = time.perf_counter() if start is None else start
+    out = _solve_dq(hierarchy if solve_on is None else solve_on, solver, options, fallback)
+    dq = out.dq
     return IKResult(
         dq / float(dt),
         dq,
         level_residuals(hierarchy, dq),
         active_limits(hierarchy, dq),
-        backend,
+        out.backend,
         solver,
-        elapsed,
+        time.perf_counter() - start,
+        out.fallback,
     )
 
 
@@ -296,6 +350,7 @@ def solve_ik(
     dt: float,
     solver: str = "hdaqp",
     limits: Sequence[Any] | None = None,
+    fallback: bool = False,
     **options: Any,
 ) -> np.ndarray:
     """Like ``mink.solve_ik`` with strict priority levels: the velocity ``v = dq / dt``.
@@ -308,4 +363,4 @@ def solve_ik(
         ``configuration.integrate_inplace(v, dt)``.
     """
     hierarchy = build_hierarchy(configuration, levels, dt, limits)
-    return _solve_dq(hierarchy, solver, options)[1] / float(dt)
+    return _solve_dq(hierarchy, solver, options, fallback).dq / float(dt)

@@ -26,6 +26,8 @@ from .exceptions import InvalidInput, SimulationUnstable, UnsupportedActuator
 from .run_log import RunLog
 
 MODES = ("kinematic", "actuated")
+#: A start may exceed a joint range by this much [rad or m] (round-off of a saved state).
+RANGE_TOL = 1e-6
 
 
 _POSITION, _VELOCITY = "position", "velocity"
@@ -151,12 +153,29 @@ def control_substeps(model: mujoco.MjModel, dt: float) -> int:
     return n
 
 
+def check_in_range(model: mujoco.MjModel, q: np.ndarray, name: str) -> None:
+    """InvalidInput naming the first limited hinge/slide joint of ``q`` outside its range."""
+    for j in range(model.njnt):
+        if not model.jnt_limited[j] or int(model.jnt_type[j]) not in _JOINTS:
+            continue
+        lo, hi = model.jnt_range[j]
+        value = float(q[model.jnt_qposadr[j]])
+        if not lo - RANGE_TOL <= value <= hi + RANGE_TOL:
+            joint = model.joint(j).name or str(j)
+            raise InvalidInput(
+                f"{name}: joint {joint!r} = {value:.6g} is outside its range "
+                f"[{lo:.6g}, {hi:.6g}]; expected a start inside the joint ranges (or pass "
+                "allow_outside_range=True to let the controller bring it back)"
+            )
+
+
 def simulate(
     controller: Controller,
     duration: float,
     mode: str = "kinematic",
     q0: np.ndarray | None = None,
     metadata: dict[str, Any] | None = None,
+    allow_outside_range: bool = False,
 ) -> RunLog:
     """Run ``controller`` for ``duration`` [s] in ``mode``; return the log.
 
@@ -166,9 +185,14 @@ def simulate(
         mode: ``"kinematic"`` or ``"actuated"``.
         q0: (nq,) start configuration; default the model's ``qpos0``.
         metadata: settings stored with the log (JSON-ready).
+        allow_outside_range: accept a ``q0`` outside the joint ranges (beyond
+            :data:`RANGE_TOL`); the controller then brings the joints back at the speed
+            the velocity limits allow (:mod:`diffik.range_recovery`). Off by default: such
+            a start is usually a mistake (degrees for radians, a wrong joint order).
 
     Raises:
-        InvalidInput: bad mode, duration, q0, or ``dt`` not a multiple of the time step.
+        InvalidInput: bad mode, duration, q0 (shape, finiteness, outside the joint ranges),
+            or ``dt`` not a multiple of the time step.
         UnsupportedActuator: actuated mode on actuators it cannot drive.
         SimulationUnstable: MuJoCo flagged a diverging simulation.
     """
@@ -182,6 +206,8 @@ def simulate(
         q = np.asarray(q0, dtype=float)
         if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
             raise InvalidInput(f"q0 must be {model.nq} finite numbers, got {q0!r}")
+        if not allow_outside_range:
+            check_in_range(model, q, "q0")
         data.qpos[:] = q
     mujoco.mj_forward(model, data)
     actuated = mode == "actuated"
@@ -189,6 +215,7 @@ def simulate(
     substeps = control_substeps(model, dt) if actuated else 0
     if driver is not None:
         driver.reset(data)
+    controller.reset()
     n = max(1, math.ceil(duration / dt - 1e-9))
     nu = model.nu if actuated else 0
     log = RunLog.empty(n, model.nq, model.nv, nu, len(controller.levels), controller.limit_names)

@@ -1,0 +1,159 @@
+r"""Chatter guard: damping of level 1 for a loop whose command chatters near a singularity.
+
+Near a singular pose of level 1 (the stretched arm of an unreachable target, or an
+arm whose remaining joints are aligned while another sits at its limit) a strict
+hierarchy is a Gauss-Newton step: level 1 takes the whole velocity box for a gain of
+second order, crosses the singular pose and comes back the next step. The loop then
+locks into a +/- maximum-velocity oscillation (seen with mink on a 7-DOF arm, and here
+on planar3 for the target (20, 0) and on arm7 out of reach) while the tip stands still.
+A per-step rule cannot tell this from the legitimate first step off the singular start
+``q = 0`` (both are a near-singular ``J`` with a large request), so the guard watches
+the loop instead, as Levenberg-Marquardt watches its iterations:
+
+- **chatter**: the command reverses, ``dq_k . dq_{k-1} < -|dq_k| |dq_{k-1}| / 2``, twice
+  in a row, while the previous command was carried out (``|q_k - q_{k-1}|_inf <= 2
+  |dq_{k-1}|_inf``; a caller that jumps between unrelated states is never "chattering");
+- then level 1 is damped with weight ``mu`` (relative to ``|A_1|_F^2``), starting at
+  :data:`MU_START` and multiplied by :data:`GROWTH` at each further reversal, up to
+  :data:`MU_MAX`;
+- when level 1 is met again (residual at most :data:`MET` of its request) ``mu`` is reset
+  to 0: away from trouble the loop is the exact strict hierarchy.
+
+**Damping that keeps the priorities** (:func:`damp_first_level`). Level 1 alone is solved
+with Chiaverini's damping ``lambda^2 = mu |A_1|_F^2`` under the hard limits (the cascade
+with DAQP),
+
+.. math::  dq_1 = \arg\min_{G dq \le h} |A_1 dq - b_1|^2 + \lambda^2 |dq|^2,
+
+and level 1's request is replaced by what that step achieves, ``b_1 <- A_1 dq_1`` (and the
+soft bounds by ``d_1 + max(C_1 dq_1 - d_1, 0)``). Level 1 is then exactly attainable, every
+backend meets it, and the lower levels keep all the freedom it leaves, as with the damped
+closed form (damped step, exact projector). The residuals the loop reports are those of
+the original request.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .exceptions import InfeasibleLimits, LimitsNotSupported, SolverFailure
+from .problem import Hierarchy, Level
+
+#: Damping weight ``mu`` (relative to ``|A_1|_F^2``) when chatter is first detected.
+MU_START = 1e-2
+#: Largest damping weight.
+MU_MAX = 1.0
+#: Factor on ``mu`` at each further reversal.
+GROWTH = 4.0
+#: Consecutive reversals that mean chatter.
+REVERSALS = 2
+#: Cosine between consecutive steps below which the command reversed.
+REVERSAL_COS = -0.5
+#: Steps smaller than this [rad] (inf-norm) never count as reversing.
+STEP_FLOOR = 1e-9
+#: Level 1 counts as met when its residual is at most this fraction of its request.
+MET = 0.5
+
+
+def damp_first_level(hierarchy: Hierarchy, mu: float) -> Hierarchy:
+    """``hierarchy`` with level 1's request replaced by a damped solve's (module notes).
+
+    Args:
+        hierarchy: the problem.
+        mu: damping weight ``>= 0``, relative to ``|A_1|_F^2``; 0 returns ``hierarchy``.
+
+    Returns:
+        The damped problem (the same limits and lower levels), or ``hierarchy`` when level
+        1 has no equality rows or the damped solve itself fails.
+    """
+    if mu <= 0.0 or not hierarchy.levels or not hierarchy.levels[0].A.shape[0]:
+        return hierarchy
+    from .backends import get_backend
+
+    lv = hierarchy.levels[0]
+    lam = math.sqrt(mu * float(np.vdot(lv.A, lv.A)))
+    alone = Hierarchy(
+        [lv],
+        hierarchy.G,
+        hierarchy.h,
+        hierarchy.limit_names,
+        hierarchy.limit_slices,
+        hierarchy.nv,
+        hierarchy.box,
+        hierarchy.general,
+    )
+    try:
+        dq1 = get_backend("daqp")[1](alone, "daqp", damping=lam)
+    except (SolverFailure, InfeasibleLimits, LimitsNotSupported):
+        return hierarchy
+    if not np.all(np.isfinite(dq1)):
+        return hierarchy
+    d = lv.d + np.maximum(lv.C @ dq1 - lv.d, 0.0) if lv.C.shape[0] else lv.d
+    first = Level(lv.A, lv.A @ dq1, lv.C, d, lv.names)
+    return Hierarchy(
+        [first, *hierarchy.levels[1:]],
+        hierarchy.G,
+        hierarchy.h,
+        hierarchy.limit_names,
+        hierarchy.limit_slices,
+        hierarchy.nv,
+        hierarchy.box,
+        hierarchy.general,
+    )
+
+
+class ChatterGuard:
+    """Detects a chattering command and damps level 1 until it is met again.
+
+    Use ``hierarchy = guard.prepare(hierarchy)`` before each solve and
+    ``guard.observe(q, dq, original)`` after it.
+
+    Attributes:
+        mu: the current damping weight (0: off).
+        reversals: consecutive reversals seen.
+        engaged_steps: steps solved with ``mu > 0`` so far.
+    """
+
+    def __init__(self) -> None:
+        self.mu = 0.0
+        self.reversals = 0
+        self.engaged_steps = 0
+        self._q: np.ndarray | None = None
+        self._dq: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the history (a new run)."""
+        self.__init__()  # type: ignore[misc]
+
+    def prepare(self, hierarchy: Hierarchy) -> Hierarchy:
+        """The problem to solve this step: ``hierarchy``, damped while ``mu > 0``."""
+        if self.mu <= 0.0:
+            return hierarchy
+        self.engaged_steps += 1
+        return damp_first_level(hierarchy, self.mu)
+
+    def observe(self, q: np.ndarray, dq: np.ndarray, hierarchy: Hierarchy) -> None:
+        """Record the step ``dq`` (nv,) [rad] taken at ``q`` for the undamped ``hierarchy``."""
+        prev_q, prev_dq = self._q, self._dq
+        self._q, self._dq = np.array(q, dtype=float), np.array(dq, dtype=float)
+        if hierarchy.levels:
+            lv = hierarchy.levels[0]
+            request = float(np.sqrt(lv.b @ lv.b + np.maximum(-lv.d, 0.0) @ np.maximum(-lv.d, 0.0)))
+            r = lv.A @ dq - lv.b
+            s = np.maximum(lv.C @ dq - lv.d, 0.0)
+            if float(np.sqrt(r @ r + s @ s)) <= MET * request or request == 0.0:
+                self.mu, self.reversals = 0.0, 0
+                return
+        if prev_q is None or prev_dq is None or prev_q.shape != self._q.shape:
+            return
+        step, last = np.abs(dq).max(), np.abs(prev_dq).max()
+        carried_out = np.abs(self._q - prev_q).max() <= 2.0 * last + 1e-12
+        cosine = float(dq @ prev_dq) / max(
+            float(np.linalg.norm(dq) * np.linalg.norm(prev_dq)), 1e-300
+        )
+        reversed_ = carried_out and min(step, last) > STEP_FLOOR and cosine < REVERSAL_COS
+        self.reversals = self.reversals + 1 if reversed_ else 0
+        if self.reversals >= REVERSALS:
+            self.mu = min(MU_MAX, max(MU_START, GROWTH * self.mu))

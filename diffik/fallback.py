@@ -1,0 +1,235 @@
+r"""The fallback chain: a safe step when a backend fails, for loops that must not stop.
+
+A solve *fails* when the backend raises :class:`~diffik.exceptions.SolverFailure`
+(an error, an iteration limit, an infeasibility report, a non-finite step), when the
+closed form refuses active limits (:class:`~diffik.exceptions.LimitsNotSupported`),
+or when its step violates a hard row ``G dq <= h`` by more than
+:func:`violation_tolerance` (relative to ``max(1, |h_i|)``). With the chain enabled
+(``fallback=True``) the step then falls back, in this order, to
+
+1. **another solver** (``"solver:<name>"``): the first of :data:`BACKUP_SOLVERS` that
+   is installed, is not the one that failed, and answers with a finite step within
+   the limits. Run at diffik's own settings: the caller's options (an iteration limit,
+   a tolerance) are meant for the solver that was asked; only ``damping`` is kept.
+2. **the clipped closed form** (``"clipped"``): the damped recursive projector on the
+   equality rows (inequality rows ignored, damping :data:`CLIP_DAMPING` times the
+   largest level's Frobenius norm), pulled into the limits along the segment from an
+   anchor ``p``, ``dq = p + alpha (dq_cf - p)`` with the largest ``alpha`` in [0, 1]
+   that satisfies every row (an exact ratio test, the line search toward ``p``):
+
+   .. math::  \alpha = \min\Big(1, \min_{i:\, G_i d > 0} \frac{h_i - G_i p}{G_i d}\Big),
+              \qquad d = \mathrm{clip}(dq_{cf}) - p.
+
+   ``p = 0`` (feasible whenever ``h >= 0``), or with box limits the point of the box
+   nearest to 0 (feasible when the box is not empty, also after a start outside the
+   joint range). When only box limits exist, the step is simply clipped to the box.
+3. **zero velocity** (``"zero"``): when no anchor satisfies the limits (contradictory
+   limits, :class:`~diffik.exceptions.InfeasibleLimits`) or nothing else worked.
+
+Which answer was used is :attr:`diffik.IKResult.fallback` (``None``: the asked solver's).
+
+**Defaults.** A library call (:func:`diffik.solve_ik_result`) has ``fallback=False``:
+a call that silently changes solver is surprising, so failures raise. The controller
+(:class:`diffik.Controller`) has ``fallback=True``: a controller that raises mid-motion
+is dangerous, so it always commands a finite step and its log counts each fallback.
+Input errors (:class:`~diffik.exceptions.InvalidInput`) always raise.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+from .exceptions import InfeasibleLimits, LimitsNotSupported, SolverFailure
+
+if TYPE_CHECKING:
+    from .problem import Hierarchy
+
+#: Solvers tried after a failure, in order (the asked one and missing ones skipped):
+#: DAQP's hierarchy, then the cascade with DAQP and with quadprog (other algorithms).
+BACKUP_SOLVERS = ("hdaqp", "daqp", "quadprog")
+#: Damping of the clipped closed form, relative to the largest level's Frobenius norm.
+CLIP_DAMPING = 1e-2
+#: Floor of the allowed violation of a hard row [rad], relative to ``max(1, |h_i|)``.
+VIOLATION_FLOOR = 1e-9
+#: Allowed violation in units of the solver's tolerance (diffik.backends.tolerance).
+VIOLATION_FACTOR = 10.0
+#: Fallback kinds, in the order the chain tries them (``"solver"`` is ``"solver:<name>"``).
+KINDS = ("solver", "clipped", "zero")
+
+
+class Outcome(NamedTuple):
+    """What :func:`solve_with_fallback` returns.
+
+    Attributes:
+        backend: the backend that produced ``dq`` (``"none"`` for zero velocity).
+        dq: (nv,) the step [rad].
+        fallback: ``None``, ``"solver:<name>"``, ``"clipped"`` or ``"zero"``.
+    """
+
+    backend: str
+    dq: np.ndarray
+    fallback: str | None
+
+
+def violation_tolerance(solver: str) -> float:
+    """Allowed excess of ``G dq - h`` [rad] per unit of ``max(1, |h|)`` for ``solver``."""
+    from .backends import spec
+
+    return max(VIOLATION_FLOOR, VIOLATION_FACTOR * spec(solver).tolerance)
+
+
+def worst_violation(hierarchy: Hierarchy, dq: np.ndarray) -> float:
+    """``max_i (G_i dq - h_i) / max(1, |h_i|)``, 0 when every row holds [rad]."""
+    if not hierarchy.G.shape[0]:
+        return 0.0
+    h = hierarchy.h
+    excess = (hierarchy.G @ dq - h) / np.maximum(1.0, np.abs(h))
+    return max(0.0, float(excess.max()))
+
+
+def check_step(hierarchy: Hierarchy, dq: np.ndarray, solver: str) -> None:
+    """Raise :class:`SolverFailure` if ``dq`` is non-finite or violates a hard row.
+
+    The cheap test first: ``G dq - h`` below the tolerance itself passes without the
+    relative scaling (``max(1, |h|) >= 1``).
+    """
+    if not math.isfinite(float(np.add.reduce(dq))):
+        raise SolverFailure(solver, None, f"non-finite step {dq!r}", hierarchy)
+    if not hierarchy.G.shape[0]:
+        return
+    tol = violation_tolerance(solver)
+    if float((hierarchy.G @ dq - hierarchy.h).max()) <= tol:
+        return
+    excess = worst_violation(hierarchy, dq)
+    if excess > tol:
+        row = int(
+            np.argmax((hierarchy.G @ dq - hierarchy.h) / np.maximum(1.0, np.abs(hierarchy.h)))
+        )
+        name = _limit_of(hierarchy, row)
+        raise SolverFailure(
+            solver,
+            None,
+            f"the step violates the hard limit {name} (row {row}) by {excess:.3g} "
+            f"(relative), beyond the tolerance {tol:.1g}",
+            hierarchy,
+        )
+
+
+def _limit_of(hierarchy: Hierarchy, row: int) -> str:
+    for name, rows in zip(hierarchy.limit_names, hierarchy.limit_slices, strict=True):
+        if rows.start <= row < rows.stop:
+            return name
+    return "(unnamed)"
+
+
+def solve_checked(
+    hierarchy: Hierarchy, solver: str, options: dict[str, Any]
+) -> tuple[str, np.ndarray]:
+    """``(backend, dq)`` from the backend ``solver`` names, checked by :func:`check_step`."""
+    from .backends import get_backend
+
+    backend, run = get_backend(solver)
+    dq = run(hierarchy, solver, **options)
+    check_step(hierarchy, dq, solver)
+    return backend, dq
+
+
+def solve_with_fallback(
+    hierarchy: Hierarchy, solver: str, options: dict[str, Any], fallback: bool = True
+) -> Outcome:
+    """Solve with ``solver``; on a failure, walk the chain of the module notes.
+
+    Args:
+        hierarchy: the problem.
+        solver: the solver asked for.
+        options: its options (only ``damping`` reaches the backup solvers).
+        fallback: ``False``: no chain, failures raise.
+
+    Raises:
+        SolverFailure, LimitsNotSupported, InfeasibleLimits: only when ``fallback`` is off.
+        InvalidInput: bad options, always.
+    """
+    try:
+        backend, dq = solve_checked(hierarchy, solver, options)
+        return Outcome(backend, dq, None)
+    except (SolverFailure, LimitsNotSupported):
+        if not fallback:
+            raise
+    except InfeasibleLimits:
+        if not fallback:
+            raise
+        return Outcome("none", np.zeros(hierarchy.nv), "zero")
+    return _backups(hierarchy, solver, options)
+
+
+def _backups(hierarchy: Hierarchy, solver: str, options: dict[str, Any]) -> Outcome:
+    from .backends import available_solvers
+
+    damping = float(options.get("damping", 0.0))
+    installed = available_solvers()
+    for name in BACKUP_SOLVERS:
+        if name == solver or name not in installed or (name == "hdaqp" and damping):
+            continue
+        try:
+            backend, dq = solve_checked(hierarchy, name, {"damping": damping} if damping else {})
+        except InfeasibleLimits:
+            return Outcome("none", np.zeros(hierarchy.nv), "zero")
+        except (SolverFailure, LimitsNotSupported):
+            continue
+        return Outcome(backend, dq, f"solver:{name}")
+    dq_clipped = clipped_closed_form(hierarchy)
+    if dq_clipped is not None:
+        return Outcome("closed-form", dq_clipped, "clipped")
+    return Outcome("none", np.zeros(hierarchy.nv), "zero")
+
+
+def anchor(hierarchy: Hierarchy) -> np.ndarray | None:
+    """A step that satisfies every hard row, or ``None``: 0, or the box point nearest 0."""
+    p = np.zeros(hierarchy.nv)
+    if hierarchy.box is not None:
+        lb, ub = hierarchy.box
+        if np.any(lb > ub):
+            return None
+        p = np.clip(p, lb, ub)
+    if hierarchy.G.shape[0] and worst_violation(hierarchy, p) > VIOLATION_FLOOR:
+        return None
+    return p
+
+
+def clipped_closed_form(hierarchy: Hierarchy) -> np.ndarray | None:
+    """The damped closed form of the equality rows, pulled into the limits (see above).
+
+    Returns:
+        (nv,) a step that satisfies every hard row, or ``None`` if no anchor does.
+    """
+    from .closed_form import solve_closed_form
+    from .problem import Hierarchy, Level
+
+    p = anchor(hierarchy)
+    if p is None:
+        return None
+    empty_c, empty_d = np.zeros((0, hierarchy.nv)), np.zeros(0)
+    levels = [Level(lv.A, lv.b, empty_c, empty_d, lv.names) for lv in hierarchy.levels]
+    scale = max([1.0] + [math.sqrt(float(np.vdot(lv.A, lv.A))) for lv in levels])
+    bare = Hierarchy(levels, np.zeros((0, hierarchy.nv)), np.zeros(0), (), (), hierarchy.nv)
+    try:
+        target = solve_closed_form(bare, damping=CLIP_DAMPING * scale)
+    except Exception:  # pragma: no cover - the projector on finite rows does not fail
+        return p
+    if not np.all(np.isfinite(target)):
+        return p
+    if hierarchy.box is not None:
+        target = np.clip(target, *hierarchy.box)
+    if not hierarchy.G.shape[0]:
+        return target
+    d = target - p
+    gd = hierarchy.G @ d
+    slack = np.maximum(hierarchy.h - hierarchy.G @ p, 0.0)
+    moving = gd > 0.0
+    alpha = 1.0
+    if moving.any():
+        alpha = float(min(1.0, (slack[moving] / gd[moving]).min()))
+    return p + max(0.0, alpha) * d
