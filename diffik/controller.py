@@ -33,6 +33,7 @@ import numpy as np
 from .backends import backend_of
 from .chatter import ChatterGuard
 from .exceptions import InvalidInput, UnknownFrame
+from .fallback import backup_solvers
 from .hierarchy import build_hierarchy, check_dt, solve_built
 from .scenes import velocity_limit
 from .tasks import JointTargetTask, VelocityTask
@@ -55,6 +56,8 @@ def has_velocity_limits(model: mujoco.MjModel) -> bool:
 
 def default_limits(model: mujoco.MjModel) -> list[Any]:
     """``[ConfigurationLimit, VelocityLimit]`` (the latter if the scene declares vmax)."""
+    if not isinstance(model, mujoco.MjModel):
+        raise InvalidInput(f"model must be a mujoco.MjModel, got {type(model).__name__}")
     limits: list[Any] = [mink.ConfigurationLimit(model)]
     if has_velocity_limits(model):
         limits.append(velocity_limit(model))
@@ -91,8 +94,11 @@ def seed_levels(
         ``q_des = 0`` and every joint masked.
 
     Raises:
-        InvalidInput: ``rate`` not positive, or ``rate * dt > 1``.
+        InvalidInput: ``rate`` not positive, or ``rate * dt > 1``; ``model`` not a model.
+        UnknownFrame: the model has no site ``frame``.
     """
+    if not isinstance(model, mujoco.MjModel):
+        raise InvalidInput(f"model must be a mujoco.MjModel, got {type(model).__name__}")
     dt = check_dt(dt)
     if not (isinstance(rate, (int, float)) and np.isfinite(rate) and rate > 0):
         raise InvalidInput(f"rate must be positive and finite [1/s], got {rate!r}")
@@ -100,6 +106,8 @@ def seed_levels(
         raise InvalidInput(
             f"rate * dt must be at most 1 (a per-step gain), got {rate!r} * {dt!r} = {rate * dt}"
         )
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, frame) < 0:
+        raise UnknownFrame(frame, "site", [model.site(i).name for i in range(model.nsite)])
     gain = float(rate * dt)
     axes = axes if axes is not None else ("xy" if is_planar(model) else "pose")
     tip = VelocityTask(frame, axes=axes, gain=gain, max_move=max_move)
@@ -153,7 +161,8 @@ class Controller:
         fallback: when the solver fails, command the safe answer of
             :mod:`diffik.fallback` (another solver, the clipped closed form, zero
             velocity) and record which in ``StepRecord.fallback``, instead of raising
-            mid-motion. On by default; ``False`` raises as :func:`diffik.solve_ik_result`.
+            mid-motion. On by default; ``False`` raises as :func:`diffik.solve_ik_result`;
+            a sequence of solver names sets the backup solvers.
         chatter_guard: damp level 1 while the command chatters near a singularity
             (:mod:`diffik.chatter`); off, the loop is the bare strict hierarchy.
         options: backend options, passed to the solver.
@@ -172,7 +181,7 @@ class Controller:
         solver: str = "hdaqp",
         limits: Sequence[Any] | None = None,
         frame: str = "tip",
-        fallback: bool = True,
+        fallback: bool | Sequence[str] = True,
         chatter_guard: bool = True,
         **options: Any,
     ):
@@ -181,10 +190,17 @@ class Controller:
         self.model = model
         self.dt = check_dt(dt)
         self.levels = _check_levels(levels)
-        self.fallback = bool(fallback)
+        self.fallback = fallback if isinstance(fallback, bool) else backup_solvers(fallback)
         self.guard = ChatterGuard() if chatter_guard else None
         backend_of(solver)  # UnknownSolver now, not at the first step
         self.solver = solver
+        if limits is not None and (
+            not isinstance(limits, Sequence) or isinstance(limits, (str, bytes))
+        ):
+            raise InvalidInput(
+                f"limits must be a sequence of mink limits (or None, or [] for none), "
+                f"got {limits!r}"
+            )
         self.limits = default_limits(model) if limits is None else list(limits)
         self.options = options
         self.configuration = mink.Configuration(model)

@@ -7,10 +7,11 @@ or when its step violates a hard row ``G dq <= h`` by more than
 :func:`violation_tolerance` (relative to ``max(1, |h_i|)``). With the chain enabled
 (``fallback=True``) the step then falls back, in this order, to
 
-1. **another solver** (``"solver:<name>"``): the first of :data:`BACKUP_SOLVERS` that
-   is installed, is not the one that failed, and answers with a finite step within
-   the limits. Run at diffik's own settings: the caller's options (an iteration limit,
-   a tolerance) are meant for the solver that was asked; only ``damping`` is kept.
+1. **another solver** (``"solver:<name>"``): the first of :data:`BACKUP_SOLVERS` (or of
+   the names given as ``fallback``) that is installed, is not the one that failed, and
+   answers with a finite step within the limits. Run at diffik's own settings: the
+   caller's options (an iteration limit, a tolerance) are meant for the solver that was
+   asked; only ``damping`` is kept.
 2. **the clipped closed form** (``"clipped"``): the damped recursive projector on the
    equality rows (inequality rows ignored, damping :data:`CLIP_DAMPING` times the
    largest level's Frobenius norm), pulled into the limits along the segment from an
@@ -38,11 +39,18 @@ Input errors (:class:`~diffik.exceptions.InvalidInput`) always raise.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from .exceptions import InfeasibleLimits, LimitsNotSupported, SolverFailure
+from .exceptions import (
+    InfeasibleLimits,
+    InvalidInput,
+    LimitsNotSupported,
+    SolverFailure,
+    UnknownSolver,
+)
 
 if TYPE_CHECKING:
     from .problem import Hierarchy
@@ -74,11 +82,17 @@ class Outcome(NamedTuple):
     fallback: str | None
 
 
+_TOLERANCES: dict[str, float] = {}
+
+
 def violation_tolerance(solver: str) -> float:
     """Allowed excess of ``G dq - h`` [rad] per unit of ``max(1, |h|)`` for ``solver``."""
-    from .backends import spec
+    tol = _TOLERANCES.get(solver)
+    if tol is None:
+        from .backends import spec
 
-    return max(VIOLATION_FLOOR, VIOLATION_FACTOR * spec(solver).tolerance)
+        tol = _TOLERANCES[solver] = max(VIOLATION_FLOOR, VIOLATION_FACTOR * spec(solver).tolerance)
+    return tol
 
 
 def worst_violation(hierarchy: Hierarchy, dq: np.ndarray) -> float:
@@ -96,12 +110,13 @@ def check_step(hierarchy: Hierarchy, dq: np.ndarray, solver: str) -> None:
     The cheap test first: ``G dq - h`` below the tolerance itself passes without the
     relative scaling (``max(1, |h|) >= 1``).
     """
-    if not math.isfinite(float(np.add.reduce(dq))):
+    if not math.isfinite(np.add.reduce(dq)):
         raise SolverFailure(solver, None, f"non-finite step {dq!r}", hierarchy)
-    if not hierarchy.G.shape[0]:
+    g = hierarchy.G
+    if not g.shape[0]:
         return
     tol = violation_tolerance(solver)
-    if float((hierarchy.G @ dq - hierarchy.h).max()) <= tol:
+    if np.subtract(g @ dq, hierarchy.h).max() <= tol:
         return
     excess = worst_violation(hierarchy, dq)
     if excess > tol:
@@ -132,13 +147,48 @@ def solve_checked(
     from .backends import get_backend
 
     backend, run = get_backend(solver)
-    dq = run(hierarchy, solver, **options)
+    try:
+        dq = run(hierarchy, solver, **options)
+    except SolverFailure as exc:
+        cause = exc.__cause__
+        if isinstance(cause, TypeError) and "keyword argument" in str(cause):
+            raise InvalidInput(
+                f"solver {solver!r} does not take the options {sorted(options)}: {cause}"
+            ) from exc
+        raise
     check_step(hierarchy, dq, solver)
     return backend, dq
 
 
+def backup_solvers(fallback: bool | Sequence[str]) -> tuple[str, ...]:
+    """The backup solvers a ``fallback`` argument names: ``True`` gives
+    :data:`BACKUP_SOLVERS`, ``False`` none, a sequence of names those (``()``: straight
+    to the clipped closed form).
+
+    Raises:
+        UnknownSolver: a name that is not available.
+        InvalidInput: neither a bool nor a sequence of names.
+    """
+    if fallback is True or fallback is False:
+        return BACKUP_SOLVERS if fallback else ()
+    if isinstance(fallback, str) or not isinstance(fallback, Sequence):
+        raise InvalidInput(
+            f"fallback must be True, False or a sequence of solver names, got {fallback!r}"
+        )
+    from .backends import available_solvers
+
+    installed = available_solvers()
+    for name in fallback:
+        if name not in installed:
+            raise UnknownSolver(str(name), installed)
+    return tuple(fallback)
+
+
 def solve_with_fallback(
-    hierarchy: Hierarchy, solver: str, options: dict[str, Any], fallback: bool = True
+    hierarchy: Hierarchy,
+    solver: str,
+    options: dict[str, Any],
+    fallback: bool | Sequence[str] = True,
 ) -> Outcome:
     """Solve with ``solver``; on a failure, walk the chain of the module notes.
 
@@ -146,31 +196,36 @@ def solve_with_fallback(
         hierarchy: the problem.
         solver: the solver asked for.
         options: its options (only ``damping`` reaches the backup solvers).
-        fallback: ``False``: no chain, failures raise.
+        fallback: ``False``: no chain, failures raise; ``True``: the chain with
+            :data:`BACKUP_SOLVERS`; a sequence of solver names: the chain with those.
 
     Raises:
         SolverFailure, LimitsNotSupported, InfeasibleLimits: only when ``fallback`` is off.
         InvalidInput: bad options, always.
     """
+    if fallback is not True and fallback is not False:
+        backup_solvers(fallback)  # a bad argument is an error now, not at a failure
     try:
         backend, dq = solve_checked(hierarchy, solver, options)
         return Outcome(backend, dq, None)
     except (SolverFailure, LimitsNotSupported):
-        if not fallback:
+        if fallback is False:
             raise
     except InfeasibleLimits:
-        if not fallback:
+        if fallback is False:
             raise
         return Outcome("none", np.zeros(hierarchy.nv), "zero")
-    return _backups(hierarchy, solver, options)
+    return _backups(hierarchy, solver, options, backup_solvers(fallback))
 
 
-def _backups(hierarchy: Hierarchy, solver: str, options: dict[str, Any]) -> Outcome:
+def _backups(
+    hierarchy: Hierarchy, solver: str, options: dict[str, Any], backups: tuple[str, ...]
+) -> Outcome:
     from .backends import available_solvers
 
     damping = float(options.get("damping", 0.0))
     installed = available_solvers()
-    for name in BACKUP_SOLVERS:
+    for name in backups:
         if name == solver or name not in installed or (name == "hdaqp" and damping):
             continue
         try:

@@ -34,7 +34,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import mink
@@ -46,6 +45,7 @@ from .hard_limits import hard_rows
 from .limit_conflicts import explain_infeasible
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
+from .results import ACTIVE_TOL, HierarchySolution, IKResult, active_limits, level_residuals
 from .rows import (
     check_dt,
     default_limits,
@@ -70,59 +70,6 @@ __all__ = [
     "solve_ik",
     "solve_ik_result",
 ]
-
-#: A hard row ``i`` counts as active when ``G_i dq >= h_i - ACTIVE_TOL * max(1, |h_i|)``.
-ACTIVE_TOL = 1e-6
-
-
-@dataclass
-class HierarchySolution:
-    """What :func:`solve_hierarchy` returns.
-
-    Attributes:
-        dq: (nv,) the tangent step [rad].
-        level_residuals: per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``.
-        active_limits: names of hard limits with a row active (see ``ACTIVE_TOL``).
-        backend: ``"cascade"``, ``"hdaqp"`` or ``"closed-form"``.
-        solver: the solver name as asked.
-        solve_time: wall time of the solve [s].
-        fallback: the safe answer used instead (see :mod:`diffik.fallback`), if any.
-    """
-
-    dq: np.ndarray
-    level_residuals: tuple[float, ...]
-    active_limits: tuple[str, ...]
-    backend: str
-    solver: str
-    solve_time: float
-    fallback: str | None = None
-
-
-@dataclass(frozen=True)
-class IKResult:
-    """What :func:`solve_ik_result` returns.
-
-    Attributes:
-        v: (nv,) tangent velocity [rad/s], ``dq / dt``.
-        dq: (nv,) tangent step [rad].
-        level_residuals: per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``.
-        active_limits: names of hard limits with at least one row active.
-        backend: ``"cascade"``, ``"hdaqp"`` or ``"closed-form"`` (``"none"``: zero velocity).
-        solver: the solver name as asked.
-        solve_time: wall time of build and solve [s].
-        fallback: which safe answer was used instead of the asked solver's:
-            ``None``, ``"solver:<name>"``, ``"clipped"`` or ``"zero"`` (:mod:`diffik.fallback`).
-    """
-
-    v: np.ndarray
-    dq: np.ndarray
-    level_residuals: tuple[float, ...]
-    active_limits: tuple[str, ...]
-    backend: str
-    solver: str
-    solve_time: float
-    fallback: str | None = field(default=None)
-
 
 _EMPTY: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -207,35 +154,19 @@ def build_hierarchy(
         out.append(Level(a, b, c, d, tuple([type(e).__name__ for e in level])))
     if limits is None:
         limits = default_limits(configuration.model)
+    elif not isinstance(limits, Sequence) or isinstance(limits, (str, bytes)):
+        raise InvalidInput(
+            f"limits must be a sequence of mink limits (or None, or [] for none), got {limits!r}"
+        )
     hard = recover_range(hard_rows(configuration, limits, dt), limits)
     return Hierarchy(out, hard.G, hard.h, hard.names, hard.slices, nv, hard.box, hard.general)
 
 
-def level_residuals(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[float, ...]:
-    """Per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``."""
-    out = []
-    for lv in hierarchy.levels:
-        r = lv.A @ dq - lv.b
-        s = np.maximum(lv.C @ dq - lv.d, 0.0)
-        out.append(float(np.sqrt(r @ r + s @ s)))
-    return tuple(out)
-
-
-def active_limits(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[str, ...]:
-    """Names of the hard limits with a row within ``ACTIVE_TOL`` of its bound."""
-    if not hierarchy.limit_names:
-        return ()
-    h = hierarchy.h
-    active = hierarchy.G @ dq >= h - ACTIVE_TOL * np.maximum(1.0, np.abs(h))
-    return tuple(
-        name
-        for name, rows in zip(hierarchy.limit_names, hierarchy.limit_slices, strict=True)
-        if active[rows].any()
-    )
-
-
 def _solve_dq(
-    hierarchy: Hierarchy, solver: str, options: dict[str, Any], fallback: bool = False
+    hierarchy: Hierarchy,
+    solver: str,
+    options: dict[str, Any],
+    fallback: bool | Sequence[str] = False,
 ) -> Outcome:
     """Run the backend ``solver`` names, check its answer (finite, within the hard
     limits, :func:`diffik.fallback.check_step`), and fall back if asked."""
@@ -251,7 +182,10 @@ def _solve_dq(
 
 
 def solve_hierarchy(
-    hierarchy: Hierarchy, solver: str = "hdaqp", fallback: bool = False, **options: Any
+    hierarchy: Hierarchy,
+    solver: str = "hdaqp",
+    fallback: bool | Sequence[str] = False,
+    **options: Any,
 ) -> HierarchySolution:
     """Solve a hierarchy with the backend ``solver`` names (see :mod:`diffik.backends`).
 
@@ -290,7 +224,7 @@ def solve_ik_result(
     dt: float,
     solver: str = "hdaqp",
     limits: Sequence[Any] | None = None,
-    fallback: bool = False,
+    fallback: bool | Sequence[str] = False,
     **options: Any,
 ) -> IKResult:
     """Build and solve the hierarchy; return the velocity and a report.
@@ -320,7 +254,7 @@ def solve_built(
     dt: float,
     solver: str,
     options: dict[str, Any],
-    fallback: bool = False,
+    fallback: bool | Sequence[str] = False,
     solve_on: Hierarchy | None = None,
     start: float | None = None,
 ) -> IKResult:
@@ -350,7 +284,7 @@ def solve_ik(
     dt: float,
     solver: str = "hdaqp",
     limits: Sequence[Any] | None = None,
-    fallback: bool = False,
+    fallback: bool | Sequence[str] = False,
     **options: Any,
 ) -> np.ndarray:
     """Like ``mink.solve_ik`` with strict priority levels: the velocity ``v = dq / dt``.

@@ -57,7 +57,7 @@ def needs_recovery(hard: HardRows, limits: Sequence[Any]) -> bool:
         return False
     if hard.box is not None:
         lb, ub = hard.box
-        return bool(np.any(lb > ub))
+        return bool(np.subtract(ub, lb).min() < 0.0)
     pos = position_rows(hard, limits)
     return bool(pos.any() and hard.h[pos].min() < 0.0)
 

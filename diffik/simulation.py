@@ -196,6 +196,8 @@ def simulate(
         UnsupportedActuator: actuated mode on actuators it cannot drive.
         SimulationUnstable: MuJoCo flagged a diverging simulation.
     """
+    if not isinstance(controller, Controller):
+        raise InvalidInput(f"controller must be a diffik.Controller, got {controller!r}")
     model, dt = controller.model, controller.dt
     if mode not in MODES:
         raise InvalidInput(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
