@@ -49,6 +49,12 @@ def test_quick_bench_on_the_seed_end_to_end(
     assert again["rows_written"] == 0 and again["skipped"] == ["seed"]
     assert len(store.read_rows(tmp_path / "results.csv")) == 2 * runs
 
+    assert main([*argv, "--fresh"]) == 0  # forget the CSV: everything measured again
+    fresh = json.loads(capsys.readouterr().out)
+    assert fresh["rows_written"] == 2 * runs and fresh["skipped"] == []
+    sessions = {r["session"] for r in store.read_rows(tmp_path / "results.csv")}
+    assert sessions == {fresh["session"]} != {summary["session"]}
+
 
 def test_bench_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "--workers", "0", "--out", str(tmp_path)]) == 2

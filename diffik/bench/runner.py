@@ -21,7 +21,7 @@ from __future__ import annotations
 import concurrent.futures
 import importlib
 import multiprocessing
-import os
+import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -58,6 +58,7 @@ class SweepOptions:
         progress: show a progress bar on stderr.
         report: write report.md, headline.md and the figures afterwards.
         notes: markdown for the report's closing note, or None.
+        fresh: delete the output's CSV and traces first, so everything is measured again.
     """
 
     out: Path
@@ -70,6 +71,7 @@ class SweepOptions:
     progress: bool = True
     report: bool = True
     notes: str | None = None
+    fresh: bool = False
 
 
 @dataclass
@@ -94,7 +96,7 @@ class SweepResult:
 
 
 def _session() -> str:
-    return f"{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}-{os.getpid()}"
+    return f"{datetime.now(timezone.utc):%Y%m%dT%H%M%SZ}-{uuid.uuid4().hex[:6]}"
 
 
 def plan(
@@ -197,6 +199,9 @@ def sweep(options: SweepOptions) -> SweepResult:
     out = Path(options.out)
     csv_path = out / CSV_NAME
     result = SweepResult(csv_path=csv_path, session=_session())
+    if options.fresh:
+        csv_path.unlink(missing_ok=True)
+        (out / TRACES_NAME).unlink(missing_ok=True)
     done = store.measured_keys(store.read_rows(csv_path))
     jobs, result.skipped = plan(options, done, result.session)
     catalogue = importlib.import_module(options.catalogue)

@@ -7,9 +7,10 @@ Examples::
     diffik bench --scenario seed --solver hdaqp daqp --workers 2
     diffik bench --scheduler tcp://127.0.0.1:8786   # on a Dask cluster
     diffik bench --report-only        # rewrite report.md from results.csv
+    diffik bench --fresh              # forget results.csv: measure everything again
 
-Rows already in ``results.csv`` are not measured again: delete the file (or
-choose another ``--out``) to measure afresh.
+Rows already in ``results.csv`` are not measured again: ``--fresh`` deletes
+the CSV (and the traces) first to measure everything afresh.
 """
 
 from __future__ import annotations
@@ -55,6 +56,9 @@ def register(subparsers: Any) -> None:
         "--notes",
         type=Path,
         help=f"closing note (markdown; default {DEFAULT_NOTES} for the default --out)",
+    )
+    parser.add_argument(
+        "--fresh", action="store_true", help="delete the CSV and traces first: measure everything"
     )
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -123,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
             scheduler=args.scheduler,
             progress=not args.no_progress,
             notes=notes,
+            fresh=args.fresh,
         )
         summary = runner.summary(runner.sweep(options))
     if args.json:
