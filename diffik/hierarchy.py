@@ -116,7 +116,7 @@ def build_hierarchy(
             f"got {type(configuration).__name__}"
         )
     if not math.isfinite(float(np.add.reduce(data.qpos))):
-        raise InvalidInput(f"the configuration q must be finite, got {data.qpos!r}")
+        raise InvalidInput(f"the configuration q must be finite, got {data.qpos.tolist()}")
     nv = configuration.model.nv
     if type(levels) not in (list, tuple) and (
         isinstance(levels, (str, bytes)) or not isinstance(levels, Sequence)

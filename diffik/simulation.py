@@ -153,7 +153,12 @@ def control_substeps(model: mujoco.MjModel, dt: float) -> int:
     return n
 
 
-def check_in_range(model: mujoco.MjModel, q: np.ndarray, name: str) -> None:
+def check_in_range(
+    model: mujoco.MjModel,
+    q: np.ndarray,
+    name: str,
+    hint: str = "pass allow_outside_range=True to let the controller bring it back",
+) -> None:
     """InvalidInput naming the first limited hinge/slide joint of ``q`` outside its range."""
     for j in range(model.njnt):
         if not model.jnt_limited[j] or int(model.jnt_type[j]) not in _JOINTS:
@@ -164,8 +169,7 @@ def check_in_range(model: mujoco.MjModel, q: np.ndarray, name: str) -> None:
             joint = model.joint(j).name or str(j)
             raise InvalidInput(
                 f"{name}: joint {joint!r} = {value:.6g} is outside its range "
-                f"[{lo:.6g}, {hi:.6g}]; expected a start inside the joint ranges (or pass "
-                "allow_outside_range=True to let the controller bring it back)"
+                f"[{lo:.6g}, {hi:.6g}]; expected a start inside the joint ranges (or {hint})"
             )
 
 

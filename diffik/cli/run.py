@@ -67,6 +67,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--dt", type=float, default=1e-3, help="control period [s] (default 0.001)")
     p.add_argument("--rate", type=float, default=10.0, help="feedback rate [1/s] (default 10)")
     p.add_argument("--q0", help="start joints [rad] (default: keyframe 'home' if any, else 0)")
+    p.add_argument(
+        "--allow-outside-range",
+        action="store_true",
+        help="accept a --q0 outside the joint ranges (the controller brings it back)",
+    )
     p.add_argument("--q-des", help="level-2 joint targets [rad] (default: 0 planar, q0 else)")
     p.add_argument("--mask", help="level-2 mask of 0/1 per joint (default all 1)")
     p.add_argument(
@@ -139,8 +144,19 @@ def build(model: mujoco.MjModel, args: argparse.Namespace) -> tuple[Any, np.ndar
         _positive(value, name)
     _positive(args.tol, "--tol")
     _positive(args.vtol, "--vtol")
+    _positive(args.dt, "--dt")
+    _positive(args.rate, "--rate")
+    if args.rate * args.dt > 1.0:
+        raise CLIError(
+            f"--rate: rate * dt must be at most 1 (a per-step gain), got {args.rate!r} * "
+            f"{args.dt!r} = {args.rate * args.dt:g}"
+        )
     planar = is_planar(model)
     q0 = _start(model, args)
+    if not args.allow_outside_range:
+        from ..simulation import check_in_range
+
+        check_in_range(model, q0, "--q0", "add --allow-outside-range to let the loop bring it back")
     tip, joints = seed_levels(model, args.dt, args.rate, formulation=args.formulation)
     limits = default_limits(model)
     if args.no_velocity_limit:
@@ -154,6 +170,8 @@ def build(model: mujoco.MjModel, args: argparse.Namespace) -> tuple[Any, np.ndar
     q_des = _vec(args.q_des, "--q-des", model.nq)
     q_des = q_des if q_des is not None else (np.zeros(model.nq) if planar else q0)
     mask = _vec(args.mask, "--mask", model.nv)
+    if mask is not None and not np.all((mask == 0.0) | (mask == 1.0)):
+        raise CLIError(f"--mask: mask must be {model.nv} values, each 0 or 1, got {args.mask!r}")
     joint_target = JointTarget(q_des, np.ones(model.nv) if mask is None else mask)
     controller.bind(joints, joint_target)
     return controller, q0, joint_target
@@ -185,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
         "q_des": joint_target.q_des.tolist(),
         "mask": joint_target.mask.tolist(),
     }
-    log = simulate(controller, args.duration, args.mode, q0, meta)
+    log = simulate(controller, args.duration, args.mode, q0, meta, args.allow_outside_range)
     summary = summarize(log, model, args.tol, args.vtol, moving=traj is not None and traj.moving)
     result = summary.to_dict()
     result.update(
