@@ -29,9 +29,9 @@ from .exceptions import InfeasibleLimits, InvalidInput
 from .rows import entry_name, inequality_rows, label
 
 _PLANS: dict[int, tuple[Any, _BoxPlan | None]] = {}
-_STACKS: dict[tuple[int, ...], tuple[tuple[Any, ...], _Stack]] = {}
+_STACKS: dict[tuple[int, ...], tuple[tuple[Any, ...], BoxStack]] = {}
 #: The stack used last (a control loop passes the same limits every step).
-_LAST: list[tuple[tuple[Any, ...], _Stack] | None] = [None]
+_LAST: list[tuple[tuple[Any, ...], BoxStack] | None] = [None]
 
 
 class HardRows(NamedTuple):
@@ -65,7 +65,9 @@ class _BoxPlan:
 
 
 @dataclass
-class _Stack:
+class BoxStack:
+    """The rows of a stack of box limits: constant ``G`` and how ``h`` follows ``q`` and dt."""
+
     plans: tuple[_BoxPlan, ...]
     g: np.ndarray
     names: tuple[str, ...]
@@ -123,7 +125,7 @@ def _plan(limit: Any, nv: int, model: Any) -> _BoxPlan | None:
     return plan
 
 
-def _box_stack(limits: Sequence[Any], nv: int, model: Any) -> _Stack | None:
+def _box_stack(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
     """The cached stack when every limit is a box limit with rows, else ``None``."""
     last = _LAST[0]
     if last is not None and len(last[0]) == len(limits):
@@ -144,7 +146,7 @@ def _box_stack(limits: Sequence[Any], nv: int, model: Any) -> _Stack | None:
             return None
         plans.append(plan)
     starts = np.cumsum([0] + [p.g.shape[0] for p in plans])
-    stack = _Stack(
+    stack = BoxStack(
         tuple(plans),
         np.vstack([p.g for p in plans]) if plans else np.zeros((0, nv)),
         tuple(entry_name(lim) for lim in limits),
@@ -177,19 +179,51 @@ def _box_stack(limits: Sequence[Any], nv: int, model: Any) -> _Stack | None:
     return stack
 
 
-def _full_box(stack: _Stack, q: np.ndarray, dt: float, nv: int) -> HardRows:
+def _full_box(stack: BoxStack, q: np.ndarray, dt: float, nv: int) -> HardRows:
     """The vectorized case: every box limit covers all dofs, in order."""
+    h, lb, ub = np.empty(stack.g.shape[0]), np.empty(nv), np.empty(nv)
+    fill_box(stack, q, dt, h, lb, ub)
+    return HardRows(stack.g, h, stack.names, stack.slices, (lb, ub), stack.general)
+
+
+def fill_box(
+    stack: BoxStack, q: np.ndarray, dt: float, h: np.ndarray, lb: np.ndarray, ub: np.ndarray
+) -> None:
+    """Write the rows' bounds ``h`` (r,) and the box ``lb, ub`` (nv,) of a full stack.
+
+    Row block ``j`` (one per limit and side) is ``h_j = const_j + dt per_dt_j + slope_j q``:
+    ``gain (q_max - q)``, ``gain (q - q_min)`` for a ConfigurationLimit, ``dt v_max`` twice
+    for a VelocityLimit [rad]; ``ub`` is the least upper bound, ``lb`` the greatest lower.
+
+    Raises:
+        InvalidInput: ``q`` is not finite.
+    """
     cached = stack.base  # (dt, base): read and replaced whole, so threads cannot mix them
     if cached is None or cached[0] != dt:
         cached = (dt, cast(np.ndarray, stack.const) + dt * cast(np.ndarray, stack.per_dt))
         stack.base = cached
-    h = cached[1] + cast(np.ndarray, stack.slope) * q[cast(np.ndarray, stack.rows)]
-    blocks = h.reshape(len(stack.plans), 2, nv)
-    ub = np.minimum.reduce(blocks[:, 0], axis=0)
-    lb = -np.minimum.reduce(blocks[:, 1], axis=0)
+    blocks = h.reshape(-1, q.size)
+    np.multiply(cast(np.ndarray, stack.slope).reshape(blocks.shape), q, out=blocks)
+    h += cached[1]
+    pairs = h.reshape(len(stack.plans), 2, q.size)
+    np.minimum.reduce(pairs[:, 0], axis=0, out=ub)
+    np.minimum.reduce(pairs[:, 1], axis=0, out=lb)
+    np.negative(lb, out=lb)
     if not math.isfinite(np.add.reduce(h)):
         raise InvalidInput(f"the configuration q must be finite, got {q!r}")
-    return HardRows(stack.g, h, stack.names, stack.slices, (lb, ub), stack.general)
+
+
+def box_stack(limits: Sequence[Any], model: Any) -> BoxStack | None:
+    """The cached row layout of ``limits`` when they are all full box limits, else None.
+
+    Full: every limit is a :class:`mink.ConfigurationLimit` (hinge and slide joints) or
+    :class:`mink.VelocityLimit` covering all dofs in order; :func:`fill_box` then writes
+    their bounds in place. ``stack.g`` holds the constant rows ``G``.
+    """
+    if not limits:
+        return None
+    stack = _box_stack(limits, model.nv, model)
+    return stack if stack is not None and stack.full else None
 
 
 def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: float) -> HardRows:

@@ -25,7 +25,7 @@ is accepted only through the cascade and the closed form (here it is refused).
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import daqp
@@ -82,6 +82,11 @@ class _Layout:
     writes: list[tuple[int, slice, slice, bool]]
     general_rows: slice
     general_bounds: slice
+    # Views of the buffers each solve writes: per level block (level, rows of a[:, :nv],
+    # upper bounds, lower bounds or None for inequality rows); the simple bounds.
+    views: list[tuple[int, np.ndarray, np.ndarray, np.ndarray | None]] = field(default_factory=list)
+    box_lower: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    box_upper: np.ndarray = field(default_factory=lambda: np.zeros(0))
     # The DAQP workspace reused across solves of this layout, and its settings.
     model: Any = None
     model_settings: dict[str, Any] | None = None
@@ -146,6 +151,11 @@ def _layout(key: tuple[Any, ...]) -> _Layout:
         slice(0, n_gen),
         slice(nb, nb + n_gen),
     )
+    layout.views = [
+        (k, a[rows, :nv], bu[bounds], bl[bounds] if is_eq else None)
+        for k, rows, bounds, is_eq in writes
+    ]
+    layout.box_lower, layout.box_upper = bl[:nb], bu[:nb]
     if len(_LAYOUTS) > 256:
         _LAYOUTS.clear()
     _LAYOUTS[key] = layout
@@ -166,25 +176,26 @@ def _fill(hierarchy: Hierarchy) -> _Layout:
         g, h = hierarchy.G, hierarchy.h
     n_gen = 0 if g is None else g.shape[0]
     levels = hierarchy.levels
-    shape = tuple(
-        (lv.A.shape[0], lv.C.shape[0], _needs_lift(lv.A), _needs_lift(lv.C)) for lv in levels
-    )
-    lay = _layout((nv, nv if box is not None else 0, n_gen, shape, threading.get_ident()))
-    a, bu, bl = lay.a, lay.bu, lay.bl
+    shape = []
+    for lv in levels:
+        a_k, c_k = lv.A, lv.C
+        m, p = a_k.shape[0], c_k.shape[0]
+        shape.append((m, p, m > 0 and _needs_lift(a_k), p > 0 and _needs_lift(c_k)))
+    lay = _layout((nv, nv if box is not None else 0, n_gen, tuple(shape), threading.get_ident()))
     if box is not None:
-        bl[:nv], bu[:nv] = box
+        lay.box_lower[:], lay.box_upper[:] = box
     if n_gen:
-        a[lay.general_rows, :nv] = g
-        bu[lay.general_bounds] = h
-    for k, rows, bounds, is_eq in lay.writes:
+        lay.a[lay.general_rows, :nv] = g
+        lay.bu[lay.general_bounds] = h
+    for k, a_rows, upper, lower in lay.views:
         lv = levels[k]
-        if is_eq:
-            a[rows, :nv] = lv.A
-            bu[bounds] = lv.b
-            bl[bounds] = lv.b
+        if lower is not None:
+            a_rows[...] = lv.A
+            upper[...] = lv.b
+            lower[...] = lv.b
         else:
-            a[rows, :nv] = lv.C
-            bu[bounds] = lv.d
+            a_rows[...] = lv.C
+            upper[...] = lv.d
     return lay
 
 

@@ -56,15 +56,30 @@ def label(where: Where, entry: Any) -> str:
     return f"level {k + 1}, entry {i + 1} ({entry_name(entry)})"
 
 
-def equality_rows(
+def task_cost(task: Any, k: int, where: Where) -> np.ndarray:
+    """The task's row weights as a (k,) array: its ``cost``, a scalar broadcast to k rows."""
+    cost = task.cost
+    if type(cost) is np.ndarray and cost.shape == (k,):
+        return cost
+    cost = np.asarray(cost, dtype=float)
+    if cost.ndim == 0:
+        cost = np.full(k, float(cost))
+    if cost.shape != (k,):
+        raise InvalidInput(
+            f"{label(where, task)}: cost must be a scalar or of shape ({k},), got {task.cost!r}"
+        )
+    return cost
+
+
+def evaluate_task(
     task: Any, configuration: mink.Configuration, dt: float, where: Where
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(A, b)`` of an equality task: ``A = diag(c) J``, ``b = c * (f - a e)``.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None]:
+    """``(e, J, f, c, keep)`` of an equality task, validated.
 
-    Rows of cost 0 are dropped.
-
-    The hot path: each of ``compute_error``, ``compute_jacobian`` and
-    ``compute_feedforward`` is called once; one finiteness check on the result.
+    ``e`` (k,) error, ``J`` (k, nv) Jacobian, ``f`` (k,) feed-forward or None, ``c`` (k,)
+    row weights and ``keep`` the indices of the rows of nonzero weight (None: all k).
+    Each of ``compute_error``, ``compute_jacobian`` and ``compute_feedforward`` is called
+    once; mink's errors (a task without a target) become :class:`InvalidInput`.
     """
     nv = configuration.model.nv
     try:
@@ -85,42 +100,83 @@ def equality_rows(
             f"{label(where, task)}: the error must have shape (k,) and the Jacobian (k, {nv}) "
             f"(nv = {nv} of the model), got {e.shape} and {jac.shape}"
         )
-    cost = task.cost
-    if type(cost) is not np.ndarray or cost.shape != (k,):
-        cost = np.asarray(cost, dtype=float)
-        if cost.ndim == 0:
-            cost = np.full(k, float(cost))
-        if cost.shape != (k,):
+    cost = task_cost(task, k, where)
+    if ff is not None and (type(ff) is not np.ndarray or ff.shape != (k,)):
+        ff = np.asarray(ff, dtype=float)
+        if ff.shape != (k,):
             raise InvalidInput(
-                f"{label(where, task)}: cost must be a scalar or of shape ({k},), got {cost!r}"
+                f"{label(where, task)}: the feed-forward must have shape ({k},), got {ff.shape}"
             )
-    b = e * (-float(task.gain))
+    keep = None if np.count_nonzero(cost) == k else np.flatnonzero(cost)
+    return e, jac, ff, cost, keep
+
+
+def fill_equality_rows(
+    e: np.ndarray,
+    jac: np.ndarray,
+    cost: np.ndarray,
+    gain: float,
+    ff: np.ndarray | None,
+    keep: np.ndarray | None,
+    a_out: np.ndarray,
+    b_out: np.ndarray,
+) -> None:
+    """Write ``A = diag(c) J`` into ``a_out`` (m, nv) and ``b = c * (f - a e)`` into ``b_out``.
+
+    The one place the rows of an equality task are formed (:func:`equality_rows` and
+    :class:`diffik.IKSolver`). ``keep``: the m rows kept (cost nonzero), None for all.
+    """
+    if keep is None:
+        np.multiply(e, -gain, out=b_out)
+        if ff is not None:
+            b_out += ff
+        b_out *= cost
+        np.multiply(cost[:, None], jac, out=a_out)
+        return
+    c = cost[keep]
+    b = e[keep] * (-gain)
     if ff is not None:
-        if type(ff) is not np.ndarray or ff.shape != (k,):
-            ff = np.asarray(ff, dtype=float)
-            if ff.shape != (k,):
-                raise InvalidInput(
-                    f"{label(where, task)}: the feed-forward must have shape ({k},), got {ff.shape}"
-                )
-        b += ff
-    if np.count_nonzero(cost) == k:
-        a, b = cost[:, None] * jac, cost * b
-    else:
-        keep = cost != 0.0
-        a, b = cost[keep, None] * jac[keep], cost[keep] * b[keep]
+        b += ff[keep]
+    np.multiply(c, b, out=b_out)
+    np.multiply(c[:, None], jac[keep], out=a_out)
+
+
+def non_finite_rows(
+    task: Any,
+    where: Where,
+    e: np.ndarray,
+    jac: np.ndarray,
+    cost: np.ndarray,
+    ff: np.ndarray | None,
+) -> InvalidInput:
+    """The error naming which of a task's quantities are not finite."""
+    what = {
+        "error": e,
+        "Jacobian": jac,
+        "cost": cost,
+        "gain": task.gain,
+        "feed-forward": ff if ff is not None else 0.0,
+    }
+    bad = [n for n, v in what.items() if not np.all(np.isfinite(v))]
+    return InvalidInput(
+        f"{label(where, task)}: the task's {', '.join(bad) or 'rows'} must be finite, got "
+        + "; ".join(f"{n} = {what[n]!r}" for n in bad)
+    )
+
+
+def equality_rows(
+    task: Any, configuration: mink.Configuration, dt: float, where: Where
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, b)`` of an equality task: ``A = diag(c) J``, ``b = c * (f - a e)``.
+
+    Rows of cost 0 are dropped; one finiteness check on the result.
+    """
+    e, jac, ff, cost, keep = evaluate_task(task, configuration, dt, where)
+    m = e.shape[0] if keep is None else keep.size
+    a, b = np.empty((m, jac.shape[1])), np.empty(m)
+    fill_equality_rows(e, jac, cost, float(task.gain), ff, keep, a, b)
     if not math.isfinite(np.add.reduce(a, None) + np.add.reduce(b)):
-        what = {
-            "error": e,
-            "Jacobian": jac,
-            "cost": cost,
-            "gain": task.gain,
-            "feed-forward": ff if ff is not None else 0.0,
-        }
-        bad = [n for n, v in what.items() if not np.all(np.isfinite(v))]
-        raise InvalidInput(
-            f"{label(where, task)}: the task's {', '.join(bad) or 'rows'} must be finite, got "
-            + "; ".join(f"{n} = {what[n]!r}" for n in bad)
-        )
+        raise non_finite_rows(task, where, e, jac, cost, ff)
     return a, b
 
 

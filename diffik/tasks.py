@@ -15,6 +15,7 @@ feed-forward: there a :class:`VelocityTask` acts as a pure position task.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import mink
@@ -104,6 +105,9 @@ class VelocityTask(mink.Task):
         self._r_ref: np.ndarray | None = None
         self._quat, self._quat_err, self._quat_ref_conj = np.zeros(4), np.zeros(4), np.zeros(4)
         self._phi_buf = np.zeros(3)
+        # compute_error and compute_jacobian both need phi: computed once per frame pose
+        # (the key is the bytes of R; set_target(orientation=...) clears it).
+        self._phi_key: bytes | None = None
         self._ljinv, self._jrot = np.zeros((3, 3)), np.zeros((3, 0))
         self._velocity = np.zeros(6)
         self._ff = np.zeros(k)
@@ -131,6 +135,7 @@ class VelocityTask(mink.Task):
             self._r_ref = check_rotation(orientation)
             mujoco.mju_mat2Quat(self._quat_ref_conj, self._r_ref.ravel())
             mujoco.mju_negQuat(self._quat_ref_conj, self._quat_ref_conj.copy())
+            self._phi_key = None
         self._velocity = np.zeros(6) if velocity is None else check_vector(velocity, "velocity", 6)
         self._ff = self._velocity[self.rows]
 
@@ -159,12 +164,20 @@ class VelocityTask(mink.Task):
     # Task interface. -------------------------------------------------------------------
 
     def _phi(self, configuration: mink.Configuration) -> np.ndarray:
-        """``log(R R_ref^T)`` (3,) [rad] through quaternions (into a buffer)."""
+        """``log(R R_ref^T)`` (3,) [rad] through quaternions (into a buffer).
+
+        Cached on the exact bytes of ``R``: the error and the Jacobian of one step share it.
+        """
         if self._r_ref is None:
             raise TargetNotSet(self._missing("orientation"))
-        mujoco.mju_mat2Quat(self._quat, self.frame.xmat(configuration))
+        xmat = self.frame.xmat(configuration)
+        key = xmat.tobytes()
+        if key == self._phi_key:
+            return self._phi_buf
+        mujoco.mju_mat2Quat(self._quat, xmat)
         mujoco.mju_mulQuat(self._quat_err, self._quat, self._quat_ref_conj)
         mujoco.mju_quat2Vel(self._phi_buf, self._quat_err, 1.0)
+        self._phi_key = key
         return self._phi_buf
 
     def _missing(self, what: str) -> str:
@@ -182,7 +195,7 @@ class VelocityTask(mink.Task):
                 raise TargetNotSet(self._missing("position"))
             ep = (self.frame.position(configuration) - self._p_ref)[self._pos_sel]
             if self.max_move is not None:
-                norm = float(np.sqrt(ep @ ep))
+                norm = math.sqrt(float(ep @ ep))
                 if norm > self.max_move:
                     ep *= self.max_move / norm
             e[self._pos_out] = ep
@@ -205,7 +218,7 @@ class VelocityTask(mink.Task):
     def compute_feedforward(self, configuration: mink.Configuration, dt: float) -> np.ndarray:
         """``dt * xdot_ref`` on the selected rows (k,) [m; rad]."""
         del configuration  # The reference does not depend on q.
-        if not (isinstance(dt, (int, float, np.floating)) and np.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
             raise InvalidInput(f"dt must be positive and finite [s], got {dt!r}")
         return dt * self._ff
 
