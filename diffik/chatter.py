@@ -1,4 +1,4 @@
-r"""Chatter guard: damping of level 1 for a loop whose command chatters near a singularity.
+r"""Chatter guard: damping of the levels for a loop whose command chatters near a singularity.
 
 Near a singular pose of level 1 (the stretched arm of an unreachable target, or an
 arm whose remaining joints are aligned while another sits at its limit) a strict
@@ -13,23 +13,26 @@ the loop instead, as Levenberg-Marquardt watches its iterations:
 - **chatter**: the command reverses, ``dq_k . dq_{k-1} < -|dq_k| |dq_{k-1}| / 2``, twice
   in a row, while the previous command was carried out (``|q_k - q_{k-1}|_inf <= 2
   |dq_{k-1}|_inf``; a caller that jumps between unrelated states is never "chattering");
-- then level 1 is damped with weight ``mu`` (relative to ``|A_1|_F^2``), starting at
+- then the levels are damped with weight ``mu`` (relative to ``|A_1|_F^2``), starting at
   :data:`MU_START` and multiplied by :data:`GROWTH` at each further reversal, up to
   :data:`MU_MAX`;
 - when level 1 is met again (residual at most :data:`MET` of its request) ``mu`` is reset
   to 0: away from trouble the loop is the exact strict hierarchy.
 
-**Damping that keeps the priorities** (:func:`damp_first_level`). Level 1 alone is solved
-with Chiaverini's damping ``lambda^2 = mu |A_1|_F^2`` under the hard limits (the cascade
-with DAQP),
+**Damping that keeps the priorities** (:func:`damp_levels`). The hierarchy is solved
+with Chiaverini's damping under the hard limits (the cascade with DAQP, damping
+``lambda^2 = mu |A_1|_F^2`` at every level: each level's step is the damped least-squares
+step in the freedom the higher levels leave, which are locked at what they achieved),
+and each level's request is replaced by what that damped step ``dq_mu`` achieves,
 
-.. math::  dq_1 = \arg\min_{G dq \le h} |A_1 dq - b_1|^2 + \lambda^2 |dq|^2,
+.. math::  b_k \leftarrow A_k\, dq_\mu, \qquad d_k \leftarrow d_k + \max(C_k\, dq_\mu - d_k, 0).
 
-and level 1's request is replaced by what that step achieves, ``b_1 <- A_1 dq_1`` (and the
-soft bounds by ``d_1 + max(C_1 dq_1 - d_1, 0)``). Level 1 is then exactly attainable, every
-backend meets it, and the lower levels keep all the freedom it leaves, as with the damped
-closed form (damped step, exact projector). The residuals the loop reports are those of
-the original request.
+Every level is then exactly attainable, so the asked backend meets all of them (its
+answer is ``dq_mu``, checked as any other), and a level's strict priority over the lower
+ones is kept: damping only shortens each level's own step. Damping level 1 alone is not
+enough: near the stretched arm the lower levels' null-space motion flips sign with the
+bend and chatters in turn (planar3, targets (0, -13) and (-13, 2)). The residuals the
+loop reports are those of the original requests.
 """
 
 from __future__ import annotations
@@ -57,43 +60,41 @@ STEP_FLOOR = 1e-9
 MET = 0.5
 
 
-def damp_first_level(hierarchy: Hierarchy, mu: float) -> Hierarchy:
-    """``hierarchy`` with level 1's request replaced by a damped solve's (module notes).
+def damp_levels(hierarchy: Hierarchy, mu: float) -> Hierarchy:
+    """``hierarchy`` with every level's request replaced by a damped solve's (module notes).
 
     Args:
         hierarchy: the problem.
         mu: damping weight ``>= 0``, relative to ``|A_1|_F^2``; 0 returns ``hierarchy``.
 
     Returns:
-        The damped problem (the same limits and lower levels), or ``hierarchy`` when level
-        1 has no equality rows or the damped solve itself fails.
+        The damped problem (the same rows and limits, new right-hand sides), or
+        ``hierarchy`` when level 1 has no equality rows or the damped solve fails.
     """
     if mu <= 0.0 or not hierarchy.levels or not hierarchy.levels[0].A.shape[0]:
         return hierarchy
     from .backends import get_backend
 
-    lv = hierarchy.levels[0]
-    lam = math.sqrt(mu * float(np.vdot(lv.A, lv.A)))
-    alone = Hierarchy(
-        [lv],
-        hierarchy.G,
-        hierarchy.h,
-        hierarchy.limit_names,
-        hierarchy.limit_slices,
-        hierarchy.nv,
-        hierarchy.box,
-        hierarchy.general,
-    )
+    a1 = hierarchy.levels[0].A
+    lam = math.sqrt(mu * float(np.vdot(a1, a1)))
     try:
-        dq1 = get_backend("daqp")[1](alone, "daqp", damping=lam)
+        dq = get_backend("daqp")[1](hierarchy, "daqp", damping=lam)
     except (SolverFailure, InfeasibleLimits, LimitsNotSupported):
         return hierarchy
-    if not np.all(np.isfinite(dq1)):
+    if not np.all(np.isfinite(dq)):
         return hierarchy
-    d = lv.d + np.maximum(lv.C @ dq1 - lv.d, 0.0) if lv.C.shape[0] else lv.d
-    first = Level(lv.A, lv.A @ dq1, lv.C, d, lv.names)
+    levels = [
+        Level(
+            lv.A,
+            lv.A @ dq,
+            lv.C,
+            lv.d + np.maximum(lv.C @ dq - lv.d, 0.0) if lv.C.shape[0] else lv.d,
+            lv.names,
+        )
+        for lv in hierarchy.levels
+    ]
     return Hierarchy(
-        [first, *hierarchy.levels[1:]],
+        levels,
         hierarchy.G,
         hierarchy.h,
         hierarchy.limit_names,
@@ -132,7 +133,7 @@ class ChatterGuard:
         if self.mu <= 0.0:
             return hierarchy
         self.engaged_steps += 1
-        return damp_first_level(hierarchy, self.mu)
+        return damp_levels(hierarchy, self.mu)
 
     def observe(self, q: np.ndarray, dq: np.ndarray, hierarchy: Hierarchy) -> None:
         """Record the step ``dq`` (nv,) [rad] taken at ``q`` for the undamped ``hierarchy``."""
