@@ -82,18 +82,33 @@ def solve_closed_form(
     if damping != 0.0 and not (math.isfinite(damping) and damping > 0.0):
         raise InvalidInput(f"damping must be finite and >= 0, got {damping!r}")
     levels = hierarchy.levels
+    last = -1  # the last level with rows: it needs no null space
     for k, lv in enumerate(levels):
         if lv.C.shape[0]:
             raise _refuse(f"the inequality rows of level {k + 1} ({', '.join(lv.names)})")
+        if lv.A.shape[0]:
+            last = k
     dq: np.ndarray | None = None  # None: still zero
     basis: np.ndarray | None = None  # orthonormal basis of the freedom left; None: all
     lam2 = damping * damping
-    for lv in levels:
+    for k in range(last + 1):
+        lv = levels[k]
         a = lv.A
         if not a.shape[0]:
             continue
         if basis is None:
             x = a
+        elif basis.shape[1] == 1:
+            # One free direction z left: X = A_k z is a column, X^# = X^T / (|X|^2 + l^2),
+            # its one singular value |X| (kept above the same cut as below). No SVD needed.
+            col = (a @ basis)[:, 0]
+            g = float(col @ col)
+            if math.sqrt(g) > RCOND * max(math.sqrt(g), math.sqrt(float(np.vdot(a, a)))):
+                res = lv.b if dq is None else lv.b - a @ dq
+                step = basis[:, 0] * (float(col @ res) / (g + lam2))
+                dq = step if dq is None else dq + step
+                basis = basis[:, :0]
+            continue
         elif basis.shape[1]:
             x = a @ basis
         else:
@@ -103,21 +118,34 @@ def solve_closed_form(
         # Relative to the level's own scale: A_k P_{k-1} of round-off size is no freedom.
         scale = sv[0] if basis is None else max(sv[0], math.sqrt(float(np.vdot(a, a))))
         cut = RCOND * scale
-        rank = sum(1 for v in sv if v > cut)
+        rank = len(sv)
+        while rank and sv[rank - 1] <= cut:  # singular values come sorted, largest first
+            rank -= 1
         if rank:
-            y = u[:, :rank].T @ (lv.b if dq is None else lv.b - a @ dq)
-            s_r = s[:rank]
-            y *= s_r / (s_r * s_r + lam2) if lam2 else 1.0 / s_r
-            step = vt[:rank].T @ y
+            res = lv.b if dq is None else lv.b - a @ dq
+            y = res @ (u if rank == u.shape[1] else u[:, :rank])
+            s_r = s if rank == s.size else s[:rank]
+            if lam2:
+                y *= s_r / (s_r * s_r + lam2)
+            else:
+                y /= s_r
+            step = y @ (vt if rank == vt.shape[0] else vt[:rank])
             if basis is not None:
                 step = basis @ step
-            dq = step if dq is None else dq + step
-        basis = vt[rank:].T if basis is None else basis @ vt[rank:].T
+            if dq is None:
+                dq = step
+            else:
+                dq += step
+        if k < last:
+            basis = vt[rank:].T if basis is None else basis @ vt[rank:].T
     if dq is None:
         dq = np.zeros(hierarchy.nv)
     if hierarchy.G.shape[0]:
         viol = hierarchy.G @ dq - hierarchy.h
-        if np.any(viol > LIMIT_TOL * np.maximum(1.0, np.abs(hierarchy.h))):
+        # max(1, |h|) >= 1: below LIMIT_TOL itself every row passes without the scaling.
+        if viol.max() > LIMIT_TOL and np.any(
+            viol > LIMIT_TOL * np.maximum(1.0, np.abs(hierarchy.h))
+        ):
             bad = int(np.argmax(viol))
             name = next(
                 n
