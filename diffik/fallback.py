@@ -39,7 +39,7 @@ Input errors (:class:`~diffik.exceptions.InvalidInput`) always raise.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -288,3 +288,17 @@ def clipped_closed_form(hierarchy: Hierarchy) -> np.ndarray | None:
     if moving.any():
         alpha = float(min(1.0, (slack[moving] / gd[moving]).min()))
     return p + max(0.0, alpha) * d
+
+
+def count_fallbacks(tags: Iterable[str | None]) -> dict[str, int]:
+    """Steps per fallback kind (:data:`KINDS`) in a sequence of tags (a log's column).
+
+    ``None`` and ``""`` (no fallback) are not counted; ``"solver:daqp"`` counts as
+    ``"solver"``.
+    """
+    counts = dict.fromkeys(KINDS, 0)
+    for tag in tags:
+        if tag:
+            kind = str(tag).split(":", 1)[0]
+            counts[kind] = counts.get(kind, 0) + 1
+    return counts
