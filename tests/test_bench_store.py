@@ -46,7 +46,7 @@ def test_a_csv_with_other_columns_is_refused(tmp_path: Path) -> None:
 def test_traces_merge_and_store_nan_as_null(tmp_path: Path) -> None:
     path = tmp_path / "traces.json"
     trace = {"scenario": "s", "method": "m", "solver": "x", "residuals": [[1.0, 2.0]],
-             "alone": [math.nan]}  # fmt: skip
+             "alone": [math.nan], "errors": [0.123456789, 1.0000049e-13]}  # fmt: skip
     store.write_traces(path, [trace])
     store.write_traces(path, [{**trace, "solver": "y"}])
     data = store.read_traces(path)
@@ -54,3 +54,4 @@ def test_traces_merge_and_store_nan_as_null(tmp_path: Path) -> None:
     assert data["s|m|x"]["alone"] == [None]
     assert data["s|m|x"]["residuals"] == [[1.0, 2.0]]
     assert "NaN" not in path.read_text()
+    assert data["s|m|x"]["errors"] == [0.12346, 1.0e-13]  # five significant digits

@@ -126,10 +126,17 @@ def measured_keys(rows: Iterable[Mapping[str, Any]]) -> set[Key]:
     return {row_key(r) for r in rows}
 
 
+#: Significant digits of the stored traces (they only feed the figures).
+TRACE_DIGITS = 5
+
+
 def _clean(value: Any) -> Any:
-    """NaN and infinities (an unknown leakage step) are not JSON: store them as null."""
+    """NaN and infinities (an unknown leakage step) are not JSON: store them as null.
+
+    Floats are rounded to :data:`TRACE_DIGITS` significant digits.
+    """
     if isinstance(value, float):
-        return value if math.isfinite(value) else None
+        return float(f"{value:.{TRACE_DIGITS}g}") if math.isfinite(value) else None
     if isinstance(value, Mapping):
         return {str(k): _clean(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
