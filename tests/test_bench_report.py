@@ -143,6 +143,8 @@ def test_write_report_and_headline(tmp_path: Path, rows: list[dict[str, Any]]) -
                     "## Figures", "## Known limitations", "## Closing note"):  # fmt: skip
         assert section in text, section
     assert "| mujoco | " in text and "| qpsolvers | " in text and "| CPU | " in text
+    targets_table = text.split("## Targets")[1]
+    assert targets_table.splitlines()[3] == "|:---|---:|---:|:---|:---|"  # text columns left
     assert "**Target missed**: arm7, three levels (pose, posture, damping), all limits" in text
     assert "measured 1100 us, bound 1000 us" in text
     assert "cascade/quadprog failed 75 % of the steps of seed: `SolverFailure" in text

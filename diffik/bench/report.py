@@ -269,13 +269,10 @@ def write_report(
     md += ["## Method", "", METHOD_TEXT, ""]
     md += ["## Solvers", "", table(["solver", "package", "version"], solvers, "lll"), ""]
     md += ["## Scenarios", ""]
-    md += [
-        table(
-            ["scenario", "scene", "levels", "steps", "runs", ""], _scenario_rows(rows, scenarios)
-        ),
-        "",
-    ]
-    md += ["## Targets", "", table(["target", "measured", "bound", "", "how"], checks_body), ""]
+    head = ["scenario", "scene", "levels", "steps", "runs", ""]
+    md += [table(head, _scenario_rows(rows, scenarios), "llrrrl"), ""]
+    head = ["target", "measured", "bound", "", "how"]
+    md += ["## Targets", "", table(head, checks_body, "lrrll"), ""]
     md += ["## Results by metric", "", *_metric_sections(rows, keys, scenarios)]
     split = breakdown_table(rows)
     if split:
