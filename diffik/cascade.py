@@ -109,30 +109,43 @@ def solve_cascade(
     nv = hierarchy.nv
     lam2 = damping * damping
     dq = np.zeros(nv)
+    moved = False  # whether dq is nonzero yet (level 1 then needs no residual update)
     z_basis: np.ndarray | None = None  # None: the identity (nothing locked yet)
     g_lock, h_lock = _hard_rows(hierarchy)
+    lock_norms = np.add.reduce(g_lock * g_lock, 1)
     for k, lv in enumerate(hierarchy.levels):
         m, p = lv.A.shape[0], lv.C.shape[0]
         r = nv if z_basis is None else z_basis.shape[1]
         if (m == 0 and p == 0) or r == 0:
             if p:
-                g_lock, h_lock = _lock_slacks(lv, dq, g_lock, h_lock)
+                g_lock, h_lock, lock_norms = _lock_slacks(lv, dq, g_lock, h_lock, lock_norms)
             continue
         # Level k's Hessian in z from one SVD of A_k Z = U S V^T (truncated at the rank):
         # V diag(s^2 + l^2 on the row space, mu + l^2 on the null space) V^T, i.e. the
         # damped closed form's, with the regularization mu only on the free directions.
-        if m:
+        if m and r == 1:
+            hess, grad, null = _one_direction(
+                lv, z_basis, dq if moved else None, lam2, regularization
+            )
+        elif m:
             x = lv.A if z_basis is None else lv.A @ z_basis
             u, sv, vt = svd(x)
             s_list = sv.tolist()
-            scale = math.sqrt(float(np.vdot(lv.A, lv.A)))
-            rank = sum(1 for v in s_list if v > RCOND * max(s_list[0], scale))
-            mu = regularization * max(1.0, s_list[0] ** 2 if s_list else 0.0)
+            top = s_list[0]
+            cut = RCOND * max(top, math.sqrt(float(np.vdot(lv.A, lv.A))))
+            rank = len(s_list)
+            while rank and s_list[rank - 1] <= cut:  # sorted, largest first
+                rank -= 1
+            mu = regularization * max(1.0, top * top)
             diag = np.full(r, mu + lam2)
-            diag[:rank] = sv[:rank] ** 2 + lam2
+            s_r = sv[:rank]
+            diag[:rank] = s_r * s_r + lam2
             hess = (vt.T * diag) @ vt
-            resid = lv.b - lv.A @ dq
-            grad = -(vt[:rank].T @ (sv[:rank] * (u[:, :rank].T @ resid)))
+            resid = lv.b - lv.A @ dq if moved else lv.b
+            y = resid @ (u if rank == u.shape[1] else u[:, :rank])
+            y *= s_r
+            grad = y @ vt[:rank]
+            np.negative(grad, out=grad)
             null = vt[rank:].T
         else:
             # Only inequality rows: nothing scales z but their norm. An absolute 1e-9
@@ -144,7 +157,7 @@ def solve_cascade(
             hess = np.eye(r) * (mu + lam2)
             grad = np.zeros(r)
             null = None
-        g, h = _locked_rows(g_lock, h_lock, z_basis, dq, relax)
+        g, h = _locked_rows(g_lock, h_lock, lock_norms, z_basis, dq if moved else None, relax)
         if p:
             c = lv.C if z_basis is None else lv.C @ z_basis
             big = np.zeros((r + p, r + p))
@@ -160,15 +173,16 @@ def solve_cascade(
                 check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
             raise
         dq = dq + (x[:r] if z_basis is None else z_basis @ x[:r])
+        moved = True
         if p:
-            g_lock, h_lock = _lock_slacks(lv, dq, g_lock, h_lock)
+            g_lock, h_lock, lock_norms = _lock_slacks(lv, dq, g_lock, h_lock, lock_norms)
         if null is not None:
             z_basis = null if z_basis is None else z_basis @ null
     if z_basis is None:
         z_basis = np.eye(nv)
     r = z_basis.shape[1]
     if r:
-        g, h = _locked_rows(g_lock, h_lock, z_basis, dq, relax)
+        g, h = _locked_rows(g_lock, h_lock, lock_norms, z_basis, dq if moved else None, relax)
         if g.shape[0]:
             hess = np.eye(r) * (1.0 + regularization)
             x = solve_qp(solver, len(hierarchy.levels) - 1, hess, z_basis.T @ dq, g, h, settings)
@@ -178,12 +192,38 @@ def solve_cascade(
     return dq
 
 
+def _one_direction(
+    lv: Level, z_basis: np.ndarray | None, dq: np.ndarray | None, lam2: float, reg: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Level ``lv``'s ``(hess, grad, null)`` when one direction ``z`` (nv, 1) is left.
+
+    ``X = A_k z`` is a column: its one singular value is ``|X|`` and the SVD form above
+    reduces to ``hess = |X|^2 + l^2``, ``grad = -X^T r_k`` (rank 1, no freedom left), or
+    ``hess = mu + l^2``, ``grad = 0`` when ``|X|`` is below the cut (rank 0; ``null``
+    None: ``z`` stays free).
+    """
+    a = lv.A
+    col = a[:, 0] if z_basis is None else (a @ z_basis)[:, 0]
+    g = float(col @ col)
+    top = math.sqrt(g)
+    if top > RCOND * max(top, math.sqrt(float(np.vdot(a, a)))):
+        resid = lv.b if dq is None else lv.b - a @ dq
+        return np.array([[g + lam2]]), np.array([-float(col @ resid)]), np.zeros((1, 0))
+    mu = reg * max(1.0, g)
+    return np.array([[mu + lam2]]), np.zeros(1), None  # z stays free
+
+
 def _lock_slacks(
-    lv: Level, dq: np.ndarray, g_lock: np.ndarray, h_lock: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Add level ``lv``'s inequality rows, with the slacks it achieved, to the locks."""
+    lv: Level, dq: np.ndarray, g_lock: np.ndarray, h_lock: np.ndarray, norms: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Add level ``lv``'s inequality rows, with the slacks it achieved, to the locks
+    (and their squared norms to ``norms``)."""
     s_star = np.maximum(lv.C @ dq - lv.d, 0.0)
-    return np.vstack([g_lock, lv.C]), np.concatenate([h_lock, lv.d + s_star])
+    return (
+        np.vstack([g_lock, lv.C]),
+        np.concatenate([h_lock, lv.d + s_star]),
+        np.concatenate([norms, np.add.reduce(lv.C * lv.C, 1)]),
+    )
 
 
 _BOX_ROWS: dict[int, np.ndarray] = {}
@@ -210,7 +250,11 @@ def _hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
         return hierarchy.G, hierarchy.h
     lb, ub = hierarchy.box
     general = hierarchy.general
-    if general is not None and not general.size and math.isfinite(lb.sum() - ub.sum()):
+    if (
+        general is not None
+        and not general.size
+        and math.isfinite(np.add.reduce(lb) - np.add.reduce(ub))
+    ):
         return _box_rows(hierarchy.nv), np.concatenate([ub, -lb])
     eye = np.eye(hierarchy.nv)
     up, low = np.isfinite(ub), np.isfinite(lb)
@@ -225,8 +269,9 @@ def _hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
 def _locked_rows(
     g_lock: np.ndarray,
     h_lock: np.ndarray,
+    norms: np.ndarray,
     z_basis: np.ndarray | None,
-    dq: np.ndarray,
+    dq: np.ndarray | None,
     relax: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The inequality rows ``G dq <= h`` seen by ``z`` in ``dq* + Z z``: ``G Z z <= h - G dq*``.
@@ -239,21 +284,29 @@ def _locked_rows(
     ``relax > 0`` floors it at ``relax`` instead: a vertex where more rows are active
     than ``z`` has dimensions (all joints at their velocity limit) is degenerate, and
     quadprog's dual active set reports it inconsistent (measured: 9 of 80 arm steps; 0
-    with ``relax = 1e-10``). ``z_basis = None`` means nothing is locked (``Z = I``); at
-    ``dq* = 0`` too the rows are returned as they are.
+    with ``relax = 1e-10``). ``z_basis = None`` means nothing is locked (``Z = I``);
+    ``dq = None`` means ``dq* = 0``: then the rows are returned as they are. ``norms``
+    holds the squared row norms of ``g_lock``.
     """
     if not g_lock.shape[0]:
-        return g_lock[:, : dq.size if z_basis is None else z_basis.shape[1]], h_lock
-    if z_basis is None and not dq.any():
-        return g_lock, h_lock
-    h = h_lock - g_lock @ dq
-    if h.min() < relax:
-        small = h > -SLACK_TOL * np.maximum(1.0, np.abs(h_lock))  # met, to a solver's tolerance
-        h = np.where(small, np.maximum(h, relax), h)
+        return g_lock[:, : g_lock.shape[1] if z_basis is None else z_basis.shape[1]], h_lock
+    if dq is None:
+        if z_basis is None:
+            return g_lock, h_lock
+        h = h_lock
+    else:
+        h = h_lock - g_lock @ dq
+    low = float(np.minimum.reduce(h))
+    if low < relax:
+        if low > -SLACK_TOL:  # every row met (max(1, |h|) >= 1): just the floor
+            h = np.maximum(h, relax)
+        else:
+            small = h > -SLACK_TOL * np.maximum(1.0, np.abs(h_lock))  # met, to a tolerance
+            h = np.where(small, np.maximum(h, relax), h)
     if z_basis is None:
         return g_lock, h
     g = g_lock @ z_basis
-    moving = np.add.reduce(g * g, 1) > 1e-20 * np.add.reduce(g_lock * g_lock, 1)
-    if not moving.all():
+    moving = np.add.reduce(g * g, 1) > 1e-20 * norms
+    if np.count_nonzero(moving) < moving.size:
         g, h = g[moving], h[moving]
     return g, h
