@@ -6,6 +6,7 @@ row is active within :data:`ACTIVE_TOL` of its bound.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,12 +67,22 @@ class IKResult:
 
 
 def level_residuals(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[float, ...]:
-    """Per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``."""
+    """Per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``.
+
+    (Levels without inequality rows skip that part: the figures are the same, a few
+    numpy calls fewer per control step.)
+    """
     out = []
     for lv in hierarchy.levels:
-        r = lv.A @ dq - lv.b
-        s = np.maximum(lv.C @ dq - lv.d, 0.0)
-        out.append(float(np.sqrt(r @ r + s @ s)))
+        r = lv.A @ dq
+        r -= lv.b
+        total = float(r @ r)
+        if lv.C.shape[0]:
+            s = lv.C @ dq
+            s -= lv.d
+            np.maximum(s, 0.0, out=s)
+            total += float(s @ s)
+        out.append(math.sqrt(total))
     return tuple(out)
 
 
@@ -80,9 +91,13 @@ def active_limits(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[str, ...]:
     if not hierarchy.limit_names:
         return ()
     h = hierarchy.h
-    active = hierarchy.G @ dq >= h - ACTIVE_TOL * np.maximum(1.0, np.abs(h))
+    threshold = np.abs(h)
+    np.maximum(threshold, 1.0, out=threshold)
+    threshold *= -ACTIVE_TOL
+    threshold += h
+    active = (hierarchy.G @ dq >= threshold).tolist()
     return tuple(
         name
         for name, rows in zip(hierarchy.limit_names, hierarchy.limit_slices, strict=True)
-        if active[rows].any()
+        if True in active[rows]
     )
