@@ -16,8 +16,11 @@ the loop instead, as Levenberg-Marquardt watches its iterations:
 - then the levels are damped with weight ``mu`` (relative to ``|A_1|_F^2``), starting at
   :data:`MU_START` and multiplied by :data:`GROWTH` at each further reversal, up to
   :data:`MU_MAX`;
-- when level 1 is met again (residual at most :data:`MET` of its request) ``mu`` is reset
-  to 0: away from trouble the loop is the exact strict hierarchy.
+- after :data:`QUIET` steps without a reversal, with level 1 met (residual at most
+  :data:`MET` of its request) and no singular value of ``A_1`` near zero, ``mu`` is reset
+  to 0: away from trouble the loop is the exact strict hierarchy. At an unreachable
+  target (level 1 not met) or a target on the workspace boundary (``A_1`` nearly
+  singular there) the damping stays, so the chatter does not come back.
 
 **Damping that keeps the priorities** (:func:`damp_levels`). The hierarchy is solved
 with Chiaverini's damping under the hard limits (the cascade with DAQP, damping
@@ -58,6 +61,12 @@ REVERSAL_COS = -0.5
 STEP_FLOOR = 1e-9
 #: Level 1 counts as met when its residual is at most this fraction of its request.
 MET = 0.5
+#: Steps without a reversal before the damping may be lifted.
+QUIET = 100
+#: Singular values of ``A_1`` (relative to the largest) in (RANK_CUT, NEAR_SINGULAR) mean
+#: "near a singularity": the damping stays.
+NEAR_SINGULAR = 1e-2
+RANK_CUT = 1e-10
 
 
 def damp_levels(hierarchy: Hierarchy, mu: float) -> Hierarchy:
@@ -106,7 +115,7 @@ def damp_levels(hierarchy: Hierarchy, mu: float) -> Hierarchy:
 
 
 class ChatterGuard:
-    """Detects a chattering command and damps level 1 until it is met again.
+    """Detects a chattering command and damps the levels until the trouble is over.
 
     Use ``hierarchy = guard.prepare(hierarchy)`` before each solve and
     ``guard.observe(q, dq, original)`` after it.
@@ -114,12 +123,14 @@ class ChatterGuard:
     Attributes:
         mu: the current damping weight (0: off).
         reversals: consecutive reversals seen.
+        quiet: steps since the last reversal while ``mu > 0``.
         engaged_steps: steps solved with ``mu > 0`` so far.
     """
 
     def __init__(self) -> None:
         self.mu = 0.0
         self.reversals = 0
+        self.quiet = 0
         self.engaged_steps = 0
         self._q: np.ndarray | None = None
         self._dq: np.ndarray | None = None
@@ -139,22 +150,41 @@ class ChatterGuard:
         """Record the step ``dq`` (nv,) [rad] taken at ``q`` for the undamped ``hierarchy``."""
         prev_q, prev_dq = self._q, self._dq
         self._q, self._dq = np.array(q, dtype=float), np.array(dq, dtype=float)
-        if hierarchy.levels:
-            lv = hierarchy.levels[0]
-            request = float(np.sqrt(lv.b @ lv.b + np.maximum(-lv.d, 0.0) @ np.maximum(-lv.d, 0.0)))
-            r = lv.A @ dq - lv.b
-            s = np.maximum(lv.C @ dq - lv.d, 0.0)
-            if float(np.sqrt(r @ r + s @ s)) <= MET * request or request == 0.0:
-                self.mu, self.reversals = 0.0, 0
-                return
-        if prev_q is None or prev_dq is None or prev_q.shape != self._q.shape:
+        reversed_ = False
+        if prev_q is not None and prev_dq is not None and prev_q.shape == self._q.shape:
+            step, last = np.abs(dq).max(), np.abs(prev_dq).max()
+            carried_out = np.abs(self._q - prev_q).max() <= 2.0 * last + 1e-12
+            norms = float(np.linalg.norm(dq) * np.linalg.norm(prev_dq))
+            cosine = float(dq @ prev_dq) / max(norms, 1e-300)
+            reversed_ = carried_out and min(step, last) > STEP_FLOOR and cosine < REVERSAL_COS
+        if reversed_:
+            self.reversals += 1
+            self.quiet = 0
+            if self.reversals >= REVERSALS:
+                self.mu = min(MU_MAX, max(MU_START, GROWTH * self.mu))
             return
-        step, last = np.abs(dq).max(), np.abs(prev_dq).max()
-        carried_out = np.abs(self._q - prev_q).max() <= 2.0 * last + 1e-12
-        cosine = float(dq @ prev_dq) / max(
-            float(np.linalg.norm(dq) * np.linalg.norm(prev_dq)), 1e-300
-        )
-        reversed_ = carried_out and min(step, last) > STEP_FLOOR and cosine < REVERSAL_COS
-        self.reversals = self.reversals + 1 if reversed_ else 0
-        if self.reversals >= REVERSALS:
-            self.mu = min(MU_MAX, max(MU_START, GROWTH * self.mu))
+        self.reversals = 0
+        if self.mu > 0.0:
+            self.quiet += 1
+            if self.quiet >= QUIET and _settled(hierarchy, dq):
+                self.mu, self.quiet = 0.0, 0
+
+
+def _settled(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
+    """Level 1 met (residual at most :data:`MET` of its request) away from a singularity
+    (no singular value of ``A_1`` within (:data:`RANK_CUT`, :data:`NEAR_SINGULAR`) of the
+    largest): the damping can be lifted without the chatter coming back."""
+    if not hierarchy.levels:
+        return True
+    lv = hierarchy.levels[0]
+    violated = np.maximum(-lv.d, 0.0)
+    request = float(np.sqrt(lv.b @ lv.b + violated @ violated))
+    r = lv.A @ dq - lv.b
+    s = np.maximum(lv.C @ dq - lv.d, 0.0)
+    if float(np.sqrt(r @ r + s @ s)) > MET * request:
+        return False
+    if not lv.A.shape[0]:
+        return True
+    sv = np.linalg.svd(lv.A, compute_uv=False)
+    ratio = sv / sv[0] if sv[0] > 0.0 else sv
+    return not bool(np.any((ratio > RANK_CUT) & (ratio < NEAR_SINGULAR)))
