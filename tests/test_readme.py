@@ -1,0 +1,27 @@
+"""The README's Python quick start runs and prints what the README says."""
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+import numpy as np
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def test_quick_start_reaches_the_seed_fixed_point() -> None:
+    text = README.read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "the README has no python block"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(blocks[0], "README.md", "exec"), {})
+    first = out.getvalue().splitlines()[0]
+    q = np.array([float(x) for x in first.strip("[] ").split()])
+    # The minimum-norm joints reaching (3, 3) (the seed's exact fixed point); the
+    # README prints them to 8 digits.
+    np.testing.assert_allclose(q, [-0.4830776535, 1.7566590416, 1.3452163841], atol=1e-6)
+    commented = re.search(r"print\(configuration\.q\)\s+# \[([^\]]+)\]", blocks[0])
+    assert commented is not None
+    np.testing.assert_allclose([float(x) for x in commented.group(1).split()], q, atol=1e-8)
