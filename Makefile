@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.diffik-installed
 
-.PHONY: demo test lint bench install clean
+.PHONY: demo test lint bench bench-quick install clean
 
 install: $(STAMP)
 
@@ -26,8 +26,14 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy diffik tests benchmarks
 
+# The full sweep (about 5 minutes) into benchmarks/results/; rows already measured
+# are skipped (diffik bench --fresh measures everything again).
 bench: $(STAMP)
 	$(BIN)/diffik bench
+	$(BIN)/python benchmarks/seed_experiments.py
+
+bench-quick: $(STAMP)
+	$(BIN)/diffik bench --quick
 
 clean:
 	rm -rf $(VENV) out build *.egg-info
