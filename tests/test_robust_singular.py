@@ -116,7 +116,9 @@ def test_arm7_stretched_upright_gives_a_bounded_finite_step() -> None:
     tip, joints = diffik.seed_levels(model)
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
-    tip.set_target(position=data.site("tip").xpos + [0.3, 0.0, -0.2], orientation=np.eye(3))
+    tip.set_target(
+        position=data.site("tip").xpos + np.array([0.3, 0.0, -0.2]), orientation=np.eye(3)
+    )
     joints.set_target(model.key_qpos[0])
     limits = default_limits(model)
     vmax = diffik.velocity_limit(model).limit
