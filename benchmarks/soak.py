@@ -31,6 +31,7 @@ import math
 import platform
 import time
 import traceback
+import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -334,7 +335,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.steps < 1 or args.steps_per_case < 1:
         parser.error("--steps and --steps-per-case must be positive")
-    results = soak(args.steps, args.seed, args.steps_per_case, verbose=True)
+    with warnings.catch_warnings():  # qpsolvers warns on every inaccurate status (SCS)
+        warnings.simplefilter("ignore")
+        results = soak(args.steps, args.seed, args.steps_per_case, verbose=True)
     text = markdown(results, args.seed)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)

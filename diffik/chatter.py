@@ -149,14 +149,17 @@ class ChatterGuard:
     def observe(self, q: np.ndarray, dq: np.ndarray, hierarchy: Hierarchy) -> None:
         """Record the step ``dq`` (nv,) [rad] taken at ``q`` for the undamped ``hierarchy``."""
         prev_q, prev_dq = self._q, self._dq
-        self._q, self._dq = np.array(q, dtype=float), np.array(dq, dtype=float)
+        self._q, self._dq = q.copy(), dq.copy()
         reversed_ = False
-        if prev_q is not None and prev_dq is not None and prev_q.shape == self._q.shape:
-            step, last = np.abs(dq).max(), np.abs(prev_dq).max()
-            carried_out = np.abs(self._q - prev_q).max() <= 2.0 * last + 1e-12
-            norms = float(np.linalg.norm(dq) * np.linalg.norm(prev_dq))
-            cosine = float(dq @ prev_dq) / max(norms, 1e-300)
-            reversed_ = carried_out and min(step, last) > STEP_FLOOR and cosine < REVERSAL_COS
+        if prev_q is not None and prev_dq is not None and prev_q.shape == q.shape:
+            dot = float(dq @ prev_dq)
+            if dot < 0.0:  # the common case (dot >= 0) needs nothing more
+                step, last = float(np.abs(dq).max()), float(np.abs(prev_dq).max())
+                carried_out = float(np.abs(q - prev_q).max()) <= 2.0 * last + 1e-12
+                norms = float(np.linalg.norm(dq) * np.linalg.norm(prev_dq))
+                reversed_ = (
+                    carried_out and min(step, last) > STEP_FLOOR and dot < REVERSAL_COS * norms
+                )
         if reversed_:
             self.reversals += 1
             self.quiet = 0
