@@ -73,13 +73,13 @@ class BoxStack:
     names: tuple[str, ...]
     slices: tuple[slice, ...]
     general: np.ndarray
-    # When every plan covers all dofs in order: h = base(dt) + slope * q[rows].
+    # When every plan covers all dofs in order, each (nv,) block of h (two per limit:
+    # upper, lower) is base(dt) + slope * q.
     full: bool = False
     const: np.ndarray | None = None  # the part of h independent of q and dt
     per_dt: np.ndarray | None = None  # the part proportional to dt
-    slope: np.ndarray | None = None
-    rows: np.ndarray | None = None
-    base: tuple[float, np.ndarray] | None = None
+    slope: np.ndarray | None = None  # (2 limits, nv)
+    base: tuple[float, np.ndarray] | None = None  # (dt, (2 limits, nv))
 
 
 def _index(idx: np.ndarray) -> np.ndarray | slice:
@@ -171,8 +171,7 @@ def _box_stack(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
         stack.full = True
         stack.const = np.concatenate(const)
         stack.per_dt = np.concatenate(per_dt)
-        stack.slope = np.concatenate(slope)
-        stack.rows = np.tile(np.arange(nv), 2 * len(plans))
+        stack.slope = np.concatenate(slope).reshape(2 * len(plans), nv)
     if len(_STACKS) > 64:
         _STACKS.clear()
     _STACKS[key] = _LAST[0] = (tuple(limits), stack)
@@ -187,29 +186,37 @@ def _full_box(stack: BoxStack, q: np.ndarray, dt: float, nv: int) -> HardRows:
 
 
 def fill_box(
-    stack: BoxStack, q: np.ndarray, dt: float, h: np.ndarray, lb: np.ndarray, ub: np.ndarray
+    stack: BoxStack,
+    q: np.ndarray,
+    dt: float,
+    h: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    check: bool = True,
 ) -> None:
     """Write the rows' bounds ``h`` (r,) and the box ``lb, ub`` (nv,) of a full stack.
 
     Row block ``j`` (one per limit and side) is ``h_j = const_j + dt per_dt_j + slope_j q``:
     ``gain (q_max - q)``, ``gain (q - q_min)`` for a ConfigurationLimit, ``dt v_max`` twice
     for a VelocityLimit [rad]; ``ub`` is the least upper bound, ``lb`` the greatest lower.
+    ``check=False``: the caller has checked that ``q`` is finite (then so is ``h``).
 
     Raises:
         InvalidInput: ``q`` is not finite.
     """
     cached = stack.base  # (dt, base): read and replaced whole, so threads cannot mix them
+    slope = cast(np.ndarray, stack.slope)
     if cached is None or cached[0] != dt:
-        cached = (dt, cast(np.ndarray, stack.const) + dt * cast(np.ndarray, stack.per_dt))
+        base = cast(np.ndarray, stack.const) + dt * cast(np.ndarray, stack.per_dt)
+        cached = (dt, base.reshape(slope.shape))
         stack.base = cached
-    blocks = h.reshape(-1, q.size)
-    np.multiply(cast(np.ndarray, stack.slope).reshape(blocks.shape), q, out=blocks)
-    h += cached[1]
-    pairs = h.reshape(len(stack.plans), 2, q.size)
-    np.minimum.reduce(pairs[:, 0], axis=0, out=ub)
-    np.minimum.reduce(pairs[:, 1], axis=0, out=lb)
+    blocks = h.reshape(slope.shape)  # (2 limits, nv): upper rows, lower rows, upper, ...
+    np.multiply(slope, q, out=blocks)
+    blocks += cached[1]
+    np.minimum.reduce(blocks[0::2], axis=0, out=ub)
+    np.minimum.reduce(blocks[1::2], axis=0, out=lb)
     np.negative(lb, out=lb)
-    if not math.isfinite(np.add.reduce(h)):
+    if check and not math.isfinite(np.add.reduce(h)):
         raise InvalidInput(f"the configuration q must be finite, got {q!r}")
 
 

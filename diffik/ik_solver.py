@@ -38,8 +38,9 @@ import numpy as np
 
 from .backends import backend_of
 from .exceptions import InvalidInput
+from .fallback import backup_solvers
 from .hard_limits import BoxStack, HardRows, box_stack, fill_box, hard_rows
-from .hierarchy import IKResult, solve_built
+from .hierarchy import IKResult, _solve_dq, solve_built
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
 from .rows import (
@@ -99,6 +100,7 @@ class IKSolver:
         self.levels = _check_levels(levels)
         backend_of(solver)  # UnknownSolver now, not at the first step
         self.solver = solver
+        backup_solvers(fallback)  # a bad fallback argument fails now, not at the first step
         self.fallback = fallback
         self.options = options
         self.limits = list(default_limits(model) if limits is None else limits)
@@ -118,6 +120,7 @@ class IKSolver:
         if self._box is not None:
             nb = self._box.g.shape[0]
             self._h, self._lb, self._ub = np.empty(nb), np.empty(self.nv), np.empty(self.nv)
+            self._pair = (self._lb, self._ub)
 
     # Building. ---------------------------------------------------------------------------
 
@@ -225,7 +228,13 @@ class IKSolver:
             Level(a_all[lo:hi], b_all[lo:hi], empty_c, empty_d, tuple(type(t).__name__ for t in lv))
             for (lo, hi), lv in zip(spans, self.levels, strict=True)
         ]
-        self._hierarchy = Hierarchy(levels, empty_c, empty_d, (), (), nv)
+        box = self._box
+        if box is None:
+            self._hierarchy = Hierarchy(levels, empty_c, empty_d, (), (), nv)
+        else:
+            self._hierarchy = Hierarchy(
+                levels, box.g, self._h, box.names, box.slices, nv, self._pair, box.general
+            )
         self._planned_for = configuration.model
         return self._hierarchy
 
@@ -233,13 +242,15 @@ class IKSolver:
         """Write this step's hard rows into ``hierarchy`` (box limits in place)."""
         box = self._box
         if box is not None:
-            fill_box(box, configuration.data.qpos, dt, self._h, self._lb, self._ub)
-            hard = HardRows(
-                box.g, self._h, box.names, box.slices, (self._lb, self._ub), box.general
-            )
-            hard = recover_range(hard, self.limits)
+            lb, ub = self._lb, self._ub
+            fill_box(box, configuration.data.qpos, dt, self._h, lb, ub, check=False)
+            if not np.count_nonzero(np.greater(lb, ub)):  # range_recovery.needs_recovery
+                hierarchy.h, hierarchy.box = self._h, self._pair
+                return
+            hard = HardRows(box.g, self._h, box.names, box.slices, self._pair, box.general)
         else:
-            hard = recover_range(hard_rows(configuration, self.limits, dt), self.limits)
+            hard = hard_rows(configuration, self.limits, dt)
+        hard = recover_range(hard, self.limits)
         hierarchy.G, hierarchy.h, hierarchy.box = hard.G, hard.h, hard.box
         hierarchy.limit_names, hierarchy.limit_slices = hard.names, hard.slices
         hierarchy.general = hard.general
@@ -264,6 +275,15 @@ class IKSolver:
         dt = self._dt(dt)
         hierarchy = self.build(configuration, dt)
         return solve_built(hierarchy, dt, self.solver, self.options, self.fallback, start=start)
+
+    def solve_v(self, configuration: mink.Configuration, dt: float | None = None) -> np.ndarray:
+        """The velocity only, ``v = dq / dt`` (nv,) [rad/s], like :func:`diffik.solve_ik`.
+
+        The same solve as :meth:`solve` without the report (residuals, active limits).
+        """
+        dt = self._dt(dt)
+        hierarchy = self.build(configuration, dt)
+        return _solve_dq(hierarchy, self.solver, self.options, self.fallback).dq / dt
 
     def __repr__(self) -> str:
         shape = [len(level) for level in self.levels]
