@@ -81,7 +81,8 @@ class CaseResult:
     steps: int = 0
     non_finite: int = 0
     velocity_excess: float = 0.0  # worst (|v| - vmax) / allowed, 0 when respected
-    range_excess: float = 0.0  # worst joint-range excess / allowed (inside starts)
+    range_excess: float = 0.0  # worst excess of a step over its joint-range rows / allowed
+    range_abs: float = 0.0  # worst joint-range excess [rad] of a start inside the range
     recovering: bool | None = None  # outside starts: the excess shrank and never grew
     recovered: bool | None = None  # outside starts: back inside the range at the end
     fallbacks: dict[str, int] = field(default_factory=lambda: dict.fromkeys(KINDS, 0))
@@ -218,7 +219,11 @@ def run_case(case: Case) -> CaseResult:
         excess = (np.abs(log.v) - vmax).max(axis=1) * dt  # [rad] per step
         result.velocity_excess = float(max(0.0, (excess / allowed).max()))
     lo, hi = model.jnt_range.T
-    over = np.maximum(log.q[1:] - hi, lo - log.q[1:]).max(axis=1)  # after each step
+    gain = float(controller.limits[0].gain)  # mink.ConfigurationLimit's
+    now, after = log.q[:-1], log.q[1:]
+    # Each step against its own joint-range rows: q + dq within q + gain (range - q).
+    rows = np.maximum(after - (now + gain * (hi - now)), (now - gain * (now - lo)) - after)
+    over = rows.max(axis=1)
     if case.outside:
         beyond = np.maximum(np.maximum(log.q - hi, lo - log.q), 0.0).sum(axis=1)
         shrank = beyond[-1] < beyond[0] or beyond[-1] == 0.0
@@ -226,6 +231,8 @@ def run_case(case: Case) -> CaseResult:
         result.recovered = bool(beyond[-1] <= 1e-9)
     else:
         result.range_excess = float(max(0.0, (over / allowed[:-1]).max(initial=0.0)))
+        beyond = np.maximum(log.q - hi, lo - log.q).max(initial=0.0)
+        result.range_abs = float(max(0.0, beyond))
     result.fallbacks = count_fallbacks(log.fallback)
     result.guard_steps = controller.guard.engaged_steps if controller.guard is not None else 0
     return result
@@ -260,6 +267,7 @@ def totals(results: list[CaseResult]) -> dict[str, Any]:
         "non_finite": sum(r.non_finite for r in results),
         "velocity_excess": max([r.velocity_excess for r in results], default=0.0),
         "range_excess": max([r.range_excess for r in results], default=0.0),
+        "range_abs": max([r.range_abs for r in results], default=0.0),
         "exceptions": sum(r.exception is not None for r in results),
         "fallbacks": {kind: fallbacks[kind] for kind in KINDS},
         "guard_steps": sum(r.guard_steps for r in results),
@@ -290,6 +298,7 @@ def markdown(results: list[CaseResult], seed: int) -> str:
         f"| worst velocity-limit excess, in tolerances (<= 1: within) | "
         f"{t['velocity_excess']:.3g} |",
         f"| worst joint-range excess, in tolerances (<= 1: within) | {t['range_excess']:.3g} |",
+        f"| worst joint position outside its range [rad] | {t['range_abs']:.2g} |",
         f"| exceptions escaped the loop (must be 0) | {t['exceptions']} |",
         f"| fallbacks: another solver / clipped closed form / zero | "
         f"{fb['solver']} / {fb['clipped']} / {fb['zero']} |",
@@ -301,7 +310,10 @@ def markdown(results: list[CaseResult], seed: int) -> str:
         "",
         "Tolerance: the answering solver's allowed excess of a hard row, "
         "`diffik.fallback.violation_tolerance` (10 times its tolerance against the closed form, "
-        "per unit of max(1, |h|)). Joint ranges are judged for starts inside them; starts "
+        "per unit of max(1, |h|)), each step against its own rows (the joint range as mink's "
+        "ConfigurationLimit writes it, q + dq within q + 0.95 (range - q): a joint a solver "
+        "left 1e-7 rad outside comes back by 95% a step). Joint ranges are judged for starts "
+        "inside them; starts "
         "outside are judged on recovery: the excess must shrink and never grow (a slow velocity "
         "limit may need longer than the case to bring the joint all the way back).",
         "",
