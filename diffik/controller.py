@@ -2,8 +2,9 @@ r"""The controller of a MuJoCo loop: levels, limits, backend and control period.
 
 Every control period ``dt`` [s] the :class:`Controller` reads ``q`` from an ``MjData``,
 sets each bound task's target for the current time (:mod:`diffik.trajectories`), solves
-the hierarchy with :func:`diffik.solve_ik_result` and returns a :class:`StepRecord`:
-the command ``v`` (nv,) [rad/s] and what the step did.
+the hierarchy as :func:`diffik.solve_ik_result` does (built in place by a
+:class:`diffik.IKSolver`: levels and limits checked once) and returns a
+:class:`StepRecord`: the command ``v`` (nv,) [rad/s] and what the step did.
 
 **Gains.** mink's task gains are per step: a level asks ``J dq = dt xdot - a e``. The
 seed's ``a = 0.8`` is per iteration; in a loop at ``1 / dt`` Hz the same gain is a
@@ -34,7 +35,8 @@ from .backends import backend_of
 from .chatter import ChatterGuard
 from .exceptions import InvalidInput, UnknownFrame
 from .fallback import backup_solvers
-from .hierarchy import build_hierarchy, check_dt, solve_built
+from .hierarchy import check_dt, solve_built
+from .ik_solver import IKSolver
 from .scenes import velocity_limit
 from .tasks import JointTargetTask, VelocityTask
 from .trajectories import JointTrajectory, TargetSample, Trajectory
@@ -204,6 +206,10 @@ class Controller:
         self.limits = default_limits(model) if limits is None else list(limits)
         self.options = options
         self.configuration = mink.Configuration(model)
+        # Levels and limits checked once, rows written in place every step.
+        self.ik = IKSolver(
+            model, self.levels, self.dt, solver, self.limits, self.fallback, **options
+        )
         self.frame = frame
         self.site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, frame)
         if self.site_id < 0:
@@ -263,7 +269,7 @@ class Controller:
             sample = s if k == 0 else sample
         for task, joint_trajectory in self._joint:
             joint_trajectory.apply(task, now)
-        built = build_hierarchy(self.configuration, self.levels, self.dt, self.limits)
+        built = self.ik.build(self.configuration, self.dt)  # as build_hierarchy, in place
         solve_on = built if self.guard is None else self.guard.prepare(built)
         result = solve_built(
             built, self.dt, self.solver, self.options, self.fallback, solve_on, start
