@@ -145,14 +145,30 @@ def planar_reach(links: Sequence[float] | np.ndarray) -> tuple[float, float]:
 TWO_PI = 2.0 * np.pi
 
 
+def _finite_array(q: object, name: str) -> np.ndarray:
+    try:
+        angles = np.asarray(q, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{name} must be numbers, got {q!r}") from None
+    if not np.all(np.isfinite(angles)):
+        raise InvalidInput(f"{name} must be finite, got {q!r}")
+    return angles
+
+
 def wrap_angle(q: np.ndarray) -> np.ndarray:
     """Angles wrapped to ``(-pi, pi]`` [rad], any shape."""
-    return np.pi - np.mod(np.pi - np.asarray(q, dtype=float), TWO_PI)
+    return np.pi - np.mod(np.pi - _finite_array(q, "q"), TWO_PI)
 
 
 def torus_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Euclidean distance on the torus (angles modulo 2 pi) [rad], over the last axis."""
-    return np.linalg.norm(wrap_angle(np.asarray(a) - np.asarray(b)), axis=-1)
+    first, second = _finite_array(a, "a"), _finite_array(b, "b")
+    if first.shape[-1:] != second.shape[-1:]:
+        raise InvalidInput(
+            f"a and b must have the same last dimension, got shapes {first.shape} and "
+            f"{second.shape}"
+        )
+    return np.linalg.norm(wrap_angle(first - second), axis=-1)
 
 
 def _fk_jacobian(lengths: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -182,7 +198,9 @@ def closest_reachable(links: Sequence[float] | np.ndarray, target: np.ndarray) -
     (onto ``(r_min, 0)`` for the base itself when ``r_min > 0``).
     """
     r_min, r_max = planar_reach(links)
-    point = np.asarray(target, dtype=float)
+    point = _finite_array(target, "target")
+    if point.shape != (2,):
+        raise InvalidInput(f"target must be a point (x, y) [m] of shape (2,), got {target!r}")
     distance = float(np.linalg.norm(point))
     if distance == 0.0:
         return np.array([r_min, 0.0])

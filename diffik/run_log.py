@@ -232,6 +232,9 @@ def summarize(
     """
     if log.steps == 0:
         raise InvalidInput("the log has no steps")
+    for name, value in (("tol", tol), ("vtol", vtol), ("hold", hold)):
+        if not (np.isfinite(value) and value > 0):
+            raise InvalidInput(f"{name} must be positive and finite, got {value!r}")
     dt = float(log.metadata.get("dt", log.t[1] - log.t[0] if log.steps > 1 else 1.0))
     has_target = bool(np.all(np.isfinite(log.target_position)))
     has_rot = bool(np.all(np.isfinite(log.target_quat)))

@@ -83,6 +83,9 @@ def planar_arm_xml(
     vmaxs = np.broadcast_to(np.asarray(vmax, dtype=float), (n,))
     if not np.all(np.isfinite(vmaxs)) or np.any(vmaxs <= 0):
         raise InvalidInput(f"vmax must be positive and finite, got {vmax!r}")
+    for label, value in (("timestep", timestep), ("kp", kp), ("kv", kv)):
+        if not (np.isfinite(value) and value > 0):
+            raise InvalidInput(f"{label} must be positive and finite, got {value!r}")
     name = name or f"planar{n}"
     reach = float(lengths.sum())
     radius = 0.04 * float(lengths.max())

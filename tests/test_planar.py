@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import diffik
+import diffik.planar
 from diffik.plots import plot_arm
 
 SEED_LINKS = [5.0, 4.0, 3.0]
@@ -138,3 +140,29 @@ def test_plot_arm_draws_the_pose_and_the_target() -> None:
     # Reusable: a second pose on the same axes adds a second line.
     plot_arm(ax, SEED_LINKS, np.zeros(3), alpha=0.3)
     assert len(ax.lines) == 3
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (
+            lambda: diffik.planar.closest_reachable([5, 4, 3], [np.nan, 0.0]),
+            "target must be finite",
+        ),
+        (lambda: diffik.planar.closest_reachable([5, 4, 3], [1.0, 2.0, 3.0]), r"shape \(2,\)"),
+        (lambda: diffik.planar.wrap_angle("x"), "q must be numbers"),
+        (lambda: diffik.planar.wrap_angle([np.inf]), "q must be finite"),
+        (lambda: diffik.planar.torus_distance([0.0, 1.0], [0.0]), "same last dimension"),
+    ],
+)
+def test_planar_helpers_reject_bad_input(call: Any, message: str) -> None:
+    with pytest.raises(diffik.InvalidInput, match=message):
+        call()
+
+
+def test_closest_reachable_projects_onto_the_annulus() -> None:
+    # links 5, 4, 3: reach 12; the inner radius is 0 (5 < 4 + 3).
+    np.testing.assert_allclose(diffik.planar.closest_reachable([5, 4, 3], [20.0, 0.0]), [12, 0])
+    np.testing.assert_allclose(diffik.planar.closest_reachable([5, 4, 3], [3.0, 3.0]), [3, 3])
+    # links 10, 1, 1: inner radius 8; a point at radius 2 goes out to radius 8.
+    np.testing.assert_allclose(diffik.planar.closest_reachable([10, 1, 1], [0.0, 2.0]), [0, 8])

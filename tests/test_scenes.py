@@ -82,3 +82,10 @@ def test_velocity_limit_needs_the_numeric() -> None:
     with pytest.raises(diffik.InvalidInput, match="diffik_links"):
         diffik.planar_links(model)
     assert isinstance(diffik.velocity_limit(diffik.load_scene("planar3")), mink.VelocityLimit)
+
+
+@pytest.mark.parametrize("option", ["timestep", "kp", "kv"])
+@pytest.mark.parametrize("value", [0.0, -1.0, float("inf")])
+def test_generator_rejects_bad_physics(option: str, value: float) -> None:
+    with pytest.raises(diffik.InvalidInput, match=f"{option} must be positive and finite"):
+        planar_arm_xml([1.0], **{option: value})

@@ -89,6 +89,12 @@ def test_without_the_velocity_limit_the_arm_ends_pinned_at_its_limits(model) -> 
     assert not summarize(log, model).converged
 
 
+@pytest.mark.parametrize("option", ["tol", "vtol", "hold"])
+def test_summarize_rejects_non_positive_tolerances(kinematic, model, option) -> None:
+    with pytest.raises(diffik.InvalidInput, match=f"{option} must be positive and finite"):
+        summarize(kinematic, model, **{option: -1.0})
+
+
 def test_actuated_mode_reaches_the_seed_fixed_point(actuated, model) -> None:
     np.testing.assert_allclose(actuated.q[-1], Q_STAR, atol=1e-6)
     assert actuated.tip_error[-1] < 1e-6
