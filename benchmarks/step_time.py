@@ -1,26 +1,35 @@
 """Time per control step of every diffik backend against mink and a numpy projector.
 
-A control step is ``configuration.update(q)`` + building the levels (every task's
-error and Jacobian, every limit's rows) + solving. Two scenes:
+Like with like: a control step is ``configuration.update(q)`` + building the problem
+(every task's error and Jacobian, every limit's rows) + solving, for every method;
+mink gets the same task objects as weighted costs (the lower level's cost times 1e-2)
+and the same limits. Scenes:
 
 - planar3: the seed's levels (VelocityTask "tip" xy, gain 0.8, max_move 2, target
   (3, 3); JointTargetTask q_des = 0, seed formulation) with ConfigurationLimit and
   VelocityLimit (diffik.velocity_limit);
 - arm7: a full pose VelocityTask over a mink.PostureTask, same limits.
 
-Peers: ``mink.solve_ik`` with daqp, the same tasks as weighted costs (posture cost
-1e-2 of the tip's) and the same limits; for the closed form (no limits) a plain
-numpy projector step: FK through the MuJoCo configuration, ``J`` by
-``configuration.get_frame_jacobian``, ``dq = pinv(J) dx + (I - pinv(J) J) z``.
-
-Two more rows break the diffik step down: "fk+tasks" (the update and the tasks' own
-error, Jacobian and feed-forward calls) and "fk+build" (the update and
-``build_hierarchy`` with the limits, no solve).
+Methods, for each of hdaqp, the daqp cascade (through qpsolvers) and the closed form
+(no limits, as the projector): ``fn`` is the functional ``diffik.solve_ik`` (the
+velocity only, like ``mink.solve_ik``), ``fn+report`` ``diffik.solve_ik_result``;
+``ik`` the stateful ``diffik.IKSolver.solve_v`` (velocity only), ``ik+report`` its
+``solve`` (the IKResult with residuals and active limits, what the controller logs).
+The peers: ``mink.solve_ik`` with daqp; for the closed form a numpy projector step
+(FK through the configuration, ``J`` by ``configuration.get_frame_jacobian``,
+``dq = pinv(J) dx + (I - pinv(J) J) z``). Breakdown rows: "fk+tasks" (the update and
+the tasks' own calls) and "fk+build" (the update and ``IKSolver.build``).
 
 Protocol: every method runs a block of ``--block`` consecutive steps over the same
 ``--block`` configurations (a short seeded walk), the order of the methods rotated
 between rounds; per-step times are the block time over its length; medians and p99
 over ``--rounds`` rounds; ratios are of medians, all measured in this one process.
+
+Two loop figures (issue 5): arm7 with three levels (pose, posture, damping) and all
+limits, closed loop toward random reachable poses, the p99 of single steps
+(``IKSolver.solve`` with its report); and the 50-link planar arm against the 3-link
+one (seed levels, start 2/n rad per joint, target (3, 3), dt 0.05), median steps of
+interleaved closed-loop blocks, stateful and functional.
 
 Usage: ``python benchmarks/step_time.py [--rounds 60] [--block 50] [--json out.json]``.
 """
@@ -42,8 +51,14 @@ from diffik.tasks import JointTargetTask, VelocityTask
 Step = Callable[[np.ndarray], Any]
 
 #: Targets: (method, peer, at most this ratio of medians).
-TARGETS = (("hdaqp", "mink-daqp", 0.5), ("cascade-daqp", "mink-daqp", 1.0))
-CLOSED_TARGET = ("closed-form", "numpy-pinv", 0.75)
+TARGETS = (
+    ("hdaqp ik", "mink-daqp", 0.5),
+    ("cascade-daqp ik", "mink-daqp", 1.0),
+    ("closed-form ik", "numpy-pinv", 0.75),
+)
+#: Issue 5: p99 of arm7's three-level step [s]; planar50 / planar3 median step.
+P99_TARGET = 1e-3
+SCALING_TARGET = 3.0
 
 
 def planar3_setup() -> tuple[mink.Configuration, list[list[Any]], list[Any], np.ndarray]:
@@ -72,11 +87,6 @@ def arm7_setup() -> tuple[mink.Configuration, list[list[Any]], list[Any], np.nda
     return cfg, [[pose], [posture]], limits, q0
 
 
-def _weighted(levels: list[list[Any]]) -> list[Any]:
-    """The levels' tasks as one weighted list for mink (lower levels cost 1e-2)."""
-    return [t for t in levels[0]] + [t for t in levels[1]]
-
-
 def methods(scene: str, dt: float) -> dict[str, Step]:
     setup = planar3_setup if scene == "planar3" else arm7_setup
     cfg, levels, limits, _ = setup()
@@ -84,18 +94,11 @@ def methods(scene: str, dt: float) -> dict[str, Step]:
     # mink gets its own copies of the tasks, the lower one weighted 1e-2.
     _, mink_levels, _, _ = setup()
     mink_levels[1][0].cost = 1e-2 * np.asarray(mink_levels[1][0].cost, dtype=float)
-    weighted = _weighted(mink_levels)
+    weighted = [t for level in mink_levels for t in level]
     tip = levels[0][0]
     nv = cfg.model.nv
     eye = np.eye(nv)
     out: dict[str, Step] = {}
-
-    def diffik_step(solver: str, lim: list[Any]) -> Step:
-        def step(q: np.ndarray) -> Any:
-            cfg.update(q)
-            return diffik.solve_ik(cfg, levels, dt, solver, limits=lim)
-
-        return step
 
     def mink_step(q: np.ndarray) -> Any:
         cfg.update(q)
@@ -123,9 +126,35 @@ def methods(scene: str, dt: float) -> dict[str, Step]:
         z = low.gain * (q_des - cfg.q)
         return tip.gain * (jp @ dx) + (eye - jp @ jac) @ z
 
-    def build_step(q: np.ndarray) -> Any:
-        cfg.update(q)
-        return diffik.build_hierarchy(cfg, levels, dt, limits)
+    out["mink-daqp"] = mink_step
+    out["numpy-pinv"] = numpy_step
+    for name, solver in (
+        ("hdaqp", "hdaqp"),
+        ("cascade-daqp", "daqp"),
+        ("closed-form", "closed-form"),
+    ):
+        lim: list[Any] = [] if solver == "closed-form" else limits
+        ik = diffik.IKSolver(cfg.model, levels, dt, solver, lim)
+
+        def fn(q: np.ndarray, solver: str = solver, lim: list[Any] = lim) -> Any:
+            cfg.update(q)
+            return diffik.solve_ik(cfg, levels, dt, solver, limits=lim)
+
+        def fn_report(q: np.ndarray, solver: str = solver, lim: list[Any] = lim) -> Any:
+            cfg.update(q)
+            return diffik.solve_ik_result(cfg, levels, dt, solver, limits=lim)
+
+        def ik_v(q: np.ndarray, ik: diffik.IKSolver = ik) -> Any:
+            cfg.update(q)
+            return ik.solve_v(cfg)
+
+        def ik_report(q: np.ndarray, ik: diffik.IKSolver = ik) -> Any:
+            cfg.update(q)
+            return ik.solve(cfg)
+
+        out[f"{name} fn"], out[f"{name} fn+report"] = fn, fn_report
+        out[f"{name} ik"], out[f"{name} ik+report"] = ik_v, ik_report
+    builder = diffik.IKSolver(cfg.model, levels, dt, "hdaqp", limits)
 
     def tasks_step(q: np.ndarray) -> Any:
         cfg.update(q)
@@ -136,13 +165,10 @@ def methods(scene: str, dt: float) -> dict[str, Step]:
                 if hasattr(task, "compute_feedforward"):
                     task.compute_feedforward(cfg, dt)
 
-    out["mink-daqp"] = mink_step
-    out["hdaqp"] = diffik_step("hdaqp", limits)
-    out["cascade-daqp"] = diffik_step("daqp", limits)
-    out["closed-form"] = diffik_step("closed-form", [])
-    out["numpy-pinv"] = numpy_step
-    # The breakdown: FK + the tasks' own error and Jacobian calls, and FK + building the
-    # hierarchy with the limits (tasks, validation, rows), without solving.
+    def build_step(q: np.ndarray) -> Any:
+        cfg.update(q)
+        return builder.build(cfg)
+
     out["fk+tasks"] = tasks_step
     out["fk+build"] = build_step
     return out
@@ -172,12 +198,93 @@ def time_blocks(steps: dict[str, Step], qs: list[np.ndarray], rounds: int) -> di
     return {n: np.array(t) for n, t in times.items()}
 
 
+def arm7_three_levels(steps: int, seed: int = 0) -> np.ndarray:
+    """Single-step times [s] of arm7 with pose, posture and damping and all limits.
+
+    A closed loop (kinematic integration) toward a new random reachable pose every 100
+    steps, ``IKSolver.solve`` (with its report), dt 0.01.
+    """
+    model = diffik.load_scene("arm7")
+    home = np.array(model.key("home").qpos)
+    cfg = mink.Configuration(model, home)
+    probe = mink.Configuration(model, home)
+    tip = VelocityTask("tip", axes="pose", gain=0.8, max_move=0.2)
+    posture = mink.PostureTask(model, cost=1.0)
+    posture.set_target(home)
+    levels: list[list[Any]] = [[tip], [posture], [mink.DampingTask(model, cost=1.0)]]
+    limits = [mink.ConfigurationLimit(model), diffik.velocity_limit(model)]
+    ik = diffik.IKSolver(model, levels, 0.01, "hdaqp", limits)
+    rng = np.random.default_rng(seed)
+    lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
+    out = np.empty(steps)
+    for k in range(steps):
+        if k % 100 == 0:
+            probe.update(np.clip(home + rng.uniform(-0.6, 0.6, model.nq), 0.8 * lo, 0.8 * hi))
+            tip.set_target_from_configuration(probe)
+        start = time.perf_counter()
+        cfg.update()
+        result = ik.solve(cfg)
+        out[k] = time.perf_counter() - start
+        cfg.integrate_inplace(result.v, 0.01)
+    return out
+
+
+def planar_loop(n: int) -> dict[str, Callable[[], None]]:
+    """One closed-loop step of the n-link arm (seed levels), stateful and functional."""
+    model = diffik.load_scene(f"planar{n}")
+    cfg = mink.Configuration(model, np.full(n, 2.0 / n))
+    tip = VelocityTask("tip", axes="xy", gain=0.8, max_move=2.0)
+    tip.set_target(position=np.array([3.0, 3.0, 0.0]))
+    joints = JointTargetTask(model, np.zeros(n), gain=0.8, formulation="seed")
+    levels: list[list[Any]] = [[tip], [joints]]
+    limits = [mink.ConfigurationLimit(model), diffik.velocity_limit(model)]
+    ik = diffik.IKSolver(model, levels, 0.05, "hdaqp", limits)
+    q0 = cfg.q.copy()
+
+    def restart_if_done() -> None:
+        if np.abs(cfg.data.qpos - q0).max() > 3.0:  # keep the loop moving, within range
+            cfg.update(q0)
+
+    def stateful() -> None:
+        cfg.update()
+        cfg.integrate_inplace(ik.solve(cfg).v, 0.05)
+        restart_if_done()
+
+    def functional() -> None:
+        cfg.update()
+        cfg.integrate_inplace(diffik.solve_ik_result(cfg, levels, 0.05, "hdaqp", limits).v, 0.05)
+        restart_if_done()
+
+    return {"ik": stateful, "fn": functional}
+
+
+def scaling(rounds: int, block: int) -> dict[str, float]:
+    """Median step [s] of planar3 and planar50, interleaved blocks, both paths."""
+    loops = {f"planar{n} {kind}": f for n in (3, 50) for kind, f in planar_loop(n).items()}
+    times: dict[str, list[float]] = {k: [] for k in loops}
+    names = list(loops)
+    for r in range(rounds):
+        for name in names[r % len(names) :] + names[: r % len(names)]:
+            step = loops[name]
+            start = time.perf_counter()
+            for _ in range(block):
+                step()
+            times[name].append((time.perf_counter() - start) / block)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=60)
     parser.add_argument("--block", type=int, default=50)
     parser.add_argument("--json", default=None, help="write the figures to this file")
     args = parser.parse_args(argv)
+    print(
+        "Like with like: per control step = configuration.update + build + solve for every "
+        "method; mink.solve_ik gets the same tasks as weighted costs (level 2 x 1e-2) and "
+        "the same limits; 'ik' = diffik.IKSolver.solve_v (velocity only, like mink), "
+        "'+report' adds residuals and active limits, 'fn' = the functional diffik.solve_ik."
+    )
     report: dict[str, Any] = {}
     for scene in ("planar3", "arm7"):
         steps = methods(scene, 0.01)
@@ -186,14 +293,40 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         p99 = {n: float(np.percentile(v, 99)) for n, v in t.items()}
         print(f"\n{scene}: per step, median / p99 over {args.rounds} blocks of {args.block}")
         for n in t:
-            print(f"  {n:13s} {med[n] * 1e6:8.1f} us  {p99[n] * 1e6:8.1f} us")
+            print(f"  {n:24s} {med[n] * 1e6:8.1f} us  {p99[n] * 1e6:8.1f} us")
         ratios = {}
-        for method, peer, target in (*TARGETS, CLOSED_TARGET):
-            ratio = med[method] / med[peer]
-            ratios[f"{method}/{peer}"] = ratio
-            verdict = "met" if ratio <= target else "MISSED"
-            print(f"  {method} / {peer} = {ratio:.2f} (target <= {target}): {verdict}")
+        for method, peer, target in TARGETS:
+            for variant in ("", "+report"):
+                name = method + variant
+                fn_name = name.replace(" ik", " fn")
+                ratio, fn_ratio = med[name] / med[peer], med[fn_name] / med[peer]
+                ratios[f"{name}/{peer}"], ratios[f"{fn_name}/{peer}"] = ratio, fn_ratio
+                verdict = "met" if ratio <= target else "MISSED"
+                print(
+                    f"  {name} / {peer} = {ratio:.2f} (target <= {target}): {verdict}"
+                    f"   [functional {fn_name}: {fn_ratio:.2f}]"
+                )
         report[scene] = {"median_s": med, "p99_s": p99, "ratios": ratios}
+    single = arm7_three_levels(max(2000, 40 * args.rounds))[50:]
+    p99_single = float(np.percentile(single, 99))
+    verdict = "met" if p99_single <= P99_TARGET else "MISSED"
+    print(
+        f"\narm7, three levels (pose, posture, damping), all limits, {single.size} single "
+        f"steps: median {np.median(single) * 1e6:.1f} us, p99 {p99_single * 1e6:.1f} us "
+        f"(target <= {P99_TARGET * 1e6:.0f} us): {verdict}"
+    )
+    scale = scaling(max(10, args.rounds // 3), args.block)
+    print("\nplanar arms, closed loop, median step:")
+    for kind in ("ik", "fn"):
+        ratio = scale[f"planar50 {kind}"] / scale[f"planar3 {kind}"]
+        verdict = "met" if ratio <= SCALING_TARGET else "MISSED"
+        print(
+            f"  {kind}: planar3 {scale[f'planar3 {kind}'] * 1e6:.1f} us, planar50 "
+            f"{scale[f'planar50 {kind}'] * 1e6:.1f} us, ratio {ratio:.2f} "
+            f"(target <= {SCALING_TARGET}): {verdict}"
+        )
+    report["arm7_three_levels"] = {"median_s": float(np.median(single)), "p99_s": p99_single}
+    report["scaling_median_s"] = scale
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)
