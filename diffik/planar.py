@@ -25,6 +25,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from .exceptions import InvalidInput
 
@@ -155,12 +156,12 @@ def _finite_array(q: object, name: str) -> np.ndarray:
     return angles
 
 
-def wrap_angle(q: np.ndarray) -> np.ndarray:
+def wrap_angle(q: npt.ArrayLike) -> np.ndarray:
     """Angles wrapped to ``(-pi, pi]`` [rad], any shape."""
     return np.pi - np.mod(np.pi - _finite_array(q, "q"), TWO_PI)
 
 
-def torus_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def torus_distance(a: npt.ArrayLike, b: npt.ArrayLike) -> np.ndarray:
     """Euclidean distance on the torus (angles modulo 2 pi) [rad], over the last axis."""
     first, second = _finite_array(a, "a"), _finite_array(b, "b")
     if first.shape[-1:] != second.shape[-1:]:
@@ -191,7 +192,7 @@ def _fk_jacobian(lengths: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.nda
     return np.array([sum(xs), sum(ys)]), np.array([jx, jy])
 
 
-def closest_reachable(links: Sequence[float] | np.ndarray, target: np.ndarray) -> np.ndarray:
+def closest_reachable(links: Sequence[float] | np.ndarray, target: npt.ArrayLike) -> np.ndarray:
     """The point (2,) [m] of the reachable annulus closest to ``target`` (2,) [m].
 
     ``target`` itself when reachable; else its radial projection onto the annulus

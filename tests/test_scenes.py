@@ -1,5 +1,7 @@
 """Scenes: the shipped MJCF files, the planar generator, load_scene's errors."""
 
+from typing import Any
+
 import mink
 import mujoco
 import numpy as np
@@ -88,4 +90,5 @@ def test_velocity_limit_needs_the_numeric() -> None:
 @pytest.mark.parametrize("value", [0.0, -1.0, float("inf")])
 def test_generator_rejects_bad_physics(option: str, value: float) -> None:
     with pytest.raises(diffik.InvalidInput, match=f"{option} must be positive and finite"):
-        planar_arm_xml([1.0], **{option: value})
+        options: dict[str, Any] = {option: value}
+        planar_arm_xml([1.0], **options)

@@ -4,6 +4,7 @@ import csv
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import mink
 import mujoco
@@ -92,7 +93,8 @@ def test_without_the_velocity_limit_the_arm_ends_pinned_at_its_limits(model) -> 
 @pytest.mark.parametrize("option", ["tol", "vtol", "hold"])
 def test_summarize_rejects_non_positive_tolerances(kinematic, model, option) -> None:
     with pytest.raises(diffik.InvalidInput, match=f"{option} must be positive and finite"):
-        summarize(kinematic, model, **{option: -1.0})
+        options: dict[str, Any] = {option: -1.0}
+        summarize(kinematic, model, **options)
 
 
 def test_actuated_mode_reaches_the_seed_fixed_point(actuated, model) -> None:
