@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.diffik-installed
 
-.PHONY: demo test lint bench bench-quick install clean
+.PHONY: demo test lint bench bench-quick soak install clean
 
 install: $(STAMP)
 
@@ -34,6 +34,10 @@ bench: $(STAMP)
 
 bench-quick: $(STAMP)
 	$(BIN)/diffik bench --quick
+
+# 100,000 control steps over random arms, targets, limits and every tight solver.
+soak: $(STAMP)
+	$(BIN)/python benchmarks/soak.py
 
 clean:
 	rm -rf $(VENV) out build *.egg-info
