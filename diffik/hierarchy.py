@@ -39,6 +39,7 @@ from typing import Any
 import mink
 import numpy as np
 
+from .backends import get_backend
 from .exceptions import InfeasibleLimits, InvalidInput
 from .fallback import Outcome, solve_with_fallback
 from .hard_limits import hard_rows
@@ -170,8 +171,6 @@ def _solve_dq(
 ) -> Outcome:
     """Run the backend ``solver`` names, check its answer (finite, within the hard
     limits, :func:`diffik.fallback.check_step`), and fall back if asked."""
-    from .backends import get_backend
-
     get_backend(solver)  # UnknownSolver before anything else
     if not hierarchy.levels:
         raise InvalidInput("the hierarchy has no levels: expected at least one")
