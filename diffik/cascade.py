@@ -112,7 +112,7 @@ def solve_cascade(
     moved = False  # whether dq is nonzero yet (level 1 then needs no residual update)
     z_basis: np.ndarray | None = None  # None: the identity (nothing locked yet)
     g_lock, h_lock = _hard_rows(hierarchy)
-    lock_norms = np.add.reduce(g_lock * g_lock, 1)
+    lock_norms = 1e-20 * np.add.reduce(g_lock * g_lock, 1)  # a row moves above this
     for k, lv in enumerate(hierarchy.levels):
         m, p = lv.A.shape[0], lv.C.shape[0]
         r = nv if z_basis is None else z_basis.shape[1]
@@ -132,14 +132,19 @@ def solve_cascade(
             u, sv, vt = svd(x)
             s_list = sv.tolist()
             top = s_list[0]
-            cut = RCOND * max(top, math.sqrt(float(np.vdot(lv.A, lv.A))))
+            # |A_k|_F: with nothing locked yet it is sqrt(sum s^2) of this very SVD.
+            frob = (
+                math.sqrt(sum([v * v for v in s_list]))
+                if z_basis is None
+                else math.sqrt(float(np.vdot(lv.A, lv.A)))
+            )
+            cut = RCOND * max(top, frob)
             rank = len(s_list)
             while rank and s_list[rank - 1] <= cut:  # sorted, largest first
                 rank -= 1
             mu = regularization * max(1.0, top * top)
-            diag = np.full(r, mu + lam2)
             s_r = sv[:rank]
-            diag[:rank] = s_r * s_r + lam2
+            diag = np.array([v * v + lam2 for v in s_list[:rank]] + [mu + lam2] * (r - rank))
             hess = (vt.T * diag) @ vt
             resid = lv.b - lv.A @ dq if moved else lv.b
             y = resid @ (u if rank == u.shape[1] else u[:, :rank])
@@ -217,12 +222,12 @@ def _lock_slacks(
     lv: Level, dq: np.ndarray, g_lock: np.ndarray, h_lock: np.ndarray, norms: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Add level ``lv``'s inequality rows, with the slacks it achieved, to the locks
-    (and their squared norms to ``norms``)."""
+    (and 1e-20 times their squared norms to ``norms``)."""
     s_star = np.maximum(lv.C @ dq - lv.d, 0.0)
     return (
         np.vstack([g_lock, lv.C]),
         np.concatenate([h_lock, lv.d + s_star]),
-        np.concatenate([norms, np.add.reduce(lv.C * lv.C, 1)]),
+        np.concatenate([norms, 1e-20 * np.add.reduce(lv.C * lv.C, 1)]),
     )
 
 
@@ -286,7 +291,7 @@ def _locked_rows(
     quadprog's dual active set reports it inconsistent (measured: 9 of 80 arm steps; 0
     with ``relax = 1e-10``). ``z_basis = None`` means nothing is locked (``Z = I``);
     ``dq = None`` means ``dq* = 0``: then the rows are returned as they are. ``norms``
-    holds the squared row norms of ``g_lock``.
+    holds ``1e-20`` times the squared row norms of ``g_lock``.
     """
     if not g_lock.shape[0]:
         return g_lock[:, : g_lock.shape[1] if z_basis is None else z_basis.shape[1]], h_lock
@@ -306,7 +311,7 @@ def _locked_rows(
     if z_basis is None:
         return g_lock, h
     g = g_lock @ z_basis
-    moving = np.add.reduce(g * g, 1) > 1e-20 * norms
+    moving = np.add.reduce(g * g, 1) > norms  # norms: 1e-20 |G_i|^2
     if np.count_nonzero(moving) < moving.size:
         g, h = g[moving], h[moving]
     return g, h
