@@ -290,20 +290,22 @@ def fill(hierarchy: Hierarchy) -> Layout:
         if gram is not None and (lay.gram_rows is None or not np.array_equal(top.A, lay.gram_rows)):
             lay.set_objective(top.A, gram)
         _LAST[thread] = (hierarchy, nb, n_gen, tuple(shape), lay)
+    copy = np.copyto
     if box is not None:
-        lay.box_lower[:], lay.box_upper[:] = box
+        copy(lay.box_lower, box[0])
+        copy(lay.box_upper, box[1])
     if n_gen:
         lay.a[lay.general_rows, :nv] = g
         lay.bu[lay.general_bounds] = h
     for k, a_rows, upper, lower in lay.views:
         lv = levels[k]
         if lower is not None:
-            a_rows[...] = lv.A
-            upper[...] = lv.b
-            lower[...] = lv.b
+            copy(a_rows, lv.A)
+            copy(upper, lv.b)
+            copy(lower, lv.b)
         else:
-            a_rows[...] = lv.C
-            upper[...] = lv.d
+            copy(a_rows, lv.C)
+            copy(upper, lv.d)
     if lay.f is not None:
         top = levels[-1]
         f = lay.f[:nv]

@@ -180,52 +180,65 @@ def _box_stack(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
 
 def _full_box(stack: BoxStack, q: np.ndarray, dt: float, nv: int) -> HardRows:
     """The vectorized case: every box limit covers all dofs, in order."""
-    h, lb, ub = np.empty(stack.g.shape[0]), np.empty(nv), np.empty(nv)
-    fill_box(stack, q, dt, h, lb, ub)
-    return HardRows(stack.g, h, stack.names, stack.slices, (lb, ub), stack.general)
+    out = BoxBuffers(stack)
+    out.fill(q, dt)
+    return HardRows(stack.g, out.h, stack.names, stack.slices, (out.lb, out.ub), stack.general)
 
 
-def fill_box(
-    stack: BoxStack,
-    q: np.ndarray,
-    dt: float,
-    h: np.ndarray,
-    lb: np.ndarray,
-    ub: np.ndarray,
-    check: bool = True,
-) -> None:
-    """Write the rows' bounds ``h`` (r,) and the box ``lb, ub`` (nv,) of a full stack.
+class BoxBuffers:
+    """The bounds of a full box stack, written in place: ``h`` (r,), ``lb`` and ``ub`` (nv,).
 
     Row block ``j`` (one per limit and side) is ``h_j = const_j + dt per_dt_j + slope_j q``:
     ``gain (q_max - q)``, ``gain (q - q_min)`` for a ConfigurationLimit, ``dt v_max`` twice
     for a VelocityLimit [rad]; ``ub`` is the least upper bound, ``lb`` the greatest lower.
-    ``check=False``: the caller has checked that ``q`` is finite (then so is ``h``).
-
-    Raises:
-        InvalidInput: ``q`` is not finite.
+    The views of the blocks are made once, so a step is a handful of numpy calls.
     """
-    cached = stack.base  # (dt, base): read and replaced whole, so threads cannot mix them
-    slope = cast(np.ndarray, stack.slope)
-    if cached is None or cached[0] != dt:
-        base = cast(np.ndarray, stack.const) + dt * cast(np.ndarray, stack.per_dt)
-        cached = (dt, base.reshape(slope.shape))
-        stack.base = cached
-    blocks = h.reshape(slope.shape)  # (2 limits, nv): upper rows, lower rows, upper, ...
-    np.multiply(slope, q, out=blocks)
-    blocks += cached[1]
-    np.minimum.reduce(blocks[0::2], axis=0, out=ub)
-    np.minimum.reduce(blocks[1::2], axis=0, out=lb)
-    np.negative(lb, out=lb)
-    if check and not math.isfinite(np.add.reduce(h)):
-        raise InvalidInput(f"the configuration q must be finite, got {q!r}")
+
+    def __init__(self, stack: BoxStack):
+        self.stack = stack
+        slope = cast(np.ndarray, stack.slope)
+        self.h = np.empty(stack.g.shape[0])
+        self.lb, self.ub = np.empty(slope.shape[1]), np.empty(slope.shape[1])
+        self._blocks = self.h.reshape(slope.shape)  # (2 limits, nv)
+        self._upper = list(self._blocks[0::2])
+        self._lower = list(self._blocks[1::2])
+
+    def fill(self, q: np.ndarray, dt: float, check: bool = True) -> None:
+        """Write the bounds at ``q`` (nv,) [rad] for the time step ``dt`` [s].
+
+        ``check=False``: the caller has checked that ``q`` is finite (then so is ``h``).
+
+        Raises:
+            InvalidInput: ``q`` is not finite.
+        """
+        stack = self.stack
+        cached = stack.base  # (dt, base): read and replaced whole, so threads cannot mix them
+        slope = cast(np.ndarray, stack.slope)
+        if cached is None or cached[0] != dt:
+            base = cast(np.ndarray, stack.const) + dt * cast(np.ndarray, stack.per_dt)
+            cached = (dt, base.reshape(slope.shape))
+            stack.base = cached
+        blocks = self._blocks
+        np.multiply(slope, q, out=blocks)
+        np.add(blocks, cached[1], out=blocks)
+        for bound, rows in ((self.ub, self._upper), (self.lb, self._lower)):
+            if len(rows) == 1:
+                np.copyto(bound, rows[0])
+            else:
+                np.minimum(rows[0], rows[1], out=bound)
+                for row in rows[2:]:
+                    np.minimum(bound, row, out=bound)
+        np.negative(self.lb, out=self.lb)
+        if check and not math.isfinite(np.add.reduce(self.h)):
+            raise InvalidInput(f"the configuration q must be finite, got {q!r}")
 
 
 def box_stack(limits: Sequence[Any], model: Any) -> BoxStack | None:
     """The cached row layout of ``limits`` when they are all full box limits, else None.
 
     Full: every limit is a :class:`mink.ConfigurationLimit` (hinge and slide joints) or
-    :class:`mink.VelocityLimit` covering all dofs in order; :func:`fill_box` then writes
-    their bounds in place. ``stack.g`` holds the constant rows ``G``.
+    :class:`mink.VelocityLimit` covering all dofs in order; :class:`BoxBuffers` then
+    writes their bounds in place. ``stack.g`` holds the constant rows ``G``.
     """
     if not limits:
         return None

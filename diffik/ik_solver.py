@@ -13,7 +13,7 @@ itself is a few microseconds). :class:`IKSolver` does that work once:
 - at every later step each task's error, Jacobian and feed-forward are written in place
   (:func:`diffik.rows.fill_equality_rows`, the one formula ``A = diag(c) J``,
   ``b = c (f - a e)``), box limits fill their bounds in place
-  (:func:`diffik.hard_limits.fill_box`), and a single finiteness check runs on the
+  (:class:`diffik.hard_limits.BoxBuffers`), and a single finiteness check runs on the
   assembled rows. A non-finite value, or a shape that changed, sends the step through
   the validated path again, which names the task and the bad quantity.
 
@@ -39,7 +39,7 @@ import numpy as np
 from .backends import backend_of
 from .exceptions import InvalidInput
 from .fallback import backup_solvers
-from .hard_limits import BoxStack, HardRows, box_stack, fill_box, hard_rows
+from .hard_limits import BoxBuffers, BoxStack, HardRows, box_stack, hard_rows
 from .hierarchy import IKResult, _solve_dq, solve_built
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
@@ -118,8 +118,8 @@ class IKSolver:
         self._hierarchy: Hierarchy | None = None
         self._planned_for: mujoco.MjModel | None = None
         if self._box is not None:
-            nb = self._box.g.shape[0]
-            self._h, self._lb, self._ub = np.empty(nb), np.empty(self.nv), np.empty(self.nv)
+            self._bounds = BoxBuffers(self._box)
+            self._h, self._lb, self._ub = self._bounds.h, self._bounds.lb, self._bounds.ub
             self._pair = (self._lb, self._ub)
 
     # Building. ---------------------------------------------------------------------------
@@ -243,7 +243,7 @@ class IKSolver:
         box = self._box
         if box is not None:
             lb, ub = self._lb, self._ub
-            fill_box(box, configuration.data.qpos, dt, self._h, lb, ub, check=False)
+            self._bounds.fill(configuration.data.qpos, dt, check=False)
             if not np.count_nonzero(np.greater(lb, ub)):  # range_recovery.needs_recovery
                 hierarchy.h, hierarchy.box = self._h, self._pair
                 return

@@ -306,7 +306,8 @@ class JointTargetTask(mink.Task):
         self._jac.setflags(write=False)
 
     def _q(self, configuration: mink.Configuration) -> np.ndarray:
-        q = configuration.q
+        """``q`` (nq,), a view of ``MjData.qpos`` (``configuration.q`` copies it); never written."""
+        q = configuration.data.qpos
         if q.shape != (self.model.nq,):
             raise InvalidInput(
                 f"JointTargetTask was built for a model with nq = {self.model.nq}, "

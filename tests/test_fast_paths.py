@@ -19,7 +19,7 @@ from hqp_helpers import relative_error, seed_levels
 import diffik
 import diffik.daqp_layout as layout
 from diffik.backends import tolerance
-from diffik.hard_limits import box_stack, fill_box
+from diffik.hard_limits import BoxBuffers, box_stack
 from diffik.problem import Hierarchy
 
 
@@ -117,12 +117,13 @@ def test_box_bounds_in_place_equal_minks_rows() -> None:
     limits = [mink.ConfigurationLimit(model, gain=0.7), diffik.velocity_limit(model)]
     stack = box_stack(limits, model)
     assert stack is not None
-    h, lb, ub = np.empty(stack.g.shape[0]), np.empty(model.nv), np.empty(model.nv)
+    out = BoxBuffers(stack)
+    h, lb, ub = out.h, out.lb, out.ub
     rng = np.random.default_rng(9)
     for dt in (0.01, 0.002, 0.01):
         q = rng.uniform(-1.0, 1.0, model.nq)
         cfg.update(q)
-        fill_box(stack, q, dt, h, lb, ub)
+        out.fill(q, dt)
         rows = [lim.compute_qp_inequalities(cfg, dt) for lim in limits]
         g_ref = np.vstack([np.asarray(r.G, dtype=float) for r in rows])
         h_ref = np.concatenate([np.asarray(r.h, dtype=float) for r in rows])
@@ -137,4 +138,4 @@ def test_box_bounds_in_place_equal_minks_rows() -> None:
         np.errstate(invalid="ignore"),
         pytest.raises(diffik.InvalidInput, match=r"the configuration q must be finite"),
     ):
-        fill_box(stack, q, 0.01, h, lb, ub)
+        out.fill(q, 0.01)
