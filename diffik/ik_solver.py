@@ -229,8 +229,9 @@ class IKSolver:
             for (lo, hi), lv in zip(spans, self.levels, strict=True)
         ]
         box = self._box
-        if box is None:
-            self._hierarchy = Hierarchy(levels, empty_c, empty_d, (), (), nv)
+        if box is None:  # no limits: nothing changes; other limits: written every step
+            general = np.zeros(0, dtype=int)
+            self._hierarchy = Hierarchy(levels, empty_c, empty_d, (), (), nv, None, general)
         else:
             self._hierarchy = Hierarchy(
                 levels, box.g, self._h, box.names, box.slices, nv, self._pair, box.general
@@ -240,6 +241,8 @@ class IKSolver:
 
     def _hard(self, hierarchy: Hierarchy, configuration: mink.Configuration, dt: float) -> None:
         """Write this step's hard rows into ``hierarchy`` (box limits in place)."""
+        if not self.limits:
+            return
         box = self._box
         if box is not None:
             lb, ub = self._lb, self._ub

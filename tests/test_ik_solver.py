@@ -47,6 +47,9 @@ def assert_same_hierarchy(a: Hierarchy, b: Hierarchy) -> None:
     np.testing.assert_array_equal(a.G, b.G)
     np.testing.assert_array_equal(a.h, b.h)
     assert a.limit_names == b.limit_names and a.limit_slices == b.limit_slices
+    assert (a.general is None) == (b.general is None)
+    if a.general is not None and b.general is not None:
+        np.testing.assert_array_equal(a.general, b.general)
     assert (a.box is None) == (b.box is None)
     if a.box is not None and b.box is not None:
         np.testing.assert_array_equal(a.box[0], b.box[0])
