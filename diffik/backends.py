@@ -78,7 +78,7 @@ SOLVERS: dict[str, SolverSpec] = {
     # feasible degenerate level QPs infeasible (1e-10: 27 of 320 arm steps, 1e-8: 13).
     "daqp": SolverSpec({}, 1e-6, True, "free 5.7e-13, limits 1.9e-9, arm 0/320, violations 1.3e-7"),
     # Goldfarb-Idnani fails on degenerate vertices unless they are opened by 1e-10 rad
-    # (diffik.cascade._locked_rows: 9 of 80 arm steps at the velocity limit, then 0).
+    # (diffik.cascade_rows.locked_rows: 9 of 80 arm steps at the velocity limit, then 0).
     "quadprog": SolverSpec({"relax": 1e-10}, 1e-8, True, "free 5.2e-13, limits 1.9e-9, arm 0/320"),
     "pyqpmad": SolverSpec({}, 1e-8, True, "free 3.4e-13, limits 1.9e-9, arm 0/320"),
     # At its defaults CVXOPT's interior point stops at 8.3e-6 with limits.

@@ -57,6 +57,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .cascade_rows import hard_rows, lock_slacks, locked_rows
 from .closed_form import svd
 from .exceptions import InvalidInput, SolverFailure
 from .hard_limits import check_feasible
@@ -72,8 +73,6 @@ REGULARIZATION = 1e-9
 #: Tie-break weight on ``z`` at a level of inequality rows only (relative to the rows'
 #: mean squared norm; it biases the level's violation by about ``mu |z|``).
 INEQUALITY_REG = 1e-9
-#: Excess of ``G dq* - h`` (relative) still counted as meeting a locked row.
-SLACK_TOL = 1e-6
 
 
 def solve_cascade(
@@ -93,7 +92,8 @@ def solve_cascade(
         regularization: weight ``mu`` (relative to ``sigma_1^2``) on the directions a
             level leaves free, for a positive-definite Hessian.
         relax: floor [rad] of the locked rows' slack ``h - G dq*`` (see
-            :func:`_locked_rows`); 0 by default, quadprog's table entry sets 1e-10.
+            :func:`diffik.cascade_rows.locked_rows`); 0 by default, quadprog's table
+            entry sets 1e-10.
         settings: passed to the solver untouched.
 
     Returns:
@@ -111,14 +111,14 @@ def solve_cascade(
     dq = np.zeros(nv)
     moved = False  # whether dq is nonzero yet (level 1 then needs no residual update)
     z_basis: np.ndarray | None = None  # None: the identity (nothing locked yet)
-    g_lock, h_lock = _hard_rows(hierarchy)
+    g_lock, h_lock = hard_rows(hierarchy)
     lock_norms = 1e-20 * np.add.reduce(g_lock * g_lock, 1)  # a row moves above this
     for k, lv in enumerate(hierarchy.levels):
         m, p = lv.A.shape[0], lv.C.shape[0]
         r = nv if z_basis is None else z_basis.shape[1]
         if (m == 0 and p == 0) or r == 0:
             if p:
-                g_lock, h_lock, lock_norms = _lock_slacks(lv, dq, g_lock, h_lock, lock_norms)
+                g_lock, h_lock, lock_norms = lock_slacks(lv, dq, g_lock, h_lock, lock_norms)
             continue
         # Level k's Hessian in z from one SVD of A_k Z = U S V^T (truncated at the rank):
         # V diag(s^2 + l^2 on the row space, mu + l^2 on the null space) V^T, i.e. the
@@ -162,7 +162,7 @@ def solve_cascade(
             hess = np.eye(r) * (mu + lam2)
             grad = np.zeros(r)
             null = None
-        g, h = _locked_rows(g_lock, h_lock, lock_norms, z_basis, dq if moved else None, relax)
+        g, h = locked_rows(g_lock, h_lock, lock_norms, z_basis, dq if moved else None, relax)
         if p:
             c = lv.C if z_basis is None else lv.C @ z_basis
             big = np.zeros((r + p, r + p))
@@ -180,14 +180,14 @@ def solve_cascade(
         dq = dq + (x[:r] if z_basis is None else z_basis @ x[:r])
         moved = True
         if p:
-            g_lock, h_lock, lock_norms = _lock_slacks(lv, dq, g_lock, h_lock, lock_norms)
+            g_lock, h_lock, lock_norms = lock_slacks(lv, dq, g_lock, h_lock, lock_norms)
         if null is not None:
             z_basis = null if z_basis is None else z_basis @ null
     if z_basis is None:
         z_basis = np.eye(nv)
     r = z_basis.shape[1]
     if r:
-        g, h = _locked_rows(g_lock, h_lock, lock_norms, z_basis, dq if moved else None, relax)
+        g, h = locked_rows(g_lock, h_lock, lock_norms, z_basis, dq if moved else None, relax)
         if g.shape[0]:
             hess = np.eye(r) * (1.0 + regularization)
             x = solve_qp(solver, len(hierarchy.levels) - 1, hess, z_basis.T @ dq, g, h, settings)
@@ -216,102 +216,3 @@ def _one_direction(
         return np.array([[g + lam2]]), np.array([-float(col @ resid)]), np.zeros((1, 0))
     mu = reg * max(1.0, g)
     return np.array([[mu + lam2]]), np.zeros(1), None  # z stays free
-
-
-def _lock_slacks(
-    lv: Level, dq: np.ndarray, g_lock: np.ndarray, h_lock: np.ndarray, norms: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Add level ``lv``'s inequality rows, with the slacks it achieved, to the locks
-    (and 1e-20 times their squared norms to ``norms``)."""
-    s_star = np.maximum(lv.C @ dq - lv.d, 0.0)
-    return (
-        np.vstack([g_lock, lv.C]),
-        np.concatenate([h_lock, lv.d + s_star]),
-        np.concatenate([norms, 1e-20 * np.add.reduce(lv.C * lv.C, 1)]),
-    )
-
-
-_BOX_ROWS: dict[int, np.ndarray] = {}
-
-
-def _box_rows(nv: int) -> np.ndarray:
-    """``[I; -I]`` (2 nv, nv), built once per size (writable: DAQP refuses read-only
-    buffers; nothing here writes to it)."""
-    rows = _BOX_ROWS.get(nv)
-    if rows is None:
-        rows = np.vstack([np.eye(nv), -np.eye(nv)])
-        _BOX_ROWS[nv] = rows
-    return rows
-
-
-def _hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
-    """The hard rows with the box limits merged: one upper and one lower row per dof.
-
-    ConfigurationLimit and VelocityLimit give two parallel rows per dof and direction;
-    active together they are linearly dependent, which active-set solvers (quadprog)
-    fail on. ``hierarchy.box`` is their intersection.
-    """
-    if hierarchy.box is None:
-        return hierarchy.G, hierarchy.h
-    lb, ub = hierarchy.box
-    general = hierarchy.general
-    if (
-        general is not None
-        and not general.size
-        and math.isfinite(np.add.reduce(lb) - np.add.reduce(ub))
-    ):
-        return _box_rows(hierarchy.nv), np.concatenate([ub, -lb])
-    eye = np.eye(hierarchy.nv)
-    up, low = np.isfinite(ub), np.isfinite(lb)
-    g_gen = hierarchy.G if general is None else hierarchy.G[general]
-    h_gen = hierarchy.h if general is None else hierarchy.h[general]
-    return (
-        np.vstack([g_gen, eye[up], -eye[low]]),
-        np.concatenate([h_gen, ub[up], -lb[low]]),
-    )
-
-
-def _locked_rows(
-    g_lock: np.ndarray,
-    h_lock: np.ndarray,
-    norms: np.ndarray,
-    z_basis: np.ndarray | None,
-    dq: np.ndarray | None,
-    relax: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The inequality rows ``G dq <= h`` seen by ``z`` in ``dq* + Z z``: ``G Z z <= h - G dq*``.
-
-    Rows that ``Z`` cannot move (``G_i Z = 0``, their direction is locked by the higher
-    levels) are dropped: they hold or not whatever ``z``. The right-hand side is kept
-    ``>= 0`` so ``z = 0`` stays feasible when ``dq*`` exceeds a row by no more than
-    ``SLACK_TOL`` (relative; a solver's own tolerance); the row then forbids any further
-    excess. Larger excesses are kept: the solver then reports the infeasibility.
-    ``relax > 0`` floors it at ``relax`` instead: a vertex where more rows are active
-    than ``z`` has dimensions (all joints at their velocity limit) is degenerate, and
-    quadprog's dual active set reports it inconsistent (measured: 9 of 80 arm steps; 0
-    with ``relax = 1e-10``). ``z_basis = None`` means nothing is locked (``Z = I``);
-    ``dq = None`` means ``dq* = 0``: then the rows are returned as they are. ``norms``
-    holds ``1e-20`` times the squared row norms of ``g_lock``.
-    """
-    if not g_lock.shape[0]:
-        return g_lock[:, : g_lock.shape[1] if z_basis is None else z_basis.shape[1]], h_lock
-    if dq is None:
-        if z_basis is None:
-            return g_lock, h_lock
-        h = h_lock
-    else:
-        h = h_lock - g_lock @ dq
-    low = float(np.minimum.reduce(h))
-    if low < relax:
-        if low > -SLACK_TOL:  # every row met (max(1, |h|) >= 1): just the floor
-            h = np.maximum(h, relax)
-        else:
-            small = h > -SLACK_TOL * np.maximum(1.0, np.abs(h_lock))  # met, to a tolerance
-            h = np.where(small, np.maximum(h, relax), h)
-    if z_basis is None:
-        return g_lock, h
-    g = g_lock @ z_basis
-    moving = np.add.reduce(g * g, 1) > norms  # norms: 1e-20 |G_i|^2
-    if np.count_nonzero(moving) < moving.size:
-        g, h = g[moving], h[moving]
-    return g, h

@@ -312,27 +312,3 @@ def fill(hierarchy: Hierarchy) -> Layout:
         np.matmul(top.b, top.A, out=f)
         np.negative(f, out=f)
     return lay
-
-
-def lift(hierarchy: Hierarchy) -> dict[str, np.ndarray | None]:
-    """The one-call problem of ``hierarchy``: ``H, f, A, bupper, blower, sense, break_points``.
-
-    Box limits (``hierarchy.box``) become DAQP's simple bounds on ``dq``; the other
-    hard rows, and the lifted rows ``A_k dq - s_k = b_k``, ``C_k dq - t_k <= d_k``, form
-    the hard group; each level's group holds its soft rows (``s_k = 0``, ``t_k <= 0``,
-    or the level's own rows when they need no lifting, see :func:`_needs_lift`); ``f`` is
-    None unless the last level is the objective (module notes).
-
-    Returns:
-        A dict of fresh arrays for ``daqp.solve``; ``x[:nv]`` of its solution is ``dq``.
-    """
-    lay = fill(hierarchy)
-    return {
-        "H": lay.H.copy(),
-        "f": None if lay.f is None else lay.f.copy(),
-        "A": lay.a.copy(),
-        "bupper": lay.bu.copy(),
-        "blower": lay.bl.copy(),
-        "sense": lay.sense.copy(),
-        "break_points": lay.breaks.copy(),
-    }

@@ -13,7 +13,7 @@ itself is a few microseconds). :class:`IKSolver` does that work once:
 - at every later step each task's error, Jacobian and feed-forward are written in place
   (:func:`diffik.rows.fill_equality_rows`, the one formula ``A = diag(c) J``,
   ``b = c (f - a e)``), box limits fill their bounds in place
-  (:class:`diffik.hard_limits.BoxBuffers`), and a single finiteness check runs on the
+  (:class:`diffik.box_limits.BoxBuffers`), and a single finiteness check runs on the
   assembled rows. A non-finite value, or a shape that changed, sends the step through
   the validated path again, which names the task and the bad quantity.
 
@@ -37,14 +37,17 @@ import mujoco
 import numpy as np
 
 from .backends import backend_of
+from .box_limits import BoxBuffers, BoxStack, box_stack
 from .exceptions import InvalidInput
 from .fallback import backup_solvers
-from .hard_limits import BoxBuffers, BoxStack, HardRows, box_stack, hard_rows
+from .hard_limits import HardRows, hard_rows
 from .hierarchy import IKResult, _solve_dq, solve_built
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
 from .rows import (
+    check_configuration,
     check_dt,
+    check_levels,
     default_limits,
     evaluate_task,
     fill_equality_rows,
@@ -97,7 +100,7 @@ class IKSolver:
         self.model = model
         self.nv = int(model.nv)
         self.dt = None if dt is None else check_dt(dt)
-        self.levels = _check_levels(levels)
+        self.levels = check_levels(levels)
         backend_of(solver)  # UnknownSolver now, not at the first step
         self.solver = solver
         backup_solvers(fallback)  # a bad fallback argument fails now, not at the first step
@@ -140,7 +143,7 @@ class IKSolver:
         dt = self._dt(dt)
         model = getattr(configuration, "model", None)
         if model is not self.model:
-            _check_model(configuration, self.model)
+            check_configuration(configuration, self.model)
         qpos = configuration.data.qpos
         if not math.isfinite(float(np.add.reduce(qpos))):
             raise InvalidInput(f"the configuration q must be finite, got {qpos!r}")
@@ -291,43 +294,3 @@ class IKSolver:
     def __repr__(self) -> str:
         shape = [len(level) for level in self.levels]
         return f"IKSolver(solver={self.solver!r}, levels={shape}, limits={len(self.limits)})"
-
-
-def _check_levels(levels: Any) -> list[list[Any]]:
-    """``levels`` as lists of entries, each a task or an inequality task, or InvalidInput."""
-    ok = isinstance(levels, Sequence) and not isinstance(levels, (str, bytes)) and len(levels)
-    if not ok:
-        raise InvalidInput(
-            f"levels must be a non-empty sequence of levels (each a list of tasks), got {levels!r}"
-        )
-    out = []
-    for k, level in enumerate(levels):
-        if not isinstance(level, Sequence) or isinstance(level, (str, bytes)) or not level:
-            raise InvalidInput(
-                f"level {k + 1} must be a non-empty sequence of tasks, got {level!r}"
-                " (wrap a single task in a list: [[task]])"
-            )
-        for i, entry in enumerate(level):
-            is_eq = hasattr(entry, "compute_error") and hasattr(entry, "compute_jacobian")
-            if not (hasattr(entry, "compute_qp_inequalities") or is_eq):
-                raise InvalidInput(
-                    f"{label((k, i), entry)}: {entry!r} is neither a task (compute_error, "
-                    "compute_jacobian) nor an inequality task (compute_qp_inequalities)"
-                )
-        out.append(list(level))
-    return out
-
-
-def _check_model(configuration: Any, model: mujoco.MjModel) -> None:
-    """InvalidInput unless ``configuration`` is a mink configuration of a model like ``model``."""
-    other = getattr(configuration, "model", None)
-    if other is None or getattr(configuration, "data", None) is None:
-        raise InvalidInput(
-            f"configuration must be a mink.Configuration (with model and data), "
-            f"got {type(configuration).__name__}"
-        )
-    if other.nv != model.nv or other.nq != model.nq:
-        raise InvalidInput(
-            f"the configuration's model has nq = {other.nq}, nv = {other.nv}: expected the "
-            f"solver's (nq = {model.nq}, nv = {model.nv})"
-        )

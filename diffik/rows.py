@@ -9,6 +9,7 @@ and mink's own errors (a task without a target) become :class:`InvalidInput`.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import mink
@@ -232,3 +233,43 @@ def stack(blocks: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.n
     if len(blocks) == 1:
         return blocks[0]
     return np.vstack([m for m, _ in blocks]), np.concatenate([v for _, v in blocks])
+
+
+def check_levels(levels: Any) -> list[list[Any]]:
+    """``levels`` as lists of entries, each a task or an inequality task, or InvalidInput."""
+    ok = isinstance(levels, Sequence) and not isinstance(levels, (str, bytes)) and len(levels)
+    if not ok:
+        raise InvalidInput(
+            f"levels must be a non-empty sequence of levels (each a list of tasks), got {levels!r}"
+        )
+    out = []
+    for k, level in enumerate(levels):
+        if not isinstance(level, Sequence) or isinstance(level, (str, bytes)) or not level:
+            raise InvalidInput(
+                f"level {k + 1} must be a non-empty sequence of tasks, got {level!r}"
+                " (wrap a single task in a list: [[task]])"
+            )
+        for i, entry in enumerate(level):
+            is_eq = hasattr(entry, "compute_error") and hasattr(entry, "compute_jacobian")
+            if not (hasattr(entry, "compute_qp_inequalities") or is_eq):
+                raise InvalidInput(
+                    f"{label((k, i), entry)}: {entry!r} is neither a task (compute_error, "
+                    "compute_jacobian) nor an inequality task (compute_qp_inequalities)"
+                )
+        out.append(list(level))
+    return out
+
+
+def check_configuration(configuration: Any, model: Any) -> None:
+    """InvalidInput unless ``configuration`` is a mink configuration of a model like ``model``."""
+    other = getattr(configuration, "model", None)
+    if other is None or getattr(configuration, "data", None) is None:
+        raise InvalidInput(
+            f"configuration must be a mink.Configuration (with model and data), "
+            f"got {type(configuration).__name__}"
+        )
+    if other.nv != model.nv or other.nq != model.nq:
+        raise InvalidInput(
+            f"the configuration's model has nq = {other.nq}, nv = {other.nv}: expected the "
+            f"solver's (nq = {model.nq}, nv = {model.nv})"
+        )

@@ -19,7 +19,8 @@ from hqp_helpers import relative_error, seed_levels
 import diffik
 import diffik.daqp_layout as layout
 from diffik.backends import tolerance
-from diffik.hard_limits import BoxBuffers, box_stack
+from diffik.box_limits import BoxBuffers, box_stack
+from diffik.hdaqp import lift
 from diffik.problem import Hierarchy
 
 
@@ -69,14 +70,14 @@ def test_a_large_last_level_as_daqp_objective(
     n = 20
     for _ in range(6):
         h = planar_problem(n, np.full(n, 0.1) + 0.3 * rng.standard_normal(n), limited)
-        assert layout.lift(h)["f"] is not None  # the objective form is used
+        assert lift(h)["f"] is not None  # the objective form is used
         dq = diffik.solve_hierarchy(h, "hdaqp").dq
         ref = diffik.solve_hierarchy(h, "quadprog" if limited else "closed-form").dq
         assert relative_error(dq, ref) <= tolerance("hdaqp")
         with monkeypatch.context() as m:
             m.setattr(layout, "OBJECTIVE_MIN_ROWS", 10**6)  # the soft-row form
             layout._LAST.clear()
-            assert layout.lift(h)["f"] is None
+            assert lift(h)["f"] is None
             soft = diffik.solve_hierarchy(h, "hdaqp").dq
         layout._LAST.clear()
         assert relative_error(dq, soft) <= tolerance("hdaqp")
