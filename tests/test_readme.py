@@ -25,3 +25,14 @@ def test_quick_start_reaches_the_seed_fixed_point() -> None:
     commented = re.search(r"print\(configuration\.q\)\s+# \[([^\]]+)\]", blocks[0])
     assert commented is not None
     np.testing.assert_allclose([float(x) for x in commented.group(1).split()], q, atol=1e-8)
+
+
+def test_loop_example_tracks_the_circle() -> None:
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert len(blocks) >= 2, "the README's loop example is missing"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(blocks[1], "README.md", "exec"), {})
+    error = float(out.getvalue().split()[0])
+    # The README says 0.0007 m; actuated tracking of the circle stays below 1 mm.
+    assert 0.0 < error < 1e-3
