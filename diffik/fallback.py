@@ -40,10 +40,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from .backends import available_solvers, get_backend, spec
+from .closed_form import solve_closed_form
 from .exceptions import (
     InfeasibleLimits,
     InvalidInput,
@@ -51,9 +53,7 @@ from .exceptions import (
     SolverFailure,
     UnknownSolver,
 )
-
-if TYPE_CHECKING:
-    from .problem import Hierarchy
+from .problem import Hierarchy, Level
 
 #: Solvers tried after a failure, in order (the asked one and missing ones skipped):
 #: DAQP's hierarchy, then the cascade with DAQP and with quadprog (other algorithms).
@@ -83,14 +83,13 @@ class Outcome(NamedTuple):
 
 
 _TOLERANCES: dict[str, float] = {}
+_MAX = np.maximum.reduce
 
 
 def violation_tolerance(solver: str) -> float:
     """Allowed excess of ``G dq - h`` [rad] per unit of ``max(1, |h|)`` for ``solver``."""
     tol = _TOLERANCES.get(solver)
     if tol is None:
-        from .backends import spec
-
         tol = _TOLERANCES[solver] = max(VIOLATION_FLOOR, VIOLATION_FACTOR * spec(solver).tolerance)
     return tol
 
@@ -108,16 +107,34 @@ def check_step(hierarchy: Hierarchy, dq: np.ndarray, solver: str) -> None:
     """Raise :class:`SolverFailure` if ``dq`` is non-finite or violates a hard row.
 
     The cheap test first: ``G dq - h`` below the tolerance itself passes without the
-    relative scaling (``max(1, |h|) >= 1``).
+    relative scaling (``max(1, |h|) >= 1``). With box limits (``hierarchy.box``, the
+    rows ``general`` not in it) that test is ``dq - ub`` and ``lb - dq`` in one buffer:
+    the same numbers as the unit rows of ``G`` give, and a non-finite ``dq`` fails it
+    (NaN propagates through the maximum; ``inf - inf`` is NaN), so the finiteness
+    test runs first only without a box.
     """
-    if not math.isfinite(np.add.reduce(dq)):
-        raise SolverFailure(solver, None, f"non-finite step {dq!r}", hierarchy)
     g = hierarchy.G
-    if not g.shape[0]:
-        return
-    tol = violation_tolerance(solver)
-    if np.subtract(g @ dq, hierarchy.h).max() <= tol:
-        return
+    box, general = hierarchy.box, hierarchy.general
+    if box is not None and general is not None and g.shape[0]:
+        nv = dq.shape[0]
+        buf = np.empty(2 * nv)
+        np.subtract(dq, box[1], out=buf[:nv])
+        np.subtract(box[0], dq, out=buf[nv:])
+        tol = violation_tolerance(solver)
+        if _MAX(buf) <= tol and (
+            not general.size or np.subtract(g[general] @ dq, hierarchy.h[general]).max() <= tol
+        ):
+            return
+        if not math.isfinite(np.add.reduce(dq)):
+            raise SolverFailure(solver, None, f"non-finite step {dq!r}", hierarchy)
+    else:
+        if not math.isfinite(np.add.reduce(dq)):
+            raise SolverFailure(solver, None, f"non-finite step {dq!r}", hierarchy)
+        if not g.shape[0]:
+            return
+        tol = violation_tolerance(solver)
+        if np.subtract(g @ dq, hierarchy.h).max() <= tol:
+            return
     excess = worst_violation(hierarchy, dq)
     if excess > tol:
         row = int(
@@ -144,8 +161,6 @@ def solve_checked(
     hierarchy: Hierarchy, solver: str, options: dict[str, Any]
 ) -> tuple[str, np.ndarray]:
     """``(backend, dq)`` from the backend ``solver`` names, checked by :func:`check_step`."""
-    from .backends import get_backend
-
     backend, run = get_backend(solver)
     try:
         dq = run(hierarchy, solver, **options)
@@ -175,8 +190,6 @@ def backup_solvers(fallback: bool | Sequence[str]) -> tuple[str, ...]:
         raise InvalidInput(
             f"fallback must be True, False or a sequence of solver names, got {fallback!r}"
         )
-    from .backends import available_solvers
-
     installed = available_solvers()
     for name in fallback:
         if name not in installed:
@@ -221,8 +234,6 @@ def solve_with_fallback(
 def _backups(
     hierarchy: Hierarchy, solver: str, options: dict[str, Any], backups: tuple[str, ...]
 ) -> Outcome:
-    from .backends import available_solvers
-
     damping = float(options.get("damping", 0.0))
     installed = available_solvers()
     for name in backups:
@@ -260,9 +271,6 @@ def clipped_closed_form(hierarchy: Hierarchy) -> np.ndarray | None:
     Returns:
         (nv,) a step that satisfies every hard row, or ``None`` if no anchor does.
     """
-    from .closed_form import solve_closed_form
-    from .problem import Hierarchy, Level
-
     p = anchor(hierarchy)
     if p is None:
         return None

@@ -38,10 +38,11 @@ import numpy as np
 
 from .backends import backend_of
 from .box_limits import BoxBuffers, BoxStack, box_stack
-from .exceptions import InvalidInput
-from .fallback import backup_solvers
+from .exceptions import InfeasibleLimits, InvalidInput
+from .fallback import backup_solvers, solve_with_fallback
 from .hard_limits import HardRows, hard_rows
-from .hierarchy import IKResult, _solve_dq, solve_built
+from .hierarchy import IKResult, solve_built
+from .limit_conflicts import explain_infeasible
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
 from .rows import (
@@ -289,7 +290,12 @@ class IKSolver:
         """
         dt = self._dt(dt)
         hierarchy = self.build(configuration, dt)
-        return _solve_dq(hierarchy, self.solver, self.options, self.fallback).dq / dt
+        # _solve_dq without its argument checks (solver and levels were checked once).
+        try:
+            out = solve_with_fallback(hierarchy, self.solver, self.options, self.fallback)
+        except InfeasibleLimits as exc:
+            raise explain_infeasible(hierarchy, exc) from exc
+        return out.dq / dt
 
     def __repr__(self) -> str:
         shape = [len(level) for level in self.levels]
