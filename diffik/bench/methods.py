@@ -30,7 +30,8 @@ import qpsolvers
 from mink.tasks import BaseTask, Objective
 
 from ..exceptions import InvalidInput
-from ..hierarchy import build_hierarchy, solve_hierarchy, solve_ik_result
+from ..fallback import solve_with_fallback
+from ..ik_solver import IKSolver
 from .episode import MujocoEpisode, SeedStep
 
 #: The baseline's key.
@@ -104,7 +105,12 @@ class NumpyPinv:
 
 
 class Diffik:
-    """A diffik backend through ``diffik.solve_ik_result`` (``closed-form``: ``limits=[]``)."""
+    """A diffik backend through one :class:`diffik.IKSolver` per episode, as a loop uses it.
+
+    ``prepare`` builds the solver on the episode's own level and limit objects (the
+    episode moves the targets; ``closed-form`` gets ``limits=[]``); ``step`` is
+    ``IKSolver.solve_v`` (velocity only, like ``mink.solve_ik``) times ``dt``.
+    """
 
     uses_configuration = True
 
@@ -115,33 +121,30 @@ class Diffik:
 
     def prepare(self, episode: MujocoEpisode) -> None:
         self._limits = [] if self._drop_limits else episode.limits
-
-    def step(self, episode: MujocoEpisode) -> np.ndarray:
-        return solve_ik_result(
-            episode.configuration,
-            episode.levels,
-            episode.dt,
-            self.solver,
-            self._limits,
-            **self._options,
-        ).dq
-
-    def step_primary(self, episode: MujocoEpisode) -> np.ndarray:
-        return solve_ik_result(
-            episode.configuration,
+        self._ik = IKSolver(
+            episode.model, episode.levels, episode.dt, self.solver, self._limits, **self._options
+        )
+        self._ik_primary = IKSolver(
+            episode.model,
             episode.levels[:1],
             episode.dt,
             self.solver,
             self._limits,
             **self._options,
-        ).dq
+        )
+
+    def step(self, episode: MujocoEpisode) -> np.ndarray:
+        return self._ik.solve_v(episode.configuration, episode.dt) * episode.dt
+
+    def step_primary(self, episode: MujocoEpisode) -> np.ndarray:
+        return self._ik_primary.solve_v(episode.configuration, episode.dt) * episode.dt
 
     def breakdown(self, episode: MujocoEpisode) -> tuple[float, float]:
-        """``(build, solve)`` [s]: ``build_hierarchy`` and ``solve_hierarchy`` of this step."""
+        """``(build, solve)`` [s]: ``IKSolver.build`` and the checked solve of this step."""
         t0 = time.perf_counter()
-        hierarchy = build_hierarchy(episode.configuration, episode.levels, episode.dt, self._limits)
+        hierarchy = self._ik.build(episode.configuration, episode.dt)
         t1 = time.perf_counter()
-        solve_hierarchy(hierarchy, self.solver, **self._options)
+        solve_with_fallback(hierarchy, self.solver, self._options, False)
         return t1 - t0, time.perf_counter() - t1
 
 
