@@ -116,12 +116,13 @@ def check_step(hierarchy: Hierarchy, dq: np.ndarray, solver: str) -> None:
     g = hierarchy.G
     box, general = hierarchy.box, hierarchy.general
     if box is not None and general is not None and g.shape[0]:
-        nv = dq.shape[0]
-        buf = np.empty(2 * nv)
-        np.subtract(dq, box[1], out=buf[:nv])
-        np.subtract(box[0], dq, out=buf[nv:])
+        buf = hierarchy.scratch
+        if buf is None or buf.shape != (2, dq.shape[0]):
+            buf = np.empty((2, dq.shape[0]))
+        np.subtract(dq, box[1], out=buf[0])
+        np.subtract(box[0], dq, out=buf[1])
         tol = violation_tolerance(solver)
-        if _MAX(buf) <= tol and (
+        if _MAX(buf, None) <= tol and (
             not general.size or np.subtract(g[general] @ dq, hierarchy.h[general]).max() <= tol
         ):
             return

@@ -240,6 +240,7 @@ class IKSolver:
             self._hierarchy = Hierarchy(
                 levels, box.g, self._h, box.names, box.slices, nv, self._pair, box.general
             )
+            self._hierarchy.scratch = np.empty((2, nv))
         self._planned_for = configuration.model
         return self._hierarchy
 

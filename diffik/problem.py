@@ -8,7 +8,7 @@ backend solves; it can also be written directly from arrays
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -58,6 +58,9 @@ class Hierarchy:
             backend may use it as simple bounds.
         general: indices of the rows of ``G`` that ``box`` does not cover
             (``None``: all of them).
+        scratch: (2, nv) work buffer of the step check
+            (:func:`diffik.fallback.check_step`), or ``None`` (one is allocated per
+            check); a hierarchy reused every step (:class:`diffik.IKSolver`) keeps one.
     """
 
     levels: list[Level]
@@ -68,6 +71,7 @@ class Hierarchy:
     nv: int
     box: tuple[np.ndarray, np.ndarray] | None = None
     general: np.ndarray | None = None
+    scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_arrays(

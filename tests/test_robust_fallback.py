@@ -211,3 +211,40 @@ def test_the_checks_refuse_a_non_finite_step() -> None:
     assert count_fallbacks(["", None, "solver:daqp", "zero", "clipped", "solver:quadprog"]) == {
         "solver": 2, "clipped": 1, "zero": 1,
     }  # fmt: skip
+
+
+def _verdict(hier: diffik.Hierarchy, dq: np.ndarray) -> str:
+    from diffik.fallback import check_step
+
+    try:
+        check_step(hier, dq, "daqp")
+    except diffik.SolverFailure as exc:
+        return "non-finite" if "non-finite" in str(exc) else "violation"
+    return "ok"
+
+
+@pytest.mark.parametrize("scratch", [False, True])
+def test_the_box_check_gives_the_verdict_of_the_rows(scratch: bool) -> None:
+    """With box limits the step is checked against lb/ub; the verdict is the G-row one."""
+    nv = 3
+    lb, ub = np.array([-0.1, -0.2, -0.3]), np.array([0.1, 0.05, 0.3])
+    general_row = np.array([[1.0, 1.0, 0.0]])  # a row the box does not cover
+    g = np.vstack([np.eye(nv), -np.eye(nv), general_row])
+    h = np.concatenate([ub, -lb, [0.12]])
+    levels = [diffik.Level(np.eye(nv), np.zeros(nv), np.zeros((0, nv)), np.zeros(0), ("a",))]
+    names, slices = ("box", "plane"), (slice(0, 2 * nv), slice(2 * nv, 2 * nv + 1))
+    rows = diffik.Hierarchy(levels, g, h, names, slices, nv)  # no box: the G-row test
+    boxed = diffik.Hierarchy(levels, g, h, names, slices, nv, (lb, ub), np.array([2 * nv]))
+    if scratch:
+        boxed.scratch = np.full((2, nv), np.nan)
+    tol = violation_tolerance("daqp")
+    rng = np.random.default_rng(3)
+    steps = [rng.uniform(-0.35, 0.35, nv) for _ in range(200)]
+    edge = np.array([0.1, 0.0, 0.3])  # on the box, inside the plane
+    steps += [edge + 0.5 * tol, edge + 2.0 * tol, lb - 2.0 * tol, np.array([0.1, 0.05, 0.0])]
+    verdicts = [_verdict(boxed, dq) for dq in steps]
+    assert verdicts == [_verdict(rows, dq) for dq in steps]
+    assert verdicts[-4:] == ["ok", "violation", "violation", "violation"]  # the last: plane
+    assert {"ok", "violation"} <= set(verdicts[:200])
+    for bad in (np.nan, np.inf, -np.inf):
+        assert _verdict(boxed, np.array([0.0, bad, 0.0])) == "non-finite"
