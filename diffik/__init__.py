@@ -30,9 +30,7 @@ from .hierarchy import (
     solve_ik,
     solve_ik_result,
 )
-
-# The stateful loop solver; in __all__ once tests/test_robust_inputs.py has its row.
-from .ik_solver import IKSolver as IKSolver
+from .ik_solver import IKSolver
 from .inequality_tasks import HalfPlaneTask, JointRangeTask
 from .manifold import ManifoldResult, sweep_manifold, torus_distance, wrap_angle
 from .planar import (
@@ -80,6 +78,7 @@ __all__ = [
     "Hierarchy",
     "HierarchySolution",
     "IKResult",
+    "IKSolver",
     "InfeasibleLimits",
     "InvalidInput",
     "JointRangeTask",
