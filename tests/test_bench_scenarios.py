@@ -8,7 +8,14 @@ import pytest
 import diffik
 from diffik.bench import scenarios
 from diffik.bench.episode import MujocoEpisode
-from diffik.bench.methods import BASELINE, MinkWeighted, NumpyPinv, WeightedCost, make_method
+from diffik.bench.methods import (
+    BASELINE,
+    Diffik,
+    MinkWeighted,
+    NumpyPinv,
+    WeightedCost,
+    make_method,
+)
 
 #: The seed's exact fixed point of experiment 1 (seed/README.md).
 SEED_FIXED_POINT = np.array([-0.4830776535, 1.7566590416, 1.3452163841])
@@ -173,3 +180,38 @@ def test_planar_scaling_arms_share_a_group_and_the_seed_target() -> None:
         mujoco.mj_kinematics(ep.model, data)
         assert data.site("tip").xpos[0] == pytest.approx(12.0)  # every arm reaches 12 m
         np.testing.assert_array_equal(ep.levels[0][0].target_position, [3.0, 3.0, 0.0])
+
+
+DIFFIK_METHODS = [("closed-form", "closed-form"), ("hdaqp", "hdaqp"), ("cascade", "daqp")]
+
+
+@pytest.mark.parametrize(("method", "solver"), DIFFIK_METHODS)
+def test_diffik_method_follows_the_moving_targets_with_one_solver(method: str, solver: str) -> None:
+    """One IKSolver per episode: each step is the step of that step's rows (the circle's
+    target moves), against the projector without limits and the functional call with them."""
+    from diffik.projector import task_priority
+
+    ep = episode("circle")
+    runner = make_method(method, solver)
+    assert isinstance(runner, Diffik)
+    runner.prepare(ep)
+    limits = [] if solver == "closed-form" else ep.limits
+    moved = []
+    for k in range(6):
+        ep.begin_step(k)
+        dq = np.asarray(runner.step(ep))
+        first = np.asarray(runner.step_primary(ep))
+        if solver == "closed-form":
+            rows = [(lv.A, lv.b) for lv in ep.hierarchy().levels]
+            np.testing.assert_allclose(dq, task_priority(rows)[0], atol=1e-12)
+            np.testing.assert_allclose(first, task_priority(rows[:1])[0], atol=1e-12)
+        expected = diffik.solve_ik_result(ep.configuration, ep.levels, ep.dt, solver, limits).dq
+        np.testing.assert_allclose(dq, expected, rtol=1e-12, atol=1e-14)
+        one = diffik.solve_ik_result(ep.configuration, ep.levels[:1], ep.dt, solver, limits).dq
+        np.testing.assert_allclose(first, one, rtol=1e-12, atol=1e-14)
+        build, solve = runner.breakdown(ep)
+        assert 0.0 < build < 1.0 and 0.0 < solve < 1.0
+        np.testing.assert_allclose(runner.step(ep), dq, rtol=1e-12, atol=1e-14)
+        moved.append(np.asarray(ep.levels[0][0].target_position, dtype=float).copy())
+        ep.advance(dq)
+    assert np.ptp(np.array(moved), axis=0).max() > 1e-3  # the target did move
