@@ -104,8 +104,9 @@ SOLVERS: dict[str, SolverSpec] = {
     "scs": SolverSpec(
         {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 20000},
         1e-7,
-        True,
-        "free 1.1e-9, limits 2.2e-8, arm 0/320 (defaults: 1.2e-2)",
+        False,
+        "free 1.1e-9, limits 2.2e-8, arm 0/320 (defaults: 1.2e-2); not tight: the benchmark's"
+        " arm7-seed loop hits max_iters on level 2 in 14 % of its steps",
     ),
     # OSQP flags the nearly flat directions as dual infeasible unless told not to.
     "osqp": SolverSpec(
