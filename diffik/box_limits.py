@@ -173,11 +173,14 @@ class BoxBuffers:
     def __init__(self, stack: BoxStack):
         self.stack = stack
         slope = cast(np.ndarray, stack.slope)
+        self._slope = slope
+        nv = slope.shape[1]
         self.h = np.empty(stack.g.shape[0])
-        self.lb, self.ub = np.empty(slope.shape[1]), np.empty(slope.shape[1])
+        # ub and lb are the two rows of one buffer: one reduction writes both.
+        self._bounds = np.empty((2, nv))
+        self.ub, self.lb = self._bounds[0], self._bounds[1]
         self._blocks = self.h.reshape(slope.shape)  # (2 limits, nv)
-        self._upper = list(self._blocks[0::2])
-        self._lower = list(self._blocks[1::2])
+        self._sides = self.h.reshape(slope.shape[0] // 2, 2, nv)  # (limits, upper/lower, nv)
 
     def fill(self, q: np.ndarray, dt: float, check: bool = True) -> None:
         """Write the bounds at ``q`` (nv,) [rad] for the time step ``dt`` [s].
@@ -189,7 +192,7 @@ class BoxBuffers:
         """
         stack = self.stack
         cached = stack.base  # (dt, base): read and replaced whole, so threads cannot mix them
-        slope = cast(np.ndarray, stack.slope)
+        slope = self._slope
         if cached is None or cached[0] != dt:
             base = cast(np.ndarray, stack.const) + dt * cast(np.ndarray, stack.per_dt)
             cached = (dt, base.reshape(slope.shape))
@@ -197,13 +200,7 @@ class BoxBuffers:
         blocks = self._blocks
         np.multiply(slope, q, out=blocks)
         np.add(blocks, cached[1], out=blocks)
-        for bound, rows in ((self.ub, self._upper), (self.lb, self._lower)):
-            if len(rows) == 1:
-                np.copyto(bound, rows[0])
-            else:
-                np.minimum(rows[0], rows[1], out=bound)
-                for row in rows[2:]:
-                    np.minimum(bound, row, out=bound)
+        np.minimum.reduce(self._sides, axis=0, out=self._bounds)  # [ub; -lb]
         np.negative(self.lb, out=self.lb)
         if check and not math.isfinite(np.add.reduce(self.h)):
             raise InvalidInput(f"the configuration q must be finite, got {q!r}")

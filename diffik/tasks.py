@@ -100,6 +100,7 @@ class VelocityTask(mink.Task):
         self._rot_out = as_slice(np.flatnonzero(~is_pos))
         self._rot_sel = as_slice(self.rows[~is_pos] - 3)
         self._has_pos = bool(np.any(is_pos))
+        self._n_pos = int(np.count_nonzero(is_pos))
         self._has_rot = not bool(np.all(is_pos))
         self._p_ref: np.ndarray | None = None
         self._r_ref: np.ndarray | None = None
@@ -193,12 +194,16 @@ class VelocityTask(mink.Task):
         if self._has_pos:
             if self._p_ref is None:
                 raise TargetNotSet(self._missing("position"))
-            ep = (self.frame.position(configuration) - self._p_ref)[self._pos_sel]
+            sel, out = self._pos_sel, self._pos_out
+            # Straight into e when the position rows are consecutive (no temporaries).
+            ep = e[out] if type(out) is slice else np.empty(self._n_pos)
+            np.subtract(self.frame.position(configuration)[sel], self._p_ref[sel], out=ep)
             if self.max_move is not None:
                 norm = math.sqrt(float(ep @ ep))
                 if norm > self.max_move:
                     ep *= self.max_move / norm
-            e[self._pos_out] = ep
+            if type(out) is not slice:
+                e[out] = ep
         if self._has_rot:
             e[self._rot_out] = self._phi(configuration)[self._rot_sel]
         return e
@@ -319,7 +324,8 @@ class JointTargetTask(mink.Task):
         """``M (q - q_des)`` (nv,) for "seed", ``(q - q_des)[M]`` (k,) for "masked"."""
         diff = self._q(configuration) - self.q_des
         if self.formulation == "seed":
-            return self.mask * diff
+            diff *= self.mask
+            return diff
         return diff[self.indices]
 
     def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
