@@ -119,15 +119,6 @@ class FrameRef:
         return self.jac
 
 
-def rotation_log(r: np.ndarray) -> np.ndarray:
-    """``log(R)`` (3,): the rotation vector of a rotation matrix, angle in [0, pi]."""
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(r).ravel())
-    phi = np.empty(3)
-    mujoco.mju_quat2Vel(phi, quat, 1.0)
-    return phi
-
-
 def so3_ljacinv(phi: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     r"""Inverse left Jacobian of SO(3) at the rotation vector ``phi`` (3,), shape (3, 3).
 

@@ -94,6 +94,10 @@ class ServoDriver:
                 damping = float(model.dof_damping[self.dof[i]])
                 self.lead[i] = (kv * gear**2 + damping) / (kp * gear**2)
         self.is_position = np.array([k == _POSITION for k in self.kinds])
+        # Control-range clipping, fixed per model: computed once, not every command.
+        self.ctrl_limited = model.actuator_ctrllimited.astype(bool)
+        self.ctrl_lower = model.actuator_ctrlrange[self.ctrl_limited, 0].copy()
+        self.ctrl_upper = model.actuator_ctrlrange[self.ctrl_limited, 1].copy()
         if len(set(self.dof.tolist())) != nu:
             raise UnsupportedActuator("each joint may be driven by one actuator only")
         self.q_ref = np.zeros(nu)
@@ -129,16 +133,10 @@ class ServoDriver:
         self.q_ref = np.clip(self.q_ref + vel * dt, self.lower, self.upper)
         q_cmd = np.clip(self.q_ref + self.lead * vel, self.lower, self.upper)
         ctrl = self.gear * np.where(self.is_position, q_cmd, vel)
-        limited = self.model.actuator_ctrllimited.astype(bool)
-        if limited.any():
-            rng = self.model.actuator_ctrlrange
-            ctrl[limited] = np.clip(ctrl[limited], rng[limited, 0], rng[limited, 1])
+        if self.ctrl_lower.size:
+            limited = self.ctrl_limited
+            ctrl[limited] = np.clip(ctrl[limited], self.ctrl_lower, self.ctrl_upper)
         return ctrl
-
-    @property
-    def commanded_positions(self) -> np.ndarray:
-        """The position references ``q_ref`` (nu,) [rad] after the last command."""
-        return self.q_ref.copy()
 
 
 def control_substeps(model: mujoco.MjModel, dt: float) -> int:
