@@ -32,6 +32,7 @@ import scipy.linalg
 import diffik
 from diffik.backends import available_solvers, tolerance
 from diffik.hierarchy import Hierarchy
+from diffik.projector import projected_condition
 from diffik.tasks import JointTargetTask, VelocityTask
 
 #: Problems whose projected levels are worse conditioned than this are skipped: there
@@ -51,21 +52,8 @@ def random_hierarchies(count: int, seed: int = 0) -> Iterator[Hierarchy]:
             if m > 1 and rng.random() < 0.3:  # rank-deficient level
                 a[-1] = a[0] * rng.normal()
             levels.append((a, rng.normal(size=m)))
-        if _conditioning(levels, nv) < MAX_COND:
+        if projected_condition(levels, nv) < MAX_COND:
             yield Hierarchy.from_arrays(levels, nv=nv)
-
-
-def _conditioning(levels: list[tuple[np.ndarray, np.ndarray]], nv: int) -> float:
-    """Worst ``|A_k| / sigma_min(A_k P_{k-1})`` over the nonzero singular values."""
-    proj, worst = np.eye(nv), 1.0
-    for a, _ in levels:
-        ap = a @ proj
-        s = np.linalg.svd(ap, compute_uv=False)
-        s = s[s > 1e-9 * np.linalg.norm(a)]
-        if s.size:
-            worst = max(worst, np.linalg.norm(a, 2) / s[-1])
-        proj = proj - np.linalg.pinv(ap, rcond=1e-9) @ ap
-    return worst
 
 
 def scene_hierarchies(count: int, seed: int = 1) -> Iterator[Hierarchy]:
@@ -100,7 +88,7 @@ def scene_hierarchies(count: int, seed: int = 1) -> Iterator[Hierarchy]:
 
 def _well_posed(h: Hierarchy) -> Iterator[Hierarchy]:
     """``h`` itself if its levels are conditioned below ``MAX_COND``, else nothing."""
-    if _conditioning([(lv.A, lv.b) for lv in h.levels], h.nv) < MAX_COND:
+    if projected_condition([(lv.A, lv.b) for lv in h.levels], h.nv) < MAX_COND:
         yield h
 
 

@@ -203,3 +203,22 @@ def nullspace_projector(jacobian: np.ndarray, rcond: float = RCOND) -> np.ndarra
     if basis.shape[1] == 0:
         return np.zeros((j.shape[1], j.shape[1]))
     return basis @ np.linalg.solve(basis.T @ basis, basis.T)
+
+
+def projected_condition(levels: Sequence[tuple[np.ndarray, np.ndarray]], nv: int) -> float:
+    """How well posed a hierarchy is: ``max_k |A_k| / sigma_min(A_k P_{k-1})``.
+
+    The smallest singular value taken is the smallest nonzero one (above ``1e-9 |A_k|``):
+    a level inside the span of higher ones has no freedom, not a bad condition. A large
+    value means a lower level is nearly dependent on the higher ones, where solvers may
+    legitimately disagree. Returns at least 1.
+    """
+    proj, worst = np.eye(nv), 1.0
+    for a, _ in levels:
+        ap = a @ proj
+        s = np.linalg.svd(ap, compute_uv=False)
+        s = s[s > 1e-9 * np.linalg.norm(a)]
+        if s.size:
+            worst = max(worst, float(np.linalg.norm(a, 2) / s[-1]))
+        proj = proj - np.linalg.pinv(ap, rcond=1e-9) @ ap
+    return worst

@@ -14,6 +14,7 @@ import numpy as np
 
 import diffik
 from diffik.hierarchy import Hierarchy
+from diffik.projector import projected_condition
 
 #: The seed's gains, clamp and target (seed/README.md, experiment 1).
 SEED_GAIN = 0.8
@@ -25,19 +26,6 @@ SEED_FIXED_POINT = np.array([-0.4830776535, 1.7566590416, 1.3452163841])
 #: Random problems are kept when their projected levels are conditioned below this:
 #: beyond, "equal to the closed form" is ill-posed (errors grow with the condition).
 MAX_COND = 1e2
-
-
-def conditioning(levels: list[tuple[np.ndarray, np.ndarray]], nv: int) -> float:
-    """Worst ``|A_k| / sigma_min(A_k P_{k-1})`` over the nonzero singular values."""
-    proj, worst = np.eye(nv), 1.0
-    for a, _ in levels:
-        ap = a @ proj
-        s = np.linalg.svd(ap, compute_uv=False)
-        s = s[s > 1e-9 * np.linalg.norm(a)]
-        if s.size:
-            worst = max(worst, np.linalg.norm(a, 2) / s[-1])
-        proj = proj - np.linalg.pinv(ap, rcond=1e-9) @ ap
-    return worst
 
 
 def random_levels(
@@ -52,7 +40,7 @@ def random_levels(
             if m > 1 and rng.random() < 0.3:
                 a[-1] = a[0] * rng.normal()  # a rank-deficient level
             levels.append((a, rng.normal(size=m)))
-        if conditioning(levels, nv) < MAX_COND:
+        if projected_condition(levels, nv) < MAX_COND:
             return levels
 
 
