@@ -94,8 +94,13 @@ class SolverFailure(DiffIKError):
         super().__init__(f"solver {solver!r} failed on {where}: {detail}")
 
 
-class TargetNotSet(DiffIKError):
-    """A task was evaluated before its target was given (call ``set_target`` first)."""
+class TargetNotSet(InvalidInput):
+    """A task was evaluated before its target was given (call ``set_target`` first).
+
+    An input error like any other: inside a level, :func:`diffik.build_hierarchy` and
+    :class:`diffik.IKSolver` raise it with the level and entry in front of the message
+    (``"level 2, entry 1 (PostureTask): ..."``), for diffik's tasks and mink's alike.
+    """
 
 
 class UnsupportedActuator(InvalidInput):

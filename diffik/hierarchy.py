@@ -15,6 +15,12 @@ A hierarchy is a sequence of levels, highest priority first. Each level holds
 - **inequality tasks** (any object with ``compute_qp_inequalities(configuration,
   dt) -> mink.Constraint``, e.g. any ``mink.Limit``): soft rows ``C dq <= d`` at
   that priority, scaled by the entry's optional scalar ``cost`` (default 1).
+- **objective-only tasks** (any object with only ``compute_qp_objective(configuration)
+  -> mink.Objective(H, c)``, e.g. ``mink.KineticEnergyRegularizationTask``): the
+  least-squares rows ``A = L^T``, ``b = -L^{-1} c`` of ``1/2 dq^T H dq + c^T dq`` with
+  ``H = L L^T``, in any level (a positive-definite ``H`` leaves no freedom below it).
+
+The contracts are the Protocols of :mod:`diffik.task_kinds`.
 
 ``limits`` (default ``[mink.ConfigurationLimit(model)]`` as in mink, ``[]``
 disables) are **hard** rows ``G dq <= h`` above every level. Rows with
@@ -53,8 +59,10 @@ from .rows import (
     equality_rows,
     inequality_rows,
     label,
+    objective_rows,
     stack,
 )
+from .task_kinds import entry_kind, refusal
 
 __all__ = [
     "ACTIVE_TOL",
@@ -97,7 +105,7 @@ def build_hierarchy(
     Args:
         configuration: the robot configuration (``configuration.update`` already done).
         levels: levels, highest priority first; each a non-empty sequence of
-            equality tasks and inequality tasks.
+            equality, inequality and objective-only tasks (:mod:`diffik.task_kinds`).
         dt: integration time step [s].
         limits: hard limits; default ``[mink.ConfigurationLimit(model)]``, ``[]`` for none.
 
@@ -105,9 +113,12 @@ def build_hierarchy(
     limits allow, so it recovers toward the range (:mod:`diffik.range_recovery`).
 
     Raises:
-        InvalidInput: an empty hierarchy or level, an entry that is neither kind of
-            task, a Jacobian that does not match ``nv``, non-finite values (``q``
-            included), ``dt <= 0``, a ``configuration`` that is not a mink one.
+        InvalidInput: an empty hierarchy or level, an entry of no kind of
+            :mod:`diffik.task_kinds`, a task's own error (a target not set: the
+            subclass :class:`diffik.TargetNotSet`), an objective whose ``H`` is not
+            symmetric positive semi-definite, a Jacobian that does not match ``nv``,
+            non-finite values (``q`` included), ``dt <= 0``, a ``configuration`` that
+            is not a mink one.
     """
     dt = check_dt(dt)
     data = getattr(configuration, "data", None)
@@ -141,15 +152,15 @@ def build_hierarchy(
             )
         eqs, ineqs = [], []
         for i, entry in enumerate(level):
-            if hasattr(entry, "compute_qp_inequalities"):
+            kind = entry_kind(entry)
+            if kind == "inequality":
                 ineqs.append(inequality_rows(entry, configuration, dt, (k, i)))
-            elif hasattr(entry, "compute_error") and hasattr(entry, "compute_jacobian"):
+            elif kind == "equality":
                 eqs.append(equality_rows(entry, configuration, dt, (k, i)))
+            elif kind == "objective":
+                eqs.append(objective_rows(entry, configuration, (k, i)))
             else:
-                raise InvalidInput(
-                    f"{label((k, i), entry)}: {entry!r} is neither a task (compute_error, "
-                    "compute_jacobian) nor an inequality task (compute_qp_inequalities)"
-                )
+                raise InvalidInput(f"{label((k, i), entry)}: {refusal(entry)}")
         a, b = stack(eqs) if eqs else empty
         c, d = stack(ineqs) if ineqs else empty
         out.append(Level(a, b, c, d, tuple([type(e).__name__ for e in level])))

@@ -4,8 +4,9 @@ r"""A stateful solver for a control loop: the levels and limits checked once, ro
 and allocates every row block anew; in a 1 kHz loop that is most of the step (the solve
 itself is a few microseconds). :class:`IKSolver` does that work once:
 
-- at construction it checks the levels (non-empty sequences of equality or inequality
-  tasks), the limits and the solver name, with the same messages as
+- at construction it checks the levels (non-empty sequences of the entries of
+  :mod:`diffik.task_kinds`: equality, inequality and objective-only tasks, each
+  classified once), the limits and the solver name, with the same messages as
   :func:`diffik.build_hierarchy`;
 - at the first step (and whenever a shape changes) it evaluates every task through the
   validated path (:func:`diffik.rows.evaluate_task`) and lays out one buffer for all the
@@ -14,8 +15,10 @@ itself is a few microseconds). :class:`IKSolver` does that work once:
   (:func:`diffik.rows.fill_equality_rows`, the one formula ``A = diag(c) J``,
   ``b = c (f - a e)``), box limits fill their bounds in place
   (:class:`diffik.box_limits.BoxBuffers`), and a single finiteness check runs on the
-  assembled rows. A non-finite value, or a shape that changed, sends the step through
-  the validated path again, which names the task and the bad quantity.
+  assembled rows. An objective-only task's rows (:func:`diffik.rows.objective_rows`) are
+  factored anew each step and copied into their block. A non-finite value, or a shape
+  that changed, sends the step through the validated path again, which names the task
+  and the bad quantity.
 
 The step is then solved exactly as :func:`diffik.solve_ik_result` solves it
 (:func:`diffik.hierarchy.solve_built`: the backend, the step check, the optional
@@ -38,7 +41,7 @@ import numpy as np
 
 from .backends import backend_of
 from .box_limits import BoxBuffers, BoxStack, box_stack
-from .exceptions import InfeasibleLimits, InvalidInput
+from .exceptions import InfeasibleLimits, InvalidInput, TargetNotSet
 from .fallback import backup_solvers, solve_with_fallback
 from .hard_limits import HardRows, hard_rows
 from .hierarchy import IKResult, solve_built
@@ -55,9 +58,12 @@ from .rows import (
     inequality_rows,
     label,
     non_finite_rows,
+    objective_rows,
     stack,
     task_cost,
+    task_error,
 )
+from .task_kinds import InequalityTask, entry_kind
 
 __all__ = ["IKSolver"]
 
@@ -102,6 +108,7 @@ class IKSolver:
         self.nv = int(model.nv)
         self.dt = None if dt is None else check_dt(dt)
         self.levels = check_levels(levels)
+        self._kinds = [[entry_kind(e) for e in level] for level in self.levels]
         backend_of(solver)  # UnknownSolver now, not at the first step
         self.solver = solver
         backup_solvers(fallback)  # a bad fallback argument fails now, not at the first step
@@ -109,7 +116,7 @@ class IKSolver:
         self.options = options
         self.limits = list(default_limits(model) if limits is None else limits)
         for i, limit in enumerate(self.limits):
-            if not hasattr(limit, "compute_qp_inequalities"):
+            if not isinstance(limit, InequalityTask):  # once, at construction
                 raise InvalidInput(
                     f"{label((-1, i), limit)}: {limit!r} has no compute_qp_inequalities"
                 )
@@ -117,6 +124,8 @@ class IKSolver:
         # Per equality task: (task, where, e shape, J shape, kept rows, has feed-forward,
         # its A rows, its b rows), the rows being views into self._rows.
         self._fast: list[tuple[Any, ...]] = []
+        # Per objective-only task: (task, where, its A rows, its b rows), views as above.
+        self._objectives: list[tuple[Any, tuple[int, int], np.ndarray, np.ndarray]] = []
         self._soft: list[tuple[int, list[tuple[Any, tuple[int, int]]]]] = []
         self._rows = np.zeros(0)
         self._hierarchy: Hierarchy | None = None
@@ -190,41 +199,57 @@ class IKSolver:
                 if ff is not None and (type(ff) is not np.ndarray or ff.shape != e_shape):
                     return False
                 fill_equality_rows(e, jac, cost, float(task.gain), ff, keep, a, b)
-        except mink.exceptions.MinkError as exc:
+        except (mink.exceptions.MinkError, TargetNotSet) as exc:
             assert where is not None  # the loop raised inside an entry
-            raise InvalidInput(f"{label(where, self.levels[where[0]][where[1]])}: {exc}") from exc
+            raise task_error(where, self.levels[where[0]][where[1]], exc) from exc
+        for task, where, a, b in self._objectives:
+            a_new, b_new = objective_rows(task, configuration, where)
+            if a_new.shape != a.shape:
+                return False
+            a[...], b[...] = a_new, b_new
         return math.isfinite(np.add.reduce(self._rows))
 
     def _plan(self, configuration: mink.Configuration, dt: float) -> Hierarchy:
         """Evaluate every task through the validated path and lay out the row buffer."""
         nv = self.nv
-        evaluated = []
+        evaluated: list[tuple[Any, ...]] = []  # equality and objective entries, in order
         self._soft = []
         for k, level in enumerate(self.levels):
             soft = []
             for i, task in enumerate(level):
-                if hasattr(task, "compute_qp_inequalities"):
+                kind = self._kinds[k][i]
+                if kind == "inequality":
                     soft.append((task, (k, i)))
+                elif kind == "objective":
+                    rows = objective_rows(task, configuration, (k, i))
+                    evaluated.append((rows[0].shape[0], (k, i), task, rows))
                 else:
+                    ev = evaluate_task(task, configuration, dt, (k, i))
+                    keep = ev[-1]
                     evaluated.append(
-                        ((k, i), task, *evaluate_task(task, configuration, dt, (k, i)))
+                        (ev[0].shape[0] if keep is None else keep.size, (k, i), task, ev)
                     )
             if soft:
                 self._soft.append((k, soft))
-        sizes = [e.shape[0] if keep is None else keep.size for *_, e, _, _, _, keep in evaluated]
-        total = sum(sizes)
+        total = sum(x[0] for x in evaluated)
         # One buffer: A (M, nv) then b (M,), both contiguous; one finiteness check per step.
         self._rows = np.zeros(total * (nv + 1))
         a_all, b_all = self._rows[: total * nv].reshape(total, nv), self._rows[total * nv :]
         self._fast = []
+        self._objectives = []
         start = 0
         spans = [(0, 0)] * len(self.levels)  # each level's equality rows in the buffer
-        for ((k, i), task, e, jac, ff, cost, keep), m in zip(evaluated, sizes, strict=True):
+        for m, (k, i), task, payload in evaluated:
             a, b = a_all[start : start + m], b_all[start : start + m]
-            fill_equality_rows(e, jac, cost, float(task.gain), ff, keep, a, b)
-            if not math.isfinite(np.add.reduce(a, None) + np.add.reduce(b)):
-                raise non_finite_rows(task, (k, i), e, jac, cost, ff)
-            self._fast.append((task, (k, i), e.shape, jac.shape, keep, ff is not None, a, b))
+            if len(payload) == 2:  # an objective's rows (A, b), already checked
+                a[...], b[...] = payload
+                self._objectives.append((task, (k, i), a, b))
+            else:
+                e, jac, ff, cost, keep = payload
+                fill_equality_rows(e, jac, cost, float(task.gain), ff, keep, a, b)
+                if not math.isfinite(np.add.reduce(a, None) + np.add.reduce(b)):
+                    raise non_finite_rows(task, (k, i), e, jac, cost, ff)
+                self._fast.append((task, (k, i), e.shape, jac.shape, keep, ff is not None, a, b))
             spans[k] = (spans[k][0] if spans[k][1] > spans[k][0] else start, start + m)
             start += m
         empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)

@@ -1,9 +1,12 @@
 """Rows from tasks and limits: what each entry of a level contributes, validated.
 
-An equality task gives ``A = diag(c) J`` and ``b = c * (f - a e)`` (rows of cost 0
+The kinds of entry and their formulas are stated in :mod:`diffik.task_kinds`. An
+equality task gives ``A = diag(c) J`` and ``b = c * (f - a e)`` (rows of cost 0
 dropped); an inequality task or a limit gives ``C = c G`` and ``d = c h`` (rows with
-``h = +inf`` dropped). Every value is checked: shapes against ``nv``, finiteness,
-and mink's own errors (a task without a target) become :class:`InvalidInput`.
+``h = +inf`` dropped); an objective-only task ``1/2 dq^T H dq + c^T dq`` gives
+``A = L^T``, ``b = -L^{-1} c`` with ``H = L L^T``. Every value is checked: shapes
+against ``nv``, finiteness, and a task's own errors (mink's, or a target not set)
+become :class:`InvalidInput` naming the level and entry.
 """
 
 from __future__ import annotations
@@ -15,7 +18,8 @@ from typing import Any
 import mink
 import numpy as np
 
-from .exceptions import InvalidInput
+from .exceptions import InvalidInput, TargetNotSet
+from .task_kinds import entry_kind, has_feedforward, refusal
 
 _DEFAULT_LIMITS: dict[int, tuple[Any, list[Any]]] = {}
 
@@ -57,6 +61,14 @@ def label(where: Where, entry: Any) -> str:
     return f"level {k + 1}, entry {i + 1} ({entry_name(entry)})"
 
 
+def task_error(where: Where, entry: Any, exc: Exception) -> InvalidInput:
+    """A task's own error as a labelled :class:`InvalidInput` (``"level 2, entry 1
+    (PostureTask): ..."``): a target not set (mink's or diffik's) as
+    :class:`diffik.TargetNotSet`, any other ``mink.MinkError`` as :class:`InvalidInput`."""
+    cls = TargetNotSet if isinstance(exc, (TargetNotSet, mink.exceptions.TargetNotSet)) else None
+    return (cls or InvalidInput)(f"{label(where, entry)}: {exc}")
+
+
 def task_cost(task: Any, k: int, where: Where) -> np.ndarray:
     """The task's row weights as a (k,) array: its ``cost``, a scalar broadcast to k rows."""
     cost = task.cost
@@ -80,19 +92,16 @@ def evaluate_task(
     ``e`` (k,) error, ``J`` (k, nv) Jacobian, ``f`` (k,) feed-forward or None, ``c`` (k,)
     row weights and ``keep`` the indices of the rows of nonzero weight (None: all k).
     Each of ``compute_error``, ``compute_jacobian`` and ``compute_feedforward`` is called
-    once; mink's errors (a task without a target) become :class:`InvalidInput`.
+    once; the task's own errors become :class:`InvalidInput` naming the entry
+    (:func:`task_error`).
     """
     nv = configuration.model.nv
     try:
         e = task.compute_error(configuration)
         jac = task.compute_jacobian(configuration)
-        ff = (
-            task.compute_feedforward(configuration, dt)
-            if hasattr(task, "compute_feedforward")
-            else None
-        )
-    except mink.exceptions.MinkError as exc:
-        raise InvalidInput(f"{label(where, task)}: {exc}") from exc
+        ff = task.compute_feedforward(configuration, dt) if has_feedforward(task) else None
+    except (mink.exceptions.MinkError, TargetNotSet) as exc:
+        raise task_error(where, task, exc) from exc
     if type(e) is not np.ndarray or type(jac) is not np.ndarray:
         e, jac = np.asarray(e, dtype=float), np.asarray(jac, dtype=float)
     k = e.shape[0] if e.ndim == 1 else -1
@@ -187,8 +196,8 @@ def inequality_rows(
     nv = configuration.model.nv
     try:
         con = entry.compute_qp_inequalities(configuration, dt)
-    except mink.exceptions.MinkError as exc:
-        raise InvalidInput(f"{label(where, entry)}: {exc}") from exc
+    except (mink.exceptions.MinkError, TargetNotSet) as exc:
+        raise task_error(where, entry, exc) from exc
     if con.G is None and con.h is None:
         return np.zeros((0, nv)), np.zeros(0)
     g, h = check_rows(con.G, con.h, nv, label(where, entry))
@@ -203,6 +212,90 @@ def inequality_rows(
     if not keep.all():
         g, h = g[keep], h[keep]
     return cost * g, cost * h
+
+
+#: Eigenvalues of an objective's Hessian at most this times its largest (times nv) are
+#: taken as zero: the semi-definite case (the Cholesky factor is not used there).
+RANK_RTOL = 1e-12
+#: Symmetry asked of an objective's Hessian, relative to its largest entry.
+SYMMETRY_RTOL = 1e-9
+
+
+def objective_rows(
+    task: Any, configuration: mink.Configuration, where: Where
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""``(A, b)`` of an objective-only task: ``1/2 dq^T H dq + c^T dq`` as rows.
+
+    With ``H = L L^T`` (Cholesky), ``1/2 dq^T H dq + c^T dq = 1/2 |A dq - b|^2 - 1/2 |b|^2``
+    with ``A = L^T`` (nv, nv) and ``b = -L^{-1} c`` (nv,): the same scale as an equality
+    task's rows, whose mink objective is ``1/2 |A dq - b|^2`` up to a constant. When
+    ``H`` is only semi-definite (rank r < nv, e.g. a zero cost), the eigen-factorization
+    ``H = V diag(w) V^T`` gives r rows ``A = diag(sqrt w) V^T``, ``b = -diag(1/sqrt w)
+    V^T c``; ``c`` must then lie in the range of ``H`` (else the objective is unbounded
+    below).
+
+    Raises:
+        InvalidInput: naming the entry: ``H`` not (nv, nv), ``c`` not (nv,), a non-finite
+            value, ``H`` not symmetric or not positive semi-definite, ``c`` outside the
+            range of ``H``, or the task's own error (a mink ``dt`` not set).
+    """
+    nv = configuration.model.nv
+    try:
+        objective = task.compute_qp_objective(configuration)
+    except (mink.exceptions.MinkError, TargetNotSet) as exc:
+        raise task_error(where, task, exc) from exc
+    what = label(where, task)
+    try:
+        hess, lin = objective
+    except (TypeError, ValueError):
+        raise InvalidInput(
+            f"{what}: compute_qp_objective must return (H, c) (a mink.Objective), got {objective!r}"
+        ) from None
+    hess, lin = np.asarray(hess, dtype=float), np.asarray(lin, dtype=float)
+    if hess.shape != (nv, nv) or lin.shape != (nv,):
+        raise InvalidInput(
+            f"{what}: the objective's H must have shape ({nv}, {nv}) and c ({nv},) "
+            f"(nv = {nv} of the model), got {hess.shape} and {lin.shape}"
+        )
+    if not (np.all(np.isfinite(hess)) and np.all(np.isfinite(lin))):
+        raise InvalidInput(f"{what}: the objective's H and c must be finite, got {objective!r}")
+    scale = float(np.max(np.abs(hess), initial=0.0))
+    asym = float(np.max(np.abs(hess - hess.T), initial=0.0))
+    if asym > SYMMETRY_RTOL * scale:
+        raise InvalidInput(
+            f"{what}: the objective's H must be symmetric, got max |H - H^T| = {asym:.3g} "
+            f"(max |H| = {scale:.3g})"
+        )
+    if scale == 0.0:
+        if np.any(lin):
+            raise InvalidInput(f"{what}: the objective is unbounded below: H = 0, c = {lin!r}")
+        return np.zeros((0, nv)), np.zeros(0)
+    hess = 0.5 * (hess + hess.T)
+    try:
+        low = np.linalg.cholesky(hess)
+        diag = np.diag(low)
+        if float(np.min(diag)) ** 2 > nv * RANK_RTOL * scale:
+            return low.T.copy(), -np.linalg.solve(low, lin)
+    except np.linalg.LinAlgError:
+        pass
+    w, vecs = np.linalg.eigh(hess)
+    top = float(w[-1])
+    if w[0] < -math.sqrt(RANK_RTOL) * top:
+        raise InvalidInput(
+            f"{what}: the objective's H must be positive semi-definite, got the smallest "
+            f"eigenvalue {w[0]:.3g} (largest {top:.3g})"
+        )
+    keep = w > nv * RANK_RTOL * top
+    w, vecs = w[keep], vecs[:, keep]
+    proj = vecs.T @ lin
+    outside = float(np.linalg.norm(lin - vecs @ proj))
+    if outside > 1e-9 * float(np.linalg.norm(lin)):
+        raise InvalidInput(
+            f"{what}: the objective is unbounded below: c has a component of norm "
+            f"{outside:.3g} in the null space of H (rank {w.size} of {nv})"
+        )
+    root = np.sqrt(w)
+    return root[:, None] * vecs.T, -proj / root
 
 
 def default_limits(model: Any) -> list[Any]:
@@ -236,7 +329,8 @@ def stack(blocks: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.n
 
 
 def check_levels(levels: Any) -> list[list[Any]]:
-    """``levels`` as lists of entries, each a task or an inequality task, or InvalidInput."""
+    """``levels`` as lists of entries, each of a kind of :mod:`diffik.task_kinds`, or
+    InvalidInput naming the level and entry."""
     ok = isinstance(levels, Sequence) and not isinstance(levels, (str, bytes)) and len(levels)
     if not ok:
         raise InvalidInput(
@@ -250,12 +344,8 @@ def check_levels(levels: Any) -> list[list[Any]]:
                 " (wrap a single task in a list: [[task]])"
             )
         for i, entry in enumerate(level):
-            is_eq = hasattr(entry, "compute_error") and hasattr(entry, "compute_jacobian")
-            if not (hasattr(entry, "compute_qp_inequalities") or is_eq):
-                raise InvalidInput(
-                    f"{label((k, i), entry)}: {entry!r} is neither a task (compute_error, "
-                    "compute_jacobian) nor an inequality task (compute_qp_inequalities)"
-                )
+            if entry_kind(entry) is None:
+                raise InvalidInput(f"{label((k, i), entry)}: {refusal(entry)}")
         out.append(list(level))
     return out
 
