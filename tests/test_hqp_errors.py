@@ -89,10 +89,24 @@ def test_non_finite_values(planar3: Any) -> None:
 
 
 def test_task_without_target_is_an_input_error(planar3: Any) -> None:
+    """mink's tasks and diffik's alike: a labelled TargetNotSet, which is an InvalidInput."""
     cfg, levels = planar3
     posture = mink.PostureTask(cfg.model, cost=1.0)
-    with pytest.raises(diffik.InvalidInput, match=r"level 2, entry 1 \(PostureTask\): .*target"):
-        diffik.solve_ik(cfg, [levels[0], [posture]], 0.01)
+    tip = diffik.VelocityTask("tip")
+    for task, message in [
+        (posture, r"^level 2, entry 1 \(PostureTask\): .*target"),
+        (tip, r"^level 2, entry 1 \(VelocityTask\): VelocityTask\('tip', .*no position target"),
+    ]:
+        for solve in (
+            lambda t: diffik.solve_ik(cfg, [levels[0], [t]], 0.01),
+            lambda t: diffik.IKSolver(cfg.model, [levels[0], [t]], 0.01).solve(cfg),
+        ):
+            with pytest.raises(diffik.TargetNotSet, match=message) as info:
+                solve(task)
+            assert isinstance(info.value, diffik.InvalidInput)
+            assert isinstance(
+                info.value.__cause__, (mink.exceptions.TargetNotSet, diffik.TargetNotSet)
+            )
 
 
 def test_unknown_solver(planar3: Any) -> None:

@@ -113,7 +113,9 @@ CASES: list[tuple[str, Call, type[Exception], str]] = [
     ("VelocityTask", _unknown_frame, diffik.UnknownFrame,
      r"unknown site 'hand': the model's sites are tip"),
     ("VelocityTask", lambda w: diffik.solve_ik(w.cfg, [[diffik.VelocityTask("tip")]], 0.01),
-     diffik.TargetNotSet, r"VelocityTask\('tip', axes='xy'\) has no position target"),
+     diffik.TargetNotSet,
+     r"^level 1, entry 1 \(VelocityTask\): VelocityTask\('tip', axes='xy'\) has no position "
+     r"target"),
     ("JointTargetTask", lambda w: diffik.JointTargetTask(w.model, [0.0, 0.0]), E,
      r"q_des must have shape \(3,\), got \[0.0, 0.0\]"),
     ("JointTargetTask", lambda w: diffik.JointTargetTask(w.model, [0, math.inf, 0]), E,
