@@ -232,7 +232,8 @@ def objective_rows(
     ``H`` is only semi-definite (rank r < nv, e.g. a zero cost), the eigen-factorization
     ``H = V diag(w) V^T`` gives r rows ``A = diag(sqrt w) V^T``, ``b = -diag(1/sqrt w)
     V^T c``; ``c`` must then lie in the range of ``H`` (else the objective is unbounded
-    below).
+    below). The level residual reported for these rows, ``|A dq - b|``, is
+    ``sqrt(2 f(dq) + |b|^2)`` with ``f`` the objective: it is smallest at f's minimizer.
 
     Raises:
         InvalidInput: naming the entry: ``H`` not (nv, nv), ``c`` not (nv,), a non-finite

@@ -243,3 +243,14 @@ def test_objective_task_errors_are_labelled() -> None:
         match=r"^level 1, entry 1 \(NotAPair\): compute_qp_objective must return \(H, c\)",
     ):
         diffik.build_hierarchy(r.cfg, [[NotAPair()]], DT)
+
+
+def test_a_limit_must_be_an_inequality_task() -> None:
+    r = robot("arm")
+    levels = [[damping_task(r)]]
+    message = r"^limit 2 \(DampingTask\): .* has no compute_qp_inequalities"
+    limits = [mink.ConfigurationLimit(r.model), damping_task(r)]
+    with pytest.raises(diffik.InvalidInput, match=message):
+        diffik.IKSolver(r.model, levels, DT, limits=limits)
+    with pytest.raises(diffik.InvalidInput, match=message):
+        diffik.build_hierarchy(r.cfg, levels, DT, limits=limits)
