@@ -21,15 +21,41 @@ class InvalidInput(DiffIKError, ValueError):
 
 
 class UnknownScene(InvalidInput):
-    """A scene name that is neither a shipped scene nor a readable MJCF path."""
+    """A scene name that is none of: a shipped scene, ``planarN``, a readable MJCF path,
+    a MuJoCo Menagerie robot name.
 
-    def __init__(self, name: str, available: Iterable[str]):
+    Attributes:
+        name: the name asked for.
+        available: the shipped scene names.
+        note: what the message adds about Menagerie names (close matches, or the
+            extra to install), if anything.
+    """
+
+    def __init__(self, name: str, available: Iterable[str], note: str | None = None):
         self.name = name
         self.available = sorted(available)
+        self.note = note
+        shipped = ", ".join(self.available) or "(no shipped scenes found)"
         super().__init__(
-            f"unknown scene {name!r}: expected one of {', '.join(self.available)}, "
-            "'planarN' (a generated N-link planar arm) or a path to an MJCF file"
+            f"unknown scene {name!r}: expected one of {shipped}, "
+            "'planarN' (a generated N-link planar arm), a path to an MJCF file "
+            "or a MuJoCo Menagerie robot name" + (f" ({note})" if note else "")
         )
+
+
+class RobotUnavailable(DiffIKError):
+    """A MuJoCo Menagerie robot that exists but cannot be loaded here: its download
+    failed, ``MENAGERIE_ROOT`` lacks its folder, or its model does not compile.
+
+    Attributes:
+        name: the robot (``"unitree_g1"``, or ``"unitree_g1:g1"`` with an entry point).
+        reason: why it cannot be loaded.
+    """
+
+    def __init__(self, name: str, reason: str):
+        self.name = name
+        self.reason = reason
+        super().__init__(f"MuJoCo Menagerie robot {name!r} is unavailable: {reason}")
 
 
 class UnknownSolver(InvalidInput):

@@ -1,4 +1,12 @@
-"""Scenes: the shipped MJCF files, and a generator for planar n-link arms.
+"""Scenes: the shipped MJCF files, a generator for planar n-link arms, Menagerie robots.
+
+:func:`load_scene` takes a shipped scene's name, ``"planarN"``, an MJCF path or a
+MuJoCo Menagerie robot name (through the optional ``mujoco-menagerie`` loader,
+``pip install 'diffik[robots]'``).
+
+The shipped scenes live in the repository's top-level ``scenes/`` folder; a wheel
+carries them as the package data of ``diffik._scenes`` (``pyproject.toml`` maps
+that package onto ``scenes/``), found through :mod:`importlib.resources`.
 
 A planar arm lies in the world's x-y plane: link ``i`` has length ``links[i]``
 along its body's x axis and turns about z through hinge joint ``joint{i+1}``;
@@ -12,18 +20,41 @@ what diffik needs beyond MuJoCo's own fields:
 
 from __future__ import annotations
 
+import difflib
 import re
 from collections.abc import Sequence
+from importlib import resources
 from pathlib import Path
+from types import ModuleType
 
 import mink
 import mujoco
 import numpy as np
 
-from .exceptions import InvalidInput, UnknownScene
+from .exceptions import InvalidInput, RobotUnavailable, UnknownScene
 
-SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
-"""The repository's ``scenes/`` folder (present in a source checkout)."""
+
+def _find_scenes_dir() -> Path:
+    """Where the shipped scenes are: the checkout's ``scenes/`` or ``diffik/_scenes``.
+
+    In a source checkout (the package's parent holds ``pyproject.toml`` and
+    ``scenes/``: ``PYTHONPATH`` or an editable install, which maps ``diffik._scenes``
+    onto that very folder) the checkout's own ``scenes/``, so that a checkout on
+    ``PYTHONPATH`` never reads another checkout's editable install; otherwise (a
+    wheel) the installed package data ``diffik/_scenes``.
+    """
+    top = Path(__file__).resolve().parent.parent
+    if (top / "pyproject.toml").is_file() and (top / "scenes").is_dir():
+        return top / "scenes"
+    return Path(str(resources.files("diffik").joinpath("_scenes")))
+
+
+SCENES_DIR = _find_scenes_dir()
+"""The folder of the shipped ``*.xml`` scenes (the checkout's ``scenes/``, or the
+installed package data ``diffik/_scenes``)."""
+
+#: The optional extra that brings the Menagerie loader.
+ROBOTS_EXTRA = "pip install 'diffik[robots]'"
 
 _PLANAR_NAME = re.compile(r"^planar(\d+)$")
 
@@ -162,16 +193,29 @@ def scene_names() -> list[str]:
 def load_scene(name: str | Path) -> mujoco.MjModel:
     """Load a scene by name or path.
 
+    Tried in this order: an MJCF path, a shipped scene name, ``"planarN"``, a MuJoCo
+    Menagerie robot.
+
     Args:
         name: a shipped scene name (``"planar3"``, ``"planar7"``, ``"arm7"``),
             ``"planarN"`` for a generated N-link planar arm with links summing to
-            12 m, or a path to an MJCF file.
+            12 m, a path to an MJCF file, or a MuJoCo Menagerie robot name
+            (``"unitree_g1"``, ``"kuka_iiwa_14"``; its default scene, with floor and
+            light) optionally with an entry point (``"unitree_g1:g1"``, the robot
+            alone). Menagerie robots need the ``mujoco-menagerie`` package
+            (``pip install 'diffik[robots]'``); it downloads a robot on first use,
+            or reads ``$MENAGERIE_ROOT/<name>`` when ``MENAGERIE_ROOT`` is set.
 
     Returns:
         The compiled MuJoCo model.
 
     Raises:
-        UnknownScene: the name is none of these.
+        UnknownScene: the name is none of these (the message lists the shipped
+            scenes, the closest Menagerie names, or the extra to install when the
+            Menagerie loader is missing).
+        RobotUnavailable: a Menagerie robot that cannot be loaded here: its
+            download failed, ``MENAGERIE_ROOT`` has no folder for it, or it does
+            not compile.
     """
     text = str(name)
     path = Path(text)
@@ -186,7 +230,69 @@ def load_scene(name: str | Path) -> mujoco.MjModel:
     if match and int(match.group(1)) >= 1:
         n = int(match.group(1))
         return mujoco.MjModel.from_xml_string(planar_arm_xml([12.0 / n] * n))
-    raise UnknownScene(text, scene_names())
+    return _load_menagerie(text)
+
+
+def _menagerie() -> ModuleType | None:
+    """The ``mujoco_menagerie`` module, or ``None`` when it is not installed."""
+    try:
+        import mujoco_menagerie
+    except ImportError:
+        return None
+    return mujoco_menagerie
+
+
+def _load_menagerie(text: str) -> mujoco.MjModel:
+    """Compile the Menagerie robot ``name`` or ``name:entry`` (see :func:`load_scene`)."""
+    mm = _menagerie()
+    if mm is None:
+        raise UnknownScene(text, scene_names(), f"those need the optional loader: {ROBOTS_EXTRA}")
+    robot_name, _, entry_name = text.partition(":")
+    names = mm.names()
+    if robot_name not in names:
+        close = difflib.get_close_matches(robot_name, names, n=3, cutoff=0.6)
+        hint = f"closest: {', '.join(map(repr, close))}; " if close else ""
+        raise UnknownScene(
+            text, scene_names(), f"{hint}`mujoco-menagerie names` lists all {len(names)}"
+        )
+    robot = mm.get(robot_name)
+    entry = entry_name or None
+    if entry is not None and entry not in robot.entry_names:
+        raise UnknownScene(
+            text,
+            scene_names(),
+            f"{robot_name!r} has no entry point {entry!r}; "
+            f"its entry points are {', '.join(robot.entry_names)}",
+        )
+    cache = mm.Cache()
+    if cache.root is not None and not (cache.root / robot_name).is_dir():
+        raise RobotUnavailable(
+            text,
+            f"MENAGERIE_ROOT={cache.root} has no folder {robot_name!r} (put the robot's "
+            "Menagerie folder there, or unset MENAGERIE_ROOT to download it)",
+        )
+    try:
+        return robot.model(entry, cache)
+    except mm.DownloadError as exc:
+        raise RobotUnavailable(
+            text,
+            f"it is not in the download cache {str(cache.dir)!r} and downloading it failed "
+            f"({_one_line(exc)}); without internet, set MENAGERIE_ROOT to a local "
+            f"Menagerie tree holding the {robot_name!r} folder",
+        ) from None
+    except mm.MenagerieError as exc:
+        raise RobotUnavailable(text, _one_line(exc)) from None
+    except ValueError as exc:  # MuJoCo's compile errors
+        where = "MENAGERIE_ROOT" if cache.root is not None else "the download cache"
+        raise RobotUnavailable(
+            text, f"its entry point does not compile from {where}: {_one_line(exc)}"
+        ) from None
+
+
+def _one_line(exc: BaseException, limit: int = 300) -> str:
+    """An exception's message on one line, at most ``limit`` characters."""
+    text = " ".join(str(exc).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _custom_numeric(model: mujoco.MjModel, name: str) -> np.ndarray | None:

@@ -1,5 +1,6 @@
 """Scenes: the shipped MJCF files, the planar generator, load_scene's errors."""
 
+import sys
 from typing import Any
 
 import mink
@@ -57,6 +58,18 @@ def test_unknown_scene_lists_the_scenes() -> None:
         diffik.load_scene("nope")
     with pytest.raises(diffik.UnknownScene, match=r"missing\.xml"):
         diffik.load_scene("missing.xml")
+
+
+def test_loader_not_installed_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "mujoco_menagerie", None)  # import raises ImportError
+    with pytest.raises(diffik.UnknownScene) as info:
+        diffik.load_scene("unitree_g1")
+    assert "\n" not in str(info.value)
+    assert str(info.value).endswith(
+        "or a MuJoCo Menagerie robot name "
+        "(those need the optional loader: pip install 'diffik[robots]')"
+    )
+    assert diffik.load_scene("arm7").nq == 7  # the shipped scenes need no loader
 
 
 @pytest.mark.parametrize(

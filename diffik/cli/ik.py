@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ..exceptions import InvalidInput, UnknownScene
+from ..exceptions import InvalidInput, RobotUnavailable, UnknownScene
 from ..position_ik import SEED_SETTINGS, TIGHT_SETTINGS, PositionIKSettings, solve_position_ik
 from ..scenes import load_scene, planar_links
 from .common import CLIError, parse_vector
@@ -37,7 +37,7 @@ def planar_scene_links(scene: str) -> np.ndarray:
     """The link lengths [m] of a planar-arm scene, or a one-line :class:`CLIError`."""
     try:
         model = load_scene(scene)
-    except UnknownScene as exc:
+    except (UnknownScene, RobotUnavailable) as exc:
         raise CLIError(f"--scene: {exc}") from None
     except ValueError as exc:  # MuJoCo's parse errors
         detail = " ".join(str(exc).split())[:300]

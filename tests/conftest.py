@@ -1,0 +1,69 @@
+"""Shared test set-up: MuJoCo Menagerie robots from a local tree, skipped when absent.
+
+- ``MENAGERIE_ROOT`` defaults to ``<repo>/../shared/menagerie`` when that folder exists
+  (the machines here cannot download; a ``MENAGERIE_ROOT`` already set wins).
+- The fixture ``menagerie_model`` is a function ``(name, entry=None) -> mujoco.MjModel``:
+  the robot's default scene (or the named entry point) through ``diffik.load_scene``,
+  compiled once per session and handed out as a fresh copy. It skips the test, saying
+  why, when ``mujoco_menagerie`` is not installed or the robot is not on disk
+  (``MENAGERIE_ROOT`` lacks its folder; or no ``MENAGERIE_ROOT`` and not in the loader's
+  download cache): tests never download. ::
+
+      def test_g1_stands(menagerie_model):
+          model = menagerie_model("unitree_g1")            # the scene: floor and light
+          arm = menagerie_model("kuka_iiwa_14", "iiwa14")  # the arm alone
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import mujoco
+import pytest
+
+import diffik
+
+LOCAL_MENAGERIE = Path(__file__).resolve().parent.parent.parent / "shared" / "menagerie"
+if LOCAL_MENAGERIE.is_dir():
+    os.environ.setdefault("MENAGERIE_ROOT", str(LOCAL_MENAGERIE))
+
+_COMPILED: dict[tuple[str, str | None], mujoco.MjModel] = {}
+
+
+def menagerie_skip_reason(name: str) -> str | None:
+    """Why the Menagerie robot ``name`` cannot be loaded offline here, or ``None``."""
+    try:
+        import mujoco_menagerie as mm
+    except ImportError:
+        return "mujoco_menagerie is not installed (pip install 'diffik[robots]')"
+    root = os.environ.get("MENAGERIE_ROOT")
+    if root:
+        if not (Path(root) / name).is_dir():
+            return f"Menagerie robot {name!r} is not on disk: MENAGERIE_ROOT={root} lacks it"
+        return None
+    if not mm.Cache().is_cached(mm.get(name)):
+        return (
+            f"Menagerie robot {name!r} is not in the download cache and tests never "
+            f"download: set MENAGERIE_ROOT (e.g. to {LOCAL_MENAGERIE})"
+        )
+    return None
+
+
+def load_menagerie_model(name: str, entry: str | None = None) -> mujoco.MjModel:
+    """A fresh copy of the Menagerie robot ``name`` (entry point ``entry``); skips if absent."""
+    reason = menagerie_skip_reason(name)
+    if reason is not None:
+        pytest.skip(reason)
+    key = (name, entry)
+    if key not in _COMPILED:
+        _COMPILED[key] = diffik.load_scene(f"{name}:{entry}" if entry else name)
+    return copy.deepcopy(_COMPILED[key])
+
+
+@pytest.fixture
+def menagerie_model() -> Callable[..., mujoco.MjModel]:
+    """``menagerie_model(name, entry=None)``: see :func:`load_menagerie_model`."""
+    return load_menagerie_model
