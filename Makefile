@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.diffik-installed
 
-.PHONY: demo test lint bench bench-quick soak install clean
+.PHONY: demo test lint wheel-check bench bench-quick soak install clean
 
 install: $(STAMP)
 
@@ -25,6 +25,11 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy diffik tests benchmarks
+
+# Build the wheel, install it in a fresh venv in a temporary directory outside the
+# checkout and run `diffik run --scene arm7 --json` there (needs only python3 and pip).
+wheel-check:
+	bash .ci/wheel-check $(PYTHON)
 
 # The full sweep (about 5 minutes) into benchmarks/results/; rows already measured
 # are skipped (diffik bench --fresh measures everything again).
