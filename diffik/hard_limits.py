@@ -1,20 +1,21 @@
 r"""Hard limits as rows ``G dq <= h``, with a fast path for box limits.
 
 Any ``mink.Limit`` gives its rows through ``compute_qp_inequalities``; mink's box limits
-(ConfigurationLimit, VelocityLimit) come from cached index arrays instead, with the box
-``lb <= dq <= ub`` they imply (:mod:`diffik.box_limits`).
+(ConfigurationLimit, VelocityLimit) come from cached index arrays instead
+(:mod:`diffik.box_limits`). Either way the unit rows ``+-e_i`` make the box
+``lb <= dq <= ub`` (DAQP's simple bounds; ``+-inf`` at the dofs no row bounds) and only
+the other rows are ``general``.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import mink
 import numpy as np
 
-from .box_limits import BoxBuffers, BoxStack, stack_of
+from .box_limits import BoxBuffers, stack_of
 from .exceptions import InfeasibleLimits, InvalidInput
 from .rows import entry_name, inequality_rows, label
 
@@ -39,15 +40,40 @@ class HardRows(NamedTuple):
     general: np.ndarray
 
 
-def _full_box(stack: BoxStack, q: np.ndarray, dt: float, nv: int) -> HardRows:
-    """The vectorized case: every box limit covers all dofs, in order."""
-    out = BoxBuffers(stack)
-    out.fill(q, dt)
-    return HardRows(stack.g, out.h, stack.names, stack.slices, (out.lb, out.ub), stack.general)
+def unit_box(
+    g: np.ndarray, h: np.ndarray
+) -> tuple[tuple[np.ndarray, np.ndarray] | None, np.ndarray]:
+    """The box implied by the rows of ``g`` that are ``+-e_i``, and the other rows.
+
+    Args:
+        g: (r, nv) rows; h: (r,) their bounds.
+
+    Returns:
+        ``(box, general)``: ``(lb, ub)`` (nv,) each, ``+-inf`` where no unit row bounds a
+        dof (``None`` when no row is a unit row), and the indices of the other rows.
+    """
+    nv = g.shape[1]
+    if not g.shape[0]:
+        return None, np.zeros(0, dtype=int)
+    dof = np.argmax(np.abs(g), axis=1)
+    coef = g[np.arange(g.shape[0]), dof]
+    unit = (np.count_nonzero(g, axis=1) == 1) & (np.abs(coef) == 1.0)
+    if not unit.any():
+        return None, np.arange(g.shape[0])
+    lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+    up, low = unit & (coef > 0), unit & (coef < 0)
+    np.minimum.at(ub, dof[up], h[up])
+    np.maximum.at(lb, dof[low], -h[low])
+    return (lb, ub), np.flatnonzero(~unit)
 
 
 def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: float) -> HardRows:
     """Evaluate the hard limits at ``configuration``.
+
+    Box limits (:mod:`diffik.box_limits`) give their rows from cached index arrays; any
+    other list of limits gives mink's own rows, and the rows among them that are unit
+    rows ``+-e_i`` (every ConfigurationLimit and VelocityLimit row, the angular rows of a
+    FreeJointVelocityLimit) make the box, the rest are ``general``.
 
     Args:
         configuration: the robot configuration.
@@ -55,37 +81,23 @@ def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: floa
         dt: integration time step [s].
 
     Raises:
-        InvalidInput: a limit without ``compute_qp_inequalities``, or bad rows.
+        InvalidInput: a limit without ``compute_qp_inequalities``, bad rows, a limit built
+            on a model of other sizes.
     """
     model = configuration.model
     nv = model.nv
     if not limits:
         return HardRows(np.zeros((0, nv)), np.zeros(0), (), (), None, np.zeros(0, dtype=int))
-    stack = stack_of(limits, nv, model)
-    if stack is not None:
-        q = configuration.data.qpos
-        if stack.full:
-            return _full_box(stack, q, dt, nv)
-        lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
-        parts: list[np.ndarray] = []
-        for plan in stack.plans:
-            idx = plan.idx
-            if plan.kind == "velocity":
-                up = low = dt * plan.upper
-            else:
-                qi = q[idx]
-                up, low = plan.gain * (plan.upper - qi), plan.gain * (qi - plan.lower)
-            parts += (up, low)
-            ub[idx] = np.minimum(ub[idx], up)
-            lb[idx] = np.maximum(lb[idx], -low)
-        h = np.concatenate(parts)
-        if not math.isfinite(h.sum()):
-            raise InvalidInput(f"the configuration q must be finite, got {q!r}")
-        return HardRows(stack.g, h, stack.names, stack.slices, (lb, ub), stack.general)
-    blocks, names, slices, start = [], [], [], 0
     for i, limit in enumerate(limits):
         if not hasattr(limit, "compute_qp_inequalities"):
             raise InvalidInput(f"{label((-1, i), limit)}: {limit!r} has no compute_qp_inequalities")
+    stack = stack_of(limits, nv, model)
+    if stack is not None:
+        out = BoxBuffers(stack)
+        out.fill(configuration.data.qpos, dt)
+        return HardRows(stack.g, out.h, stack.names, stack.slices, (out.lb, out.ub), stack.general)
+    blocks, names, slices, start = [], [], [], 0
+    for i, limit in enumerate(limits):
         g, h = inequality_rows(limit, configuration, dt, (-1, i))
         if g.shape[0]:
             blocks.append((g, h))
@@ -96,7 +108,8 @@ def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: floa
         return HardRows(np.zeros((0, nv)), np.zeros(0), (), (), None, np.zeros(0, dtype=int))
     g = np.vstack([b[0] for b in blocks]) if len(blocks) > 1 else blocks[0][0]
     h = np.concatenate([b[1] for b in blocks]) if len(blocks) > 1 else blocks[0][1]
-    return HardRows(g, h, tuple(names), tuple(slices), None, np.arange(g.shape[0]))
+    box, general = unit_box(g, h)
+    return HardRows(g, h, tuple(names), tuple(slices), box, general)
 
 
 def check_feasible(g: np.ndarray, h: np.ndarray, names: Sequence[str]) -> None:

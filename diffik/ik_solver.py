@@ -49,6 +49,7 @@ from .rows import (
     check_configuration,
     check_dt,
     check_levels,
+    check_limit_model,
     default_limits,
     evaluate_task,
     fill_equality_rows,
@@ -113,6 +114,7 @@ class IKSolver:
                 raise InvalidInput(
                     f"{label((-1, i), limit)}: {limit!r} has no compute_qp_inequalities"
                 )
+            check_limit_model(limit, model, (-1, i))
         self._box: BoxStack | None = box_stack(self.limits, model)
         # Per equality task: (task, where, e shape, J shape, kept rows, has feed-forward,
         # its A rows, its b rows), the rows being views into self._rows.

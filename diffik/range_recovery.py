@@ -21,10 +21,18 @@ other box rows:
            \Delta q \ge \min(g (q_{min} - q), v_{max} dt),
 
 so the box always contains a step toward the range, the fastest the velocity limit
-allows: the joint recovers at ``v_max`` and the velocity limit is never broken. Inside
-the range nothing changes (the bounds already contain 0). Only axis-aligned rows (one
-nonzero coefficient, as mink's box limits have) are clipped; general rows are left as
-they are (their conflicts are reported as :class:`~diffik.exceptions.InfeasibleLimits`).
+allows: the joint recovers at ``v_max`` and the velocity limit is never broken. Only
+axis-aligned rows (one nonzero coefficient, as mink's box limits have) are clipped;
+general rows are left as they are (their conflicts are reported as
+:class:`~diffik.exceptions.InfeasibleLimits`).
+
+When it acts: only when a position row contradicts the velocity interval of its dof,
+that is when the joint is outside its range by more than ``v_max dt / g`` (the tolerance,
+per dof: what one step at the velocity limit takes back; 3.3e-2 rad for 3 rad/s, dt 0.01,
+g 0.95). Within that, the rows already allow a step back toward the range (a joint
+resting on its limit, outside by round-off, gives ``h ~ -1e-16``) and nothing is changed:
+the same rows, the same object. The test is the box's emptiness when every row is in the
+box (a few numpy calls), else the vectorized clip itself; there are no Python loops.
 """
 
 from __future__ import annotations
@@ -48,18 +56,55 @@ def position_rows(hard: HardRows, limits: Sequence[Any]) -> np.ndarray:
     return mask
 
 
-def needs_recovery(hard: HardRows, limits: Sequence[Any]) -> bool:
-    """Whether a position-limit row excludes the zero step (a joint outside its range).
+def _axis_rows(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(single, dof, coef)`` (r,) each: rows with one nonzero, its column and value."""
+    single = np.count_nonzero(g, axis=1) == 1
+    dof = np.argmax(np.abs(g), axis=1)
+    return single, dof, g[np.arange(g.shape[0]), dof]
 
-    With box limits the test is the box's emptiness (cheap: the hot path of a loop).
+
+def _clipped(hard: HardRows, limits: Sequence[Any]) -> np.ndarray | None:
+    """The position-limit bounds clipped to the velocity interval, ``None`` if unchanged."""
+    g, h = hard.G, hard.h
+    nv = g.shape[1]
+    pos = position_rows(hard, limits)
+    if not pos.any():
+        return None
+    single, dof, coef = _axis_rows(g)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = h / coef
+    # The velocity-feasible interval [lo, hi] of each dof from the other axis-aligned rows.
+    lo, hi = np.full(nv, -np.inf), np.full(nv, np.inf)
+    other = single & ~pos
+    up, low = other & (coef > 0), other & (coef < 0)
+    np.minimum.at(hi, dof[up], bound[up])
+    np.maximum.at(lo, dof[low], bound[low])
+    rows = np.flatnonzero(single & pos)
+    c = coef[rows]
+    edge = np.where(c > 0, lo[dof[rows]], hi[dof[rows]])  # the far side of the interval
+    with np.errstate(invalid="ignore"):
+        wanted = c * edge
+    clip = np.isfinite(edge) & (wanted > h[rows])
+    if not clip.any():
+        return None
+    out = np.array(h, dtype=float)
+    out[rows[clip]] = wanted[clip]
+    return out
+
+
+def needs_recovery(hard: HardRows, limits: Sequence[Any]) -> bool:
+    """Whether a position-limit row contradicts the velocity limit of its dof.
+
+    That is a joint outside its range by more than ``v_max dt / gain`` (see the module
+    notes). When every row is in the box the test is the box's emptiness (cheap: the hot
+    path of a loop).
     """
     if not hard.G.shape[0]:
         return False
-    if hard.box is not None:
+    if hard.box is not None and hard.general is not None and not hard.general.size:
         lb, ub = hard.box
         return bool(np.subtract(ub, lb).min() < 0.0)
-    pos = position_rows(hard, limits)
-    return bool(pos.any() and hard.h[pos].min() < 0.0)
+    return _clipped(hard, limits) is not None
 
 
 def recover_range(hard: HardRows, limits: Sequence[Any]) -> HardRows:
@@ -70,37 +115,31 @@ def recover_range(hard: HardRows, limits: Sequence[Any]) -> HardRows:
         limits: the limits they came from.
 
     Returns:
-        ``hard`` itself when no joint is outside its range, else new rows (and box).
+        ``hard`` itself when no joint is outside its range by more than what one step at
+        its velocity limit takes back, else new rows (and box).
     """
-    if not needs_recovery(hard, limits):
+    if not hard.G.shape[0]:
         return hard
-    g, h = hard.G, np.array(hard.h, dtype=float)
-    nv = g.shape[1]
-    single = np.count_nonzero(g, axis=1) == 1
-    dof = np.argmax(np.abs(g), axis=1)
-    coef = g[np.arange(g.shape[0]), dof]
-    pos = position_rows(hard, limits)
-    # The velocity-feasible interval [lo, hi] of each dof from the other axis-aligned rows.
-    lo, hi = np.full(nv, -np.inf), np.full(nv, np.inf)
-    for r in np.flatnonzero(single & ~pos):
-        bound = h[r] / coef[r]
-        if coef[r] > 0:
-            hi[dof[r]] = min(hi[dof[r]], bound)
-        else:
-            lo[dof[r]] = max(lo[dof[r]], bound)
-    for r in np.flatnonzero(single & pos):
-        i, c = dof[r], coef[r]
-        edge = lo[i] if c > 0 else hi[i]  # the far side of the velocity interval
-        if np.isfinite(edge):
-            h[r] = max(h[r], c * edge)
+    if hard.box is not None and hard.general is not None and not hard.general.size:
+        lb, ub = hard.box
+        if np.subtract(ub, lb).min() >= 0.0:
+            return hard
+    h = _clipped(hard, limits)
+    if h is None:
+        return hard
+    g = hard.G
     box = hard.box
     if box is not None:
+        nv = g.shape[1]
+        single, dof, coef = _axis_rows(g)
+        covered = single.copy()
+        if hard.general is not None:
+            covered[hard.general] = False  # the rows the box does not hold
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = h / coef
         lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
-        for r in np.flatnonzero(single):
-            bound = h[r] / coef[r]
-            if coef[r] > 0:
-                ub[dof[r]] = min(ub[dof[r]], bound)
-            else:
-                lb[dof[r]] = max(lb[dof[r]], bound)
+        up, low = covered & (coef > 0), covered & (coef < 0)
+        np.minimum.at(ub, dof[up], bound[up])
+        np.maximum.at(lb, dof[low], bound[low])
         box = (lb, ub)
     return HardRows(g, h, hard.names, hard.slices, box, hard.general)

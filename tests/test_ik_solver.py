@@ -138,7 +138,9 @@ def test_soft_inequality_levels_and_general_hard_limits(planar3: mujoco.MjModel)
     for q in walk(3, 6, seed=3):
         cfg.update(q)
         built = ik.build(cfg)
-        assert built.box is None and built.levels[0].C.shape[0] == 1  # the general paths
+        # The general path (JointRangeTask is no box limit), its unit rows still a box.
+        assert ik._box is None and built.levels[0].C.shape[0] == 1
+        assert built.box is not None and built.general is not None and not built.general.size
         assert_same_hierarchy(built, diffik.build_hierarchy(cfg, levels, DT, limits))
         np.testing.assert_allclose(
             ik.solve(cfg).dq,
