@@ -12,7 +12,7 @@ of the identity at the limited dofs, in the limit's own order):
 
 For those (exact types, not subclasses) the rows come from cached index arrays
 (:class:`BoxStack`, one per list of limits), and the box they imply (the intersection
-of all box limits, ``+-inf`` at the dofs none of them covers) is reported too, so DAQP
+of all box limits, ``+-NO_BOUND`` at the dofs none of them covers) is reported too, so DAQP
 can take it as simple bounds. :class:`BoxBuffers` writes ``h``, ``lb`` and ``ub`` in
 place with a handful of numpy calls, on the union of the limited dofs. Their values
 equal mink's to round-off (checked by the tests). :mod:`diffik.hard_limits` uses them
@@ -33,7 +33,12 @@ import numpy as np
 from .exceptions import InvalidInput
 from .rows import check_limit_model, entry_name
 
-__all__ = ["BoxBuffers", "BoxStack", "box_stack", "stack_of"]
+__all__ = ["NO_BOUND", "BoxBuffers", "BoxStack", "box_stack", "stack_of"]
+
+#: The bound of a dof no limit bounds, ``lb = -NO_BOUND``, ``ub = NO_BOUND`` [rad or m]:
+#: DAQP's own infinity. Not ``inf``: DAQP returned NaN steps on a reused workspace with
+#: infinite simple bounds (a floating base, 3 levels, measured), never with 1e30.
+NO_BOUND = 1e30
 
 _PLANS: dict[int, tuple[Any, _BoxPlan | None]] = {}
 _STACKS: dict[tuple[int, ...], tuple[tuple[Any, ...], BoxStack]] = {}
@@ -239,8 +244,8 @@ class BoxBuffers:
     Row block ``j`` (one per limit and side) is ``h_j = const_j + dt per_dt_j + slope_j q``
     on the limited dofs: ``gain (q_max - q)``, ``gain (q - q_min)`` for a
     ConfigurationLimit, ``dt v_max`` twice for a VelocityLimit [rad]; ``ub`` is the least
-    upper bound, ``lb`` the greatest lower, ``+inf`` and ``-inf`` at the dofs no limit
-    covers. The views of the blocks are made once, so a step is a handful of numpy calls.
+    upper bound, ``lb`` the greatest lower, ``NO_BOUND`` and ``-NO_BOUND`` at the dofs no
+    limit covers. The views of the blocks are made once, so a step is a handful of numpy calls.
     """
 
     def __init__(self, stack: BoxStack):
@@ -255,7 +260,7 @@ class BoxBuffers:
         self.h = self._blocks.reshape(-1) if stack.take is None else np.empty(stack.take.size)
         # ub and lb are the two rows of one buffer: one reduction writes both.
         self._bounds = np.empty((2, nv))
-        self._bounds[0], self._bounds[1] = np.inf, -np.inf  # dofs no limit covers
+        self._bounds[0], self._bounds[1] = NO_BOUND, -NO_BOUND  # dofs no limit covers
         self.ub, self.lb = self._bounds[0], self._bounds[1]
         dofs = stack.dofs
         self._scatter = None if isinstance(dofs, slice) else dofs

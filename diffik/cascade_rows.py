@@ -9,10 +9,11 @@ writes them in ``z``: ``G Z z <= h - G dq*``.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from .box_limits import NO_BOUND
 
 if TYPE_CHECKING:
     from .problem import Hierarchy, Level
@@ -54,20 +55,17 @@ def hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
 
     ConfigurationLimit and VelocityLimit give two parallel rows per dof and direction;
     active together they are linearly dependent, which active-set solvers (quadprog)
-    fail on. ``hierarchy.box`` is their intersection.
+    fail on. ``hierarchy.box`` is their intersection; a dof no limit bounds
+    (``+-NO_BOUND`` or ``+-inf``) gets no row.
     """
     if hierarchy.box is None:
         return hierarchy.G, hierarchy.h
     lb, ub = hierarchy.box
     general = hierarchy.general
-    if (
-        general is not None
-        and not general.size
-        and math.isfinite(np.add.reduce(lb) - np.add.reduce(ub))
-    ):
+    up, low = np.abs(ub) < NO_BOUND, np.abs(lb) < NO_BOUND  # NaN: not a bound
+    if general is not None and not general.size and up.all() and low.all():
         return box_rows(hierarchy.nv), np.concatenate([ub, -lb])
     eye = np.eye(hierarchy.nv)
-    up, low = np.isfinite(ub), np.isfinite(lb)
     g_gen = hierarchy.G if general is None else hierarchy.G[general]
     h_gen = hierarchy.h if general is None else hierarchy.h[general]
     return (

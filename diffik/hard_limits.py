@@ -3,7 +3,7 @@ r"""Hard limits as rows ``G dq <= h``, with a fast path for box limits.
 Any ``mink.Limit`` gives its rows through ``compute_qp_inequalities``; mink's box limits
 (ConfigurationLimit, VelocityLimit) come from cached index arrays instead
 (:mod:`diffik.box_limits`). Either way the unit rows ``+-e_i`` make the box
-``lb <= dq <= ub`` (DAQP's simple bounds; ``+-inf`` at the dofs no row bounds) and only
+``lb <= dq <= ub`` (DAQP's simple bounds; ``+-NO_BOUND`` at the dofs no row bounds) and only
 the other rows are ``general``.
 """
 
@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import mink
 import numpy as np
 
-from .box_limits import BoxBuffers, stack_of
+from .box_limits import NO_BOUND, BoxBuffers, stack_of
 from .exceptions import InfeasibleLimits, InvalidInput
 from .rows import entry_name, inequality_rows, label
 
@@ -49,8 +49,8 @@ def unit_box(
         g: (r, nv) rows; h: (r,) their bounds.
 
     Returns:
-        ``(box, general)``: ``(lb, ub)`` (nv,) each, ``+-inf`` where no unit row bounds a
-        dof (``None`` when no row is a unit row), and the indices of the other rows.
+        ``(box, general)``: ``(lb, ub)`` (nv,) each, ``-+NO_BOUND`` where no unit row
+        bounds a dof (``None`` when no row is a unit row), and the indices of the other rows.
     """
     nv = g.shape[1]
     if not g.shape[0]:
@@ -60,7 +60,7 @@ def unit_box(
     unit = (np.count_nonzero(g, axis=1) == 1) & (np.abs(coef) == 1.0)
     if not unit.any():
         return None, np.arange(g.shape[0])
-    lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+    lb, ub = np.full(nv, -NO_BOUND), np.full(nv, NO_BOUND)
     up, low = unit & (coef > 0), unit & (coef < 0)
     np.minimum.at(ub, dof[up], h[up])
     np.maximum.at(lb, dof[low], -h[low])

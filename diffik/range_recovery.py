@@ -43,6 +43,7 @@ from typing import Any
 import mink
 import numpy as np
 
+from .box_limits import NO_BOUND
 from .hard_limits import HardRows
 
 
@@ -137,7 +138,7 @@ def recover_range(hard: HardRows, limits: Sequence[Any]) -> HardRows:
             covered[hard.general] = False  # the rows the box does not hold
         with np.errstate(divide="ignore", invalid="ignore"):
             bound = h / coef
-        lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+        lb, ub = np.full(nv, -NO_BOUND), np.full(nv, NO_BOUND)
         up, low = covered & (coef > 0), covered & (coef < 0)
         np.minimum.at(ub, dof[up], bound[up])
         np.maximum.at(lb, dof[low], bound[low])
