@@ -33,7 +33,7 @@ import numpy as np
 from .exceptions import InvalidInput
 from .rows import check_limit_model, entry_name
 
-__all__ = ["NO_BOUND", "BoxBuffers", "BoxStack", "box_stack", "stack_of"]
+__all__ = ["NO_BOUND", "BoxBuffers", "BoxStack", "box_split", "box_stack", "stack_of"]
 
 #: The bound of a dof no limit bounds, ``lb = -NO_BOUND``, ``ub = NO_BOUND`` [rad or m]:
 #: DAQP's own infinity. Not ``inf``: DAQP returned NaN steps on a reused workspace with
@@ -44,6 +44,7 @@ _PLANS: dict[int, tuple[Any, _BoxPlan | None]] = {}
 _STACKS: dict[tuple[int, ...], tuple[tuple[Any, ...], BoxStack]] = {}
 #: The stack used last (a control loop passes the same limits every step).
 _LAST: list[tuple[tuple[Any, ...], BoxStack] | None] = [None]
+_SPLITS: dict[tuple[int, ...], tuple[tuple[Any, ...], int, int, tuple[int, ...], Any]] = {}
 
 
 @dataclass(frozen=True)
@@ -108,10 +109,10 @@ def _plan(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan |
     Raises:
         InvalidInput: the limit was built on a model of other sizes.
     """
+    check_limit_model(limit, model, where)  # also for a cached plan: the model may differ
     cached = _PLANS.get(id(limit))
     if cached is not None and cached[0] is limit:
         return cached[1]
-    check_limit_model(limit, model, where)
     plan = None
     kind = type(limit)
     if kind is mink.ConfigurationLimit:
@@ -236,6 +237,39 @@ def stack_of(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
         _STACKS.clear()
     _STACKS[key] = _LAST[0] = (tuple(limits), stack)
     return stack
+
+
+def box_split(
+    limits: Sequence[Any], nv: int, model: Any
+) -> tuple[tuple[int, ...], BoxStack | None]:
+    """The positions in ``limits`` of its box limits and their stack (cached per list).
+
+    For a list that mixes box limits with others (a CollisionAvoidanceLimit, a
+    FreeJointVelocityLimit): the box limits' rows are filled in place, only the others
+    are evaluated through mink.
+
+    Raises:
+        InvalidInput: a limit built on a model of other sizes than ``model``.
+    """
+    key = tuple([id(lim) for lim in limits])
+    cached = _SPLITS.get(key)
+    if (
+        cached is not None
+        and cached[1] == nv
+        and cached[2] == model.nq
+        and all(a is b for a, b in zip(cached[0], limits, strict=True))
+    ):
+        positions = cached[3]
+    else:
+        positions = tuple(
+            i for i, lim in enumerate(limits) if _plan(lim, nv, model, (-1, i)) is not None
+        )
+        if len(_SPLITS) > 64:
+            _SPLITS.clear()
+        _SPLITS[key] = (tuple(limits), nv, int(model.nq), positions, None)
+    if not positions:
+        return positions, None
+    return positions, stack_of([limits[i] for i in positions], nv, model)
 
 
 class BoxBuffers:

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import mink
 import numpy as np
 
-from .box_limits import NO_BOUND, BoxBuffers, stack_of
+from .box_limits import NO_BOUND, BoxBuffers, box_split, stack_of
 from .exceptions import InfeasibleLimits, InvalidInput
 from .rows import entry_name, inequality_rows, label
 
@@ -96,20 +96,42 @@ def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: floa
         out = BoxBuffers(stack)
         out.fill(configuration.data.qpos, dt)
         return HardRows(stack.g, out.h, stack.names, stack.slices, (out.lb, out.ub), stack.general)
-    blocks, names, slices, start = [], [], [], 0
+    positions, sub = box_split(limits, nv, model)
+    boxed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    if sub is not None:  # the box limits' rows in place, mink only for the others
+        out = BoxBuffers(sub)
+        out.fill(configuration.data.qpos, dt)
+        for k, i in enumerate(positions):
+            rows = sub.slices[k]
+            boxed[i] = (sub.g[rows], out.h[rows])
+    blocks, names, slices, unit, start = [], [], [], [], 0
     for i, limit in enumerate(limits):
-        g, h = inequality_rows(limit, configuration, dt, (-1, i))
+        block = boxed.get(i)
+        g, h = inequality_rows(limit, configuration, dt, (-1, i)) if block is None else block
         if g.shape[0]:
             blocks.append((g, h))
             names.append(entry_name(limit))
             slices.append(slice(start, start + g.shape[0]))
+            if block is None:
+                unit.append((start, g, h))
             start += g.shape[0]
     if not blocks:
         return HardRows(np.zeros((0, nv)), np.zeros(0), (), (), None, np.zeros(0, dtype=int))
     g = np.vstack([b[0] for b in blocks]) if len(blocks) > 1 else blocks[0][0]
     h = np.concatenate([b[1] for b in blocks]) if len(blocks) > 1 else blocks[0][1]
-    box, general = unit_box(g, h)
-    return HardRows(g, h, tuple(names), tuple(slices), box, general)
+    if sub is None:
+        box, general = unit_box(g, h)
+        return HardRows(g, h, tuple(names), tuple(slices), box, general)
+    lb, ub = out.lb, out.ub
+    parts = []
+    for first, g_o, h_o in unit:  # the unit rows of the other limits join the box
+        box_o, general_o = unit_box(g_o, h_o)
+        if box_o is not None:
+            np.maximum(lb, box_o[0], out=lb)
+            np.minimum(ub, box_o[1], out=ub)
+        parts.append(first + general_o)
+    general = np.concatenate(parts) if parts else np.zeros(0, dtype=int)
+    return HardRows(g, h, tuple(names), tuple(slices), (lb, ub), general)
 
 
 def check_feasible(g: np.ndarray, h: np.ndarray, names: Sequence[str]) -> None:
