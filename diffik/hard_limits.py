@@ -28,7 +28,8 @@ class HardRows(NamedTuple):
         h: (r,) bounds.
         names: class name of each limit with rows.
         slices: the rows of ``G`` each of those limits holds.
-        box: ``(lb, ub)`` (nv,) each, the box implied by the box limits, or ``None``.
+        box: ``(lb, ub)`` (nv,) each, the box implied by the unit rows ``+-e_i`` of ``G``
+            (``-+NO_BOUND`` at the dofs none bounds), or ``None`` when no row is one.
         general: indices of the rows of ``G`` not covered by ``box``.
     """
 

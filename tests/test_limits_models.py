@@ -361,6 +361,19 @@ def test_a_limit_built_on_another_model_names_the_limit_and_both_models() -> Non
                 call()
 
 
+def test_a_cached_limit_list_is_checked_against_each_new_model() -> None:
+    model_a, model_b = floating(limited_ball=False), gripper()
+    limits = [mink.ConfigurationLimit(model_a), mink.VelocityLimit(model_a, {"tilt": 1.0})]
+    cfg_a = mink.Configuration(model_a)
+    assert hard_rows(cfg_a, limits, DT).box is not None  # the stack is now cached
+    with pytest.raises(diffik.InvalidInput, match=r"limit 1 \(ConfigurationLimit\) was built"):
+        hard_rows(mink.Configuration(model_b), limits, DT)
+    mixed = [*limits, mink.FreeJointVelocityLimit(model_a, max_angular_velocity=1.0)]
+    assert hard_rows(cfg_a, mixed, DT).general.size == 0  # the angular rows are unit rows
+    with pytest.raises(diffik.InvalidInput, match=r"limit 1 \(ConfigurationLimit\) was built"):
+        hard_rows(mink.Configuration(model_b), mixed, DT)
+
+
 def test_a_limit_that_fails_inside_mink_is_named() -> None:
     class Broken(mink.Limit):
         def compute_qp_inequalities(self, configuration: Any, dt: float) -> Any:
