@@ -28,7 +28,7 @@ general rows are left as they are (their conflicts are reported as
 
 When it acts: only when a position row contradicts the velocity interval of its dof,
 that is when the joint is outside its range by more than ``v_max dt / g`` (the tolerance,
-per dof: what one step at the velocity limit takes back; 3.3e-2 rad for 3 rad/s, dt 0.01,
+per dof: what one step at the velocity limit takes back; 3.2e-2 rad for 3 rad/s, dt 0.01,
 g 0.95). Within that, the rows already allow a step back toward the range (a joint
 resting on its limit, outside by round-off, gives ``h ~ -1e-16``) and nothing is changed:
 the same rows, the same object. The test is the box's emptiness when every row is in the
