@@ -31,9 +31,10 @@ import mink
 import numpy as np
 
 from .exceptions import InvalidInput
-from .rows import check_limit_model, entry_name
+from .limit_models import check_limit_model
+from .rows import entry_name
 
-__all__ = ["NO_BOUND", "BoxBuffers", "BoxStack", "box_split", "box_stack", "stack_of"]
+__all__ = ["NO_BOUND", "BoxBuffers", "BoxStack", "box_stack", "plan_of", "stack_of"]
 
 #: The bound of a dof no limit bounds, ``lb = -NO_BOUND``, ``ub = NO_BOUND`` [rad or m]:
 #: DAQP's own infinity. Not ``inf``: DAQP returned NaN steps on a reused workspace with
@@ -44,7 +45,6 @@ _PLANS: dict[int, tuple[Any, _BoxPlan | None]] = {}
 _STACKS: dict[tuple[int, ...], tuple[tuple[Any, ...], BoxStack]] = {}
 #: The stack used last (a control loop passes the same limits every step).
 _LAST: list[tuple[tuple[Any, ...], BoxStack] | None] = [None]
-_SPLITS: dict[tuple[int, ...], tuple[tuple[Any, ...], int, int, tuple[int, ...], Any]] = {}
 
 
 @dataclass(frozen=True)
@@ -93,17 +93,13 @@ def _index(idx: np.ndarray) -> np.ndarray | slice:
     return idx
 
 
-def _is(idx: np.ndarray | slice, span: slice) -> bool:
-    return isinstance(idx, slice) and idx == span
-
-
 def _qpos_of_dofs(model: Any, dofs: np.ndarray) -> np.ndarray:
     """The qpos address of each dof of a hinge or slide joint (``nq != nv`` safe)."""
     jnt = model.dof_jntid[dofs]
     return np.asarray(model.jnt_qposadr[jnt] + (dofs - model.jnt_dofadr[jnt]), dtype=int)
 
 
-def _plan(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan | None:
+def plan_of(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan | None:
     """The box plan of ``limit``, or ``None`` when it is not a known box limit.
 
     Raises:
@@ -149,7 +145,7 @@ def _layout(stack: BoxStack, model: Any) -> None:
     """Lay the bounds of ``stack`` out on the union of its dofs (see :class:`BoxStack`)."""
     plans, nv = stack.plans, stack.nv
     full = slice(0, nv)
-    stack.full = all(_is(_index(p.idx), full) for p in plans)
+    stack.full = all(np.array_equal(p.idx, np.arange(nv)) for p in plans)
     if stack.full:
         dofs = np.arange(nv)
     else:
@@ -216,7 +212,7 @@ def stack_of(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
         return cached[1]
     plans = []
     for i, lim in enumerate(limits):
-        plan = _plan(lim, nv, model, (-1, i))
+        plan = plan_of(lim, nv, model, (-1, i))
         if plan is None:
             return None
         plans.append(plan)
@@ -237,39 +233,6 @@ def stack_of(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
         _STACKS.clear()
     _STACKS[key] = _LAST[0] = (tuple(limits), stack)
     return stack
-
-
-def box_split(
-    limits: Sequence[Any], nv: int, model: Any
-) -> tuple[tuple[int, ...], BoxStack | None]:
-    """The positions in ``limits`` of its box limits and their stack (cached per list).
-
-    For a list that mixes box limits with others (a CollisionAvoidanceLimit, a
-    FreeJointVelocityLimit): the box limits' rows are filled in place, only the others
-    are evaluated through mink.
-
-    Raises:
-        InvalidInput: a limit built on a model of other sizes than ``model``.
-    """
-    key = tuple([id(lim) for lim in limits])
-    cached = _SPLITS.get(key)
-    if (
-        cached is not None
-        and cached[1] == nv
-        and cached[2] == model.nq
-        and all(a is b for a, b in zip(cached[0], limits, strict=True))
-    ):
-        positions = cached[3]
-    else:
-        positions = tuple(
-            i for i, lim in enumerate(limits) if _plan(lim, nv, model, (-1, i)) is not None
-        )
-        if len(_SPLITS) > 64:
-            _SPLITS.clear()
-        _SPLITS[key] = (tuple(limits), nv, int(model.nq), positions, None)
-    if not positions:
-        return positions, None
-    return positions, stack_of([limits[i] for i in positions], nv, model)
 
 
 class BoxBuffers:

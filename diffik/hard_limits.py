@@ -15,9 +15,11 @@ from typing import Any, NamedTuple
 import mink
 import numpy as np
 
-from .box_limits import NO_BOUND, BoxBuffers, box_split, stack_of
+from .box_limits import NO_BOUND, BoxBuffers, BoxStack, plan_of, stack_of
 from .exceptions import InfeasibleLimits, InvalidInput
 from .rows import entry_name, inequality_rows, label
+
+_SPLITS: dict[tuple[int, ...], tuple[tuple[Any, ...], int, int, tuple[int, ...]]] = {}
 
 
 class HardRows(NamedTuple):
@@ -66,6 +68,39 @@ def unit_box(
     np.minimum.at(ub, dof[up], h[up])
     np.maximum.at(lb, dof[low], -h[low])
     return (lb, ub), np.flatnonzero(~unit)
+
+
+def box_split(
+    limits: Sequence[Any], nv: int, model: Any
+) -> tuple[tuple[int, ...], BoxStack | None]:
+    """The positions in ``limits`` of its box limits and their stack (cached per list).
+
+    For a list that mixes box limits with others (a CollisionAvoidanceLimit, a
+    FreeJointVelocityLimit): the box limits' rows are filled in place, only the others
+    are evaluated through mink.
+
+    Raises:
+        InvalidInput: a limit built on a model of other sizes than ``model``.
+    """
+    key = tuple([id(lim) for lim in limits])
+    cached = _SPLITS.get(key)
+    if (
+        cached is not None
+        and cached[1] == nv
+        and cached[2] == model.nq
+        and all(a is b for a, b in zip(cached[0], limits, strict=True))
+    ):
+        positions = cached[3]
+    else:
+        positions = tuple(
+            i for i, lim in enumerate(limits) if plan_of(lim, nv, model, (-1, i)) is not None
+        )
+        if len(_SPLITS) > 64:
+            _SPLITS.clear()
+        _SPLITS[key] = (tuple(limits), nv, int(model.nq), positions)
+    if not positions:
+        return positions, None
+    return positions, stack_of([limits[i] for i in positions], nv, model)
 
 
 def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: float) -> HardRows:

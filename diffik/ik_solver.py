@@ -43,13 +43,13 @@ from .fallback import backup_solvers, solve_with_fallback
 from .hard_limits import HardRows, hard_rows
 from .hierarchy import IKResult, solve_built
 from .limit_conflicts import explain_infeasible
+from .limit_models import check_limit_model
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
 from .rows import (
     check_configuration,
     check_dt,
     check_levels,
-    check_limit_model,
     default_limits,
     evaluate_task,
     fill_equality_rows,

@@ -16,6 +16,7 @@ import mink
 import numpy as np
 
 from .exceptions import DiffIKError, InvalidInput
+from .limit_models import check_limit_model, model_name, model_text
 
 _DEFAULT_LIMITS: dict[int, tuple[Any, list[Any]]] = {}
 
@@ -181,50 +182,6 @@ def equality_rows(
     return a, b
 
 
-def _model_text(nq: int | None, nv: int, name: str) -> str:
-    sizes = f"nv = {nv}" if nq is None else f"nq = {nq}, nv = {nv}"
-    return f"{sizes}{f', {name!r}' if name else ''}"
-
-
-def model_name(model: Any) -> str:
-    """The model's name (MJCF ``<mujoco model=...>``), ``""`` when it has none."""
-    names = getattr(model, "names", b"")
-    return bytes(names).split(b"\0", 1)[0].decode(errors="replace") if names else ""
-
-
-def limit_sizes(entry: Any) -> tuple[int | None, int | None, str]:
-    """``(nq, nv, name)`` of the model a mink limit was built on, as far as it records it.
-
-    ``model`` (ConfigurationLimit, CollisionAvoidanceLimit), else ``nv`` from the
-    projection matrix (VelocityLimit) or ``_nv`` (FreeJointVelocityLimit); ``None``
-    where the limit does not say.
-    """
-    own = getattr(entry, "model", None)
-    if own is not None and hasattr(own, "nq") and hasattr(own, "nv"):
-        return int(own.nq), int(own.nv), model_name(own)
-    proj = getattr(entry, "projection_matrix", None)
-    if isinstance(proj, np.ndarray) and proj.ndim == 2:
-        return None, int(proj.shape[1]), ""
-    nv = getattr(entry, "_nv", None)
-    return None, (int(nv) if isinstance(nv, (int, np.integer)) else None), ""
-
-
-def check_limit_model(entry: Any, model: Any, where: Where) -> None:
-    """InvalidInput when ``entry`` (a limit) was built on a model of other sizes than ``model``.
-
-    mink itself would fail deep inside (``TypeError: qpos1 should be of size nq``) or
-    index the wrong dofs; the message names the limit and both models.
-    """
-    nq, nv, name = limit_sizes(entry)
-    if (nq is None or nq == model.nq) and (nv is None or nv == model.nv):
-        return
-    raise InvalidInput(
-        f"{label(where, entry)} was built on another model ({_model_text(nq, nv or 0, name)}) "
-        f"than the configuration's ({_model_text(model.nq, model.nv, model_name(model))}): "
-        "build the limit on the model you solve for"
-    )
-
-
 def inequality_rows(
     entry: Any, configuration: mink.Configuration, dt: float, where: Where
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -244,7 +201,7 @@ def inequality_rows(
     except DiffIKError:
         raise
     except (TypeError, ValueError, IndexError) as exc:
-        ours = _model_text(model.nq, nv, model_name(model))
+        ours = model_text(model.nq, nv, model_name(model))
         raise InvalidInput(
             f"{label(where, entry)}: compute_qp_inequalities failed ({type(exc).__name__}: "
             f"{exc}) on the configuration's model ({ours}); was the limit built on another model?"
