@@ -64,14 +64,18 @@ def _axis_rows(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return single, dof, g[np.arange(g.shape[0]), dof]
 
 
-def _clipped(hard: HardRows, limits: Sequence[Any]) -> np.ndarray | None:
-    """The position-limit bounds clipped to the velocity interval, ``None`` if unchanged."""
+def _clipped(
+    hard: HardRows, limits: Sequence[Any]
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
+    """The position-limit bounds clipped to the velocity interval (and the axis rows,
+    :func:`_axis_rows`), ``None`` if unchanged."""
     g, h = hard.G, hard.h
     nv = g.shape[1]
     pos = position_rows(hard, limits)
     if not pos.any():
         return None
-    single, dof, coef = _axis_rows(g)
+    axis = _axis_rows(g)
+    single, dof, coef = axis
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = h / coef
     # The velocity-feasible interval [lo, hi] of each dof from the other axis-aligned rows.
@@ -90,7 +94,7 @@ def _clipped(hard: HardRows, limits: Sequence[Any]) -> np.ndarray | None:
         return None
     out = np.array(h, dtype=float)
     out[rows[clip]] = wanted[clip]
-    return out
+    return out, axis
 
 
 def needs_recovery(hard: HardRows, limits: Sequence[Any]) -> bool:
@@ -125,14 +129,14 @@ def recover_range(hard: HardRows, limits: Sequence[Any]) -> HardRows:
         lb, ub = hard.box
         if np.subtract(ub, lb).min() >= 0.0:
             return hard
-    h = _clipped(hard, limits)
-    if h is None:
+    clipped = _clipped(hard, limits)
+    if clipped is None:
         return hard
+    h, (single, dof, coef) = clipped
     g = hard.G
     box = hard.box
     if box is not None:
         nv = g.shape[1]
-        single, dof, coef = _axis_rows(g)
         covered = single.copy()
         if hard.general is not None:
             covered[hard.general] = False  # the rows the box does not hold
