@@ -46,6 +46,7 @@ from .fallback import backup_solvers, solve_with_fallback
 from .hard_limits import HardRows, hard_rows
 from .hierarchy import IKResult, solve_built
 from .limit_conflicts import explain_infeasible
+from .limit_models import check_limit_model
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
 from .rows import (
@@ -120,6 +121,7 @@ class IKSolver:
                 raise InvalidInput(
                     f"{label((-1, i), limit)}: {limit!r} has no compute_qp_inequalities"
                 )
+            check_limit_model(limit, model, (-1, i))
         self._box: BoxStack | None = box_stack(self.limits, model)
         # Per equality task: (task, where, e shape, J shape, kept rows, has feed-forward,
         # its A rows, its b rows), the rows being views into self._rows.

@@ -18,7 +18,8 @@ from typing import Any
 import mink
 import numpy as np
 
-from .exceptions import InvalidInput, TargetNotSet
+from .exceptions import DiffIKError, InvalidInput, TargetNotSet
+from .limit_models import check_limit_model, model_name, model_text
 from .task_kinds import entry_kind, has_feedforward, refusal
 
 _DEFAULT_LIMITS: dict[int, tuple[Any, list[Any]]] = {}
@@ -193,11 +194,27 @@ def equality_rows(
 def inequality_rows(
     entry: Any, configuration: mink.Configuration, dt: float, where: Where
 ) -> tuple[np.ndarray, np.ndarray]:
-    nv = configuration.model.nv
+    """``(C, d)`` of a limit or inequality task: ``C = c G``, ``d = c h``, +inf rows dropped.
+
+    Raises:
+        InvalidInput: mink's errors, rows of bad shape or values, a limit built on a
+            model of other sizes than the configuration's.
+    """
+    model = configuration.model
+    nv = model.nv
+    check_limit_model(entry, model, where)
     try:
         con = entry.compute_qp_inequalities(configuration, dt)
     except (mink.exceptions.MinkError, TargetNotSet) as exc:
         raise task_error(where, entry, exc) from exc
+    except DiffIKError:
+        raise
+    except (TypeError, ValueError, IndexError) as exc:
+        ours = model_text(model.nq, nv, model_name(model))
+        raise InvalidInput(
+            f"{label(where, entry)}: compute_qp_inequalities failed ({type(exc).__name__}: "
+            f"{exc}) on the configuration's model ({ours}); was the limit built on another model?"
+        ) from exc
     if con.G is None and con.h is None:
         return np.zeros((0, nv)), np.zeros(0)
     g, h = check_rows(con.G, con.h, nv, label(where, entry))
