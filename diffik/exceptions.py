@@ -56,6 +56,12 @@ class UnknownFrame(InvalidInput):
         )
 
 
+class StackMismatch(InvalidInput):
+    """A standard stack (:mod:`diffik.stacks`) that does not fit the model: the frames it
+    needs (feet, hands, grippers, an end effector) are not there. The message names what
+    was looked for and what the model has."""
+
+
 class UnsupportedJoint(InvalidInput):
     """A joint type diffik does not support (free and ball joints)."""
 

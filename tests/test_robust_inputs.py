@@ -292,6 +292,27 @@ CASES: list[tuple[str, Call, type[Exception], str]] = [
     # The log.
     ("RunLog", lambda w: diffik.RunLog.load("run.txt"), E,
      r"RunLog.load reads .npz files, got 'run.txt'"),
+    # Stacks.
+    ("stack_kind", lambda w: diffik.stack_kind("planar3"), E,
+     r"model must be a mujoco.MjModel, got str"),
+    ("make_stack", lambda w: diffik.make_stack(w.model, "legs"), E,
+     r"unknown stack kind 'legs': expected one of arm, dual, humanoid"),
+    ("arm_stack", lambda w: diffik.arm_stack(w.model, "hand"), diffik.StackMismatch,
+     r"arm stack: unknown frame 'hand': expected a site or body of the model; sites: tip;"),
+    ("arm_stack", lambda w: diffik.arm_stack(w.model, vmax=0.0), E,
+     r"vmax must be positive and finite \[rad/s\], got 0.0"),
+    ("dual_arm_stack", lambda w: diffik.dual_arm_stack(w.model), diffik.StackMismatch,
+     r"dual stack: looked for two end-effector sites on different arms .* found 1: tip"),
+    ("humanoid_stack", lambda w: diffik.humanoid_stack(mujoco.MjModel.from_xml_string(FREE_XML)),
+     diffik.StackMismatch, r"humanoid stack: no feet: looked for sites named "
+     r"left_foot/right_foot .*; the model's sites are tip"),
+    ("home_configuration", lambda w: diffik.home_configuration(None), E,
+     r"model must be a mujoco.MjModel, got NoneType"),
+    ("Stack", lambda w: diffik.arm_stack(w.model).hold(
+        mink.Configuration(diffik.load_scene("arm7"))), E,
+     r"the configuration's model \(nq 7\) is not the model the arm stack was built for \(nq 3\)"),
+    ("ScaledTask", lambda w: diffik.ScaledTask(mink.PostureTask(w.model, 1.0), -1.0), E,
+     r"the cost factor must be finite and >= 0, got -1.0"),
 ]  # fmt: skip
 
 
