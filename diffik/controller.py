@@ -49,6 +49,11 @@ DEFAULT_DT = 1e-3
 DEFAULT_RATE = 10.0
 #: The seed's clamp of the position error [m].
 SEED_MAX_MOVE = 2.0
+#: Frames a Controller can report: object type, MjData position and rotation arrays.
+_REPORTED = {
+    "site": (mujoco.mjtObj.mjOBJ_SITE, "site_xpos", "site_xmat"),
+    "body": (mujoco.mjtObj.mjOBJ_BODY, "xpos", "xmat"),
+}
 
 
 def has_velocity_limits(model: mujoco.MjModel) -> bool:
@@ -159,7 +164,9 @@ class Controller:
         dt: control period [s].
         solver: backend name (:func:`diffik.backends.available_solvers`).
         limits: hard limits; default :func:`default_limits`, ``[]`` for none.
-        frame: the site whose pose the records report.
+        frame: the site (or body, with ``frame_type="body"``) whose pose the records
+            report.
+        frame_type: ``"site"`` or ``"body"``.
         fallback: when the solver fails, command the safe answer of
             :mod:`diffik.fallback` (another solver, the clipped closed form, zero
             velocity) and record which in ``StepRecord.fallback``, instead of raising
@@ -185,6 +192,7 @@ class Controller:
         frame: str = "tip",
         fallback: bool | Sequence[str] = True,
         chatter_guard: bool = True,
+        frame_type: str = "site",
         **options: Any,
     ):
         if not isinstance(model, mujoco.MjModel):
@@ -210,11 +218,16 @@ class Controller:
         self.ik = IKSolver(
             model, self.levels, self.dt, solver, self.limits, self.fallback, **options
         )
-        self.frame = frame
-        self.site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, frame)
+        self.frame, self.frame_type = frame, frame_type
+        if frame_type not in _REPORTED:
+            raise InvalidInput(f"frame_type must be 'site' or 'body', got {frame_type!r}")
+        obj, self._xpos, self._xmat = _REPORTED[frame_type]
+        #: The reported frame's id (a site id unless ``frame_type="body"``).
+        self.site_id = mujoco.mj_name2id(model, obj, frame)
         if self.site_id < 0:
-            sites = [model.site(i).name for i in range(model.nsite)]
-            raise UnknownFrame(frame, "site", sites)
+            count = model.nsite if frame_type == "site" else model.nbody
+            names = [mujoco.mj_id2name(model, obj, i) or "" for i in range(count)]
+            raise UnknownFrame(frame, frame_type, [n for n in names if n])
         self._cartesian: list[tuple[Any, Trajectory]] = []
         self._joint: list[tuple[Any, JointTrajectory]] = []
         self._quat = np.zeros(4)
@@ -277,12 +290,12 @@ class Controller:
         cdata = self.configuration.data
         if self.guard is not None:
             self.guard.observe(cdata.qpos, result.dq, built)
-        mujoco.mju_mat2Quat(self._quat, cdata.site_xmat[self.site_id])
+        mujoco.mju_mat2Quat(self._quat, getattr(cdata, self._xmat)[self.site_id])
         return StepRecord(
             t=now,
             q=cdata.qpos.copy(),
             v=result.v,
-            tip_position=cdata.site_xpos[self.site_id].copy(),
+            tip_position=getattr(cdata, self._xpos)[self.site_id].copy(),
             tip_quat=self._quat.copy(),
             target=sample,
             level_residuals=result.level_residuals,

@@ -28,6 +28,8 @@ from .scenes import joint_names, planar_links
 
 #: Residuals and errors are drawn no lower than this on log axes.
 FLOOR = 1e-16
+#: The joints figure has a legend up to this many joints.
+LEGEND_JOINTS = 12
 
 
 def arm_poses_figure(log: RunLog, model: mujoco.MjModel, path: Path, poses: int = 8) -> Path | None:
@@ -125,12 +127,18 @@ def residuals_figure(log: RunLog, path: Path, names: Sequence[str] | None = None
     return path
 
 
-def joints_figure(log: RunLog, model: mujoco.MjModel, path: Path) -> Path:
-    """Joint positions with their ranges (dashed), velocities with their limits."""
+def joints_figure(
+    log: RunLog, model: mujoco.MjModel, path: Path, vmax: np.ndarray | None = None
+) -> Path:
+    """Joint positions with their ranges (dashed), velocities with their limits.
+
+    ``vmax`` (nv,) [rad/s] (inf: none) defaults to the scene's ``diffik_vmax``. Past
+    :data:`LEGEND_JOINTS` joints the legend is left out (a humanoid has dozens).
+    """
     fig = Figure(figsize=(11, 4.5))
     ax, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     names = joint_names(model)
-    vmax = joint_vmax(model)
+    vmax = joint_vmax(model) if vmax is None else vmax
     colors = [f"C{i % 10}" for i in range(model.njnt)]
     for j in range(model.njnt):
         adr, dof = model.jnt_qposadr[j], model.jnt_dofadr[j]
@@ -139,13 +147,14 @@ def joints_figure(log: RunLog, model: mujoco.MjModel, path: Path) -> Path:
             for bound in model.jnt_range[j]:
                 ax.axhline(bound, color=colors[j], linestyle="--", linewidth=0.8)
         ax2.plot(log.t, log.v[:, dof], color=colors[j], label=names[j])
-        if vmax is not None:
+        if vmax is not None and np.isfinite(vmax[dof]):
             for bound in (-vmax[dof], vmax[dof]):
                 ax2.axhline(bound, color=colors[j], linestyle="--", linewidth=0.8)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("q [rad] (dashed: range)")
     ax.set_title("Joint positions")
-    ax.legend(fontsize=7, ncol=2)
+    if model.njnt <= LEGEND_JOINTS:
+        ax.legend(fontsize=7, ncol=2)
     ax2.set_xlabel("t [s]")
     ax2.set_ylabel("v [rad/s] (dashed: limit)")
     ax2.set_title("Commanded joint velocities")
@@ -158,14 +167,18 @@ def write_run_figures(
     model: mujoco.MjModel,
     out_dir: str | Path,
     level_names: Sequence[str] | None = None,
+    vmax: np.ndarray | None = None,
 ) -> list[Path]:
-    """Write every figure of the run into ``out_dir`` (created); return the paths."""
+    """Write every figure of the run into ``out_dir`` (created); return the paths.
+
+    ``vmax`` (nv,) [rad/s]: the velocity limits drawn (default the scene's).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = [
         arm_poses_figure(log, model, out / "arm_poses.png"),
         tip_path_figure(log, model, out / "tip_path.png"),
         residuals_figure(log, out / "residuals.png", level_names),
-        joints_figure(log, model, out / "joints.png"),
+        joints_figure(log, model, out / "joints.png", vmax),
     ]
     return [p for p in written if p is not None]

@@ -222,13 +222,22 @@ def summarize(
     vtol: float = CONVERGE_VTOL,
     hold: float = CONVERGE_HOLD,
     moving: bool | None = None,
+    errors: np.ndarray | None = None,
+    vmax: np.ndarray | None = None,
 ) -> RunSummary:
     """Reduce a log to the run's figures.
 
     Converged at ``t_c`` when, for every step from ``t_c`` on, the tip error is below
-    ``tol`` [m], the orientation error (pose targets) below ``tol`` [rad], and, unless the
-    target moves, ``|v|_inf < vtol`` [rad/s]; and the run lasted ``hold`` [s] past ``t_c``.
-    ``moving`` defaults to whether the target position changed during the run.
+    ``tol`` [m], the orientation error (pose targets) below ``tol`` [rad], every column of
+    ``errors`` below ``tol``, and, unless the target moves, ``|v|_inf < vtol`` [rad/s];
+    and the run lasted ``hold`` [s] past ``t_c``. ``moving`` defaults to whether the
+    target position changed during the run.
+
+    Args:
+        errors: (N, m) further errors [m or rad] that must also fall below ``tol`` (the
+            other goals of a stack), or None.
+        vmax: (nv,) velocity limits [rad/s] (inf: none) for the velocity violation;
+            default the scene's ``diffik_vmax``.
     """
     if log.steps == 0:
         raise InvalidInput("the log has no steps")
@@ -247,6 +256,9 @@ def summarize(
         ok &= err < tol
     if rot is not None:
         ok &= rot < tol
+    if errors is not None:
+        extra = np.asarray(errors, dtype=float).reshape(log.steps, -1)
+        ok &= np.all(extra < tol, axis=1)
     if not moving:
         ok &= np.abs(log.v).max(axis=1) < vtol
     bad = np.flatnonzero(~ok)
@@ -254,7 +266,7 @@ def summarize(
     t_end = float(log.t[-1]) + dt
     t_c = float(log.t[start]) if start < log.steps else None
     converged = has_target and t_c is not None and t_end - t_c >= hold - 1e-12
-    violations = limit_violations(log, model)
+    violations = limit_violations(log, model, vmax)
     hard = [v for k, v in violations.items() if k != "measured_velocity"]
     us = log.step_time * 1e6
     return RunSummary(
@@ -276,14 +288,19 @@ def summarize(
     )
 
 
-def limit_violations(log: RunLog, model: mujoco.MjModel) -> dict[str, float]:
-    """Largest excess of each limit over the run (0 when always respected)."""
+def limit_violations(
+    log: RunLog, model: mujoco.MjModel, vmax: np.ndarray | None = None
+) -> dict[str, float]:
+    """Largest excess of each limit over the run (0 when always respected).
+
+    ``vmax`` (nv,) [rad/s] (inf where unlimited) defaults to :func:`joint_vmax`.
+    """
     limited = model.jnt_limited.astype(bool)
     qadr = model.jnt_qposadr[limited]
     lo, hi = model.jnt_range[limited, 0], model.jnt_range[limited, 1]
     q = log.q[:, qadr]
     out = {"joint_range": float(max(0.0, np.max(q - hi, initial=0), np.max(lo - q, initial=0)))}
-    vmax = joint_vmax(model)
+    vmax = joint_vmax(model) if vmax is None else np.asarray(vmax, dtype=float)
     out["velocity"] = 0.0 if vmax is None else float(max(0.0, (np.abs(log.v) - vmax).max()))
     if log.ctrl.shape[1]:
         ref = log.q_ref
@@ -301,6 +318,21 @@ def joint_vmax(model: mujoco.MjModel) -> np.ndarray | None:
         return None
     adr = model.numeric_adr[idx]
     return np.array(model.numeric_data[adr : adr + model.nv])
+
+
+def velocity_bounds(limits: Any, nv: int) -> np.ndarray | None:
+    """(nv,) the tightest ``mink.VelocityLimit`` bound per dof [rad/s] (inf where none),
+    or None when ``limits`` holds no velocity limit."""
+    import mink
+
+    vmax = np.full(nv, np.inf)
+    found = False
+    for limit in limits:
+        if isinstance(limit, mink.VelocityLimit) and limit.projection_matrix is not None:
+            idx = np.asarray(limit.indices, dtype=int)
+            vmax[idx] = np.minimum(vmax[idx], np.asarray(limit.limit, dtype=float))
+            found = True
+    return vmax if found else None
 
 
 def _actuator_ranges(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:

@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import mink
 import numpy as np
 
 from .exceptions import InvalidInput
@@ -101,8 +102,15 @@ class Trajectory(ABC):
         ``(p(t + dt) - p(t)) / dt`` rather than ``pdot(t)``: a level met exactly then moves
         the tip by ``p(t + dt) - p(t)``, so the tracking error carries no ``dt^2 pddot / 2``
         per step (on a circle that term alone would leave a lag of ``dt r w^2 / (2 a)``).
+
+        A ``mink.FrameTask`` (the standard stacks' goals) takes the pose only
+        (:func:`set_frame_target`): it has no feed-forward, so it follows a moving target
+        with a lag of about ``speed / rate``.
         """
         s = self.sample(t)
+        if isinstance(task, mink.FrameTask):
+            set_frame_target(task, s)
+            return s
         velocity = s.velocity
         if dt is not None and self.moving:
             velocity = velocity.copy()
@@ -118,6 +126,20 @@ class Trajectory(ABC):
     def describe(self) -> dict[str, Any]:
         """The trajectory's settings, JSON-ready (for the run's metadata)."""
         return {"kind": type(self).__name__}
+
+
+def set_frame_target(task: mink.FrameTask, sample: TargetSample) -> None:
+    """Set a ``mink.FrameTask``'s target pose from ``sample``.
+
+    A position-only sample (``orientation`` None) keeps the task's target rotation (the
+    identity when it has none yet).
+    """
+    current = task.transform_target_to_world
+    if sample.orientation is not None:
+        rotation = mink.SO3.from_matrix(sample.orientation)
+    else:
+        rotation = current.rotation() if current is not None else mink.SO3.identity()
+    task.set_target(mink.SE3.from_rotation_and_translation(rotation, sample.position))
 
 
 class FixedTarget(Trajectory):
