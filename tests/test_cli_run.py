@@ -142,6 +142,15 @@ def test_trajectories_and_arm7(capsys) -> None:
         (["--mode", "actuated", "--dt", "0.0015"], "must be an integer multiple"),
         (["--trajectory", "line", "--waypoints", "3,3"], "--waypoints: expected at least 2"),
         (["--video", "run.avi"], "--video: expected a .mp4 or .gif file"),
+        (
+            ["--scene", "arm7", "--stack", "humanoid"],
+            r"humanoid stack: no feet: looked for sites named left_foot/right_foot .* the "
+            r"model's sites are flange, tip",
+        ),
+        (["--scene", "arm7", "--stack", "dual"], "dual stack: looked for two end-effector"),
+        (["--scene", "arm7", "--frame", "hand"], "arm stack: unknown frame 'hand': expected a"),
+        (["--scene", "arm7", "--mask", "1,1,1,1,1,1,1"], "--mask: applies to the seed's levels"),
+        (["--frame", "hand"], "unknown site 'hand': the model's sites are tip"),
     ],
 )
 def test_bad_arguments_give_one_line_and_status_2(capsys, args, message) -> None:
@@ -170,3 +179,78 @@ def test_viewer_without_a_display_says_so(capsys, monkeypatch) -> None:
     assert err == [
         "diffik run: error: --viewer needs a display: neither DISPLAY nor WAYLAND_DISPLAY is set"
     ]
+
+
+# Standard stacks on Menagerie robots (MJCF paths; skipped without the local tree). -----
+
+MENAGERIE = Path(os.environ.get("MENAGERIE_ROOT", "/work/shared/menagerie"))
+#: Keys a stack's run adds to planar3's JSON.
+STACK_KEYS = {"level_names", "goals", "held", "max_held_drift"}
+
+
+def menagerie_scene(name: str) -> str:
+    scene = MENAGERIE / name / "scene.xml"
+    if not scene.is_file():
+        pytest.skip(f"Menagerie robot {name!r} not found under {MENAGERIE} (set MENAGERIE_ROOT)")
+    return str(scene)
+
+
+def test_planar3_json_names_no_stack(capsys) -> None:
+    _, result = run_json(capsys, "--duration", "0.05")
+    assert result["stack"] is None and not STACK_KEYS & set(result)
+    assert len(result["max_level_residuals"]) == 2
+    assert result["max_level_residuals"][0] >= result["level_residuals"][0]
+
+
+@pytest.mark.parametrize(
+    ("name", "kind", "levels"),
+    [("unitree_g1", "humanoid", 3), ("kuka_iiwa_14", "arm", 2), ("aloha", "dual", 3)],
+)
+def test_menagerie_robots_run_and_report_as_planar3(capsys, name, kind, levels) -> None:
+    scene = menagerie_scene(name)
+    _, planar = run_json(capsys, "--duration", "0.05")
+    status, result = run_json(capsys, "--scene", scene, "--dt", "0.01", "--duration", "1")
+    assert status == 0 and result["converged"] is True, result
+    assert set(result) - set(planar) == STACK_KEYS and set(planar) <= set(result)
+    assert result["stack"] == kind and result["steps"] == 100
+    # hdaqp's DAQP exit flag 3 (issue 9, fixed on another branch) sends a step or two to
+    # the fallback (iiwa: step 2 solved by the daqp cascade); the run never fails.
+    assert result["fallbacks"] <= 5
+    assert len(result["level_residuals"]) == len(result["level_names"]) == levels
+    assert result["max_limit_violation"] < 1e-6
+    for goal in result["goals"].values():  # 10 cm (humanoid), 7.1 cm (dual), 22 cm (arm)
+        assert goal["initial_error"] > 0.05 and goal["final_error"] < 1e-3
+    if kind == "humanoid":
+        assert set(result["held"]) == {"left_foot", "right_foot", "com"}
+        assert result["max_held_drift"] < 2e-3  # measured 4.4e-4 m
+        assert result["max_level_residuals"][0] < 1e-8
+    else:
+        assert result["held"] == {} and result["max_held_drift"] is None
+
+
+def test_a_g1_run_writes_figures_and_an_offscreen_video(capsys, tmp_path: Path) -> None:
+    scene = menagerie_scene("unitree_g1")
+    out, video = tmp_path / "g1", tmp_path / "g1.gif"
+    args = ["--scene", scene, "--dt", "0.01", "--duration", "0.2", "--out", str(out)]
+    status, result = run_json(capsys, *args, "--video", str(video))
+    assert status == 1  # 0.2 s: the hands are still on their way
+    names = {"log.npz", "log.csv", "summary.json", "tip_path.png", "residuals.png", "joints.png"}
+    assert {Path(f).name for f in result["files"]} == names | {"g1.gif"}
+    log = RunLog.load(out / "log.npz")
+    assert log.metadata["stack"] == "humanoid" and log.metadata["frame"] == "left_palm"
+    assert log.level_residuals.shape == (20, 3)
+    frames = imageio.mimread(video)
+    assert len(frames) == 6 and np.asarray(frames[-1]).std() > 5.0
+
+
+def test_the_text_summary_of_a_humanoid_run(capsys) -> None:
+    scene = menagerie_scene("unitree_g1")
+    assert main(["run", "--scene", scene, "--dt", "0.01", "--duration", "1"]) == 0
+    out = capsys.readouterr().out
+    for needle in (
+        "stack              humanoid: left_foot+right_foot+com > left_palm+right_palm > posture",
+        "level 1 (left_foot+right_foot+com) ",
+        "goals              left_palm 0.1 -> ",
+        "held, worst drift  left_foot ",
+    ):
+        assert needle in out, needle
