@@ -103,18 +103,20 @@ class Trajectory(ABC):
         the tip by ``p(t + dt) - p(t)``, so the tracking error carries no ``dt^2 pddot / 2``
         per step (on a circle that term alone would leave a lag of ``dt r w^2 / (2 a)``).
 
-        A ``mink.FrameTask`` (the standard stacks' goals) takes the pose only
-        (:func:`set_frame_target`): it has no feed-forward, so it follows a moving target
-        with a lag of about ``speed / rate``.
+        A ``mink.FrameTask`` (the standard stacks' goals) has no feed-forward: the same
+        step enters through its target instead (:func:`set_frame_target`).
         """
         s = self.sample(t)
+        step = None
+        if dt is not None and self.moving:
+            step = self.sample(t + dt).position - s.position
         if isinstance(task, mink.FrameTask):
-            set_frame_target(task, s)
+            set_frame_target(task, s, step)
             return s
         velocity = s.velocity
-        if dt is not None and self.moving:
+        if step is not None:
             velocity = velocity.copy()
-            velocity[:3] = (self.sample(t + dt).position - s.position) / dt
+            velocity[:3] = step / dt
         task.set_target(position=s.position, orientation=s.orientation, velocity=velocity)
         return s
 
@@ -128,18 +130,27 @@ class Trajectory(ABC):
         return {"kind": type(self).__name__}
 
 
-def set_frame_target(task: mink.FrameTask, sample: TargetSample) -> None:
-    """Set a ``mink.FrameTask``'s target pose from ``sample``.
+def set_frame_target(
+    task: mink.FrameTask, sample: TargetSample, step: np.ndarray | None = None
+) -> None:
+    r"""Set a ``mink.FrameTask``'s target pose from ``sample``.
 
     A position-only sample (``orientation`` None) keeps the task's target rotation (the
-    identity when it has none yet).
+    identity when it has none yet). A mink task asks ``J dq = -a (p - p_ref)``; with the
+    target's next step ``step = p(t + dt) - p(t)`` [m] the reference is led to
+    ``p_ref = p(t) + step / a``, which turns the row into the feed-forward form
+    ``J dq = step - a (p - p(t))`` of :class:`~diffik.tasks.VelocityTask`: a moving target
+    is tracked without the ``speed / rate`` lag (not with ``a = 0``).
     """
     current = task.transform_target_to_world
     if sample.orientation is not None:
         rotation = mink.SO3.from_matrix(sample.orientation)
     else:
         rotation = current.rotation() if current is not None else mink.SO3.identity()
-    task.set_target(mink.SE3.from_rotation_and_translation(rotation, sample.position))
+    position = sample.position
+    if step is not None and task.gain > 0:
+        position = position + step / task.gain
+    task.set_target(mink.SE3.from_rotation_and_translation(rotation, position))
 
 
 class FixedTarget(Trajectory):

@@ -125,6 +125,11 @@ def test_trajectories_and_arm7(capsys) -> None:
     assert status == 0 and result["final_error"] < 1e-3
     status, result = run_json(capsys, "--scene", "arm7", "--duration", "2")
     assert status == 0 and result["final_orientation_error"] < 1e-6
+    assert result["stack"] == "arm" and result["level_names"] == ["tip", "posture"]
+    # The arm stack's FrameTask follows a circle without lag (the feed-forward led into
+    # its target): measured 3.2e-6 m at the end, 1.6 cm without the lead.
+    status, result = run_json(capsys, "--scene", "arm7", "--trajectory", "circle")
+    assert status == 0 and result["final_error"] < 1e-4
 
 
 @pytest.mark.parametrize(

@@ -152,3 +152,30 @@ def test_bad_trajectories_are_refused(build, message) -> None:
 def test_non_finite_time_is_refused() -> None:
     with pytest.raises(diffik.InvalidInput, match="time must be finite"):
         FixedTarget([1.0, 2.0]).sample(math.nan)
+
+
+def test_a_mink_frame_task_gets_the_feed_forward_through_its_target() -> None:
+    import mink
+
+    from diffik.trajectories import CircleTrajectory, FixedTarget
+
+    task = mink.FrameTask("tip", "site", 1.0, 0.0, gain=0.1)
+    circle = CircleTrajectory([0.0, 0.0, 0.5], 0.2, 4.0)
+    t, dt = 0.3, 0.01
+    sample = circle.apply(task, t, dt)  # the sample reported is p(t) itself
+    step = circle.sample(t + dt).position - sample.position
+
+    def target() -> mink.SE3:
+        pose = task.transform_target_to_world
+        assert pose is not None
+        return pose
+
+    np.testing.assert_allclose(target().translation(), sample.position + step / 0.1, atol=1e-15)
+    np.testing.assert_allclose(target().rotation().as_matrix(), np.eye(3), atol=1e-15)
+    circle.apply(task, t)  # without dt: no lead
+    np.testing.assert_allclose(target().translation(), sample.position)
+    rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    FixedTarget([1.0, 2.0, 3.0], rot).apply(task, t, dt)  # fixed: no lead, the rotation set
+    np.testing.assert_allclose(target().translation(), [1.0, 2.0, 3.0])
+    FixedTarget([0.0, 0.0, 1.0]).apply(task, t, dt)  # position only: the rotation kept
+    np.testing.assert_allclose(target().rotation().as_matrix(), rot, atol=1e-12)

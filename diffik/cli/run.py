@@ -17,9 +17,9 @@ diffik.stacks), every task a mink task, from the model's home keyframe:
   (10 cm). The summary reports how far the feet and CoM drifted.
 
 The goals use the feedback rate ``--rate`` [1/s] (per-step gain ``rate * dt``; the seed's
-levels too); ``--target`` and ``--trajectory`` move the first goal. A stack's goals are
-mink FrameTasks, without feed-forward: a moving target is followed with a lag of about
-speed / rate. Hard limits: joint ranges and velocity limits (the scene's, or 3 rad/s).
+levels too); ``--target`` and ``--trajectory`` move the first goal (a stack's goals are
+mink FrameTasks: a moving target's feed-forward is led into their target). Hard limits:
+joint ranges and velocity limits (the scene's, or 3 rad/s).
 
 Examples::
 
