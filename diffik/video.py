@@ -87,7 +87,8 @@ def render_frames(
     Args:
         model: the scene.
         qs: (F, nq) configurations, one per frame.
-        targets: (F, 3) target positions [m] drawn as spheres (NaN rows: none), or None.
+        targets: (F, 3) target positions [m] drawn as spheres (NaN rows: none), or
+            (F, k, 3) for ``k`` targets a frame (a stack's goals), or None.
         camera: camera name or id; default the model's first camera, else the free one.
         width, height: image size [px], within the model's offscreen buffer.
 
@@ -99,8 +100,13 @@ def render_frames(
         raise InvalidInput(f"qs must be finite of shape (F, {model.nq}), got {qs.shape}")
     if targets is not None:
         targets = np.atleast_2d(np.asarray(targets, dtype=float))
-        if targets.shape != (qs.shape[0], 3):
-            raise InvalidInput(f"targets must have shape ({qs.shape[0]}, 3), got {targets.shape}")
+        if targets.ndim == 2:
+            targets = targets[:, None, :]
+        if targets.ndim != 3 or targets.shape[0] != qs.shape[0] or targets.shape[2] != 3:
+            raise InvalidInput(
+                f"targets must have shape ({qs.shape[0]}, 3) or ({qs.shape[0]}, k, 3), "
+                f"got {targets.shape}"
+            )
     cam = _camera_id(model, camera)
     _check_size(model, width, height)
     _headless_context()
@@ -114,8 +120,9 @@ def render_frames(
             renderer.update_scene(data, camera=cam)
             for flag in _OFF_FLAGS:  # software GL: shadows and reflections cost 7x
                 renderer.scene.flags[flag] = False
-            if targets is not None and np.all(np.isfinite(targets[i])):
-                _add_sphere(renderer.scene, targets[i], radius)
+            for target in () if targets is None else targets[i]:
+                if np.all(np.isfinite(target)):
+                    _add_sphere(renderer.scene, target, radius)
             frames.append(renderer.render().copy())
     return frames
 
@@ -151,6 +158,7 @@ def write_video(
     speed: float = 1.0,
     camera: str | int | None = None,
     size: Sequence[int] = (480, 480),
+    targets: np.ndarray | None = None,
 ) -> Path:
     """Render ``log`` to ``path`` (``.mp4`` through ffmpeg, or ``.gif``).
 
@@ -162,6 +170,8 @@ def write_video(
         speed: simulated seconds per video second.
         camera: camera name or id (see :func:`render_frames`).
         size: ``(width, height)`` [px].
+        targets: (N, k, 3) the targets to draw at every log row [m]; default the log's
+            ``target_position``.
 
     Returns:
         The path written.
@@ -173,7 +183,8 @@ def write_video(
         raise InvalidInput(f"video file must end in .mp4 or .gif, got {str(path)!r}")
     rows = frame_indices(log.t, fps, speed)
     width, height = int(size[0]), int(size[1])
-    frames = render_frames(model, log.q[rows], log.target_position[rows], camera, width, height)
+    drawn = log.target_position if targets is None else np.asarray(targets, dtype=float)
+    frames = render_frames(model, log.q[rows], drawn[rows], camera, width, height)
     if path.suffix.lower() == ".gif":
         images: list[Any] = list(frames)
         imageio.mimsave(path, images, duration=1000.0 / fps, loop=0)

@@ -74,6 +74,21 @@ def test_the_target_is_drawn_where_it_is(model) -> None:
     assert abs(rows.mean() - row) < 3 and abs(cols.mean() - col) < 3  # only there
 
 
+def test_several_targets_a_frame_are_all_drawn(model) -> None:
+    q = np.zeros((1, 3))
+    targets = np.array([[[-6.0, 6.0, 0.0], [6.0, -6.0, 0.0], [np.nan, 0.0, 0.0]]])  # (1, 3, 3)
+    plain = render_frames(model, q, width=SIZE, height=SIZE)[0].astype(int)
+    marked = render_frames(model, q, targets, width=SIZE, height=SIZE)[0].astype(int)
+    diff = np.abs(marked - plain).sum(axis=2)
+    for x, y in ((-6.0, 6.0), (6.0, -6.0)):
+        row, col = pixel(model, x, y)
+        assert diff[row, col] > 60 and marked[row, col, 1] > marked[row, col, 0]
+    with pytest.raises(
+        diffik.InvalidInput, match=r"targets must have shape \(1, 3\) or \(1, k, 3\)"
+    ):
+        render_frames(model, q, np.zeros((1, 2, 2)), width=SIZE, height=SIZE)
+
+
 def test_frame_indices_follow_the_video_clock() -> None:
     t = np.arange(2000) * 1e-3
     rows = frame_indices(t, fps=25.0)

@@ -325,6 +325,13 @@ def _build_stack(
     return Setup(controller, q0, stack=stack, goals=goals)
 
 
+def goal_targets(setup: Setup, log: Any) -> np.ndarray:
+    """(N, goals, 3) every goal's target position at each logged time [m] (the video)."""
+    return np.array(
+        [[trajectory.sample(float(t)).position for _, _, trajectory in setup.goals] for t in log.t]
+    )
+
+
 def stack_report(setup: Setup, log: Any) -> tuple[dict[str, Any], np.ndarray | None]:
     """The stack's goals and held tasks over the run, and the goals' error columns.
 
@@ -439,7 +446,8 @@ def run(args: argparse.Namespace) -> int:
     )
     result.update({"stack": None, **report})
     names = stack.level_names if stack is not None else None
-    result["files"] = [str(f) for f in _write(args, model, log, result, names, vmax)]
+    targets = goal_targets(setup, log) if stack is not None else None
+    result["files"] = [str(f) for f in _write(args, model, log, result, names, vmax, targets)]
     if args.json:
         print(json.dumps(result))
     else:
@@ -456,6 +464,7 @@ def _write(
     result: dict[str, Any],
     level_names: Sequence[str] | None = None,
     vmax: np.ndarray | None = None,
+    targets: np.ndarray | None = None,
 ) -> list[Path]:
     files: list[Path] = []
     if args.out is not None:
@@ -474,7 +483,7 @@ def _write(
         from ..video import write_video
 
         args.video.parent.mkdir(parents=True, exist_ok=True)
-        files.append(write_video(model, log, args.video))
+        files.append(write_video(model, log, args.video, targets=targets))
     return files
 
 
