@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import mink
 import numpy as np
 
 from .exceptions import InvalidInput
@@ -101,12 +102,21 @@ class Trajectory(ABC):
         ``(p(t + dt) - p(t)) / dt`` rather than ``pdot(t)``: a level met exactly then moves
         the tip by ``p(t + dt) - p(t)``, so the tracking error carries no ``dt^2 pddot / 2``
         per step (on a circle that term alone would leave a lag of ``dt r w^2 / (2 a)``).
+
+        A ``mink.FrameTask`` (the standard stacks' goals) has no feed-forward: the same
+        step enters through its target instead (:func:`set_frame_target`).
         """
         s = self.sample(t)
-        velocity = s.velocity
+        step = None
         if dt is not None and self.moving:
+            step = self.sample(t + dt).position - s.position
+        if isinstance(task, mink.FrameTask):
+            set_frame_target(task, s, step)
+            return s
+        velocity = s.velocity
+        if step is not None:
             velocity = velocity.copy()
-            velocity[:3] = (self.sample(t + dt).position - s.position) / dt
+            velocity[:3] = step / dt
         task.set_target(position=s.position, orientation=s.orientation, velocity=velocity)
         return s
 
@@ -118,6 +128,29 @@ class Trajectory(ABC):
     def describe(self) -> dict[str, Any]:
         """The trajectory's settings, JSON-ready (for the run's metadata)."""
         return {"kind": type(self).__name__}
+
+
+def set_frame_target(
+    task: mink.FrameTask, sample: TargetSample, step: np.ndarray | None = None
+) -> None:
+    r"""Set a ``mink.FrameTask``'s target pose from ``sample``.
+
+    A position-only sample (``orientation`` None) keeps the task's target rotation (the
+    identity when it has none yet). A mink task asks ``J dq = -a (p - p_ref)``; with the
+    target's next step ``step = p(t + dt) - p(t)`` [m] the reference is led to
+    ``p_ref = p(t) + step / a``, which turns the row into the feed-forward form
+    ``J dq = step - a (p - p(t))`` of :class:`~diffik.tasks.VelocityTask`: a moving target
+    is tracked without the ``speed / rate`` lag (not with ``a = 0``).
+    """
+    current = task.transform_target_to_world
+    if sample.orientation is not None:
+        rotation = mink.SO3.from_matrix(sample.orientation)
+    else:
+        rotation = current.rotation() if current is not None else mink.SO3.identity()
+    position = sample.position
+    if step is not None and task.gain > 0:
+        position = position + step / task.gain
+    task.set_target(mink.SE3.from_rotation_and_translation(rotation, position))
 
 
 class FixedTarget(Trajectory):
