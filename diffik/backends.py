@@ -68,9 +68,14 @@ TIGHT = 1e-6
 #: never biases a level's optimum without active inequalities, and biases it by about
 #: its own size with them).
 SOLVERS: dict[str, SolverSpec] = {
-    # DAQP's hierarchy stops at primal_tol = 1e-6 by default (free: 3.3e-6).
+    # DAQP's hierarchy stops at primal_tol = 1e-6 by default (free: 3.3e-6). sing_tol
+    # 1e-13 (default 3.7e-11): flag 3 on humanoid steps otherwise (diffik.hdaqp notes;
+    # unitree_g1 with feet+CoM, palms, posture: 493 of 1000 loop steps failed, then 0).
     "hdaqp": SolverSpec(
-        {"primal_tol": 1e-10}, 1e-7, True, "free 2.1e-9, limits 7.5e-10, arm 0/320"
+        {"primal_tol": 1e-10, "sing_tol": 1e-13},
+        1e-7,
+        True,
+        "free 2.1e-9, limits 7.5e-10, arm 0/320",
     ),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
     # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a

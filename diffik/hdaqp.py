@@ -20,6 +20,21 @@ damping) becomes DAQP's objective instead, ``H = A_p^T A_p``, ``f = -A_p^T b_p``
 same optimum with fewer rows (:mod:`diffik.daqp_layout` writes the problem). Exit
 flag 2 is DAQP's normal success for hierarchies.
 
+**Exit flag 3.** DAQP 0.11's hierarchical mode returns ``DAQP_EXIT_CONSTRAINED_POINT``
+when a level's inner solve fails (it then returns the point of the levels before it).
+On floating-base humanoids that happened at DAQP's default singularity tolerance
+``sing_tol = 3.7e-11``: the lifted lower levels (the posture's rows over the few
+directions the feet, the CoM and the hands leave free) make working sets whose LDL
+pivots fall between 1e-13 and 1e-12 (measured on Menagerie's unitree_g1 step of
+``tests/data/g1_stand_palms.npz``: flag 3 at ``sing_tol`` 1e-12 and above, flag 2 at
+1e-13 and below, a cold solve failing as the warm one); DAQP then treats them as
+singular and the level fails. Not the warm start, not ``primal_tol``, not the
+iteration limit (100000: the same flag). The table (:data:`diffik.backends.SOLVERS`)
+sets ``sing_tol = 1e-13``: the G1 loop of 4 goals x 250 steps went from 493 failed
+steps to 0. A warm solve that still fails is retried once from a cold start (a fresh
+``daqp.solve``; the workspace is rebuilt at the next call) before
+:class:`~diffik.exceptions.SolverFailure` names the flag.
+
 Damping: a damped level would have to be damped relative to the higher
 levels' step, which a single lexicographic call cannot express; ``damping > 0``
 is accepted only through the cascade and the closed form (here it is refused).
@@ -42,7 +57,35 @@ if TYPE_CHECKING:
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
 
-__all__ = ["SUCCESS", "lift", "solve_hdaqp"]
+#: DAQP 0.11's hierarchical exit flag 3: a level's inner solve failed and the point of
+#: the levels before it was returned (csrc/src/hierarchical.c).
+CONSTRAINED_POINT = 3
+
+#: DAQP's exit flags by value (include/constants.h), named in failure messages.
+FLAG_NAMES = {
+    3: "DAQP_EXIT_CONSTRAINED_POINT",
+    2: "DAQP_EXIT_SOFT_OPTIMAL",
+    1: "DAQP_EXIT_OPTIMAL",
+    -1: "DAQP_EXIT_INFEASIBLE",
+    -2: "DAQP_EXIT_CYCLE",
+    -3: "DAQP_EXIT_UNBOUNDED",
+    -4: "DAQP_EXIT_ITERLIMIT",
+    -5: "DAQP_EXIT_NONCONVEX",
+    -6: "DAQP_EXIT_OVERDETERMINED_INITIAL",
+    -7: "DAQP_EXIT_TIMELIMIT",
+    -8: "DAQP_EXIT_UNSUPPORTED",
+}
+
+__all__ = ["CONSTRAINED_POINT", "FLAG_NAMES", "SUCCESS", "flag_message", "lift", "solve_hdaqp"]
+
+
+def flag_message(flag: int, cold: bool = False) -> str:
+    """``"DAQP exit flag 3 (DAQP_EXIT_CONSTRAINED_POINT: ...)"``: the flag, named."""
+    name = FLAG_NAMES.get(flag, "unknown flag")
+    if flag == CONSTRAINED_POINT:
+        name += ": a level's inner solve failed, DAQP stopped at the point of the levels before it"
+    retry = ", also from a cold start" if cold else ""
+    return f"DAQP exit flag {flag} ({name}){retry}"
 
 
 def lift(hierarchy: Hierarchy) -> dict[str, np.ndarray | None]:
@@ -102,20 +145,32 @@ def solve_hdaqp(
             "use the cascade (any qpsolvers name) or closed-form for damping > 0"
         )
     lay = fill(hierarchy)
+    warm = reuse and settings.keys() <= _MODEL_SETTINGS
     try:
-        if reuse and settings.keys() <= _MODEL_SETTINGS:
+        if warm:
             x, flag = _solve_with_model(lay, settings)
+            if flag not in SUCCESS:
+                # The reused workspace starts from the last working set: retry cold
+                # (and build a fresh workspace next time) before calling it a failure.
+                lay.model = None
+                x, flag = _solve_cold(lay, settings)
         else:
-            x, _, flag, _ = daqp.solve(
-                lay.H, lay.f, lay.a, lay.bu, lay.bl, lay.sense, break_points=lay.breaks, **settings
-            )
+            x, flag = _solve_cold(lay, settings)
     except (TypeError, ValueError) as exc:
         raise SolverFailure("hdaqp", None, f"{type(exc).__name__}: {exc}", lift(hierarchy)) from exc
     if flag not in SUCCESS:
         if hierarchy.G.shape[0]:
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
-        raise SolverFailure("hdaqp", None, f"DAQP exit flag {flag}", lift(hierarchy))
+        raise SolverFailure("hdaqp", None, flag_message(flag, warm), lift(hierarchy))
     return np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
+
+
+def _solve_cold(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray, int]:
+    """One fresh ``daqp.solve`` of the layout (no workspace, no warm start)."""
+    x, _, flag, _ = daqp.solve(
+        lay.H, lay.f, lay.a, lay.bu, lay.bl, lay.sense, break_points=lay.breaks, **settings
+    )
+    return x, int(flag)
 
 
 #: The settings a ``daqp.Model`` takes (others go to ``daqp.solve``, without reuse).
