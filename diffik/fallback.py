@@ -29,10 +29,27 @@ or when its step violates a hard row ``G dq <= h`` by more than
 
 Which answer was used is :attr:`diffik.IKResult.fallback` (``None``: the asked solver's).
 
-**Defaults.** A library call (:func:`diffik.solve_ik_result`) has ``fallback=False``:
-a call that silently changes solver is surprising, so failures raise. The controller
-(:class:`diffik.Controller`) has ``fallback=True``: a controller that raises mid-motion
-is dangerous, so it always commands a finite step and its log counts each fallback.
+**Defaults: the policy.** Who chose the solver decides what a failure does.
+
+- **The default solver** (``solver=None``, the default of :func:`diffik.solve_ik`,
+  :func:`diffik.solve_ik_result`, :func:`diffik.solve_hierarchy` and
+  :class:`diffik.IKSolver`) is :data:`DEFAULT_SOLVER` with the solver part of the chain
+  on: where ``hdaqp`` fails (after its own cold retry, :mod:`diffik.hdaqp`) the same
+  hierarchy is solved by the next of :data:`BACKUP_SOLVERS` that answers, and
+  :attr:`diffik.IKResult.fallback` says ``"solver:<name>"``. Only when no backend can
+  solve it does the call raise :class:`~diffik.exceptions.SolverFailure` (naming every
+  solver tried); it never substitutes the clipped closed form or zero velocity, which
+  solve another problem. Contradictory limits raise
+  :class:`~diffik.exceptions.InfeasibleLimits`.
+- **A solver named by the caller** (``solver="hdaqp"``, ``"quadprog"``, ...) is taken at
+  its word: with ``fallback`` left at its default its failures raise.
+- **An explicit** ``fallback`` (``True``, ``False`` or a sequence of names) overrides
+  both: ``True`` or names run the whole chain above (solvers, clipped, zero), ``False``
+  none.
+- The controller (:class:`diffik.Controller`) has ``fallback=True``: a controller that
+  raises mid-motion is dangerous, so it always commands a finite step and its log counts
+  each fallback.
+
 Input errors (:class:`~diffik.exceptions.InvalidInput`) always raise.
 """
 
@@ -47,6 +64,7 @@ import numpy as np
 from .backends import available_solvers, get_backend, spec
 from .closed_form import solve_closed_form
 from .exceptions import (
+    DiffIKError,
     InfeasibleLimits,
     InvalidInput,
     LimitsNotSupported,
@@ -58,6 +76,8 @@ from .problem import Hierarchy, Level
 #: Solvers tried after a failure, in order (the asked one and missing ones skipped):
 #: DAQP's hierarchy, then the cascade with DAQP and with quadprog (other algorithms).
 BACKUP_SOLVERS = ("hdaqp", "daqp", "quadprog")
+#: The solver of ``solver=None`` (with the solver chain on, see the module notes).
+DEFAULT_SOLVER = "hdaqp"
 #: Damping of the clipped closed form, relative to the largest level's Frobenius norm.
 CLIP_DAMPING = 1e-2
 #: Floor of the allowed violation of a hard row [rad], relative to ``max(1, |h_i|)``.
@@ -198,59 +218,105 @@ def backup_solvers(fallback: bool | Sequence[str]) -> tuple[str, ...]:
     return tuple(fallback)
 
 
+Fallback = bool | Sequence[str] | None
+
+
+def resolve(solver: str | None, fallback: Fallback) -> tuple[str, bool | Sequence[str], bool]:
+    """``(solver, fallback, safe)`` of a call's arguments, by the policy of the module notes.
+
+    ``solver=None`` is :data:`DEFAULT_SOLVER`; ``fallback=None`` is the solver chain
+    (:data:`BACKUP_SOLVERS`) for the default solver and no chain for a named one.
+    ``safe``: whether the chain may end in the clipped closed form or zero velocity
+    (``False``: it raises when no solver answers).
+    """
+    if fallback is None:
+        return (DEFAULT_SOLVER, True, False) if solver is None else (solver, False, True)
+    return (DEFAULT_SOLVER if solver is None else solver), fallback, True
+
+
 def solve_with_fallback(
     hierarchy: Hierarchy,
-    solver: str,
+    solver: str | None,
     options: dict[str, Any],
-    fallback: bool | Sequence[str] = True,
+    fallback: Fallback = True,
 ) -> Outcome:
     """Solve with ``solver``; on a failure, walk the chain of the module notes.
 
     Args:
         hierarchy: the problem.
-        solver: the solver asked for.
+        solver: the solver asked for; ``None``: :data:`DEFAULT_SOLVER`, with the solver
+            chain on unless ``fallback`` says otherwise (:func:`resolve`).
         options: its options (only ``damping`` reaches the backup solvers).
         fallback: ``False``: no chain, failures raise; ``True``: the chain with
-            :data:`BACKUP_SOLVERS`; a sequence of solver names: the chain with those.
+            :data:`BACKUP_SOLVERS`; a sequence of solver names: the chain with those;
+            ``None``: by the policy (:func:`resolve`).
 
     Raises:
-        SolverFailure, LimitsNotSupported, InfeasibleLimits: only when ``fallback`` is off.
+        SolverFailure: the chain is off, or (default solver) no backend could solve.
+        LimitsNotSupported, InfeasibleLimits: only when the chain is off (the latter also
+            for the default solver).
         InvalidInput: bad options, always.
     """
+    solver, fallback, safe = resolve(solver, fallback)
     if fallback is not True and fallback is not False:
         backup_solvers(fallback)  # a bad argument is an error now, not at a failure
     try:
         backend, dq = solve_checked(hierarchy, solver, options)
         return Outcome(backend, dq, None)
-    except (SolverFailure, LimitsNotSupported):
+    except (SolverFailure, LimitsNotSupported) as exc:
         if fallback is False:
             raise
+        first: DiffIKError = exc
     except InfeasibleLimits:
-        if fallback is False:
+        if fallback is False or not safe:
             raise
         return Outcome("none", np.zeros(hierarchy.nv), "zero")
-    return _backups(hierarchy, solver, options, backup_solvers(fallback))
+    return _backups(hierarchy, solver, options, backup_solvers(fallback), first, safe)
 
 
 def _backups(
-    hierarchy: Hierarchy, solver: str, options: dict[str, Any], backups: tuple[str, ...]
+    hierarchy: Hierarchy,
+    solver: str,
+    options: dict[str, Any],
+    backups: tuple[str, ...],
+    first: DiffIKError,
+    safe: bool,
 ) -> Outcome:
     damping = float(options.get("damping", 0.0))
     installed = available_solvers()
+    tried: list[str] = []
     for name in backups:
         if name == solver or name not in installed or (name == "hdaqp" and damping):
             continue
         try:
             backend, dq = solve_checked(hierarchy, name, {"damping": damping} if damping else {})
         except InfeasibleLimits:
+            if not safe:
+                raise
             return Outcome("none", np.zeros(hierarchy.nv), "zero")
-        except (SolverFailure, LimitsNotSupported):
+        except (SolverFailure, LimitsNotSupported) as exc:
+            tried.append(f"{name}: {exc}")
             continue
         return Outcome(backend, dq, f"solver:{name}")
+    if not safe:
+        raise _exhausted(solver, first, tried) from first
     dq_clipped = clipped_closed_form(hierarchy)
     if dq_clipped is not None:
         return Outcome("closed-form", dq_clipped, "clipped")
     return Outcome("none", np.zeros(hierarchy.nv), "zero")
+
+
+def _exhausted(solver: str, first: DiffIKError, tried: list[str]) -> SolverFailure:
+    """The failure of the default solver when no backup solver answered either."""
+    level = getattr(first, "level", None)
+    detail = getattr(first, "detail", str(first))
+    backups = "; ".join(tried) if tried else "none installed"
+    return SolverFailure(
+        solver,
+        level,
+        f"{detail}; no backup solver answered either ({backups})",
+        getattr(first, "problem", None),
+    )
 
 
 def anchor(hierarchy: Hierarchy) -> np.ndarray | None:

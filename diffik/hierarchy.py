@@ -41,7 +41,7 @@ import numpy as np
 
 from .backends import get_backend
 from .exceptions import InfeasibleLimits, InvalidInput
-from .fallback import Outcome, solve_with_fallback
+from .fallback import Fallback, Outcome, resolve, solve_with_fallback
 from .hard_limits import hard_rows
 from .limit_conflicts import explain_infeasible
 from .problem import Hierarchy, Level
@@ -165,13 +165,14 @@ def build_hierarchy(
 
 def _solve_dq(
     hierarchy: Hierarchy,
-    solver: str,
+    solver: str | None,
     options: dict[str, Any],
-    fallback: bool | Sequence[str] = False,
+    fallback: Fallback = None,
 ) -> Outcome:
     """Run the backend ``solver`` names, check its answer (finite, within the hard
-    limits, :func:`diffik.fallback.check_step`), and fall back if asked."""
-    get_backend(solver)  # UnknownSolver before anything else
+    limits, :func:`diffik.fallback.check_step`), and fall back by the policy of
+    :mod:`diffik.fallback` (``solver=None``: the default solver with the solver chain)."""
+    get_backend(resolve(solver, fallback)[0])  # UnknownSolver before anything else
     if not hierarchy.levels:
         raise InvalidInput("the hierarchy has no levels: expected at least one")
     try:
@@ -182,17 +183,20 @@ def _solve_dq(
 
 def solve_hierarchy(
     hierarchy: Hierarchy,
-    solver: str = "hdaqp",
-    fallback: bool | Sequence[str] = False,
+    solver: str | None = None,
+    fallback: Fallback = None,
     **options: Any,
 ) -> HierarchySolution:
     """Solve a hierarchy with the backend ``solver`` names (see :mod:`diffik.backends`).
 
     Args:
         hierarchy: the problem.
-        solver: ``"hdaqp"``, ``"closed-form"`` or any installed qpsolvers name.
-        fallback: on a failure, take the safe answer of :mod:`diffik.fallback` instead
-            of raising.
+        solver: ``"hdaqp"``, ``"closed-form"`` or any installed qpsolvers name;
+            ``None`` (default): ``"hdaqp"``, and where it fails the next backup solver
+            that answers (``fallback`` says which; the policy of :mod:`diffik.fallback`).
+        fallback: ``None`` (default): the policy; ``True`` or a sequence of solver names:
+            on a failure take the safe answer of :mod:`diffik.fallback` instead of
+            raising; ``False``: raise on any failure.
         options: backend options (``damping``, the cascade's ``regularization``) and
             solver settings, passed through (they override :data:`diffik.backends.SOLVERS`).
 
@@ -200,7 +204,8 @@ def solve_hierarchy(
         UnknownSolver: ``solver`` is not available here.
         LimitsNotSupported: the closed form was given inequality rows (without fallback).
         SolverFailure: the solver failed, or its step is non-finite or violates a hard
-            limit beyond tolerance (without fallback).
+            limit beyond tolerance (a named solver without fallback; the default solver
+            only when no backup solver answered either).
         InfeasibleLimits: the hard limits contradict each other (named in the message).
     """
     start = time.perf_counter()
@@ -211,7 +216,7 @@ def solve_hierarchy(
         level_residuals(hierarchy, out.dq),
         active_limits(hierarchy, out.dq),
         out.backend,
-        solver,
+        resolve(solver, fallback)[0],
         elapsed,
         out.fallback,
     )
@@ -221,9 +226,9 @@ def solve_ik_result(
     configuration: mink.Configuration,
     levels: Sequence[Sequence[Any]],
     dt: float,
-    solver: str = "hdaqp",
+    solver: str | None = None,
     limits: Sequence[Any] | None = None,
-    fallback: bool | Sequence[str] = False,
+    fallback: Fallback = None,
     **options: Any,
 ) -> IKResult:
     """Build and solve the hierarchy; return the velocity and a report.
@@ -232,12 +237,15 @@ def solve_ik_result(
         configuration: the robot configuration.
         levels: levels of tasks, highest priority first.
         dt: integration time step [s].
-        solver: backend name (see :func:`diffik.backends.available_solvers`).
+        solver: backend name (see :func:`diffik.backends.available_solvers`); ``None``
+            (default): ``"hdaqp"``, and where it fails the same hierarchy solved by the
+            next backup solver that answers (``IKResult.fallback`` says which); it
+            raises only when none can. A named solver's failures raise.
         limits: hard limits; default ``[mink.ConfigurationLimit(model)]``.
-        fallback: on a solver failure take the safe answer of :mod:`diffik.fallback`
-            (reported in ``IKResult.fallback``) instead of raising. Off by default: a
-            library call that silently changes solver is surprising; the controller
-            turns it on.
+        fallback: ``None`` (default): the policy above; ``True`` or a sequence of solver
+            names: on a failure take the safe answer of :mod:`diffik.fallback` (reported
+            in ``IKResult.fallback``: another solver, the clipped closed form or zero
+            velocity) instead of raising; ``False``: raise on any failure.
         options: backend options and solver settings.
 
     Raises:
@@ -251,9 +259,9 @@ def solve_ik_result(
 def solve_built(
     hierarchy: Hierarchy,
     dt: float,
-    solver: str,
+    solver: str | None,
     options: dict[str, Any],
-    fallback: bool | Sequence[str] = False,
+    fallback: Fallback = None,
     solve_on: Hierarchy | None = None,
     start: float | None = None,
 ) -> IKResult:
@@ -271,7 +279,7 @@ def solve_built(
         level_residuals(hierarchy, dq),
         active_limits(hierarchy, dq),
         out.backend,
-        solver,
+        resolve(solver, fallback)[0],
         time.perf_counter() - start,
         out.fallback,
     )
@@ -281,15 +289,17 @@ def solve_ik(
     configuration: mink.Configuration,
     levels: Sequence[Sequence[Any]],
     dt: float,
-    solver: str = "hdaqp",
+    solver: str | None = None,
     limits: Sequence[Any] | None = None,
-    fallback: bool | Sequence[str] = False,
+    fallback: Fallback = None,
     **options: Any,
 ) -> np.ndarray:
     """Like ``mink.solve_ik`` with strict priority levels: the velocity ``v = dq / dt``.
 
     The same solve as :func:`solve_ik_result` without the report (residuals, active
-    limits), the cheapest call for a control loop that does not log them.
+    limits), the cheapest call for a control loop that does not log them. The same
+    failure policy: ``solver=None`` falls back to another solver where ``"hdaqp"`` fails,
+    a named solver raises (:mod:`diffik.fallback`).
 
     Returns:
         (nv,) tangent velocity [rad/s]; integrate it with

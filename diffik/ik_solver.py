@@ -39,7 +39,7 @@ import numpy as np
 from .backends import backend_of
 from .box_limits import BoxBuffers, BoxStack, box_stack
 from .exceptions import InfeasibleLimits, InvalidInput
-from .fallback import backup_solvers, solve_with_fallback
+from .fallback import Fallback, backup_solvers, resolve, solve_with_fallback
 from .hard_limits import HardRows, hard_rows
 from .hierarchy import IKResult, solve_built
 from .limit_conflicts import explain_infeasible
@@ -70,10 +70,13 @@ class IKSolver:
         levels: levels of tasks, highest priority first (as for :func:`diffik.solve_ik`);
             the structure is fixed, the tasks' targets may change between steps.
         dt: default integration time step [s] (each call may pass its own).
-        solver: backend name (:func:`diffik.backends.available_solvers`).
+        solver: backend name (:func:`diffik.backends.available_solvers`); ``None``
+            (default): ``"hdaqp"`` with the backup solvers where it fails, as for
+            :func:`diffik.solve_ik` (the policy of :mod:`diffik.fallback`).
         limits: hard limits; default ``[mink.ConfigurationLimit(model)]`` as in
             :func:`diffik.solve_ik`, ``[]`` for none.
-        fallback: take the safe answer of :mod:`diffik.fallback` when the solver fails.
+        fallback: ``None`` (default): the policy; ``True`` or solver names: take the
+            safe answer of :mod:`diffik.fallback` when the solver fails; ``False``: raise.
         options: backend options and solver settings, as for :func:`diffik.solve_ik`.
 
     Raises:
@@ -87,9 +90,9 @@ class IKSolver:
         model: mujoco.MjModel | mink.Configuration,
         levels: Sequence[Sequence[Any]],
         dt: float | None = None,
-        solver: str = "hdaqp",
+        solver: str | None = None,
         limits: Sequence[Any] | None = None,
-        fallback: bool | Sequence[str] = False,
+        fallback: Fallback = None,
         **options: Any,
     ):
         if isinstance(model, mink.Configuration):
@@ -102,9 +105,10 @@ class IKSolver:
         self.nv = int(model.nv)
         self.dt = None if dt is None else check_dt(dt)
         self.levels = check_levels(levels)
-        backend_of(solver)  # UnknownSolver now, not at the first step
+        backend_of(resolve(solver, fallback)[0])  # UnknownSolver now, not at the first step
         self.solver = solver
-        backup_solvers(fallback)  # a bad fallback argument fails now, not at the first step
+        if fallback is not None:
+            backup_solvers(fallback)  # a bad fallback argument fails now, not at the first step
         self.fallback = fallback
         self.options = options
         self.limits = list(default_limits(model) if limits is None else limits)
