@@ -57,6 +57,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .backends import POSITIVE_DEFINITE
 from .cascade_rows import hard_rows, lock_slacks, locked_rows
 from .closed_form import svd
 from .exceptions import InvalidInput, SolverFailure
@@ -69,6 +70,19 @@ if TYPE_CHECKING:
 
 #: Tikhonov weight ``mu`` [1] on ``|z|^2`` that keeps each level's Hessian positive definite.
 REGULARIZATION = 1e-9
+
+#: Smallest eigenvalue of a level's Hessian, relative to ``sigma_1^2``, for the solvers
+#: that factor it (:data:`diffik.backends.POSITIVE_DEFINITE`). A singular value kept by
+#: the cut (``RCOND = 1e-10`` of the scale) but tiny gives an eigenvalue ``s^2`` under
+#: double precision's ``1e-16 |P|``: the assembled ``V diag V^T`` is then numerically
+#: indefinite and quadprog refuses it ("matrix P is not positive definite"; measured:
+#: eigenvalue -5e-17 for s = 3.7e-10 s_1 on planar3 pointed at a far target; a
+#: straight-kneed humanoid's feet do the same), and DAQP's cascade fails on such a level
+#: below a floor of 1e-11 (tests/test_far_targets.py). Such a direction (``s`` below
+#: ``sqrt(PD_FLOOR) = 1e-5 sigma_1``) is damped to the floor instead: its step is
+#: ``s y / (s^2 + floor)`` rather than ``y / s``, which only differs where the exact step
+#: would be 1e5 times the level's residual over ``sigma_1``.
+PD_FLOOR = 1e-10
 
 #: Tie-break weight on ``z`` at a level of inequality rows only (relative to the rows'
 #: mean squared norm; it biases the level's violation by about ``mu |z|``).
@@ -108,6 +122,7 @@ def solve_cascade(
             raise InvalidInput(f"{name} must be finite and >= 0, got {value!r}")
     nv = hierarchy.nv
     lam2 = damping * damping
+    definite = solver in POSITIVE_DEFINITE
     dq = np.zeros(nv)
     moved = False  # whether dq is nonzero yet (level 1 then needs no residual update)
     z_basis: np.ndarray | None = None  # None: the identity (nothing locked yet)
@@ -144,7 +159,11 @@ def solve_cascade(
                 rank -= 1
             mu = regularization * max(1.0, top * top)
             s_r = sv[:rank]
-            diag = np.array([v * v + lam2 for v in s_list[:rank]] + [mu + lam2] * (r - rank))
+            kept = [v * v for v in s_list[:rank]]
+            if definite and rank and kept[-1] < PD_FLOOR * top * top:
+                floor = PD_FLOOR * top * top  # see PD_FLOOR
+                kept = [max(v, floor) for v in kept]
+            diag = np.array([v + lam2 for v in kept] + [mu + lam2] * (r - rank))
             hess = (vt.T * diag) @ vt
             resid = lv.b - lv.A @ dq if moved else lv.b
             y = resid @ (u if rank == u.shape[1] else u[:, :rank])

@@ -51,10 +51,28 @@ Which answer was used is :attr:`diffik.IKResult.fallback` (``None``: the asked s
   each fallback.
 
 Input errors (:class:`~diffik.exceptions.InvalidInput`) always raise.
+
+**Badly scaled levels and absurd targets** (:func:`bound_targets`, before any solver).
+A level whose largest entry exceeds :data:`LARGE_LEVEL` is divided by it: exact (a
+positive factor on a whole level leaves its optima unchanged; skipped with damping,
+which is absolute), and needed: mink's FrameTask Jacobian grows with the target's
+distance, and with entries of 1e4 (a target 1e4 m away) hdaqp and quadprog failed
+(DAQP exit flag 3, "no solution found") where the scaled level solves. A target far
+beyond reach (a level's ``|b|`` more than
+:data:`FAR_TARGET` times what any step inside the hard limits can reach,
+``max|A_k| * sum_j max(|lb_j|, |ub_j|)``) is solved as the same direction at that
+distance: the step is the bounded step toward the target that
+any unreachable target gets, not a solver failure on a badly scaled QP (a target 1e10 m
+away stopped DAQP at exit flag -6 and the cascades with "no solution found"; 1e300 m
+overflowed to a zero step). The optimum moves by about ``1 / FAR_TARGET`` of the step
+(``min |A dq - t u|`` over a bounded set converges to its limit as ``t`` grows like
+``reach / t``); the residuals are reported on the asked targets. Without limits that
+bound every dof the step is the exact least-squares one, however long.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Sequence
 from typing import Any, NamedTuple
@@ -84,6 +102,11 @@ CLIP_DAMPING = 1e-2
 VIOLATION_FLOOR = 1e-9
 #: Allowed violation in units of the solver's tolerance (diffik.backends.tolerance).
 VIOLATION_FACTOR = 10.0
+#: Beyond this many times the reach of any step, a level's target is brought to that
+#: distance (same direction; see the module notes).
+FAR_TARGET = 1e6
+#: A level whose largest entry exceeds this is divided by it (exact; see bound_targets).
+LARGE_LEVEL = 1e2
 #: Fallback kinds, in the order the chain tries them (``"solver"`` is ``"solver:<name>"``).
 KINDS = ("solver", "clipped", "zero")
 
@@ -258,6 +281,7 @@ def solve_with_fallback(
         InvalidInput: bad options, always.
     """
     solver, fallback, safe = resolve(solver, fallback)
+    hierarchy = bound_targets(hierarchy, not options.get("damping"))
     if fallback is not True and fallback is not False:
         backup_solvers(fallback)  # a bad argument is an error now, not at a failure
     try:
@@ -304,6 +328,71 @@ def _backups(
     if dq_clipped is not None:
         return Outcome("closed-form", dq_clipped, "clipped")
     return Outcome("none", np.zeros(hierarchy.nv), "zero")
+
+
+def step_bound(hierarchy: Hierarchy) -> float:
+    """An upper bound of ``|dq|_1`` [rad] inside the hard limits, ``inf`` if unbounded.
+
+    From ``hierarchy.box``, else from the rows of ``G`` with one nonzero (``+-c e_i``).
+    """
+    box = hierarchy.box
+    if box is not None:
+        lb, ub = box
+    else:
+        g, h = hierarchy.G, hierarchy.h
+        if not g.shape[0]:
+            return math.inf
+        nonzero = g != 0.0
+        unit = np.add.reduce(nonzero, 1) == 1
+        lb, ub = np.full(hierarchy.nv, -math.inf), np.full(hierarchy.nv, math.inf)
+        rows, cols = np.nonzero(nonzero & unit[:, None])
+        coef = g[rows, cols]
+        bound = h[rows] / coef
+        up = coef > 0
+        np.minimum.at(ub, cols[up], bound[up])
+        np.maximum.at(lb, cols[~up], bound[~up])
+    return float(np.add.reduce(np.maximum(np.abs(lb), np.abs(ub))))
+
+
+def bound_targets(hierarchy: Hierarchy, scale: bool = True) -> Hierarchy:
+    """``hierarchy`` with its huge levels scaled down and absurd targets brought within
+    reach (module notes).
+
+    A level with ``max|A_k| > LARGE_LEVEL`` is divided by ``max|A_k|`` (exact: a positive
+    factor on a whole level leaves its optima unchanged; mink's FrameTask Jacobian grows
+    with the target's distance). Then a level's ``b`` is scaled by one positive factor
+    (its direction kept) to :data:`FAR_TARGET` times ``max|A_k|`` times
+    :func:`step_bound` when it is larger. Returns ``hierarchy`` itself when no level
+    needs either (the common case: four reductions per level). ``scale=False``: no
+    level scaling (a damped solve: damping is absolute, so scaling a level is not exact).
+    """
+    far = []
+    top, low = np.maximum.reduce, np.minimum.reduce
+    for k, lv in enumerate(hierarchy.levels):
+        b, a = lv.b, lv.A
+        if b.shape[0]:
+            bmax = max(float(top(b)), -float(low(b)))  # max |b| without a temporary
+            amax = max(float(top(a, None)), -float(low(a, None)))
+            if bmax > amax or (scale and amax > LARGE_LEVEL):  # else nothing to do
+                far.append((k, bmax, amax))
+    if not far:
+        return hierarchy
+    step = step_bound(hierarchy)
+    levels = list(hierarchy.levels)
+    changed = False
+    for k, bmax, amax in far:
+        lv = levels[k]
+        a, b, c, d = lv.A, lv.b, lv.C, lv.d
+        if scale and amax > LARGE_LEVEL:
+            a, b, c, d = a / amax, b / amax, c / amax, d / amax
+            bmax, amax = bmax / amax, 1.0
+            changed = True
+        limit = FAR_TARGET * amax * step
+        if bmax > limit:  # (never with an unbounded step: limit is inf)
+            b = b * (limit / bmax)
+            changed = True
+        levels[k] = Level(a, b, c, d, lv.names)
+    return dataclasses.replace(hierarchy, levels=levels) if changed else hierarchy
 
 
 def _exhausted(solver: str, first: DiffIKError, tried: list[str]) -> SolverFailure:

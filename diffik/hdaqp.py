@@ -156,7 +156,7 @@ def solve_hdaqp(
                 x, flag = _solve_cold(lay, settings)
         else:
             x, flag = _solve_cold(lay, settings)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, RuntimeError) as exc:
         raise SolverFailure("hdaqp", None, f"{type(exc).__name__}: {exc}", lift(hierarchy)) from exc
     if flag not in SUCCESS:
         if hierarchy.G.shape[0]:
@@ -187,7 +187,11 @@ def _solve_with_model(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray
     model = lay.model
     if model is None or lay.model_settings != settings:
         model = daqp.Model()
-        model.setup(lay.H, lay.f, lay.a, lay.bu, lay.bl, lay.sense, break_points=lay.breaks)
+        setup = model.setup(lay.H, lay.f, lay.a, lay.bu, lay.bl, lay.sense, break_points=lay.breaks)
+        flag = int(setup[0] if isinstance(setup, tuple) else setup)
+        if flag < 0:  # not set up (e.g. -6, an overdetermined initial working set)
+            lay.model = None
+            return np.zeros(lay.n), flag
         if settings:
             current = model.settings
             current.update(settings)
