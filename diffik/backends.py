@@ -62,7 +62,12 @@ TIGHT = 1e-6
 #: and "limits": the level residuals of 50 two-level problems with an active box
 #: against an exhaustive active-set search; "arm": failures over 320 steps of planar
 #: arms (3, 6, 9 links) at their velocity limit with 2 or 3 levels, the degenerate
-#: vertices where all joints sit at a bound (tight = accurate and no failure there).
+#: vertices where all joints sit at a bound (tight = accurate and no failure there);
+#: "property": the worst relative level-residual error and failures over 600 random
+#: hierarchies of raw rows (nv 3 to 9, 2 or 3 levels, a rank-deficient level 30 % of the
+#: time, a velocity box) against a lexicographic reference (bounded least squares for
+#: level 1, the higher levels locked for the next; tests/test_cascade_property.py; the
+#: reference is good to about 2e-7 on later levels).
 #: ``regularization`` is the cascade's own
 #: option (weight on the directions a level leaves free, relative to sigma_1^2; it
 #: never biases a level's optimum without active inequalities, and biases it by about
@@ -75,17 +80,36 @@ SOLVERS: dict[str, SolverSpec] = {
         {"primal_tol": 1e-10, "sing_tol": 1e-13},
         1e-7,
         True,
-        "free 2.1e-9, limits 7.5e-10, arm 0/320",
+        "free 2.1e-9, limits 7.5e-10, arm 0/320; property 1.4e-8, 0/600",
     ),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
     # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a
     # 6-link arm at its velocity limit), hence 1e-6; a tighter primal_tol makes it call
     # feasible degenerate level QPs infeasible (1e-10: 27 of 320 arm steps, 1e-8: 13).
-    "daqp": SolverSpec({}, 1e-6, True, "free 5.7e-13, limits 1.9e-9, arm 0/320, violations 1.3e-7"),
+    # With the cascade's default regularization 1e-9 it also called 2 of 300 random box
+    # hierarchies' level 2 infeasible ("no solution found": a degenerate vertex, z = 0
+    # feasible, Hessian eigenvalues 1e-8); regularization 1e-7: 0 of 600, the level
+    # residuals within 1.4e-6 of the lexicographic reference (property test), limits 1.9e-7.
+    "daqp": SolverSpec(
+        {"regularization": 1e-7},
+        1e-6,
+        True,
+        "free 5.7e-13, limits 1.9e-7, arm 0/320, violations 1.3e-7; property 1.4e-6, 0/600",
+    ),
     # Goldfarb-Idnani fails on degenerate vertices unless they are opened by 1e-10 rad
     # (diffik.cascade_rows.locked_rows: 9 of 80 arm steps at the velocity limit, then 0).
-    "quadprog": SolverSpec({"relax": 1e-10}, 1e-8, True, "free 5.2e-13, limits 1.9e-9, arm 0/320"),
-    "pyqpmad": SolverSpec({}, 1e-8, True, "free 3.4e-13, limits 1.9e-9, arm 0/320"),
+    # Its Cholesky refused a level Hessian with a kept singular value below ~1e-8 sigma_1
+    # ("matrix P is not positive definite"); the cascade floors such eigenvalues
+    # (diffik.cascade.PD_FLOOR).
+    "quadprog": SolverSpec(
+        {"relax": 1e-10},
+        1e-8,
+        True,
+        "free 5.2e-13, limits 1.9e-9, arm 0/320; property 1.8e-7 (the reference's own error)",
+    ),
+    "pyqpmad": SolverSpec(
+        {}, 1e-8, True, "free 3.4e-13, limits 1.9e-9, arm 0/320; property 1.4e-8, 0/600"
+    ),
     # At its defaults CVXOPT's interior point stops at 8.3e-6 with limits.
     "cvxopt": SolverSpec(
         {"abstol": 1e-12, "reltol": 1e-12, "feastol": 1e-12},
@@ -93,9 +117,31 @@ SOLVERS: dict[str, SolverSpec] = {
         False,
         "free 5.8e-13, limits 1.9e-9; arm: 0/320, 1/320 on the tests' arms",
     ),
-    "clarabel": SolverSpec({}, 1e-6, True, "free 7.8e-9, limits 3.8e-7, arm 0/320 (defaults)"),
+    # At its defaults (1e-8) Clarabel left level 2 of the property test 7.3e-5 from the
+    # lexicographic optimum (the issue's 3.5e-6 on level 1); at 1e-12 gaps and feasibility
+    # alone it stops "AlmostSolved" on 83 of 300; with tol_ktratio and its static
+    # regularization at 1e-12 too: 1.9e-8, 0 failures in 600.
+    "clarabel": SolverSpec(
+        {
+            "tol_gap_abs": 1e-12,
+            "tol_gap_rel": 1e-12,
+            "tol_feas": 1e-12,
+            "tol_ktratio": 1e-12,
+            "static_regularization_constant": 1e-12,
+        },
+        1e-6,
+        True,
+        "free 5.9e-13, limits 1.9e-9, arm 0/320; property 1.9e-8, 0/600",
+    ),
+    # PIQP at eps 1e-10 misses the lexicographic optimum of the property test by up to
+    # 2.8e-5 (level 2 of 600 random box hierarchies, tests/test_cascade_property.py);
+    # at eps and duality gaps 1e-12 it meets it to 1.4e-8 but hits its iteration limit
+    # on 1 of 344 free problems and 3 of 320 arm steps (max_iter 2000). Not tight.
     "piqp": SolverSpec(
-        {"eps_abs": 1e-10, "eps_rel": 1e-10}, 1e-6, True, "free 5.7e-9, limits 8.5e-8, arm 0/320"
+        {"eps_abs": 1e-10, "eps_rel": 1e-10},
+        1e-6,
+        False,
+        "free 5.7e-9, limits 8.5e-8, arm 0/320; lexicographic (property) 2.8e-5",
     ),
     # QPALM stalls at its iteration limit on degenerate vertices (10000 or 100000).
     "qpalm": SolverSpec(
