@@ -11,14 +11,19 @@ failed): the loop of that goal failed on every one of its 250 steps.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
+from typing import Any
 
 import daqp
+import mink
+import mujoco
 import numpy as np
 import pytest
 
 import diffik
 import diffik.hdaqp as hdaqp
+import diffik.scenes
 from diffik.backends import SOLVERS
 from diffik.daqp_layout import fill
 from diffik.exceptions import SolverFailure
@@ -90,3 +95,63 @@ def test_a_failed_warm_solve_is_retried_cold(monkeypatch: pytest.MonkeyPatch) ->
     assert calls == [1]
     np.testing.assert_allclose(dq, ref, atol=1e-12)
     assert fill(h).model is None  # the next warm solve builds a fresh workspace
+
+
+def _arm11() -> mujoco.MjModel:
+    """arm7 on an x-y rail (two slides) with two slide fingers: 11 DOF, all limited."""
+    spec = mujoco.MjSpec.from_file(str(diffik.scenes.SCENES_DIR / "arm7.xml"))
+    base = spec.body("base")
+    slide = mujoco.mjtJoint.mjJNT_SLIDE
+    for name, axis in (("railx", [1, 0, 0]), ("raily", [0, 1, 0])):
+        base.add_joint(name=name, type=slide, axis=axis, range=[-0.5, 0.5], limited=True)
+    link7 = spec.body("link7")
+    for i, side in enumerate((1, -1)):
+        finger = link7.add_body(name=f"finger{i}", pos=[0, 0.02 * side, 0.06])
+        finger.add_joint(
+            name=f"finger{i}", type=slide, axis=[0, side, 0], range=[0, 0.04], limited=True
+        )
+        finger.add_geom(size=[0.01, 0.01, 0.02], type=mujoco.mjtGeom.mjGEOM_BOX, mass=0.05)
+    return spec.compile()
+
+
+def test_a_failed_warm_workspace_is_rebuilt_on_a_slide_joint_arm(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The issue's 11-DOF arm: before, one warm flag 3 (the 637th solve here) left the
+    reused workspace failing on every later step of the goal (264 of 3000 steps raised;
+    ``reuse=False``: 0). Now that solve is retried cold and the workspace rebuilt."""
+    model = _arm11()
+    assert model.nv == 11
+    warm: list[int] = []
+    real = hdaqp._solve_with_model
+
+    def counted(lay: Any, settings: dict[str, Any]) -> tuple[np.ndarray, int]:
+        x, flag = real(lay, settings)
+        warm.append(flag)
+        return x, flag
+
+    monkeypatch.setattr(hdaqp, "_solve_with_model", counted)
+    names = [model.joint(j).name for j in range(model.njnt)]
+    lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
+    rng = np.random.default_rng(4)
+    for steps in (300, 300, 60):
+        cfg = mink.Configuration(model)
+        cfg.update(0.5 * (lo + hi))
+        goal = mink.Configuration(model)
+        goal.update(rng.uniform(lo, hi))
+        tip = mink.FrameTask("tip", "site", position_cost=1.0, orientation_cost=1.0)
+        tip.set_target(goal.get_transform_frame_to_world("tip", "site"))
+        posture = mink.PostureTask(model, cost=1.0)
+        posture.set_target_from_configuration(cfg)
+        limits = [
+            mink.ConfigurationLimit(model),
+            mink.VelocityLimit(model, dict.fromkeys(names, 2.0)),
+        ]
+        ik = diffik.IKSolver(model, [[tip], [posture]], 0.01, solver="hdaqp", limits=limits)
+        for _ in range(steps):
+            res = ik.solve(cfg)  # a named solver: a failure would raise
+            assert res.fallback is None
+            cfg.integrate_inplace(res.v, 0.01)
+    # A warm failure is never followed by another: the workspace was rebuilt.
+    failed = [flag not in hdaqp.SUCCESS for flag in warm]
+    assert not any(a and b for a, b in itertools.pairwise(failed))
