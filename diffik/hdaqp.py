@@ -22,18 +22,23 @@ flag 2 is DAQP's normal success for hierarchies.
 
 **Exit flag 3.** DAQP 0.11's hierarchical mode returns ``DAQP_EXIT_CONSTRAINED_POINT``
 when a level's inner solve fails (it then returns the point of the levels before it).
-On floating-base humanoids that happened at DAQP's default singularity tolerance
-``sing_tol = 3.7e-11``: the lifted lower levels (the posture's rows over the few
-directions the feet, the CoM and the hands leave free) make working sets whose LDL
-pivots fall between 1e-13 and 1e-12 (measured on Menagerie's unitree_g1 step of
-``tests/data/g1_stand_palms.npz``: flag 3 at ``sing_tol`` 1e-12 and above, flag 2 at
-1e-13 and below, a cold solve failing as the warm one); DAQP then treats them as
-singular and the level fails. Not the warm start, not ``primal_tol``, not the
-iteration limit (100000: the same flag). The table (:data:`diffik.backends.SOLVERS`)
-sets ``sing_tol = 1e-13``: the G1 loop of 4 goals x 250 steps went from 493 failed
-steps to 0. A warm solve that still fails is retried once from a cold start (a fresh
-``daqp.solve``; the workspace is rebuilt at the next call) before
-:class:`~diffik.exceptions.SolverFailure` names the flag.
+Two causes were found, both fixed here:
+
+- *The singularity tolerance.* On floating-base humanoids, at DAQP's default
+  ``sing_tol = 3.7e-11``: the lifted lower levels (the posture's rows over the few
+  directions the feet, the CoM and the hands leave free) make working sets whose LDL
+  pivots fall between 1e-13 and 1e-12 (Menagerie's unitree_g1 step of
+  ``tests/data/g1_stand_palms.npz``: flag 3 at ``sing_tol`` 1e-12 and above, flag 2 at
+  1e-13 and below); DAQP then treats them as singular and the level fails, cold as
+  warm. Not ``primal_tol``, not the iteration limit (100000: the same flag). The table
+  (:data:`diffik.backends.SOLVERS`) sets ``sing_tol = 1e-13``: the G1 loop of 4 goals x
+  250 steps went from 493 failed steps to 0, the accuracy figures unchanged.
+- *The reused workspace.* On an 11-DOF arm with slide joints one warm solve in 660
+  stopped at flag 3 where a cold one succeeds, and the reused ``daqp.Model`` then kept
+  failing at every later step (264 of 3000 steps; ``reuse=False``: 0). A warm solve
+  that fails is now retried once from a cold start (a fresh ``daqp.solve``) and the
+  workspace is rebuilt at the next call, before :class:`~diffik.exceptions.SolverFailure`
+  names the flag (:data:`FLAG_NAMES`).
 
 Damping: a damped level would have to be damped relative to the higher
 levels' step, which a single lexicographic call cannot express; ``damping > 0``
