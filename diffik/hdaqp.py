@@ -39,6 +39,13 @@ Two causes were found, both fixed here:
   that fails is now retried once from a cold start (a fresh ``daqp.solve``) and the
   workspace is rebuilt at the next call, before :class:`~diffik.exceptions.SolverFailure`
   names the flag (:data:`FLAG_NAMES`).
+- *What is left.* With the box limits as DAQP's simple bounds (a floating base whose
+  hinges alone are limited) about 3 G1 steps in 1000 still stop at flag 3 whatever the
+  ``sing_tol``, the iteration or cycling limits; a smaller ``rho_soft`` (DAQP's weight
+  of the soft levels' regularization: 1e-7 or 1e-8 against its 1e-6) solves them, so a
+  cold solve that stops at flag 3 gets one more try with ``rho_soft =``
+  :data:`RETRY_RHO_SOFT` (less bias, worse conditioned: a retry only, not the default).
+  The default solver then falls back to the cascade (:mod:`diffik.fallback`) if needed.
 
 Damping: a damped level would have to be damped relative to the higher
 levels' step, which a single lexicographic call cannot express; ``damping > 0``
@@ -66,6 +73,9 @@ SUCCESS = (1, 2)
 #: the levels before it was returned (csrc/src/hierarchical.c).
 CONSTRAINED_POINT = 3
 
+#: DAQP's ``rho_soft`` (default 1e-6) of the last retry after flag 3 (module notes).
+RETRY_RHO_SOFT = 1e-8
+
 #: DAQP's exit flags by value (include/constants.h), named in failure messages.
 FLAG_NAMES = {
     3: "DAQP_EXIT_CONSTRAINED_POINT",
@@ -84,12 +94,15 @@ FLAG_NAMES = {
 __all__ = ["CONSTRAINED_POINT", "FLAG_NAMES", "SUCCESS", "flag_message", "lift", "solve_hdaqp"]
 
 
-def flag_message(flag: int, cold: bool = False) -> str:
-    """``"DAQP exit flag 3 (DAQP_EXIT_CONSTRAINED_POINT: ...)"``: the flag, named."""
+def flag_message(flag: int, cold: bool = False, rho: bool = False) -> str:
+    """``"DAQP exit flag 3 (DAQP_EXIT_CONSTRAINED_POINT: ...)"``: the flag, named (and
+    the retries made: from a cold start, with ``rho_soft`` :data:`RETRY_RHO_SOFT`)."""
     name = FLAG_NAMES.get(flag, "unknown flag")
     if flag == CONSTRAINED_POINT:
         name += ": a level's inner solve failed, DAQP stopped at the point of the levels before it"
     retry = ", also from a cold start" if cold else ""
+    if rho:
+        retry += f" and with rho_soft {RETRY_RHO_SOFT:g}"
     return f"DAQP exit flag {flag} ({name}){retry}"
 
 
@@ -161,12 +174,15 @@ def solve_hdaqp(
                 x, flag = _solve_cold(lay, settings)
         else:
             x, flag = _solve_cold(lay, settings)
+        retried = flag == CONSTRAINED_POINT and "rho_soft" not in settings
+        if retried:  # a level's inner solve failed: once more with softer levels met closer
+            x, flag = _solve_cold(lay, {**settings, "rho_soft": RETRY_RHO_SOFT})
     except (TypeError, ValueError, RuntimeError) as exc:
         raise SolverFailure("hdaqp", None, f"{type(exc).__name__}: {exc}", lift(hierarchy)) from exc
     if flag not in SUCCESS:
         if hierarchy.G.shape[0]:
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
-        raise SolverFailure("hdaqp", None, flag_message(flag, warm), lift(hierarchy))
+        raise SolverFailure("hdaqp", None, flag_message(flag, warm, retried), lift(hierarchy))
     return np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
 
 

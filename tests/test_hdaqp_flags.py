@@ -155,3 +155,28 @@ def test_a_failed_warm_workspace_is_rebuilt_on_a_slide_joint_arm(
     # A warm failure is never followed by another: the workspace was rebuilt.
     failed = [flag not in hdaqp.SUCCESS for flag in warm]
     assert not any(a and b for a, b in itertools.pairwise(failed))
+
+
+def test_flag_3_with_box_bounds_is_retried_with_a_smaller_rho_soft() -> None:
+    """``tests/data/g1_box_rho.npz``: a later G1 step (same stack) with the limits as a box
+    (DAQP's simple bounds): flag 3 at the table's settings whatever the ``sing_tol``;
+    solved with ``rho_soft`` 1e-8, the retry."""
+    z = np.load(Path(__file__).parent / "data" / "g1_box_rho.npz")
+    nv = int(z["nv"])
+    empty = np.zeros((0, nv))
+    levels = [Level(z[f"A{k}"], z[f"b{k}"], empty, np.zeros(0), ()) for k in range(3)]
+    rows = slice(0, z["G"].shape[0])
+    box = (z["lb"], z["ub"])
+    h = Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, np.zeros(0, dtype=int))
+    table = SOLVERS["hdaqp"].settings
+    assert _cold(h, **table) == hdaqp.CONSTRAINED_POINT
+    assert _cold(h, **{**table, "sing_tol": 1e-15}) == hdaqp.CONSTRAINED_POINT
+    assert _cold(h, **{**table, "rho_soft": hdaqp.RETRY_RHO_SOFT}) == 2
+    sol = diffik.solve_hierarchy(h, "hdaqp")
+    ref = diffik.solve_hierarchy(h, "quadprog")
+    assert float((h.G @ sol.dq - h.h).max()) <= 1e-8
+    assert sol.level_residuals[0] == pytest.approx(ref.level_residuals[0], abs=1e-8)
+    assert sol.level_residuals[1] == pytest.approx(ref.level_residuals[1], abs=1e-7)
+    # Asked for explicitly, rho_soft is the caller's: no retry, the flag is named.
+    with pytest.raises(SolverFailure, match=r"DAQP exit flag 3 \(DAQP_EXIT_CONSTRAINED_POINT"):
+        diffik.solve_hierarchy(h, "hdaqp", rho_soft=1e-6)
