@@ -53,7 +53,8 @@ Which answer was used is :attr:`diffik.IKResult.fallback` (``None``: the asked s
 Input errors (:class:`~diffik.exceptions.InvalidInput`) always raise.
 
 **Badly scaled levels and absurd targets** (:func:`bound_targets`, before any solver).
-A level whose largest entry exceeds :data:`LARGE_LEVEL` is divided by it: exact (a
+A level whose target and largest entry exceed :data:`LARGE_LEVEL` is divided by the
+latter: exact (a
 positive factor on a whole level leaves its optima unchanged; skipped with damping,
 which is absolute), and needed: mink's FrameTask Jacobian grows with the target's
 distance, and with entries of 1e4 (a target 1e4 m away) hdaqp and quadprog failed
@@ -358,23 +359,25 @@ def bound_targets(hierarchy: Hierarchy, scale: bool = True) -> Hierarchy:
     """``hierarchy`` with its huge levels scaled down and absurd targets brought within
     reach (module notes).
 
-    A level with ``max|A_k| > LARGE_LEVEL`` is divided by ``max|A_k|`` (exact: a positive
+    Only levels with ``max|b_k| > LARGE_LEVEL`` are looked at. Such a level with
+    ``max|A_k| > LARGE_LEVEL`` is divided by ``max|A_k|`` (exact: a positive
     factor on a whole level leaves its optima unchanged; mink's FrameTask Jacobian grows
     with the target's distance). Then a level's ``b`` is scaled by one positive factor
     (its direction kept) to :data:`FAR_TARGET` times ``max|A_k|`` times
     :func:`step_bound` when it is larger. Returns ``hierarchy`` itself when no level
-    needs either (the common case: four reductions per level). ``scale=False``: no
+    needs either (the common case: two reductions of ``b`` per level). ``scale=False``: no
     level scaling (a damped solve: damping is absolute, so scaling a level is not exact).
     """
     far = []
-    top, low = np.maximum.reduce, np.minimum.reduce
     for k, lv in enumerate(hierarchy.levels):
-        b, a = lv.b, lv.A
-        if b.shape[0]:
-            bmax = max(float(top(b)), -float(low(b)))  # max |b| without a temporary
-            amax = max(float(top(a, None)), -float(low(a, None)))
-            if bmax > amax or (scale and amax > LARGE_LEVEL):  # else nothing to do
-                far.append((k, bmax, amax))
+        values = lv.b.tolist()  # small: Python's max/min are cheaper than numpy's
+        # The gate: both remedies are for levels whose targets are large; a large A
+        # with a small b (a big cost near its target) solved before.
+        if values and (max(values) > LARGE_LEVEL or min(values) < -LARGE_LEVEL):
+            a = lv.A
+            bmax = max(max(values), -min(values))
+            amax = max(float(a.max()), -float(a.min()))
+            far.append((k, bmax, amax))
     if not far:
         return hierarchy
     step = step_bound(hierarchy)

@@ -33,6 +33,7 @@ def _arm7_step(distance: float, solver: str | None) -> diffik.IKResult:
     return diffik.solve_ik_result(cfg, [[task], [posture]], DT, solver, limits)
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # 1e300 squared
 @pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("distance", [1e10, 1e30, 1e300])
 def test_an_absurd_target_gives_the_bounded_step_toward_it(
