@@ -2,7 +2,8 @@
 
 The equality form solves level k over all of ``dq`` with the higher levels locked as QP
 equalities ``A_j dq = A_j dq*_j`` (and ``eps |dq|^2`` for a positive-definite Hessian);
-the null-space form (diffik.cascade) parametrizes ``dq = dq* + Z z``. Both run through
+the null-space form (diffik.solve.backends.cascade) parametrizes ``dq = dq* + Z z``.
+Both run through
 qpsolvers with the tabled settings, on the problems of benchmarks/solver_accuracy.py:
 worst relative error against the closed form, failures, time per problem (344
 problems without limits), and failures on 50 problems with an active box.
@@ -26,9 +27,9 @@ import scipy.sparse as sp
 from solver_accuracy import box_problems, random_hierarchies, scene_hierarchies
 
 import diffik
-from diffik.backends import SOLVERS
-from diffik.cascade import solve_cascade
-from diffik.hierarchy import Hierarchy
+from diffik.solve.api import Hierarchy
+from diffik.solve.backends.cascade import solve_cascade
+from diffik.solve.registry import SOLVERS
 
 
 def equality_cascade(h: Hierarchy, solver: str, eps: float = 1e-9, **settings: Any) -> np.ndarray:

@@ -23,9 +23,10 @@ import mujoco
 import numpy as np
 
 import diffik
-from diffik.controller import Controller, default_limits, seed_levels
-from diffik.simulation import simulate
-from diffik.trajectories import FixedTarget, JointTarget
+import diffik.loop.controller
+from diffik.loop.controller import Controller, default_limits, seed_levels
+from diffik.loop.simulation import simulate
+from diffik.loop.trajectories import FixedTarget, JointTarget
 
 TARGET_SECONDS = 0.5  # per 1,000 control steps
 
@@ -38,7 +39,7 @@ def make_controller(scene: str, solver: str) -> tuple[Controller, np.ndarray]:
     q0 = model.key_qpos[key].copy() if key >= 0 else np.zeros(model.nq)
     cfg = mink.Configuration(model, q0)
     site = cfg.data.site("tip")
-    if diffik.controller.is_planar(model):
+    if diffik.loop.controller.is_planar(model):
         target = FixedTarget([3.0, 3.0])
     else:
         target = FixedTarget(site.xpos + np.array([0.0, 0.2, -0.1]), site.xmat.reshape(3, 3))

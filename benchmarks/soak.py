@@ -5,19 +5,19 @@ Each *case* draws, from one seeded generator:
 - an arm: a generated planar arm (2 to 7 links of 0.3 to 3 m, joint ranges of +-1 to
   +-3.5 rad, some asymmetric, joint velocity limits of 0.5 to 4 rad/s), or arm7;
 - a start: inside the joint ranges, or (a share) outside them (the loop must bring the
-  joints back at the velocity limit, :mod:`diffik.range_recovery`);
+  joints back at the velocity limit, :mod:`diffik.hqp.range_recovery`);
 - a target: fixed, a circle or a line, a share of them out of reach (beyond full reach,
   or inside the hole around the base);
 - the levels: the seed's two (tip, then joint targets, a random mask, "seed" or "masked"),
   sometimes with a soft joint-range margin between them;
 - the limits: joint ranges, and a velocity limit scaled by 0.05 to 2 (or none);
-- a solver: every tight solver in turn (:func:`diffik.backends.tight_solvers`);
+- a solver: every tight solver in turn (:func:`diffik.solve.registry.tight_solvers`);
 - a control period of 1, 2 or 5 ms and a feedback rate of 2 to 50 /s.
 
 The case runs in the kinematic loop (:func:`diffik.simulate`) with the controller's
 defaults (fallback chain and chatter guard on) and is judged on every step: non-finite
 commands, the worst excess of the velocity limit and the joint range (in units of the
-answering solver's tolerance, :func:`diffik.fallback.violation_tolerance`: 1 or less is
+answering solver's tolerance, :func:`diffik.solve.fallback.violation_tolerance`: 1 or less is
 within tolerance), exceptions that escaped the loop, fallbacks by kind, and the wall
 time. Usage::
 
@@ -41,11 +41,11 @@ import mujoco
 import numpy as np
 
 import diffik
-from diffik.backends import tight_solvers
-from diffik.controller import Controller, seed_levels
-from diffik.fallback import KINDS, count_fallbacks, violation_tolerance
+from diffik.loop.controller import Controller, seed_levels
+from diffik.loop.trajectories import CircleTrajectory, FixedTarget, JointTarget, LineTrajectory
 from diffik.scenes import velocity_limit
-from diffik.trajectories import CircleTrajectory, FixedTarget, JointTarget, LineTrajectory
+from diffik.solve.fallback import KINDS, count_fallbacks, violation_tolerance
+from diffik.solve.registry import tight_solvers
 
 OUT = Path(__file__).resolve().parent / "results" / "soak.md"
 #: Shares of the draws.
@@ -309,7 +309,8 @@ def markdown(results: list[CaseResult], seed: int) -> str:
         f"| wall time [s] | {t['wall']:.1f} |",
         "",
         "Tolerance: the answering solver's allowed excess of a hard row, "
-        "`diffik.fallback.violation_tolerance` (10 times its tolerance against the closed form, "
+        "`diffik.solve.fallback.violation_tolerance` (10 times its tolerance against the "
+        "closed form, "
         "per unit of max(1, |h|)), each step against its own rows (the joint range as mink's "
         "ConfigurationLimit writes it, q + dq within q + 0.95 (range - q): a joint a solver "
         "left 1e-7 rad outside comes back by 95% a step). Joint ranges are judged for starts "

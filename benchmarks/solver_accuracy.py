@@ -1,6 +1,6 @@
 """Worst disagreement of every backend with the closed form: the numbers behind the table.
 
-``diffik.backends.SOLVERS`` states a tolerance per solver; this script measures,
+``diffik.solve.registry.SOLVERS`` states a tolerance per solver; this script measures,
 for each available solver with its tabled settings, the worst relative
 ``|dq - dq_cf|_inf / max(1, |dq_cf|_inf)`` over problems without an active inequality:
 
@@ -30,9 +30,9 @@ import numpy as np
 import scipy.linalg
 
 import diffik
-from diffik.backends import available_solvers, tolerance
-from diffik.hierarchy import Hierarchy
-from diffik.projector import projected_condition
+from diffik.hqp.projector import projected_condition
+from diffik.solve.api import Hierarchy
+from diffik.solve.registry import available_solvers, tolerance
 from diffik.tasks import JointTargetTask, VelocityTask
 
 #: Problems whose projected levels are worse conditioned than this are skipped: there

@@ -2,8 +2,6 @@
 
 __version__ = "0.1.0"
 
-from .continuation import trace_manifold
-from .controller import Controller, StepRecord, default_limits, seed_levels
 from .exceptions import (
     DiffIKError,
     InfeasibleLimits,
@@ -20,46 +18,19 @@ from .exceptions import (
     UnsupportedActuator,
     UnsupportedJoint,
 )
-
-# Each module's public names are added below, one block per module.
-from .hierarchy import (
-    Hierarchy,
-    HierarchySolution,
-    IKResult,
-    Level,
-    build_hierarchy,
-    solve_hierarchy,
-    solve_ik,
-    solve_ik_result,
+from .hqp.projector import gradient_projection, nullspace_projector, pinv, task_priority
+from .loop.controller import Controller, StepRecord, default_limits, seed_levels
+from .loop.run_log import RunLog, RunSummary, summarize
+from .loop.simulation import ServoDriver, simulate
+from .loop.trajectories import (
+    CircleTrajectory,
+    FixedTarget,
+    JointTarget,
+    JointWaypoints,
+    LineTrajectory,
+    TargetSample,
 )
-from .ik_solver import IKSolver
-from .inequality_tasks import HalfPlaneTask, JointRangeTask
-from .manifold import ManifoldResult, sweep_manifold, torus_distance, wrap_angle
-from .planar import (
-    closest_reachable,
-    planar_fk,
-    planar_jacobian,
-    planar_joint_positions,
-    planar_reach,
-)
-from .position_ik import (
-    SEED_SETTINGS,
-    TIGHT_SETTINGS,
-    PositionIKResult,
-    PositionIKSettings,
-    solve_position_ik,
-)
-from .projector import gradient_projection, nullspace_projector, pinv, task_priority
-from .run_log import RunLog, RunSummary, summarize
-from .scenes import (
-    load_scene,
-    planar_arm_xml,
-    planar_links,
-    scene_names,
-    velocity_limit,
-)
-from .simulation import ServoDriver, simulate
-from .stacks import (
+from .robots.stacks import (
     ScaledTask,
     Stack,
     arm_stack,
@@ -69,15 +40,44 @@ from .stacks import (
     make_stack,
     stack_kind,
 )
-from .tasks import JointTargetTask, VelocityTask
-from .trajectories import (
-    CircleTrajectory,
-    FixedTarget,
-    JointTarget,
-    JointWaypoints,
-    LineTrajectory,
-    TargetSample,
+from .scenes import (
+    load_scene,
+    planar_arm_xml,
+    planar_links,
+    scene_names,
+    velocity_limit,
 )
+from .seed.continuation import trace_manifold
+from .seed.manifold import ManifoldResult, sweep_manifold, torus_distance, wrap_angle
+from .seed.planar import (
+    closest_reachable,
+    planar_fk,
+    planar_jacobian,
+    planar_joint_positions,
+    planar_reach,
+)
+from .seed.position_ik import (
+    SEED_SETTINGS,
+    TIGHT_SETTINGS,
+    PositionIKResult,
+    PositionIKSettings,
+    solve_position_ik,
+)
+
+# Each module's public names are added below, one block per module.
+from .solve.api import (
+    Hierarchy,
+    HierarchySolution,
+    IKResult,
+    Level,
+    build_hierarchy,
+    solve_hierarchy,
+    solve_ik,
+    solve_ik_result,
+)
+from .solve.ik_solver import IKSolver
+from .tasks.inequality import HalfPlaneTask, JointRangeTask
+from .tasks.velocity import JointTargetTask, VelocityTask
 
 __all__ = [
     "SEED_SETTINGS",

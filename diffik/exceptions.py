@@ -83,7 +83,7 @@ class UnknownFrame(InvalidInput):
 
 
 class StackMismatch(InvalidInput):
-    """A standard stack (:mod:`diffik.stacks`) that does not fit the model: the frames it
+    """A standard stack (:mod:`diffik.robots.stacks`) that does not fit the model: the frames it
     needs (feet, hands, grippers, an end effector) are not there. The message names what
     was looked for and what the model has."""
 

@@ -13,8 +13,8 @@ import mink
 import numpy as np
 
 import diffik
-from diffik.hierarchy import Hierarchy
-from diffik.projector import projected_condition
+from diffik.hqp.projector import projected_condition
+from diffik.solve.api import Hierarchy
 
 #: The seed's gains, clamp and target (seed/README.md, experiment 1).
 SEED_GAIN = 0.8

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import diffik
+import diffik.solve.registry
 from diffik.bench import scenarios
 from diffik.bench.episode import MujocoEpisode
 from diffik.bench.methods import (
@@ -157,7 +158,7 @@ def test_method_keys_cover_every_installed_solver() -> None:
     keys = scenarios.method_keys(seed)
     assert keys[0] == BASELINE
     cascade = {s for m, s in keys if m == "cascade"}
-    assert cascade == set(diffik.backends.available_solvers()) - {"hdaqp", "closed-form"}
+    assert cascade == set(diffik.solve.registry.available_solvers()) - {"hdaqp", "closed-form"}
     assert ("hdaqp", "hdaqp") in keys and ("closed-form", "closed-form") in keys
     assert {m for m, _ in keys if m.startswith("mink")} == {
         "mink-1e-03",
@@ -189,7 +190,7 @@ DIFFIK_METHODS = [("closed-form", "closed-form"), ("hdaqp", "hdaqp"), ("cascade"
 def test_diffik_method_follows_the_moving_targets_with_one_solver(method: str, solver: str) -> None:
     """One IKSolver per episode: each step is the step of that step's rows (the circle's
     target moves), against the projector without limits and the functional call with them."""
-    from diffik.projector import task_priority
+    from diffik.hqp.projector import task_priority
 
     ep = episode("circle")
     runner = make_method(method, solver)

@@ -24,7 +24,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import diffik
-from diffik.backends import tight_solvers, tolerance
+from diffik.solve.registry import tight_solvers, tolerance
 
 #: Weight of the locked higher levels in the reference's stacked least squares.
 LOCK = 1e6

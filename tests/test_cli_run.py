@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from diffik.cli import main
-from diffik.run_log import RunLog
+from diffik.loop.run_log import RunLog
 
 Q_STAR = np.array([-0.4830776535, 1.7566590416, 1.3452163841])
 JSON_KEYS = {

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.controller import (
+from diffik.loop.controller import (
     DEFAULT_DT,
     Controller,
     default_limits,
     has_velocity_limits,
     seed_levels,
 )
-from diffik.simulation import ServoDriver
-from diffik.trajectories import FixedTarget, JointTarget
+from diffik.loop.simulation import ServoDriver
+from diffik.loop.trajectories import FixedTarget, JointTarget
 
 #: The seed's exact fixed point (../shared/seed/README.md).
 Q_STAR = np.array([-0.4830776535, 1.7566590416, 1.3452163841])
@@ -128,7 +128,7 @@ def test_controller_refuses_bad_frames_and_bindings(model) -> None:
     with pytest.raises(diffik.UnknownFrame, match="unknown site 'hand': the model's sites are tip"):
         Controller(model, [[tip], [joints]], frame="hand")
     controller = Controller(model, [[tip], [joints]])
-    with pytest.raises(diffik.InvalidInput, match=r"trajectory must be a diffik\.trajectories"):
+    with pytest.raises(diffik.InvalidInput, match=r"trajectory must be a diffik\.loop\.traj"):
         controller.bind(tip, [3.0, 3.0])  # type: ignore[arg-type]
     with pytest.raises(diffik.UnknownSolver, match="unknown solver 'nope'"):
         Controller(model, [[tip], [joints]], solver="nope")

@@ -16,7 +16,7 @@ import pytest
 from hqp_helpers import seed_levels
 
 import diffik
-import diffik.fallback as fb
+import diffik.solve.fallback as fb
 
 DT = 0.01
 

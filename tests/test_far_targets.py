@@ -3,8 +3,8 @@
 A FrameTask target 1e30 m away made every solver fail (DAQP exit flag -6, the cascades
 "no solution found"; 1e300 m overflowed to a zero step): mink's FrameTask Jacobian
 grows with the distance, and ``b`` dwarfs what any step can reach.
-:func:`diffik.fallback.bound_targets` scales such a level down (exact) and brings the
-target within :data:`~diffik.fallback.FAR_TARGET` times the reach (same direction).
+:func:`diffik.solve.fallback.bound_targets` scales such a level down (exact) and brings the
+target within :data:`~diffik.solve.fallback.FAR_TARGET` times the reach (same direction).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.fallback import FAR_TARGET, bound_targets, step_bound
+from diffik.solve.fallback import FAR_TARGET, bound_targets, step_bound
 
 DT = 0.01
 SOLVERS = [None, "hdaqp", "daqp", "quadprog"]

@@ -17,11 +17,11 @@ import pytest
 from hqp_helpers import relative_error, seed_levels
 
 import diffik
-import diffik.daqp_layout as layout
-from diffik.backends import tolerance
-from diffik.box_limits import BoxBuffers, box_stack
-from diffik.hdaqp import lift
-from diffik.problem import Hierarchy
+import diffik.solve.backends.hdaqp_layout as layout
+from diffik.hqp.box_limits import BoxBuffers, box_stack
+from diffik.hqp.problem import Hierarchy
+from diffik.solve.backends.hdaqp import lift
+from diffik.solve.registry import tolerance
 
 
 def one_direction_problems(count: int, seed: int) -> list[Hierarchy]:

@@ -22,12 +22,12 @@ import numpy as np
 import pytest
 
 import diffik
-import diffik.hdaqp as hdaqp
 import diffik.scenes
-from diffik.backends import SOLVERS
-from diffik.daqp_layout import fill
+import diffik.solve.backends.hdaqp as hdaqp
 from diffik.exceptions import SolverFailure
-from diffik.problem import Hierarchy, Level
+from diffik.hqp.problem import Hierarchy, Level
+from diffik.solve.backends.hdaqp_layout import fill
+from diffik.solve.registry import SOLVERS
 
 DATA = Path(__file__).parent / "data" / "g1_stand_palms.npz"
 

@@ -2,7 +2,7 @@
 
 Parametrized over every installed solver (``available_solvers()``), each held to its
 tabled tolerance ``|dq - dq_cf|_inf <= tol * max(1, |dq_cf|_inf)``. The closed-form
-backend itself is checked against independent references: diffik.projector's
+backend itself is checked against independent references: diffik.hqp.projector's
 recursive formula and the seed's own step written in numpy.
 """
 
@@ -16,7 +16,7 @@ import pytest
 from hqp_helpers import random_hierarchies, relative_error, seed_levels, seed_step
 
 import diffik
-from diffik.backends import (
+from diffik.solve.registry import (
     SOLVERS,
     TIGHT,
     available_solvers,

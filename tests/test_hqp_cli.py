@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from diffik.backends import available_solvers, tight_solvers, tolerance
 from diffik.cli import main
+from diffik.solve.registry import available_solvers, tight_solvers, tolerance
 
 
 def test_solvers_json_lists_every_available_solver(capsys: pytest.CaptureFixture[str]) -> None:

@@ -10,7 +10,7 @@ import pytest
 from hqp_helpers import seed_levels
 
 import diffik
-from diffik.backends import available_solvers
+from diffik.solve.registry import available_solvers
 
 
 @pytest.fixture

@@ -18,7 +18,7 @@ import scipy.optimize
 from hqp_helpers import seed_levels
 
 import diffik
-from diffik.backends import available_solvers, tolerance
+from diffik.solve.registry import available_solvers, tolerance
 
 QP_SOLVERS = [s for s in available_solvers() if s != "closed-form"]
 

@@ -15,7 +15,7 @@ import pytest
 from hqp_helpers import SEED_FIXED_POINT, seed_levels
 
 import diffik
-from diffik.backends import available_solvers, tight_solvers, tolerance
+from diffik.solve.registry import available_solvers, tight_solvers, tolerance
 
 
 def _run(solver: str, limits: list[Any], steps: int = 80) -> np.ndarray:

@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import diffik
-from diffik.backends import tight_solvers, tolerance
+from diffik.solve.registry import tight_solvers, tolerance
 
 FREE_SOLVERS = tight_solvers()
 LIMITED_SOLVERS = [s for s in tight_solvers() if s != "closed-form"]

@@ -16,10 +16,10 @@ import pytest
 from hqp_helpers import SEED_FIXED_POINT, seed_levels
 
 import diffik
-from diffik.backends import tolerance
-from diffik.ik_solver import IKSolver
-from diffik.inequality_tasks import HalfPlaneTask, JointRangeTask
-from diffik.problem import Hierarchy
+from diffik.hqp.problem import Hierarchy
+from diffik.solve.ik_solver import IKSolver
+from diffik.solve.registry import tolerance
+from diffik.tasks.inequality import HalfPlaneTask, JointRangeTask
 
 DT = 0.01
 

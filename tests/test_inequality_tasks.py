@@ -3,7 +3,7 @@
 The rows are checked against hand kinematics and finite differences; the solved
 hierarchies against closed-form optima worked out in each test (a linear row active at
 the optimum, the even split of two contradicting half-planes, the corner of a velocity
-box), with each solver's tolerance from ``diffik.backends.tolerance``.
+box), with each solver's tolerance from ``diffik.solve.registry.tolerance``.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.backends import tight_solvers, tolerance
-from diffik.inequality_tasks import HalfPlaneTask, JointRangeTask
+from diffik.solve.registry import tight_solvers, tolerance
 from diffik.tasks import JointTargetTask, VelocityTask
+from diffik.tasks.inequality import HalfPlaneTask, JointRangeTask
 
 LINKS = np.array([5.0, 4.0, 3.0])
 #: DAQP's native hierarchy and one cascade solver.

@@ -23,11 +23,11 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.box_limits import NO_BOUND, box_stack
 from diffik.exceptions import SolverFailure
-from diffik.fallback import check_step, violation_tolerance
-from diffik.hard_limits import HardRows, hard_rows
-from diffik.range_recovery import needs_recovery, position_rows, recover_range
+from diffik.hqp.box_limits import NO_BOUND, box_stack
+from diffik.hqp.hard_rows import HardRows, hard_rows
+from diffik.hqp.range_recovery import needs_recovery, position_rows, recover_range
+from diffik.solve.fallback import check_step, violation_tolerance
 
 #: A floating base with a limited ball joint, a hinge, a slide, an unlimited and a
 #: limited hinge on a second branch: nq = 15, nv = 13.

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.plots import PROJECTIONS, plot_manifold, save_manifold_figures
+from diffik.viz.seed_figures import PROJECTIONS, plot_manifold, save_manifold_figures
 
 LINKS = [5.0, 4.0, 3.0]
 TARGET = [3.0, 3.0]

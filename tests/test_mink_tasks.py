@@ -10,7 +10,7 @@ and :class:`diffik.IKSolver`:
   task's rows factor its ``(H, c)``: ``A^T A = H``, ``A^T b = -c``;
 - :class:`diffik.IKSolver` builds the same rows (first step and fast path) and the same
   velocity;
-- ``hdaqp`` meets the closed form within ``diffik.backends.tolerance("hdaqp")``;
+- ``hdaqp`` meets the closed form within ``diffik.solve.registry.tolerance("hdaqp")``;
 - strictness: level 1 of the answer is a least-squares optimum of level 1 alone (its
   residual equals numpy's ``lstsq`` residual to 1e-8);
 - the default limits (``mink.ConfigurationLimit``) give a finite answer without error.
@@ -34,7 +34,7 @@ import pytest
 from hqp_helpers import relative_error
 
 import diffik
-from diffik.backends import tolerance
+from diffik.solve.registry import tolerance
 
 DT = 0.01
 

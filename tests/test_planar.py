@@ -11,8 +11,8 @@ import pytest
 from matplotlib.figure import Figure
 
 import diffik
-import diffik.planar
-from diffik.plots import plot_arm
+import diffik.seed.planar
+from diffik.viz.seed_figures import plot_arm
 
 SEED_LINKS = [5.0, 4.0, 3.0]
 
@@ -146,13 +146,13 @@ def test_plot_arm_draws_the_pose_and_the_target() -> None:
     ("call", "message"),
     [
         (
-            lambda: diffik.planar.closest_reachable([5, 4, 3], [np.nan, 0.0]),
+            lambda: diffik.seed.planar.closest_reachable([5, 4, 3], [np.nan, 0.0]),
             "target must be finite",
         ),
-        (lambda: diffik.planar.closest_reachable([5, 4, 3], [1.0, 2.0, 3.0]), r"shape \(2,\)"),
-        (lambda: diffik.planar.wrap_angle("x"), "q must be numbers"),
-        (lambda: diffik.planar.wrap_angle([np.inf]), "q must be finite"),
-        (lambda: diffik.planar.torus_distance([0.0, 1.0], [0.0]), "same last dimension"),
+        (lambda: diffik.seed.planar.closest_reachable([5, 4, 3], [1.0, 2.0, 3.0]), r"shape \(2,\)"),
+        (lambda: diffik.seed.planar.wrap_angle("x"), "q must be numbers"),
+        (lambda: diffik.seed.planar.wrap_angle([np.inf]), "q must be finite"),
+        (lambda: diffik.seed.planar.torus_distance([0.0, 1.0], [0.0]), "same last dimension"),
     ],
 )
 def test_planar_helpers_reject_bad_input(call: Any, message: str) -> None:
@@ -162,7 +162,9 @@ def test_planar_helpers_reject_bad_input(call: Any, message: str) -> None:
 
 def test_closest_reachable_projects_onto_the_annulus() -> None:
     # links 5, 4, 3: reach 12; the inner radius is 0 (5 < 4 + 3).
-    np.testing.assert_allclose(diffik.planar.closest_reachable([5, 4, 3], [20.0, 0.0]), [12, 0])
-    np.testing.assert_allclose(diffik.planar.closest_reachable([5, 4, 3], [3.0, 3.0]), [3, 3])
+    np.testing.assert_allclose(
+        diffik.seed.planar.closest_reachable([5, 4, 3], [20.0, 0.0]), [12, 0]
+    )
+    np.testing.assert_allclose(diffik.seed.planar.closest_reachable([5, 4, 3], [3.0, 3.0]), [3, 3])
     # links 10, 1, 1: inner radius 8; a point at radius 2 goes out to radius 8.
-    np.testing.assert_allclose(diffik.planar.closest_reachable([10, 1, 1], [0.0, 2.0]), [0, 8])
+    np.testing.assert_allclose(diffik.seed.planar.closest_reachable([10, 1, 1], [0.0, 2.0]), [0, 8])

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import diffik
-from diffik.position_ik import SEED_SETTINGS, TIGHT_SETTINGS
+from diffik.seed.position_ik import SEED_SETTINGS, TIGHT_SETTINGS
 
 LINKS = [5.0, 4.0, 3.0]
 

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import diffik
+import diffik.hqp.projector
 
 SEEDS = st.integers(min_value=0, max_value=2**32 - 1)
 
@@ -218,17 +219,19 @@ def test_projected_condition_measures_near_dependence() -> None:
     eye = np.eye(3)
     # Orthogonal levels: perfectly conditioned.
     assert (
-        diffik.projector.projected_condition([(eye[:1], np.zeros(1)), (eye[1:], np.zeros(2))], 3)
+        diffik.hqp.projector.projected_condition(
+            [(eye[:1], np.zeros(1)), (eye[1:], np.zeros(2))], 3
+        )
         == 1.0
     )
     # Level 2 = row 0 + eps row 1: inside level 1's span up to eps, so A_2 P_1 has
     # sigma = eps against |A_2| ~ 1: condition ~ 1 / eps.
     eps = 1e-3
     a2 = (eye[0] + eps * eye[1])[None, :]
-    cond = diffik.projector.projected_condition([(eye[:1], np.zeros(1)), (a2, np.zeros(1))], 3)
+    cond = diffik.hqp.projector.projected_condition([(eye[:1], np.zeros(1)), (a2, np.zeros(1))], 3)
     np.testing.assert_allclose(cond, np.sqrt(1 + eps**2) / eps, rtol=1e-9)
     # Exactly dependent: no freedom at level 2, not an infinite condition.
     assert (
-        diffik.projector.projected_condition([(eye[:1], np.zeros(1)), (eye[:1], np.ones(1))], 3)
+        diffik.hqp.projector.projected_condition([(eye[:1], np.zeros(1)), (eye[:1], np.ones(1))], 3)
         == 1.0
     )

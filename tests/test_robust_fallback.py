@@ -4,7 +4,7 @@ The failures are the solvers' own: an iteration limit of 1 (OSQP's ``max_iter``,
 ``iter_limit``), tolerances so loose that the step leaves the velocity box, the closed
 form given active limits, contradictory limits. Nothing is patched. References are
 independent of the chain: the backup solver called directly, the projector of
-:mod:`diffik.projector` clipped by numpy, a bisection for the line search.
+:mod:`diffik.hqp.projector` clipped by numpy, a bisection for the line search.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import pytest
 from hqp_helpers import seed_levels
 
 import diffik
-from diffik.fallback import CLIP_DAMPING, count_fallbacks, violation_tolerance
-from diffik.trajectories import FixedTarget, JointTarget
+from diffik.loop.trajectories import FixedTarget, JointTarget
+from diffik.solve.fallback import CLIP_DAMPING, count_fallbacks, violation_tolerance
 
 DT = 0.01
 #: planar3's velocity limit [rad/s] (its diffik_vmax).
@@ -56,7 +56,7 @@ FAILURES = [
     ("scs", {"eps_abs": 0.1, "eps_rel": 0.1}, r"'scs' .*violates the hard limit VelocityLimit"),
     ("closed-form", {}, r"closed-form backend cannot honour the active hard limit VelocityLimit"),
 ]
-#: The first backup of diffik.fallback.BACKUP_SOLVERS that is not the failing solver.
+#: The first backup of diffik.solve.fallback.BACKUP_SOLVERS that is not the failing solver.
 BACKUP = {"osqp": "hdaqp", "hdaqp": "daqp", "daqp": "hdaqp", "scs": "hdaqp", "closed-form": "hdaqp"}
 
 
@@ -90,7 +90,7 @@ def test_the_clipped_closed_form_when_no_backup_answers(problem: Any) -> None:
     cfg, levels, limits = problem
     res = diffik.solve_ik_result(cfg, levels, DT, "osqp", limits, fallback=(), max_iter=1)
     assert (res.fallback, res.backend) == ("clipped", "closed-form")
-    # The reference: the damped projector of diffik.projector, clipped to the box by numpy.
+    # The reference: the damped projector of diffik.hqp.projector, clipped to the box by numpy.
     h = diffik.build_hierarchy(cfg, levels, DT, limits)
     scale = max([1.0] + [float(np.linalg.norm(lv.A)) for lv in h.levels])
     target, _ = diffik.task_priority([(lv.A, lv.b) for lv in h.levels], CLIP_DAMPING * scale)
@@ -203,7 +203,7 @@ def test_the_loop_without_fallback_raises_mid_motion() -> None:
 
 def test_the_checks_refuse_a_non_finite_step() -> None:
     hier = diffik.Hierarchy.from_arrays([(np.eye(2), np.zeros(2))])
-    from diffik.fallback import check_step
+    from diffik.solve.fallback import check_step
 
     with pytest.raises(diffik.SolverFailure, match=r"'daqp' failed on the hierarchy: non-finite"):
         check_step(hier, np.array([np.nan, 0.0]), "daqp")
@@ -214,7 +214,7 @@ def test_the_checks_refuse_a_non_finite_step() -> None:
 
 
 def _verdict(hier: diffik.Hierarchy, dq: np.ndarray) -> str:
-    from diffik.fallback import check_step
+    from diffik.solve.fallback import check_step
 
     try:
         check_step(hier, dq, "daqp")

@@ -195,7 +195,7 @@ CASES: list[tuple[str, Call, type[Exception], str]] = [
     ("Controller", lambda w: w.controller.step(mujoco.MjData(diffik.load_scene("arm7"))), E,
      r"data.qpos has shape \(7,\): expected \(3,\), an MjData of the controller's model"),
     ("Controller", lambda w: w.controller.bind(w.tip, "circle"), E,
-     r"trajectory must be a diffik.trajectories Trajectory or JointTrajectory, got 'circle'"),
+     r"trajectory must be a diffik.loop.trajectories Trajectory or JointTrajectory, got 'circle'"),
     # The stateful loop solver.
     ("IKSolver", lambda w: diffik.IKSolver(w.model, []), E,
      r"levels must be a non-empty sequence of levels \(each a list of tasks\), got \[\]"),

@@ -2,7 +2,7 @@
 
 - A joint outside its range: mink's ConfigurationLimit and the velocity limit give an
   empty box; diffik clips the position rows so the box holds the fastest step back
-  (:mod:`diffik.range_recovery`): the joint returns at exactly ``v_max``, no velocity limit
+  (:mod:`diffik.hqp.range_recovery`): the joint returns at exactly ``v_max``, no velocity limit
   is broken, and once inside it stays inside.
 - Velocity limits that make level 1 infeasible: level 1 is the bounded least-squares
   optimum (``scipy.optimize.lsq_linear``), level 2 the best among level 1's optima (an
@@ -25,11 +25,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import diffik
-from diffik.backends import available_solvers, tight_solvers, tolerance
-from diffik.fallback import violation_tolerance
-from diffik.hard_limits import hard_rows
-from diffik.range_recovery import recover_range
-from diffik.trajectories import FixedTarget, JointTarget
+from diffik.hqp.hard_rows import hard_rows
+from diffik.hqp.range_recovery import recover_range
+from diffik.loop.trajectories import FixedTarget, JointTarget
+from diffik.solve.fallback import violation_tolerance
+from diffik.solve.registry import available_solvers, tight_solvers, tolerance
 
 #: planar3: joint range [rad], velocity limit [rad/s] (diffik_vmax), ConfigurationLimit gain.
 RANGE, VMAX, GAIN = 3.5, 3.14159, 0.95

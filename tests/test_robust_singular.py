@@ -22,10 +22,10 @@ from hypothesis import strategies as st
 from test_robust_limits import VMAX, lexicographic_reference, planar3_box, seed_levels
 
 import diffik
-from diffik.backends import available_solvers, tight_solvers, tolerance
-from diffik.controller import default_limits
-from diffik.fallback import violation_tolerance
-from diffik.trajectories import FixedTarget, JointTarget
+from diffik.loop.controller import default_limits
+from diffik.loop.trajectories import FixedTarget, JointTarget
+from diffik.solve.fallback import violation_tolerance
+from diffik.solve.registry import available_solvers, tight_solvers, tolerance
 
 DT = 1e-3
 QP_SOLVERS = [s for s in available_solvers() if s != "closed-form"]

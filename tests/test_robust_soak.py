@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from diffik.backends import tight_solvers
+from diffik.solve.registry import tight_solvers
 
 _PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "soak.py"
 _SPEC = importlib.util.spec_from_file_location("diffik_soak", _PATH)

@@ -21,8 +21,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import diffik
-from diffik.fallback import violation_tolerance
-from diffik.trajectories import FixedTarget, JointTarget
+from diffik.loop.trajectories import FixedTarget, JointTarget
+from diffik.solve.fallback import violation_tolerance
 
 TAIL = 500
 #: Joint velocities [rad/s] below this at the end count as decayed (the slowest case, a

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.backends import tight_solvers, tolerance
-from diffik.controller import Controller, seed_levels
-from diffik.run_log import RunLog, summarize
-from diffik.simulation import simulate
-from diffik.trajectories import CircleTrajectory, FixedTarget, JointTarget
+from diffik.loop.controller import Controller, seed_levels
+from diffik.loop.run_log import RunLog, summarize
+from diffik.loop.simulation import simulate
+from diffik.loop.trajectories import CircleTrajectory, FixedTarget, JointTarget
+from diffik.solve.registry import tight_solvers, tolerance
 
 #: The seed's reference figures (../shared/seed/README.md): the exact fixed point, the
 #: minimum-norm joints reaching (3, 3), and its squared norm.

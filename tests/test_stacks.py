@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.stacks import VMAX, stack_limits
+from diffik.robots.stacks import VMAX, stack_limits
 
 LOCAL_MENAGERIE = Path("/work/shared/menagerie")
 DT = 0.01

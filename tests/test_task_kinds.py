@@ -1,4 +1,4 @@
-"""The level-entry Protocols (diffik.task_kinds) and objective-only tasks as levels.
+"""The level-entry Protocols (diffik.tasks.kinds) and objective-only tasks as levels.
 
 References are independent of diffik's solvers: numpy's null space and pseudo-inverse,
 and mink's own weighted solve (``mink.solve_ik``, equality ``constraints`` for a level
@@ -23,9 +23,9 @@ from test_mink_tasks import (
 )
 
 import diffik
-from diffik.backends import tolerance
-from diffik.rows import objective_rows
-from diffik.task_kinds import (
+from diffik.hqp.rows import objective_rows
+from diffik.solve.registry import tolerance
+from diffik.tasks.kinds import (
     EqualityTask,
     FeedForward,
     InequalityTask,

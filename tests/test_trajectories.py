@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import diffik
-from diffik.trajectories import (
+from diffik.loop.trajectories import (
     CircleTrajectory,
     FixedTarget,
     JointTarget,
@@ -157,7 +157,7 @@ def test_non_finite_time_is_refused() -> None:
 def test_a_mink_frame_task_gets_the_feed_forward_through_its_target() -> None:
     import mink
 
-    from diffik.trajectories import CircleTrajectory, FixedTarget
+    from diffik.loop.trajectories import CircleTrajectory, FixedTarget
 
     task = mink.FrameTask("tip", "site", 1.0, 0.0, gain=0.1)
     circle = CircleTrajectory([0.0, 0.0, 0.5], 0.2, 4.0)

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.run_log import RunLog
-from diffik.video import frame_indices, render_frames, write_video
+from diffik.loop.run_log import RunLog
+from diffik.viz.video import frame_indices, render_frames, write_video
 
 SIZE = 240
 

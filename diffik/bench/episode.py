@@ -23,7 +23,7 @@ import mink
 import mujoco
 import numpy as np
 
-from ..hierarchy import Hierarchy, build_hierarchy, level_residuals
+from ..solve.api import Hierarchy, build_hierarchy, level_residuals
 from . import metrics
 from .protocol import Evaluation
 

@@ -30,8 +30,8 @@ import qpsolvers
 from mink.tasks import BaseTask, Objective
 
 from ..exceptions import InvalidInput
-from ..fallback import solve_with_fallback
-from ..ik_solver import IKSolver
+from ..solve.fallback import solve_with_fallback
+from ..solve.ik_solver import IKSolver
 from .episode import MujocoEpisode, SeedStep
 
 #: The baseline's key.

@@ -154,7 +154,7 @@ def limitations(rows: Sequence[Row], found: Sequence[Check], keys: Sequence[Key]
                 )
     tight = ", ".join(sorted(label(k) for k in tight_keys()))
     out += [f"- {text}" for text in STANDING_LIMITATIONS]
-    out.append(f"- Tight backends (`diffik.backends.tight_solvers()`): {tight}.")
+    out.append(f"- Tight backends (`diffik.solve.registry.tight_solvers()`): {tight}.")
     return out
 
 

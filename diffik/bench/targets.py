@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..backends import tight_solvers
+from ..solve.registry import tight_solvers
 from .methods import BASELINE, MINK_WEIGHTS, mink_method_name
 
 Key = tuple[str, str]
@@ -63,7 +63,7 @@ def label(key: Key) -> str:
 
 
 def tight_keys() -> list[Key]:
-    """The method keys of diffik's tight backends (``diffik.backends.tight_solvers``)."""
+    """The method keys of diffik's tight backends (``diffik.solve.registry.tight_solvers``)."""
     return [(s, s) if s in ("hdaqp", "closed-form") else ("cascade", s) for s in tight_solvers()]
 
 

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import InvalidInput, RobotUnavailable, UnknownScene
-from ..position_ik import SEED_SETTINGS, TIGHT_SETTINGS, PositionIKSettings, solve_position_ik
 from ..scenes import load_scene, planar_links
+from ..seed.position_ik import SEED_SETTINGS, TIGHT_SETTINGS, PositionIKSettings, solve_position_ik
 from .common import CLIError, parse_vector
 
 PRESETS = {"seed": SEED_SETTINGS, "tight": TIGHT_SETTINGS}
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     result = solve_position_ik(links, target, q_des, mask, start, settings)
     files: list[str] = []
     if args.out is not None:
-        from ..plots import save_ik_figures
+        from ..viz.seed_figures import save_ik_figures
 
         paths = save_ik_figures(result, links, target, args.out, tol=settings.tip_tol)
         files = [str(path) for path in paths]

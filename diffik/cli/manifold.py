@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from ..continuation import trace_manifold
-from ..manifold import sweep_manifold
-from ..planar import planar_reach
+from ..seed.continuation import trace_manifold
+from ..seed.manifold import sweep_manifold
+from ..seed.planar import planar_reach
 from .common import CLIError, parse_vector
 from .ik import add_settings_arguments, planar_scene_links, settings_from
 
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         result = trace_manifold(links, target, start, step=args.step, points=args.points)
     files: list[str] = []
     if args.out is not None:
-        from ..plots import save_manifold_figures
+        from ..viz.seed_figures import save_manifold_figures
 
         files = [str(path) for path in save_manifold_figures(result, args.out)]
     if args.json:

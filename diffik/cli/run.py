@@ -4,7 +4,7 @@ Planar scenes run the seed's levels: level 1 moves the ``tip`` site to the targe
 level 2 asks the joints for ``q_des`` under ``--mask``. Other scenes run a standard
 stack (``--stack``, default chosen from the model: a free joint and two foot sites make
 a humanoid, two grippers on different arms a dual arm, else an arm; see
-diffik.stacks), every task a mink task, from the model's home keyframe:
+diffik.robots.stacks), every task a mink task, from the model's home keyframe:
 
 - arm: level 1 the end effector's pose (``--frame``, default e.g. attachment_site),
   level 2 posture; default goal the start pose moved by (0, 0.2, -0.1) m, orientation
@@ -138,7 +138,7 @@ def _positive(value: float | None, name: str) -> None:
 
 
 def _start(model: mujoco.MjModel, args: argparse.Namespace) -> np.ndarray:
-    from ..stacks import home_qpos
+    from ..robots.stacks import home_qpos
 
     q0 = _vec(args.q0, "--q0", model.nq)
     return q0 if q0 is not None else home_qpos(model)
@@ -151,7 +151,7 @@ def _trajectory(
     rot0: Any,
     offset: Sequence[float] | np.ndarray = SPATIAL_OFFSET,
 ) -> Any:
-    from ..trajectories import CircleTrajectory, FixedTarget, LineTrajectory
+    from ..loop.trajectories import CircleTrajectory, FixedTarget, LineTrajectory
 
     n = 2 if planar else 3
     pad = (lambda v: np.append(v, 0.0)) if planar else (lambda v: v)
@@ -208,8 +208,8 @@ def _check_numbers(args: argparse.Namespace) -> None:
 def stack_choice(model: mujoco.MjModel, args: argparse.Namespace) -> str | None:
     """The stack ``run`` uses: ``--stack``, else None (seed levels) on planar scenes,
     else :func:`diffik.stack_kind`."""
-    from ..controller import is_planar
-    from ..stacks import stack_kind
+    from ..loop.controller import is_planar
+    from ..robots.stacks import stack_kind
 
     if args.stack is not None:
         return str(args.stack)
@@ -221,7 +221,7 @@ def build(model: mujoco.MjModel, args: argparse.Namespace) -> Setup:
     _check_numbers(args)
     q0 = _start(model, args)
     if not args.allow_outside_range:
-        from ..simulation import check_in_range
+        from ..loop.simulation import check_in_range
 
         check_in_range(model, q0, "--q0", "add --allow-outside-range to let the loop bring it back")
     kind = stack_choice(model, args)
@@ -231,8 +231,8 @@ def build(model: mujoco.MjModel, args: argparse.Namespace) -> Setup:
 
 
 def _build_seed(model: mujoco.MjModel, args: argparse.Namespace, q0: np.ndarray) -> Setup:
-    from ..controller import Controller, default_limits, is_planar, seed_levels
-    from ..trajectories import JointTarget
+    from ..loop.controller import Controller, default_limits, is_planar, seed_levels
+    from ..loop.trajectories import JointTarget
 
     planar = is_planar(model)
     frame = args.frame or "tip"
@@ -274,9 +274,9 @@ def _offsets(kind: str, starts: list[np.ndarray]) -> list[np.ndarray]:
 def _build_stack(
     model: mujoco.MjModel, args: argparse.Namespace, q0: np.ndarray, kind: str
 ) -> Setup:
-    from ..controller import Controller, is_planar
-    from ..stacks import make_stack
-    from ..trajectories import FixedTarget
+    from ..loop.controller import Controller, is_planar
+    from ..loop.trajectories import FixedTarget
+    from ..robots.stacks import make_stack
 
     if args.mask is not None:
         raise CLIError(
@@ -396,10 +396,10 @@ def stack_report(setup: Setup, log: Any) -> tuple[dict[str, Any], np.ndarray | N
 
 def run(args: argparse.Namespace) -> int:
     """Run, print the summary (or JSON), write the requested files."""
-    from ..run_log import summarize, velocity_bounds
+    from ..loop.run_log import summarize, velocity_bounds
+    from ..loop.simulation import simulate
     from ..scenes import load_scene
-    from ..simulation import simulate
-    from ..video import has_display
+    from ..viz.video import has_display
 
     if args.viewer and not has_display():
         raise CLIError("--viewer needs a display: neither DISPLAY nor WAYLAND_DISPLAY is set")
@@ -468,7 +468,7 @@ def _write(
 ) -> list[Path]:
     files: list[Path] = []
     if args.out is not None:
-        from ..run_figures import write_run_figures
+        from ..viz.run_figures import write_run_figures
 
         args.out.mkdir(parents=True, exist_ok=True)
         files += [log.save(args.out / "log.npz"), log.save(args.out / "log.csv")]
@@ -480,7 +480,7 @@ def _write(
         ]
         files += write_run_figures(log, model, args.out, names, vmax)
     if args.video is not None:
-        from ..video import write_video
+        from ..viz.video import write_video
 
         args.video.parent.mkdir(parents=True, exist_ok=True)
         files.append(write_video(model, log, args.video, targets=targets))

@@ -9,7 +9,7 @@ Columns: the name to pass as ``solver``; the backend (``cascade``: one QP per le
 through qpsolvers; ``hdaqp``: DAQP's native hierarchy, one call; ``closed-form``: the
 recursive projector, no inequalities); whether it solves a hierarchy natively;
 whether it needs a positive-definite Hessian; the matrices it is given; the tolerance
-the tests hold it to (relative, see ``diffik.backends.SOLVERS``); whether it is tight.
+the tests hold it to (relative, see ``diffik.solve.registry.SOLVERS``); whether it is tight.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import argparse
 import json
 from typing import Any
 
-from ..backends import describe
+from ..solve.registry import describe
 
 
 def register(subparsers: Any) -> None:

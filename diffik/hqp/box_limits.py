@@ -1,0 +1,314 @@
+r"""Box limits: mink's ConfigurationLimit and VelocityLimit as bounds ``lb <= dq <= ub``.
+
+Two of mink's limits are boxes on ``dq`` with a constant ``G = [P; -P]`` (``P`` the rows
+of the identity at the limited dofs, in the limit's own order):
+
+- ``mink.ConfigurationLimit`` without limited ball joints:
+  ``h = gain * [q_max - q; q - q_min]`` [rad or m] for its hinge and slide joints, the
+  row at the joint's DOF address (``jnt_dofadr``), ``q`` read at its qpos address
+  (``jnt_qposadr``): on a floating-base model (``nq != nv``) the two differ;
+- ``mink.VelocityLimit`` on any subset of the joints (hinge, slide, ball dofs):
+  ``h = dt * [v_max; v_max]`` [rad or m].
+
+For those (exact types, not subclasses) the rows come from cached index arrays
+(:class:`BoxStack`, one per list of limits), and the box they imply (the intersection
+of all box limits, ``+-NO_BOUND`` at the dofs none of them covers) is reported too, so DAQP
+can take it as simple bounds. :class:`BoxBuffers` writes ``h``, ``lb`` and ``ub`` in
+place with a handful of numpy calls, on the union of the limited dofs. Their values
+equal mink's to round-off (checked by the tests). :mod:`diffik.hqp.hard_rows` uses them
+for any list of limits.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import mink
+import numpy as np
+
+from ..exceptions import InvalidInput
+from .limit_models import check_limit_model
+from .rows import entry_name
+
+__all__ = ["NO_BOUND", "BoxBuffers", "BoxStack", "box_stack", "plan_of", "stack_of"]
+
+#: The bound of a dof no limit bounds, ``lb = -NO_BOUND``, ``ub = NO_BOUND`` [rad or m]:
+#: DAQP's own infinity. Not ``inf``: DAQP returned NaN steps on a reused workspace with
+#: infinite simple bounds (a floating base, 3 levels, measured), never with 1e30.
+NO_BOUND = 1e30
+
+_PLANS: dict[int, tuple[Any, _BoxPlan | None]] = {}
+_STACKS: dict[tuple[int, ...], tuple[tuple[Any, ...], BoxStack]] = {}
+#: The stack used last (a control loop passes the same limits every step).
+_LAST: list[tuple[tuple[Any, ...], BoxStack] | None] = [None]
+
+
+@dataclass(frozen=True)
+class _BoxPlan:
+    kind: str  # "configuration" or "velocity"
+    idx: np.ndarray  # (n,) the limited dofs, in the limit's row order
+    g: np.ndarray  # (2 n, nv) [P; -P]
+    upper: np.ndarray  # (n,) q_max [rad or m] or v_max [rad/s or m/s]
+    lower: np.ndarray  # (n,) q_min or -v_max
+    gain: float
+
+
+@dataclass
+class BoxStack:
+    """The rows of a stack of box limits: constant ``G`` and how ``h`` follows ``q`` and dt.
+
+    The bounds live on ``dofs``, the union of the limited dofs (nu of them): each limit
+    gives two blocks (upper, lower side) of nu entries, ``const + dt per_dt + slope q``,
+    ``+inf`` where the limit does not cover the dof; ``take`` picks ``h`` (mink's row
+    order) out of those blocks, or is ``None`` when the blocks are ``h`` itself (every
+    limit covers ``dofs`` in the same order).
+    """
+
+    plans: tuple[_BoxPlan, ...]
+    g: np.ndarray
+    names: tuple[str, ...]
+    slices: tuple[slice, ...]
+    general: np.ndarray
+    nq: int = 0
+    nv: int = 0
+    # Every plan covers all dofs in order (then dofs and qadr are slice(0, nv)).
+    full: bool = False
+    dofs: np.ndarray | slice = field(default_factory=lambda: slice(0, 0))  # (nu,) limited dofs
+    qadr: np.ndarray | slice = field(default_factory=lambda: slice(0, 0))  # (nu,) qpos addr.
+    take: np.ndarray | None = None  # flat indices of h in the (2 limits, nu) blocks
+    const: np.ndarray | None = None  # the part of h independent of q and dt
+    per_dt: np.ndarray | None = None  # the part proportional to dt
+    slope: np.ndarray | None = None  # (2 limits, nu)
+    base: tuple[float, np.ndarray] | None = None  # (dt, (2 limits, nu))
+
+
+def _index(idx: np.ndarray) -> np.ndarray | slice:
+    """``idx`` as a slice when it is ``a, a+1, ..., a+n-1`` (cheaper than fancy indexing)."""
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0] + idx.size))
+    return idx
+
+
+def _qpos_of_dofs(model: Any, dofs: np.ndarray) -> np.ndarray:
+    """The qpos address of each dof of a hinge or slide joint (``nq != nv`` safe)."""
+    jnt = model.dof_jntid[dofs]
+    return np.asarray(model.jnt_qposadr[jnt] + (dofs - model.jnt_dofadr[jnt]), dtype=int)
+
+
+def plan_of(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan | None:
+    """The box plan of ``limit``, or ``None`` when it is not a known box limit.
+
+    Raises:
+        InvalidInput: the limit was built on a model of other sizes.
+    """
+    check_limit_model(limit, model, where)  # also for a cached plan: the model may differ
+    cached = _PLANS.get(id(limit))
+    if cached is not None and cached[0] is limit:
+        return cached[1]
+    plan = None
+    kind = type(limit)
+    if kind is mink.ConfigurationLimit:
+        if limit.projection_matrix is not None and len(limit._ball_qposadr) == 0:
+            idx = np.asarray(limit.indices, dtype=int)
+            qidx = _qpos_of_dofs(limit.model, idx)  # mink reads q with the limit's model
+            plan = _BoxPlan(
+                "configuration",
+                idx,
+                np.vstack([limit.projection_matrix, -limit.projection_matrix]),
+                np.asarray(limit.upper, dtype=float)[qidx],
+                np.asarray(limit.lower, dtype=float)[qidx],
+                float(limit.gain),
+            )
+    elif kind is mink.VelocityLimit and limit.projection_matrix is not None:
+        vmax = np.asarray(limit.limit, dtype=float)
+        if np.all(np.isfinite(vmax)):  # infinite rows: mink's rows, dropped as for any limit
+            idx = np.asarray(limit.indices, dtype=int)
+            plan = _BoxPlan(
+                "velocity",
+                idx,
+                np.vstack([limit.projection_matrix, -limit.projection_matrix]),
+                vmax,
+                -vmax,
+                1.0,
+            )
+    if len(_PLANS) > 64:
+        _PLANS.clear()
+    _PLANS[id(limit)] = (limit, plan)
+    return plan
+
+
+def _layout(stack: BoxStack, model: Any) -> None:
+    """Lay the bounds of ``stack`` out on the union of its dofs (see :class:`BoxStack`)."""
+    plans, nv = stack.plans, stack.nv
+    full = slice(0, nv)
+    stack.full = all(np.array_equal(p.idx, np.arange(nv)) for p in plans)
+    if stack.full:
+        dofs = np.arange(nv)
+    else:
+        dofs = np.unique(np.concatenate([p.idx for p in plans]))
+    nu = dofs.size
+    where = np.full(nv, -1)
+    where[dofs] = np.arange(nu)
+    inf = np.full(nu, np.inf)
+    zero = np.zeros(nu)
+    const: list[np.ndarray] = []
+    per_dt: list[np.ndarray] = []
+    slope: list[np.ndarray] = []
+    take: list[np.ndarray] = []
+    for j, p in enumerate(plans):
+        cols = where[p.idx]
+        take += (2 * j * nu + cols, (2 * j + 1) * nu + cols)
+        up_c, low_c = inf.copy(), inf.copy()
+        up_dt, low_dt, up_s, low_s = (zero.copy() for _ in range(4))
+        if p.kind == "velocity":
+            up_dt[cols], low_dt[cols] = p.upper, -p.lower
+            up_c[cols] = low_c[cols] = 0.0
+        else:
+            up_c[cols], low_c[cols] = p.gain * p.upper, -p.gain * p.lower
+            up_s[cols], low_s[cols] = -p.gain, p.gain
+        const += (up_c, low_c)
+        per_dt += (up_dt, low_dt)
+        slope += (up_s, low_s)
+    flat = np.concatenate(take)
+    stack.take = None if np.array_equal(flat, np.arange(2 * len(plans) * nu)) else flat
+    stack.dofs = _index(dofs)
+    # qpos addresses of the dofs (any valid address where no ConfigurationLimit reads q:
+    # its slope there is 0).
+    hinge = np.isin(model.jnt_type[model.dof_jntid[dofs]], (2, 3))  # mjJNT_SLIDE, mjJNT_HINGE
+    qadr = np.where(hinge, _qpos_of_dofs(model, dofs), 0)
+    stack.qadr = full if stack.full else _index(qadr)
+    stack.const = np.concatenate(const)
+    stack.per_dt = np.concatenate(per_dt)
+    stack.slope = np.concatenate(slope).reshape(2 * len(plans), nu)
+
+
+def stack_of(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
+    """The cached stack when every limit is a box limit with rows, else ``None``.
+
+    Raises:
+        InvalidInput: a limit built on a model of other sizes than ``model``.
+    """
+    last = _LAST[0]
+    if last is not None and len(last[0]) == len(limits):
+        for a, b in zip(last[0], limits, strict=True):
+            if a is not b:
+                break
+        else:
+            if last[1].nv == nv and last[1].nq == model.nq:
+                return last[1]
+    key = tuple([id(lim) for lim in limits])
+    cached = _STACKS.get(key)
+    if (
+        cached is not None
+        and all(a is b for a, b in zip(cached[0], limits, strict=True))
+        and cached[1].nv == nv
+        and cached[1].nq == model.nq
+    ):
+        _LAST[0] = cached
+        return cached[1]
+    plans = []
+    for i, lim in enumerate(limits):
+        plan = plan_of(lim, nv, model, (-1, i))
+        if plan is None:
+            return None
+        plans.append(plan)
+    if not plans:
+        return None
+    starts = np.cumsum([0] + [p.g.shape[0] for p in plans])
+    stack = BoxStack(
+        tuple(plans),
+        np.vstack([p.g for p in plans]),
+        tuple(entry_name(lim) for lim in limits),
+        tuple(slice(int(a), int(b)) for a, b in itertools.pairwise(starts)),
+        np.zeros(0, dtype=int),
+        int(model.nq),
+        nv,
+    )
+    _layout(stack, model)
+    if len(_STACKS) > 64:
+        _STACKS.clear()
+    _STACKS[key] = _LAST[0] = (tuple(limits), stack)
+    return stack
+
+
+class BoxBuffers:
+    """The bounds of a box stack, written in place: ``h`` (r,), ``lb`` and ``ub`` (nv,).
+
+    Row block ``j`` (one per limit and side) is ``h_j = const_j + dt per_dt_j + slope_j q``
+    on the limited dofs: ``gain (q_max - q)``, ``gain (q - q_min)`` for a
+    ConfigurationLimit, ``dt v_max`` twice for a VelocityLimit [rad]; ``ub`` is the least
+    upper bound, ``lb`` the greatest lower, ``NO_BOUND`` and ``-NO_BOUND`` at the dofs no
+    limit covers. The views of the blocks are made once, so a step is a handful of numpy calls.
+    """
+
+    def __init__(self, stack: BoxStack):
+        self.stack = stack
+        slope = stack.slope
+        assert slope is not None  # every stack of stack_of is laid out
+        self._slope = slope
+        nv = stack.nv
+        self._take = stack.take
+        self._qadr = stack.qadr
+        self._blocks = np.empty(slope.shape)  # (2 limits, nu)
+        self.h = self._blocks.reshape(-1) if stack.take is None else np.empty(stack.take.size)
+        # ub and lb are the two rows of one buffer: one reduction writes both.
+        self._bounds = np.empty((2, nv))
+        self._bounds[0], self._bounds[1] = NO_BOUND, -NO_BOUND  # dofs no limit covers
+        self.ub, self.lb = self._bounds[0], self._bounds[1]
+        dofs = stack.dofs
+        self._scatter = None if isinstance(dofs, slice) else dofs
+        self._limited = (
+            self._bounds[:, dofs] if isinstance(dofs, slice) else np.empty((2, slope.shape[1]))
+        )  # [ub; -lb] on the limited dofs
+        self._sides = self._blocks.reshape(slope.shape[0] // 2, 2, slope.shape[1])
+
+    def fill(self, q: np.ndarray, dt: float, check: bool = True) -> None:
+        """Write the bounds at ``q`` (nq,) [rad] for the time step ``dt`` [s].
+
+        ``check=False``: the caller has checked that ``q`` is finite (then so is ``h``).
+
+        Raises:
+            InvalidInput: ``q`` is not finite.
+        """
+        stack = self.stack
+        cached = stack.base  # (dt, base): read and replaced whole, so threads cannot mix them
+        slope = self._slope
+        if cached is None or cached[0] != dt:
+            const, per_dt = stack.const, stack.per_dt
+            assert const is not None and per_dt is not None
+            with np.errstate(invalid="ignore"):  # inf + 0 dt is inf: the uncovered dofs
+                base = const + dt * per_dt
+            cached = (dt, base.reshape(slope.shape))
+            stack.base = cached
+        blocks = self._blocks
+        np.multiply(slope, q[self._qadr], out=blocks)
+        np.add(blocks, cached[1], out=blocks)
+        limited = self._limited
+        np.minimum.reduce(self._sides, axis=0, out=limited)  # [ub; -lb]
+        np.negative(limited[1], out=limited[1])
+        if self._scatter is not None:
+            self._bounds[:, self._scatter] = limited
+        if self._take is not None:
+            np.take(blocks, self._take, out=self.h)
+        if check and not math.isfinite(np.add.reduce(self.h)):
+            raise InvalidInput(f"the configuration q must be finite, got {q!r}")
+
+
+def box_stack(limits: Sequence[Any], model: Any) -> BoxStack | None:
+    """The cached row layout of ``limits`` when they are all box limits, else None.
+
+    Box limits: :class:`mink.ConfigurationLimit` without limited ball joints and
+    :class:`mink.VelocityLimit` (exact types), on any subset of the dofs, floating base
+    or not; :class:`BoxBuffers` then writes their bounds in place. ``stack.g`` holds the
+    constant rows ``G``.
+
+    Raises:
+        InvalidInput: a limit built on a model of other sizes than ``model``.
+    """
+    if not limits:
+        return None
+    return stack_of(limits, model.nv, model)

@@ -1,0 +1,109 @@
+"""A hierarchy as plain arrays: :class:`Level` and :class:`Hierarchy`.
+
+What :func:`diffik.build_hierarchy` makes from tasks and limits, and what every
+backend solves; it can also be written directly from arrays
+(:meth:`Hierarchy.from_arrays`), without MuJoCo.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..exceptions import InvalidInput
+from .rows import check_rows
+
+
+@dataclass
+class Level:
+    """One priority level as plain arrays.
+
+    Attributes:
+        A: (m, nv) weighted equality rows (``m`` may be 0).
+        b: (m,) their right-hand side.
+        C: (p, nv) soft inequality rows ``C dq <= d`` (``p`` may be 0).
+        d: (p,) their bounds.
+        names: class names of the level's entries, for reports.
+    """
+
+    A: np.ndarray
+    b: np.ndarray
+    C: np.ndarray
+    d: np.ndarray
+    names: tuple[str, ...] = ()
+
+    @property
+    def nrows(self) -> int:
+        """Number of rows, equality plus inequality."""
+        return int(self.A.shape[0] + self.C.shape[0])
+
+
+@dataclass
+class Hierarchy:
+    """What :func:`build_hierarchy` returns: a hierarchy as plain arrays.
+
+    Attributes:
+        levels: the levels, highest priority first.
+        G: (r, nv) hard rows ``G dq <= h``, shape (0, nv) when there are none.
+        h: (r,) their bounds.
+        limit_names: class name of each hard limit.
+        limit_slices: the rows of ``G`` each limit contributed.
+        nv: dimension of the tangent space.
+        box: ``(lb, ub)`` (nv,) each when the hard rows include box limits
+            (ConfigurationLimit, VelocityLimit) whose intersection is
+            ``lb <= dq <= ub``; ``None`` otherwise. Redundant with ``G, h``: a
+            backend may use it as simple bounds.
+        general: indices of the rows of ``G`` that ``box`` does not cover
+            (``None``: all of them).
+        scratch: (2, nv) work buffer of the step check
+            (:func:`diffik.solve.fallback.check_step`), or ``None`` (one is allocated per
+            check); a hierarchy reused every step (:class:`diffik.IKSolver`) keeps one.
+    """
+
+    levels: list[Level]
+    G: np.ndarray
+    h: np.ndarray
+    limit_names: tuple[str, ...]
+    limit_slices: tuple[slice, ...]
+    nv: int
+    box: tuple[np.ndarray, np.ndarray] | None = None
+    general: np.ndarray | None = None
+    scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def from_arrays(
+        cls,
+        levels: Sequence[Sequence[Any]],
+        G: np.ndarray | None = None,
+        h: np.ndarray | None = None,
+        nv: int | None = None,
+    ) -> Hierarchy:
+        """A hierarchy from ``[(A_1, b_1), (A_2, b_2, C_2, d_2), ...]`` and ``G, h``.
+
+        Each level is ``(A, b)`` or ``(A, b, C, d)``; ``A`` may be ``None`` for a
+        level of inequality rows only. ``nv`` is inferred when omitted.
+        """
+        if nv is None:
+            shapes = [np.shape(m)[1] for lv in levels for m in lv[::2] if m is not None]
+            if G is not None:
+                shapes.append(np.shape(G)[1])
+            if not shapes:
+                raise InvalidInput("cannot infer nv from an empty hierarchy: pass nv")
+            nv = int(shapes[0])
+        out = []
+        for k, lv in enumerate(levels):
+            if len(lv) not in (2, 4):
+                raise InvalidInput(
+                    f"level {k + 1}: expected (A, b) or (A, b, C, d), got {len(lv)} arrays"
+                )
+            a, b = check_rows(lv[0], lv[1], nv, f"level {k + 1} (A, b)")
+            c_in, d_in = (lv[2], lv[3]) if len(lv) == 4 else (None, None)
+            c, d = check_rows(c_in, d_in, nv, f"level {k + 1} (C, d)")
+            out.append(Level(a, b, c, d, ("array",)))
+        g, hh = check_rows(G, h, nv, "hard rows (G, h)")
+        names = ("array",) if g.shape[0] else ()
+        slices = (slice(0, g.shape[0]),) if g.shape[0] else ()
+        return cls(out, g, hh, names, slices, nv)

@@ -1,0 +1,104 @@
+"""What a solve reports: :class:`IKResult`, :class:`HierarchySolution`, residuals, active limits.
+
+Level ``k``'s residual is ``sqrt(|A_k dq - b_k|^2 + |max(C_k dq - d_k, 0)|^2)``; a hard
+row is active within :data:`ACTIVE_TOL` of its bound.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .problem import Hierarchy
+
+#: A hard row ``i`` counts as active when ``G_i dq >= h_i - ACTIVE_TOL * max(1, |h_i|)``.
+ACTIVE_TOL = 1e-6
+
+
+@dataclass
+class HierarchySolution:
+    """What :func:`solve_hierarchy` returns.
+
+    Attributes:
+        dq: (nv,) the tangent step [rad].
+        level_residuals: per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``.
+        active_limits: names of hard limits with a row active (see ``ACTIVE_TOL``).
+        backend: ``"cascade"``, ``"hdaqp"`` or ``"closed-form"``.
+        solver: the solver name as asked.
+        solve_time: wall time of the solve [s].
+        fallback: the safe answer used instead (see :mod:`diffik.solve.fallback`), if any.
+    """
+
+    dq: np.ndarray
+    level_residuals: tuple[float, ...]
+    active_limits: tuple[str, ...]
+    backend: str
+    solver: str
+    solve_time: float
+    fallback: str | None = None
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """What :func:`solve_ik_result` returns.
+
+    Attributes:
+        v: (nv,) tangent velocity [rad/s], ``dq / dt``.
+        dq: (nv,) tangent step [rad].
+        level_residuals: per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``.
+        active_limits: names of hard limits with at least one row active.
+        backend: ``"cascade"``, ``"hdaqp"`` or ``"closed-form"`` (``"none"``: zero velocity).
+        solver: the solver name as asked.
+        solve_time: wall time of build and solve [s].
+        fallback: which safe answer was used instead of the asked solver's:
+            ``None``, ``"solver:<name>"``, ``"clipped"`` or ``"zero"``
+            (:mod:`diffik.solve.fallback`).
+    """
+
+    v: np.ndarray
+    dq: np.ndarray
+    level_residuals: tuple[float, ...]
+    active_limits: tuple[str, ...]
+    backend: str
+    solver: str
+    solve_time: float
+    fallback: str | None = field(default=None)
+
+
+def level_residuals(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[float, ...]:
+    """Per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``.
+
+    (Levels without inequality rows skip that part: the figures are the same, a few
+    numpy calls fewer per control step.)
+    """
+    out = []
+    for lv in hierarchy.levels:
+        r = lv.A @ dq
+        r -= lv.b
+        total = float(r @ r)
+        if lv.C.shape[0]:
+            s = lv.C @ dq
+            s -= lv.d
+            np.maximum(s, 0.0, out=s)
+            total += float(s @ s)
+        out.append(math.sqrt(total))
+    return tuple(out)
+
+
+def active_limits(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[str, ...]:
+    """Names of the hard limits with a row within ``ACTIVE_TOL`` of its bound."""
+    if not hierarchy.limit_names:
+        return ()
+    h = hierarchy.h
+    threshold = np.abs(h)
+    np.maximum(threshold, 1.0, out=threshold)
+    threshold *= -ACTIVE_TOL
+    threshold += h
+    active = (hierarchy.G @ dq >= threshold).tolist()
+    return tuple(
+        name
+        for name, rows in zip(hierarchy.limit_names, hierarchy.limit_slices, strict=True)
+        if True in active[rows]
+    )

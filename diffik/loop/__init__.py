@@ -1,0 +1,1 @@
+"""Stage 4: the control loop: controller, chatter guard, trajectories, simulation, run log."""

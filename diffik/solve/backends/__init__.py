@@ -1,0 +1,1 @@
+"""The solver backends: closed form, cascade of QPs (qpsolvers), hierarchical DAQP."""

@@ -1,0 +1,92 @@
+"""One QP through qpsolvers, as the cascade needs it: matrices, failures, statuses.
+
+``minimize 1/2 x^T P x + q^T x subject to G x <= h``: sparse matrices for the solvers
+that take only sparse ones (no per-call conversion or warning in qpsolvers), a far box
+for the solvers that qpsolvers would otherwise hand to SciPy's LSQR, and a
+:class:`~diffik.exceptions.SolverFailure` carrying the level and the problem when the
+solver fails.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import qpsolvers
+import scipy.sparse as sp
+
+from ...exceptions import SolverFailure
+
+#: Solvers that take dense matrices (the others get ``scipy.sparse.csc_matrix``).
+DENSE = frozenset(qpsolvers.dense_solvers)
+
+#: qpsolvers hands unconstrained problems of these solvers to SciPy's LSQR instead
+#: (inaccurate on our nearly singular Hessians); they get the far box ``|x|_inf <= FAR``.
+NO_UNCONSTRAINED = frozenset({"clarabel", "scs"})
+#: Solvers whose "solved inaccurate" answers are accepted when primal feasible to
+#: INACCURATE_FEAS (relative).
+INACCURATE_OK = frozenset({"osqp", "scs"})
+INACCURATE_FEAS = 1e-7
+#: The far box [rad]: far beyond any step of a time step, never active.
+FAR = 1e6
+
+
+def solve_qp(
+    solver: str,
+    level: int | None,
+    p: np.ndarray,
+    q: np.ndarray,
+    g: np.ndarray | None,
+    h: np.ndarray | None,
+    settings: dict[str, Any],
+) -> np.ndarray:
+    """One QP ``min 1/2 x^T p x + q^T x s.t. g x <= h``, or :class:`SolverFailure`."""
+    if g is not None and not g.shape[0]:
+        g = h = None
+    lb = ub = None
+    if g is None and solver in NO_UNCONSTRAINED:
+        lb, ub = np.full(q.shape, -FAR), np.full(q.shape, FAR)
+    if solver not in DENSE:
+        p_m: Any = sp.csc_matrix(p)
+        g_m: Any = None if g is None else sp.csc_matrix(g)
+    else:
+        p_m, g_m = p, g
+    problem = qpsolvers.Problem(p_m, q, g_m, h, lb=lb, ub=ub)
+    try:
+        solution = qpsolvers.solve_problem(problem, solver=solver, **settings)
+    except Exception as exc:  # qpsolvers and the solvers raise many kinds
+        first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+        raise SolverFailure(solver, level, f"{type(exc).__name__}: {first}", problem) from exc
+    x = solution.x
+    if x is None or not math.isfinite(float(np.add.reduce(x))):
+        raise SolverFailure(solver, level, f"no solution found ({_status(solution)})", problem)
+    if not solution.found and not _acceptable(solver, solution, g, h, x):
+        raise SolverFailure(solver, level, f"no solution found ({_status(solution)})", problem)
+    return np.asarray(x, dtype=float)
+
+
+def _status(solution: qpsolvers.Solution) -> str:
+    """The solver's own status word, when qpsolvers kept it."""
+    extras = solution.extras if isinstance(solution.extras, dict) else {}
+    info = extras.get("info", extras if "status" in extras else None)
+    if info is None:
+        return "no status"
+    if isinstance(info, dict):
+        return str(info.get("status", info.get("status_val", "no status")))
+    return str(getattr(info, "status", info))
+
+
+def _acceptable(
+    solver: str, solution: qpsolvers.Solution, g: np.ndarray | None, h: np.ndarray | None, x: Any
+) -> bool:
+    """Accept the ADMM solvers' "solved inaccurate" answers that are primal feasible.
+
+    OSQP and SCS stop at "solved inaccurate" on degenerate active sets (measured: 6 of
+    64 limit problems for SCS at eps 1e-10); their tolerances in the table cover it.
+    """
+    if solver not in INACCURATE_OK or "inaccurate" not in _status(solution):
+        return False
+    if g is None or h is None:
+        return True
+    return bool(np.all(g @ x <= h + INACCURATE_FEAS * np.maximum(1.0, np.abs(h))))

@@ -1,0 +1,121 @@
+r"""The inequality rows a cascade level sees: merged hard rows and the higher levels' locks.
+
+The cascade (:mod:`diffik.solve.backends.cascade`) solves level ``k`` over ``z`` in
+``dq = dq* + Z z``.
+Every inequality it must respect is a row ``G dq <= h``: the hard limits (box limits
+merged to one row per dof and side, :func:`hard_rows`) and the inequality rows of the
+higher levels with the slack each achieved (:func:`lock_slacks`); :func:`locked_rows`
+writes them in ``z``: ``G Z z <= h - G dq*``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ...hqp.box_limits import NO_BOUND
+
+if TYPE_CHECKING:
+    from ...hqp.problem import Hierarchy, Level
+
+__all__ = ["SLACK_TOL", "box_rows", "hard_rows", "lock_slacks", "locked_rows"]
+
+#: Excess of ``G dq* - h`` (relative) still counted as meeting a locked row.
+SLACK_TOL = 1e-6
+
+
+def lock_slacks(
+    lv: Level, dq: np.ndarray, g_lock: np.ndarray, h_lock: np.ndarray, norms: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Add level ``lv``'s inequality rows, with the slacks it achieved, to the locks
+    (and 1e-20 times their squared norms to ``norms``)."""
+    s_star = np.maximum(lv.C @ dq - lv.d, 0.0)
+    return (
+        np.vstack([g_lock, lv.C]),
+        np.concatenate([h_lock, lv.d + s_star]),
+        np.concatenate([norms, 1e-20 * np.add.reduce(lv.C * lv.C, 1)]),
+    )
+
+
+_BOX_ROWS: dict[int, np.ndarray] = {}
+
+
+def box_rows(nv: int) -> np.ndarray:
+    """``[I; -I]`` (2 nv, nv), built once per size (writable: DAQP refuses read-only
+    buffers; nothing here writes to it)."""
+    rows = _BOX_ROWS.get(nv)
+    if rows is None:
+        rows = np.vstack([np.eye(nv), -np.eye(nv)])
+        _BOX_ROWS[nv] = rows
+    return rows
+
+
+def hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
+    """The hard rows with the box limits merged: one upper and one lower row per dof.
+
+    ConfigurationLimit and VelocityLimit give two parallel rows per dof and direction;
+    active together they are linearly dependent, which active-set solvers (quadprog)
+    fail on. ``hierarchy.box`` is their intersection; a dof no limit bounds
+    (``+-NO_BOUND`` or ``+-inf``) gets no row.
+    """
+    if hierarchy.box is None:
+        return hierarchy.G, hierarchy.h
+    lb, ub = hierarchy.box
+    general = hierarchy.general
+    up, low = np.abs(ub) < NO_BOUND, np.abs(lb) < NO_BOUND  # NaN: not a bound
+    if general is not None and not general.size and up.all() and low.all():
+        return box_rows(hierarchy.nv), np.concatenate([ub, -lb])
+    eye = np.eye(hierarchy.nv)
+    g_gen = hierarchy.G if general is None else hierarchy.G[general]
+    h_gen = hierarchy.h if general is None else hierarchy.h[general]
+    return (
+        np.vstack([g_gen, eye[up], -eye[low]]),
+        np.concatenate([h_gen, ub[up], -lb[low]]),
+    )
+
+
+def locked_rows(
+    g_lock: np.ndarray,
+    h_lock: np.ndarray,
+    norms: np.ndarray,
+    z_basis: np.ndarray | None,
+    dq: np.ndarray | None,
+    relax: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The inequality rows ``G dq <= h`` seen by ``z`` in ``dq* + Z z``: ``G Z z <= h - G dq*``.
+
+    Rows that ``Z`` cannot move (``G_i Z = 0``, their direction is locked by the higher
+    levels) are dropped: they hold or not whatever ``z``. The right-hand side is kept
+    ``>= 0`` so ``z = 0`` stays feasible when ``dq*`` exceeds a row by no more than
+    ``SLACK_TOL`` (relative; a solver's own tolerance); the row then forbids any further
+    excess. Larger excesses are kept: the solver then reports the infeasibility.
+    ``relax > 0`` floors it at ``relax`` instead: a vertex where more rows are active
+    than ``z`` has dimensions (all joints at their velocity limit) is degenerate, and
+    quadprog's dual active set reports it inconsistent (measured: 9 of 80 arm steps; 0
+    with ``relax = 1e-10``). ``z_basis = None`` means nothing is locked (``Z = I``);
+    ``dq = None`` means ``dq* = 0``: then the rows are returned as they are. ``norms``
+    holds ``1e-20`` times the squared row norms of ``g_lock``.
+    """
+    if not g_lock.shape[0]:
+        return g_lock[:, : g_lock.shape[1] if z_basis is None else z_basis.shape[1]], h_lock
+    if dq is None:
+        if z_basis is None:
+            return g_lock, h_lock
+        h = h_lock
+    else:
+        h = h_lock - g_lock @ dq
+    low = float(np.minimum.reduce(h))
+    if low < relax:
+        if low > -SLACK_TOL:  # every row met (max(1, |h|) >= 1): just the floor
+            h = np.maximum(h, relax)
+        else:
+            small = h > -SLACK_TOL * np.maximum(1.0, np.abs(h_lock))  # met, to a tolerance
+            h = np.where(small, np.maximum(h, relax), h)
+    if z_basis is None:
+        return g_lock, h
+    g = g_lock @ z_basis
+    moving = np.add.reduce(g * g, 1) > norms  # norms: 1e-20 |G_i|^2
+    if np.count_nonzero(moving) < moving.size:
+        g, h = g[moving], h[moving]
+    return g, h

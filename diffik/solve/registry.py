@@ -1,0 +1,317 @@
+"""The backend registry: solver names, their settings and tolerances, dispatch.
+
+Three backends solve a :class:`~diffik.solve.api.Hierarchy`:
+
+- ``"hdaqp"``: DAQP's native hierarchy, one call (:mod:`diffik.solve.backends.hdaqp`);
+- ``"closed-form"``: the recursive projector, no inequalities
+  (:mod:`diffik.solve.backends.closed_form`);
+- any installed ``qpsolvers`` name: the cascade, one QP per level
+  (:mod:`diffik.solve.backends.cascade`).
+
+:data:`SOLVERS` is the one table of what diffik passes to each qpsolvers solver
+and the tolerance the tests hold it to; the settings are defaults, a caller's
+own keyword settings override them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import qpsolvers
+
+from ..exceptions import UnknownSolver
+
+if TYPE_CHECKING:
+    from .api import Hierarchy
+
+
+@dataclass(frozen=True)
+class SolverSpec:
+    """How diffik drives one solver.
+
+    Attributes:
+        settings: default keyword settings passed to the solver.
+        tolerance: the worst ``|dq - dq_closed_form|_inf`` [rad] the tests accept.
+        tight: whether the solver meets the closed form to 1e-6 or better, reliably.
+        note: what was measured, and why the settings.
+    """
+
+    settings: dict[str, Any] = field(default_factory=dict)
+    tolerance: float = 1e-6
+    tight: bool = True
+    note: str = ""
+
+
+#: Solvers that need a positive-definite Hessian: the Goldfarb-Idnani dual methods
+#: (quadprog, pyqpmad), DAQP's dual active set, and ECOS through qpsolvers' Cholesky
+#: (SOCP) reformulation. The others accept semi-definite ones.
+POSITIVE_DEFINITE = frozenset({"daqp", "hdaqp", "quadprog", "pyqpmad", "ecos"})
+
+
+#: Tight threshold: a solver is "tight" when its tolerance is this or better.
+TIGHT = 1e-6
+
+#: Settings and tolerances per solver. A tolerance ``tol`` means the tests accept
+#: ``|dq - dq_ref|_inf <= tol * max(1, |dq_ref|_inf)`` [rad] against the closed form, and
+#: level residuals within ``10 tol`` (relative) of exact bounded least squares.
+#: "measured" (benchmarks/solver_accuracy.py) gives the worst relative error "free":
+#: against the closed form over 344 problems without active inequalities (random
+#: hierarchies of 2 to 4 levels, nv 3 to 10, projected condition numbers below 100;
+#: the seed's levels on planar3 and planar7, seed and masked; arm7 pose over posture);
+#: and "limits": the level residuals of 50 two-level problems with an active box
+#: against an exhaustive active-set search; "arm": failures over 320 steps of planar
+#: arms (3, 6, 9 links) at their velocity limit with 2 or 3 levels, the degenerate
+#: vertices where all joints sit at a bound (tight = accurate and no failure there);
+#: "property": the worst relative level-residual error and failures over 600 random
+#: hierarchies of raw rows (nv 3 to 9, 2 or 3 levels, a rank-deficient level 30 % of the
+#: time, a velocity box) against a lexicographic reference (bounded least squares for
+#: level 1, the higher levels locked for the next; tests/test_cascade_property.py; the
+#: reference is good to about 2e-7 on later levels).
+#: ``regularization`` is the cascade's own
+#: option (weight on the directions a level leaves free, relative to sigma_1^2; it
+#: never biases a level's optimum without active inequalities, and biases it by about
+#: its own size with them).
+SOLVERS: dict[str, SolverSpec] = {
+    # DAQP's hierarchy stops at primal_tol = 1e-6 by default (free: 3.3e-6). sing_tol
+    # 1e-13 (default 3.7e-11): flag 3 on humanoid steps otherwise
+    # (diffik.solve.backends.hdaqp notes;
+    # unitree_g1 with feet+CoM, palms, posture: 493 of 1000 loop steps failed, then 0).
+    "hdaqp": SolverSpec(
+        {"primal_tol": 1e-10, "sing_tol": 1e-13},
+        1e-7,
+        True,
+        "free 2.1e-9, limits 7.5e-10, arm 0/320; property 1.4e-8, 0/600",
+    ),
+    "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
+    # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a
+    # 6-link arm at its velocity limit), hence 1e-6; a tighter primal_tol makes it call
+    # feasible degenerate level QPs infeasible (1e-10: 27 of 320 arm steps, 1e-8: 13).
+    # With the cascade's default regularization 1e-9 it also called 2 of 300 random box
+    # hierarchies' level 2 infeasible ("no solution found": a degenerate vertex, z = 0
+    # feasible, Hessian eigenvalues 1e-8); regularization 1e-7: 0 of 600, the level
+    # residuals within 1.4e-6 of the lexicographic reference (property test), limits 1.9e-7.
+    "daqp": SolverSpec(
+        {"regularization": 1e-7},
+        1e-6,
+        True,
+        "free 5.7e-13, limits 1.9e-7, arm 0/320, violations 1.3e-7; property 1.4e-6, 0/600",
+    ),
+    # Goldfarb-Idnani fails on degenerate vertices unless they are opened by 1e-10 rad
+    # (diffik.solve.backends.cascade_rows.locked_rows: 9 of 80 arm steps at the velocity
+    # limit, then 0).
+    # Its Cholesky refused a level Hessian with a kept singular value below ~1e-8 sigma_1
+    # ("matrix P is not positive definite"); the cascade floors such eigenvalues
+    # (diffik.solve.backends.cascade.PD_FLOOR).
+    "quadprog": SolverSpec(
+        {"relax": 1e-10},
+        1e-8,
+        True,
+        "free 5.2e-13, limits 1.9e-9, arm 0/320; property 1.8e-7 (the reference's own error)",
+    ),
+    "pyqpmad": SolverSpec(
+        {}, 1e-8, True, "free 3.4e-13, limits 1.9e-9, arm 0/320; property 1.4e-8, 0/600"
+    ),
+    # At its defaults CVXOPT's interior point stops at 8.3e-6 with limits.
+    "cvxopt": SolverSpec(
+        {"abstol": 1e-12, "reltol": 1e-12, "feastol": 1e-12},
+        1e-8,
+        False,
+        "free 5.8e-13, limits 1.9e-9; arm: 0/320, 1/320 on the tests' arms",
+    ),
+    # At its defaults (1e-8) Clarabel left level 2 of the property test 7.3e-5 from the
+    # lexicographic optimum (the issue's 3.5e-6 on level 1); at 1e-12 gaps and feasibility
+    # alone it stops "AlmostSolved" on 83 of 300; with tol_ktratio and its static
+    # regularization at 1e-12 too: 1.9e-8, 0 failures in 600.
+    "clarabel": SolverSpec(
+        {
+            "tol_gap_abs": 1e-12,
+            "tol_gap_rel": 1e-12,
+            "tol_feas": 1e-12,
+            "tol_ktratio": 1e-12,
+            "static_regularization_constant": 1e-12,
+        },
+        1e-6,
+        True,
+        "free 5.9e-13, limits 1.9e-9, arm 0/320; property 1.9e-8, 0/600",
+    ),
+    # PIQP at eps 1e-10 misses the lexicographic optimum of the property test by up to
+    # 2.8e-5 (level 2 of 600 random box hierarchies, tests/test_cascade_property.py);
+    # at eps and duality gaps 1e-12 it meets it to 1.4e-8 but hits its iteration limit
+    # on 1 of 344 free problems and 3 of 320 arm steps (max_iter 2000). Not tight.
+    "piqp": SolverSpec(
+        {"eps_abs": 1e-10, "eps_rel": 1e-10},
+        1e-6,
+        False,
+        "free 5.7e-9, limits 8.5e-8, arm 0/320; lexicographic (property) 2.8e-5",
+    ),
+    # QPALM stalls at its iteration limit on degenerate vertices (10000 or 100000).
+    "qpalm": SolverSpec(
+        {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000},
+        1e-7,
+        False,
+        "free 1.7e-10, limits 1.9e-9 (defaults: 2e-4, 3e-4); arm: 0/320, 3/320 on the tests' arms",
+    ),
+    # SCS stops at "solved inaccurate" on degenerate vertices (6 of 64); those answers
+    # are accepted when primal feasible (diffik.solve.backends.cascade_qp.INACCURATE_OK).
+    "scs": SolverSpec(
+        {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 20000},
+        1e-7,
+        False,
+        "free 1.1e-9, limits 2.2e-8, arm 0/320 (defaults: 1.2e-2); not tight: the benchmark's"
+        " arm7-seed loop hits max_iters on level 2 in 14 % of its steps",
+    ),
+    # OSQP flags the nearly flat directions as dual infeasible unless told not to.
+    "osqp": SolverSpec(
+        {
+            "eps_abs": 1e-10,
+            "eps_rel": 1e-10,
+            "eps_dual_inf": 1e-30,
+            "polishing": False,  # polishing prints to stdout and did not help here
+            "raise_error": False,
+            "max_iter": 100000,
+            "rho": 1.0,  # the default 0.1 stalls on degenerate vertices (1 of 64)
+        },
+        1e-7,
+        False,
+        "free 4.3e-9, limits 2.0e-9; arm: 6/320 (max_iter reached)",
+    ),
+    # ProxQP's preconditioner triggers false dual-infeasibility reports (21 of 344);
+    # it still reports levels with Hessian eigenvalues below ~1e-4 dual infeasible, and
+    # feasible limit problems primal infeasible: 2 of 50 box problems, 5 of 30 steps of
+    # a 3-link arm at its velocity limit (with the preconditioner: 3 and 0; no setting
+    # tried avoids both). Accurate when it answers, but not reliable: not "tight".
+    "proxqp": SolverSpec(
+        {"eps_abs": 1e-12, "eps_rel": 0.0, "compute_preconditioner": False},
+        1e-6,
+        False,
+        "free 1.7e-10, limits 5.8e-9; 2/394 and arm 20/320 false infeasibility reports",
+    ),
+    # HiGHS regularizes its QPs by 1e-7 by default (free: 7.1e-5), and without our
+    # regularization of 1e-6 it misses arm7 by 4e-2; it stops near 1e-5.
+    "highs": SolverSpec(
+        {
+            "qp_regularization_value": 0.0,
+            "regularization": 1e-6,
+            "dual_feasibility_tolerance": 1e-10,
+            "primal_feasibility_tolerance": 1e-10,
+            "optimality_tolerance": 1e-10,
+            "kkt_tolerance": 1e-10,
+        },
+        1e-4,
+        False,
+        "free 8.5e-6, limits 1.9e-6, arm 0/320",
+    ),
+    # ECOS solves the QP as an SOCP through a Cholesky factor of the Hessian: it needs
+    # a regularized Hessian (1e-9: 1 failure in 344) and stays near 1e-5; at 1e-10
+    # tolerances it fails 2 of 50 limit problems.
+    "ecos": SolverSpec(
+        {"abstol": 1e-9, "reltol": 1e-9, "feastol": 1e-9, "regularization": 1e-6},
+        1e-4,
+        False,
+        "free 3.3e-5, limits 3.6e-6, arm 1/320",
+    ),
+}
+
+#: Backends that solve a whole hierarchy natively in one call.
+NATIVE = ("hdaqp",)
+
+
+def describe() -> list[dict[str, Any]]:
+    """One record per available solver: what ``diffik solvers`` prints.
+
+    Keys: ``name``, ``backend``, ``native_hierarchy`` (one call for the whole
+    hierarchy), ``positive_definite`` (needs a positive-definite Hessian),
+    ``matrices`` ("dense", "sparse" or "none"), ``tolerance``, ``tight``, ``note``.
+    """
+    rows = []
+    for name in available_solvers():
+        sp = spec(name)
+        backend = backend_of(name)
+        if backend == "cascade":
+            matrices = "dense" if name in qpsolvers.dense_solvers else "sparse"
+        else:
+            matrices = "dense" if backend == "hdaqp" else "none"
+        rows.append(
+            {
+                "name": name,
+                "backend": backend,
+                "native_hierarchy": name in NATIVE,
+                "positive_definite": name in POSITIVE_DEFINITE,
+                "matrices": matrices,
+                "tolerance": sp.tolerance,
+                "tight": name in tight_solvers(),
+                "note": sp.note,
+            }
+        )
+    return rows
+
+
+def _qp_names() -> list[str]:
+    return list(qpsolvers.available_solvers)
+
+
+def available_solvers() -> list[str]:
+    """Every solver name that works on this machine: diffik's own and qpsolvers'."""
+    return ["closed-form", "hdaqp", *sorted(_qp_names())]
+
+
+def spec(solver: str) -> SolverSpec:
+    """The :class:`SolverSpec` of an available solver (a default one if untabled)."""
+    if solver not in available_solvers():
+        raise UnknownSolver(solver, available_solvers())
+    return SOLVERS.get(solver, SolverSpec(tolerance=1e-5, tight=False, note="not tabled"))
+
+
+def tolerance(solver: str) -> float:
+    """Worst ``|dq - dq_closed_form|_inf`` [rad] the tests accept from ``solver``."""
+    return spec(solver).tolerance
+
+
+def tight_solvers() -> list[str]:
+    """The available solvers that meet the closed form to :data:`TIGHT` or better."""
+    return [s for s in available_solvers() if spec(s).tight and spec(s).tolerance <= TIGHT]
+
+
+def backend_of(solver: str) -> str:
+    """``"hdaqp"``, ``"closed-form"`` or ``"cascade"`` for an available solver name."""
+    if solver in ("hdaqp", "closed-form"):
+        return solver
+    if solver in _qp_names():
+        return "cascade"
+    raise UnknownSolver(solver, available_solvers())
+
+
+_RUNNERS: dict[str, tuple[str, Callable[..., np.ndarray]]] = {}
+
+
+def get_backend(solver: str) -> tuple[str, Callable[..., np.ndarray]]:
+    """``(backend name, run)`` with ``run(hierarchy, solver, **options) -> dq``.
+
+    ``run`` applies the solver's tabled settings (:data:`SOLVERS`) under the caller's
+    options. Built once per name.
+    """
+    cached = _RUNNERS.get(solver) if isinstance(solver, str) else None
+    if cached is not None:
+        return cached
+    if not isinstance(solver, str):
+        raise UnknownSolver(repr(solver), available_solvers())
+    backend = backend_of(solver)
+    impl: Callable[..., np.ndarray]
+    if backend == "hdaqp":
+        from .backends.hdaqp import solve_hdaqp as impl
+    elif backend == "closed-form":
+        from .backends.closed_form import solve_closed_form as impl
+    else:
+        from .backends.cascade import solve_cascade as impl
+    defaults = SOLVERS.get(solver, SolverSpec()).settings
+
+    def run(hierarchy: Hierarchy, name: str, **options: Any) -> np.ndarray:
+        if options:
+            return impl(hierarchy, name, **{**defaults, **options})
+        return impl(hierarchy, name, **defaults)
+
+    _RUNNERS[solver] = (backend, run)
+    return backend, run
