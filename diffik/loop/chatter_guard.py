@@ -46,6 +46,7 @@ import numpy as np
 
 from ..exceptions import InfeasibleLimits, LimitsNotSupported, SolverFailure
 from ..hqp.problem import Hierarchy, Level
+from ..solve.registry import get_backend
 
 #: Damping weight ``mu`` (relative to ``|A_1|_F^2``) when chatter is first detected.
 MU_START = 1e-2
@@ -82,8 +83,6 @@ def damp_levels(hierarchy: Hierarchy, mu: float) -> Hierarchy:
     """
     if mu <= 0.0 or not hierarchy.levels or not hierarchy.levels[0].A.shape[0]:
         return hierarchy
-    from ..solve.registry import get_backend
-
     a1 = hierarchy.levels[0].A
     lam = math.sqrt(mu * float(np.vdot(a1, a1)))
     try:

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..exceptions import InvalidInput
 from .manifold import ManifoldResult, _checked, _summary
-from .planar import _fk_jacobian, torus_distance, wrap_angle
+from .planar import fk_jacobian, torus_distance, wrap_angle
 from .position_ik import check_vector, solve_position_ik
 from .recovery import levenberg_marquardt
 
@@ -83,7 +83,7 @@ def trace_manifold(
         raise InvalidInput(f"start {q0.tolist()}: the corrector could not reach the target")
 
     walk, errors, counts = [q], [err], [0]
-    t = _tangent(_fk_jacobian(lengths, q)[1])
+    t = _tangent(fk_jacobian(lengths, q)[1])
     if t is None:
         raise InvalidInput(f"start {q.tolist()} is a singular pose: no unique tangent")
     t = t if t[-1] >= 0 else -t
@@ -91,7 +91,7 @@ def trace_manifold(
     while len(walk) < max_points:
         trial: list[float] = []
         q_new, err, outcome = levenberg_marquardt(lengths, goal, q + h * t, tol, 50, trace=trial)
-        t_new = _tangent(_fk_jacobian(lengths, q_new)[1])
+        t_new = _tangent(fk_jacobian(lengths, q_new)[1])
         if outcome != "converged" or t_new is None or np.linalg.norm(q_new - q) > 2 * h:
             h *= 0.5
             if h < 1e-6 * step:

@@ -13,21 +13,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import partial
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..hqp.projector import pinv
-from .planar import _fk_jacobian, closest_reachable, planar_reach
+from .planar import closest_reachable, fk_jacobian, planar_reach
 from .recovery import (
     escape_saddle,
     is_stationary,
     levenberg_marquardt,
     projected_descent,
 )
-
-if TYPE_CHECKING:
-    from .position_ik import PositionIKSettings
+from .settings import PositionIKSettings
 
 __all__ = ["IKProblem", "seed_step"]
 
@@ -99,7 +96,7 @@ class IKProblem:
         return step, projected
 
     def offer(self, q: np.ndarray) -> None:
-        err = float(np.linalg.norm(self.target - _fk_jacobian(self.lengths, q)[0]))
+        err = float(np.linalg.norm(self.target - fk_jacobian(self.lengths, q)[0]))
         if err < self.best_err:
             self.best_q, self.best_err = q.copy(), err
 
@@ -108,7 +105,7 @@ class IKProblem:
         s = self.s
         best, since = (np.inf, np.inf, np.inf), 0
         while len(self.trace) < s.max_iterations:
-            tip, jac = _fk_jacobian(self.lengths, q)
+            tip, jac = fk_jacobian(self.lengths, q)
             dx = self.target - tip
             err = math.sqrt(float(dx @ dx))
             self.trace.append(err)

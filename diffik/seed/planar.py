@@ -172,7 +172,7 @@ def torus_distance(a: npt.ArrayLike, b: npt.ArrayLike) -> np.ndarray:
     return np.linalg.norm(wrap_angle(first - second), axis=-1)
 
 
-def _fk_jacobian(lengths: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def fk_jacobian(lengths: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tip (2,) and Jacobian (2, n) of one pose, unchecked: the solvers' inner loop.
 
     ``lengths`` (n,) and ``q`` (n,) must already be validated float arrays. Scalar

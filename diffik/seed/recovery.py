@@ -29,7 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .planar import _fk_jacobian
+from .planar import fk_jacobian
 
 #: |J^T dx| below this fraction of sigma_max(J) |dx|: the tip cannot approach the goal.
 STATIONARY = 1e-9
@@ -66,7 +66,7 @@ def levenberg_marquardt(
     trace = [] if trace is None else trace
     target = goal if target is None else target
     mu, since = 1.0, 0
-    tip, jac = _fk_jacobian(lengths, q)
+    tip, jac = fk_jacobian(lengths, q)
     err = float(np.linalg.norm(goal - tip))
     for _ in range(max_iterations):
         trace.append(float(np.linalg.norm(target - tip)))
@@ -79,7 +79,7 @@ def levenberg_marquardt(
             dx = dx * (max_move / err)
         gram = jac @ jac.T + (mu * (dx @ dx)) * np.eye(2)
         q_new = q + jac.T @ np.linalg.solve(gram, dx)
-        tip_new, jac_new = _fk_jacobian(lengths, q_new)
+        tip_new, jac_new = fk_jacobian(lengths, q_new)
         err_new = float(np.linalg.norm(goal - tip_new))
         if err_new < err:
             since = 0 if err_new < err * (1.0 - 1e-12) else since + 1
@@ -112,7 +112,7 @@ def escape_saddle(
     Returns:
         ``(q, outcome)``: ``"converged"``, ``"stationary"`` (no escape) or ``"iteration cap"``.
     """
-    _, sv, vt = np.linalg.svd(_fk_jacobian(lengths, q)[1])
+    _, sv, vt = np.linalg.svd(fk_jacobian(lengths, q)[1])
     rank = int(np.sum(sv > 1e-12 * sv[0]))
     for direction in np.vstack([vt[rank:], vt[:rank]]):  # null-space directions first
         for sign in (1.0, -1.0):
@@ -162,9 +162,9 @@ def projected_descent(
     inner = max(1e-3 * tol, 1e-15 * float(lengths.sum()))
     q = levenberg_marquardt(lengths, goal, q, inner, 20, trace=trace)[0]
     gain, current = 1.0, cost(q)
-    step, projected = secondary_step(q, _fk_jacobian(lengths, q)[1])
+    step, projected = secondary_step(q, fk_jacobian(lengths, q)[1])
     while len(trace) < max_iterations:
-        trace.append(float(np.linalg.norm(goal - _fk_jacobian(lengths, q)[0])))
+        trace.append(float(np.linalg.norm(goal - fk_jacobian(lengths, q)[0])))
         if np.linalg.norm(step) < step_tol and (
             secondary_tol is None or np.linalg.norm(projected) < secondary_tol
         ):
@@ -174,7 +174,7 @@ def projected_descent(
             lengths, goal, q + gain * step, inner, budget, trace=trace
         )
         value = cost(trial)
-        trial_step, trial_projected = secondary_step(trial, _fk_jacobian(lengths, trial)[1])
+        trial_step, trial_projected = secondary_step(trial, fk_jacobian(lengths, trial)[1])
         # Near a stationary point the cost is flat to rounding: then the step must shrink.
         flat = abs(value - current) <= 1e-13 * max(1.0, abs(current))
         shrinks = np.linalg.norm(trial_step) < np.linalg.norm(step)

@@ -11,12 +11,29 @@ Three backends solve a :class:`~diffik.solve.api.Hierarchy`:
 :data:`SOLVERS` is the one table of what diffik passes to each qpsolvers solver
 and the tolerance the tests hold it to; the settings are defaults, a caller's
 own keyword settings override them.
+
+**The registry imports no backend.** Each backend module ends with a call of
+:func:`register` (``register("hdaqp", solve_hdaqp)``), and
+:mod:`diffik.solve.backends` imports the three modules; every import then points one
+way: backends -> registry, fallback -> registry, API -> fallback -> registry.
+
+Adding a backend:
+
+1. write ``diffik/solve/backends/<name>.py`` with ``solve_<name>(hierarchy, solver,
+   **settings) -> dq`` (raise :class:`~diffik.exceptions.SolverFailure` on a failure,
+   never return a non-finite step unchecked) and end it with ``register("<kind>",
+   solve_<name>)``;
+2. import it in ``diffik/solve/backends/__init__.py``;
+3. name it in :func:`available_solvers` and :func:`backend_of`, and table its settings
+   and tolerance in :data:`SOLVERS` (the tests hold it to that tolerance);
+4. add it to ``tests/test_hqp_backends.py``'s comparison with the closed form.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -25,7 +42,7 @@ import qpsolvers
 from ..exceptions import UnknownSolver
 
 if TYPE_CHECKING:
-    from .api import Hierarchy
+    from ..hqp.problem import Hierarchy
 
 
 @dataclass(frozen=True)
@@ -284,34 +301,48 @@ def backend_of(solver: str) -> str:
     raise UnknownSolver(solver, available_solvers())
 
 
-_RUNNERS: dict[str, tuple[str, Callable[..., np.ndarray]]] = {}
+#: The registry: backend kind (``"hdaqp"``, ``"closed-form"``, ``"cascade"``) -> its solve
+#: function ``impl(hierarchy, solver, **settings) -> dq``, filled by :func:`register` when
+#: :mod:`diffik.solve.backends` is imported (not a cache: written once per kind).
+_BACKENDS: dict[str, Callable[..., np.ndarray]] = {}
+
+
+def register(kind: str, impl: Callable[..., np.ndarray]) -> None:
+    """Make ``impl(hierarchy, solver, **settings) -> dq`` the backend ``kind``.
+
+    Called once by each backend module (:mod:`diffik.solve.backends`).
+    """
+    _BACKENDS[kind] = _with_defaults(impl)
+
+
+def _with_defaults(impl: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
+    """``impl`` with the tabled settings of the solver it is called for (:data:`SOLVERS`)
+    under the caller's options."""
+
+    def run(hierarchy: Hierarchy, name: str, **options: Any) -> np.ndarray:
+        sp = SOLVERS.get(name)
+        defaults = _NO_SETTINGS if sp is None else sp.settings
+        if options:
+            return impl(hierarchy, name, **{**defaults, **options})
+        return impl(hierarchy, name, **defaults)
+
+    return run
+
+
+#: The settings of an untabled solver: none (read-only).
+_NO_SETTINGS: Mapping[str, Any] = MappingProxyType({})
 
 
 def get_backend(solver: str) -> tuple[str, Callable[..., np.ndarray]]:
     """``(backend name, run)`` with ``run(hierarchy, solver, **options) -> dq``.
 
     ``run`` applies the solver's tabled settings (:data:`SOLVERS`) under the caller's
-    options. Built once per name.
+    options.
+
+    Raises:
+        UnknownSolver: ``solver`` is not an available name.
     """
-    cached = _RUNNERS.get(solver) if isinstance(solver, str) else None
-    if cached is not None:
-        return cached
     if not isinstance(solver, str):
         raise UnknownSolver(repr(solver), available_solvers())
     backend = backend_of(solver)
-    impl: Callable[..., np.ndarray]
-    if backend == "hdaqp":
-        from .backends.hdaqp import solve_hdaqp as impl
-    elif backend == "closed-form":
-        from .backends.closed_form import solve_closed_form as impl
-    else:
-        from .backends.cascade import solve_cascade as impl
-    defaults = SOLVERS.get(solver, SolverSpec()).settings
-
-    def run(hierarchy: Hierarchy, name: str, **options: Any) -> np.ndarray:
-        if options:
-            return impl(hierarchy, name, **{**defaults, **options})
-        return impl(hierarchy, name, **defaults)
-
-    _RUNNERS[solver] = (backend, run)
-    return backend, run
+    return backend, _BACKENDS[backend]

@@ -60,13 +60,13 @@ import numpy as np
 from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.hard_rows import check_feasible
 from ...hqp.projector import RCOND
-from ..registry import POSITIVE_DEFINITE
+from ..registry import POSITIVE_DEFINITE, register
 from .cascade_qp import solve_qp
 from .cascade_rows import hard_rows, lock_slacks, locked_rows
 from .closed_form import svd
 
 if TYPE_CHECKING:
-    from ..api import Hierarchy, Level
+    from ...hqp.problem import Hierarchy, Level
 
 #: Tikhonov weight ``mu`` [1] on ``|z|^2`` that keeps each level's Hessian positive definite.
 REGULARIZATION = 1e-9
@@ -235,3 +235,6 @@ def _one_direction(
         return np.array([[g + lam2]]), np.array([-float(col @ resid)]), np.zeros((1, 0))
     mu = reg * max(1.0, g)
     return np.array([[mu + lam2]]), np.zeros(1), None  # z stays free
+
+
+register("cascade", solve_cascade)

@@ -29,9 +29,10 @@ import scipy.linalg.lapack as lapack
 
 from ...exceptions import InvalidInput, LimitsNotSupported
 from ...hqp.projector import RCOND
+from ..registry import available_solvers, register
 
 if TYPE_CHECKING:
-    from ..api import Hierarchy
+    from ...hqp.problem import Hierarchy
 
 #: Slack [rad] allowed on ``G dq <= h`` before the closed form refuses hard limits.
 LIMIT_TOL = 1e-9
@@ -49,8 +50,6 @@ def svd(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _refuse(what: str) -> LimitsNotSupported:
-    from ..registry import available_solvers
-
     others = [s for s in available_solvers() if s != "closed-form"]
     return LimitsNotSupported(
         f"the closed-form backend cannot honour {what}; "
@@ -154,3 +153,6 @@ def solve_closed_form(
             )
             raise _refuse(f"the active hard limit {name} (row {bad} exceeded by {viol[bad]:.3g})")
     return dq
+
+
+register("closed-form", solve_closed_form)

@@ -61,10 +61,11 @@ import numpy as np
 
 from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.hard_rows import check_feasible
+from ..registry import register
 from .hdaqp_layout import Layout, fill
 
 if TYPE_CHECKING:
-    from ..api import Hierarchy
+    from ...hqp.problem import Hierarchy
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
@@ -227,3 +228,6 @@ def _solve_with_model(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray
         model.update(f=lay.f, A=lay.a, bupper=lay.bu, blower=lay.bl)
     x, _, flag, _ = model.solve()
     return x, int(flag)
+
+
+register("hdaqp", solve_hdaqp)
