@@ -23,10 +23,11 @@ import mujoco
 import numpy as np
 
 import diffik
-import diffik.loop.controller
-from diffik.loop.controller import Controller, default_limits, seed_levels
+import diffik.scenes
+from diffik.loop.controller import Controller, seed_levels
 from diffik.loop.simulation import simulate
 from diffik.loop.trajectories import FixedTarget, JointTarget
+from diffik.scenes import default_limits
 
 TARGET_SECONDS = 0.5  # per 1,000 control steps
 
@@ -39,7 +40,7 @@ def make_controller(scene: str, solver: str) -> tuple[Controller, np.ndarray]:
     q0 = model.key_qpos[key].copy() if key >= 0 else np.zeros(model.nq)
     cfg = mink.Configuration(model, q0)
     site = cfg.data.site("tip")
-    if diffik.loop.controller.is_planar(model):
+    if diffik.scenes.is_planar(model):
         target = FixedTarget([3.0, 3.0])
     else:
         target = FixedTarget(site.xpos + np.array([0.0, 0.2, -0.1]), site.xmat.reshape(3, 3))

@@ -19,7 +19,7 @@ from .exceptions import (
     UnsupportedJoint,
 )
 from .hqp.projector import gradient_projection, nullspace_projector, pinv, task_priority
-from .loop.controller import Controller, StepRecord, default_limits, seed_levels
+from .loop.controller import Controller, StepRecord, seed_levels
 from .loop.run_log import RunLog, RunSummary, summarize
 from .loop.simulation import ServoDriver, simulate
 from .loop.trajectories import (
@@ -41,6 +41,7 @@ from .robots.stacks import (
     stack_kind,
 )
 from .scenes import (
+    default_limits,
     load_scene,
     planar_arm_xml,
     planar_links,

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 import mink
 import mujoco
@@ -303,6 +304,48 @@ def _custom_numeric(model: mujoco.MjModel, name: str) -> np.ndarray | None:
     return np.array(model.numeric_data[adr : adr + size])
 
 
+def scene_vmax(model: mujoco.MjModel) -> np.ndarray | None:
+    """The scene's ``diffik_vmax`` numeric (one velocity limit [rad/s] per joint, as
+    written), or ``None`` when it declares none: the one reader of that numeric."""
+    return _custom_numeric(model, "diffik_vmax")
+
+
+def has_velocity_limits(model: mujoco.MjModel) -> bool:
+    """Whether the scene declares ``diffik_vmax`` (one velocity limit per joint)."""
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, "diffik_vmax") >= 0
+
+
+def joint_vmax(model: mujoco.MjModel) -> np.ndarray | None:
+    """The scene's ``diffik_vmax`` (nv,) [rad/s], or None when it declares none (or not
+    one per dof)."""
+    vmax = scene_vmax(model)
+    return vmax if vmax is not None and vmax.size == model.nv else None
+
+
+def is_planar(model: mujoco.MjModel) -> bool:
+    """Whether the scene is a planar arm from :func:`diffik.planar_arm_xml`."""
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, "diffik_links") >= 0
+
+
+def default_limits(model: mujoco.MjModel) -> list[Any]:
+    """The controller's hard limits: ``[ConfigurationLimit, VelocityLimit]``, the latter
+    from the scene's ``diffik_vmax`` (:func:`velocity_limit`) when it declares one.
+
+    What :class:`diffik.Controller` and ``diffik run`` use by default. The functional API
+    and :class:`diffik.IKSolver` default to mink's ``[ConfigurationLimit(model)]``
+    (:func:`diffik.hqp.build.joint_range_limits`), as ``mink.solve_ik`` does.
+
+    Raises:
+        InvalidInput: ``model`` is not a MuJoCo model.
+    """
+    if not isinstance(model, mujoco.MjModel):
+        raise InvalidInput(f"model must be a mujoco.MjModel, got {type(model).__name__}")
+    limits: list[Any] = [mink.ConfigurationLimit(model)]
+    if has_velocity_limits(model):
+        limits.append(velocity_limit(model))
+    return limits
+
+
 def planar_links(model: mujoco.MjModel) -> np.ndarray:
     """Link lengths [m] of a planar arm made by :func:`planar_arm_xml`.
 
@@ -333,7 +376,7 @@ def velocity_limit(model: mujoco.MjModel, scale: float = 1.0) -> mink.VelocityLi
     Raises:
         InvalidInput: the scene declares no velocity limits, or the wrong number.
     """
-    vmax = _custom_numeric(model, "diffik_vmax")
+    vmax = scene_vmax(model)
     if vmax is None or vmax.size != model.njnt:
         raise InvalidInput(
             f"the model needs a 'diffik_vmax' numeric with {model.njnt} entries "

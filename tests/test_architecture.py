@@ -59,7 +59,7 @@ MODULES = _modules()
 def _imports(name: str, path: Path) -> set[str]:
     """The modules of diffik that module ``name`` imports (every statement, see above)."""
     is_package = path.name == "__init__.py"
-    out = set()
+    out: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             targets = [alias.name for alias in node.names]

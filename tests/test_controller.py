@@ -6,15 +6,10 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.loop.controller import (
-    DEFAULT_DT,
-    Controller,
-    default_limits,
-    has_velocity_limits,
-    seed_levels,
-)
+from diffik.loop.controller import DEFAULT_DT, Controller, seed_levels
 from diffik.loop.simulation import ServoDriver
 from diffik.loop.trajectories import FixedTarget, JointTarget
+from diffik.scenes import default_limits, has_velocity_limits
 
 #: The seed's exact fixed point (../shared/seed/README.md).
 Q_STAR = np.array([-0.4830776535, 1.7566590416, 1.3452163841])

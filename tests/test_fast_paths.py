@@ -76,10 +76,9 @@ def test_a_large_last_level_as_daqp_objective(
         assert relative_error(dq, ref) <= tolerance("hdaqp")
         with monkeypatch.context() as m:
             m.setattr(layout, "OBJECTIVE_MIN_ROWS", 10**6)  # the soft-row form
-            layout._LAST.clear()
+            assert h.workspace is None  # a one-off hierarchy: every solve lays out anew
             assert lift(h)["f"] is None
             soft = diffik.solve_hierarchy(h, "hdaqp").dq
-        layout._LAST.clear()
         assert relative_error(dq, soft) <= tolerance("hdaqp")
         if limited:  # DAQP's primal_tol 1e-10 on normalized rows: both forms below 1.2e-9
             assert np.all(h.G @ dq <= h.h + 1e-8)

@@ -139,7 +139,7 @@ def test_soft_inequality_levels_and_general_hard_limits(planar3: mujoco.MjModel)
         cfg.update(q)
         built = ik.build(cfg)
         # The general path (JointRangeTask is no box limit), its unit rows still a box.
-        assert ik._box is None and built.levels[0].C.shape[0] == 1
+        assert ik.builder.hard.stack is None and built.levels[0].C.shape[0] == 1
         assert built.box is not None and built.general is not None and not built.general.size
         assert_same_hierarchy(built, diffik.build_hierarchy(cfg, levels, DT, limits))
         np.testing.assert_allclose(

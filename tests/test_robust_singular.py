@@ -22,8 +22,8 @@ from hypothesis import strategies as st
 from test_robust_limits import VMAX, lexicographic_reference, planar3_box, seed_levels
 
 import diffik
-from diffik.loop.controller import default_limits
 from diffik.loop.trajectories import FixedTarget, JointTarget
+from diffik.scenes import default_limits
 from diffik.solve.fallback import violation_tolerance
 from diffik.solve.registry import available_solvers, tight_solvers, tolerance
 

@@ -208,8 +208,8 @@ def _check_numbers(args: argparse.Namespace) -> None:
 def stack_choice(model: mujoco.MjModel, args: argparse.Namespace) -> str | None:
     """The stack ``run`` uses: ``--stack``, else None (seed levels) on planar scenes,
     else :func:`diffik.stack_kind`."""
-    from ..loop.controller import is_planar
     from ..robots.stacks import stack_kind
+    from ..scenes import is_planar
 
     if args.stack is not None:
         return str(args.stack)
@@ -231,8 +231,9 @@ def build(model: mujoco.MjModel, args: argparse.Namespace) -> Setup:
 
 
 def _build_seed(model: mujoco.MjModel, args: argparse.Namespace, q0: np.ndarray) -> Setup:
-    from ..loop.controller import Controller, default_limits, is_planar, seed_levels
+    from ..loop.controller import Controller, seed_levels
     from ..loop.trajectories import JointTarget
+    from ..scenes import default_limits, is_planar
 
     planar = is_planar(model)
     frame = args.frame or "tip"
@@ -274,9 +275,10 @@ def _offsets(kind: str, starts: list[np.ndarray]) -> list[np.ndarray]:
 def _build_stack(
     model: mujoco.MjModel, args: argparse.Namespace, q0: np.ndarray, kind: str
 ) -> Setup:
-    from ..loop.controller import Controller, is_planar
+    from ..loop.controller import Controller
     from ..loop.trajectories import FixedTarget
     from ..robots.stacks import make_stack
+    from ..scenes import is_planar
 
     if args.mask is not None:
         raise CLIError(

@@ -10,13 +10,14 @@ of the identity at the limited dofs, in the limit's own order):
 - ``mink.VelocityLimit`` on any subset of the joints (hinge, slide, ball dofs):
   ``h = dt * [v_max; v_max]`` [rad or m].
 
-For those (exact types, not subclasses) the rows come from cached index arrays
-(:class:`BoxStack`, one per list of limits), and the box they imply (the intersection
-of all box limits, ``+-NO_BOUND`` at the dofs none of them covers) is reported too, so DAQP
-can take it as simple bounds. :class:`BoxBuffers` writes ``h``, ``lb`` and ``ub`` in
-place with a handful of numpy calls, on the union of the limited dofs. Their values
-equal mink's to round-off (checked by the tests). :mod:`diffik.hqp.hard_rows` uses them
-for any list of limits.
+For those (exact types, not subclasses) the rows come from index arrays made once per
+list of limits (:class:`BoxStack`, held by the :class:`~diffik.hqp.hard_rows.LimitRows`
+of a :class:`~diffik.hqp.build.HierarchyBuilder`; nothing is cached at module level),
+and the box they imply (the intersection of all box limits, ``+-NO_BOUND`` at the dofs
+none of them covers) is reported too, so DAQP can take it as simple bounds.
+:class:`BoxBuffers` writes ``h``, ``lb`` and ``ub`` in place with a handful of numpy
+calls, on the union of the limited dofs. Their values equal mink's to round-off (checked
+by the tests). :mod:`diffik.hqp.hard_rows` uses them for any list of limits.
 """
 
 from __future__ import annotations
@@ -40,11 +41,6 @@ __all__ = ["NO_BOUND", "BoxBuffers", "BoxStack", "box_stack", "plan_of", "stack_
 #: DAQP's own infinity. Not ``inf``: DAQP returned NaN steps on a reused workspace with
 #: infinite simple bounds (a floating base, 3 levels, measured), never with 1e30.
 NO_BOUND = 1e30
-
-_PLANS: dict[int, tuple[Any, _BoxPlan | None]] = {}
-_STACKS: dict[tuple[int, ...], tuple[tuple[Any, ...], BoxStack]] = {}
-#: The stack used last (a control loop passes the same limits every step).
-_LAST: list[tuple[tuple[Any, ...], BoxStack] | None] = [None]
 
 
 @dataclass(frozen=True)
@@ -105,10 +101,7 @@ def plan_of(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan
     Raises:
         InvalidInput: the limit was built on a model of other sizes.
     """
-    check_limit_model(limit, model, where)  # also for a cached plan: the model may differ
-    cached = _PLANS.get(id(limit))
-    if cached is not None and cached[0] is limit:
-        return cached[1]
+    check_limit_model(limit, model, where)
     plan = None
     kind = type(limit)
     if kind is mink.ConfigurationLimit:
@@ -135,9 +128,6 @@ def plan_of(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan
                 -vmax,
                 1.0,
             )
-    if len(_PLANS) > 64:
-        _PLANS.clear()
-    _PLANS[id(limit)] = (limit, plan)
     return plan
 
 
@@ -187,29 +177,14 @@ def _layout(stack: BoxStack, model: Any) -> None:
 
 
 def stack_of(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
-    """The cached stack when every limit is a box limit with rows, else ``None``.
+    """The stack of ``limits`` when every limit is a box limit with rows, else ``None``.
+
+    Made once by whoever evaluates these limits step after step
+    (:class:`~diffik.hqp.hard_rows.LimitRows`).
 
     Raises:
         InvalidInput: a limit built on a model of other sizes than ``model``.
     """
-    last = _LAST[0]
-    if last is not None and len(last[0]) == len(limits):
-        for a, b in zip(last[0], limits, strict=True):
-            if a is not b:
-                break
-        else:
-            if last[1].nv == nv and last[1].nq == model.nq:
-                return last[1]
-    key = tuple([id(lim) for lim in limits])
-    cached = _STACKS.get(key)
-    if (
-        cached is not None
-        and all(a is b for a, b in zip(cached[0], limits, strict=True))
-        and cached[1].nv == nv
-        and cached[1].nq == model.nq
-    ):
-        _LAST[0] = cached
-        return cached[1]
     plans = []
     for i, lim in enumerate(limits):
         plan = plan_of(lim, nv, model, (-1, i))
@@ -229,9 +204,6 @@ def stack_of(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
         nv,
     )
     _layout(stack, model)
-    if len(_STACKS) > 64:
-        _STACKS.clear()
-    _STACKS[key] = _LAST[0] = (tuple(limits), stack)
     return stack
 
 
@@ -299,7 +271,7 @@ class BoxBuffers:
 
 
 def box_stack(limits: Sequence[Any], model: Any) -> BoxStack | None:
-    """The cached row layout of ``limits`` when they are all box limits, else None.
+    """The row layout of ``limits`` when they are all box limits, else None.
 
     Box limits: :class:`mink.ConfigurationLimit` without limited ball joints and
     :class:`mink.VelocityLimit` (exact types), on any subset of the dofs, floating base

@@ -1,10 +1,12 @@
 r"""Hard limits as rows ``G dq <= h``, with a fast path for box limits.
 
 Any ``mink.Limit`` gives its rows through ``compute_qp_inequalities``; mink's box limits
-(ConfigurationLimit, VelocityLimit) come from cached index arrays instead
-(:mod:`diffik.hqp.box_limits`). Either way the unit rows ``+-e_i`` make the box
-``lb <= dq <= ub`` (DAQP's simple bounds; ``+-NO_BOUND`` at the dofs no row bounds) and only
-the other rows are ``general``.
+(ConfigurationLimit, VelocityLimit) come from index arrays made once instead
+(:mod:`diffik.hqp.box_limits`), held by a :class:`LimitRows`: one per list of limits and
+model, made by the :class:`~diffik.hqp.build.HierarchyBuilder` that evaluates them step
+after step (:func:`hard_rows`, the one-off evaluation, makes a throwaway one). Either
+way the unit rows ``+-e_i`` make the box ``lb <= dq <= ub`` (DAQP's simple bounds;
+``+-NO_BOUND`` at the dofs no row bounds) and only the other rows are ``general``.
 """
 
 from __future__ import annotations
@@ -16,10 +18,10 @@ import mink
 import numpy as np
 
 from ..exceptions import InfeasibleLimits, InvalidInput
+from ..tasks.kinds import InequalityTask
 from .box_limits import NO_BOUND, BoxBuffers, BoxStack, plan_of, stack_of
+from .limit_models import check_limit_model
 from .rows import entry_name, inequality_rows, label
-
-_SPLITS: dict[tuple[int, ...], tuple[tuple[Any, ...], int, int, tuple[int, ...]]] = {}
 
 
 class HardRows(NamedTuple):
@@ -73,7 +75,7 @@ def unit_box(
 def box_split(
     limits: Sequence[Any], nv: int, model: Any
 ) -> tuple[tuple[int, ...], BoxStack | None]:
-    """The positions in ``limits`` of its box limits and their stack (cached per list).
+    """The positions in ``limits`` of its box limits and their stack.
 
     For a list that mixes box limits with others (a CollisionAvoidanceLimit, a
     FreeJointVelocityLimit): the box limits' rows are filled in place, only the others
@@ -82,31 +84,129 @@ def box_split(
     Raises:
         InvalidInput: a limit built on a model of other sizes than ``model``.
     """
-    key = tuple([id(lim) for lim in limits])
-    cached = _SPLITS.get(key)
-    if (
-        cached is not None
-        and cached[1] == nv
-        and cached[2] == model.nq
-        and all(a is b for a, b in zip(cached[0], limits, strict=True))
-    ):
-        positions = cached[3]
-    else:
-        positions = tuple(
-            i for i, lim in enumerate(limits) if plan_of(lim, nv, model, (-1, i)) is not None
-        )
-        if len(_SPLITS) > 64:
-            _SPLITS.clear()
-        _SPLITS[key] = (tuple(limits), nv, int(model.nq), positions)
+    positions = tuple(
+        i for i, lim in enumerate(limits) if plan_of(lim, nv, model, (-1, i)) is not None
+    )
     if not positions:
         return positions, None
     return positions, stack_of([limits[i] for i in positions], nv, model)
 
 
-def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: float) -> HardRows:
-    """Evaluate the hard limits at ``configuration``.
+def _no_rows(nv: int) -> HardRows:
+    return HardRows(np.zeros((0, nv)), np.zeros(0), (), (), None, np.zeros(0, dtype=int))
 
-    Box limits (:mod:`diffik.hqp.box_limits`) give their rows from cached index arrays; any
+
+class LimitRows:
+    """The hard rows of one list of limits on one model, evaluated step after step.
+
+    The box limits' layout (:class:`~diffik.hqp.box_limits.BoxStack`) is made once, at
+    construction; with only box limits their bounds are written in place into one
+    :class:`~diffik.hqp.box_limits.BoxBuffers` (:attr:`box`), so the arrays of a step's
+    :class:`HardRows` are overwritten by the next step.
+
+    Args:
+        limits: mink limits (anything with ``compute_qp_inequalities``), checked.
+        model: the MuJoCo model they are evaluated on.
+
+    Raises:
+        InvalidInput: a limit built on a model of other sizes than ``model``.
+    """
+
+    def __init__(self, limits: Sequence[Any], model: Any):
+        self.limits = list(limits)
+        self.model = model
+        nv = model.nv
+        self.stack: BoxStack | None = stack_of(self.limits, nv, model) if self.limits else None
+        #: The bounds of :attr:`stack` written in place (``None``: not only box limits).
+        self.box = None if self.stack is None else BoxBuffers(self.stack)
+        self.positions: tuple[int, ...] = ()
+        self.sub: BoxStack | None = None
+        if self.stack is None and self.limits:
+            self.positions, self.sub = box_split(self.limits, nv, model)
+
+    def rows(self, configuration: mink.Configuration, dt: float, check: bool = True) -> HardRows:
+        """The hard rows at ``configuration`` for the time step ``dt`` [s].
+
+        ``check=False``: the caller has checked that ``q`` is finite.
+
+        Raises:
+            InvalidInput: bad rows from a limit, a non-finite ``q``.
+        """
+        model = self.model
+        nv = model.nv
+        limits = self.limits
+        if not limits:
+            return _no_rows(nv)
+        stack = self.stack
+        if stack is not None:
+            own = self.box
+            assert own is not None
+            own.fill(configuration.data.qpos, dt, check)
+            return HardRows(
+                stack.g, own.h, stack.names, stack.slices, (own.lb, own.ub), stack.general
+            )
+        positions, sub = self.positions, self.sub
+        boxed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        if sub is not None:  # the box limits' rows in place, mink only for the others
+            # Fresh buffers: the other limits' unit rows are merged into this box below.
+            out = BoxBuffers(sub)
+            out.fill(configuration.data.qpos, dt)
+            for k, i in enumerate(positions):
+                rows = sub.slices[k]
+                boxed[i] = (sub.g[rows], out.h[rows])
+        blocks, names, slices, unit, start = [], [], [], [], 0
+        for i, limit in enumerate(limits):
+            block = boxed.get(i)
+            g, h = inequality_rows(limit, configuration, dt, (-1, i)) if block is None else block
+            if g.shape[0]:
+                blocks.append((g, h))
+                names.append(entry_name(limit))
+                slices.append(slice(start, start + g.shape[0]))
+                if block is None:
+                    unit.append((start, g, h))
+                start += g.shape[0]
+        if not blocks:
+            return _no_rows(nv)
+        g = np.vstack([b[0] for b in blocks]) if len(blocks) > 1 else blocks[0][0]
+        h = np.concatenate([b[1] for b in blocks]) if len(blocks) > 1 else blocks[0][1]
+        if sub is None:
+            box, general = unit_box(g, h)
+            return HardRows(g, h, tuple(names), tuple(slices), box, general)
+        lb, ub = out.lb, out.ub
+        parts = []
+        for first, g_o, h_o in unit:  # the unit rows of the other limits join the box
+            box_o, general_o = unit_box(g_o, h_o)
+            if box_o is not None:
+                np.maximum(lb, box_o[0], out=lb)
+                np.minimum(ub, box_o[1], out=ub)
+            parts.append(first + general_o)
+        general = np.concatenate(parts) if parts else np.zeros(0, dtype=int)
+        return HardRows(g, h, tuple(names), tuple(slices), (lb, ub), general)
+
+
+def check_limits(limits: Any, model: Any) -> list[Any]:
+    """``limits`` as a list, each with ``compute_qp_inequalities`` and built on a model of
+    ``model``'s sizes.
+
+    Raises:
+        InvalidInput: not a sequence (``None`` is the caller's default, ``[]`` none), a
+            limit without ``compute_qp_inequalities``, a limit of another model.
+    """
+    if not isinstance(limits, Sequence) or isinstance(limits, (str, bytes)):
+        raise InvalidInput(
+            f"limits must be a sequence of mink limits (or None, or [] for none), got {limits!r}"
+        )
+    for i, limit in enumerate(limits):
+        if not isinstance(limit, InequalityTask):
+            raise InvalidInput(f"{label((-1, i), limit)}: {limit!r} has no compute_qp_inequalities")
+        check_limit_model(limit, model, (-1, i))
+    return list(limits)
+
+
+def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: float) -> HardRows:
+    """Evaluate the hard limits at ``configuration`` once (a throwaway :class:`LimitRows`).
+
+    Box limits (:mod:`diffik.hqp.box_limits`) give their rows from their index arrays; any
     other list of limits gives mink's own rows, and the rows among them that are unit
     rows ``+-e_i`` (every ConfigurationLimit and VelocityLimit row, the angular rows of a
     FreeJointVelocityLimit) make the box, the rest are ``general``.
@@ -121,53 +221,7 @@ def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: floa
             on a model of other sizes.
     """
     model = configuration.model
-    nv = model.nv
-    if not limits:
-        return HardRows(np.zeros((0, nv)), np.zeros(0), (), (), None, np.zeros(0, dtype=int))
-    for i, limit in enumerate(limits):
-        if not hasattr(limit, "compute_qp_inequalities"):
-            raise InvalidInput(f"{label((-1, i), limit)}: {limit!r} has no compute_qp_inequalities")
-    stack = stack_of(limits, nv, model)
-    if stack is not None:
-        out = BoxBuffers(stack)
-        out.fill(configuration.data.qpos, dt)
-        return HardRows(stack.g, out.h, stack.names, stack.slices, (out.lb, out.ub), stack.general)
-    positions, sub = box_split(limits, nv, model)
-    boxed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    if sub is not None:  # the box limits' rows in place, mink only for the others
-        out = BoxBuffers(sub)
-        out.fill(configuration.data.qpos, dt)
-        for k, i in enumerate(positions):
-            rows = sub.slices[k]
-            boxed[i] = (sub.g[rows], out.h[rows])
-    blocks, names, slices, unit, start = [], [], [], [], 0
-    for i, limit in enumerate(limits):
-        block = boxed.get(i)
-        g, h = inequality_rows(limit, configuration, dt, (-1, i)) if block is None else block
-        if g.shape[0]:
-            blocks.append((g, h))
-            names.append(entry_name(limit))
-            slices.append(slice(start, start + g.shape[0]))
-            if block is None:
-                unit.append((start, g, h))
-            start += g.shape[0]
-    if not blocks:
-        return HardRows(np.zeros((0, nv)), np.zeros(0), (), (), None, np.zeros(0, dtype=int))
-    g = np.vstack([b[0] for b in blocks]) if len(blocks) > 1 else blocks[0][0]
-    h = np.concatenate([b[1] for b in blocks]) if len(blocks) > 1 else blocks[0][1]
-    if sub is None:
-        box, general = unit_box(g, h)
-        return HardRows(g, h, tuple(names), tuple(slices), box, general)
-    lb, ub = out.lb, out.ub
-    parts = []
-    for first, g_o, h_o in unit:  # the unit rows of the other limits join the box
-        box_o, general_o = unit_box(g_o, h_o)
-        if box_o is not None:
-            np.maximum(lb, box_o[0], out=lb)
-            np.minimum(ub, box_o[1], out=ub)
-        parts.append(first + general_o)
-    general = np.concatenate(parts) if parts else np.zeros(0, dtype=int)
-    return HardRows(g, h, tuple(names), tuple(slices), (lb, ub), general)
+    return LimitRows(check_limits(limits, model), model).rows(configuration, dt)
 
 
 def check_feasible(g: np.ndarray, h: np.ndarray, names: Sequence[str]) -> None:

@@ -61,6 +61,12 @@ class Hierarchy:
         scratch: (2, nv) work buffer of the step check
             (:func:`diffik.solve.fallback.check_step`), or ``None`` (one is allocated per
             check); a hierarchy reused every step (:class:`diffik.IKSolver`) keeps one.
+        workspace: what the backends reuse from one solve of this hierarchy to the next
+            (``"hdaqp"``: its layouts and DAQP model, :mod:`diffik.solve.backends.hdaqp_layout`;
+            ``"box_rows"``: the cascade's ``[I; -I]``), or ``None``: a one-off problem, each
+            solve starts cold. Given by the :class:`~diffik.hqp.build.HierarchyBuilder` an
+            :class:`diffik.IKSolver` keeps, shared by the copies made of the hierarchy
+            (``dataclasses.replace``, the chatter guard's damped copy).
     """
 
     levels: list[Level]
@@ -72,6 +78,7 @@ class Hierarchy:
     box: tuple[np.ndarray, np.ndarray] | None = None
     general: np.ndarray | None = None
     scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
+    workspace: dict[str, Any] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_arrays(

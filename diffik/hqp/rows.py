@@ -22,8 +22,6 @@ from ..exceptions import DiffIKError, InvalidInput, TargetNotSet
 from ..tasks.kinds import entry_kind, has_feedforward, refusal
 from .limit_models import check_limit_model, model_name, model_text
 
-_DEFAULT_LIMITS: dict[int, tuple[Any, list[Any]]] = {}
-
 
 def check_rows(a: Any, b: Any, nv: int, what: str) -> tuple[np.ndarray, np.ndarray]:
     """Validated ``(M, v)`` row block of shapes (m, nv), (m,); ``None`` gives m = 0."""
@@ -314,17 +312,6 @@ def objective_rows(
         )
     root = np.sqrt(w)
     return root[:, None] * vecs.T, -proj / root
-
-
-def default_limits(model: Any) -> list[Any]:
-    """``[mink.ConfigurationLimit(model)]``, built once per model."""
-    cached = _DEFAULT_LIMITS.get(id(model))
-    if cached is None or cached[0] is not model:
-        if len(_DEFAULT_LIMITS) > 16:
-            _DEFAULT_LIMITS.clear()
-        cached = (model, [mink.ConfigurationLimit(model)])
-        _DEFAULT_LIMITS[id(model)] = cached
-    return cached[1]
 
 
 def check_dt(dt: Any) -> float:

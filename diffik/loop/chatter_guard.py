@@ -110,6 +110,7 @@ def damp_levels(hierarchy: Hierarchy, mu: float) -> Hierarchy:
         hierarchy.nv,
         hierarchy.box,
         hierarchy.general,
+        workspace=hierarchy.workspace,
     )
 
 

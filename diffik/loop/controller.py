@@ -32,11 +32,10 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidInput, UnknownFrame
-from ..scenes import velocity_limit
-from ..solve.api import check_dt, solve_built
+from ..hqp.rows import check_dt
+from ..scenes import default_limits, is_planar
 from ..solve.fallback import backup_solvers
 from ..solve.ik_solver import IKSolver
-from ..solve.registry import backend_of
 from ..tasks.velocity import JointTargetTask, VelocityTask
 from .chatter_guard import ChatterGuard
 from .trajectories import JointTrajectory, TargetSample, Trajectory
@@ -54,26 +53,6 @@ _REPORTED = {
     "site": (mujoco.mjtObj.mjOBJ_SITE, "site_xpos", "site_xmat"),
     "body": (mujoco.mjtObj.mjOBJ_BODY, "xpos", "xmat"),
 }
-
-
-def has_velocity_limits(model: mujoco.MjModel) -> bool:
-    """Whether the scene declares ``diffik_vmax`` (one velocity limit per joint)."""
-    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, "diffik_vmax") >= 0
-
-
-def default_limits(model: mujoco.MjModel) -> list[Any]:
-    """``[ConfigurationLimit, VelocityLimit]`` (the latter if the scene declares vmax)."""
-    if not isinstance(model, mujoco.MjModel):
-        raise InvalidInput(f"model must be a mujoco.MjModel, got {type(model).__name__}")
-    limits: list[Any] = [mink.ConfigurationLimit(model)]
-    if has_velocity_limits(model):
-        limits.append(velocity_limit(model))
-    return limits
-
-
-def is_planar(model: mujoco.MjModel) -> bool:
-    """Whether the scene is a planar arm from :func:`diffik.planar_arm_xml`."""
-    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, "diffik_links") >= 0
 
 
 def seed_levels(
@@ -199,25 +178,23 @@ class Controller:
             raise InvalidInput(f"model must be a mujoco.MjModel, got {type(model).__name__}")
         self.model = model
         self.dt = check_dt(dt)
-        self.levels = _check_levels(levels)
         self.fallback = fallback if isinstance(fallback, bool) else backup_solvers(fallback)
         self.guard = ChatterGuard() if chatter_guard else None
-        backend_of(solver)  # UnknownSolver now, not at the first step
         self.solver = solver
-        if limits is not None and (
-            not isinstance(limits, Sequence) or isinstance(limits, (str, bytes))
-        ):
-            raise InvalidInput(
-                f"limits must be a sequence of mink limits (or None, or [] for none), "
-                f"got {limits!r}"
-            )
-        self.limits = default_limits(model) if limits is None else list(limits)
         self.options = options
         self.configuration = mink.Configuration(model)
-        # Levels and limits checked once, rows written in place every step.
+        # The one solve path: levels, limits and solver checked once by the IKSolver, the
+        # rows written in place every step, the chatter guard's damping through `prepare`.
         self.ik = IKSolver(
-            model, self.levels, self.dt, solver, self.limits, self.fallback, **options
+            model,
+            levels,
+            self.dt,
+            solver,
+            default_limits(model) if limits is None else limits,
+            self.fallback,
+            **options,
         )
+        self.levels, self.limits = self.ik.levels, self.ik.limits
         self.frame, self.frame_type = frame, frame_type
         if frame_type not in _REPORTED:
             raise InvalidInput(f"frame_type must be 'site' or 'body', got {frame_type!r}")
@@ -282,14 +259,15 @@ class Controller:
             sample = s if k == 0 else sample
         for task, joint_trajectory in self._joint:
             joint_trajectory.apply(task, now)
-        built = self.ik.build(self.configuration, self.dt)  # as build_hierarchy, in place
-        solve_on = built if self.guard is None else self.guard.prepare(built)
-        result = solve_built(
-            built, self.dt, self.solver, self.options, self.fallback, solve_on, start
+        guard = self.guard
+        result = self.ik.solve(
+            self.configuration, self.dt, None if guard is None else guard.prepare
         )
         cdata = self.configuration.data
-        if self.guard is not None:
-            self.guard.observe(cdata.qpos, result.dq, built)
+        if guard is not None:
+            built = self.ik.hierarchy
+            assert built is not None  # solve built it
+            guard.observe(cdata.qpos, result.dq, built)
         mujoco.mju_mat2Quat(self._quat, getattr(cdata, self._xmat)[self.site_id])
         return StepRecord(
             t=now,
@@ -305,21 +283,3 @@ class Controller:
             backend=result.backend,
             fallback=result.fallback,
         )
-
-
-def _check_levels(levels: Any) -> list[list[Any]]:
-    """``levels`` as lists, or InvalidInput unless a non-empty sequence of non-empty ones."""
-    ok = isinstance(levels, Sequence) and not isinstance(levels, (str, bytes)) and len(levels)
-    out = []
-    for k, level in enumerate(levels if ok else ()):
-        if not isinstance(level, Sequence) or isinstance(level, (str, bytes)) or not level:
-            raise InvalidInput(
-                f"level {k + 1} must be a non-empty sequence of tasks, got {level!r}"
-                " (wrap a single task in a list: [[task]])"
-            )
-        out.append(list(level))
-    if not ok:
-        raise InvalidInput(
-            f"levels must be a non-empty sequence of levels (each a list of tasks), got {levels!r}"
-        )
-    return out

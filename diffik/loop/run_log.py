@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidInput
+from ..scenes import joint_vmax
 
 
 @dataclass
@@ -309,15 +310,6 @@ def limit_violations(
         if vmax is not None:
             out["measured_velocity"] = float(max(0.0, (np.abs(log.qvel) - vmax).max()))
     return out
-
-
-def joint_vmax(model: mujoco.MjModel) -> np.ndarray | None:
-    """The scene's ``diffik_vmax`` (nv,) [rad/s], or None when it declares none."""
-    idx = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, "diffik_vmax")
-    if idx < 0 or model.numeric_size[idx] != model.nv:
-        return None
-    adr = model.numeric_adr[idx]
-    return np.array(model.numeric_data[adr : adr + model.nv])
 
 
 def velocity_bounds(limits: Any, nv: int) -> np.ndarray | None:

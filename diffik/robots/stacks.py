@@ -40,7 +40,7 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidInput, StackMismatch
-from ..scenes import velocity_limit
+from ..scenes import has_velocity_limits, velocity_limit
 from ..validate import check_gain
 from .stack import ScaledTask, Stack
 from .stack_frames import (
@@ -106,7 +106,7 @@ def stack_limits(model: mujoco.MjModel, vmax: float | None = None) -> list[Any]:
     """
     check_model(model)
     limits: list[Any] = [mink.ConfigurationLimit(model)]
-    if vmax is None and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, "diffik_vmax") >= 0:
+    if vmax is None and has_velocity_limits(model):
         limits.append(velocity_limit(model))
         return limits
     value = VMAX if vmax is None else vmax

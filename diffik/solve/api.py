@@ -37,7 +37,6 @@ plain arrays: it can be built and solved without MuJoCo.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -46,21 +45,11 @@ import mink
 import numpy as np
 
 from ..exceptions import InfeasibleLimits, InvalidInput
+from ..hqp.build import HierarchyBuilder
 from ..hqp.conflicts import explain_infeasible
-from ..hqp.hard_rows import hard_rows
 from ..hqp.problem import Hierarchy, Level
-from ..hqp.range_recovery import recover_range
 from ..hqp.results import ACTIVE_TOL, HierarchySolution, IKResult, active_limits, level_residuals
-from ..hqp.rows import (
-    check_dt,
-    default_limits,
-    equality_rows,
-    inequality_rows,
-    label,
-    objective_rows,
-    stack,
-)
-from ..tasks.kinds import entry_kind, refusal
+from ..hqp.rows import check_dt
 from .fallback import Fallback, Outcome, resolve, solve_with_fallback
 from .registry import get_backend
 
@@ -74,24 +63,12 @@ __all__ = [
     "build_hierarchy",
     "check_dt",
     "level_residuals",
+    "run_solve",
     "solve_built",
     "solve_hierarchy",
     "solve_ik",
     "solve_ik_result",
 ]
-
-_EMPTY: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _empty(nv: int) -> tuple[np.ndarray, np.ndarray]:
-    """Shared read-only ``(zeros((0, nv)), zeros(0))``."""
-    pair = _EMPTY.get(nv)
-    if pair is None:
-        pair = np.zeros((0, nv)), np.zeros(0)
-        for x in pair:
-            x.setflags(write=False)
-        _EMPTY[nv] = pair
-    return pair
 
 
 def build_hierarchy(
@@ -101,6 +78,9 @@ def build_hierarchy(
     limits: Sequence[Any] | None = None,
 ) -> Hierarchy:
     """Evaluate every task and limit once and stack them into a :class:`Hierarchy`.
+
+    A throwaway :class:`~diffik.hqp.build.HierarchyBuilder` (the builder an
+    :class:`diffik.IKSolver` keeps): the same arrays as ``IKSolver.build``.
 
     Args:
         configuration: the robot configuration (``configuration.update`` already done).
@@ -121,71 +101,36 @@ def build_hierarchy(
             is not a mink one.
     """
     dt = check_dt(dt)
-    data = getattr(configuration, "data", None)
-    if data is None or not hasattr(configuration, "model"):
+    if getattr(configuration, "data", None) is None or not hasattr(configuration, "model"):
         raise InvalidInput(
             f"configuration must be a mink.Configuration (with model and data), "
             f"got {type(configuration).__name__}"
         )
-    if not math.isfinite(float(np.add.reduce(data.qpos))):
-        raise InvalidInput(f"the configuration q must be finite, got {data.qpos.tolist()}")
-    nv = configuration.model.nv
-    if type(levels) not in (list, tuple) and (
-        isinstance(levels, (str, bytes)) or not isinstance(levels, Sequence)
-    ):
-        levels = ()
-    if not levels:
-        raise InvalidInput(
-            f"levels must be a non-empty sequence of levels (each a list of tasks), got {levels!r}"
-        )
-    empty = _empty(nv)
-    out: list[Level] = []
-    for k, level in enumerate(levels):
-        if type(level) not in (list, tuple) and (
-            not isinstance(level, Sequence) or isinstance(level, (str, bytes))
-        ):
-            level = ()
-        if not level:
-            raise InvalidInput(
-                f"level {k + 1} must be a non-empty sequence of tasks, got {levels[k]!r}"
-                " (wrap a single task in a list: [[task]])"
-            )
-        eqs, ineqs = [], []
-        for i, entry in enumerate(level):
-            kind = entry_kind(entry)
-            if kind == "inequality":
-                ineqs.append(inequality_rows(entry, configuration, dt, (k, i)))
-            elif kind == "equality":
-                eqs.append(equality_rows(entry, configuration, dt, (k, i)))
-            elif kind == "objective":
-                eqs.append(objective_rows(entry, configuration, (k, i)))
-            else:
-                raise InvalidInput(f"{label((k, i), entry)}: {refusal(entry)}")
-        a, b = stack(eqs) if eqs else empty
-        c, d = stack(ineqs) if ineqs else empty
-        out.append(Level(a, b, c, d, tuple([type(e).__name__ for e in level])))
-    if limits is None:
-        limits = default_limits(configuration.model)
-    elif not isinstance(limits, Sequence) or isinstance(limits, (str, bytes)):
-        raise InvalidInput(
-            f"limits must be a sequence of mink limits (or None, or [] for none), got {limits!r}"
-        )
-    hard = recover_range(hard_rows(configuration, limits, dt), limits)
-    return Hierarchy(out, hard.G, hard.h, hard.names, hard.slices, nv, hard.box, hard.general)
+    builder = HierarchyBuilder(configuration.model, levels, limits, keep=False)
+    return builder.build(configuration, dt)
 
 
-def _solve_dq(
+def _check_solve(hierarchy: Hierarchy, solver: str | None, fallback: Fallback) -> None:
+    """The checks of a functional solve's arguments (:class:`diffik.IKSolver` makes them
+    once, at construction)."""
+    get_backend(resolve(solver, fallback)[0])  # UnknownSolver before anything else
+    if not hierarchy.levels:
+        raise InvalidInput("the hierarchy has no levels: expected at least one")
+
+
+def run_solve(
     hierarchy: Hierarchy,
     solver: str | None,
     options: dict[str, Any],
     fallback: Fallback = None,
 ) -> Outcome:
-    """Run the backend ``solver`` names, check its answer (finite, within the hard
-    limits, :func:`diffik.solve.fallback.check_step`), and fall back by the policy of
-    :mod:`diffik.solve.fallback` (``solver=None``: the default solver with the solver chain)."""
-    get_backend(resolve(solver, fallback)[0])  # UnknownSolver before anything else
-    if not hierarchy.levels:
-        raise InvalidInput("the hierarchy has no levels: expected at least one")
+    """The one solve path of every door (the functions here, :class:`diffik.IKSolver`,
+    :class:`diffik.Controller`): run the backend ``solver`` names, check its answer
+    (finite, within the hard limits, :func:`diffik.solve.fallback.check_step`), and fall
+    back by the policy of :mod:`diffik.solve.fallback` (``solver=None``: the default solver
+    with the solver chain); contradictory limits are named
+    (:func:`diffik.hqp.conflicts.explain_infeasible`). The arguments are checked by the
+    caller."""
     try:
         return solve_with_fallback(hierarchy, solver, options, fallback)
     except InfeasibleLimits as exc:
@@ -220,7 +165,8 @@ def solve_hierarchy(
         InfeasibleLimits: the hard limits contradict each other (named in the message).
     """
     start = time.perf_counter()
-    out = _solve_dq(hierarchy, solver, options, fallback)
+    _check_solve(hierarchy, solver, fallback)
+    out = run_solve(hierarchy, solver, options, fallback)
     elapsed = time.perf_counter() - start
     return HierarchySolution(
         out.dq,
@@ -264,6 +210,7 @@ def solve_ik_result(
     """
     start = time.perf_counter()
     hierarchy = build_hierarchy(configuration, levels, dt, limits)
+    _check_solve(hierarchy, solver, fallback)
     return solve_built(hierarchy, dt, solver, options, fallback, start=start)
 
 
@@ -276,13 +223,14 @@ def solve_built(
     solve_on: Hierarchy | None = None,
     start: float | None = None,
 ) -> IKResult:
-    """Solve a built hierarchy into an :class:`IKResult` (the report on ``hierarchy``).
+    """Solve a built hierarchy into an :class:`IKResult` (the report on ``hierarchy``), by
+    :func:`run_solve` (the arguments checked by the caller).
 
     ``solve_on`` (default ``hierarchy``) is the problem actually solved: the controller's
     chatter guard hands a damped copy (:mod:`diffik.loop.chatter_guard`) with the same limits.
     """
     start = time.perf_counter() if start is None else start
-    out = _solve_dq(hierarchy if solve_on is None else solve_on, solver, options, fallback)
+    out = run_solve(hierarchy if solve_on is None else solve_on, solver, options, fallback)
     dq = out.dq
     return IKResult(
         dq / float(dt),
@@ -317,4 +265,5 @@ def solve_ik(
         ``configuration.integrate_inplace(v, dt)``.
     """
     hierarchy = build_hierarchy(configuration, levels, dt, limits)
-    return _solve_dq(hierarchy, solver, options, fallback).dq / float(dt)
+    _check_solve(hierarchy, solver, fallback)
+    return run_solve(hierarchy, solver, options, fallback).dq / float(dt)

@@ -90,7 +90,7 @@ from ..exceptions import (
 )
 from ..hqp.problem import Hierarchy, Level
 from .backends.closed_form import solve_closed_form
-from .registry import available_solvers, get_backend, spec
+from .registry import SOLVERS, available_solvers, get_backend, spec
 
 #: Solvers tried after a failure, in order (the asked one and missing ones skipped):
 #: DAQP's hierarchy, then the cascade with DAQP and with quadprog (other algorithms).
@@ -126,15 +126,20 @@ class Outcome(NamedTuple):
     fallback: str | None
 
 
-_TOLERANCES: dict[str, float] = {}
 _MAX = np.maximum.reduce
+#: :func:`violation_tolerance` of the tabled solvers (a constant: the table is).
+VIOLATION_TOLERANCES = {
+    name: max(VIOLATION_FLOOR, VIOLATION_FACTOR * sp.tolerance) for name, sp in SOLVERS.items()
+}
 
 
 def violation_tolerance(solver: str) -> float:
-    """Allowed excess of ``G dq - h`` [rad] per unit of ``max(1, |h|)`` for ``solver``."""
-    tol = _TOLERANCES.get(solver)
+    """Allowed excess of ``G dq - h`` [rad] per unit of ``max(1, |h|)`` for ``solver``:
+    :data:`VIOLATION_FACTOR` times its tolerance (:func:`diffik.solve.registry.tolerance`),
+    at least :data:`VIOLATION_FLOOR`."""
+    tol = VIOLATION_TOLERANCES.get(solver)
     if tol is None:
-        tol = _TOLERANCES[solver] = max(VIOLATION_FLOOR, VIOLATION_FACTOR * spec(solver).tolerance)
+        tol = max(VIOLATION_FLOOR, VIOLATION_FACTOR * spec(solver).tolerance)
     return tol
 
 

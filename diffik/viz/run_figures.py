@@ -21,9 +21,8 @@ import mujoco
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..loop.controller import is_planar
-from ..loop.run_log import RunLog, joint_vmax
-from ..scenes import joint_names, planar_links
+from ..loop.run_log import RunLog
+from ..scenes import is_planar, joint_names, joint_vmax, planar_links
 from .seed_figures import plot_arm
 
 #: Residuals and errors are drawn no lower than this on log axes.

@@ -38,16 +38,16 @@ def lock_slacks(
     )
 
 
-_BOX_ROWS: dict[int, np.ndarray] = {}
-
-
-def box_rows(nv: int) -> np.ndarray:
-    """``[I; -I]`` (2 nv, nv), built once per size (writable: DAQP refuses read-only
-    buffers; nothing here writes to it)."""
-    rows = _BOX_ROWS.get(nv)
-    if rows is None:
+def box_rows(hierarchy: Hierarchy) -> np.ndarray:
+    """``[I; -I]`` (2 nv, nv), kept in ``hierarchy.workspace`` when it has one (writable:
+    DAQP refuses read-only buffers; nothing here writes to it)."""
+    nv = hierarchy.nv
+    space = hierarchy.workspace
+    rows = None if space is None else space.get("box_rows")
+    if rows is None or rows.shape[1] != nv:
         rows = np.vstack([np.eye(nv), -np.eye(nv)])
-        _BOX_ROWS[nv] = rows
+        if space is not None:
+            space["box_rows"] = rows
     return rows
 
 
@@ -65,7 +65,7 @@ def hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
     general = hierarchy.general
     up, low = np.abs(ub) < NO_BOUND, np.abs(lb) < NO_BOUND  # NaN: not a bound
     if general is not None and not general.size and up.all() and low.all():
-        return box_rows(hierarchy.nv), np.concatenate([ub, -lb])
+        return box_rows(hierarchy), np.concatenate([ub, -lb])
     eye = np.eye(hierarchy.nv)
     g_gen = hierarchy.G if general is None else hierarchy.G[general]
     h_gen = hierarchy.h if general is None else hierarchy.h[general]

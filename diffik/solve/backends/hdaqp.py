@@ -144,8 +144,9 @@ def solve_hdaqp(
         hierarchy: the problem.
         solver: ignored (always ``"hdaqp"``).
         damping: must be 0 (see the module notes).
-        reuse: keep one ``daqp.Model`` workspace per problem shape and thread, updated
-            in place each call (see :func:`_solve_with_model`); ``False``: a fresh
+        reuse: solve through the layout's ``daqp.Model``, updated in place each call (see
+            :func:`_solve_with_model`; kept between calls in ``hierarchy.workspace`` when
+            the hierarchy has one, :class:`diffik.IKSolver`'s); ``False``: a fresh
             ``daqp.solve`` call.
         settings: DAQP settings (``primal_tol``, ``iter_limit``, ...), passed untouched.
 

@@ -36,7 +36,6 @@ most :data:`OBJECTIVE_COND`.
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -138,15 +137,26 @@ class Layout:
         self.h_changed = True
 
 
-_LAYOUTS: dict[tuple[Any, ...], Layout] = {}
+class Workspace:
+    """The layouts (and their DAQP models) of one hierarchy's solves, kept between solves.
+
+    Held in ``hierarchy.workspace["hdaqp"]`` of a hierarchy that is rewritten in place
+    step after step (:class:`diffik.IKSolver`'s): ``layouts`` by shape key (at most
+    :data:`MAX_LAYOUTS`), ``last`` the hierarchy filled last with its shape and layout.
+    """
+
+    def __init__(self) -> None:
+        self.layouts: dict[tuple[Any, ...], Layout] = {}
+        self.last: tuple[Any, int, int, Shape, Layout] | None = None
+
+
+#: Most layouts one workspace keeps (shapes change only when a level's row count does).
+MAX_LAYOUTS = 256
 
 
 def _layout(key: tuple[Any, ...]) -> Layout:
-    """Build (once per key) the template of the lifted problem."""
-    cached = _LAYOUTS.get(key)
-    if cached is not None:
-        return cached
-    nv, nb, n_gen, shape, objective, _thread = key
+    """Build the template of the lifted problem of one shape key."""
+    nv, nb, n_gen, shape, objective = key
     n_s = sum(m for m, _, lift_a, _ in shape if lift_a)
     n_t = sum(p for _, p, _, lift_c in shape if lift_c)
     n = nv + n_s + n_t
@@ -202,17 +212,10 @@ def _layout(key: tuple[Any, ...]) -> Layout:
         for k, rows, bounds, is_eq in writes
     ]
     layout.box_lower, layout.box_upper = bl[:nb], bu[:nb]
-    if len(_LAYOUTS) > 256:
-        _LAYOUTS.clear()
-    _LAYOUTS[key] = layout
     return layout
 
 
-#: Per thread, the last hierarchy filled: ``(hierarchy, nb, n_gen, shape, layout)``.
-_LAST: dict[int, tuple[Any, int, int, Shape, Layout]] = {}
-
-
-def _reuse(hierarchy: Hierarchy, nb: int, n_gen: int, thread: int) -> Layout | None:
+def _reuse(hierarchy: Hierarchy, nb: int, n_gen: int, work: Workspace | None) -> Layout | None:
     """The last layout again when the same hierarchy object comes back with the same shapes.
 
     A control loop (:class:`diffik.IKSolver`) rewrites one hierarchy in place every step.
@@ -221,7 +224,7 @@ def _reuse(hierarchy: Hierarchy, nb: int, n_gen: int, thread: int) -> Layout | N
     norms), an objective level too (unless its rows did not change). ``None``: build the
     key from scratch.
     """
-    last = _LAST.get(thread)
+    last = None if work is None else work.last
     if last is None or last[0] is not hierarchy or last[1] != nb or last[2] != n_gen:
         return None
     shape, lay = last[3], last[4]
@@ -272,8 +275,13 @@ def fill(hierarchy: Hierarchy) -> Layout:
     n_gen = 0 if g is None else g.shape[0]
     levels = hierarchy.levels
     nb = nv if box is not None else 0
-    thread = threading.get_ident()
-    lay = _reuse(hierarchy, nb, n_gen, thread)
+    space = hierarchy.workspace
+    work: Workspace | None = None
+    if space is not None:
+        work = space.get("hdaqp")
+        if work is None:
+            work = space["hdaqp"] = Workspace()
+    lay = _reuse(hierarchy, nb, n_gen, work)
     if lay is None:
         top = levels[-1]
         # DAQP needs at least one row: keep a level alone (no hard rows) as its rows.
@@ -286,10 +294,17 @@ def fill(hierarchy: Hierarchy) -> Layout:
             m, p = a_k.shape[0], c_k.shape[0]
             lift_a = m > 0 and _needs_lift(a_k, metric)
             shape.append((m, p, lift_a, p > 0 and _needs_lift(c_k, metric)))
-        lay = _layout((nv, nb, n_gen, tuple(shape), gram is not None, thread))
+        key = (nv, nb, n_gen, tuple(shape), gram is not None)
+        found = None if work is None else work.layouts.get(key)
+        lay = _layout(key) if found is None else found
+        if work is not None and found is None:
+            if len(work.layouts) >= MAX_LAYOUTS:
+                work.layouts.clear()
+            work.layouts[key] = lay
         if gram is not None and (lay.gram_rows is None or not np.array_equal(top.A, lay.gram_rows)):
             lay.set_objective(top.A, gram)
-        _LAST[thread] = (hierarchy, nb, n_gen, tuple(shape), lay)
+        if work is not None:
+            work.last = (hierarchy, nb, n_gen, tuple(shape), lay)
     copy = np.copyto
     if box is not None:
         copy(lay.box_lower, box[0])
