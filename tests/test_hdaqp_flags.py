@@ -83,6 +83,7 @@ def test_failure_names_the_daqp_flag() -> None:
 def test_a_failed_warm_solve_is_retried_cold(monkeypatch: pytest.MonkeyPatch) -> None:
     """A reused workspace that stops at flag 3 gets one cold solve, then is rebuilt."""
     h = _g1_step()
+    h.workspace = {}  # kept between solves, as an IKSolver's hierarchy: a warm DAQP model
     ref = diffik.solve_hierarchy(h, "hdaqp").dq
     calls: list[int] = []
 

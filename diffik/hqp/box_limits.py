@@ -168,7 +168,8 @@ def _layout(stack: BoxStack, model: Any) -> None:
     stack.dofs = _index(dofs)
     # qpos addresses of the dofs (any valid address where no ConfigurationLimit reads q:
     # its slope there is 0).
-    hinge = np.isin(model.jnt_type[model.dof_jntid[dofs]], (2, 3))  # mjJNT_SLIDE, mjJNT_HINGE
+    kinds = model.jnt_type[model.dof_jntid[dofs]]
+    hinge = (kinds == 2) | (kinds == 3)  # mjJNT_SLIDE, mjJNT_HINGE
     qadr = np.where(hinge, _qpos_of_dofs(model, dofs), 0)
     stack.qadr = full if stack.full else _index(qadr)
     stack.const = np.concatenate(const)

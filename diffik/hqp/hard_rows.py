@@ -18,7 +18,7 @@ import mink
 import numpy as np
 
 from ..exceptions import InfeasibleLimits, InvalidInput
-from ..tasks.kinds import InequalityTask
+from ..tasks.kinds import entry_kind
 from .box_limits import NO_BOUND, BoxBuffers, BoxStack, plan_of, stack_of
 from .limit_models import check_limit_model
 from .rows import entry_name, inequality_rows, label
@@ -197,7 +197,7 @@ def check_limits(limits: Any, model: Any) -> list[Any]:
             f"limits must be a sequence of mink limits (or None, or [] for none), got {limits!r}"
         )
     for i, limit in enumerate(limits):
-        if not isinstance(limit, InequalityTask):
+        if entry_kind(limit) != "inequality":  # InequalityTask, at the cost of a hasattr
             raise InvalidInput(f"{label((-1, i), limit)}: {limit!r} has no compute_qp_inequalities")
         check_limit_model(limit, model, (-1, i))
     return list(limits)

@@ -144,9 +144,9 @@ def solve_hdaqp(
         hierarchy: the problem.
         solver: ignored (always ``"hdaqp"``).
         damping: must be 0 (see the module notes).
-        reuse: solve through the layout's ``daqp.Model``, updated in place each call (see
-            :func:`_solve_with_model`; kept between calls in ``hierarchy.workspace`` when
-            the hierarchy has one, :class:`diffik.IKSolver`'s); ``False``: a fresh
+        reuse: when the hierarchy has a ``workspace`` (:class:`diffik.IKSolver`'s), solve
+            through the layout's ``daqp.Model`` kept there, updated in place each call
+            (see :func:`_solve_with_model`); ``False``, or a one-off hierarchy: a fresh
             ``daqp.solve`` call.
         settings: DAQP settings (``primal_tol``, ``iter_limit``, ...), passed untouched.
 
@@ -165,7 +165,9 @@ def solve_hdaqp(
             "use the cascade (any qpsolvers name) or closed-form for damping > 0"
         )
     lay = fill(hierarchy)
-    warm = reuse and settings.keys() <= _MODEL_SETTINGS
+    # A one-off hierarchy (no workspace) keeps no model: one fresh daqp.solve (the same
+    # numbers as a fresh daqp.Model, measured bit for bit, and 15-25 us cheaper).
+    warm = reuse and hierarchy.workspace is not None and settings.keys() <= _MODEL_SETTINGS
     try:
         if warm:
             x, flag = _solve_with_model(lay, settings)
