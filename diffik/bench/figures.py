@@ -18,15 +18,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..viz.common import FLOOR, save_png
 from .methods import BASELINE, MINK_WEIGHTS, mink_method_name
 from .targets import CASCADE_DAQP, CLOSED_FORM, HDAQP, MINK_DAQP, Key, label, select, tight_keys
 
 Row = Mapping[str, Any]
-#: Smallest value drawn on a log axis.
-FLOOR = 1e-17
 #: Methods drawn in the scaling and trace figures.
 HEADLINE_KEYS: tuple[Key, ...] = (BASELINE, CLOSED_FORM, HDAQP, CASCADE_DAQP, MINK_DAQP)
 
@@ -37,10 +35,8 @@ def _median(rows: Sequence[Row], column: str) -> float:
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    FigureCanvasAgg(fig)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    return path
+    return save_png(fig, path)
 
 
 def step_time_figure(rows: Sequence[Row], keys: Sequence[Key], path: Path) -> Path:

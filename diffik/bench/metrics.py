@@ -31,6 +31,10 @@ import numpy as np
 
 from ..exceptions import InvalidInput
 
+# The one residual and violation (of the report), re-exported for the benchmark.
+from ..hqp.results import level_residual as level_residual
+from ..hqp.results import violation as violation
+
 
 @dataclass(frozen=True)
 class StepTimes:
@@ -67,25 +71,6 @@ def step_time_stats(times: Sequence[float] | np.ndarray) -> StepTimes:
         raise InvalidInput(f"times must be >= 0 [s], got min {array.min()!r}")
     p50, p95, p99 = np.percentile(array, [50.0, 95.0, 99.0])
     return StepTimes(float(p50), float(p95), float(p99), float(array.mean()), int(array.size))
-
-
-def level_residual(
-    a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dq: np.ndarray
-) -> float:
-    """``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)`` for rows A (m, nv), C (p, nv)."""
-    eq = a @ dq - b if a.shape[0] else np.zeros(0)
-    ineq = np.maximum(c @ dq - d, 0.0) if c.shape[0] else np.zeros(0)
-    return float(math.sqrt(float(eq @ eq) + float(ineq @ ineq)))
-
-
-def violation(g: np.ndarray, h: np.ndarray, dq: np.ndarray) -> float:
-    """Largest violation ``max(max(G dq - h), 0)`` of hard rows G (r, nv), h (r,).
-
-    Returns 0.0 when there are no rows.
-    """
-    if g.shape[0] == 0:
-        return 0.0
-    return float(max(float(np.max(g @ dq - h)), 0.0))
 
 
 def leakage(with_lower: Sequence[float] | np.ndarray, alone: Sequence[float] | np.ndarray) -> float:

@@ -11,6 +11,8 @@ limits with rows, and class) and the bounds that clash where the rows are boxes.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import scipy.optimize
 
@@ -18,14 +20,27 @@ from ..exceptions import InfeasibleLimits
 from .problem import Hierarchy
 
 
-def _feasible(g: np.ndarray, h: np.ndarray) -> bool:
-    """Whether some ``dq`` satisfies ``g dq <= h`` (HiGHS through SciPy)."""
+def feasible(g: np.ndarray, h: np.ndarray) -> bool:
+    """Whether some ``dq`` satisfies ``g dq <= h``: the one feasibility test (a linear
+    program, HiGHS through SciPy; run only after a solver failed)."""
     if not g.shape[0]:
         return True
     res = scipy.optimize.linprog(
         np.zeros(g.shape[1]), A_ub=g, b_ub=h, bounds=[(None, None)] * g.shape[1], method="highs"
     )
     return bool(res.status != 2)
+
+
+def check_feasible(g: np.ndarray, h: np.ndarray, names: Sequence[str]) -> None:
+    """Raise :class:`InfeasibleLimits` if no ``dq`` satisfies ``g dq <= h`` (:func:`feasible`).
+
+    Called by the backends only after a solver failed, to tell contradictory limits from a
+    solver's own failure (:func:`explain_infeasible` then names the conflicting limits).
+    """
+    if not feasible(g, h):
+        raise InfeasibleLimits(
+            f"the hard limits {', '.join(names)} contradict each other: no step satisfies G dq <= h"
+        )
 
 
 def conflicting_limits(hierarchy: Hierarchy) -> list[int] | None:
@@ -35,14 +50,14 @@ def conflicting_limits(hierarchy: Hierarchy) -> list[int] | None:
         ``None`` when the hard rows are feasible.
     """
     slices = hierarchy.limit_slices
-    if _feasible(hierarchy.G, hierarchy.h):
+    if feasible(hierarchy.G, hierarchy.h):
         return None
     keep = list(range(len(slices)))
     for i in list(keep):
         trial = [j for j in keep if j != i]
         parts = [np.arange(slices[j].start, slices[j].stop) for j in trial]
         rows = np.concatenate(parts) if parts else np.zeros(0, dtype=int)
-        if not _feasible(hierarchy.G[rows], hierarchy.h[rows]):
+        if not feasible(hierarchy.G[rows], hierarchy.h[rows]):
             keep = trial
     return keep
 

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import mink
 import numpy as np
 
-from ..exceptions import InfeasibleLimits, InvalidInput
+from ..exceptions import InvalidInput
 from ..tasks.kinds import entry_kind
 from .box_limits import NO_BOUND, BoxBuffers, BoxStack, plan_of, stack_of
 from .limit_models import check_limit_model
@@ -222,20 +222,3 @@ def hard_rows(configuration: mink.Configuration, limits: Sequence[Any], dt: floa
     """
     model = configuration.model
     return LimitRows(check_limits(limits, model), model).rows(configuration, dt)
-
-
-def check_feasible(g: np.ndarray, h: np.ndarray, names: Sequence[str]) -> None:
-    """Raise :class:`InfeasibleLimits` if no ``dq`` satisfies ``g dq <= h``.
-
-    A linear program (HiGHS through SciPy): called only after a solver failed, to tell
-    contradictory limits from a solver's own failure.
-    """
-    import scipy.optimize
-
-    res = scipy.optimize.linprog(
-        np.zeros(g.shape[1]), A_ub=g, b_ub=h, bounds=[(None, None)] * g.shape[1], method="highs"
-    )
-    if res.status == 2:
-        raise InfeasibleLimits(
-            f"the hard limits {', '.join(names)} contradict each other: no step satisfies G dq <= h"
-        )

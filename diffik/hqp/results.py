@@ -67,24 +67,48 @@ class IKResult:
     fallback: str | None = field(default=None)
 
 
-def level_residuals(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[float, ...]:
-    """Per level ``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)``.
+def level_residual(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dq: np.ndarray
+) -> float:
+    """``sqrt(|A dq - b|^2 + |max(C dq - d, 0)|^2)`` for rows A (m, nv), C (p, nv): the one
+    residual of a level (the report's, the benchmark's).
 
-    (Levels without inequality rows skip that part: the figures are the same, a few
-    numpy calls fewer per control step.)
+    (Without inequality rows that part is skipped: the same figure, a few numpy calls
+    fewer per control step.)
     """
-    out = []
-    for lv in hierarchy.levels:
-        r = lv.A @ dq
-        r -= lv.b
-        total = float(r @ r)
-        if lv.C.shape[0]:
-            s = lv.C @ dq
-            s -= lv.d
-            np.maximum(s, 0.0, out=s)
-            total += float(s @ s)
-        out.append(math.sqrt(total))
-    return tuple(out)
+    r = a @ dq
+    r -= b
+    total = float(r @ r)
+    if c.shape[0]:
+        s = c @ dq
+        s -= d
+        np.maximum(s, 0.0, out=s)
+        total += float(s @ s)
+    return math.sqrt(total)
+
+
+def level_residuals(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[float, ...]:
+    """Per level :func:`level_residual`."""
+    return tuple([level_residual(lv.A, lv.b, lv.C, lv.d, dq) for lv in hierarchy.levels])
+
+
+def violation(g: np.ndarray, h: np.ndarray, dq: np.ndarray, relative: bool = False) -> float:
+    """The largest violation of hard rows ``G dq <= h``, G (r, nv), h (r,): the one measure.
+
+    ``max(0, max_i (G_i dq - h_i) / s_i)`` [rad], ``s_i = max(1, |h_i|)`` when ``relative``
+    (the step check's, :func:`worst_violation`), else 1 (the benchmark's); 0.0 without rows.
+    """
+    if not g.shape[0]:
+        return 0.0
+    excess = g @ dq - h
+    if relative:
+        excess = excess / np.maximum(1.0, np.abs(h))
+    return max(0.0, float(excess.max()))
+
+
+def worst_violation(hierarchy: Hierarchy, dq: np.ndarray) -> float:
+    """``max_i (G_i dq - h_i) / max(1, |h_i|)``, 0 when every row holds [rad]."""
+    return violation(hierarchy.G, hierarchy.h, dq, relative=True)
 
 
 def active_limits(hierarchy: Hierarchy, dq: np.ndarray) -> tuple[str, ...]:

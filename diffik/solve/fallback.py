@@ -89,6 +89,7 @@ from ..exceptions import (
     UnknownSolver,
 )
 from ..hqp.problem import Hierarchy, Level
+from ..hqp.results import worst_violation
 from .backends.closed_form import solve_closed_form
 from .registry import SOLVERS, available_solvers, get_backend, spec
 
@@ -141,15 +142,6 @@ def violation_tolerance(solver: str) -> float:
     if tol is None:
         tol = max(VIOLATION_FLOOR, VIOLATION_FACTOR * spec(solver).tolerance)
     return tol
-
-
-def worst_violation(hierarchy: Hierarchy, dq: np.ndarray) -> float:
-    """``max_i (G_i dq - h_i) / max(1, |h_i|)``, 0 when every row holds [rad]."""
-    if not hierarchy.G.shape[0]:
-        return 0.0
-    h = hierarchy.h
-    excess = (hierarchy.G @ dq - h) / np.maximum(1.0, np.abs(h))
-    return max(0.0, float(excess.max()))
 
 
 def check_step(hierarchy: Hierarchy, dq: np.ndarray, solver: str) -> None:

@@ -23,10 +23,9 @@ from matplotlib.figure import Figure
 
 from ..loop.run_log import RunLog
 from ..scenes import is_planar, joint_names, joint_vmax, planar_links
+from .common import FLOOR, save_png
 from .seed_figures import plot_arm
 
-#: Residuals and errors are drawn no lower than this on log axes.
-FLOOR = 1e-16
 #: The joints figure has a legend up to this many joints.
 LEGEND_JOINTS = 12
 
@@ -60,8 +59,7 @@ def arm_poses_figure(log: RunLog, model: mujoco.MjModel, path: Path, poses: int 
     _plot_target_xy(ax, log)  # plot_arm sized the axes to the reach, equal aspect
     ax.set_title(f"Arm poses over {log.t[-1]:.2f} s ({_mode(log)})")
     ax.legend(loc="lower left", fontsize=8)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    return path
+    return save_png(fig, path)
 
 
 def _plot_target_xy(ax: Any, log: RunLog) -> None:
@@ -105,8 +103,7 @@ def tip_path_figure(log: RunLog, model: mujoco.MjModel, path: Path) -> Path:
     ax2.grid(True, which="both", alpha=0.3)
     ax2.legend(fontsize=8)
     fig.suptitle(_mode(log))
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    return path
+    return save_png(fig, path)
 
 
 def residuals_figure(log: RunLog, path: Path, names: Sequence[str] | None = None) -> Path:
@@ -122,8 +119,7 @@ def residuals_figure(log: RunLog, path: Path, names: Sequence[str] | None = None
     ax.set_title(f"Level residuals ({_mode(log)})")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    return path
+    return save_png(fig, path)
 
 
 def joints_figure(
@@ -157,8 +153,7 @@ def joints_figure(
     ax2.set_xlabel("t [s]")
     ax2.set_ylabel("v [rad/s] (dashed: limit)")
     ax2.set_title("Commanded joint velocities")
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    return path
+    return save_png(fig, path)
 
 
 def write_run_figures(

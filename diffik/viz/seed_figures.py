@@ -20,6 +20,7 @@ from ..exceptions import InvalidInput
 from ..seed.manifold import ManifoldResult
 from ..seed.planar import check_links, planar_joint_positions
 from ..seed.position_ik import PositionIKResult
+from .common import save_png
 
 __all__ = [
     "manifold_figures",
@@ -101,13 +102,13 @@ def save_ik_figures(
     plot_arm(ax, links, result.q, target)
     ax.set_title(f"Final pose: {result.reason}, tip error {result.error:.2e} m")
     pose = out / "pose.png"
-    fig.savefig(pose, dpi=100, bbox_inches="tight")
+    save_png(fig, pose)
     fig = Figure(figsize=(7, 4))
     ax = fig.add_subplot()
     plot_error_trace(ax, result.error_trace, tol)
     ax.set_title(f"Error trace: {result.iterations} iterations")
     trace = out / "error_trace.png"
-    fig.savefig(trace, dpi=100, bbox_inches="tight")
+    save_png(fig, trace)
     return [pose, trace]
 
 
@@ -182,7 +183,7 @@ def save_manifold_figures(result: ManifoldResult, out_dir: str | Path) -> list[P
     written = []
     for stem, fig in manifold_figures(result).items():
         path = out / f"{stem}.png"
-        fig.savefig(path, dpi=100, bbox_inches="tight")
+        save_png(fig, path)
         written.append(path)
     written.append(result.write_csv(out / "manifold.csv"))
     return written

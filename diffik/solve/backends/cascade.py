@@ -58,11 +58,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ...exceptions import InvalidInput, SolverFailure
-from ...hqp.hard_rows import check_feasible
+from ...hqp.conflicts import check_feasible
 from ...hqp.projector import RCOND
 from ..registry import POSITIVE_DEFINITE, register
 from .cascade_qp import solve_qp
-from .cascade_rows import hard_rows, lock_slacks, locked_rows
+from .cascade_rows import lock_slacks, locked_rows, merged_hard_rows
 from .closed_form import svd
 
 if TYPE_CHECKING:
@@ -126,7 +126,7 @@ def solve_cascade(
     dq = np.zeros(nv)
     moved = False  # whether dq is nonzero yet (level 1 then needs no residual update)
     z_basis: np.ndarray | None = None  # None: the identity (nothing locked yet)
-    g_lock, h_lock = hard_rows(hierarchy)
+    g_lock, h_lock = merged_hard_rows(hierarchy)
     lock_norms = 1e-20 * np.add.reduce(g_lock * g_lock, 1)  # a row moves above this
     for k, lv in enumerate(hierarchy.levels):
         m, p = lv.A.shape[0], lv.C.shape[0]

@@ -3,7 +3,7 @@ r"""The inequality rows a cascade level sees: merged hard rows and the higher le
 The cascade (:mod:`diffik.solve.backends.cascade`) solves level ``k`` over ``z`` in
 ``dq = dq* + Z z``.
 Every inequality it must respect is a row ``G dq <= h``: the hard limits (box limits
-merged to one row per dof and side, :func:`hard_rows`) and the inequality rows of the
+merged to one row per dof and side, :func:`merged_hard_rows`) and the inequality rows of the
 higher levels with the slack each achieved (:func:`lock_slacks`); :func:`locked_rows`
 writes them in ``z``: ``G Z z <= h - G dq*``.
 """
@@ -19,7 +19,7 @@ from ...hqp.box_limits import NO_BOUND
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
 
-__all__ = ["SLACK_TOL", "box_rows", "hard_rows", "lock_slacks", "locked_rows"]
+__all__ = ["SLACK_TOL", "box_rows", "lock_slacks", "locked_rows", "merged_hard_rows"]
 
 #: Excess of ``G dq* - h`` (relative) still counted as meeting a locked row.
 SLACK_TOL = 1e-6
@@ -51,7 +51,7 @@ def box_rows(hierarchy: Hierarchy) -> np.ndarray:
     return rows
 
 
-def hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
+def merged_hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
     """The hard rows with the box limits merged: one upper and one lower row per dof.
 
     ConfigurationLimit and VelocityLimit give two parallel rows per dof and direction;

@@ -60,7 +60,7 @@ import daqp
 import numpy as np
 
 from ...exceptions import InvalidInput, SolverFailure
-from ...hqp.hard_rows import check_feasible
+from ...hqp.conflicts import check_feasible
 from ..registry import register
 from .hdaqp_layout import Layout, fill
 
