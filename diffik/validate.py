@@ -1,4 +1,7 @@
-"""Argument checks shared by the task classes: gains, costs, finite vectors.
+"""The argument checks, in one place: gains, costs, vectors, scalars, matrices, rows, dt.
+
+The checks of level structure and entries (``check_levels``, labelled by level and entry)
+are :mod:`diffik.hqp.rows`'; those of limits :func:`diffik.hqp.hard_rows.check_limits`.
 
 Each raises :class:`~diffik.exceptions.InvalidInput` with a message that names the
 argument, the value received and what was expected.
@@ -6,7 +9,9 @@ argument, the value received and what was expected.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -51,3 +56,69 @@ def is_numeric(value: object) -> bool:
     except (TypeError, ValueError):
         return False
     return True
+
+
+def check_rows(a: Any, b: Any, nv: int, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """Validated ``(M, v)`` row block of shapes (m, nv), (m,); ``None`` gives m = 0."""
+    if a is None and b is None:
+        return np.zeros((0, nv)), np.zeros(0)
+    m = np.atleast_2d(np.asarray(a, dtype=float))
+    v = np.atleast_1d(np.asarray(b, dtype=float))
+    if m.ndim != 2 or m.shape[1] != nv:
+        raise InvalidInput(f"{what}: the matrix must have shape (m, {nv}), got {np.shape(a)}")
+    if v.shape != (m.shape[0],):
+        raise InvalidInput(f"{what}: the vector must have shape ({m.shape[0]},), got {v.shape}")
+    if not np.all(np.isfinite(m)):
+        raise InvalidInput(f"{what}: the matrix must be finite, got {m!r}")
+    if np.any(np.isnan(v)) or np.any(v == -np.inf):
+        raise InvalidInput(f"{what}: the vector must be finite (or +inf for a bound), got {v!r}")
+    return m, v
+
+
+def check_dt(dt: Any) -> float:
+    """``dt`` as a float, or :class:`InvalidInput` unless finite and positive [s]."""
+    if type(dt) is float and 0.0 < dt < math.inf:
+        return dt
+    try:
+        value = float(dt)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"dt must be a positive finite number [s], got {dt!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise InvalidInput(f"dt must be a positive finite number [s], got {dt!r}")
+    return value
+
+
+def check_flat_vector(value: Any, name: str, length: int) -> np.ndarray:
+    """A fresh finite float array of shape (length,), any input shape flattened (the seed's
+    arguments: lists of link lengths, targets), or :class:`InvalidInput`."""
+    try:
+        array = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{name} must be {length} numbers, got {value!r}") from None
+    if array.size != length:
+        raise InvalidInput(f"{name} must have {length} entries, got {array.size}: {value!r}")
+    if not np.all(np.isfinite(array)):
+        raise InvalidInput(f"{name} must be finite, got {array.tolist()}")
+    return array
+
+
+def check_scalar(value: object, name: str, what: str, nonneg: bool = False) -> float:
+    """A finite number (non-negative when ``nonneg``) as a float, or InvalidInput saying
+    ``name must be <what>``."""
+    ok = isinstance(value, (int, float, np.floating)) and np.isfinite(value)
+    if not ok or (nonneg and value < 0):  # type: ignore[operator]
+        raise InvalidInput(f"{name} must be {what}, got {value!r}")
+    return float(value)  # type: ignore[arg-type]
+
+
+def check_matrix(x: Any, name: str) -> np.ndarray:
+    """A finite 2-D float array, or InvalidInput naming ``name``."""
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{name} must be a 2-D array of numbers, got {x!r}") from None
+    if a.ndim != 2:
+        raise InvalidInput(f"{name} must be 2-D (m, n), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidInput(f"{name} must be finite, got {a.tolist()}")
+    return a

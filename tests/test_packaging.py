@@ -35,7 +35,8 @@ def test_every_package_is_listed() -> None:
 def test_the_scenes_folder_is_package_data() -> None:
     setuptools = PYPROJECT["tool"]["setuptools"]
     assert setuptools["package-dir"] == {"diffik._scenes": "scenes"}
-    assert setuptools["package-data"] == {"diffik._scenes": ["*.xml"]}
+    assert setuptools["package-data"] == {"diffik": ["py.typed"], "diffik._scenes": ["*.xml"]}
+    assert (REPO / "diffik" / "py.typed").is_file()
     shipped = sorted(p.stem for p in (REPO / "scenes").glob("*.xml"))
     assert shipped == ["arm7", "planar3", "planar7"]
     # In a checkout the scenes are read from the checkout's own scenes/.

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import InvalidInput
-from .rows import check_rows
+from ..validate import check_rows
 
 
 @dataclass

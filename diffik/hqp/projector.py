@@ -36,23 +36,12 @@ import numpy as np
 import scipy.linalg
 
 from ..exceptions import InvalidInput
+from ..validate import check_matrix
 
 __all__ = ["RCOND", "gradient_projection", "nullspace_projector", "pinv", "task_priority"]
 
 #: Relative singular-value cut-off of the undamped pseudo-inverses.
 RCOND = 1e-10
-
-
-def _matrix(x: Any, name: str) -> np.ndarray:
-    try:
-        a = np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"{name} must be a 2-D array of numbers, got {x!r}") from None
-    if a.ndim != 2:
-        raise InvalidInput(f"{name} must be 2-D (m, n), got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InvalidInput(f"{name} must be finite, got {a.tolist()}")
-    return a
 
 
 def _check_damping(damping: float) -> None:
@@ -73,7 +62,7 @@ def pinv(
         rcond: relative cut-off of the undamped inverse.
         scale: a reference magnitude for the cut-off (default ``sigma_1``).
     """
-    a = _matrix(x, "x")
+    a = check_matrix(x, "x")
     _check_damping(damping)
     if a.size == 0:
         return np.zeros((a.shape[1], a.shape[0]))
@@ -91,7 +80,7 @@ def _level(level: Any, k: int, nv: int) -> tuple[np.ndarray, np.ndarray]:
         a_k, b_k = level
     except (TypeError, ValueError):
         raise InvalidInput(f"level {k + 1} must be a pair (A, b), got {level!r}") from None
-    a = _matrix(a_k, f"level {k + 1}: A")
+    a = check_matrix(a_k, f"level {k + 1}: A")
     try:
         b = np.asarray(b_k, dtype=float)
     except (TypeError, ValueError):
@@ -173,7 +162,7 @@ def gradient_projection(
         alpha: gain of the task step.
         beta: gain of the null-space step.
     """
-    j = _matrix(jacobian, "jacobian")
+    j = check_matrix(jacobian, "jacobian")
     m, nv = j.shape
     task = np.asarray(dx, dtype=float)
     joint = np.asarray(z, dtype=float)
@@ -196,7 +185,7 @@ def nullspace_projector(jacobian: np.ndarray, rcond: float = RCOND) -> np.ndarra
     up to rounding). A cross-check of ``I - J^+ J``: both are the orthogonal
     projector onto the null space of ``jacobian`` (m, nv), at singular poses too.
     """
-    j = _matrix(jacobian, "jacobian")
+    j = check_matrix(jacobian, "jacobian")
     if j.shape[0] == 0:
         return np.eye(j.shape[1])
     basis = scipy.linalg.null_space(j, rcond=rcond)

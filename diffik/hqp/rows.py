@@ -20,24 +20,8 @@ import numpy as np
 
 from ..exceptions import DiffIKError, InvalidInput, TargetNotSet
 from ..tasks.kinds import entry_kind, has_feedforward, refusal
+from ..validate import check_rows
 from .limit_models import check_limit_model, model_name, model_text
-
-
-def check_rows(a: Any, b: Any, nv: int, what: str) -> tuple[np.ndarray, np.ndarray]:
-    """Validated ``(M, v)`` row block of shapes (m, nv), (m,); ``None`` gives m = 0."""
-    if a is None and b is None:
-        return np.zeros((0, nv)), np.zeros(0)
-    m = np.atleast_2d(np.asarray(a, dtype=float))
-    v = np.atleast_1d(np.asarray(b, dtype=float))
-    if m.ndim != 2 or m.shape[1] != nv:
-        raise InvalidInput(f"{what}: the matrix must have shape (m, {nv}), got {np.shape(a)}")
-    if v.shape != (m.shape[0],):
-        raise InvalidInput(f"{what}: the vector must have shape ({m.shape[0]},), got {v.shape}")
-    if not np.all(np.isfinite(m)):
-        raise InvalidInput(f"{what}: the matrix must be finite, got {m!r}")
-    if np.any(np.isnan(v)) or np.any(v == -np.inf):
-        raise InvalidInput(f"{what}: the vector must be finite (or +inf for a bound), got {v!r}")
-    return m, v
 
 
 def entry_name(entry: Any) -> str:
@@ -312,19 +296,6 @@ def objective_rows(
         )
     root = np.sqrt(w)
     return root[:, None] * vecs.T, -proj / root
-
-
-def check_dt(dt: Any) -> float:
-    """``dt`` as a float, or :class:`InvalidInput` unless finite and positive [s]."""
-    if type(dt) is float and 0.0 < dt < math.inf:
-        return dt
-    try:
-        value = float(dt)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"dt must be a positive finite number [s], got {dt!r}") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise InvalidInput(f"dt must be a positive finite number [s], got {dt!r}")
-    return value
 
 
 def stack(blocks: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:

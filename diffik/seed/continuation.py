@@ -16,9 +16,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..exceptions import InvalidInput
+from ..validate import check_flat_vector
 from .manifold import ManifoldResult, _checked, _summary
 from .planar import fk_jacobian, torus_distance, wrap_angle
-from .position_ik import check_vector, solve_position_ik
+from .position_ik import solve_position_ik
 from .recovery import levenberg_marquardt
 
 __all__ = ["trace_manifold"]
@@ -77,7 +78,7 @@ def trace_manifold(
     if start is None:
         q0 = solve_position_ik(lengths, goal).q
     else:
-        q0 = check_vector(start, "start", 3)
+        q0 = check_flat_vector(start, "start", 3)
     q, err, outcome = levenberg_marquardt(lengths, goal, q0, tol, 100)
     if outcome != "converged":
         raise InvalidInput(f"start {q0.tolist()}: the corrector could not reach the target")

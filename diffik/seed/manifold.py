@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import InvalidInput
+from ..validate import check_flat_vector
 from .planar import (
     TWO_PI,
     check_links,
@@ -36,7 +37,7 @@ from .planar import (
     torus_distance,
     wrap_angle,
 )
-from .position_ik import SEED_SETTINGS, PositionIKSettings, check_vector, solve_position_ik
+from .position_ik import SEED_SETTINGS, PositionIKSettings, solve_position_ik
 
 __all__ = ["ManifoldResult", "sweep_manifold", "torus_distance", "wrap_angle"]
 
@@ -120,7 +121,7 @@ class ManifoldResult:
 
 def _checked(links: Sequence[float] | np.ndarray, target: Any) -> tuple[np.ndarray, np.ndarray]:
     lengths = check_links(links)
-    goal = check_vector(target, "target", 2)
+    goal = check_flat_vector(target, "target", 2)
     r_min, r_max = planar_reach(lengths)
     distance = float(np.linalg.norm(goal))
     if not r_min <= distance <= r_max:
@@ -172,7 +173,7 @@ def sweep_manifold(
     if start is None:
         q = solve_position_ik(lengths, goal, settings=settings).q
     else:
-        q = check_vector(start, "start", n)
+        q = check_flat_vector(start, "start", n)
     mask = np.zeros(n)
     mask[joint] = 1.0
     values = np.linspace(-np.pi, np.pi, int(points))

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import InvalidInput
+from ..validate import check_flat_vector
 from .iteration import IKProblem
 from .planar import check_links, fk_jacobian, planar_reach
 from .settings import SEED_SETTINGS, TIGHT_SETTINGS, PositionIKSettings
@@ -48,7 +49,6 @@ __all__ = [
     "TIGHT_SETTINGS",
     "PositionIKResult",
     "PositionIKSettings",
-    "check_vector",
     "solve_position_ik",
 ]
 
@@ -94,19 +94,6 @@ class PositionIKResult:
         }
 
 
-def check_vector(value: Any, name: str, length: int) -> np.ndarray:
-    """A fresh finite float array of shape (length,), or :class:`InvalidInput`."""
-    try:
-        array = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"{name} must be {length} numbers, got {value!r}") from None
-    if array.size != length:
-        raise InvalidInput(f"{name} must have {length} entries, got {array.size}: {value!r}")
-    if not np.all(np.isfinite(array)):
-        raise InvalidInput(f"{name} must be finite, got {array.tolist()}")
-    return array
-
-
 def solve_position_ik(
     links: Sequence[float] | np.ndarray,
     target: Sequence[float] | np.ndarray,
@@ -136,12 +123,12 @@ def solve_position_ik(
     """
     lengths = check_links(links)
     n = lengths.size
-    goal = check_vector(target, "target", 2)
-    desired = np.zeros(n) if q_des is None else check_vector(q_des, "q_des", n)
-    weights = np.ones(n) if mask is None else check_vector(mask, "mask", n)
+    goal = check_flat_vector(target, "target", 2)
+    desired = np.zeros(n) if q_des is None else check_flat_vector(q_des, "q_des", n)
+    weights = np.ones(n) if mask is None else check_flat_vector(mask, "mask", n)
     if np.any(weights < 0):
         raise InvalidInput(f"mask must be >= 0, got {weights.tolist()}")
-    q = np.zeros(n) if start is None else check_vector(start, "start", n)
+    q = np.zeros(n) if start is None else check_flat_vector(start, "start", n)
     if overrides:
         names = {f.name for f in dataclasses.fields(PositionIKSettings)}
         unknown = sorted(set(overrides) - names)

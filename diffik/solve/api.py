@@ -49,7 +49,7 @@ from ..hqp.build import HierarchyBuilder
 from ..hqp.conflicts import explain_infeasible
 from ..hqp.problem import Hierarchy, Level
 from ..hqp.results import ACTIVE_TOL, HierarchySolution, IKResult, active_limits, level_residuals
-from ..hqp.rows import check_dt
+from ..validate import check_dt
 from .fallback import Fallback, Outcome, resolve, solve_with_fallback
 from .registry import get_backend
 

@@ -33,7 +33,7 @@ from ..exceptions import InvalidInput
 from ..hqp.build import HierarchyBuilder
 from ..hqp.problem import Hierarchy
 from ..hqp.results import IKResult
-from ..hqp.rows import check_dt
+from ..validate import check_dt
 from .api import run_solve, solve_built
 from .fallback import Fallback, backup_solvers, resolve
 from .registry import backend_of

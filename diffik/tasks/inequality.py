@@ -16,17 +16,10 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidInput
-from ..validate import check_gain, is_numeric
+from ..validate import check_gain, check_scalar, is_numeric
 from .frames import FrameRef
 
 _TOL_NORMAL = 1e-12
-
-
-def _check_scalar(value: object, name: str, what: str, nonneg: bool = False) -> float:
-    ok = isinstance(value, (int, float, np.floating)) and np.isfinite(value)
-    if not ok or (nonneg and value < 0):  # type: ignore[operator]
-        raise InvalidInput(f"{name} must be {what}, got {value!r}")
-    return float(value)  # type: ignore[arg-type]
 
 
 class HalfPlaneTask(mink.Limit):
@@ -73,12 +66,12 @@ class HalfPlaneTask(mink.Limit):
         norm = float(np.linalg.norm(arr))
         if norm < _TOL_NORMAL:
             raise InvalidInput(f"normal must be non-zero, got {normal!r}")
-        offset = _check_scalar(offset, "offset", "a finite number [m]")
+        offset = check_scalar(offset, "offset", "a finite number [m]")
         self.normal = np.zeros(3)
         self.normal[: arr.size] = arr / norm
         self.offset = offset / norm
         self.gain = check_gain(gain, low_open=True)
-        self.cost = _check_scalar(cost, "cost", "a non-negative finite scalar", nonneg=True)
+        self.cost = check_scalar(cost, "cost", "a non-negative finite scalar", nonneg=True)
         self._g = np.zeros((1, 0))
         self._h = np.zeros(1)
 
@@ -133,7 +126,7 @@ class JointRangeTask(mink.ConfigurationLimit):
         gain: float = 1.0,
         cost: float = 1.0,
     ):
-        margin = _check_scalar(margin, "margin", "non-negative and finite [rad]", nonneg=True)
+        margin = check_scalar(margin, "margin", "non-negative and finite [rad]", nonneg=True)
         for j in range(model.njnt):
             if not model.jnt_limited[j] or int(model.jnt_type[j]) == int(
                 mujoco.mjtJoint.mjJNT_FREE
@@ -152,7 +145,7 @@ class JointRangeTask(mink.ConfigurationLimit):
         super().__init__(
             model, gain=check_gain(gain, low_open=True), min_distance_from_limits=margin
         )
-        self.cost = _check_scalar(cost, "cost", "a non-negative finite scalar", nonneg=True)
+        self.cost = check_scalar(cost, "cost", "a non-negative finite scalar", nonneg=True)
 
     def __repr__(self) -> str:
         return f"JointRangeTask(margin={self.margin:g}, gain={self.gain})"
