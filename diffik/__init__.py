@@ -77,8 +77,8 @@ from .solve.api import (
     solve_ik_result,
 )
 from .solve.ik_solver import IKSolver
+from .tasks import JointTargetTask, VelocityTask
 from .tasks.inequality import HalfPlaneTask, JointRangeTask
-from .tasks.velocity import JointTargetTask, VelocityTask
 
 __all__ = [
     "SEED_SETTINGS",

@@ -41,7 +41,7 @@ import numpy as np
 from ..exceptions import InvalidInput
 from ..scenes import PLANAR3_LINKS, load_scene, planar_arm_xml, planar_links, velocity_limit
 from ..solve.registry import available_solvers
-from ..tasks.velocity import JointTargetTask, VelocityTask
+from ..tasks import JointTargetTask, VelocityTask
 from .episode import MujocoEpisode, SeedStep
 from .methods import BASELINE, MINK_SOLVERS, MINK_WEIGHTS, make_method, mink_method_name
 from .protocol import Scenario

@@ -35,7 +35,7 @@ from ..exceptions import InvalidInput, UnknownFrame
 from ..scenes import default_limits, is_planar
 from ..solve.fallback import backup_solvers
 from ..solve.ik_solver import IKSolver
-from ..tasks.velocity import JointTargetTask, VelocityTask
+from ..tasks import JointTargetTask, VelocityTask
 from ..validate import check_dt
 from .chatter_guard import ChatterGuard
 from .trajectories import JointTrajectory, TargetSample, Trajectory

@@ -8,6 +8,7 @@ reads frames and parses axes for them.
 """
 
 from .inequality import HalfPlaneTask, JointRangeTask
-from .velocity import JointTargetTask, VelocityTask
+from .joint_target import JointTargetTask
+from .velocity import VelocityTask
 
 __all__ = ["HalfPlaneTask", "JointRangeTask", "JointTargetTask", "VelocityTask"]
