@@ -50,9 +50,8 @@ def test_one_free_direction_equals_the_projector(solver: str) -> None:
     for damping in (0.1, 1.0):  # damped: Chiaverini's X^T (X X^T + l^2)^-1 at every level
         for h in one_direction_problems(8, seed=12):
             ref, _ = diffik.task_priority([(lv.A, lv.b) for lv in h.levels], damping)
-            if solver != "hdaqp":
-                dq = diffik.solve_hierarchy(h, solver, damping=damping).dq
-                assert relative_error(dq, ref) <= max(1e-12, tolerance(solver))
+            dq = diffik.solve_hierarchy(h, solver, damping=damping).dq
+            assert relative_error(dq, ref) <= max(1e-12, tolerance(solver))
 
 
 def planar_problem(n: int, q: np.ndarray, limited: bool) -> Hierarchy:

@@ -37,11 +37,9 @@ import scipy.linalg
 
 from ..exceptions import InvalidInput
 from ..validate import check_matrix
+from .linalg import RCOND
 
 __all__ = ["RCOND", "gradient_projection", "nullspace_projector", "pinv", "task_priority"]
-
-#: Relative singular-value cut-off of the undamped pseudo-inverses.
-RCOND = 1e-10
 
 
 def _check_damping(damping: float) -> None:

@@ -59,11 +59,10 @@ import numpy as np
 
 from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
-from ...hqp.projector import RCOND
+from ...hqp.linalg import RCOND, svd
 from ..registry import POSITIVE_DEFINITE, register
 from .cascade_qp import solve_qp
 from .cascade_rows import lock_slacks, locked_rows, merged_hard_rows
-from .closed_form import svd
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level

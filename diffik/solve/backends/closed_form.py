@@ -25,10 +25,9 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.linalg.lapack as lapack
 
 from ...exceptions import InvalidInput, LimitsNotSupported
-from ...hqp.projector import RCOND
+from ...hqp.linalg import RCOND, svd
 from ..registry import available_solvers, register
 
 if TYPE_CHECKING:
@@ -36,17 +35,6 @@ if TYPE_CHECKING:
 
 #: Slack [rad] allowed on ``G dq <= h`` before the closed form refuses hard limits.
 LIMIT_TOL = 1e-9
-
-
-def svd(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Full SVD ``x = u diag(s) vt`` of a small matrix through LAPACK's dgesvd.
-
-    Called directly it costs a third of ``numpy.linalg.svd`` at these sizes.
-    """
-    u, s, vt, info = lapack.dgesvd(x, compute_uv=1, full_matrices=1)
-    if info != 0:
-        return np.linalg.svd(x, full_matrices=True)
-    return u, s, vt
 
 
 def _refuse(what: str) -> LimitsNotSupported:
