@@ -32,7 +32,7 @@ import diffik
 
 LINKS = [5.0, 4.0, 3.0]
 TARGET = [3.0, 3.0]
-#: Issue 2's targets [s] and the seed's own times [s] (../shared/seed/README.md).
+#: Issue 2's targets [s] and the seed's own times [s] (diffik.seed.reference holds its figures).
 TARGETS = {"experiment 1": 2e-3, "experiment 2 (sweep)": 150e-3}
 SEED_SECONDS = {"experiment 1": 0.16, "experiment 2 (sweep)": 6.5}
 

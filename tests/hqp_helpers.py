@@ -14,14 +14,15 @@ import numpy as np
 
 import diffik
 from diffik.hqp.projector import projected_condition
+from diffik.seed import reference as seed
 from diffik.solve.api import Hierarchy
 
-#: The seed's gains, clamp and target (seed/README.md, experiment 1).
-SEED_GAIN = 0.8
-SEED_MAX_MOVE = 2.0
+#: The seed's gains, clamp and target (diffik.seed.reference, experiment 1).
+SEED_GAIN = seed.GAIN
+SEED_MAX_MOVE = seed.MAX_MOVE
 SEED_TARGET = np.array([3.0, 3.0, 0.0])
-#: The exact fixed point of the seed's iteration on planar3 (seed/README.md).
-SEED_FIXED_POINT = np.array([-0.4830776535, 1.7566590416, 1.3452163841])
+#: The exact fixed point of the seed's iteration on planar3 (diffik.seed.reference).
+SEED_FIXED_POINT = np.array(seed.FIXED_POINT)
 
 #: Random problems are kept when their projected levels are conditioned below this:
 #: beyond, "equal to the closed form" is ill-posed (errors grow with the condition).

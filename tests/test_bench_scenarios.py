@@ -17,9 +17,10 @@ from diffik.bench.methods import (
     WeightedCost,
     make_method,
 )
+from diffik.seed import reference as seed
 
-#: The seed's exact fixed point of experiment 1 (seed/README.md).
-SEED_FIXED_POINT = np.array([-0.4830776535, 1.7566590416, 1.3452163841])
+#: The seed's exact fixed point of experiment 1 (diffik.seed.reference).
+SEED_FIXED_POINT = np.array(seed.FIXED_POINT)
 
 
 def episode(name: str, run: int = 0) -> MujocoEpisode:

@@ -13,8 +13,9 @@ import pytest
 
 from diffik.cli import main
 from diffik.loop.run_log import RunLog
+from diffik.seed import reference as seed
 
-Q_STAR = np.array([-0.4830776535, 1.7566590416, 1.3452163841])
+Q_STAR = np.array(seed.FIXED_POINT)
 JSON_KEYS = {
     "final_error",
     "converged",

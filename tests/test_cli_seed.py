@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 from diffik.cli import main
+from diffik.seed import reference as seed
 
-# The seed's figures (../shared/seed/README.md), copied.
-SEED_Q = [-0.48308608737933123, 1.756662755140693, 1.3452202776964834]
-SEED_FIRST_POINT = [0.64348, 2.50870, -3.13803]
+# The seed's figures (diffik.seed.reference).
+SEED_Q = list(seed.EXP1_Q)
+SEED_FIRST_POINT = list(seed.EXP2_FIRST_POINT)
 PNG = b"\x89PNG\r\n\x1a\n"
 
 

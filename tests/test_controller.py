@@ -10,9 +10,10 @@ from diffik.loop.controller import DEFAULT_DT, Controller, seed_levels
 from diffik.loop.simulation import ServoDriver
 from diffik.loop.trajectories import FixedTarget, JointTarget
 from diffik.scenes import default_limits, has_velocity_limits
+from diffik.seed import reference as seed
 
-#: The seed's exact fixed point (../shared/seed/README.md).
-Q_STAR = np.array([-0.4830776535, 1.7566590416, 1.3452163841])
+#: The seed's exact fixed point (diffik.seed.reference).
+Q_STAR = np.array(seed.FIXED_POINT)
 
 
 @pytest.fixture(scope="module")

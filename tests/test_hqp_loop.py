@@ -1,7 +1,7 @@
 """The seed's experiment driven through diffik.solve_ik, singular poses and damping.
 
 The loop ``v = solve_ik(...); configuration.integrate_inplace(v, dt)`` with the seed's
-levels from ``q = 0`` must reach the exact fixed point of seed/README.md (the
+levels from ``q = 0`` must reach the exact fixed point of :mod:`diffik.seed.reference` (the
 minimum-norm joints reaching (3, 3)) to 1e-6 with every tight solver.
 """
 
@@ -34,7 +34,7 @@ def _run(solver: str, limits: list[Any], steps: int = 80) -> np.ndarray:
 def test_seed_loop_reaches_the_exact_fixed_point(solver: str) -> None:
     q = _run(solver, [])
     np.testing.assert_allclose(q, SEED_FIXED_POINT, atol=1e-6)
-    # |q|^2 of the fixed point (seed/README.md): the minimum-norm solution.
+    # |q|^2 of the fixed point (diffik.seed.reference): the minimum-norm solution.
     assert float(q @ q) == pytest.approx(5.1288221279, abs=1e-5)
 
 
@@ -50,7 +50,7 @@ def _run_dt(solver: str, limits: list[Any], dt: float, steps: int) -> np.ndarray
 
 @pytest.mark.parametrize("solver", ["hdaqp", "daqp", "quadprog"])
 def test_singular_start_needs_a_velocity_limit(solver: str) -> None:
-    # DESIGN.md: from the singular q = 0, the first steps are huge; with joint ranges
+    # From the singular q = 0, the first steps are huge; with joint ranges
     # alone the arm ends pinned at them, far from the target; a velocity limit fixes it.
     model = diffik.load_scene("planar3")
     pinned = _run_dt(solver, [mink.ConfigurationLimit(model)], 1.0, 100)

@@ -10,19 +10,20 @@ import numpy as np
 import pytest
 
 import diffik
+from diffik.seed import reference as seed
 from diffik.viz.seed_figures import PROJECTIONS, plot_manifold, save_manifold_figures
 
 LINKS = [5.0, 4.0, 3.0]
 TARGET = [3.0, 3.0]
 
-# The seed's figures for its second experiment (../shared/seed/README.md), copied.
-SEED_FIRST_POINT = [0.64348, 2.50870, -3.13803]
-SEED_TOTAL_ITERATIONS = 848
-SEED_ITERATIONS_RANGE = (5, 46)
-SEED_MEDIAN_ITERATIONS = 6
-SEED_MAX_TIP_ERROR = 7.7e-6
-SEED_WITHIN_1E3 = 89
-SEED_WORST_JOINT_ERROR = 4.2e-3
+# The seed's figures for its second experiment (diffik.seed.reference).
+SEED_FIRST_POINT = list(seed.EXP2_FIRST_POINT)
+SEED_TOTAL_ITERATIONS = seed.EXP2_TOTAL_ITERATIONS
+SEED_ITERATIONS_RANGE = seed.EXP2_ITERATIONS_RANGE
+SEED_MEDIAN_ITERATIONS = seed.EXP2_MEDIAN_ITERATIONS
+SEED_MAX_TIP_ERROR = seed.EXP2_MAX_TIP_ERROR
+SEED_WITHIN_1E3 = seed.EXP2_WITHIN_1E3
+SEED_WORST_JOINT_ERROR = seed.EXP2_WORST_JOINT_ERROR
 
 
 @pytest.fixture(scope="module")

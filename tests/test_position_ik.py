@@ -13,17 +13,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import diffik
+from diffik.seed import reference as seed
 from diffik.seed.position_ik import SEED_SETTINGS, TIGHT_SETTINGS
 
 LINKS = [5.0, 4.0, 3.0]
 
-# The seed's figures (../shared/seed/README.md), copied.
-SEED_Q = [-0.48308608737933123, 1.756662755140693, 1.3452202776964834]
-SEED_TIP = [2.999999703648058, 2.9999592757268956]
-SEED_TRACE_HEAD = [9.4868, 9.3283, 11.2173, 5.4065, 8.7816, 15.1974]
+# The seed's figures (diffik.seed.reference).
+SEED_Q = list(seed.EXP1_Q)
+SEED_TIP = list(seed.EXP1_TIP)
+SEED_TRACE_HEAD = list(seed.EXP1_TRACE_HEAD)
 #: The exact fixed point: the minimum-norm joints that reach (3, 3).
-MIN_NORM_Q = [-0.4830776535, 1.7566590416, 1.3452163841]
-MIN_NORM_Q2 = 5.1288221279
+MIN_NORM_Q = list(seed.FIXED_POINT)
+MIN_NORM_Q2 = seed.FIXED_POINT_NORM2
 
 
 def _seed_i_kine_null(

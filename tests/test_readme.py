@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from diffik.seed import reference as seed
+
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
@@ -21,7 +23,7 @@ def test_quick_start_reaches_the_seed_fixed_point() -> None:
     q = np.array([float(x) for x in first.strip("[] ").split()])
     # The minimum-norm joints reaching (3, 3) (the seed's exact fixed point); the
     # README prints them to 8 digits.
-    np.testing.assert_allclose(q, [-0.4830776535, 1.7566590416, 1.3452163841], atol=1e-6)
+    np.testing.assert_allclose(q, seed.FIXED_POINT, atol=1e-6)
     commented = re.search(r"print\(configuration\.q\)\s+# \[([^\]]+)\]", blocks[0])
     assert commented is not None
     np.testing.assert_allclose([float(x) for x in commented.group(1).split()], q, atol=1e-8)

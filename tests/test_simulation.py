@@ -16,12 +16,13 @@ from diffik.loop.controller import Controller, seed_levels
 from diffik.loop.run_log import RunLog, summarize
 from diffik.loop.simulation import simulate
 from diffik.loop.trajectories import CircleTrajectory, FixedTarget, JointTarget
+from diffik.seed import reference as seed
 from diffik.solve.registry import tight_solvers, tolerance
 
-#: The seed's reference figures (../shared/seed/README.md): the exact fixed point, the
+#: The seed's reference figures (diffik.seed.reference): the exact fixed point, the
 #: minimum-norm joints reaching (3, 3), and its squared norm.
-Q_STAR = np.array([-0.4830776535, 1.7566590416, 1.3452163841])
-Q_STAR_NORM2 = 5.1288221279
+Q_STAR = np.array(seed.FIXED_POINT)
+Q_STAR_NORM2 = seed.FIXED_POINT_NORM2
 VMAX = 3.14159  # planar3's diffik_vmax [rad/s]
 RANGE = 3.5  # planar3's joint range [rad]
 #: Actuated mode, stated tolerances. At rest the servos hold q = q_ref exactly (no gravity

@@ -2,7 +2,7 @@
 
 References are independent of the code under test: planar forward kinematics written out
 here, scipy's rotation vectors, central finite differences through ``mj_integratePos``,
-and the seed's own figures (seed/README.md, copied below).
+and the seed's own figures (:mod:`diffik.seed.reference`).
 """
 
 from __future__ import annotations
@@ -19,15 +19,16 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 import diffik
+from diffik.seed import reference as seed
 from diffik.tasks import JointTargetTask, VelocityTask
 
 LINKS = np.array([5.0, 4.0, 3.0])  # The seed's arm [m].
 TARGET = np.array([3.0, 3.0])  # The seed's experiment 1.
-# The seed's figures (seed/README.md, experiment 1).
-SEED_TRACE_START = [9.4868, 9.3283, 11.2173, 5.4065, 8.7816, 15.1974]
-SEED_ITERATIONS = 18
-SEED_FINAL = [-0.48308608737933123, 1.756662755140693, 1.3452202776964834]
-FIXED_POINT = [-0.4830776535, 1.7566590416, 1.3452163841]
+# The seed's figures (experiment 1, diffik.seed.reference).
+SEED_TRACE_START = list(seed.EXP1_TRACE_HEAD)
+SEED_ITERATIONS = seed.EXP1_ITERATIONS
+SEED_FINAL = list(seed.EXP1_Q)
+FIXED_POINT = list(seed.FIXED_POINT)
 
 #: Central differences with step 1e-6: truncation ~1e-12, round-off ~1e-10 per entry.
 FD_STEP = 1e-6
