@@ -2,6 +2,8 @@
 
 - ``MENAGERIE_ROOT`` defaults to ``<repo>/../shared/menagerie`` when that folder exists
   (the machines here cannot download; a ``MENAGERIE_ROOT`` already set wins).
+- The fixture ``planar3``: the seed's arm (``diffik.load_scene("planar3")``), one
+  compiled model per test module (as each module had its own).
 - The fixture ``menagerie_model`` is a function ``(name, entry=None) -> mujoco.MjModel``:
   the robot's default scene (or the named entry point) through ``diffik.load_scene``,
   compiled once per session and handed out as a fresh copy. It skips the test, saying
@@ -67,3 +69,9 @@ def load_menagerie_model(name: str, entry: str | None = None) -> mujoco.MjModel:
 def menagerie_model() -> Callable[..., mujoco.MjModel]:
     """``menagerie_model(name, entry=None)``: see :func:`load_menagerie_model`."""
     return load_menagerie_model
+
+
+@pytest.fixture(scope="module")
+def planar3() -> mujoco.MjModel:
+    """The seed's arm, links 5, 4, 3 m (``diffik.load_scene("planar3")``)."""
+    return diffik.load_scene("planar3")

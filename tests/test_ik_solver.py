@@ -24,11 +24,6 @@ from diffik.tasks.inequality import HalfPlaneTask, JointRangeTask
 DT = 0.01
 
 
-@pytest.fixture(scope="module")
-def planar3() -> mujoco.MjModel:
-    return diffik.load_scene("planar3")
-
-
 def walk(nq: int, count: int, seed: int = 0) -> list[np.ndarray]:
     """A seeded short walk of configurations around (0.4, 0.8, -0.6, ...)."""
     rng = np.random.default_rng(seed)

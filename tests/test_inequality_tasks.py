@@ -37,11 +37,6 @@ def planar_jacobian(q: np.ndarray) -> np.ndarray:
     return np.array([-np.cumsum(sx[::-1])[::-1], np.cumsum(cy[::-1])[::-1]])
 
 
-@pytest.fixture(scope="module")
-def planar3() -> mujoco.MjModel:
-    return diffik.load_scene("planar3")
-
-
 def configuration_at(model: mujoco.MjModel, q) -> mink.Configuration:
     configuration = mink.Configuration(model)
     configuration.update(np.asarray(q, dtype=float))

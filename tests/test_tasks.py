@@ -70,11 +70,6 @@ def fd_jacobian(
 
 
 @pytest.fixture(scope="module")
-def planar3() -> mujoco.MjModel:
-    return diffik.load_scene("planar3")
-
-
-@pytest.fixture(scope="module")
 def arm7() -> mujoco.MjModel:
     return diffik.load_scene("arm7")
 
