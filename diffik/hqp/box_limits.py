@@ -166,12 +166,14 @@ def _layout(stack: BoxStack, model: Any) -> None:
     flat = np.concatenate(take)
     stack.take = None if np.array_equal(flat, np.arange(2 * len(plans) * nu)) else flat
     stack.dofs = _index(dofs)
-    # qpos addresses of the dofs (any valid address where no ConfigurationLimit reads q:
-    # its slope there is 0).
-    kinds = model.jnt_type[model.dof_jntid[dofs]]
-    hinge = (kinds == 2) | (kinds == 3)  # mjJNT_SLIDE, mjJNT_HINGE
-    qadr = np.where(hinge, _qpos_of_dofs(model, dofs), 0)
-    stack.qadr = full if stack.full else _index(qadr)
+    if stack.full:
+        stack.qadr = full
+    else:
+        # qpos addresses of the dofs (any valid address where no ConfigurationLimit reads
+        # q: its slope there is 0).
+        kinds = model.jnt_type[model.dof_jntid[dofs]]
+        hinge = (kinds == 2) | (kinds == 3)  # mjJNT_SLIDE, mjJNT_HINGE
+        stack.qadr = _index(np.where(hinge, _qpos_of_dofs(model, dofs), 0))
     stack.const = np.concatenate(const)
     stack.per_dt = np.concatenate(per_dt)
     stack.slope = np.concatenate(slope).reshape(2 * len(plans), nu)
