@@ -175,12 +175,30 @@ def _mutable_globals(path: Path) -> list[str]:
     return out
 
 
+def _cached_functions(path: Path) -> list[str]:
+    """Functions decorated with a memoizing cache (``functools.cache``/``lru_cache``)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            for dec in node.decorator_list:
+                target = dec.func if isinstance(dec, ast.Call) else dec
+                name = target.attr if isinstance(target, ast.Attribute) else ""
+                name = target.id if isinstance(target, ast.Name) else name
+                if name in ("cache", "lru_cache", "cached_property"):
+                    out.append(node.name)
+    return out
+
+
 def test_no_module_level_cache() -> None:
     found = {(module, name) for module, path in MODULES.items() for name in _mutable_globals(path)}
     assert found == REGISTRIES, f"module-level mutable state: {sorted(found - REGISTRIES)}"
+    cached = {(m, f) for m, path in MODULES.items() for f in _cached_functions(path)}
+    assert not cached, f"memoized functions (a module-level cache): {sorted(cached)}"
 
 
 def test_the_cache_check_can_fail(tmp_path: Path) -> None:
     source = tmp_path / "m.py"
     source.write_text("_A: dict[int, int] = {}\n_B = [None]\nC = (1, 2)\n_D = dict()\n")
     assert _mutable_globals(source) == ["_A", "_B", "_D"]
+    source.write_text("import functools\n@functools.cache\ndef f(x):\n    return x\n")
+    assert _cached_functions(source) == ["f"]

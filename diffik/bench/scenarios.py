@@ -30,7 +30,6 @@ the same targets. This module is the catalogue the runner loads
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -78,8 +77,9 @@ def _tip(links: tuple[float, ...], q: np.ndarray) -> tuple[float, float]:
     return float(lengths @ np.cos(angles)), float(lengths @ np.sin(angles))
 
 
-@functools.cache
 def _model(scene: str) -> mujoco.MjModel:
+    """The scene's model, compiled for each episode (a few ms; no module-level cache, so
+    no episode sees another's model)."""
     if scene == "planar3-limited":
         ranges = [(-3.5, 3.5), (-1.5, 1.5), (-3.5, 3.5)]
         return mujoco.MjModel.from_xml_string(
