@@ -40,6 +40,7 @@ loop reports are those of the original requests.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -101,17 +102,8 @@ def damp_levels(hierarchy: Hierarchy, mu: float) -> Hierarchy:
         )
         for lv in hierarchy.levels
     ]
-    return Hierarchy(
-        levels,
-        hierarchy.G,
-        hierarchy.h,
-        hierarchy.limit_names,
-        hierarchy.limit_slices,
-        hierarchy.nv,
-        hierarchy.box,
-        hierarchy.general,
-        workspace=hierarchy.workspace,
-    )
+    # The same hard rows, buffers and backend workspace: only the levels change.
+    return dataclasses.replace(hierarchy, levels=levels)
 
 
 class ChatterGuard:
