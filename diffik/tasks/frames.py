@@ -14,6 +14,13 @@ import math
 import mink
 import mujoco
 import numpy as np
+from mink.constants import (
+    FRAME_TO_COUNT_ATTR,
+    FRAME_TO_ENUM,
+    FRAME_TO_JAC_FUNC,
+    FRAME_TO_POS_ATTR,
+    FRAME_TO_XMAT_ATTR,
+)
 
 from ..exceptions import InvalidInput, UnknownFrame
 from ..validate import is_numeric
@@ -23,10 +30,17 @@ AXES = ("x", "y", "z", "rx", "ry", "rz")
 #: Whole-string shorthands for ``axes``.
 AXIS_ALIASES = {"pose": "xyzrxryrz", "position": "xyz", "orientation": "rxryrz"}
 
+#: Per frame type: object type, count, position and rotation attributes, Jacobian function
+#: (mink's own tables, :mod:`mink.constants`, in the order this module reads them).
 _FRAME = {
-    "site": (mujoco.mjtObj.mjOBJ_SITE, "nsite", "site_xpos", "site_xmat", mujoco.mj_jacSite),
-    "body": (mujoco.mjtObj.mjOBJ_BODY, "nbody", "xpos", "xmat", mujoco.mj_jacBody),
-    "geom": (mujoco.mjtObj.mjOBJ_GEOM, "ngeom", "geom_xpos", "geom_xmat", mujoco.mj_jacGeom),
+    kind: (
+        FRAME_TO_ENUM[kind],
+        FRAME_TO_COUNT_ATTR[kind],
+        FRAME_TO_POS_ATTR[kind],
+        FRAME_TO_XMAT_ATTR[kind],
+        FRAME_TO_JAC_FUNC[kind],
+    )
+    for kind in ("site", "body", "geom")
 }
 
 
