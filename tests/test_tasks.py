@@ -481,3 +481,21 @@ def test_tasks_work_in_mink_solve_ik_as_weighted_costs(planar3) -> None:
     tip.set_target([6.0, 5.0, 0.0], velocity=[1.0, 0, 0, 0, 0, 0])
     v2 = mink.solve_ik(configuration, [tip, damping], dt=0.1, solver="daqp", limits=[])
     np.testing.assert_allclose(v2, v, atol=1e-12)
+
+
+def test_so3_ljacinv_equals_minks() -> None:
+    # diffik's inverse left Jacobian of SO(3) (a faster rewrite, with a small-angle series)
+    # against mink.SO3.ljacinv, from 1e-3 rad (mink's formula is accurate there) to pi.
+    from diffik.tasks.frames import so3_ljacinv
+
+    rng = np.random.default_rng(5)
+    for theta in (1e-3, 1e-2, 0.1, 0.5, 1.0, 2.0, 3.0, np.pi - 1e-6):
+        axis = rng.normal(size=3)
+        phi = theta * axis / np.linalg.norm(axis)
+        np.testing.assert_allclose(so3_ljacinv(phi), mink.SO3.ljacinv(phi), rtol=0, atol=1e-9)
+    # Below 1e-8 rad mink's formula loses its digits; diffik's series gives I - [phi]x / 2.
+    tiny = np.array([1e-10, -2e-10, 3e-10])
+    expected = np.eye(3) - 0.5 * np.array(
+        [[0.0, -tiny[2], tiny[1]], [tiny[2], 0.0, -tiny[0]], [-tiny[1], tiny[0], 0.0]]
+    )
+    np.testing.assert_allclose(so3_ljacinv(tiny), expected, rtol=0, atol=1e-15)
