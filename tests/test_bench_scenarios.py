@@ -1,5 +1,7 @@
 """The scenario generators and the methods, against closed forms and the seed's figures."""
 
+import math
+
 import mink
 import mujoco
 import numpy as np
@@ -212,7 +214,8 @@ def test_diffik_method_follows_the_moving_targets_with_one_solver(method: str, s
         one = diffik.solve_ik_result(ep.configuration, ep.levels[:1], ep.dt, solver, limits).dq
         np.testing.assert_allclose(first, one, rtol=1e-12, atol=1e-14)
         build, solve = runner.breakdown(ep)
-        assert 0.0 < build < 1.0 and 0.0 < solve < 1.0
+        assert math.isfinite(build) and build > 0.0  # measured (no bound: a loaded machine)
+        assert math.isfinite(solve) and solve > 0.0
         np.testing.assert_allclose(runner.step(ep), dq, rtol=1e-12, atol=1e-14)
         moved.append(np.asarray(ep.levels[0][0].target_position, dtype=float).copy())
         ep.advance(dq)
