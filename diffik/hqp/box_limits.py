@@ -135,36 +135,32 @@ def _layout(stack: BoxStack, model: Any) -> None:
     """Lay the bounds of ``stack`` out on the union of its dofs (see :class:`BoxStack`)."""
     plans, nv = stack.plans, stack.nv
     full = slice(0, nv)
-    stack.full = all(np.array_equal(p.idx, np.arange(nv)) for p in plans)
-    if stack.full:
-        dofs = np.arange(nv)
-    else:
-        dofs = np.unique(np.concatenate([p.idx for p in plans]))
+    every = np.arange(nv)
+    stack.full = all(np.array_equal(p.idx, every) for p in plans)
+    dofs = every if stack.full else np.unique(np.concatenate([p.idx for p in plans]))
     nu = dofs.size
-    where = np.full(nv, -1)
-    where[dofs] = np.arange(nu)
-    inf = np.full(nu, np.inf)
-    zero = np.zeros(nu)
-    const: list[np.ndarray] = []
-    per_dt: list[np.ndarray] = []
-    slope: list[np.ndarray] = []
+    where = every if stack.full else np.full(nv, -1)
+    if not stack.full:
+        where[dofs] = np.arange(nu)
+    # Two blocks (upper, lower side) per plan: the part of h independent of q and dt
+    # (+inf where the plan does not cover the dof), the part per dt, the slope in q.
+    rows = 2 * len(plans)
+    const = np.full((rows, nu), np.inf)
+    per_dt = np.zeros((rows, nu))
+    slope = np.zeros((rows, nu))
     take: list[np.ndarray] = []
     for j, p in enumerate(plans):
         cols = where[p.idx]
-        take += (2 * j * nu + cols, (2 * j + 1) * nu + cols)
-        up_c, low_c = inf.copy(), inf.copy()
-        up_dt, low_dt, up_s, low_s = (zero.copy() for _ in range(4))
+        up, low = 2 * j, 2 * j + 1
+        take += (up * nu + cols, low * nu + cols)
         if p.kind == "velocity":
-            up_dt[cols], low_dt[cols] = p.upper, -p.lower
-            up_c[cols] = low_c[cols] = 0.0
+            per_dt[up, cols], per_dt[low, cols] = p.upper, -p.lower
+            const[up, cols] = const[low, cols] = 0.0
         else:
-            up_c[cols], low_c[cols] = p.gain * p.upper, -p.gain * p.lower
-            up_s[cols], low_s[cols] = -p.gain, p.gain
-        const += (up_c, low_c)
-        per_dt += (up_dt, low_dt)
-        slope += (up_s, low_s)
+            const[up, cols], const[low, cols] = p.gain * p.upper, -p.gain * p.lower
+            slope[up, cols], slope[low, cols] = -p.gain, p.gain
     flat = np.concatenate(take)
-    stack.take = None if np.array_equal(flat, np.arange(2 * len(plans) * nu)) else flat
+    stack.take = None if np.array_equal(flat, np.arange(rows * nu)) else flat
     stack.dofs = _index(dofs)
     if stack.full:
         stack.qadr = full
@@ -174,9 +170,9 @@ def _layout(stack: BoxStack, model: Any) -> None:
         kinds = model.jnt_type[model.dof_jntid[dofs]]
         hinge = (kinds == 2) | (kinds == 3)  # mjJNT_SLIDE, mjJNT_HINGE
         stack.qadr = _index(np.where(hinge, _qpos_of_dofs(model, dofs), 0))
-    stack.const = np.concatenate(const)
-    stack.per_dt = np.concatenate(per_dt)
-    stack.slope = np.concatenate(slope).reshape(2 * len(plans), nu)
+    stack.const = const.reshape(-1)
+    stack.per_dt = per_dt.reshape(-1)
+    stack.slope = slope
 
 
 def stack_of(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
