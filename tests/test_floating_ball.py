@@ -8,6 +8,8 @@ VelocityLimit on the hinge and the ball is; the step must satisfy mink's own row
 
 from __future__ import annotations
 
+from typing import Any
+
 import mink
 import mujoco
 import numpy as np
@@ -61,7 +63,7 @@ def test_a_floating_base_with_a_ball_joint_solves_within_minks_rows(model) -> No
     ]
     rows = LimitRows(limits, model)
     assert rows.stack is None and rows.positions == (1,)  # the ball makes it no box
-    levels = [[base], [tip], [posture]]
+    levels: list[list[Any]] = [[base], [tip], [posture]]
     ik = diffik.IKSolver(model, levels, DT, "hdaqp", limits)
     start = float(np.linalg.norm(tip.compute_error(cfg)[:3]))
     for _ in range(40):
@@ -71,7 +73,7 @@ def test_a_floating_base_with_a_ball_joint_solves_within_minks_rows(model) -> No
         np.testing.assert_allclose(res.dq, fn.dq, rtol=0, atol=1e-7)  # hdaqp's tolerance
         for limit in limits:  # mink's own rows hold (its ConfigurationLimit, ball included)
             con = limit.compute_qp_inequalities(cfg, DT)
-            if con.G is not None:
+            if con.G is not None and con.h is not None:
                 assert np.all(con.G @ res.dq <= con.h + 1e-8), type(limit).__name__
         assert np.all(np.abs(res.dq[6:]) <= 2.0 * DT + 1e-9)  # ball and elbow speeds
         cfg.integrate_inplace(res.v, DT)
