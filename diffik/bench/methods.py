@@ -220,8 +220,16 @@ class MinkWeighted:
         return t1 - t0, time.perf_counter() - t1
 
 
-def make_method(method: str, solver: str) -> NumpyPinv | Diffik | MinkWeighted:
-    """The method object of a ``(method, solver)`` key (see the module docstring)."""
+def make_method(method: str, solver: str) -> Any:
+    """The method object of a ``(method, solver)`` key (see the module docstring).
+
+    ``("mink-stack", solver)`` is the real-robot scenarios' peer,
+    :class:`diffik.bench.robots.MinkStack`.
+    """
+    if method == "mink-stack":
+        from .robots import MinkStack
+
+        return MinkStack(solver)
     if (method, solver) == BASELINE:
         return NumpyPinv()
     if method in ("closed-form", "hdaqp") and solver == method:

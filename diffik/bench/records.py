@@ -43,6 +43,8 @@ class Block:
     failures: int = 0
     steps: int = 0
     note: str = ""
+    #: The episode's own columns (``episode.summary()``, e.g. the robots' goal success).
+    extra: dict[str, float] = field(default_factory=dict)
 
 
 def _nan(x: float | None) -> float:
@@ -103,4 +105,7 @@ def block_row(scenario: Scenario, key: MethodKey, run: int, block: Block) -> dic
     row["steps_to_converge"] = _nan(converged)
     row["final_error"] = float(errors[-1]) if errors.size else math.nan
     row["note"] = block.note
+    row["exceptions"] = block.failures
+    row["goal_success"] = float(block.extra.get("goal_success", math.nan))
+    row["held_drift"] = float(block.extra.get("held_drift", math.nan))
     return row

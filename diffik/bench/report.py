@@ -3,7 +3,9 @@
 The report has a header (versions of diffik, mujoco, mink, qpsolvers and the
 solvers; CPU; date), the method, the scenarios, the targets and whether they
 are met, one titled table per metric (:mod:`diffik.bench.tables`), the
-figures (:mod:`diffik.bench.figures`), a "known limitations" section generated
+figures (:mod:`diffik.bench.figures`), the real-robot section
+(:mod:`diffik.bench.robot_report`, its rows kept out of the generic tables, whose
+ratios are to the numpy baseline), a "known limitations" section generated
 from what was measured, and an optional closing note. headline.md is the short
 table of targets for the README.
 """
@@ -246,22 +248,26 @@ def write_report(
         traces: residual traces (default: ``out/traces.json`` if present).
         notes: markdown for the closing note (why targets are missed), or None.
     """
+    from .robot_report import drift_figure, is_robot, robot_section
     from .store import read_traces
 
     out.mkdir(parents=True, exist_ok=True)
     traces = read_traces(out / "traces.json") if traces is None else traces
+    all_rows, robot_rows = rows, [r for r in rows if is_robot(str(r["scenario"]))]
+    rows = [r for r in rows if not is_robot(str(r["scenario"]))]
     keys = method_keys(rows)
     scenarios = scenario_order(rows)
     found = checks(rows)
     figures = write_figures(out, rows, traces, keys) if rows else {}
-    sessions = sorted({str(r["session"]) for r in rows})
+    drift = drift_figure(robot_rows, out / "robot_drift.png")
+    sessions = sorted({str(r["session"]) for r in all_rows})
     header = [[name, version(name)] for name in PACKAGES]
     header += [
         ["Date", datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")],
         ["CPU", cpu_model()],
-        ["Rows", str(len(rows))],
+        ["Rows", str(len(all_rows))],
         ["Sessions", ", ".join(sessions) or "—"],
-        ["Workers", str(len({str(r["worker"]) for r in rows}))],
+        ["Workers", str(len({str(r["worker"]) for r in all_rows}))],
     ]
     solvers = [[s, d, version(d)] for s, d in SOLVER_PACKAGES.items()]
     checks_body = [[c.name, _value(c), _bound(c), _verdict(c), c.detail] for c in found]
@@ -281,6 +287,7 @@ def write_report(
         md += ["## Figures", ""]
         for title, path in figures.items():
             md += [f"### {title}", "", f"![{title}]({path.name})", ""]
+    md += robot_section(robot_rows, drift)
     md += ["## Known limitations", "", *limitations(rows, found, keys), ""]
     if notes:
         md += ["## Closing note", "", notes.strip(), ""]

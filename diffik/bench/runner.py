@@ -83,6 +83,8 @@ class SweepResult:
         rows_written: rows measured and appended by this sweep.
         measured: scenarios measured (wholly or partly) by this sweep.
         skipped: scenarios whose rows were all in the CSV already.
+        unavailable: scenarios not run because their scene cannot be loaded here (the
+            Menagerie robots without ``mujoco_menagerie`` or ``MENAGERIE_ROOT``), with why.
         session: identifier written into this sweep's rows.
         report_path: report.md, if written.
     """
@@ -91,6 +93,7 @@ class SweepResult:
     rows_written: int = 0
     measured: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    unavailable: dict[str, str] = field(default_factory=dict)
     session: str = ""
     report_path: Path | None = None
 
@@ -100,9 +103,16 @@ def _session() -> str:
 
 
 def plan(
-    options: SweepOptions, done: set[store.Key], session: str = ""
+    options: SweepOptions,
+    done: set[store.Key],
+    session: str = "",
+    unavailable: dict[str, str] | None = None,
 ) -> tuple[list[Job], list[str]]:
     """The jobs still to run, and the scenarios skipped because they are fully measured.
+
+    A scenario the catalogue's ``scenario_unavailable(name)`` gives a reason for is not
+    run; the reason goes into ``unavailable`` (if given). A ``--quick`` sweep of every
+    scenario leaves out the real-robot ones (tag ``"robot"``); naming them runs them.
 
     Raises:
         InvalidInput: an unknown scenario name (the message lists the known ones).
@@ -121,8 +131,16 @@ def plan(
                 raise UnknownSolver(solver, known)
     jobs: list[Job] = []
     skipped: list[str] = []
+    why_not = getattr(catalogue, "scenario_unavailable", None)
     for name in chosen:
         scenario = catalogue.get_scenario(name)
+        if options.quick and options.scenarios is None and "robot" in scenario.tags:
+            continue
+        reason = why_not(name) if why_not is not None else None
+        if reason is not None:
+            if unavailable is not None:
+                unavailable[name] = reason
+            continue
         keys = list(catalogue.method_keys(scenario, quick=options.quick and not options.solvers))
         baseline, rest = keys[0], keys[1:]
         if options.solvers is not None:
@@ -203,7 +221,7 @@ def sweep(options: SweepOptions) -> SweepResult:
         csv_path.unlink(missing_ok=True)
         (out / TRACES_NAME).unlink(missing_ok=True)
     done = store.measured_keys(store.read_rows(csv_path))
-    jobs, result.skipped = plan(options, done, result.session)
+    jobs, result.skipped = plan(options, done, result.session, result.unavailable)
     catalogue = importlib.import_module(options.catalogue)
     work = groups(jobs, {j.scenario: catalogue.get_scenario(j.scenario).group for j in jobs})
     total = sum(_blocks(group) for group in work)
@@ -234,5 +252,6 @@ def summary(result: SweepResult) -> dict[str, Any]:
         "rows_written": result.rows_written,
         "measured": sorted(result.measured),
         "skipped": sorted(result.skipped),
+        "unavailable": dict(sorted(result.unavailable.items())),
         "session": result.session,
     }

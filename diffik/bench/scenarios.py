@@ -20,6 +20,8 @@ arm7-poses         arm7: pose (position and orientation), posture, damping; all 
 scale-planarN      planar arms of N = 3, 7, 15, 30, 50 links (``load_scene("planarN")``)
 levels-2/3/4       planar7 with 2, 3, 4 levels: the tip, then the last 1, 2 or 3 of
                    (joint 1 to 0.5 rad, joints 2-3 to 0, the seed's posture)
+robot-<name>       the Menagerie robots unitree_g1, unitree_h1, kuka_iiwa_14, aloha with
+                   their standard stacks against mink (:mod:`diffik.bench.robots`)
 =================  ====================================================================
 
 Random targets are seeded by the run index, so every method of a run sees
@@ -45,6 +47,7 @@ from ..tasks import JointTargetTask, VelocityTask
 from .episode import MujocoEpisode, SeedStep
 from .methods import BASELINE, MINK_SOLVERS, MINK_WEIGHTS, make_method, mink_method_name
 from .protocol import Scenario
+from .robots import robot_method_keys, robot_scenarios, unavailable
 
 __all__ = [
     "SCALING_LINKS",
@@ -52,6 +55,7 @@ __all__ = [
     "make_method",
     "method_keys",
     "scenario_names",
+    "scenario_unavailable",
     "solver_names",
 ]
 
@@ -222,6 +226,7 @@ def _catalogue() -> dict[str, Scenario]:
                      60, 15, tags=frozenset({"levels", "limits"}), nlinks=7, nlevels=count,
                      group="levels")
         )  # fmt: skip
+    out += robot_scenarios()
     return {s.name: s for s in out}
 
 
@@ -244,6 +249,15 @@ def get_scenario(name: str) -> Scenario:
     return SCENARIOS[name]
 
 
+def scenario_unavailable(name: str) -> str | None:
+    """Why scenario ``name`` cannot run here (a Menagerie robot not on disk), or None."""
+    scenario = get_scenario(name)
+    if "robot" not in scenario.tags:
+        return None
+    reason = unavailable(scenario.scene)
+    return None if reason is None else f"Menagerie robot {scenario.scene!r} unavailable: {reason}"
+
+
 def solver_names() -> list[str]:
     """Every solver name a method can have: the baseline's, diffik's, qpsolvers'."""
     return [BASELINE[1], *available_solvers()]
@@ -255,7 +269,11 @@ def method_keys(scenario: Scenario, quick: bool = False) -> list[tuple[str, str]
     Full: the baseline, the closed form, DAQP's hierarchy, the cascade with every
     installed qpsolvers solver, and mink at each posture weight with daqp and osqp
     (unless a level holds soft inequalities). Quick: :data:`QUICK_SOLVERS` only.
+    A real-robot scenario (tag ``"robot"``) has its own list,
+    :func:`diffik.bench.robots.robot_method_keys`: the weighted peer first.
     """
+    if "robot" in scenario.tags:
+        return robot_method_keys(quick)
     keys: list[tuple[str, str]] = [BASELINE, ("closed-form", "closed-form"), ("hdaqp", "hdaqp")]
     keys += [("cascade", s) for s in available_solvers() if s not in ("closed-form", "hdaqp")]
     if not scenario.soft_inequalities:

@@ -46,9 +46,20 @@ COLUMNS: tuple[str, ...] = (
     "worker",
     "session",
     "note",
+    # Added with the real-robot scenarios (a CSV written before them is migrated):
+    "exceptions",
+    "goal_success",
+    "held_drift",
 )
+#: The columns of CSVs written before the real-robot scenarios: read as NaN, migrated on append.
+OLD_COLUMNS: tuple[str, ...] = COLUMNS[: COLUMNS.index("note") + 1]
 _TEXT = frozenset({"scenario", "scene", "method", "solver", "worker", "session", "note"})
 _INT = frozenset({"run", "levels", "nlinks", "steps"})
+
+
+def _known_header(header: Any) -> bool:
+    return header is not None and tuple(header) in (COLUMNS, OLD_COLUMNS)
+
 
 Key = tuple[str, str, str, int]
 
@@ -82,7 +93,8 @@ def append_rows(path: Path, rows: Iterable[Mapping[str, Any]]) -> int:
 
     Raises:
         InvalidInput: a row lacks a column of :data:`COLUMNS`, or the existing
-            file has a different header.
+            file has a different header (one of :data:`OLD_COLUMNS` is rewritten under
+            :data:`COLUMNS` first, its new cells empty).
     """
     rows = list(rows)
     for row in rows:
@@ -93,7 +105,11 @@ def append_rows(path: Path, rows: Iterable[Mapping[str, Any]]) -> int:
     if not new:
         with path.open(newline="") as handle:
             header = next(csv.reader(handle), [])
-        if tuple(header) != COLUMNS:
+        if tuple(header) == OLD_COLUMNS:
+            old = read_rows(path)
+            path.write_text("")
+            append_rows(path, old)
+        elif tuple(header) != COLUMNS:
             raise InvalidInput(
                 f"{path} has the columns {header}, expected {list(COLUMNS)}: "
                 "move it away or choose another --out"
@@ -114,11 +130,11 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
         return []
     with path.open(newline="") as handle:
         reader = csv.DictReader(handle)
-        if reader.fieldnames is not None and tuple(reader.fieldnames) != COLUMNS:
+        if reader.fieldnames is not None and not _known_header(reader.fieldnames):
             raise InvalidInput(
                 f"{path} has the columns {reader.fieldnames}, expected {list(COLUMNS)}"
             )
-        return [{c: _parse(c, row[c]) for c in COLUMNS} for row in reader]
+        return [{c: _parse(c, row.get(c) or "") for c in COLUMNS} for row in reader]
 
 
 def measured_keys(rows: Iterable[Mapping[str, Any]]) -> set[Key]:

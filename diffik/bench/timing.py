@@ -184,6 +184,9 @@ def run_block(
         block.step_norms.append(float(np.linalg.norm(dq)) if dq.size else math.inf)
         if dq.size:
             episode.advance(dq)
+    summary = getattr(episode, "summary", None)
+    if summary is not None:
+        block.extra = dict(summary())
     return block
 
 
