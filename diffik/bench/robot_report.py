@@ -48,7 +48,10 @@ INTRO = (
     "step over the runs. Feet/CoM drift: largest distance of a foot or the CoM from its start "
     "over an episode [m]. Violation: the largest `G dq - h` of the hard limits (joint range, "
     "joint velocity, collision avoidance). Ratio: median step over mink's median step, same "
-    "run and worker, median over runs. Exceptions: steps that raised, summed over runs."
+    "run and worker, median over runs. Exceptions: steps that raised, summed over runs (the "
+    "robot then holds still for that step; step times and drift cover the steps that "
+    "returned). diffik's methods are `diffik.IKSolver` with the backend named, so a failing "
+    "backend raises instead of falling back."
 )
 HEAD = [
     "method",
