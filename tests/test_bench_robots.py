@@ -212,4 +212,4 @@ def test_old_csv_is_migrated_and_robots_stay_out_of_quick(
     named = ("robot-aloha", "seed")
     jobs, _ = runner.plan(runner.SweepOptions(out=tmp_path, scenarios=named), set(), "", why)
     assert [job.scenario for job in jobs] == ["seed"]
-    assert why == {"robot-aloha": "Menagerie robot 'aloha' unavailable: aloha is not on disk"}
+    assert why == {"robot-aloha": "aloha is not on disk"}

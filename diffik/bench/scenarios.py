@@ -254,8 +254,7 @@ def scenario_unavailable(name: str) -> str | None:
     scenario = get_scenario(name)
     if "robot" not in scenario.tags:
         return None
-    reason = unavailable(scenario.scene)
-    return None if reason is None else f"Menagerie robot {scenario.scene!r} unavailable: {reason}"
+    return unavailable(scenario.scene)
 
 
 def solver_names() -> list[str]:
