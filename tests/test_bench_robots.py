@@ -150,6 +150,13 @@ def test_level1_drift_is_with_minus_alone_for_mink_and_diffik() -> None:
     gap = episode.evaluate(strict.step(episode)).residuals[0]
     gap -= episode.evaluate(strict.step_primary(episode)).residuals[0]
     assert abs(gap) < 1e-9
+    functional = scenarios.make_method(*robots.SOLVE_IK)
+    assert isinstance(functional, robots.FunctionalSolveIK)
+    functional.prepare(episode)
+    np.testing.assert_allclose(functional.step(episode), strict.step(episode), atol=1e-10)
+    np.testing.assert_allclose(
+        functional.step_primary(episode), strict.step_primary(episode), atol=1e-10
+    )
 
 
 def robot_rows() -> list[dict[str, Any]]:

@@ -224,12 +224,17 @@ def make_method(method: str, solver: str) -> Any:
     """The method object of a ``(method, solver)`` key (see the module docstring).
 
     ``("mink-stack", solver)`` is the real-robot scenarios' peer,
-    :class:`diffik.bench.robots.MinkStack`.
+    :class:`diffik.bench.robots.MinkStack`; ``("solve_ik", "hdaqp")`` their functional
+    :class:`diffik.bench.robots.FunctionalSolveIK`.
     """
     if method == "mink-stack":
         from .robots import MinkStack
 
         return MinkStack(solver)
+    if (method, solver) == ("solve_ik", "hdaqp"):
+        from .robots import FunctionalSolveIK
+
+        return FunctionalSolveIK()
     if (method, solver) == BASELINE:
         return NumpyPinv()
     if method in ("closed-form", "hdaqp") and solver == method:

@@ -59,6 +59,8 @@ __all__ = [
     "ORIENTATION_TOL",
     "POSITION_TOL",
     "ROBOTS",
+    "SOLVE_IK",
+    "FunctionalSolveIK",
     "MinkStack",
     "RobotEpisode",
     "random_configuration",
@@ -83,6 +85,8 @@ HAND_OFFSET = 0.12
 JOINT_SPREAD = 0.5
 #: The weighted peer's key and its posture cost.
 MINK_STACK = ("mink-stack", "daqp")
+#: The functional call a mink user swaps in first, with its defaults (solver hdaqp).
+SOLVE_IK = ("solve_ik", "hdaqp")
 POSTURE_COST = 1e-2
 #: Robot -> stack kind (the scenario is named ``robot-<robot>``).
 ROBOTS: dict[str, str] = {
@@ -313,11 +317,13 @@ def robot_scenarios() -> list[Scenario]:
 
 def robot_method_keys(quick: bool = False) -> list[tuple[str, str]]:
     """The peer first (the ratios' reference), then hdaqp and the daqp cascade, then (full)
+    the functional ``diffik.solve_ik`` with its defaults (:class:`FunctionalSolveIK`) and
     every other tight backend but the closed form (it cannot take the limits)."""
     from ..backends import tight_solvers
 
     keys = [MINK_STACK, ("hdaqp", "hdaqp"), ("cascade", "daqp")]
     if not quick:
+        keys.append(SOLVE_IK)
         keys += [
             ("cascade", s) for s in tight_solvers() if s not in ("closed-form", "hdaqp", "daqp")
         ]
@@ -352,3 +358,29 @@ class MinkStack:
 
     def step_primary(self, episode: RobotEpisode) -> np.ndarray:
         return self._solve(episode, self._primary)
+
+
+class FunctionalSolveIK:
+    """``diffik.solve_ik(configuration, levels, dt, limits=limits)`` each step, its defaults.
+
+    No solver object is kept between steps (the functional call a mink user swaps in for
+    ``mink.solve_ik``); level 1 alone is the same call on level 1.
+    """
+
+    uses_configuration = True
+    method, solver = SOLVE_IK
+
+    def prepare(self, episode: RobotEpisode) -> None:
+        self._limits = list(episode.limits)
+
+    def _solve(self, episode: RobotEpisode, levels: list[list[Any]]) -> np.ndarray:
+        from ..hierarchy import solve_ik
+
+        v = solve_ik(episode.configuration, levels, episode.dt, limits=self._limits)
+        return np.asarray(v) * episode.dt
+
+    def step(self, episode: RobotEpisode) -> np.ndarray:
+        return self._solve(episode, episode.levels)
+
+    def step_primary(self, episode: RobotEpisode) -> np.ndarray:
+        return self._solve(episode, episode.levels[:1])
