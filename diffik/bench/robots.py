@@ -305,7 +305,7 @@ def robot_scenarios() -> list[Scenario]:
                 _build(robot),
                 GOALS * STEPS_PER_GOAL,
                 STEPS_PER_GOAL,
-                runs=3,
+                runs=5,
                 quick_runs=1,
                 tags=frozenset({"robot", kind}),
                 nlevels=levels,
