@@ -49,7 +49,11 @@ def default_camera(model: mujoco.MjModel) -> int:
     return 0 if model.ncam > 0 else -1
 
 
-def _camera_id(model: mujoco.MjModel, camera: str | int | None) -> int:
+def _camera_id(
+    model: mujoco.MjModel, camera: str | int | mujoco.MjvCamera | None
+) -> int | mujoco.MjvCamera:
+    if isinstance(camera, mujoco.MjvCamera):
+        return camera
     if camera is None:
         return default_camera(model)
     if isinstance(camera, str):
@@ -78,7 +82,7 @@ def render_frames(
     model: mujoco.MjModel,
     qs: np.ndarray,
     targets: np.ndarray | None = None,
-    camera: str | int | None = None,
+    camera: str | int | mujoco.MjvCamera | None = None,
     width: int = 480,
     height: int = 480,
 ) -> list[np.ndarray]:
@@ -89,7 +93,8 @@ def render_frames(
         qs: (F, nq) configurations, one per frame.
         targets: (F, 3) target positions [m] drawn as spheres (NaN rows: none), or
             (F, k, 3) for ``k`` targets a frame (a stack's goals), or None.
-        camera: camera name or id; default the model's first camera, else the free one.
+        camera: camera name or id, or a ``mujoco.MjvCamera`` (a free camera placed by
+            the caller); default the model's first camera, else the free one.
         width, height: image size [px], within the model's offscreen buffer.
 
     Returns:
