@@ -57,7 +57,9 @@ def body(run: _common.Run) -> None:
         qs.append(configuration.q.copy())
     errors_a = np.array(errors)
 
-    run.say(f"ALOHA, {n} steps of {DT * 1e3:g} ms, both grippers sent to {np.round(meet + LIFT, 3)} m")
+    run.say(
+        f"ALOHA, {n} steps of {DT * 1e3:g} ms, both grippers sent to {np.round(meet + LIFT, 3)} m"
+    )
     run.say(f"  {first} (level 1)  error {errors_a[0, 0]:.3f} -> {errors_a[-1, 0]:.2e} m")
     run.say(f"  {second} (level 2) error {errors_a[0, 1]:.3f} -> {errors_a[-1, 1]:.3f} m")
     run.say(

@@ -50,10 +50,14 @@ def body(run: _common.Run) -> None:
         qs.append(configuration.q.copy())
     errors_a = np.array(errors)
 
-    run.say(f"G1, {n} steps of {DT * 1e3:g} ms: {hands[0]}, then {hands[1]} at t = {n // 2 * DT:g} s")
+    run.say(
+        f"G1, {n} steps of {DT * 1e3:g} ms: {hands[0]}, then {hands[1]} at t = {n // 2 * DT:g} s"
+    )
     run.say(f"  worst foot drift  {max(drift):.2e} m, CoM drift {max(com):.2e} m")
-    run.say(f"  hand errors       {hands[0]} {errors_a[n // 2 - 1, 0]:.4f} m at half time, "
-            f"{hands[1]} {errors_a[-1, 1]:.4f} m at the end")
+    run.say(
+        f"  hand errors       {hands[0]} {errors_a[n // 2 - 1, 0]:.4f} m at half time, "
+        f"{hands[1]} {errors_a[-1, 1]:.4f} m at the end"
+    )
     run.figures = {
         "steps": n,
         "max_foot_drift": float(max(drift)),

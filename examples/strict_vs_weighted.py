@@ -46,7 +46,12 @@ def simulate(model: Any, stack: diffik.Stack, solve: Callable[[Any], np.ndarray]
         drift.append(max(errors[f][0] for f in stack.held if f != "com"))
         hand.append(max(errors[h][0] for h in stack.goals))
         qs.append(configuration.q.copy())
-    return {"qs": np.array(qs), "drift": np.array(drift), "hand": np.array(hand), "targets": targets}
+    return {
+        "qs": np.array(qs),
+        "drift": np.array(drift),
+        "hand": np.array(hand),
+        "targets": targets,
+    }
 
 
 def body(run: _common.Run) -> None:
