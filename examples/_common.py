@@ -52,7 +52,7 @@ class Run:
     out: Path
     figures: dict[str, Any] = field(default_factory=dict)
     files: list[str] = field(default_factory=list)
-    replays: list[tuple[mujoco.MjModel, np.ndarray]] = field(default_factory=list)
+    replays: list[tuple[mujoco.MjModel, np.ndarray, Any]] = field(default_factory=list)
 
     def say(self, text: str) -> None:
         """Print a line unless ``--json`` asked for the JSON object only."""
@@ -116,9 +116,10 @@ class Run:
         self.files.append(str(path))
         return path
 
-    def show(self, model: mujoco.MjModel, qs: np.ndarray) -> None:
-        """Queue a run for the viewer (``--viewer``): ``qs`` (N, nq), one row a step."""
-        self.replays.append((model, np.asarray(qs)))
+    def show(self, model: mujoco.MjModel, qs: np.ndarray, cam: Any = None) -> None:
+        """Queue a run for the viewer (``--viewer``): ``qs`` (N, nq), one row a step;
+        ``cam`` a ``mujoco.MjvCamera`` to start from (see :func:`camera`)."""
+        self.replays.append((model, np.asarray(qs), cam))
 
 
 def parser(name: str, doc: str | None, duration: float) -> argparse.ArgumentParser:
@@ -191,13 +192,18 @@ def _fail(name: str, message: str) -> int:
     return 2
 
 
-def replay(runs: Sequence[tuple[mujoco.MjModel, np.ndarray]], hold: float | None) -> None:
+def replay(runs: Sequence[tuple[mujoco.MjModel, np.ndarray, Any]], hold: float | None) -> None:
     """Replay each run in the passive viewer at 100 steps a second, then wait ``hold`` s."""
     import mujoco.viewer
 
-    for model, qs in runs:
+    for model, qs, cam in runs:
         data = mujoco.MjData(model)
-        with mujoco.viewer.launch_passive(model, data) as viewer:
+        viewer = mujoco.viewer.launch_passive(model, data, show_left_ui=False, show_right_ui=False)
+        try:
+            if cam is not None:
+                viewer.cam.lookat[:] = cam.lookat
+                viewer.cam.distance, viewer.cam.azimuth = cam.distance, cam.azimuth
+                viewer.cam.elevation = cam.elevation
             for q in qs:
                 if not viewer.is_running():
                     return
@@ -209,6 +215,11 @@ def replay(runs: Sequence[tuple[mujoco.MjModel, np.ndarray]], hold: float | None
             while viewer.is_running() and time.perf_counter() < end:
                 viewer.sync()
                 time.sleep(0.02)
+        finally:
+            viewer.close()
+            # The viewer's render thread may still swap buffers just after close();
+            # leaving at once crashes under Xvfb (GLXBadDrawable, a segfault).
+            time.sleep(0.5)
 
 
 def camera(lookat: Sequence[float], distance: float, azimuth: float, elevation: float) -> Any:
@@ -227,4 +238,4 @@ def position(configuration: Any, name: str, kind: str = "site") -> np.ndarray:
 
 def steps(args: argparse.Namespace, dt: float) -> int:
     """Control steps in ``--duration`` at period ``dt`` (at least 2)."""
-    return max(2, int(round(args.duration / dt)))
+    return max(2, round(args.duration / dt))

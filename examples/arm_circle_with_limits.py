@@ -99,7 +99,7 @@ def body(run: _common.Run) -> None:
     targets_a = np.array(targets)[:, None, :]
     cam = _common.camera(start - [0.3, 0, 0.3], 1.8, 150.0, -20.0)
     run.video(f"{NAME}.mp4", [(model, np.array(qs), targets_a)], DT, cam)
-    run.show(model, np.array(qs))
+    run.show(model, np.array(qs), cam)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

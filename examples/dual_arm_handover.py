@@ -90,7 +90,7 @@ def body(run: _common.Run) -> None:
     targets = np.repeat(np.array([meet + LIFT])[None], n, axis=0)
     cam = _common.camera(meet + LIFT / 2, 1.1, 90.0, -25.0)
     run.video(f"{NAME}.mp4", [(model, np.array(qs), targets)], DT, cam)
-    run.show(model, np.array(qs))
+    run.show(model, np.array(qs), cam)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

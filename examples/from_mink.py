@@ -77,7 +77,7 @@ def body(run: _common.Run) -> None:
     cam = _common.camera([0.4, 0.0, 0.5], 1.8, 150.0, -20.0)
     panes = [(model, qs_mink, None), (model, qs_diffik, None)]
     run.video(f"{NAME}.mp4", panes, DT, cam)
-    run.show(model, qs_diffik)
+    run.show(model, qs_diffik, cam)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

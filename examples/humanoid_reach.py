@@ -82,7 +82,7 @@ def body(run: _common.Run) -> None:
     run.figure(fig, f"{NAME}.png")
     cam = _common.camera([0.1, 0.0, 0.7], 2.2, 150.0, -15.0)
     run.video(f"{NAME}.mp4", [(model, np.array(qs), np.array(targets))], DT, cam)
-    run.show(model, np.array(qs))
+    run.show(model, np.array(qs), cam)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -104,8 +104,8 @@ def body(run: _common.Run) -> None:
     mink_run = runs[f"mink {POSTURE_COSTS[1]:g}"]
     panes = [(model, runs["diffik"]["qs"], targets[0]), (model, mink_run["qs"], targets[0])]
     run.video(f"{NAME}.mp4", panes, DT, cam)
-    run.show(model, runs["diffik"]["qs"])
-    run.show(model, mink_run["qs"])
+    run.show(model, runs["diffik"]["qs"], cam)
+    run.show(model, mink_run["qs"], cam)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -28,6 +28,7 @@ import diffik.backends
 
 NAME = "swap_solvers"
 DT = 0.01  # control period [s]
+FORWARD = np.array([0.02, 0.0, 0.0])  # each hand's target, from where it is [m]
 
 
 def body(run: _common.Run) -> None:
@@ -36,7 +37,7 @@ def body(run: _common.Run) -> None:
     configuration = diffik.home_configuration(model)
     stack.hold(configuration)
     for hand in stack.goals:
-        stack.set_goal(hand, position=_common.position(configuration, hand) + [0.02, 0, 0])
+        stack.set_goal(hand, position=_common.position(configuration, hand) + FORWARD)
 
     limits = [lim for lim in stack.limits if isinstance(lim, mink.VelocityLimit)]
     answers, times = {}, {}
@@ -64,7 +65,7 @@ def body(run: _common.Run) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 3.2))
     ax.barh([r["solver"] for r in rows], [1e6 * r["step_time"] for r in rows])
-    ax.set(xlabel="median step time [us] (build + solve)", title="G1, 3 levels, one step")
+    ax.set(xlabel="median step time [us] (build + solve)", title=f"G1, 3 levels, nv = {model.nv}: one step")
     ax.invert_yaxis()
     run.figure(fig, f"{NAME}.png")
 
