@@ -34,7 +34,7 @@ OUT = Path("out") / "examples"
 #: What to install or set when a Menagerie robot is missing.
 ROBOTS_HINT = (
     "the examples need MuJoCo Menagerie robots: pip install 'diffik[robots]' and set "
-    "MENAGERIE_ROOT to a local Menagerie tree (or let the loader download it)"
+    "MENAGERIE_ROOT to a local Menagerie tree, or let the loader download it"
 )
 
 

@@ -65,7 +65,8 @@ def body(run: _common.Run) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 3.2))
     ax.barh([r["solver"] for r in rows], [1e6 * r["step_time"] for r in rows])
-    ax.set(xlabel="median step time [us] (build + solve)", title=f"G1, 3 levels, nv = {model.nv}: one step")
+    title = f"G1, 3 levels, nv = {model.nv}: one step"
+    ax.set(xlabel="median step time [us] (build + solve)", title=title)
     ax.invert_yaxis()
     run.figure(fig, f"{NAME}.png")
 
