@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.diffik-installed
 
-.PHONY: demo test lint wheel-check bench bench-quick soak install clean
+.PHONY: demo examples test lint wheel-check bench bench-quick soak install clean
 
 install: $(STAMP)
 
@@ -17,6 +17,21 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/diffik run --scene planar3 --target 3,3 --duration 3 --out out/demo
+
+# The examples (examples/*.py), headless: videos and figures into out/examples/NAME/;
+# the headline figure is copied to docs/. They use MuJoCo Menagerie robots: from
+# MENAGERIE_ROOT, else ../shared/menagerie when it exists (as tests/conftest.py), else
+# the loader downloads them.
+EXAMPLES := humanoid_reach strict_vs_weighted dual_arm_handover arm_circle_with_limits \
+	from_mink swap_solvers
+LOCAL_MENAGERIE := $(wildcard $(abspath ..)/shared/menagerie)
+ifneq ($(LOCAL_MENAGERIE),)
+examples: export MENAGERIE_ROOT ?= $(LOCAL_MENAGERIE)
+endif
+examples: $(STAMP)
+	@set -e; for name in $(EXAMPLES); do \
+		echo "== $(BIN)/python examples/$$name.py"; $(BIN)/python examples/$$name.py; done
+	cp out/examples/strict_vs_weighted/strict_vs_weighted.png docs/strict_vs_weighted.png
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2

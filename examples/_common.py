@@ -222,7 +222,9 @@ def replay(runs: Sequence[tuple[mujoco.MjModel, np.ndarray, Any]], hold: float |
             time.sleep(0.5)
 
 
-def camera(lookat: Sequence[float], distance: float, azimuth: float, elevation: float) -> Any:
+def camera(
+    lookat: Sequence[float] | np.ndarray, distance: float, azimuth: float, elevation: float
+) -> Any:
     """A free camera looking at ``lookat`` [m] from ``distance`` [m], angles in degrees."""
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE

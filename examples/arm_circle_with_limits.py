@@ -97,7 +97,7 @@ def body(run: _common.Run) -> None:
     ax2.set(xlabel="time [s]", ylabel="[rad]", title=f"{ELBOW}: range (red), margin (orange)")
     run.figure(fig, f"{NAME}.png")
     targets_a = np.array(targets)[:, None, :]
-    cam = _common.camera(start - [0.3, 0, 0.3], 1.8, 150.0, -20.0)
+    cam = _common.camera(start - [0.0, RADIUS, 0.2], 1.6, 180.0, -10.0)  # along -x
     run.video(f"{NAME}.mp4", [(model, np.array(qs), targets_a)], DT, cam)
     run.show(model, np.array(qs), cam)
 

@@ -35,18 +35,21 @@ def body(run: _common.Run) -> None:
     n = _common.steps(run.args, DT)
     hands = list(stack.goals)  # ["left_palm", "right_palm"]
     start = {h: _common.position(configuration, h) for h in hands}
-    qs, drift, com, errors, targets = [], [], [], [], []
+    qs, drift, com, errors = [], [], [], []
+    targets = []  # each step, both hands' targets [m]
+    goal = {h: start[h] for h in hands}
     for k in range(n):
         if k in (0, n // 2):  # the left hand first, the right at half time
             hand = hands[0] if k == 0 else hands[1]
-            stack.set_goal(hand, position=start[hand] + REACH[hand])
+            goal[hand] = start[hand] + REACH[hand]
+            stack.set_goal(hand, position=goal[hand])
         v = solver.solve_v(configuration)  # (nv,) [rad/s], strictly prioritized
         configuration.integrate_inplace(v, DT)
         e = stack.errors(configuration)  # name -> (position error [m], angle or None)
         drift.append(max(e["left_foot"][0], e["right_foot"][0]))
         com.append(e["com"][0])
         errors.append([e[h][0] for h in hands])
-        targets.append([stack.goals[h].transform_target_to_world.translation() for h in hands])
+        targets.append([goal[h] for h in hands])
         qs.append(configuration.q.copy())
     errors_a = np.array(errors)
 

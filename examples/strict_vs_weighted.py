@@ -1,7 +1,7 @@
 """Strict priorities against weights on a humanoid: do the feet stay put?
 
 The Unitree G1 holds both feet and its centre of mass (level 1) while both hands reach
-for targets 38 cm ahead and up, a little further than it can reach standing (level 2),
+for targets 36 cm ahead and up, a little further than it can reach standing (level 2),
 posture last. diffik solves the levels strictly; ``mink.solve_ik`` gets the same tasks
 weighted (``Stack.weighted``: feet, CoM and hands weigh 1, the posture less). Weighted,
 the hands pull the feet along, whatever the posture's weight.
@@ -33,12 +33,12 @@ def simulate(model: Any, stack: diffik.Stack, solve: Callable[[Any], np.ndarray]
     """Run ``n`` steps from the stand keyframe; foot drift and hand error at each."""
     configuration = diffik.home_configuration(model)
     stack.hold(configuration)  # feet, CoM, hands and posture: targets where they are
-    for hand in stack.goals:
-        stack.set_goal(hand, position=_common.position(configuration, hand) + REACH)
-    targets = np.array([t.transform_target_to_world.translation() for t in stack.goals.values()])
+    for name in stack.goals:
+        stack.set_goal(name, position=_common.position(configuration, name) + REACH)
+    targets = np.array([_common.position(configuration, h) + REACH for h in stack.goals])
     errors = stack.errors(configuration)
     qs, drift = [configuration.q.copy()], [0.0]
-    hand = [max(errors[h][0] for h in stack.goals)]
+    hand: list[float] = [max(errors[h][0] for h in stack.goals)]
     for _ in range(n):
         v = solve(configuration)
         configuration.integrate_inplace(v, DT)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import _common
 import mink
@@ -53,7 +54,7 @@ def body(run: _common.Run) -> None:
         f"G1 stack {' > '.join(stack.level_names)}, nv = {model.nv}, {run.args.steps} solves each"
     )
     run.say(f"  {'solver':12s} {'|dq - dq_cf|':>12s} {'tolerance':>10s}  {'step time':>10s}")
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name in answers:
         spread = float(np.abs(answers[name] - reference).max()) / scale
         tol = diffik.backends.tolerance(name)
