@@ -77,6 +77,7 @@ class Run:
         camera: Any = None,
         size: int = 320,
         fps: float = 20.0,
+        labels: Sequence[str] = (),
     ) -> Path | None:
         """Render one or more runs side by side into an MP4 (skipped with ``--no-video``).
 
@@ -87,6 +88,7 @@ class Run:
             camera: a ``mujoco.MjvCamera``, a camera name, or None (the free camera).
             size: each pane's width and height [px].
             fps: frames per second (rows are sub-sampled to real time).
+            labels: a caption for each pane, drawn in its top-left corner.
         """
         if self.args.no_video:
             return None
@@ -108,6 +110,9 @@ class Run:
             )
             for model, qs, targets in panes
         ]
+        for pane, label in zip(images, labels, strict=False):
+            for k, image in enumerate(pane):
+                pane[k] = caption(image, label)
         path = self.out / filename
         writer: Any = imageio.get_writer(path, fps=fps, codec="libx264", macro_block_size=16)
         with writer:
@@ -120,6 +125,15 @@ class Run:
         """Queue a run for the viewer (``--viewer``): ``qs`` (N, nq), one row a step;
         ``cam`` a ``mujoco.MjvCamera`` to start from (see :func:`camera`)."""
         self.replays.append((model, np.asarray(qs), cam))
+
+
+def caption(image: np.ndarray, text: str) -> np.ndarray:
+    """``image`` (H, W, 3) uint8 with ``text`` written in white at its top left."""
+    from PIL import Image, ImageDraw
+
+    picture = Image.fromarray(image)
+    ImageDraw.Draw(picture).text((8, 6), text, fill=(255, 255, 255))
+    return np.asarray(picture)
 
 
 def parser(name: str, doc: str | None, duration: float) -> argparse.ArgumentParser:

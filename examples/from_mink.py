@@ -76,7 +76,7 @@ def body(run: _common.Run) -> None:
     run.figure(fig, f"{NAME}.png")
     cam = _common.camera([0.4, 0.0, 0.5], 1.8, 150.0, -20.0)
     panes = [(model, qs_mink, None), (model, qs_diffik, None)]
-    run.video(f"{NAME}.mp4", panes, DT, cam)
+    run.video(f"{NAME}.mp4", panes, DT, cam, labels=["mink.solve_ik", "diffik.solve_ik"])
     run.show(model, qs_diffik, cam)
 
 

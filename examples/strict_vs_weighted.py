@@ -103,7 +103,8 @@ def body(run: _common.Run) -> None:
     targets = [np.repeat(r["targets"][None], n + 1, axis=0) for r in runs.values()]
     mink_run = runs[f"mink {POSTURE_COSTS[1]:g}"]
     panes = [(model, runs["diffik"]["qs"], targets[0]), (model, mink_run["qs"], targets[0])]
-    run.video(f"{NAME}.mp4", panes, DT, cam)
+    labels = ["diffik: strict levels", f"mink.solve_ik: weighted, posture {POSTURE_COSTS[1]:g}"]
+    run.video(f"{NAME}.mp4", panes, DT, cam, labels=labels)
     run.show(model, runs["diffik"]["qs"], cam)
     run.show(model, mink_run["qs"], cam)
 
