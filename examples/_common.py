@@ -177,6 +177,8 @@ def main(
     args = p.parse_args(argv)
     if not (np.isfinite(args.duration) and args.duration > 0):
         return _fail(name, f"--duration must be positive [s], got {args.duration!r}")
+    if args.hold is not None and not (np.isfinite(args.hold) and args.hold >= 0):
+        return _fail(name, f"--hold must be >= 0 [s], got {args.hold!r}")
     if args.viewer and not has_display():
         return _fail(
             name,

@@ -164,6 +164,9 @@ def test_bad_duration_exit_2(tmp_path: Path) -> None:
     status, _, err = call(example("from_mink"), "--duration", "-1", "--out", str(tmp_path))
     assert status == 2
     assert err.strip() == "from_mink: error: --duration must be positive [s], got -1.0"
+    status, _, err = call(example("from_mink"), "--hold", "nan", "--out", str(tmp_path))
+    assert status == 2
+    assert err.strip() == "from_mink: error: --hold must be >= 0 [s], got nan"
 
 
 # The viewer in a real window. ----------------------------------------------------------
