@@ -1,0 +1,291 @@
+"""Closed loops on real robots (MuJoCo Menagerie), for every tight backend (issue 9, item 4).
+
+For unitree_g1 and unitree_h1 (humanoid stack: feet and CoM, then the hands' positions,
+then posture), kuka_iiwa_14 (arm stack: the attachment site's pose, then posture) and
+aloha (dual stack: one gripper, the other, posture; a ``mink.CollisionAvoidanceLimit``
+between the arms), with the stack's ``ConfigurationLimit`` and 3 rad/s ``VelocityLimit``:
+
+- :data:`GOALS` random reachable goals (seeded ``numpy.random.default_rng``): the goal
+  frames' poses (humanoids: the hands' positions) by forward kinematics of the home
+  keyframe with the arm joints moved by up to :data:`SPREAD` rad, kept :data:`MARGIN`
+  inside their ranges (the dual arm's two arms kept apart);
+- each goal a closed loop from the home keyframe: :data:`STEPS` steps of
+  :class:`diffik.IKSolver` with the solver named and ``fallback=False`` (a failure raises),
+  ``configuration.integrate_inplace(v, DT)``;
+- asserted: no exception and no fallback; goals reached at least as often as mink's
+  weighted solve of the same tasks (``stack.weighted(1e-2)``, ``mink.solve_ik(...,
+  "daqp", limits=stack.limits)``) on the same goals, a humanoid's goal counting only if
+  the feet and CoM stayed within :data:`HELD_TOL` of their start throughout; every
+  limited hinge and slide joint (by qpos address) within its range to :data:`RANGE_TOL`;
+  level 1 unchanged by the lower levels (strictness) at :data:`CHECKS` states of every
+  goal's loop: the level-1 residual ``|A_1 dq - b_1|`` of the full hierarchy's step
+  equals that of level 1 solved alone with the same limits to :data:`STRICT_TOL`
+  (absolute in the step's units [rad, m]: every ``|b_1|`` here is below 1, so this is
+  also the bound relative to ``max(1, |b_1|)``); on a humanoid, diffik's worst foot and
+  CoM drift below 2 mm and mink's more than 10 times diffik's (both printed: ``pytest -s``).
+- the closed form refuses limits: it is checked for strictness without limits, and
+  against ``hdaqp`` without limits (same level-1 residual, same step).
+
+Every test skips, saying why, when the Menagerie robot is not on disk (tests/conftest.py).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import mink
+import mujoco
+import numpy as np
+import pytest
+from conftest import load_menagerie_model, menagerie_skip_reason
+
+import diffik
+from diffik.backends import tight_solvers
+
+DT = 0.01
+#: Goals per robot and steps per goal.
+GOALS, STEPS = 3, 40
+#: Strictness is checked at these steps of every goal's loop.
+CHECKS = (0, 5, 20)
+#: Largest change of a moved joint from the home keyframe [rad], and how far inside its
+#: range a moved joint stays [rad].
+SPREAD, MARGIN = 0.4, 0.05
+#: A goal is reached when its frame is this close to the target [m] and, for 6-D goals,
+#: this close in orientation [rad].
+POSITION_TOL, ORIENTATION_TOL = 1e-3, 1e-2
+#: A humanoid's goal counts only if the feet and CoM stayed this close to their start [m].
+HELD_TOL = 2e-3
+#: Joint range tolerance [rad, m] and strictness tolerance [rad, m] (see the module doc).
+RANGE_TOL, STRICT_TOL = 1e-6, 1e-8
+SEED = 9
+#: hdaqp's step against the closed form's without limits (relative to max(1, |dq|)):
+#: hdaqp's tabled 1e-7 holds on unitree_g1, kuka_iiwa_14 and aloha (measured 1.7e-11 to
+#: 3.7e-8); unitree_h1's level 1 (feet and CoM) has a smallest singular value of 2e-4,
+#: which amplifies DAQP's primal_tol there (measured 4.6e-7; primal_tol 1e-12 would give
+#: 4.3e-9 but stops at exit flag 3 on an H1 loop step).
+STEP_TOL = 1e-6
+
+ROBOTS = ("unitree_g1", "unitree_h1", "kuka_iiwa_14", "aloha")
+LIMITED = [s for s in tight_solvers() if s != "closed-form"]
+
+_HINGE_SLIDE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+
+
+@dataclass
+class Run:
+    """What a closed loop over the goals measured."""
+
+    reached: list[bool] = field(default_factory=list)
+    held: float = 0.0  # worst feet/CoM distance from the start [m] (0 without held tasks)
+    range_excess: float = 0.0  # worst joint beyond its range [rad or m]
+    leakage: float = 0.0  # worst |r_1(full) - r_1(level 1 alone)| [rad or m]
+    final: list[dict[str, tuple[float, float | None]]] = field(default_factory=list)
+
+    @property
+    def successes(self) -> int:
+        return sum(self.reached)
+
+
+@functools.cache
+def _robot(name: str) -> tuple[mujoco.MjModel, diffik.Stack]:
+    model = load_menagerie_model(name)
+    return model, diffik.make_stack(model)
+
+
+def robot(name: str) -> tuple[mujoco.MjModel, diffik.Stack]:
+    """The robot's default scene and its standard stack (skips when not on disk)."""
+    reason = menagerie_skip_reason(name)
+    if reason is not None:
+        pytest.skip(reason)
+    return _robot(name)
+
+
+def moved_joints(model: mujoco.MjModel, stack: diffik.Stack) -> list[int]:
+    """The joints a goal moves: a humanoid's shoulders and elbows, an arm's hinges."""
+    hinges = [j for j in range(model.njnt) if int(model.jnt_type[j]) in _HINGE_SLIDE]
+    if stack.kind == "humanoid":
+        return [j for j in hinges if any(w in model.joint(j).name for w in ("shoulder", "elbow"))]
+    return [j for j in hinges if int(model.jnt_type[j]) == _HINGE_SLIDE[0]]
+
+
+def _apart(model: mujoco.MjModel, stack: diffik.Stack, data: mujoco.MjData) -> bool:
+    """Whether every geom pair the collision limit watches is at least 5 cm apart."""
+    for limit in stack.limits:
+        if isinstance(limit, mink.CollisionAvoidanceLimit):
+            for g1, g2 in limit.geom_id_pairs:
+                if mujoco.mj_geomDistance(model, data, g1, g2, 0.05, None) < 0.05:
+                    return False
+    return True
+
+
+@functools.cache
+def goals(name: str) -> list[dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """:data:`GOALS` reachable goals: per goal frame (position (3,) [m], rotation (3, 3))."""
+    model, stack = robot(name)
+    rng = np.random.default_rng(SEED)
+    home = diffik.home_configuration(model)
+    joints = moved_joints(model, stack)
+    out: list[dict[str, tuple[np.ndarray, np.ndarray]]] = []
+    while len(out) < GOALS:
+        q = home.q.copy()
+        for j in joints:
+            adr = int(model.jnt_qposadr[j])
+            lo, hi = model.jnt_range[j] if model.jnt_limited[j] else (-math.inf, math.inf)
+            q[adr] = np.clip(q[adr] + rng.uniform(-SPREAD, SPREAD), lo + MARGIN, hi - MARGIN)
+        configuration = mink.Configuration(model, q)
+        if not _apart(model, stack, configuration.data):
+            continue
+        poses = {}
+        for goal, task in stack.goals.items():
+            pose = configuration.get_transform_frame_to_world(goal, task.frame_type)
+            poses[goal] = (pose.translation().copy(), pose.rotation().as_matrix().copy())
+        out.append(poses)
+    return out
+
+
+def _limited_joints(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(qpos addresses, lower, upper) of the limited hinge and slide joints."""
+    joints = [
+        j
+        for j in range(model.njnt)
+        if model.jnt_limited[j] and int(model.jnt_type[j]) in _HINGE_SLIDE
+    ]
+    adr = model.jnt_qposadr[joints]
+    return adr, model.jnt_range[joints, 0], model.jnt_range[joints, 1]
+
+
+def _reached(stack: diffik.Stack, errors: dict[str, tuple[float, float | None]]) -> bool:
+    """Whether every goal frame is within POSITION_TOL (and ORIENTATION_TOL) of its target."""
+    for goal in stack.goals:
+        position, orientation = errors[goal]
+        if position > POSITION_TOL or (orientation is not None and orientation > ORIENTATION_TOL):
+            return False
+    return True
+
+
+def level1_leakage(configuration: mink.Configuration, stack: diffik.Stack, solver: str) -> float:
+    """``|r_1(full hierarchy's step) - r_1(level 1 alone)|`` at ``configuration``."""
+    limits = [] if solver == "closed-form" else stack.limits
+    full = diffik.build_hierarchy(configuration, stack.levels, DT, limits)
+    alone = diffik.build_hierarchy(configuration, stack.levels[:1], DT, limits)
+    r_full = diffik.solve_hierarchy(full, solver, fallback=False).level_residuals[0]
+    r_alone = diffik.solve_hierarchy(alone, solver, fallback=False).level_residuals[0]
+    return abs(r_full - r_alone)
+
+
+def run(name: str, solver: str | None) -> Run:
+    """The closed loop over :func:`goals` with ``solver`` (``None``: mink's weighted solve)."""
+    model, stack = robot(name)
+    adr, lo, hi = _limited_joints(model)
+    ik = None
+    if solver is not None:
+        ik = diffik.IKSolver(model, stack.levels, DT, solver, stack.limits, fallback=False)
+    weighted = stack.weighted(1e-2)
+    out = Run()
+    for poses in goals(name):
+        configuration = diffik.home_configuration(model)
+        stack.hold(configuration)
+        for goal, (position, rotation) in poses.items():
+            stack.set_goal(goal, position=position, orientation=rotation)
+        held = 0.0
+        for step in range(STEPS):
+            if ik is None or solver is None:
+                v = mink.solve_ik(configuration, weighted, DT, "daqp", limits=stack.limits)
+            else:
+                if step in CHECKS:
+                    out.leakage = max(out.leakage, level1_leakage(configuration, stack, solver))
+                result = ik.solve(configuration)
+                assert result.fallback is None, (name, solver, step, result.fallback)
+                v = result.v
+            configuration.integrate_inplace(v, DT)
+            errors = stack.errors(configuration)
+            held = max([held, *(errors[n][0] for n in stack.held)])
+            q = configuration.q[adr]
+            out.range_excess = max(out.range_excess, float(np.max(q - hi)), float(np.max(lo - q)))
+        out.held = max(out.held, held)
+        out.final.append(errors)
+        out.reached.append(_reached(stack, errors) and held <= HELD_TOL)
+    return out
+
+
+@functools.cache
+def mink_run(name: str) -> Run:
+    """mink's weighted solve over the same goals (computed once per robot and process)."""
+    return run(name, None)
+
+
+#: Known defects, found by these tests (strict: a fix makes them fail, remove the entry).
+KNOWN: dict[tuple[str, str], str] = {
+    ("unitree_g1", "clarabel"): "Clarabel stops 'AlmostSolved' on level 2 of G1's first step "
+    "at the table's 1e-12 tolerances (static regularization 1e-10 or 1e-8: level 3 or 1)",
+    ("unitree_g1", "daqp"): "the daqp cascade meets limits to DAQP's primal_tol 1e-6 rad: a "
+    "joint 1.04e-6 rad beyond its range (velocity 9.4e-5 rad/s beyond 3); primal_tol 1e-8: "
+    "9.6e-9 and 6e-7 rad/s on this run, not validated on the degenerate arm steps",
+}
+
+
+def cases() -> list[object]:
+    """Every (robot, limited tight solver), the known defects marked strict xfail."""
+    out: list[object] = []
+    for name in ROBOTS:
+        for solver in LIMITED:
+            reason = KNOWN.get((name, solver))
+            marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+            out.append(pytest.param(name, solver, marks=marks, id=f"{name}-{solver}"))
+    return out
+
+
+@pytest.mark.parametrize(("name", "solver"), cases())
+def test_closed_loop_on_a_real_robot(name: str, solver: str) -> None:
+    ours, theirs = run(name, solver), mink_run(name)
+    print(
+        f"\n{name} {solver}: reached {ours.successes}/{GOALS} (mink {theirs.successes}/{GOALS}),"
+        f" held {ours.held:.3g} m (mink {theirs.held:.3g} m), range excess"
+        f" {ours.range_excess:.3g} (mink {theirs.range_excess:.3g}), leakage {ours.leakage:.3g}"
+    )
+    assert ours.successes >= theirs.successes, (ours.final, theirs.final)
+    assert ours.range_excess <= RANGE_TOL
+    assert ours.leakage <= STRICT_TOL
+    _, stack = robot(name)
+    if stack.kind == "humanoid":
+        assert ours.held < HELD_TOL
+        assert theirs.held > 10 * ours.held
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_closed_form_is_strict_and_matches_hdaqp_without_limits(name: str) -> None:
+    """The closed form refuses limits: without them, at states of a closed-form loop, level
+    1 alone and the full hierarchy leave the same level-1 residual (to STRICT_TOL), and
+    hdaqp without limits gives the same level-1 residual (to STRICT_TOL) and step (to
+    :data:`STEP_TOL` relative to max(1, |dq|))."""
+    model, stack = robot(name)
+    ik = diffik.IKSolver(model, stack.levels, DT, "closed-form", [], fallback=False)
+    leakage = disagreement = step_gap = 0.0
+    for poses in goals(name):
+        configuration = diffik.home_configuration(model)
+        stack.hold(configuration)
+        for goal, (position, rotation) in poses.items():
+            stack.set_goal(goal, position=position, orientation=rotation)
+        for step in range(max(CHECKS) + 1):
+            if step in CHECKS:
+                leakage = max(leakage, level1_leakage(configuration, stack, "closed-form"))
+                full = diffik.build_hierarchy(configuration, stack.levels, DT, [])
+                ours = diffik.solve_hierarchy(full, "closed-form", fallback=False)
+                daqp = diffik.solve_hierarchy(full, "hdaqp", fallback=False)
+                disagreement = max(
+                    disagreement, abs(ours.level_residuals[0] - daqp.level_residuals[0])
+                )
+                scale = max(1.0, float(np.max(np.abs(ours.dq))))
+                step_gap = max(step_gap, float(np.max(np.abs(ours.dq - daqp.dq))) / scale)
+            result = ik.solve(configuration)
+            assert result.fallback is None
+            configuration.integrate_inplace(result.v, DT)
+    print(
+        f"\n{name} closed-form: leakage {leakage:.3g}, |r_1 - r_1(hdaqp)| {disagreement:.3g}, "
+        f"step gap to hdaqp {step_gap:.3g}"
+    )
+    assert leakage <= STRICT_TOL
+    assert disagreement <= STRICT_TOL
+    assert step_gap <= STEP_TOL
