@@ -76,12 +76,8 @@ SOLVERS: dict[str, SolverSpec] = {
     # DAQP's hierarchy stops at primal_tol = 1e-6 by default (free: 3.3e-6). sing_tol
     # 1e-13 (default 3.7e-11): flag 3 on humanoid steps otherwise (diffik.hdaqp notes;
     # unitree_g1 with feet+CoM, palms, posture: 493 of 1000 loop steps failed, then 0).
-    # rho_soft 1e-8 (default 1e-6): the soft levels' regularization biases a level by
-    # about rho_soft / sigma_min^2; on unitree_h1 (feet+CoM: sigma_min 2e-4) level 1 kept
-    # 2e-6 of residual where 1e-14 was achievable, the step 6.5e-3 rad from the cascade's
-    # and 2.9e-2 from the closed form's (tests/test_real_robots.py); at 1e-8: 8e-11, 4.6e-7.
     "hdaqp": SolverSpec(
-        {"primal_tol": 1e-10, "sing_tol": 1e-13, "rho_soft": 1e-8},
+        {"primal_tol": 1e-10, "sing_tol": 1e-13},
         1e-7,
         True,
         "free 2.1e-9, limits 7.5e-10, arm 0/320; property 1.4e-8, 0/600",

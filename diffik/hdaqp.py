@@ -46,13 +46,6 @@ Two causes were found, both fixed here:
   cold solve that stops at flag 3 gets one more try with ``rho_soft =``
   :data:`RETRY_RHO_SOFT` (less bias, worse conditioned: a retry only, not the default).
   The default solver then falls back to the cascade (:mod:`diffik.fallback`) if needed.
-- *The soft levels' bias.* ``rho_soft`` also biases every soft level by about
-  ``rho_soft / sigma_min^2`` of its rows: on unitree_h1 (feet and CoM, smallest singular
-  value 2e-4) level 1 kept 2e-6 of residual at 1e-6 (a priority leakage, the step 6.5e-3
-  rad from the cascade's). The table (:data:`diffik.backends.SOLVERS`) now sets
-  ``rho_soft = 1e-8`` by default (level 1 at 8e-11; the two captured flag-3 steps solve
-  at the first try), so the retry above is reached only by callers of
-  :func:`solve_hdaqp` that pass their own settings without ``rho_soft``.
 
 Damping: a damped level would have to be damped relative to the higher
 levels' step, which a single lexicographic call cannot express; ``damping > 0``

@@ -67,9 +67,8 @@ def test_hdaqp_solves_the_g1_step_as_the_cascades_do() -> None:
     assert sol.level_residuals[0] <= 1e-9  # both feet and the CoM met
     assert sol.level_residuals[1] == pytest.approx(ref.level_residuals[1], abs=1e-8)
     # Level 3 is extremely sensitive to the limits' tolerance on this step (24 active
-    # limit rows): 5e-10 of limit slack moved its residual by 2.5e-3, below the cascade's
-    # (rho_soft 1e-6); at the table's rho_soft 1e-8 it ends 1.1e-4 above (7e-4 relative).
-    assert sol.level_residuals[2] <= ref.level_residuals[2] + 2e-4
+    # limit rows): 5e-10 of limit slack moves its residual by 2.5e-3, below the cascade's.
+    assert sol.level_residuals[2] <= ref.level_residuals[2] + 1e-6
 
 
 def test_failure_names_the_daqp_flag() -> None:
@@ -160,8 +159,8 @@ def test_a_failed_warm_workspace_is_rebuilt_on_a_slide_joint_arm(
 
 def test_flag_3_with_box_bounds_is_retried_with_a_smaller_rho_soft() -> None:
     """``tests/data/g1_box_rho.npz``: a later G1 step (same stack) with the limits as a box
-    (DAQP's simple bounds): flag 3 at DAQP's ``rho_soft`` 1e-6 whatever the ``sing_tol``;
-    solved with ``rho_soft`` 1e-8, the retry's value and now the table's default."""
+    (DAQP's simple bounds): flag 3 at the table's settings whatever the ``sing_tol``;
+    solved with ``rho_soft`` 1e-8, the retry."""
     z = np.load(Path(__file__).parent / "data" / "g1_box_rho.npz")
     nv = int(z["nv"])
     empty = np.zeros((0, nv))
@@ -170,10 +169,9 @@ def test_flag_3_with_box_bounds_is_retried_with_a_smaller_rho_soft() -> None:
     box = (z["lb"], z["ub"])
     h = Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, np.zeros(0, dtype=int))
     table = SOLVERS["hdaqp"].settings
-    assert table["rho_soft"] == hdaqp.RETRY_RHO_SOFT
-    assert _cold(h, **{**table, "rho_soft": 1e-6}) == hdaqp.CONSTRAINED_POINT
-    assert _cold(h, **{**table, "rho_soft": 1e-6, "sing_tol": 1e-15}) == hdaqp.CONSTRAINED_POINT
-    assert _cold(h, **table) == 2
+    assert _cold(h, **table) == hdaqp.CONSTRAINED_POINT
+    assert _cold(h, **{**table, "sing_tol": 1e-15}) == hdaqp.CONSTRAINED_POINT
+    assert _cold(h, **{**table, "rho_soft": hdaqp.RETRY_RHO_SOFT}) == 2
     sol = diffik.solve_hierarchy(h, "hdaqp")
     ref = diffik.solve_hierarchy(h, "quadprog")
     assert float((h.G @ sol.dq - h.h).max()) <= 1e-8

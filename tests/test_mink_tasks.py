@@ -251,6 +251,10 @@ CASES = [(t, m) for t, (_, models) in TASKS.items() for m in models]
 #: max(1, |dq|) = 4.5e-7 (first level), 6.5e-6 (middle), against the tabled 1e-7; quadprog
 #: and the daqp cascade meet the closed form to 2e-16 on the same rows. The rows are mink's
 #: (checked before the solve); the miss is DAQP's hierarchical mode (not this module's).
+#: Cause: the posture (16 rows, nv 16) is solved as DAQP's objective (diffik.daqp_layout's
+#: objective form); with every level as rows (H = I, OBJECTIVE_MIN_ROWS raised) hdaqp
+#: meets the closed form to 7.5e-11 (first) and 1.8e-11 (middle) here; a smaller rho_soft
+#: makes the objective form worse (3.7e-4 at 1e-8, 3.4e-2 at 1e-10).
 HDAQP_MISSES = {("LookAtTask", "aloha", "first"), ("LookAtTask", "aloha", "middle")}
 
 

@@ -60,12 +60,9 @@ HELD_TOL = 2e-3
 #: Joint range tolerance [rad, m] and strictness tolerance [rad, m] (see the module doc).
 RANGE_TOL, STRICT_TOL = 1e-6, 1e-8
 SEED = 9
-#: hdaqp's step against the closed form's without limits (relative to max(1, |dq|)):
-#: hdaqp's tabled 1e-7 holds on unitree_g1, kuka_iiwa_14 and aloha (measured 1.7e-11 to
-#: 3.7e-8); unitree_h1's level 1 (feet and CoM) has a smallest singular value of 2e-4,
-#: which amplifies DAQP's primal_tol there (measured 4.6e-7; primal_tol 1e-12 would give
-#: 4.3e-9 but stops at exit flag 3 on an H1 loop step).
-STEP_TOL = 1e-6
+#: hdaqp's step against the closed form's without limits (relative to max(1, |dq|)): its
+#: tabled tolerance (measured 1.1e-14 to 3.6e-8 on unitree_g1, kuka_iiwa_14 and aloha).
+STEP_TOL = 1e-7
 
 ROBOTS = ("unitree_g1", "unitree_h1", "kuka_iiwa_14", "aloha")
 LIMITED = [s for s in tight_solvers() if s != "closed-form"]
@@ -216,10 +213,23 @@ def mink_run(name: str) -> Run:
     return run(name, None)
 
 
+#: hdaqp's priority leakage on unitree_h1, found by these tests: level 1 (feet and CoM,
+#: smallest singular value 2e-4) keeps 1e-6 to 6e-6 of residual where the cascades reach
+#: 1e-14, and the full hierarchy's differs from level 1 alone's by up to 1.6e-6 (the step
+#: 6.5e-3 rad from quadprog's; 2.9e-2 from the closed form's without limits). Cause: DAQP's
+#: rho_soft (1e-6) biases the soft levels; rho_soft 1e-8 gives 8e-11 and 4.6e-7 here, but
+#: as a default it worsens the objective form (ALOHA LookAtTask, tests/test_mink_tasks.py)
+#: and breaks three tight equalities elsewhere (test_limits_models, test_fast_paths).
+H1_HDAQP = (
+    "hdaqp leaks level 1 on unitree_h1 by 1.6e-6 (DAQP's rho_soft 1e-6 over a level of "
+    "smallest singular value 2e-4; rho_soft 1e-8 fixes it here)"
+)
+
 #: Known defects, found by these tests (strict: a fix makes them fail, remove the entry).
 KNOWN: dict[tuple[str, str], str] = {
     ("unitree_g1", "clarabel"): "Clarabel stops 'AlmostSolved' on level 2 of G1's first step "
     "at the table's 1e-12 tolerances (static regularization 1e-10 or 1e-8: level 3 or 1)",
+    ("unitree_h1", "hdaqp"): H1_HDAQP,
     ("unitree_g1", "daqp"): "the daqp cascade meets limits to DAQP's primal_tol 1e-6 rad: a "
     "joint 1.04e-6 rad beyond its range (velocity 9.4e-5 rad/s beyond 3); primal_tol 1e-8: "
     "9.6e-9 and 6e-7 rad/s on this run, not validated on the degenerate arm steps",
@@ -254,7 +264,15 @@ def test_closed_loop_on_a_real_robot(name: str, solver: str) -> None:
         assert theirs.held > 10 * ours.held
 
 
-@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(n, marks=[pytest.mark.xfail(strict=True, reason=H1_HDAQP)])
+        if n == "unitree_h1"
+        else n
+        for n in ROBOTS
+    ],
+)
 def test_closed_form_is_strict_and_matches_hdaqp_without_limits(name: str) -> None:
     """The closed form refuses limits: without them, at states of a closed-form loop, level
     1 alone and the full hierarchy leave the same level-1 residual (to STRICT_TOL), and
