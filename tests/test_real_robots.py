@@ -26,6 +26,11 @@ between the arms), with the stack's ``ConfigurationLimit`` and 3 rad/s ``Velocit
 - the closed form refuses limits: it is checked for strictness without limits, and
   against ``hdaqp`` without limits (same level-1 residual, same step).
 
+- :func:`test_humanoid_feet_hold_where_minks_weighted_feet_slide`: hdaqp's worst feet/CoM
+  drift on G1 and H1 next to mink's (the same goals), printed.
+
+Known defects these tests found are strict xfails (:data:`KNOWN`, :data:`H1_HDAQP`): a fix
+turns them into failures, and the entry is removed. Runtime about 10 s serial.
 Every test skips, saying why, when the Menagerie robot is not on disk (tests/conftest.py).
 """
 
@@ -172,8 +177,9 @@ def level1_leakage(configuration: mink.Configuration, stack: diffik.Stack, solve
     return abs(r_full - r_alone)
 
 
-def run(name: str, solver: str | None) -> Run:
-    """The closed loop over :func:`goals` with ``solver`` (``None``: mink's weighted solve)."""
+def run(name: str, solver: str | None, checks: bool = True) -> Run:
+    """The closed loop over :func:`goals` with ``solver`` (``None``: mink's weighted solve);
+    ``checks``: measure the strictness leakage at the steps :data:`CHECKS`."""
     model, stack = robot(name)
     adr, lo, hi = _limited_joints(model)
     ik = None
@@ -191,7 +197,7 @@ def run(name: str, solver: str | None) -> Run:
             if ik is None or solver is None:
                 v = mink.solve_ik(configuration, weighted, DT, "daqp", limits=stack.limits)
             else:
-                if step in CHECKS:
+                if checks and step in CHECKS:
                     out.leakage = max(out.leakage, level1_leakage(configuration, stack, solver))
                 result = ik.solve(configuration)
                 assert result.fallback is None, (name, solver, step, result.fallback)
@@ -307,3 +313,13 @@ def test_closed_form_is_strict_and_matches_hdaqp_without_limits(name: str) -> No
     assert leakage <= STRICT_TOL
     assert disagreement <= STRICT_TOL
     assert step_gap <= STEP_TOL
+
+
+@pytest.mark.parametrize("name", ["unitree_g1", "unitree_h1"])
+def test_humanoid_feet_hold_where_minks_weighted_feet_slide(name: str) -> None:
+    """The default backend (named: hdaqp) against mink on the same goals: the worst distance
+    of a foot or the CoM from its start over the whole run (printed with ``pytest -s``)."""
+    ours, theirs = run(name, "hdaqp", checks=False), mink_run(name)
+    print(f"\n{name}: worst feet/CoM drift diffik {ours.held:.3g} m, mink {theirs.held:.3g} m")
+    assert ours.held < HELD_TOL  # measured: G1 0.61 mm, H1 0.34 mm
+    assert theirs.held > 10 * ours.held  # measured: G1 5.7 cm, H1 7.3 cm
