@@ -85,13 +85,18 @@ SOLVERS: dict[str, SolverSpec] = {
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
     # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a
     # 6-link arm at its velocity limit), hence 1e-6; a tighter primal_tol makes it call
-    # feasible degenerate level QPs infeasible (1e-10: 27 of 320 arm steps, 1e-8: 13).
+    # feasible degenerate level QPs infeasible (1e-10: 27 of 320 arm steps, 1e-8: 13; both
+    # at regularization 1e-9).
     # With the cascade's default regularization 1e-9 it also called 2 of 300 random box
     # hierarchies' level 2 infeasible ("no solution found": a degenerate vertex, z = 0
     # feasible, Hessian eigenvalues 1e-8); regularization 1e-7: 0 of 600, the level
     # residuals within 1.4e-6 of the lexicographic reference (property test), limits 1.9e-7.
+    # primal_tol 1e-8 (with regularization 1e-7): at the default 1e-6 a unitree_g1 loop
+    # step (tests/test_real_robots.py) passed a joint 1.04e-6 rad beyond its range and
+    # the 3 rad/s velocity limit by 9.4e-5 rad/s; at 1e-8: 9.6e-9 rad and 6e-7 rad/s, the
+    # figures below unchanged (solver_accuracy.py: 0 failures, arm 0/320; property 0/600).
     "daqp": SolverSpec(
-        {"regularization": 1e-7},
+        {"regularization": 1e-7, "primal_tol": 1e-8},
         1e-6,
         True,
         "free 5.7e-13, limits 1.9e-7, arm 0/320, violations 1.3e-7; property 1.4e-6, 0/600",

@@ -236,9 +236,6 @@ KNOWN: dict[tuple[str, str], str] = {
     ("unitree_g1", "clarabel"): "Clarabel stops 'AlmostSolved' on level 2 of G1's first step "
     "at the table's 1e-12 tolerances (static regularization 1e-10 or 1e-8: level 3 or 1)",
     ("unitree_h1", "hdaqp"): H1_HDAQP,
-    ("unitree_g1", "daqp"): "the daqp cascade meets limits to DAQP's primal_tol 1e-6 rad: a "
-    "joint 1.04e-6 rad beyond its range (velocity 9.4e-5 rad/s beyond 3); primal_tol 1e-8: "
-    "9.6e-9 and 6e-7 rad/s on this run, not validated on the degenerate arm steps",
 }
 
 
