@@ -135,8 +135,10 @@ SOLVERS: dict[str, SolverSpec] = {
             "static_regularization_constant": 1e-12,
         },
         1e-6,
-        True,
-        "free 5.9e-13, limits 1.9e-9, arm 0/320; property 1.9e-8, 0/600",
+        False,
+        "free 5.9e-13, limits 1.9e-9, arm 0/320; property 1.9e-8, 0/600; not tight: on"
+        " unitree_g1's first step (feet+CoM, palms, posture) it stops 'AlmostSolved' on level"
+        " 2 (static regularization 1e-10 or 1e-8: level 3 or 1; tests/test_real_robots.py)",
     ),
     # PIQP at eps 1e-10 misses the lexicographic optimum of the property test by up to
     # 2.8e-5 (level 2 of 600 random box hierarchies, tests/test_cascade_property.py);

@@ -233,8 +233,6 @@ H1_HDAQP = (
 
 #: Known defects, found by these tests (strict: a fix makes them fail, remove the entry).
 KNOWN: dict[tuple[str, str], str] = {
-    ("unitree_g1", "clarabel"): "Clarabel stops 'AlmostSolved' on level 2 of G1's first step "
-    "at the table's 1e-12 tolerances (static regularization 1e-10 or 1e-8: level 3 or 1)",
     ("unitree_h1", "hdaqp"): H1_HDAQP,
 }
 
