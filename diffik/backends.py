@@ -77,7 +77,7 @@ SOLVERS: dict[str, SolverSpec] = {
     # 1e-13 (default 3.7e-11): flag 3 on humanoid steps otherwise (diffik.hdaqp notes;
     # unitree_g1 with feet+CoM, palms, posture: 493 of 1000 loop steps failed, then 0).
     "hdaqp": SolverSpec(
-        {"primal_tol": 1e-10, "sing_tol": 1e-13},
+        {"primal_tol": 1e-10, "sing_tol": 1e-13, "rho_soft": 1e-8},
         1e-7,
         True,
         "free 2.1e-9, limits 7.5e-10, arm 0/320; property 1.4e-8, 0/600",

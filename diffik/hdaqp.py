@@ -54,6 +54,7 @@ is accepted only through the cascade and the closed form (here it is refused).
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import daqp
@@ -73,8 +74,8 @@ SUCCESS = (1, 2)
 #: the levels before it was returned (csrc/src/hierarchical.c).
 CONSTRAINED_POINT = 3
 
-#: DAQP's ``rho_soft`` (default 1e-6) of the last retry after flag 3 (module notes).
-RETRY_RHO_SOFT = 1e-8
+#: DAQP's ``rho_soft`` of the retry after flag 3 (module notes; the table's is 1e-8).
+RETRY_RHO_SOFT = 1e-7
 
 #: DAQP's exit flags by value (include/constants.h), named in failure messages.
 FLAG_NAMES = {
@@ -135,6 +136,7 @@ def solve_hdaqp(
     solver: str = "hdaqp",
     damping: float = 0.0,
     reuse: bool = True,
+    exact: bool = True,
     **settings: Any,
 ) -> np.ndarray:
     """Solve ``hierarchy`` with one DAQP solve of the whole hierarchy.
@@ -174,16 +176,27 @@ def solve_hdaqp(
                 x, flag = _solve_cold(lay, settings)
         else:
             x, flag = _solve_cold(lay, settings)
-        retried = flag == CONSTRAINED_POINT and "rho_soft" not in settings
-        if retried:  # a level's inner solve failed: once more with softer levels met closer
+        retried = flag == CONSTRAINED_POINT and settings.get("rho_soft") != RETRY_RHO_SOFT
+        if retried:  # a level's inner solve failed: once more, the soft levels weighted apart
             x, flag = _solve_cold(lay, {**settings, "rho_soft": RETRY_RHO_SOFT})
     except (TypeError, ValueError, RuntimeError) as exc:
         raise SolverFailure("hdaqp", None, f"{type(exc).__name__}: {exc}", lift(hierarchy)) from exc
+    if flag == CONSTRAINED_POINT and exact and np.all(np.isfinite(x[: hierarchy.nv])):
+        # DAQP stopped at the point of the levels it solved (feasible): the active-set
+        # polish goes on from there through the levels left (module notes).
+        rescued = polish(hierarchy, np.array(x[: hierarchy.nv], dtype=float))
+        if rescued is not None:
+            return rescued
     if flag not in SUCCESS:
         if hierarchy.G.shape[0]:
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
         raise SolverFailure("hdaqp", None, flag_message(flag, warm, retried), lift(hierarchy))
-    return np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
+    dq = np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
+    if exact:
+        better = polish(hierarchy, dq)
+        if better is not None:
+            return better
+    return dq
 
 
 def _solve_cold(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray, int]:
@@ -227,3 +240,151 @@ def _solve_with_model(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray
         model.update(f=lay.f, A=lay.a, bupper=lay.bu, blower=lay.bl)
     x, _, flag, _ = model.solve()
     return x, int(flag)
+
+
+#: Tolerance [rad, or the row's units] within which a hard row or a level's inequality
+#: row counts as active at DAQP's answer (DAQP holds its working set to ``primal_tol``).
+ACTIVE_TOL = 1e-9
+
+#: Relative cut-off of the singular values in the polish's null-space recursion.
+POLISH_RCOND = 1e-10
+
+#: Most primal active-set steps of :func:`polish` (each adds the hard row that blocked).
+POLISH_ROUNDS = 8
+
+#: Hard-row slack [rad] a polished step may use before it is rejected.
+POLISH_FEASIBLE_TOL = 1e-9
+
+
+#: Level residuals [task units] of the polished and DAQP's steps closer than this
+#: (relative above 1) count as equal in the lexicographic comparison of :func:`polish`.
+POLISH_TIE = 1e-9
+
+
+def _lexicographic(hierarchy: Hierarchy, dq: np.ndarray) -> list[float]:
+    """Per level ``|A dq - b|^2 + |max(C dq - d, 0)|^2``."""
+    out = []
+    for lv in hierarchy.levels:
+        r = lv.A @ dq - lv.b
+        s = np.maximum(lv.C @ dq - lv.d, 0.0)
+        out.append(float(r @ r + s @ s))
+    return out
+
+
+def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
+    """The exact lexicographic optimum from DAQP's answer ``dq`` on, or None.
+
+    DAQP meets the soft levels only up to a bias of about ``rho_soft |grad|`` (module
+    notes): on Menagerie's unitree_h1 and aloha the lower levels moved level 1's residual
+    by up to 3.5e-6. From ``dq`` (feasible), the hard rows active there (box bounds and
+    general rows within :data:`ACTIVE_TOL`) are held as equalities, and each level in
+    turn, its equality rows with its inequality rows violated or active at ``dq``, is
+    solved by least squares in the null space of everything before it (the recursive
+    projector through SVD, :data:`POLISH_RCOND`; what is left takes the minimum norm).
+    A primal active-set step then moves toward that point as far as the hard rows allow;
+    the row that blocks joins the active set and the levels are solved again, at most
+    :data:`POLISH_ROUNDS` times. Rows are never released, so a working set DAQP got
+    wrong in the other direction is kept (then the answer is still no worse than DAQP's).
+
+    Also the rescue of a flag 3: ``dq`` is then DAQP's constrained point, where the
+    levels before the failed one are met, and the same steps go on through the rest.
+
+    Returns:
+        (nv,) the polished step if it satisfies every hard row to
+        :data:`POLISH_FEASIBLE_TOL` and is lexicographically no worse than ``dq`` (the
+        first level whose residual norm differs by more than :data:`POLISH_TIE` must be
+        the better), else None (keep ``dq``).
+    """
+    nv = hierarchy.nv
+    if hierarchy.box is not None:
+        lb, ub = hierarchy.box
+        general = hierarchy.general  # as diffik.daqp_layout.fill: None, no general rows
+        if general is None:
+            general = np.zeros(0, dtype=int)
+        g, hg = hierarchy.G[general], hierarchy.h[general]
+        at_lb = np.abs(dq - lb) <= ACTIVE_TOL * np.maximum(1.0, np.abs(lb))
+        at_ub = np.abs(dq - ub) <= ACTIVE_TOL * np.maximum(1.0, np.abs(ub))
+    else:
+        g, hg = hierarchy.G, hierarchy.h
+    on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
+    levels = []
+    for lv in hierarchy.levels:
+        a, b = lv.A, lv.b
+        if lv.C.shape[0]:
+            on = lv.C @ dq >= lv.d - ACTIVE_TOL * np.maximum(1.0, np.abs(lv.d))
+            if on.any():
+                a, b = np.vstack([a, lv.C[on]]), np.concatenate([b, lv.d[on]])
+        levels.append((a, b))
+    old = [math.sqrt(r) for r in _lexicographic(hierarchy, dq)]
+    eye = np.eye(nv)
+    p = dq
+    for _ in range(POLISH_ROUNDS):
+        rows, rhs = [g[on_g]], [hg[on_g]]
+        if hierarchy.box is not None:
+            fixed = np.flatnonzero(at_lb | at_ub)
+            rows.append(eye[fixed])
+            rhs.append(np.where(at_lb[fixed], lb[fixed], ub[fixed]))
+        x = _recursion([(np.vstack(rows), np.concatenate(rhs)), *levels], nv)
+        if not np.all(np.isfinite(x)):
+            return None
+        # A primal active-set step from the feasible p toward x: stop at the first hard
+        # row that blocks (it joins the active set), or take the whole step.
+        d = x - p
+        step, block = 1.0, None
+        gd = g @ d
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(~on_g & (gd > 0.0), (hg - g @ p) / gd, np.inf)
+        if ratio.size and float(ratio.min()) < step:
+            k = int(ratio.argmin())
+            step, block = max(float(ratio[k]), 0.0), ("g", k)
+        if hierarchy.box is not None:
+            free = ~(at_lb | at_ub)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lo = np.where(free & (d < 0.0), (lb - p) / d, np.inf)
+                hi = np.where(free & (d > 0.0), (ub - p) / d, np.inf)
+            for kind, r in (("lb", lo), ("ub", hi)):
+                k = int(r.argmin())
+                if float(r[k]) < step:
+                    step, block = max(float(r[k]), 0.0), (kind, k)
+        p = p + step * d
+        if block is None:
+            break
+        kind, k = block
+        if kind == "g":
+            on_g[k] = True
+        elif kind == "lb":
+            at_lb[k] = True
+        else:
+            at_ub[k] = True
+    x = p
+    if hierarchy.G.shape[0] and float(np.max(hierarchy.G @ x - hierarchy.h)) > POLISH_FEASIBLE_TOL:
+        return None
+    for new, before in zip(_lexicographic(hierarchy, x), old, strict=True):
+        new = math.sqrt(new)
+        eps = POLISH_TIE * max(1.0, before)
+        if new > before + eps:
+            return None
+        if new < before - eps:
+            return x
+    return x
+
+
+def _recursion(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> np.ndarray:
+    """Lexicographic least squares of equality blocks ``(A, b)`` by the null-space
+    recursion (SVD, :data:`POLISH_RCOND`), then the minimum norm: (nv,)."""
+    x = np.zeros(nv)
+    z: np.ndarray | None = None  # basis of the null space so far (None: identity)
+    for a, b in blocks:
+        if a.shape[0] == 0:
+            continue
+        m = a if z is None else a @ z
+        if m.shape[1] == 0:
+            break
+        u, s, vt = np.linalg.svd(m, full_matrices=True)
+        rank = int(np.count_nonzero(s > POLISH_RCOND * s[0])) if s[0] > 0 else 0
+        if rank:
+            y = vt[:rank].T @ ((u[:, :rank].T @ (b - a @ x)) / s[:rank])
+            x += y if z is None else z @ y
+        rest = vt[rank:].T
+        z = rest if z is None else z @ rest
+    return x
