@@ -59,7 +59,9 @@ from typing import TYPE_CHECKING, Any
 
 import daqp
 import numpy as np
+import scipy.linalg.lapack as lapack
 
+from .closed_form import svd
 from .daqp_layout import Layout, fill
 from .exceptions import InvalidInput, SolverFailure
 from .hard_limits import check_feasible
@@ -184,9 +186,12 @@ def solve_hdaqp(
     if flag == CONSTRAINED_POINT and exact and np.all(np.isfinite(x[: hierarchy.nv])):
         # DAQP stopped at the point of the levels it solved (feasible): the active-set
         # polish goes on from there through the levels left (module notes).
-        rescued = polish(hierarchy, np.array(x[: hierarchy.nv], dtype=float))
+        point = np.array(x[: hierarchy.nv], dtype=float)
+        rescued = polish(hierarchy, point)
         if rescued is not None:
             return rescued
+        if _feasible(hierarchy, point):  # the polish could not improve it: the point
+            return point
     if flag not in SUCCESS:
         if hierarchy.G.shape[0]:
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
@@ -250,7 +255,7 @@ ACTIVE_TOL = 1e-9
 POLISH_RCOND = 1e-10
 
 #: Most primal active-set steps of :func:`polish` (each adds the hard row that blocked).
-POLISH_ROUNDS = 8
+POLISH_ROUNDS = 64
 
 #: Hard-row slack [rad] a polished step may use before it is rejected.
 POLISH_FEASIBLE_TOL = 1e-9
@@ -259,6 +264,12 @@ POLISH_FEASIBLE_TOL = 1e-9
 #: Level residuals [task units] of the polished and DAQP's steps closer than this
 #: (relative above 1) count as equal in the lexicographic comparison of :func:`polish`.
 POLISH_TIE = 1e-9
+
+
+def _feasible(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
+    """Whether ``dq`` meets every hard row to :data:`POLISH_FEASIBLE_TOL`."""
+    g = hierarchy.G
+    return not g.shape[0] or float(np.max(g @ dq - hierarchy.h)) <= POLISH_FEASIBLE_TOL
 
 
 def _lexicographic(hierarchy: Hierarchy, dq: np.ndarray) -> list[float]:
@@ -315,58 +326,71 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
             if on.any():
                 a, b = np.vstack([a, lv.C[on]]), np.concatenate([b, lv.d[on]])
         levels.append((a, b))
-    old = [math.sqrt(r) for r in _lexicographic(hierarchy, dq)]
-    eye = np.eye(nv)
+    box = hierarchy.box is not None
     p = dq
     for _ in range(POLISH_ROUNDS):
-        rows, rhs = [g[on_g]], [hg[on_g]]
-        if hierarchy.box is not None:
+        hard_a, hard_b = g[on_g], hg[on_g]
+        if box:
             fixed = np.flatnonzero(at_lb | at_ub)
-            rows.append(eye[fixed])
-            rhs.append(np.where(at_lb[fixed], lb[fixed], ub[fixed]))
-        x = _recursion([(np.vstack(rows), np.concatenate(rhs)), *levels], nv)
+            if fixed.size:
+                rows = np.zeros((fixed.size, nv))
+                rows[np.arange(fixed.size), fixed] = 1.0
+                hard_a = np.vstack([hard_a, rows])
+                hard_b = np.concatenate([hard_b, np.where(at_lb[fixed], lb[fixed], ub[fixed])])
+        x = _recursion([(hard_a, hard_b), *levels], nv)
         if not np.all(np.isfinite(x)):
             return None
+        tol = POLISH_FEASIBLE_TOL
+        if (not g.shape[0] or float(np.max(g @ x - hg)) <= tol) and (
+            not box or float(np.max(np.maximum(lb - x, x - ub))) <= tol
+        ):
+            p = x  # the whole step: the usual case, DAQP's working set was right
+            break
         # A primal active-set step from the feasible p toward x: stop at the first hard
-        # row that blocks (it joins the active set), or take the whole step.
+        # row that blocks (it joins the active set).
         d = x - p
-        step, block = 1.0, None
-        gd = g @ d
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(~on_g & (gd > 0.0), (hg - g @ p) / gd, np.inf)
-        if ratio.size and float(ratio.min()) < step:
-            k = int(ratio.argmin())
-            step, block = max(float(ratio[k]), 0.0), ("g", k)
-        if hierarchy.box is not None:
+        step, block = 1.0, ("", 0)
+        if g.shape[0]:
+            gd = g @ d
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(~on_g & (gd > 0.0), (hg - g @ p) / gd, np.inf)
+            j = int(ratio.argmin())
+            if float(ratio[j]) < step:
+                step, block = max(float(ratio[j]), 0.0), ("g", j)
+        if box:
             free = ~(at_lb | at_ub)
             with np.errstate(divide="ignore", invalid="ignore"):
                 lo = np.where(free & (d < 0.0), (lb - p) / d, np.inf)
                 hi = np.where(free & (d > 0.0), (ub - p) / d, np.inf)
             for kind, r in (("lb", lo), ("ub", hi)):
-                k = int(r.argmin())
-                if float(r[k]) < step:
-                    step, block = max(float(r[k]), 0.0), (kind, k)
+                j = int(r.argmin())
+                if float(r[j]) < step:
+                    step, block = max(float(r[j]), 0.0), (kind, j)
         p = p + step * d
-        if block is None:
-            break
-        kind, k = block
+        kind, j = block
         if kind == "g":
-            on_g[k] = True
+            on_g[j] = True
         elif kind == "lb":
-            at_lb[k] = True
-        else:
-            at_ub[k] = True
-    x = p
-    if hierarchy.G.shape[0] and float(np.max(hierarchy.G @ x - hierarchy.h)) > POLISH_FEASIBLE_TOL:
-        return None
-    for new, before in zip(_lexicographic(hierarchy, x), old, strict=True):
-        new = math.sqrt(new)
+            at_lb[j] = True
+        elif kind == "ub":
+            at_ub[j] = True
+        else:  # no row blocks, yet x is infeasible (rounding): keep DAQP's
+            return None
+    else:
+        if g.shape[0] and float(np.max(g @ p - hg)) > POLISH_FEASIBLE_TOL:
+            return None
+        if box and float(np.max(np.maximum(lb - p, p - ub))) > POLISH_FEASIBLE_TOL:
+            return None
+    for new, before in zip(
+        _lexicographic(hierarchy, p), _lexicographic(hierarchy, dq), strict=True
+    ):
+        new, before = math.sqrt(new), math.sqrt(before)
         eps = POLISH_TIE * max(1.0, before)
         if new > before + eps:
             return None
         if new < before - eps:
-            return x
-    return x
+            return p
+    return p
 
 
 def _recursion(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> np.ndarray:
@@ -374,14 +398,19 @@ def _recursion(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> np.ndarr
     recursion (SVD, :data:`POLISH_RCOND`), then the minimum norm: (nv,)."""
     x = np.zeros(nv)
     z: np.ndarray | None = None  # basis of the null space so far (None: identity)
-    for a, b in blocks:
+    last = max((i for i, (a, _) in enumerate(blocks) if a.shape[0]), default=-1)
+    for i, (a, b) in enumerate(blocks):
         if a.shape[0] == 0:
             continue
         m = a if z is None else a @ z
         if m.shape[1] == 0:
             break
-        u, s, vt = np.linalg.svd(m, full_matrices=True)
-        rank = int(np.count_nonzero(s > POLISH_RCOND * s[0])) if s[0] > 0 else 0
+        if i == last:  # no null space needed after the last block: the thin SVD
+            u, s, vt, _ = lapack.dgesvd(m, compute_uv=1, full_matrices=0)
+        else:
+            u, s, vt = svd(m)
+        top = float(s[0]) if s.size else 0.0
+        rank = int(np.count_nonzero(s > POLISH_RCOND * top)) if top > 0.0 else 0
         if rank:
             y = vt[:rank].T @ ((u[:, :rank].T @ (b - a @ x)) / s[:rank])
             x += y if z is None else z @ y

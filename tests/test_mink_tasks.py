@@ -246,12 +246,6 @@ TASKS: dict[str, tuple[Callable[[Robot], Any], tuple[str, ...]]] = {
     "KineticEnergyRegularizationTask": (kinetic_energy_task, ("arm", "floating", "iiwa", "h1")),
 }
 CASES = [(t, m) for t, (_, models) in TASKS.items() for m in models]
-#: hdaqp's known miss: ALOHA's left gripper looking at a point far off its axis, a level of
-#: 3 rows, rank 2, not met exactly (residual 0.255). Measured |dq - dq_closed_form| /
-#: max(1, |dq|) = 4.5e-7 (first level), 6.5e-6 (middle), against the tabled 1e-7; quadprog
-#: and the daqp cascade meet the closed form to 2e-16 on the same rows. The rows are mink's
-#: (checked before the solve); the miss is DAQP's hierarchical mode (not this module's).
-HDAQP_MISSES = {("LookAtTask", "aloha", "first"), ("LookAtTask", "aloha", "middle")}
 
 
 def hierarchy_with(r: Robot, task: Any, position: str) -> tuple[list[list[Any]], int]:
@@ -279,18 +273,7 @@ def mink_rows(task: Any, cfg: mink.Configuration) -> tuple[np.ndarray, np.ndarra
 
 @pytest.mark.parametrize(
     ("task_name", "model_name", "position"),
-    [
-        pytest.param(
-            t,
-            m,
-            p,
-            marks=pytest.mark.xfail(
-                (t, m, p) in HDAQP_MISSES, reason="hdaqp misses its tolerance", strict=True
-            ),
-        )
-        for t, m in CASES
-        for p in ("first", "middle", "last")
-    ],
+    [(t, m, p) for t, m in CASES for p in ("first", "middle", "last")],
 )
 def test_every_mink_task_in_every_level(task_name: str, model_name: str, position: str) -> None:
     r = robot(model_name)

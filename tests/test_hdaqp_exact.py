@@ -1,0 +1,134 @@
+"""hdaqp's polish and its rescue of DAQP's flag 3, on steps captured from the robot benchmark.
+
+- ``tests/data/g1_bench_flag3.npz``: Menagerie's unitree_g1 (nv 43), the humanoid stack of
+  ``diffik bench --scenario robot-unitree_g1`` (feet + CoM / palms / posture, the limits
+  as a box), run 2, the step where hdaqp stopped with DAQP exit flag 3 and, the robot
+  then holding still, on the 54 steps after it (55 of 180 failed).
+- ``tests/data/h1_bench_leak.npz``: unitree_h1 (nv 25), the same stack, run 0 step 118:
+  DAQP's answer at its default ``rho_soft`` 1e-6 leaves level 1 at 2.2e-6 (2e-14
+  reachable with the limits) to meet level 2 better: no bound active where three are at
+  the optimum, and level 1 moves by 3.3e-8 because the lower levels exist.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import daqp
+import numpy as np
+import pytest
+
+import diffik
+import diffik.hdaqp as hdaqp
+from diffik.backends import SOLVERS
+from diffik.problem import Hierarchy, Level
+from diffik.results import level_residuals
+
+DATA = Path(__file__).parent / "data"
+
+
+def _load(name: str) -> Hierarchy:
+    z = np.load(DATA / name)
+    nv = int(z["nv"])
+    levels = [
+        Level(z[f"A{k}"], z[f"b{k}"], z[f"C{k}"], z[f"d{k}"], ()) for k in range(int(z["nlevels"]))
+    ]
+    rows = slice(0, z["G"].shape[0])
+    box = (z["lb"], z["ub"])
+    return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, z["general"])
+
+
+def _cold_flag(hierarchy: Hierarchy, **settings: float) -> int:
+    p = hdaqp.lift(hierarchy)
+    _, _, flag, _ = daqp.solve(
+        p["H"], p["f"], p["A"], p["bupper"], p["blower"], p["sense"],
+        break_points=p["break_points"], **settings,
+    )  # fmt: skip
+    return int(flag)
+
+
+def _leakage(hierarchy: Hierarchy, **options: object) -> float:
+    """Level 1's residual with every level minus with level 1 alone, both by hdaqp."""
+    alone = dataclasses.replace(hierarchy, levels=hierarchy.levels[:1])
+    full = diffik.solve_hierarchy(hierarchy, "hdaqp", **options).dq
+    first = diffik.solve_hierarchy(alone, "hdaqp", **options).dq
+    return level_residuals(hierarchy, full)[0] - level_residuals(alone, first)[0]
+
+
+def test_g1_bench_step_stops_daqp_at_a_constrained_point() -> None:
+    """The reproduction: cold, at the table's settings, DAQP returns flag 3 here."""
+    h = _load("g1_bench_flag3.npz")
+    assert _cold_flag(h, **SOLVERS["hdaqp"].settings) == hdaqp.CONSTRAINED_POINT
+    assert _cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": 1e-6}) == 3
+    assert _cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": 1e-9}) == 3
+
+
+def _check_against_quadprog(h: Hierarchy, dq: np.ndarray) -> None:
+    ref = diffik.solve_hierarchy(h, "quadprog")
+    assert float((h.G @ dq - h.h).max()) <= 1e-9  # the limits hold
+    res = level_residuals(h, dq)
+    assert res[0] <= ref.level_residuals[0] + 1e-10  # feet and CoM as exact as quadprog
+    assert res[1] <= ref.level_residuals[1] + 1e-8
+
+
+def test_g1_bench_flag3_step_is_solved() -> None:
+    """The flag 3 is retried with rho_soft 1e-7 (flag 2) and polished: an answer."""
+    h = _load("g1_bench_flag3.npz")
+    sol = diffik.solve_hierarchy(h, "hdaqp")
+    assert sol.backend == "hdaqp" and sol.fallback is None
+    _check_against_quadprog(h, sol.dq)
+
+
+def test_a_flag_3_is_rescued_from_the_constrained_point(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without the rho_soft retry (made a no-op here) DAQP ends at flag 3; the polish
+    goes on from its constrained point: an answer, level 1 exact, the limits held."""
+    h = _load("g1_bench_flag3.npz")
+    monkeypatch.setattr(hdaqp, "RETRY_RHO_SOFT", SOLVERS["hdaqp"].settings["rho_soft"])
+    seen: list[int] = []
+    real = hdaqp._solve_cold
+
+    def cold(lay: object, settings: dict[str, object]) -> tuple[np.ndarray, int]:
+        x, flag = real(lay, settings)  # type: ignore[arg-type]
+        seen.append(flag)
+        return x, flag
+
+    monkeypatch.setattr(hdaqp, "_solve_cold", cold)
+    dq = hdaqp.solve_hdaqp(h, reuse=False, **SOLVERS["hdaqp"].settings)
+    assert seen == [hdaqp.CONSTRAINED_POINT]
+    _check_against_quadprog(h, dq)
+    with pytest.raises(diffik.SolverFailure, match=r"DAQP exit flag 3 \(DAQP_EXIT_CONSTRAINED"):
+        hdaqp.solve_hdaqp(h, reuse=False, exact=False, **SOLVERS["hdaqp"].settings)
+
+
+def test_h1_bench_step_leaks_at_daqps_default_rho_soft() -> None:
+    """The reproduction: DAQP's own answer (no polish) at rho_soft 1e-6 leaves level 1 at
+    2.2e-6 with every level (quadprog: 2e-14), 3.3e-8 above its level 1 alone (itself
+    biased to 2.2e-6)."""
+    h = _load("h1_bench_leak.npz")
+    leak = _leakage(h, rho_soft=1e-6, exact=False)
+    assert leak > 1e-8
+    raw = diffik.solve_hierarchy(h, "hdaqp", rho_soft=1e-6, exact=False)
+    ref = diffik.solve_hierarchy(h, "quadprog")
+    assert raw.level_residuals[0] > 1e-6 > 1e-12 > ref.level_residuals[0]
+
+
+@pytest.mark.parametrize("rho_soft", [1e-8, 1e-6])
+def test_h1_bench_step_is_strict_and_exact(rho_soft: float) -> None:
+    """Polished (rho_soft 1e-6 too, here): leakage <= 1e-8 and quadprog's answer."""
+    h = _load("h1_bench_leak.npz")
+    assert abs(_leakage(h, rho_soft=rho_soft)) <= 1e-8
+    sol = diffik.solve_hierarchy(h, "hdaqp", rho_soft=rho_soft)
+    ref = diffik.solve_hierarchy(h, "quadprog")
+    tol = SOLVERS["hdaqp"].tolerance
+    scale = max(1.0, float(np.abs(ref.dq).max()))
+    assert float(np.abs(sol.dq - ref.dq).max()) <= tol * scale
+    _check_against_quadprog(h, sol.dq)
+
+
+def test_polish_keeps_daqps_answer_when_it_cannot_improve() -> None:
+    """An infeasible candidate is refused: the polish returns None, never a violation."""
+    h = _load("h1_bench_leak.npz")
+    far = np.full(h.nv, 10.0)  # far outside the box: every row blocks at once
+    out = hdaqp.polish(h, far)
+    assert out is None or float((h.G @ out - h.h).max()) <= hdaqp.POLISH_FEASIBLE_TOL
