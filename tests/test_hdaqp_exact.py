@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import daqp
 import numpy as np
@@ -48,7 +49,7 @@ def _cold_flag(hierarchy: Hierarchy, **settings: float) -> int:
     return int(flag)
 
 
-def _leakage(hierarchy: Hierarchy, **options: object) -> float:
+def _leakage(hierarchy: Hierarchy, **options: Any) -> float:
     """Level 1's residual with every level minus with level 1 alone, both by hdaqp."""
     alone = dataclasses.replace(hierarchy, levels=hierarchy.levels[:1])
     full = diffik.solve_hierarchy(hierarchy, "hdaqp", **options).dq
