@@ -183,21 +183,12 @@ def solve_hdaqp(
             x, flag = _solve_cold(lay, {**settings, "rho_soft": RETRY_RHO_SOFT})
     except (TypeError, ValueError, RuntimeError) as exc:
         raise SolverFailure("hdaqp", None, f"{type(exc).__name__}: {exc}", lift(hierarchy)) from exc
-    if flag == CONSTRAINED_POINT and exact and np.all(np.isfinite(x[: hierarchy.nv])):
-        # DAQP stopped at the point of the levels it solved (feasible): the active-set
-        # polish goes on from there through the levels left (module notes).
-        point = np.array(x[: hierarchy.nv], dtype=float)
-        rescued = polish(hierarchy, point)
-        if rescued is not None:
-            return rescued
-        if _feasible(hierarchy, point):  # the polish could not improve it: the point
-            return point
     if flag not in SUCCESS:
         if hierarchy.G.shape[0]:
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
         raise SolverFailure("hdaqp", None, flag_message(flag, warm, retried), lift(hierarchy))
     dq = np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
-    if exact:
+    if exact and not _met_above_last(hierarchy, dq):
         better = polish(hierarchy, dq)
         if better is not None:
             return better
@@ -266,10 +257,37 @@ POLISH_FEASIBLE_TOL = 1e-9
 POLISH_TIE = 1e-9
 
 
-def _feasible(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
-    """Whether ``dq`` meets every hard row to :data:`POLISH_FEASIBLE_TOL`."""
-    g = hierarchy.G
-    return not g.shape[0] or float(np.max(g @ dq - hierarchy.h)) <= POLISH_FEASIBLE_TOL
+#: A level whose residual norm is at most this (times ``max(1, |b|)``) counts as met:
+#: when every level above the last is met, DAQP's answer is kept without a polish.
+MET_TOL = 1e-10
+
+
+def _met_above_last(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
+    """Whether every level but the last (a single level: that one) is met at ``dq`` (to
+    :data:`MET_TOL`).
+
+    Then no soft level trades its residual against a lower one (the bias the polish
+    removes): DAQP's answer is exact up to its tolerances, the polish is skipped. The
+    last level's own bias is about ``rho_soft |dq|`` (the objective's gradient, ``H =
+    I``): 1e-10 at the table's ``rho_soft`` on these steps. A single unmet level is
+    polished: its bias against the hard rows was 2.2e-6 on unitree_h1 at ``rho_soft``
+    1e-6 (``tests/data/h1_bench_leak.npz``, level 1 alone).
+    """
+    levels = hierarchy.levels
+    for lv in levels[:-1] if len(levels) > 1 else levels:
+        r = lv.A @ dq
+        r -= lv.b
+        total = float(r @ r)
+        scale = float(lv.b @ lv.b)
+        if lv.C.shape[0]:
+            c = lv.C @ dq
+            c -= lv.d
+            np.maximum(c, 0.0, out=c)
+            total += float(c @ c)
+            scale += float(lv.d @ lv.d)
+        if total > MET_TOL * MET_TOL * max(1.0, scale):
+            return False
+    return True
 
 
 def _lexicographic(hierarchy: Hierarchy, dq: np.ndarray) -> list[float]:
@@ -296,9 +314,6 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     the row that blocks joins the active set and the levels are solved again, at most
     :data:`POLISH_ROUNDS` times. Rows are never released, so a working set DAQP got
     wrong in the other direction is kept (then the answer is still no worse than DAQP's).
-
-    Also the rescue of a flag 3: ``dq`` is then DAQP's constrained point, where the
-    levels before the failed one are met, and the same steps go on through the rest.
 
     Returns:
         (nv,) the polished step if it satisfies every hard row to

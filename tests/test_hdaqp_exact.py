@@ -74,32 +74,22 @@ def _check_against_quadprog(h: Hierarchy, dq: np.ndarray) -> None:
 
 
 def test_g1_bench_flag3_step_is_solved() -> None:
-    """The flag 3 is retried with rho_soft 1e-7 (flag 2) and polished: an answer."""
+    """The flag 3 is retried with rho_soft 1e-7 (flag 2), then polished: an answer."""
     h = _load("g1_bench_flag3.npz")
     sol = diffik.solve_hierarchy(h, "hdaqp")
     assert sol.backend == "hdaqp" and sol.fallback is None
     _check_against_quadprog(h, sol.dq)
 
 
-def test_a_flag_3_is_rescued_from_the_constrained_point(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Without the rho_soft retry (made a no-op here) DAQP ends at flag 3; the polish
-    goes on from its constrained point: an answer, level 1 exact, the limits held."""
+def test_the_g1_bench_step_fails_without_the_retry(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the rho_soft retry made a no-op the flag 3 is named, never a silent answer."""
     h = _load("g1_bench_flag3.npz")
     monkeypatch.setattr(hdaqp, "RETRY_RHO_SOFT", SOLVERS["hdaqp"].settings["rho_soft"])
-    seen: list[int] = []
-    real = hdaqp._solve_cold
-
-    def cold(lay: object, settings: dict[str, object]) -> tuple[np.ndarray, int]:
-        x, flag = real(lay, settings)  # type: ignore[arg-type]
-        seen.append(flag)
-        return x, flag
-
-    monkeypatch.setattr(hdaqp, "_solve_cold", cold)
-    dq = hdaqp.solve_hdaqp(h, reuse=False, **SOLVERS["hdaqp"].settings)
-    assert seen == [hdaqp.CONSTRAINED_POINT]
-    _check_against_quadprog(h, dq)
     with pytest.raises(diffik.SolverFailure, match=r"DAQP exit flag 3 \(DAQP_EXIT_CONSTRAINED"):
-        hdaqp.solve_hdaqp(h, reuse=False, exact=False, **SOLVERS["hdaqp"].settings)
+        hdaqp.solve_hdaqp(h, reuse=False, **SOLVERS["hdaqp"].settings)
+    # The default solver then answers through its backup, and says so.
+    sol = diffik.solve_hierarchy(h)
+    assert sol.fallback is not None
 
 
 def test_h1_bench_step_leaks_at_daqps_default_rho_soft() -> None:

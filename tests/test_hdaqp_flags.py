@@ -76,13 +76,9 @@ def test_hdaqp_solves_the_g1_step_as_the_cascades_do() -> None:
 
 
 def test_failure_names_the_daqp_flag() -> None:
-    """One iteration: flag 3 at level 1. Polished, the constrained point goes on to an
-    answer; without the polish (``exact=False``) the flag is named."""
     h = _g1_step()
-    sol = diffik.solve_hierarchy(h, "hdaqp", iter_limit=1)
-    assert float((h.G @ sol.dq - h.h).max()) <= 1e-9
     with pytest.raises(SolverFailure, match=r"DAQP exit flag -?\d \(DAQP_EXIT_[A-Z_]+"):
-        diffik.solve_hierarchy(h, "hdaqp", iter_limit=1, exact=False)
+        diffik.solve_hierarchy(h, "hdaqp", iter_limit=1)
     msg = hdaqp.flag_message(3, cold=True)
     assert msg.startswith("DAQP exit flag 3 (DAQP_EXIT_CONSTRAINED_POINT: ")
     assert msg.endswith(", also from a cold start")
