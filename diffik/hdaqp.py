@@ -79,6 +79,9 @@ CONSTRAINED_POINT = 3
 #: DAQP's ``rho_soft`` of the retry after flag 3 (module notes; the table's is 1e-8).
 RETRY_RHO_SOFT = 1e-7
 
+#: DAQP's own default ``rho_soft``: the re-solve of an answer over the limits.
+DAQP_RHO_SOFT = 1e-6
+
 #: DAQP's exit flags by value (include/constants.h), named in failure messages.
 FLAG_NAMES = {
     3: "DAQP_EXIT_CONSTRAINED_POINT",
@@ -188,6 +191,13 @@ def solve_hdaqp(
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
         raise SolverFailure("hdaqp", None, flag_message(flag, warm, retried), lift(hierarchy))
     dq = np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
+    if exact and settings.get("rho_soft") != DAQP_RHO_SOFT and not _feasible(hierarchy, dq):
+        # Over the limits: DAQP at a small rho_soft is worse conditioned (5.3e-8 over the
+        # box on a 20-link arm at 1e-8, cold as warm; 1.8e-10 at 1e-6). Once more at
+        # DAQP's own rho_soft, then the polish removes that one's bias.
+        x_def, flag_def = _solve_cold(lay, {**settings, "rho_soft": DAQP_RHO_SOFT})
+        if flag_def in SUCCESS:
+            dq = np.array(x_def[: hierarchy.nv], dtype=float)
     if exact and not _met_above_last(hierarchy, dq):
         better = polish(hierarchy, dq)
         if better is not None:
@@ -288,6 +298,12 @@ def _met_above_last(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
         if total > MET_TOL * MET_TOL * max(1.0, scale):
             return False
     return True
+
+
+def _feasible(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
+    """Whether ``dq`` meets every hard row to :data:`POLISH_FEASIBLE_TOL`."""
+    g = hierarchy.G
+    return not g.shape[0] or float(np.max(g @ dq - hierarchy.h)) <= POLISH_FEASIBLE_TOL
 
 
 def _lexicographic(hierarchy: Hierarchy, dq: np.ndarray) -> list[float]:
