@@ -76,11 +76,16 @@ SOLVERS: dict[str, SolverSpec] = {
     # DAQP's hierarchy stops at primal_tol = 1e-6 by default (free: 3.3e-6). sing_tol
     # 1e-13 (default 3.7e-11): flag 3 on humanoid steps otherwise (diffik.hdaqp notes;
     # unitree_g1 with feet+CoM, palms, posture: 493 of 1000 loop steps failed, then 0).
+    # rho_soft 1e-8 (default 1e-6): DAQP's soft levels trade their residual against the
+    # lower ones by about rho_soft; with the polish (diffik.hdaqp notes) the robot
+    # benchmark's level-1 drift went from 1.1e-6 (unitree_h1) and 3.5e-6 (aloha) to
+    # below 1e-9 on all four robots, 0 failed steps of 3600 (unitree_g1 had 55 flag-3
+    # steps in 900 with the retry at 1e-8; the retry is now 1e-7).
     "hdaqp": SolverSpec(
         {"primal_tol": 1e-10, "sing_tol": 1e-13, "rho_soft": 1e-8},
         1e-7,
         True,
-        "free 2.1e-9, limits 7.5e-10, arm 0/320; property 1.4e-8, 0/600",
+        "free 1.5e-8, limits 2.5e-14, arm 0/320; robots: level-1 drift <= 1e-9, 0/3600 failed",
     ),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
     # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a

@@ -39,13 +39,37 @@ Two causes were found, both fixed here:
   that fails is now retried once from a cold start (a fresh ``daqp.solve``) and the
   workspace is rebuilt at the next call, before :class:`~diffik.exceptions.SolverFailure`
   names the flag (:data:`FLAG_NAMES`).
-- *What is left.* With the box limits as DAQP's simple bounds (a floating base whose
-  hinges alone are limited) about 3 G1 steps in 1000 still stop at flag 3 whatever the
-  ``sing_tol``, the iteration or cycling limits; a smaller ``rho_soft`` (DAQP's weight
-  of the soft levels' regularization: 1e-7 or 1e-8 against its 1e-6) solves them, so a
-  cold solve that stops at flag 3 gets one more try with ``rho_soft =``
-  :data:`RETRY_RHO_SOFT` (less bias, worse conditioned: a retry only, not the default).
-  The default solver then falls back to the cascade (:mod:`diffik.fallback`) if needed.
+- *The soft levels' weight.* With the box limits as DAQP's simple bounds (a floating
+  base whose hinges alone are limited) some G1 steps still stop at flag 3 whatever the
+  ``sing_tol``, the iteration or cycling limits, at one ``rho_soft`` (DAQP's weight of
+  the soft levels' regularization) and not at another: the table's 1e-8 stops on
+  ``tests/data/g1_bench_flag3.npz`` (the robot benchmark's unitree_g1, where the
+  earlier retry at 1e-8 left 55 of 900 steps failed), 1e-7 solves it; DAQP's 1e-6 stops
+  on ``tests/data/g1_box_rho.npz``, 1e-8 solves it. A cold solve that stops at flag 3
+  gets one more try with ``rho_soft =`` :data:`RETRY_RHO_SOFT`; then the flag is named
+  and the default solver falls back to the cascade (:mod:`diffik.fallback`).
+
+**Exactness (strict priorities).** DAQP meets a soft level only up to a bias of about
+``rho_soft`` times the gradients of what comes after it, and it picks its working set
+with that bias: on Menagerie's unitree_h1 (``tests/data/h1_bench_leak.npz``), at DAQP's
+``rho_soft`` 1e-6, it left level 1 (feet and CoM) at 2.2e-6 with no bound active, where
+three active bounds reach 2e-14, to meet the hands better; over the robot benchmark the
+lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). Two fixes:
+
+- the table's ``rho_soft`` is 1e-8: the bias and the wrong working sets mostly go (H1:
+  7.5e-7 of drift left); its conditioning is worse: an answer over the limits (5.3e-8
+  on a 20-link arm) is solved again at DAQP's 1e-6 (:data:`DAQP_RHO_SOFT`);
+- :func:`polish`: from DAQP's answer, the exact lexicographic optimum of its working set
+  (the null-space recursion), with primal active-set steps when a bound blocks, kept
+  only if it is feasible and lexicographically no worse. Skipped when every level above
+  the last is met (:func:`_met_above_last`: nothing to trade). Measured over the four
+  robots' benchmark runs (5 x 180 steps each): level-1 drift <= 1e-9 on every robot (H1
+  8.7e-10, aloha 1.2e-10, iiwa 2.7e-10, G1 5e-11), 0 failed steps; the ALOHA LookAtTask
+  levels of ``tests/test_mink_tasks.py`` now within the tolerance 1e-7. ``exact=False``
+  returns DAQP's answer as is.
+
+A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
+and from a poor point (planar3 at ``iter_limit=1``) it stayed 3e-4 above level 1's optimum.
 
 Damping: a damped level would have to be damped relative to the higher
 levels' step, which a single lexicographic call cannot express; ``damping > 0``
@@ -97,7 +121,15 @@ FLAG_NAMES = {
     -8: "DAQP_EXIT_UNSUPPORTED",
 }
 
-__all__ = ["CONSTRAINED_POINT", "FLAG_NAMES", "SUCCESS", "flag_message", "lift", "solve_hdaqp"]
+__all__ = [
+    "CONSTRAINED_POINT",
+    "FLAG_NAMES",
+    "SUCCESS",
+    "flag_message",
+    "lift",
+    "polish",
+    "solve_hdaqp",
+]
 
 
 def flag_message(flag: int, cold: bool = False, rho: bool = False) -> str:
@@ -153,6 +185,8 @@ def solve_hdaqp(
         reuse: keep one ``daqp.Model`` workspace per problem shape and thread, updated
             in place each call (see :func:`_solve_with_model`); ``False``: a fresh
             ``daqp.solve`` call.
+        exact: polish DAQP's answer (:func:`polish`, module notes); ``False``: DAQP's
+            answer as is.
         settings: DAQP settings (``primal_tol``, ``iter_limit``, ...), passed untouched.
 
     Returns:
