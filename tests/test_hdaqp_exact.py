@@ -63,6 +63,7 @@ def test_g1_bench_step_stops_daqp_at_a_constrained_point() -> None:
     assert _cold_flag(h, **SOLVERS["hdaqp"].settings) == hdaqp.CONSTRAINED_POINT
     assert _cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": 1e-6}) == 3
     assert _cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": 1e-9}) == 3
+    assert _cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": hdaqp.RETRY_RHO_SOFT}) == 2
 
 
 def _check_against_quadprog(h: Hierarchy, dq: np.ndarray) -> None:
@@ -89,7 +90,7 @@ def test_the_g1_bench_step_fails_without_the_retry(monkeypatch: pytest.MonkeyPat
         hdaqp.solve_hdaqp(h, reuse=False, **SOLVERS["hdaqp"].settings)
     # The default solver then answers through its backup, and says so.
     sol = diffik.solve_hierarchy(h)
-    assert sol.fallback is not None
+    assert sol.fallback == "solver:daqp" and sol.backend == "cascade"
 
 
 def test_h1_bench_step_leaks_at_daqps_default_rho_soft() -> None:
@@ -117,9 +118,13 @@ def test_h1_bench_step_is_strict_and_exact(rho_soft: float) -> None:
     _check_against_quadprog(h, sol.dq)
 
 
-def test_polish_keeps_daqps_answer_when_it_cannot_improve() -> None:
-    """An infeasible candidate is refused: the polish returns None, never a violation."""
+def test_polish_refuses_a_start_outside_the_limits() -> None:
+    """From a point far outside the box the polish returns None (keep what DAQP gave),
+    never a step over the limits; from DAQP's biased answer it returns the exact one."""
     h = _load("h1_bench_leak.npz")
-    far = np.full(h.nv, 10.0)  # far outside the box: every row blocks at once
-    out = hdaqp.polish(h, far)
-    assert out is None or float((h.G @ out - h.h).max()) <= hdaqp.POLISH_FEASIBLE_TOL
+    assert hdaqp.polish(h, np.full(h.nv, 10.0)) is None
+    raw = diffik.solve_hierarchy(h, "hdaqp", rho_soft=1e-6, exact=False).dq
+    out = hdaqp.polish(h, raw)
+    assert out is not None
+    assert float((h.G @ out - h.h).max()) <= hdaqp.POLISH_FEASIBLE_TOL
+    assert level_residuals(h, out)[0] <= 1e-12 < level_residuals(h, raw)[0]
