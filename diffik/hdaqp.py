@@ -298,7 +298,10 @@ POLISH_FEASIBLE_TOL = 1e-9
 
 #: Level residuals [task units] of the polished and DAQP's steps closer than this
 #: (relative above 1) count as equal in the lexicographic comparison of :func:`polish`.
-POLISH_TIE = 1e-9
+#: 1e-9 was too loose: on unitree_h1 without limits DAQP kept level 1 1.7e-10 above the
+#: optimum (a level of smallest singular value 2e-4) for a better level 2, its answer
+#: tied and was kept, 4.6e-7 from the closed form's; at 1e-11, 5.4e-8.
+POLISH_TIE = 1e-11
 
 
 #: A level whose residual norm is at most this (times ``max(1, |b|)``) counts as met:
