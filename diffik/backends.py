@@ -79,13 +79,13 @@ SOLVERS: dict[str, SolverSpec] = {
     # rho_soft 1e-8 (default 1e-6): DAQP's soft levels trade their residual against the
     # lower ones by about rho_soft; with the polish (diffik.hdaqp notes) the robot
     # benchmark's level-1 drift went from 1.1e-6 (unitree_h1) and 3.5e-6 (aloha) to
-    # below 1e-9 on all four robots, 0 failed steps of 3600 (unitree_g1 had 55 flag-3
+    # below 1e-10 on all four robots, 0 failed steps of 3600 (unitree_g1 had 55 flag-3
     # steps in 900 with the retry at 1e-8; the retry is now 1e-7).
     "hdaqp": SolverSpec(
         {"primal_tol": 1e-10, "sing_tol": 1e-13, "rho_soft": 1e-8},
         1e-7,
         True,
-        "free 1.5e-8, limits 2.5e-14, arm 0/320; robots: level-1 drift <= 1e-9, 0/3600 failed",
+        "free 1.5e-8, limits 2.5e-12, arm 0/320; robots: level-1 drift <= 1e-10, 0/3600 failed",
     ),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
     # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a
