@@ -29,7 +29,7 @@ between the arms), with the stack's ``ConfigurationLimit`` and 3 rad/s ``Velocit
 - :func:`test_humanoid_feet_hold_where_minks_weighted_feet_slide`: hdaqp's worst feet/CoM
   drift on G1 and H1 next to mink's (the same goals), printed.
 
-Known defects these tests found are strict xfails (:data:`KNOWN`, :data:`H1_HDAQP`): a fix
+Known defects these tests find are strict xfails (:data:`KNOWN`, empty now): a fix
 turns them into failures, and the entry is removed. Runtime about 10 s serial.
 Every test skips, saying why, when the Menagerie robot is not on disk (tests/conftest.py).
 """
@@ -219,22 +219,12 @@ def mink_run(name: str) -> Run:
     return run(name, None)
 
 
-#: hdaqp's priority leakage on unitree_h1, found by these tests: level 1 (feet and CoM,
-#: smallest singular value 2e-4) keeps 1e-6 to 6e-6 of residual where the cascades reach
-#: 1e-14, and the full hierarchy's differs from level 1 alone's by up to 1.6e-6 (the step
-#: 6.5e-3 rad from quadprog's; 2.9e-2 from the closed form's without limits). Cause: DAQP's
-#: rho_soft (1e-6) biases the soft levels; rho_soft 1e-8 gives 8e-11 and 4.6e-7 here, but
-#: as a default it worsens the objective form (ALOHA LookAtTask, tests/test_mink_tasks.py)
-#: and breaks three tight equalities elsewhere (test_limits_models, test_fast_paths).
-H1_HDAQP = (
-    "hdaqp leaks level 1 on unitree_h1 by 1.6e-6 (DAQP's rho_soft 1e-6 over a level of "
-    "smallest singular value 2e-4; rho_soft 1e-8 fixes it here)"
-)
-
+#: Fixed, and kept as a record: hdaqp leaked level 1 on unitree_h1 by up to 1.6e-6 (DAQP's
+#: rho_soft 1e-6 biased the soft levels and with them its active bounds); rho_soft 1e-8 and
+#: the polish to the exact optimum of its active set (diffik.hdaqp.polish) brought it to
+#: 5e-11 (tests/test_hdaqp_exact.py keeps the captured step).
 #: Known defects, found by these tests (strict: a fix makes them fail, remove the entry).
-KNOWN: dict[tuple[str, str], str] = {
-    ("unitree_h1", "hdaqp"): H1_HDAQP,
-}
+KNOWN: dict[tuple[str, str], str] = {}
 
 
 def cases() -> list[object]:
@@ -267,12 +257,7 @@ def test_closed_loop_on_a_real_robot(name: str, solver: str) -> None:
 
 @pytest.mark.parametrize(
     "name",
-    [
-        pytest.param(n, marks=[pytest.mark.xfail(strict=True, reason=H1_HDAQP)])
-        if n == "unitree_h1"
-        else n
-        for n in ROBOTS
-    ],
+    [n for n in ROBOTS],
 )
 def test_closed_form_is_strict_and_matches_hdaqp_without_limits(name: str) -> None:
     """The closed form refuses limits: without them, at states of a closed-form loop, level
