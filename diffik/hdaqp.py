@@ -292,8 +292,11 @@ POLISH_RCOND = 1e-10
 #: Most primal active-set steps of :func:`polish` (each adds the hard row that blocked).
 POLISH_ROUNDS = 64
 
-#: Hard-row slack [rad] a polished step may use before it is rejected.
-POLISH_FEASIBLE_TOL = 1e-9
+#: Hard-row slack [rad] a DAQP or polished step may use before it is solved again or
+#: rejected. 1e-11, not 1e-9: at dt = 1 ms a slack of 1e-9 rad is 1e-6 rad/s over a
+#: velocity limit (measured 6.3e-7 rad/s on the seed's planar3 run at 1e-9, 4.5e-8 at
+#: 1e-10, 2.2e-15 at 1e-11, with the same median step time).
+POLISH_FEASIBLE_TOL = 1e-11
 
 
 #: Level residuals [task units] of the polished and DAQP's steps closer than this
