@@ -41,6 +41,10 @@ ORDER = (
 #: Module-level names that are mutable on purpose (not caches): the backend registry,
 #: filled once at import by each backend module's ``register`` call.
 REGISTRIES = {("diffik.solve.registry", "_BACKENDS")}
+#: Memoized functions kept on purpose: the robot benchmark's Menagerie models (a compile
+#: of a humanoid takes a large part of a second; the benchmark reads them, the library
+#: never calls it). Everything else keeps its state in the object that reuses it.
+MEMOIZED = {("diffik.bench.robots", "_load")}
 
 
 def _modules() -> dict[str, Path]:
@@ -193,7 +197,7 @@ def test_no_module_level_cache() -> None:
     found = {(module, name) for module, path in MODULES.items() for name in _mutable_globals(path)}
     assert found == REGISTRIES, f"module-level mutable state: {sorted(found - REGISTRIES)}"
     cached = {(m, f) for m, path in MODULES.items() for f in _cached_functions(path)}
-    assert not cached, f"memoized functions (a module-level cache): {sorted(cached)}"
+    assert cached == MEMOIZED, f"memoized functions (a module-level cache): {sorted(cached)}"
 
 
 def test_the_cache_check_can_fail(tmp_path: Path) -> None:

@@ -96,22 +96,32 @@ SOLVERS: dict[str, SolverSpec] = {
     # 1e-13 (default 3.7e-11): flag 3 on humanoid steps otherwise
     # (diffik.solve.backends.hdaqp notes;
     # unitree_g1 with feet+CoM, palms, posture: 493 of 1000 loop steps failed, then 0).
+    # rho_soft 1e-8 (default 1e-6): DAQP's soft levels trade their residual against the
+    # lower ones by about rho_soft; with the polish (diffik.solve.backends.hdaqp notes) the robot
+    # benchmark's level-1 drift went from 1.1e-6 (unitree_h1) and 3.5e-6 (aloha) to
+    # below 1e-10 on all four robots, 0 failed steps of 3600 (unitree_g1 had 55 flag-3
+    # steps in 900 with the retry at 1e-8; the retry is now 1e-7).
     "hdaqp": SolverSpec(
-        {"primal_tol": 1e-10, "sing_tol": 1e-13},
+        {"primal_tol": 1e-10, "sing_tol": 1e-13, "rho_soft": 1e-8},
         1e-7,
         True,
-        "free 2.1e-9, limits 7.5e-10, arm 0/320; property 1.4e-8, 0/600",
+        "free 1.5e-8, limits 2.5e-12, arm 0/320; robots: level-1 drift <= 1e-10, 0/3600 failed",
     ),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
     # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a
     # 6-link arm at its velocity limit), hence 1e-6; a tighter primal_tol makes it call
-    # feasible degenerate level QPs infeasible (1e-10: 27 of 320 arm steps, 1e-8: 13).
+    # feasible degenerate level QPs infeasible (1e-10: 27 of 320 arm steps, 1e-8: 13; both
+    # at regularization 1e-9).
     # With the cascade's default regularization 1e-9 it also called 2 of 300 random box
     # hierarchies' level 2 infeasible ("no solution found": a degenerate vertex, z = 0
     # feasible, Hessian eigenvalues 1e-8); regularization 1e-7: 0 of 600, the level
     # residuals within 1.4e-6 of the lexicographic reference (property test), limits 1.9e-7.
+    # primal_tol 1e-8 (with regularization 1e-7): at the default 1e-6 a unitree_g1 loop
+    # step (tests/test_real_robots.py) passed a joint 1.04e-6 rad beyond its range and
+    # the 3 rad/s velocity limit by 9.4e-5 rad/s; at 1e-8: 9.6e-9 rad and 6e-7 rad/s, the
+    # figures below unchanged (solver_accuracy.py: 0 failures, arm 0/320; property 0/600).
     "daqp": SolverSpec(
-        {"regularization": 1e-7},
+        {"regularization": 1e-7, "primal_tol": 1e-8},
         1e-6,
         True,
         "free 5.7e-13, limits 1.9e-7, arm 0/320, violations 1.3e-7; property 1.4e-6, 0/600",
@@ -151,8 +161,10 @@ SOLVERS: dict[str, SolverSpec] = {
             "static_regularization_constant": 1e-12,
         },
         1e-6,
-        True,
-        "free 5.9e-13, limits 1.9e-9, arm 0/320; property 1.9e-8, 0/600",
+        False,
+        "free 5.9e-13, limits 1.9e-9, arm 0/320; property 1.9e-8, 0/600; not tight: on"
+        " unitree_g1's first step (feet+CoM, palms, posture) it stops 'AlmostSolved' on level"
+        " 2 (static regularization 1e-10 or 1e-8: level 3 or 1; tests/test_real_robots.py)",
     ),
     # PIQP at eps 1e-10 misses the lexicographic optimum of the property test by up to
     # 2.8e-5 (level 2 of 600 random box hierarchies, tests/test_cascade_property.py);

@@ -39,13 +39,37 @@ Two causes were found, both fixed here:
   that fails is now retried once from a cold start (a fresh ``daqp.solve``) and the
   workspace is rebuilt at the next call, before :class:`~diffik.exceptions.SolverFailure`
   names the flag (:data:`FLAG_NAMES`).
-- *What is left.* With the box limits as DAQP's simple bounds (a floating base whose
-  hinges alone are limited) about 3 G1 steps in 1000 still stop at flag 3 whatever the
-  ``sing_tol``, the iteration or cycling limits; a smaller ``rho_soft`` (DAQP's weight
-  of the soft levels' regularization: 1e-7 or 1e-8 against its 1e-6) solves them, so a
-  cold solve that stops at flag 3 gets one more try with ``rho_soft =``
-  :data:`RETRY_RHO_SOFT` (less bias, worse conditioned: a retry only, not the default).
-  The default solver then falls back to the cascade (:mod:`diffik.solve.fallback`) if needed.
+- *The soft levels' weight.* With the box limits as DAQP's simple bounds (a floating
+  base whose hinges alone are limited) some G1 steps still stop at flag 3 whatever the
+  ``sing_tol``, the iteration or cycling limits, at one ``rho_soft`` (DAQP's weight of
+  the soft levels' regularization) and not at another: the table's 1e-8 stops on
+  ``tests/data/g1_bench_flag3.npz`` (the robot benchmark's unitree_g1, where the
+  earlier retry at 1e-8 left 55 of 900 steps failed), 1e-7 solves it; DAQP's 1e-6 stops
+  on ``tests/data/g1_box_rho.npz``, 1e-8 solves it. A cold solve that stops at flag 3
+  gets one more try with ``rho_soft =`` :data:`RETRY_RHO_SOFT`; then the flag is named
+  and the default solver falls back to the cascade (:mod:`diffik.solve.fallback`).
+
+**Exactness (strict priorities).** DAQP meets a soft level only up to a bias of about
+``rho_soft`` times the gradients of what comes after it, and it picks its working set
+with that bias: on Menagerie's unitree_h1 (``tests/data/h1_bench_leak.npz``), at DAQP's
+``rho_soft`` 1e-6, it left level 1 (feet and CoM) at 2.2e-6 with no bound active, where
+three active bounds reach 2e-14, to meet the hands better; over the robot benchmark the
+lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). Two fixes:
+
+- the table's ``rho_soft`` is 1e-8: the bias and the wrong working sets mostly go (H1:
+  7.5e-7 of drift left); its conditioning is worse: an answer over the limits (5.3e-8
+  on a 20-link arm) is solved again at DAQP's 1e-6 (:data:`DAQP_RHO_SOFT`);
+- :func:`polish`: from DAQP's answer, the exact lexicographic optimum of its working set
+  (the null-space recursion), with primal active-set steps when a bound blocks, kept
+  only if it is feasible and lexicographically no worse. Skipped when every level above
+  the last is met (:func:`_met_above_last`: nothing to trade). Measured over the four
+  robots' benchmark runs (5 x 180 steps each): level-1 drift <= 1e-10 on every robot
+  (H1 9.9e-11, aloha 4.6e-11, G1 5.0e-11, iiwa 1.2e-17), 0 failed steps; the ALOHA LookAtTask
+  levels of ``tests/test_mink_tasks.py`` now within the tolerance 1e-7. ``exact=False``
+  returns DAQP's answer as is.
+
+A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
+and from a poor point (planar3 at ``iter_limit=1``) it stayed 3e-4 above level 1's optimum.
 
 Damping: a damped level would have to be damped relative to the higher
 levels' step, which a single lexicographic call cannot express; ``damping > 0``
@@ -54,13 +78,16 @@ is accepted only through the cascade and the closed form (here it is refused).
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import daqp
 import numpy as np
+import scipy.linalg.lapack as lapack
 
 from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
+from ...hqp.linalg import svd
 from ..registry import register
 from .hdaqp_layout import Layout, fill
 
@@ -74,8 +101,11 @@ SUCCESS = (1, 2)
 #: the levels before it was returned (csrc/src/hierarchical.c).
 CONSTRAINED_POINT = 3
 
-#: DAQP's ``rho_soft`` (default 1e-6) of the last retry after flag 3 (module notes).
-RETRY_RHO_SOFT = 1e-8
+#: DAQP's ``rho_soft`` of the retry after flag 3 (module notes; the table's is 1e-8).
+RETRY_RHO_SOFT = 1e-7
+
+#: DAQP's own default ``rho_soft``: the re-solve of an answer over the limits.
+DAQP_RHO_SOFT = 1e-6
 
 #: DAQP's exit flags by value (include/constants.h), named in failure messages.
 FLAG_NAMES = {
@@ -92,7 +122,15 @@ FLAG_NAMES = {
     -8: "DAQP_EXIT_UNSUPPORTED",
 }
 
-__all__ = ["CONSTRAINED_POINT", "FLAG_NAMES", "SUCCESS", "flag_message", "lift", "solve_hdaqp"]
+__all__ = [
+    "CONSTRAINED_POINT",
+    "FLAG_NAMES",
+    "SUCCESS",
+    "flag_message",
+    "lift",
+    "polish",
+    "solve_hdaqp",
+]
 
 
 def flag_message(flag: int, cold: bool = False, rho: bool = False) -> str:
@@ -136,6 +174,7 @@ def solve_hdaqp(
     solver: str = "hdaqp",
     damping: float = 0.0,
     reuse: bool = True,
+    exact: bool = True,
     **settings: Any,
 ) -> np.ndarray:
     """Solve ``hierarchy`` with one DAQP solve of the whole hierarchy.
@@ -148,6 +187,8 @@ def solve_hdaqp(
             through the layout's ``daqp.Model`` kept there, updated in place each call
             (see :func:`_solve_with_model`); ``False``, or a one-off hierarchy: a fresh
             ``daqp.solve`` call.
+        exact: polish DAQP's answer (:func:`polish`, module notes); ``False``: DAQP's
+            answer as is.
         settings: DAQP settings (``primal_tol``, ``iter_limit``, ...), passed untouched.
 
     Returns:
@@ -178,8 +219,8 @@ def solve_hdaqp(
                 x, flag = _solve_cold(lay, settings)
         else:
             x, flag = _solve_cold(lay, settings)
-        retried = flag == CONSTRAINED_POINT and "rho_soft" not in settings
-        if retried:  # a level's inner solve failed: once more with softer levels met closer
+        retried = flag == CONSTRAINED_POINT and settings.get("rho_soft") != RETRY_RHO_SOFT
+        if retried:  # a level's inner solve failed: once more, the soft levels weighted apart
             x, flag = _solve_cold(lay, {**settings, "rho_soft": RETRY_RHO_SOFT})
     except (TypeError, ValueError, RuntimeError) as exc:
         raise SolverFailure("hdaqp", None, f"{type(exc).__name__}: {exc}", lift(hierarchy)) from exc
@@ -187,7 +228,19 @@ def solve_hdaqp(
         if hierarchy.G.shape[0]:
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
         raise SolverFailure("hdaqp", None, flag_message(flag, warm, retried), lift(hierarchy))
-    return np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
+    dq = np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
+    if exact and settings.get("rho_soft") != DAQP_RHO_SOFT and not _feasible(hierarchy, dq):
+        # Over the limits: DAQP at a small rho_soft is worse conditioned (5.3e-8 over the
+        # box on a 20-link arm at 1e-8, cold as warm; 1.8e-10 at 1e-6). Once more at
+        # DAQP's own rho_soft, then the polish removes that one's bias.
+        x_def, flag_def = _solve_cold(lay, {**settings, "rho_soft": DAQP_RHO_SOFT})
+        if flag_def in SUCCESS:
+            dq = np.array(x_def[: hierarchy.nv], dtype=float)
+    if exact and not _met_above_last(hierarchy, dq):
+        better = polish(hierarchy, dq)
+        if better is not None:
+            return better
+    return dq
 
 
 def _solve_cold(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray, int]:
@@ -231,6 +284,214 @@ def _solve_with_model(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray
         model.update(f=lay.f, A=lay.a, bupper=lay.bu, blower=lay.bl)
     x, _, flag, _ = model.solve()
     return x, int(flag)
+
+
+#: Tolerance [rad, or the row's units] within which a hard row or a level's inequality
+#: row counts as active at DAQP's answer (DAQP holds its working set to ``primal_tol``).
+ACTIVE_TOL = 1e-9
+
+#: Relative cut-off of the singular values in the polish's null-space recursion.
+POLISH_RCOND = 1e-10
+
+#: Most primal active-set steps of :func:`polish` (each adds the hard row that blocked).
+POLISH_ROUNDS = 64
+
+#: Hard-row slack [rad] a DAQP or polished step may use before it is solved again or
+#: rejected. 1e-11, not 1e-9: at dt = 1 ms a slack of 1e-9 rad is 1e-6 rad/s over a
+#: velocity limit (measured 6.3e-7 rad/s on the seed's planar3 run at 1e-9, 4.5e-8 at
+#: 1e-10, 2.2e-15 at 1e-11, with the same median step time).
+POLISH_FEASIBLE_TOL = 1e-11
+
+
+#: Level residuals [task units] of the polished and DAQP's steps closer than this
+#: (relative above 1) count as equal in the lexicographic comparison of :func:`polish`.
+#: 1e-9 was too loose: on unitree_h1 without limits DAQP kept level 1 1.7e-10 above the
+#: optimum (a level of smallest singular value 2e-4) for a better level 2, its answer
+#: tied and was kept, 4.6e-7 from the closed form's; at 1e-11, 5.4e-8.
+POLISH_TIE = 1e-11
+
+
+#: A level whose residual norm is at most this (times ``max(1, |b|)``) counts as met:
+#: when every level above the last is met, DAQP's answer is kept without a polish.
+MET_TOL = 1e-10
+
+
+def _met_above_last(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
+    """Whether every level but the last (a single level: that one) is met at ``dq`` (to
+    :data:`MET_TOL`).
+
+    Then no soft level trades its residual against a lower one (the bias the polish
+    removes): DAQP's answer is exact up to its tolerances, the polish is skipped. The
+    last level's own bias is about ``rho_soft |dq|`` (the objective's gradient, ``H =
+    I``): 1e-10 at the table's ``rho_soft`` on these steps. A single unmet level is
+    polished: its bias against the hard rows was 2.2e-6 on unitree_h1 at ``rho_soft``
+    1e-6 (``tests/data/h1_bench_leak.npz``, level 1 alone).
+    """
+    levels = hierarchy.levels
+    for lv in levels[:-1] if len(levels) > 1 else levels:
+        r = lv.A @ dq
+        r -= lv.b
+        total = float(r @ r)
+        scale = float(lv.b @ lv.b)
+        if lv.C.shape[0]:
+            c = lv.C @ dq
+            c -= lv.d
+            np.maximum(c, 0.0, out=c)
+            total += float(c @ c)
+            scale += float(lv.d @ lv.d)
+        if total > MET_TOL * MET_TOL * max(1.0, scale):
+            return False
+    return True
+
+
+def _feasible(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
+    """Whether ``dq`` meets every hard row to :data:`POLISH_FEASIBLE_TOL`."""
+    g = hierarchy.G
+    return not g.shape[0] or float(np.max(g @ dq - hierarchy.h)) <= POLISH_FEASIBLE_TOL
+
+
+def _lexicographic(hierarchy: Hierarchy, dq: np.ndarray) -> list[float]:
+    """Per level ``|A dq - b|^2 + |max(C dq - d, 0)|^2``."""
+    out = []
+    for lv in hierarchy.levels:
+        r = lv.A @ dq - lv.b
+        s = np.maximum(lv.C @ dq - lv.d, 0.0)
+        out.append(float(r @ r + s @ s))
+    return out
+
+
+def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
+    """The exact lexicographic optimum from DAQP's answer ``dq`` on, or None.
+
+    DAQP meets the soft levels only up to a bias of about ``rho_soft |grad|`` (module
+    notes): on Menagerie's unitree_h1 and aloha the lower levels moved level 1's residual
+    by up to 3.5e-6. From ``dq`` (feasible), the hard rows active there (box bounds and
+    general rows within :data:`ACTIVE_TOL`) are held as equalities, and each level in
+    turn, its equality rows with its inequality rows violated or active at ``dq``, is
+    solved by least squares in the null space of everything before it (the recursive
+    projector through SVD, :data:`POLISH_RCOND`; what is left takes the minimum norm).
+    A primal active-set step then moves toward that point as far as the hard rows allow;
+    the row that blocks joins the active set and the levels are solved again, at most
+    :data:`POLISH_ROUNDS` times. Rows are never released, so a working set DAQP got
+    wrong in the other direction is kept (then the answer is still no worse than DAQP's).
+
+    Returns:
+        (nv,) the polished step if it satisfies every hard row to
+        :data:`POLISH_FEASIBLE_TOL` and is lexicographically no worse than ``dq`` (the
+        first level whose residual norm differs by more than :data:`POLISH_TIE` must be
+        the better), else None (keep ``dq``).
+    """
+    nv = hierarchy.nv
+    if hierarchy.box is not None:
+        lb, ub = hierarchy.box
+        general = hierarchy.general  # as hdaqp_layout.fill: None, no general rows
+        if general is None:
+            general = np.zeros(0, dtype=int)
+        g, hg = hierarchy.G[general], hierarchy.h[general]
+        at_lb = np.abs(dq - lb) <= ACTIVE_TOL * np.maximum(1.0, np.abs(lb))
+        at_ub = np.abs(dq - ub) <= ACTIVE_TOL * np.maximum(1.0, np.abs(ub))
+    else:
+        g, hg = hierarchy.G, hierarchy.h
+    on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
+    levels = []
+    for lv in hierarchy.levels:
+        a, b = lv.A, lv.b
+        if lv.C.shape[0]:
+            on = lv.C @ dq >= lv.d - ACTIVE_TOL * np.maximum(1.0, np.abs(lv.d))
+            if on.any():
+                a, b = np.vstack([a, lv.C[on]]), np.concatenate([b, lv.d[on]])
+        levels.append((a, b))
+    box = hierarchy.box is not None
+    p = dq
+    for _ in range(POLISH_ROUNDS):
+        hard_a, hard_b = g[on_g], hg[on_g]
+        if box:
+            fixed = np.flatnonzero(at_lb | at_ub)
+            if fixed.size:
+                rows = np.zeros((fixed.size, nv))
+                rows[np.arange(fixed.size), fixed] = 1.0
+                hard_a = np.vstack([hard_a, rows])
+                hard_b = np.concatenate([hard_b, np.where(at_lb[fixed], lb[fixed], ub[fixed])])
+        x = _recursion([(hard_a, hard_b), *levels], nv)
+        if not np.all(np.isfinite(x)):
+            return None
+        tol = POLISH_FEASIBLE_TOL
+        if (not g.shape[0] or float(np.max(g @ x - hg)) <= tol) and (
+            not box or float(np.max(np.maximum(lb - x, x - ub))) <= tol
+        ):
+            p = x  # the whole step: the usual case, DAQP's working set was right
+            break
+        # A primal active-set step from the feasible p toward x: stop at the first hard
+        # row that blocks (it joins the active set).
+        d = x - p
+        step, block = 1.0, ("", 0)
+        if g.shape[0]:
+            gd = g @ d
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(~on_g & (gd > 0.0), (hg - g @ p) / gd, np.inf)
+            j = int(ratio.argmin())
+            if float(ratio[j]) < step:
+                step, block = max(float(ratio[j]), 0.0), ("g", j)
+        if box:
+            free = ~(at_lb | at_ub)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lo = np.where(free & (d < 0.0), (lb - p) / d, np.inf)
+                hi = np.where(free & (d > 0.0), (ub - p) / d, np.inf)
+            for kind, r in (("lb", lo), ("ub", hi)):
+                j = int(r.argmin())
+                if float(r[j]) < step:
+                    step, block = max(float(r[j]), 0.0), (kind, j)
+        p = p + step * d
+        kind, j = block
+        if kind == "g":
+            on_g[j] = True
+        elif kind == "lb":
+            at_lb[j] = True
+        elif kind == "ub":
+            at_ub[j] = True
+        else:  # no row blocks, yet x is infeasible (rounding): keep DAQP's
+            return None
+    else:
+        if g.shape[0] and float(np.max(g @ p - hg)) > POLISH_FEASIBLE_TOL:
+            return None
+        if box and float(np.max(np.maximum(lb - p, p - ub))) > POLISH_FEASIBLE_TOL:
+            return None
+    for new, before in zip(
+        _lexicographic(hierarchy, p), _lexicographic(hierarchy, dq), strict=True
+    ):
+        new, before = math.sqrt(new), math.sqrt(before)
+        eps = POLISH_TIE * max(1.0, before)
+        if new > before + eps:
+            return None
+        if new < before - eps:
+            return p
+    return p
+
+
+def _recursion(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> np.ndarray:
+    """Lexicographic least squares of equality blocks ``(A, b)`` by the null-space
+    recursion (SVD, :data:`POLISH_RCOND`), then the minimum norm: (nv,)."""
+    x = np.zeros(nv)
+    z: np.ndarray | None = None  # basis of the null space so far (None: identity)
+    last = max((i for i, (a, _) in enumerate(blocks) if a.shape[0]), default=-1)
+    for i, (a, b) in enumerate(blocks):
+        if a.shape[0] == 0:
+            continue
+        m = a if z is None else a @ z
+        if m.shape[1] == 0:
+            break
+        if i == last:  # no null space needed after the last block: the thin SVD
+            u, s, vt, _ = lapack.dgesvd(m, compute_uv=1, full_matrices=0)
+        else:
+            u, s, vt = svd(m)
+        top = float(s[0]) if s.size else 0.0
+        rank = int(np.count_nonzero(s > POLISH_RCOND * top)) if top > 0.0 else 0
+        if rank:
+            y = vt[:rank].T @ ((u[:, :rank].T @ (b - a @ x)) / s[:rank])
+            x += y if z is None else z @ y
+        rest = vt[rank:].T
+        z = rest if z is None else z @ rest
+    return x
 
 
 register("hdaqp", solve_hdaqp)
