@@ -308,7 +308,7 @@ def backend_of(solver: str) -> str:
     """``"hdaqp"``, ``"closed-form"`` or ``"cascade"`` for an available solver name."""
     if solver in ("hdaqp", "closed-form"):
         return solver
-    if solver in _qp_names():
+    if solver in qpsolvers.available_solvers:  # (no copy: called at every solve)
         return "cascade"
     raise UnknownSolver(solver, available_solvers())
 
