@@ -78,7 +78,7 @@ from .solve.api import (
 )
 from .solve.ik_solver import IKSolver
 from .tasks import JointTargetTask, VelocityTask
-from .tasks.inequality import HalfPlaneTask, JointRangeTask
+from .tasks.inequality import HalfPlaneTask, JointRangeTask, StepCollisionAvoidanceLimit
 
 __all__ = [
     "SEED_SETTINGS",
@@ -113,6 +113,7 @@ __all__ = [
     "SolverFailure",
     "Stack",
     "StackMismatch",
+    "StepCollisionAvoidanceLimit",
     "StepRecord",
     "TargetNotSet",
     "TargetSample",

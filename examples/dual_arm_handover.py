@@ -2,7 +2,8 @@
 
 ALOHA's standard dual stack (``diffik.make_stack``): level 1 the left gripper's pose,
 level 2 the right gripper's, level 3 posture, and a hard
-``mink.CollisionAvoidanceLimit`` between every collidable geom of one arm and the
+``diffik.StepCollisionAvoidanceLimit`` (mink's, its bound on the step) between every
+collidable geom of one arm and the
 other's. Both grippers are sent to the same handover point between them, orientations
 held: they cannot both get there. The left one does (level 1); the right one comes as
 close as the collision limit lets it (level 2).
@@ -50,7 +51,7 @@ def body(run: _common.Run) -> None:
     for _ in range(n):
         result = solver.solve(configuration)  # the velocity and a report of the step
         configuration.integrate_inplace(result.v, DT)
-        active += "CollisionAvoidanceLimit" in result.active_limits
+        active += type(collision).__name__ in result.active_limits
         e = stack.errors(configuration)
         errors.append([e[first][0], e[second][0]])
         distance.append(arm_distance(model, configuration.data, collision.geom_id_pairs))

@@ -25,7 +25,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 LIMITS = {
     "humanoid": ["ConfigurationLimit", "VelocityLimit"],
     "arm": ["ConfigurationLimit", "VelocityLimit"],
-    "dual": ["CollisionAvoidanceLimit", "ConfigurationLimit", "VelocityLimit"],
+    "dual": ["ConfigurationLimit", "StepCollisionAvoidanceLimit", "VelocityLimit"],
 }
 
 

@@ -94,7 +94,8 @@ def test_dual_arm_handover(tmp_path: Path) -> None:
     assert second[1] < second[0]
     assert second[1] > 10 * first[1]  # level 2 cannot follow: the collision limit
     assert fig["collision_active_steps"] > 0
-    assert fig["min_arm_distance"] > 0.0  # the arms never touch
+    # the arms keep the stack's 10 mm (diffik.StepCollisionAvoidanceLimit), to linearization
+    assert fig["min_arm_distance"] > 0.01 - 1e-5
 
 
 def test_arm_circle_with_limits(tmp_path: Path) -> None:

@@ -2,7 +2,7 @@
 
 For unitree_g1 and unitree_h1 (humanoid stack: feet and CoM, then the hands' positions,
 then posture), kuka_iiwa_14 (arm stack: the attachment site's pose, then posture) and
-aloha (dual stack: one gripper, the other, posture; a ``mink.CollisionAvoidanceLimit``
+aloha (dual stack: one gripper, the other, posture; a ``diffik.StepCollisionAvoidanceLimit``
 between the arms), with the stack's ``ConfigurationLimit`` and 3 rad/s ``VelocityLimit``:
 
 - :data:`GOALS` random reachable goals (seeded ``numpy.random.default_rng``): the goal

@@ -144,6 +144,17 @@ CASES: list[tuple[str, Call, type[Exception], str]] = [
      r"margin 4 leaves no range for joint 'joint1' \(range \[-3.5, 3.5\]\): expected margin < 3.5"),
     ("JointRangeTask", lambda w: diffik.JointRangeTask(w.model, -0.1), E,
      r"margin must be non-negative and finite \[rad\], got -0.1"),
+    ("StepCollisionAvoidanceLimit", lambda w: diffik.StepCollisionAvoidanceLimit(
+        w.model, [(["link1"], ["link3"])], gain=2.0), E, r"gain must be in \(0, 1\], got 2.0"),
+    ("StepCollisionAvoidanceLimit", lambda w: diffik.StepCollisionAvoidanceLimit(
+        w.model, [(["link1"], ["link3"])], minimum_distance_from_collisions=-0.01), E,
+     r"minimum_distance_from_collisions must be non-negative and finite \[m\], got -0.01"),
+    ("StepCollisionAvoidanceLimit", lambda w: diffik.StepCollisionAvoidanceLimit(
+        w.model, [(["link1"], ["link3"])], 0.5, 0.02, 0.01), E,
+     r"collision_detection_distance \(0.01 m\) must exceed minimum_distance_from_collisions"),
+    ("StepCollisionAvoidanceLimit", lambda w: diffik.StepCollisionAvoidanceLimit(
+        w.model, [(["nope"], ["link1"])]), E,
+     r"StepCollisionAvoidanceLimit: geom 'nope' does not exist in the model"),
     # The hierarchy.
     ("build_hierarchy", lambda w: diffik.build_hierarchy(w.cfg, [], 0.01), E,
      r"levels must be a non-empty sequence of levels \(each a list of tasks\), got \[\]"),

@@ -122,7 +122,7 @@ def test_dual_arm_stack_on_aloha_keeps_the_arms_apart() -> None:
     assert types(stack) == [["FrameTask"], ["FrameTask"], ["PostureTask"]]
     assert stack.level_names == ["left/gripper", "right/gripper", "posture"]
     names = [type(lim).__name__ for lim in stack.limits]
-    assert names == ["ConfigurationLimit", "VelocityLimit", "CollisionAvoidanceLimit"]
+    assert names == ["ConfigurationLimit", "VelocityLimit", "StepCollisionAvoidanceLimit"]
     assert len(stack.limits[1].indices) == model.nv == 16  # 12 hinges, 4 finger slides
     collision = stack.limits[2]
     assert collision.minimum_distance_from_collisions == 0.01
@@ -132,6 +132,63 @@ def test_dual_arm_stack_on_aloha_keeps_the_arms_apart() -> None:
         assert arms == {"left", "right"}, (a, b)
     swapped = diffik.make_stack(model, "dual", "right/gripper,left/gripper")
     assert swapped.level_names[:2] == ["right/gripper", "left/gripper"]
+
+
+def _handover(model: mujoco.MjModel, limit_type: type) -> tuple[float, Any, Any]:
+    """Both grippers sent to one point (the handover example): the closest the arms come
+    [m], and the limit and configuration at the first step where a pair was watched."""
+    stack = diffik.dual_arm_stack(model, gain=0.1)
+    step_limit = stack.limits[-1]
+    left = sorted({int(a) for a, _ in step_limit.geom_id_pairs})
+    right = sorted({int(b) for _, b in step_limit.geom_id_pairs})
+    collision = limit_type(
+        model,
+        [(left, right)],
+        minimum_distance_from_collisions=step_limit.minimum_distance_from_collisions,
+        collision_detection_distance=step_limit.collision_detection_distance,
+    )
+    same = {tuple(map(int, p)) for p in collision.geom_id_pairs}
+    assert same == {tuple(map(int, p)) for p in step_limit.geom_id_pairs}
+    limits = [*stack.limits[:-1], collision]
+    cfg = diffik.home_configuration(model)
+    stack.hold(cfg)
+    first, second = stack.goals
+    targets = [stack.goals[name].transform_target_to_world for name in (first, second)]
+    assert all(t is not None for t in targets)
+    meet = (targets[0].translation() + targets[1].translation()) / 2  # type: ignore[union-attr]
+    for name in (first, second):
+        stack.set_goal(name, position=meet + np.array([0.0, 0.0, 0.1]))
+    solver = diffik.IKSolver(model, stack.levels, DT, "hdaqp", limits)
+    closest, seen = np.inf, None
+    fromto = np.zeros(6)
+    for _ in range(150):
+        if seen is None and np.isfinite(collision.compute_qp_inequalities(cfg, DT).h).any():
+            seen = (collision, mink.Configuration(model, cfg.q.copy()))
+        cfg.integrate_inplace(solver.solve_v(cfg), DT)
+        d = min(
+            mujoco.mj_geomDistance(model, cfg.data, a, b, 0.2, fromto)
+            for a, b in collision.geom_id_pairs
+        )
+        closest = min(closest, d)
+    assert seen is not None
+    return closest, seen[0], seen[1]
+
+
+def test_the_step_collision_limit_keeps_the_minimum_distance_where_minks_crosses_it() -> None:
+    """mink's bound ``a (d - d_min) / dt`` on the step lets ALOHA's arms cross d_min = 10 mm
+    within a step at dt = 0.01; the stack's bound ``a (d - d_min)`` keeps it (to the
+    linearization, 1e-5 m), and its rows are mink's with h multiplied by dt."""
+    model = robot("aloha")
+    ours, limit, cfg = _handover(model, diffik.StepCollisionAvoidanceLimit)
+    theirs, _, _ = _handover(model, mink.CollisionAvoidanceLimit)
+    print(f"closest approach: step limit {ours * 1e3:.3f} mm, mink's {theirs * 1e3:.3f} mm")
+    assert ours > 0.01 - 1e-5
+    assert theirs < 0.005
+    plain = mink.CollisionAvoidanceLimit.compute_qp_inequalities(limit, cfg, DT)
+    step = limit.compute_qp_inequalities(cfg, DT)
+    assert plain.h is not None and step.h is not None
+    np.testing.assert_array_equal(step.G, plain.G)
+    np.testing.assert_array_equal(step.h, plain.h * DT)
 
 
 @pytest.mark.parametrize("name", ["unitree_g1", "unitree_h1", "kuka_iiwa_14", "aloha", "arm7"])

@@ -14,7 +14,7 @@ unitree_h1        humanoid     the same with the wrists
 kuka_iiwa_14      arm          attachment_site pose / posture; the pose of FK of a random
                                in-range configuration near home
 aloha             dual         left gripper pose / right gripper pose / posture, with
-                               ``CollisionAvoidanceLimit``; both poses from one random
+                               ``StepCollisionAvoidanceLimit``; both poses from one random
                                configuration near ``neutral_pose``
 ================  ===========  ===================================================================
 

@@ -8,7 +8,7 @@ its hard ``limits``, ready for :func:`diffik.solve_ik`, :class:`diffik.IKSolver`
 
 - :func:`arm_stack`: level 1 the end-effector pose (6-D ``FrameTask``), level 2 posture.
 - :func:`dual_arm_stack`: level 1 one gripper's pose, level 2 the other's, level 3
-  posture; a ``mink.CollisionAvoidanceLimit`` keeps the two arms apart.
+  posture; a collision-avoidance limit keeps the two arms apart.
 - :func:`humanoid_stack`: level 1 both feet (6-D each) and the centre of mass held,
   level 2 the hands' positions, level 3 posture of the actuated joints (the floating
   base is free: zero posture cost on the free joint's 6 dofs).
@@ -41,6 +41,7 @@ import numpy as np
 
 from ..exceptions import InvalidInput, StackMismatch
 from ..scenes import has_velocity_limits, velocity_limit
+from ..tasks.inequality import StepCollisionAvoidanceLimit
 from ..validate import check_gain
 from .stack import ScaledTask, Stack
 from .stack_frames import (
@@ -188,8 +189,10 @@ def dual_arm_stack(
 
     The arms are found from the two frames: each arm is the subtree below the frames'
     lowest common ancestor (ALOHA: ``left/base_link`` and ``right/base_link``). The hard
-    limit ``mink.CollisionAvoidanceLimit`` watches every pair of collidable geoms
-    (``contype`` or ``conaffinity`` non-zero) of one arm against the other.
+    limit :class:`diffik.StepCollisionAvoidanceLimit` (mink's collision avoidance, its
+    bound written for the step: one step closes at most a fraction of the margin above
+    ``min_distance``) watches every pair of collidable geoms (``contype`` or
+    ``conaffinity`` non-zero) of one arm against the other.
 
     Args:
         model: the model.
@@ -232,7 +235,7 @@ def dual_arm_stack(
     if collision:
         pairs = [(subtree_geoms(model, roots[0]), subtree_geoms(model, roots[1]))]
         limits.append(
-            mink.CollisionAvoidanceLimit(
+            StepCollisionAvoidanceLimit(
                 model,
                 pairs,
                 minimum_distance_from_collisions=min_distance,

@@ -7,8 +7,14 @@ formula each gives the level; the tasks diffik adds to mink's are
 reads frames and parses axes for them.
 """
 
-from .inequality import HalfPlaneTask, JointRangeTask
+from .inequality import HalfPlaneTask, JointRangeTask, StepCollisionAvoidanceLimit
 from .joint_target import JointTargetTask
 from .velocity import VelocityTask
 
-__all__ = ["HalfPlaneTask", "JointRangeTask", "JointTargetTask", "VelocityTask"]
+__all__ = [
+    "HalfPlaneTask",
+    "JointRangeTask",
+    "JointTargetTask",
+    "StepCollisionAvoidanceLimit",
+    "VelocityTask",
+]

@@ -149,3 +149,66 @@ class JointRangeTask(mink.ConfigurationLimit):
 
     def __repr__(self) -> str:
         return f"JointRangeTask(margin={self.margin:g}, gain={self.gain})"
+
+
+class StepCollisionAvoidanceLimit(mink.CollisionAvoidanceLimit):
+    r"""mink's collision avoidance with its bound written for the step ``dq``, not ``dq / dt``.
+
+    For each watched geom pair closer than the detection distance, at distance ``d`` with
+    contact normal ``n``, ``mink.CollisionAvoidanceLimit`` gives the row
+
+    .. math::  -n^T (J_1 - J_2)\, \Delta q \le a (d - d_{min}) / dt + r
+
+    on the step ``Delta q = v dt`` [m]: one step may close ``a / dt`` times the margin, so
+    for ``dt < a`` a pair can cross ``d_min`` within one step (measured on ALOHA's dual
+    stack at dt = 0.01 s: the arms 0.6 mm apart with ``d_min`` = 10 mm). This subclass
+    multiplies mink's bound by ``dt``,
+
+    .. math::  -n^T (J_1 - J_2)\, \Delta q \le a (d - d_{min}) + r\, dt,
+
+    so one step closes at most the fraction ``a`` (``gain``, in (0, 1]) of the margin: the
+    discrete velocity damper, as ``mink.ConfigurationLimit`` bounds a joint's approach to
+    its range. Every argument is mink's (``geom_pairs``, ``gain``,
+    ``minimum_distance_from_collisions``, ``collision_detection_distance``,
+    ``bound_relaxation`` [m/s]).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        geom_pairs: Sequence[tuple[Sequence[int | str], Sequence[int | str]]],
+        gain: float = 0.85,
+        minimum_distance_from_collisions: float = 0.005,
+        collision_detection_distance: float = 0.01,
+        bound_relaxation: float = 0.0,
+    ):
+        gain = check_gain(gain, low_open=True)
+        low = check_scalar(
+            minimum_distance_from_collisions,
+            "minimum_distance_from_collisions",
+            "non-negative and finite [m]",
+            nonneg=True,
+        )
+        high = check_scalar(
+            collision_detection_distance,
+            "collision_detection_distance",
+            "non-negative and finite [m]",
+            nonneg=True,
+        )
+        if not high > low:
+            raise InvalidInput(
+                f"collision_detection_distance ({high!r} m) must exceed "
+                f"minimum_distance_from_collisions ({low!r} m)"
+            )
+        try:
+            super().__init__(model, geom_pairs, gain, low, high, bound_relaxation)
+        except mink.exceptions.MinkError as exc:
+            raise InvalidInput(f"StepCollisionAvoidanceLimit: {exc}") from exc
+
+    def compute_qp_inequalities(
+        self, configuration: mink.Configuration, dt: float
+    ) -> mink.Constraint:
+        con = super().compute_qp_inequalities(configuration, dt)
+        if con.h is None:
+            return con
+        return mink.Constraint(G=con.G, h=np.asarray(con.h) * dt)
