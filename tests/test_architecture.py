@@ -14,6 +14,7 @@ The stages (folders) of the data flow must be imported in one direction only:
 from __future__ import annotations
 
 import ast
+import importlib
 from pathlib import Path
 
 import diffik
@@ -45,6 +46,10 @@ REGISTRIES = {("diffik.solve.registry", "_BACKENDS")}
 #: of a humanoid takes a large part of a second; the benchmark reads them, the library
 #: never calls it). Everything else keeps its state in the object that reuses it.
 MEMOIZED = {("diffik.bench.robots", "_load")}
+#: Per-object memos (``setattr(obj, NAME, ...)``): the box layout a limit's plan and a list
+#: of limits' stack, kept on the limit objects themselves, checked against the model
+#: (:mod:`diffik.hqp.box_limits`). Any other ``setattr`` in the package fails the test.
+PER_OBJECT = {("diffik.hqp.box_limits", "PLAN_ATTR"), ("diffik.hqp.box_limits", "STACK_ATTR")}
 
 
 def _modules() -> dict[str, Path]:
@@ -198,6 +203,35 @@ def test_no_module_level_cache() -> None:
     assert found == REGISTRIES, f"module-level mutable state: {sorted(found - REGISTRIES)}"
     cached = {(m, f) for m, path in MODULES.items() for f in _cached_functions(path)}
     assert cached == MEMOIZED, f"memoized functions (a module-level cache): {sorted(cached)}"
+
+
+def _setattr_names(path: Path) -> list[str]:
+    """The attribute argument of every ``setattr(obj, name, value)`` call (its source)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id == "setattr"
+        ):
+            out.append(ast.unparse(node.args[1]) if len(node.args) > 1 else "")
+    return out
+
+
+def test_memos_are_per_object() -> None:
+    """The only memos are attributes of the objects reused (limits), named by a module-level
+    string constant, never a container at module level."""
+    found = {(m, name) for m, path in MODULES.items() for name in _setattr_names(path)}
+    assert found == PER_OBJECT, f"setattr outside the per-object memos: {sorted(found)}"
+    for module, name in PER_OBJECT:
+        value = getattr(importlib.import_module(module), name)
+        assert isinstance(value, str) and value.startswith("_diffik_"), (module, name, value)
+
+
+def test_the_setattr_check_can_fail(tmp_path: Path) -> None:
+    source = tmp_path / "m.py"
+    source.write_text("CACHE = 'x'\ndef f(o):\n    setattr(o, CACHE, 1)\n")
+    assert _setattr_names(source) == ["CACHE"]
 
 
 def test_the_cache_check_can_fail(tmp_path: Path) -> None:

@@ -18,7 +18,7 @@ from hqp_helpers import relative_error, seed_levels
 
 import diffik
 import diffik.solve.backends.hdaqp_layout as layout
-from diffik.hqp.box_limits import BoxBuffers, box_stack
+from diffik.hqp.box_limits import PLAN_ATTR, STACK_ATTR, BoxBuffers, box_stack
 from diffik.hqp.problem import Hierarchy
 from diffik.solve.backends.hdaqp import lift
 from diffik.solve.registry import tolerance
@@ -138,3 +138,40 @@ def test_box_bounds_in_place_equal_minks_rows() -> None:
         pytest.raises(diffik.InvalidInput, match=r"the configuration q must be finite"),
     ):
         out.fill(q, 0.01)
+
+
+def test_box_plan_memo_is_per_limit_and_per_model() -> None:
+    """The box layout is memoized on the limits themselves (no module-level cache): the same
+    stack for the same limits and model, a new one for another model object, another list,
+    or a limit whose values changed (then still equal to mink's rows)."""
+    model = diffik.load_scene("arm7")
+    config, velocity = mink.ConfigurationLimit(model, gain=0.7), diffik.velocity_limit(model)
+    limits = [config, velocity]
+    stack = box_stack(limits, model)
+    assert stack is not None
+    assert box_stack(list(limits), model) is stack  # a new list of the same limit objects
+    memo = getattr(config, PLAN_ATTR)
+    assert memo.model is model and memo.plan is stack.plans[0]
+    assert getattr(velocity, PLAN_ATTR).plan is stack.plans[1]
+    assert getattr(config, STACK_ATTR).stack is stack and not hasattr(velocity, STACK_ATTR)
+    other = diffik.load_scene("arm7")  # equal sizes, another object: laid out anew
+    assert box_stack(limits, other) is not stack
+    swapped = box_stack([velocity, config], model)
+    assert swapped is not None and swapped.names == ("VelocityLimit", "ConfigurationLimit")
+    # Another limit object of the same kind keeps its own memo.
+    twin = mink.ConfigurationLimit(model, gain=0.7)
+    twin_stack = box_stack([twin, velocity], model)
+    assert twin_stack is not None and twin_stack is not box_stack(limits, model)
+    assert getattr(twin, PLAN_ATTR) is not getattr(config, PLAN_ATTR)
+    # Values changed on the limit: a new plan, whose rows are mink's.
+    config.gain = 0.3
+    velocity.limit = 0.5 * velocity.limit
+    changed = box_stack(limits, model)
+    assert changed is not None and changed is not stack
+    cfg = mink.Configuration(model)
+    q = np.linspace(-0.5, 0.5, model.nq)
+    cfg.update(q)
+    out = BoxBuffers(changed)
+    out.fill(q, 0.01)
+    h_ref = np.concatenate([lim.compute_qp_inequalities(cfg, 0.01).h for lim in limits])
+    np.testing.assert_allclose(out.h, h_ref, rtol=1e-14, atol=1e-15)

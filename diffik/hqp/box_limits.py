@@ -18,6 +18,19 @@ none of them covers) is reported too, so DAQP can take it as simple bounds.
 :class:`BoxBuffers` writes ``h``, ``lb`` and ``ub`` in place with a handful of numpy
 calls, on the union of the limited dofs. Their values equal mink's to round-off (checked
 by the tests). :mod:`diffik.hqp.hard_rows` uses them for any list of limits.
+
+**Per-object memo.** A functional call (:func:`diffik.solve_ik`) builds a throwaway
+builder every call, with the same limit objects; so that it does not lay the box out
+cold each time, the plan of a limit is kept **on that limit** (the attribute
+:data:`PLAN_ATTR`, a :class:`_PlanMemo`) and the stack of a list of limits on its first
+limit (:data:`STACK_ATTR`, a :class:`_StackMemo` holding the limits themselves). A memo
+is used only when it was made for the very same model object (``is``) and, for a plan,
+when the limit's own values it was made from (type, gain, bounds, velocity limits,
+indices, projection matrix) are unchanged byte for byte; a stack only when every limit
+of the list is the very same object and its plan the very same memoized plan. Anything
+else makes the plan or the stack anew (and replaces the memo). Nothing is kept at
+module level: a memo lives and dies with its limit. A :class:`BoxStack` is not written
+after it is made (only its ``base``, replaced whole), so builders may share it.
 """
 
 from __future__ import annotations
@@ -35,12 +48,26 @@ from ..exceptions import InvalidInput
 from .limit_models import check_limit_model
 from .rows import entry_name
 
-__all__ = ["NO_BOUND", "BoxBuffers", "BoxStack", "box_stack", "plan_of", "stack_of"]
+__all__ = [
+    "NO_BOUND",
+    "PLAN_ATTR",
+    "STACK_ATTR",
+    "BoxBuffers",
+    "BoxStack",
+    "box_stack",
+    "plan_of",
+    "stack_of",
+]
 
 #: The bound of a dof no limit bounds, ``lb = -NO_BOUND``, ``ub = NO_BOUND`` [rad or m]:
 #: DAQP's own infinity. Not ``inf``: DAQP returned NaN steps on a reused workspace with
 #: infinite simple bounds (a floating base, 3 levels, measured), never with 1e30.
 NO_BOUND = 1e30
+
+#: The attribute of a limit holding its memoized box plan (:class:`_PlanMemo`).
+PLAN_ATTR = "_diffik_box_plan"
+#: The attribute of a list's first limit holding the memoized stack (:class:`_StackMemo`).
+STACK_ATTR = "_diffik_box_stack"
 
 
 @dataclass(frozen=True)
@@ -95,18 +122,75 @@ def _qpos_of_dofs(model: Any, dofs: np.ndarray) -> np.ndarray:
     return np.asarray(model.jnt_qposadr[jnt] + (dofs - model.jnt_dofadr[jnt]), dtype=int)
 
 
+@dataclass(frozen=True)
+class _PlanMemo:
+    """A limit's box plan (or ``None``: not a box limit), for ``model`` and ``key``."""
+
+    model: Any
+    key: tuple[Any, ...]
+    plan: _BoxPlan | None
+
+
+@dataclass(frozen=True)
+class _StackMemo:
+    """The stack of ``limits`` (their plans ``plans``) on ``model``."""
+
+    model: Any
+    limits: tuple[Any, ...]
+    plans: tuple[_BoxPlan, ...]
+    stack: BoxStack
+
+
+def _bytes(value: Any) -> bytes | None:
+    return None if value is None else np.asarray(value).tobytes()
+
+
+def _key(limit: Any, kind: type) -> tuple[Any, ...]:
+    """What a box plan of ``limit`` is made from, as comparable values."""
+    proj = getattr(limit, "projection_matrix", None)
+    head = (kind, _bytes(getattr(limit, "indices", None)), _bytes(proj))
+    if kind is mink.ConfigurationLimit:
+        return (
+            *head,
+            limit.model,
+            float(limit.gain),
+            len(limit._ball_qposadr),
+            _bytes(limit.upper),
+            _bytes(limit.lower),
+        )
+    if kind is mink.VelocityLimit:
+        return (*head, _bytes(limit.limit))
+    return (kind,)
+
+
 def plan_of(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan | None:
     """The box plan of ``limit``, or ``None`` when it is not a known box limit.
+
+    Memoized on the limit (:data:`PLAN_ATTR`) for ``model`` and the limit's current values.
 
     Raises:
         InvalidInput: the limit was built on a model of other sizes.
     """
     check_limit_model(limit, model, where)
-    plan = None
     kind = type(limit)
+    key = _key(limit, kind)
+    memo = getattr(limit, PLAN_ATTR, None)
+    if type(memo) is _PlanMemo and memo.model is model and memo.key == key:
+        return memo.plan
+    plan = _make_plan(limit, kind)
+    try:
+        setattr(limit, PLAN_ATTR, _PlanMemo(model, key, plan))
+    except (AttributeError, TypeError):  # a limit with __slots__: no memo, made each time
+        pass
+    return plan
+
+
+def _make_plan(limit: Any, kind: type) -> _BoxPlan | None:
+    """The box plan of ``limit`` (of type ``kind``), made anew."""
+    plan = None
     if kind is mink.ConfigurationLimit:
         if limit.projection_matrix is not None and len(limit._ball_qposadr) == 0:
-            idx = np.asarray(limit.indices, dtype=int)
+            idx = np.array(limit.indices, dtype=int)  # a copy: the plan outlives edits
             qidx = _qpos_of_dofs(limit.model, idx)  # mink reads q with the limit's model
             plan = _BoxPlan(
                 "configuration",
@@ -117,9 +201,9 @@ def plan_of(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan
                 float(limit.gain),
             )
     elif kind is mink.VelocityLimit and limit.projection_matrix is not None:
-        vmax = np.asarray(limit.limit, dtype=float)
+        vmax = np.array(limit.limit, dtype=float)  # a copy, as idx
         if np.all(np.isfinite(vmax)):  # infinite rows: mink's rows, dropped as for any limit
-            idx = np.asarray(limit.indices, dtype=int)
+            idx = np.array(limit.indices, dtype=int)  # a copy: the plan outlives edits
             plan = _BoxPlan(
                 "velocity",
                 idx,
@@ -192,6 +276,28 @@ def stack_of(limits: Sequence[Any], nv: int, model: Any) -> BoxStack | None:
         plans.append(plan)
     if not plans:
         return None
+    first = limits[0]
+    memo = getattr(first, STACK_ATTR, None)
+    if (
+        type(memo) is _StackMemo
+        and memo.model is model
+        and len(memo.limits) == len(limits)
+        and all(a is b for a, b in zip(memo.limits, limits, strict=True))
+        and all(a is b for a, b in zip(memo.plans, plans, strict=True))
+    ):
+        return memo.stack
+    stack = _make_stack(limits, tuple(plans), nv, model)
+    try:
+        setattr(first, STACK_ATTR, _StackMemo(model, tuple(limits), tuple(plans), stack))
+    except (AttributeError, TypeError):  # a limit with __slots__: no memo
+        pass
+    return stack
+
+
+def _make_stack(
+    limits: Sequence[Any], plans: tuple[_BoxPlan, ...], nv: int, model: Any
+) -> BoxStack:
+    """The stack of ``limits`` (their box plans ``plans``), made anew."""
     starts = np.cumsum([0] + [p.g.shape[0] for p in plans])
     stack = BoxStack(
         tuple(plans),
