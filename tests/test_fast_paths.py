@@ -156,6 +156,8 @@ def test_box_plan_memo_is_per_limit_and_per_model() -> None:
     assert getattr(config, STACK_ATTR).stack is stack and not hasattr(velocity, STACK_ATTR)
     other = diffik.load_scene("arm7")  # equal sizes, another object: laid out anew
     assert box_stack(limits, other) is not stack
+    with pytest.raises(diffik.InvalidInput, match=r"limit 1 \(ConfigurationLimit\) was built"):
+        box_stack(limits, diffik.load_scene("planar3"))  # the memo does not skip the check
     swapped = box_stack([velocity, config], model)
     assert swapped is not None and swapped.names == ("VelocityLimit", "ConfigurationLimit")
     # Another limit object of the same kind keeps its own memo.

@@ -148,7 +148,8 @@ def _bytes(value: Any) -> bytes | None:
 def _key(limit: Any, kind: type) -> tuple[Any, ...]:
     """What a box plan of ``limit`` is made from, as comparable values."""
     proj = getattr(limit, "projection_matrix", None)
-    head = (kind, _bytes(getattr(limit, "indices", None)), _bytes(proj))
+    shape = getattr(proj, "shape", None)
+    head = (kind, _bytes(getattr(limit, "indices", None)), shape, _bytes(proj))
     if kind is mink.ConfigurationLimit:
         return (
             *head,
@@ -171,12 +172,14 @@ def plan_of(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan
     Raises:
         InvalidInput: the limit was built on a model of other sizes.
     """
-    check_limit_model(limit, model, where)
     kind = type(limit)
     key = _key(limit, kind)
     memo = getattr(limit, PLAN_ATTR, None)
     if type(memo) is _PlanMemo and memo.model is model and memo.key == key:
-        return memo.plan
+        if memo.plan is None:  # not a box limit: its key does not say which model it has
+            check_limit_model(limit, model, where)
+        return memo.plan  # a box plan: checked against this model when it was made
+    check_limit_model(limit, model, where)
     plan = _make_plan(limit, kind)
     try:
         setattr(limit, PLAN_ATTR, _PlanMemo(model, key, plan))

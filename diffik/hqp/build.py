@@ -40,13 +40,12 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidInput, TargetNotSet
-from ..tasks.kinds import entry_kind
 from .hard_rows import HardRows, LimitRows, check_limits
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
 from .rows import (
     check_configuration,
-    check_levels,
+    classify_levels,
     evaluate_task,
     fill_equality_rows,
     inequality_rows,
@@ -96,8 +95,7 @@ class HierarchyBuilder:
     ):
         self.model = model
         self.nv = int(model.nv)
-        self.levels = check_levels(levels)
-        self._kinds = [[entry_kind(e) for e in level] for level in self.levels]
+        self.levels, self._kinds = classify_levels(levels)
         self.limits = joint_range_limits(model) if limits is None else check_limits(limits, model)
         self.hard = LimitRows(self.limits, model)
         self.keep = keep

@@ -19,7 +19,7 @@ import mink
 import numpy as np
 
 from ..exceptions import DiffIKError, InvalidInput, TargetNotSet
-from ..tasks.kinds import entry_kind, has_feedforward, refusal
+from ..tasks.kinds import Kind, entry_kind, has_feedforward, refusal
 from ..validate import check_rows
 from .limit_models import check_limit_model, model_name, model_text
 
@@ -307,23 +307,37 @@ def stack(blocks: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.n
 def check_levels(levels: Any) -> list[list[Any]]:
     """``levels`` as lists of entries, each of a kind of :mod:`diffik.tasks.kinds`, or
     InvalidInput naming the level and entry."""
+    return classify_levels(levels)[0]
+
+
+def classify_levels(levels: Any) -> tuple[list[list[Any]], list[list[Kind]]]:
+    """:func:`check_levels` and the kind of every entry (each classified once).
+
+    Raises:
+        InvalidInput: as :func:`check_levels`.
+    """
     ok = isinstance(levels, Sequence) and not isinstance(levels, (str, bytes)) and len(levels)
     if not ok:
         raise InvalidInput(
             f"levels must be a non-empty sequence of levels (each a list of tasks), got {levels!r}"
         )
     out = []
+    kinds: list[list[Kind]] = []
     for k, level in enumerate(levels):
         if not isinstance(level, Sequence) or isinstance(level, (str, bytes)) or not level:
             raise InvalidInput(
                 f"level {k + 1} must be a non-empty sequence of tasks, got {level!r}"
                 " (wrap a single task in a list: [[task]])"
             )
+        row = []
         for i, entry in enumerate(level):
-            if entry_kind(entry) is None:
+            kind = entry_kind(entry)
+            if kind is None:
                 raise InvalidInput(f"{label((k, i), entry)}: {refusal(entry)}")
+            row.append(kind)
         out.append(list(level))
-    return out
+        kinds.append(row)
+    return out, kinds
 
 
 def check_configuration(configuration: Any, model: Any) -> None:
