@@ -92,7 +92,7 @@ from ..registry import register
 from .hdaqp_layout import Layout, fill
 
 if TYPE_CHECKING:
-    from ...hqp.problem import Hierarchy
+    from ...hqp.problem import Hierarchy, Level
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
@@ -350,14 +350,14 @@ def _feasible(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
     return not g.shape[0] or float(np.max(g @ dq - hierarchy.h)) <= POLISH_FEASIBLE_TOL
 
 
-def _lexicographic(hierarchy: Hierarchy, dq: np.ndarray) -> list[float]:
-    """Per level ``|A dq - b|^2 + |max(C dq - d, 0)|^2``."""
-    out = []
-    for lv in hierarchy.levels:
-        r = lv.A @ dq - lv.b
-        s = np.maximum(lv.C @ dq - lv.d, 0.0)
-        out.append(float(r @ r + s @ s))
-    return out
+def _level_value(lv: Level, dq: np.ndarray) -> float:
+    """``|A dq - b|^2 + |max(C dq - d, 0)|^2`` of one level."""
+    r = lv.A @ dq
+    r -= lv.b
+    if not lv.C.shape[0]:  # no inequality rows: |max(...)|^2 is 0.0, adding it changes nothing
+        return float(r @ r)
+    s = np.maximum(lv.C @ dq - lv.d, 0.0)
+    return float(r @ r + s @ s)
 
 
 def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
@@ -456,10 +456,8 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
             return None
         if box and float(np.max(np.maximum(lb - p, p - ub))) > POLISH_FEASIBLE_TOL:
             return None
-    for new, before in zip(
-        _lexicographic(hierarchy, p), _lexicographic(hierarchy, dq), strict=True
-    ):
-        new, before = math.sqrt(new), math.sqrt(before)
+    for lv in hierarchy.levels:  # level by level: the first that differs decides
+        new, before = math.sqrt(_level_value(lv, p)), math.sqrt(_level_value(lv, dq))
         eps = POLISH_TIE * max(1.0, before)
         if new > before + eps:
             return None
