@@ -26,7 +26,9 @@ The arrays of a kept builder's hierarchy are its buffers: overwritten by the nex
 (copy them to keep them). A kept builder also gives its hierarchy a ``workspace`` (a
 dict) where the backends keep what they reuse from one solve to the next (the DAQP
 layout and model of :mod:`diffik.solve.backends.hdaqp_layout`); a throwaway one keeps
-nothing. One builder per thread.
+nothing, but the box layout of its limits is memoized on the limit objects themselves
+(:mod:`diffik.hqp.box_limits`, "Per-object memo"), so a functional call with the same
+limits does not lay it out again. One builder per thread.
 """
 
 from __future__ import annotations
