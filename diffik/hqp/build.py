@@ -26,7 +26,9 @@ The arrays of a kept builder's hierarchy are its buffers: overwritten by the nex
 (copy them to keep them). A kept builder also gives its hierarchy a ``workspace`` (a
 dict) where the backends keep what they reuse from one solve to the next (the DAQP
 layout and model of :mod:`diffik.solve.backends.hdaqp_layout`); a throwaway one keeps
-nothing. One builder per thread.
+nothing, but the box layout of its limits is memoized on the limit objects themselves
+(:mod:`diffik.hqp.box_limits`, "Per-object memo"), so a functional call with the same
+limits does not lay it out again. One builder per thread.
 """
 
 from __future__ import annotations
@@ -40,13 +42,12 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidInput, TargetNotSet
-from ..tasks.kinds import entry_kind
 from .hard_rows import HardRows, LimitRows, check_limits
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
 from .rows import (
     check_configuration,
-    check_levels,
+    classify_levels,
     evaluate_task,
     fill_equality_rows,
     inequality_rows,
@@ -96,8 +97,7 @@ class HierarchyBuilder:
     ):
         self.model = model
         self.nv = int(model.nv)
-        self.levels = check_levels(levels)
-        self._kinds = [[entry_kind(e) for e in level] for level in self.levels]
+        self.levels, self._kinds = classify_levels(levels)
         self.limits = joint_range_limits(model) if limits is None else check_limits(limits, model)
         self.hard = LimitRows(self.limits, model)
         self.keep = keep
