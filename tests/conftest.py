@@ -1,4 +1,15 @@
-"""Shared test set-up: MuJoCo Menagerie robots from a local tree, skipped when absent.
+"""Shared test set-up: the layout, MuJoCo Menagerie robots from a local tree (skipped when absent).
+
+Layout: the test folders mirror the package (``tests/tasks``, ``robots``, ``hqp``, ``solve``,
+``loop``, ``seed``, ``viz``, ``bench``, ``cli``); the cross-cutting files (strictness,
+``test_robust_*``, architecture, README, examples, packaging, real robots) stay at the top.
+Every folder is a package (an ``__init__.py``), so pytest's default ``prepend`` import mode
+names each test module by its path (``tests.solve.test_ik_solver``): two folders may hold
+files of the same name, and the shared helpers are imported as ``tests.helpers.<name>``
+(``hqp_helpers``: the seed's levels and step; ``bench_fakes``: a fake benchmark catalogue;
+``fd``: the one finite-difference Jacobian). The repository root is on ``sys.path`` (pytest
+inserts it, the first folder above ``tests/`` without an ``__init__.py``), from
+``python -m pytest`` at the root and ``make test`` alike. Test data: ``tests/data``.
 
 - ``MENAGERIE_ROOT`` defaults to ``<repo>/../shared/menagerie`` when that folder exists
   (the machines here cannot download; a ``MENAGERIE_ROOT`` already set wins).

@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import menagerie_skip_reason
 
 import diffik.solve.registry
+from tests.conftest import menagerie_skip_reason
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 ROBOTS = {

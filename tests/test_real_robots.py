@@ -44,10 +44,10 @@ import mink
 import mujoco
 import numpy as np
 import pytest
-from conftest import load_menagerie_model, menagerie_skip_reason
 
 import diffik
 from diffik.solve.registry import tight_solvers
+from tests.conftest import load_menagerie_model, menagerie_skip_reason
 
 DT = 0.01
 #: Goals per robot and steps per goal.

@@ -17,11 +17,11 @@ import mink
 import mujoco
 import numpy as np
 import pytest
-from hqp_helpers import seed_levels
 
 import diffik
 from diffik.loop.trajectories import FixedTarget, JointTarget
 from diffik.solve.fallback import CLIP_DAMPING, count_fallbacks, violation_tolerance
+from tests.helpers.hqp_helpers import seed_levels
 
 DT = 0.01
 #: planar3's velocity limit [rad/s] (its diffik_vmax).

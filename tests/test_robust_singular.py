@@ -19,13 +19,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_robust_limits import VMAX, lexicographic_reference, planar3_box, seed_levels
 
 import diffik
 from diffik.loop.trajectories import FixedTarget, JointTarget
 from diffik.scenes import default_limits
 from diffik.solve.fallback import violation_tolerance
 from diffik.solve.registry import available_solvers, tight_solvers, tolerance
+from tests.test_robust_limits import VMAX, lexicographic_reference, planar3_box, seed_levels
 
 DT = 1e-3
 QP_SOLVERS = [s for s in available_solvers() if s != "closed-form"]

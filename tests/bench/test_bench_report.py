@@ -5,10 +5,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from bench_fakes import full_row
 
 from diffik.bench import report, tables, targets
 from diffik.bench.methods import BASELINE
+from tests.helpers.bench_fakes import full_row
 
 MINK = targets.MINK_DAQP
 PNG = b"\x89PNG\r\n\x1a\n"

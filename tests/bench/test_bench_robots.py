@@ -13,13 +13,13 @@ import mink
 import mujoco
 import numpy as np
 import pytest
-from bench_fakes import full_row
 
 import diffik
 from diffik.bench import robot_report, robots, runner, scenarios, store
 from diffik.bench.records import Block, block_row
 from diffik.bench.timing import run_block
 from diffik.robots.stacks import home_qpos
+from tests.helpers.bench_fakes import full_row
 
 PNG = b"\x89PNG\r\n\x1a\n"
 LIMITS = {

@@ -3,15 +3,15 @@
 import os
 from pathlib import Path
 
-import bench_fakes
 import numpy as np
 import pytest
 
 from diffik import InvalidInput, UnknownSolver
 from diffik.bench import runner, store
 from diffik.bench.timing import Job, run_block, run_scenario
+from tests.helpers import bench_fakes
 
-CATALOGUE = "bench_fakes"
+CATALOGUE = "tests.helpers.bench_fakes"
 
 
 def options(tmp_path: Path, **more: object) -> runner.SweepOptions:

@@ -4,10 +4,10 @@ import math
 from pathlib import Path
 
 import pytest
-from bench_fakes import full_row
 
 from diffik import InvalidInput
 from diffik.bench import store
+from tests.helpers.bench_fakes import full_row
 
 
 def test_rows_round_trip_with_missing_values(tmp_path: Path) -> None:

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.optimize
-from hqp_helpers import seed_levels
 
 import diffik
 from diffik.solve.registry import available_solvers, tolerance
+from tests.helpers.hqp_helpers import seed_levels
 
 QP_SOLVERS = [s for s in available_solvers() if s != "closed-form"]
 

@@ -12,10 +12,10 @@ from typing import Any
 import mink
 import numpy as np
 import pytest
-from hqp_helpers import SEED_FIXED_POINT, seed_levels
 
 import diffik
 from diffik.solve.registry import available_solvers, tight_solvers, tolerance
+from tests.helpers.hqp_helpers import SEED_FIXED_POINT, seed_levels
 
 
 def _run(solver: str, limits: list[Any], steps: int = 80) -> np.ndarray:

@@ -13,10 +13,10 @@ from typing import Any
 import mink
 import numpy as np
 import pytest
-from hqp_helpers import seed_levels
 
 import diffik
 import diffik.solve.fallback as fb
+from tests.helpers.hqp_helpers import seed_levels
 
 DT = 0.01
 

@@ -14,7 +14,6 @@ import mink
 import mujoco
 import numpy as np
 import pytest
-from hqp_helpers import relative_error, seed_levels
 
 import diffik
 import diffik.solve.backends.hdaqp_layout as layout
@@ -22,6 +21,7 @@ from diffik.hqp.box_limits import BoxBuffers, box_stack
 from diffik.hqp.problem import Hierarchy
 from diffik.solve.backends.hdaqp import lift
 from diffik.solve.registry import tolerance
+from tests.helpers.hqp_helpers import relative_error, seed_levels
 
 
 def one_direction_problems(count: int, seed: int) -> list[Hierarchy]:

@@ -29,7 +29,7 @@ from diffik.hqp.problem import Hierarchy, Level
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.registry import SOLVERS
 
-DATA = Path(__file__).parent / "data" / "g1_stand_palms.npz"
+DATA = Path(__file__).resolve().parent.parent / "data" / "g1_stand_palms.npz"
 
 
 def _g1_step() -> Hierarchy:
@@ -166,7 +166,7 @@ def test_flag_3_with_box_bounds_is_retried_with_a_smaller_rho_soft() -> None:
     """``tests/data/g1_box_rho.npz``: a later G1 step (same stack) with the limits as a box
     (DAQP's simple bounds): flag 3 at DAQP's default ``rho_soft`` 1e-6 whatever the
     ``sing_tol``; solved at the table's 1e-8 (and at 1e-7, the retry)."""
-    z = np.load(Path(__file__).parent / "data" / "g1_box_rho.npz")
+    z = np.load(Path(__file__).resolve().parent.parent / "data" / "g1_box_rho.npz")
     nv = int(z["nv"])
     empty = np.zeros((0, nv))
     levels = [Level(z[f"A{k}"], z[f"b{k}"], empty, np.zeros(0), ()) for k in range(3)]

@@ -13,7 +13,6 @@ from typing import Any
 import mink
 import numpy as np
 import pytest
-from hqp_helpers import random_hierarchies, relative_error, seed_levels, seed_step
 
 import diffik
 from diffik.solve.registry import (
@@ -24,6 +23,7 @@ from diffik.solve.registry import (
     tight_solvers,
     tolerance,
 )
+from tests.helpers.hqp_helpers import random_hierarchies, relative_error, seed_levels, seed_step
 
 SOLVER_NAMES = available_solvers()
 QP_SOLVERS = [s for s in SOLVER_NAMES if s != "closed-form"]

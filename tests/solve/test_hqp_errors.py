@@ -7,10 +7,10 @@ from typing import Any
 import mink
 import numpy as np
 import pytest
-from hqp_helpers import seed_levels
 
 import diffik
 from diffik.solve.registry import available_solvers
+from tests.helpers.hqp_helpers import seed_levels
 
 
 @pytest.fixture

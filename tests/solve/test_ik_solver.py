@@ -13,13 +13,13 @@ import mink
 import mujoco
 import numpy as np
 import pytest
-from hqp_helpers import SEED_FIXED_POINT, seed_levels
 
 import diffik
 from diffik.hqp.problem import Hierarchy
 from diffik.solve.ik_solver import IKSolver
 from diffik.solve.registry import tolerance
 from diffik.tasks.inequality import HalfPlaneTask, JointRangeTask
+from tests.helpers.hqp_helpers import SEED_FIXED_POINT, seed_levels
 
 DT = 0.01
 

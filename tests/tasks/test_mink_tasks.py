@@ -31,10 +31,10 @@ import mink
 import mujoco
 import numpy as np
 import pytest
-from hqp_helpers import relative_error
 
 import diffik
 from diffik.solve.registry import tolerance
+from tests.helpers.hqp_helpers import relative_error
 
 DT = 0.01
 

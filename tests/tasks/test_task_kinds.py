@@ -12,15 +12,6 @@ from typing import Any
 import mink
 import numpy as np
 import pytest
-from hqp_helpers import relative_error
-from test_mink_tasks import (
-    DT,
-    TASKS,
-    damping_task,
-    frame_task,
-    kinetic_energy_task,
-    robot,
-)
 
 import diffik
 from diffik.hqp.rows import objective_rows
@@ -32,6 +23,15 @@ from diffik.tasks.kinds import (
     ObjectiveTask,
     entry_kind,
     has_feedforward,
+)
+from tests.helpers.hqp_helpers import relative_error
+from tests.tasks.test_mink_tasks import (
+    DT,
+    TASKS,
+    damping_task,
+    frame_task,
+    kinetic_energy_task,
+    robot,
 )
 
 
