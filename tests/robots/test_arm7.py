@@ -9,6 +9,7 @@ import pytest
 
 import diffik
 from diffik.tasks import VelocityTask
+from tests.helpers.fd import fd_jacobian
 
 DEG = np.pi / 180.0
 # The specification (an iiwa 14 kind of arm), in degrees as the data sheets give it.
@@ -102,23 +103,6 @@ def test_servos_hold_home_and_track_a_step_under_gravity(model) -> None:
     assert np.abs(data.qvel).max() < 1e-2
 
 
-def _fd(error, configuration: mink.Configuration, step: float = 1e-6) -> np.ndarray:
-    q0 = configuration.q.copy()
-    cols = []
-    for i in range(configuration.model.nv):
-        vals = []
-        for sign in (1.0, -1.0):
-            q = q0.copy()
-            v = np.zeros(configuration.model.nv)
-            v[i] = sign * step
-            mujoco.mj_integratePos(configuration.model, q, v, 1.0)
-            configuration.update(q)
-            vals.append(np.array(error(configuration)))
-        cols.append((vals[0] - vals[1]) / (2 * step))
-    configuration.update(q0)
-    return np.stack(cols, axis=1)
-
-
 def test_pose_tasks_on_arm7_agree_with_finite_differences(model) -> None:
     rng = np.random.default_rng(7)
     configuration = mink.Configuration(model)
@@ -134,7 +118,7 @@ def test_pose_tasks_on_arm7_agree_with_finite_differences(model) -> None:
         jac = task.compute_jacobian(configuration)
         assert jac.shape == (6, 7)
         assert np.linalg.matrix_rank(jac, tol=1e-6) == 6
-        np.testing.assert_allclose(jac, _fd(task.compute_error, configuration), atol=1e-7)
+        np.testing.assert_allclose(jac, fd_jacobian(task.compute_error, configuration), atol=1e-7)
     # Both are zero at the goal; the world-frame position rows are p - p_ref.
     np.testing.assert_allclose(
         pose_task.compute_error(configuration)[:3],

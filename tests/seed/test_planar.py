@@ -13,6 +13,7 @@ from matplotlib.figure import Figure
 import diffik
 import diffik.seed.planar
 from diffik.viz.seed_figures import plot_arm
+from tests.helpers.fd import fd_jacobian
 
 SEED_LINKS = [5.0, 4.0, 3.0]
 
@@ -43,16 +44,9 @@ def test_tip_and_jacobian_equal_mujoco(scene: str) -> None:
 @pytest.mark.parametrize("links", [SEED_LINKS, [2.0, 2.0, 2.0, 2.0, 1.5, 1.5, 1.0], [0.3]])
 def test_jacobian_matches_central_differences(links: list[float]) -> None:
     rng = np.random.default_rng(3)
-    h = 1e-6
     for _ in range(10):
         q = rng.uniform(-4.0, 4.0, len(links))
-        numeric = np.empty((2, len(links)))
-        for j in range(len(links)):
-            step = np.zeros(len(links))
-            step[j] = h
-            numeric[:, j] = (
-                diffik.planar_fk(links, q + step) - diffik.planar_fk(links, q - step)
-            ) / (2 * h)
+        numeric = fd_jacobian(lambda x: diffik.planar_fk(links, x), q)
         np.testing.assert_allclose(
             diffik.planar_jacobian(links, q), numeric, atol=1e-7 * sum(links)
         )

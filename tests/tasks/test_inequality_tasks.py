@@ -17,6 +17,7 @@ import diffik
 from diffik.solve.registry import tight_solvers, tolerance
 from diffik.tasks import JointTargetTask, VelocityTask
 from diffik.tasks.inequality import HalfPlaneTask, JointRangeTask
+from tests.helpers.fd import fd_jacobian
 
 LINKS = np.array([5.0, 4.0, 3.0])
 #: DAQP's native hierarchy and one cascade solver.
@@ -66,11 +67,7 @@ def test_half_plane_rows_match_hand_kinematics(planar3) -> None:
     np.testing.assert_allclose(h, [0.5 * (4.0 - normal @ p)], atol=1e-12)
     np.testing.assert_allclose(task.distance(configuration), 4.0 - normal @ p, atol=1e-12)
     # G is the derivative of n . p (central differences along each joint).
-    fd = []
-    for i in range(3):
-        dq = np.zeros(3)
-        dq[i] = 1e-6
-        fd.append((normal @ planar_fk(Q0 + dq) - normal @ planar_fk(Q0 - dq)) / 2e-6)
+    fd = fd_jacobian(lambda q: normal @ planar_fk(q), Q0)
     np.testing.assert_allclose(g[0], fd, atol=1e-7)
 
 

@@ -7,8 +7,6 @@ and the seed's own figures (:mod:`diffik.seed.reference`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import mink
 import mujoco
 import numpy as np
@@ -21,6 +19,7 @@ from scipy.spatial.transform import Rotation
 import diffik
 from diffik.seed import reference as seed
 from diffik.tasks import JointTargetTask, VelocityTask
+from tests.helpers.fd import fd_jacobian
 
 LINKS = np.array([5.0, 4.0, 3.0])  # The seed's arm [m].
 TARGET = np.array([3.0, 3.0])  # The seed's experiment 1.
@@ -31,7 +30,6 @@ SEED_FINAL = list(seed.EXP1_Q)
 FIXED_POINT = list(seed.FIXED_POINT)
 
 #: Central differences with step 1e-6: truncation ~1e-12, round-off ~1e-10 per entry.
-FD_STEP = 1e-6
 FD_TOL = 1e-7
 
 
@@ -46,27 +44,6 @@ def planar_jacobian(q: np.ndarray) -> np.ndarray:
     angles = np.cumsum(q)
     sx, cy = LINKS * np.sin(angles), LINKS * np.cos(angles)
     return np.array([-np.cumsum(sx[::-1])[::-1], np.cumsum(cy[::-1])[::-1]])
-
-
-def fd_jacobian(
-    error: Callable[[mink.Configuration], np.ndarray], configuration: mink.Configuration
-) -> np.ndarray:
-    """Central differences of ``error`` along each tangent direction (mj_integratePos)."""
-    model = configuration.model
-    q0 = configuration.q.copy()
-    cols = []
-    for i in range(model.nv):
-        vals = []
-        for sign in (1.0, -1.0):
-            q = q0.copy()
-            v = np.zeros(model.nv)
-            v[i] = sign * FD_STEP
-            mujoco.mj_integratePos(model, q, v, 1.0)
-            configuration.update(q)
-            vals.append(error(configuration))
-        cols.append((vals[0] - vals[1]) / (2 * FD_STEP))
-    configuration.update(q0)
-    return np.stack(cols, axis=1)
 
 
 @pytest.fixture(scope="module")
