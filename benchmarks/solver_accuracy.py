@@ -30,30 +30,18 @@ import numpy as np
 import scipy.linalg
 
 import diffik
+from diffik.hqp import problems
+from diffik.hqp.problems import MAX_COND
 from diffik.hqp.projector import projected_condition
 from diffik.solve.api import Hierarchy
 from diffik.solve.registry import available_solvers, tolerance
 from diffik.tasks import JointTargetTask, VelocityTask
 
-#: Problems whose projected levels are worse conditioned than this are skipped: there
-#: "equal to the closed form" is ill-posed (errors grow with the condition number).
-MAX_COND = 1e2
-
 
 def random_hierarchies(count: int, seed: int = 0) -> Iterator[Hierarchy]:
-    """Random equality-only hierarchies, some rank-deficient, some conflicting."""
-    rng = np.random.default_rng(seed)
-    for _ in range(count):
-        nv = int(rng.integers(3, 11))
-        levels = []
-        for _ in range(int(rng.integers(2, 5))):
-            m = int(rng.integers(1, nv + 1))
-            a = rng.normal(size=(m, nv))
-            if m > 1 and rng.random() < 0.3:  # rank-deficient level
-                a[-1] = a[0] * rng.normal()
-            levels.append((a, rng.normal(size=m)))
-        if projected_condition(levels, nv) < MAX_COND:
-            yield Hierarchy.from_arrays(levels, nv=nv)
+    """Random equality-only hierarchies, some rank-deficient, some conflicting (the
+    reference problems of :mod:`diffik.hqp.problems`, ill-conditioned draws left out)."""
+    return problems.random_hierarchies(count, seed, ill_conditioned="skip")
 
 
 def scene_hierarchies(count: int, seed: int = 1) -> Iterator[Hierarchy]:

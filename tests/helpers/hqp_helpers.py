@@ -1,4 +1,7 @@
-"""Problems shared by the hierarchical-QP tests: random array hierarchies, the seed's levels.
+"""Problems shared by the hierarchical-QP tests: the seed's levels and numpy step.
+
+The random array hierarchies are the library's reference problems,
+:func:`diffik.hqp.problems.random_hierarchies` (shared with the benchmarks).
 
 References here are independent of diffik's backends: numpy pseudo-inverses and
 SciPy's bounded least squares.
@@ -6,16 +9,13 @@ SciPy's bounded least squares.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from typing import Any
 
 import mink
 import numpy as np
 
 import diffik
-from diffik.hqp.projector import projected_condition
 from diffik.seed import reference as seed
-from diffik.solve.api import Hierarchy
 
 #: The seed's gains, clamp and target (diffik.seed.reference, experiment 1).
 SEED_GAIN = seed.GAIN
@@ -23,33 +23,6 @@ SEED_MAX_MOVE = seed.MAX_MOVE
 SEED_TARGET = np.array([3.0, 3.0, 0.0])
 #: The exact fixed point of the seed's iteration on planar3 (diffik.seed.reference).
 SEED_FIXED_POINT = np.array(seed.FIXED_POINT)
-
-#: Random problems are kept when their projected levels are conditioned below this:
-#: beyond, "equal to the closed form" is ill-posed (errors grow with the condition).
-MAX_COND = 1e2
-
-
-def random_levels(
-    rng: np.random.Generator, nv: int, n_levels: int
-) -> list[tuple[np.ndarray, np.ndarray]]:
-    """2 to 4 random equality levels, some rank-deficient, well-conditioned."""
-    while True:
-        levels = []
-        for _ in range(n_levels):
-            m = int(rng.integers(1, nv + 1))
-            a = rng.normal(size=(m, nv))
-            if m > 1 and rng.random() < 0.3:
-                a[-1] = a[0] * rng.normal()  # a rank-deficient level
-            levels.append((a, rng.normal(size=m)))
-        if projected_condition(levels, nv) < MAX_COND:
-            return levels
-
-
-def random_hierarchies(count: int, seed: int) -> Iterator[Hierarchy]:
-    rng = np.random.default_rng(seed)
-    for _ in range(count):
-        nv = int(rng.integers(3, 11))
-        yield Hierarchy.from_arrays(random_levels(rng, nv, int(rng.integers(2, 5))), nv=nv)
 
 
 def seed_levels(

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import diffik
+from diffik.hqp.problems import random_hierarchies
 from diffik.solve.registry import (
     SOLVERS,
     TIGHT,
@@ -23,7 +24,7 @@ from diffik.solve.registry import (
     tight_solvers,
     tolerance,
 )
-from tests.helpers.hqp_helpers import random_hierarchies, relative_error, seed_levels, seed_step
+from tests.helpers.hqp_helpers import relative_error, seed_levels, seed_step
 
 SOLVER_NAMES = available_solvers()
 QP_SOLVERS = [s for s in SOLVER_NAMES if s != "closed-form"]
