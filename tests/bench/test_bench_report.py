@@ -171,4 +171,16 @@ def test_cpu_model_reads_proc_cpuinfo(tmp_path: Path) -> None:
     info = tmp_path / "cpuinfo"
     info.write_text("processor\t: 0\nmodel name\t: Test CPU 9000\n\nmodel name\t: Test CPU 9000\n")
     assert report.cpu_model(info) == "Test CPU 9000 (2 cores)"
-    assert report.cpu_model(tmp_path / "absent") != ""
+
+
+def test_cpu_model_falls_back_to_platform_when_cpuinfo_is_absent_or_nameless(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(report.platform, "processor", lambda: "Fake Processor")
+    monkeypatch.setattr(report.platform, "machine", lambda: "fake64")
+    assert report.cpu_model(tmp_path / "absent") == "Fake Processor"
+    monkeypatch.setattr(report.platform, "processor", lambda: "")
+    assert report.cpu_model(tmp_path / "absent") == "fake64"
+    nameless = tmp_path / "cpuinfo"
+    nameless.write_text("processor\t: 0\nflags\t: fpu\n")
+    assert report.cpu_model(nameless) == "fake64"
