@@ -36,5 +36,8 @@ def test_loop_example_tracks_the_circle() -> None:
     with contextlib.redirect_stdout(out):
         exec(compile(blocks[1], "README.md", "exec"), {})
     error = float(out.getvalue().split()[0])
-    # The README says 0.0007 m; actuated tracking of the circle stays below 1 mm.
-    assert 0.0 < error < 1e-3
+    # The README prints the error to its last digit (0.0007 m): the run rounds to it.
+    printed = re.search(r"print\(log\.tip_error\[-1000:\]\.max\(\)\).*: ([0-9.]+)\n", blocks[1])
+    assert printed is not None, "the README's loop example no longer prints its error"
+    digits = len(printed.group(1).split(".")[1])
+    assert round(error, digits) == float(printed.group(1)), (error, printed.group(1))
