@@ -14,7 +14,8 @@ from tests.helpers.hqp_helpers import seed_levels
 
 
 @pytest.fixture
-def planar3() -> tuple[mink.Configuration, list[list[Any]]]:
+def seed_problem() -> tuple[mink.Configuration, list[list[Any]]]:
+    """planar3 at q = (0.3, 0.5, -0.4) with the seed's two levels (not conftest's model)."""
     model = diffik.load_scene("planar3")
     cfg = mink.Configuration(model)
     cfg.update(np.array([0.3, 0.5, -0.4]))
@@ -41,8 +42,8 @@ class NonFinite(WrongShape):
         return np.ones((2, 3))
 
 
-def test_empty_hierarchy_and_empty_level(planar3: Any) -> None:
-    cfg, levels = planar3
+def test_empty_hierarchy_and_empty_level(seed_problem: Any) -> None:
+    cfg, levels = seed_problem
     with pytest.raises(diffik.InvalidInput, match=r"levels must be a non-empty sequence.*\[\]"):
         diffik.solve_ik(cfg, [], 0.01)
     with pytest.raises(diffik.InvalidInput, match=r"level 2 must be a non-empty sequence"):
@@ -53,8 +54,8 @@ def test_empty_hierarchy_and_empty_level(planar3: Any) -> None:
         diffik.solve_hierarchy(diffik.Hierarchy([], np.zeros((0, 3)), np.zeros(0), (), (), 3))
 
 
-def test_entry_that_is_no_task(planar3: Any) -> None:
-    cfg, levels = planar3
+def test_entry_that_is_no_task(seed_problem: Any) -> None:
+    cfg, levels = seed_problem
     with pytest.raises(
         diffik.InvalidInput, match=r"level 2, entry 2 \(str\): 'posture' is neither a task"
     ):
@@ -63,8 +64,8 @@ def test_entry_that_is_no_task(planar3: Any) -> None:
         diffik.solve_ik(cfg, levels, 0.01, limits=[3])
 
 
-def test_jacobian_that_does_not_match_the_model(planar3: Any) -> None:
-    cfg, levels = planar3
+def test_jacobian_that_does_not_match_the_model(seed_problem: Any) -> None:
+    cfg, levels = seed_problem
     with pytest.raises(
         diffik.InvalidInput,
         match=r"level 2, entry 1 \(WrongShape\).*Jacobian \(k, 3\) \(nv = 3 of the model\), "
@@ -73,8 +74,8 @@ def test_jacobian_that_does_not_match_the_model(planar3: Any) -> None:
         diffik.solve_ik(cfg, [levels[0], [WrongShape()]], 0.01)
 
 
-def test_non_finite_values(planar3: Any) -> None:
-    cfg, levels = planar3
+def test_non_finite_values(seed_problem: Any) -> None:
+    cfg, levels = seed_problem
     with pytest.raises(
         diffik.InvalidInput, match=r"level 1, entry 1 \(NonFinite\): the task's error must be"
     ):
@@ -88,9 +89,9 @@ def test_non_finite_values(planar3: Any) -> None:
         diffik.Hierarchy.from_arrays([(np.eye(2), np.zeros(2)), (np.ones((1, 3)), np.zeros(1))])
 
 
-def test_task_without_target_is_an_input_error(planar3: Any) -> None:
+def test_task_without_target_is_an_input_error(seed_problem: Any) -> None:
     """mink's tasks and diffik's alike: a labelled TargetNotSet, which is an InvalidInput."""
-    cfg, levels = planar3
+    cfg, levels = seed_problem
     posture = mink.PostureTask(cfg.model, cost=1.0)
     tip = diffik.VelocityTask("tip")
     for task, message in [
@@ -109,16 +110,16 @@ def test_task_without_target_is_an_input_error(planar3: Any) -> None:
             )
 
 
-def test_unknown_solver(planar3: Any) -> None:
-    cfg, levels = planar3
+def test_unknown_solver(seed_problem: Any) -> None:
+    cfg, levels = seed_problem
     with pytest.raises(diffik.UnknownSolver, match=r"unknown solver 'mosek'") as info:
         diffik.solve_ik(cfg, levels, 0.01, "mosek")
     assert info.value.available == sorted(available_solvers())
     assert isinstance(info.value, ValueError)
 
 
-def test_closed_form_refuses_inequalities_and_names_the_qp_backends(planar3: Any) -> None:
-    cfg, levels = planar3
+def test_closed_form_refuses_inequalities_and_names_the_qp_backends(seed_problem: Any) -> None:
+    cfg, levels = seed_problem
     wall = diffik.HalfPlaneTask("tip", normal=[0.0, 1.0], offset=0.0)
     with pytest.raises(
         diffik.LimitsNotSupported,
@@ -138,16 +139,16 @@ def test_closed_form_refuses_inequalities_and_names_the_qp_backends(planar3: Any
     )
 
 
-def test_hdaqp_refuses_damping(planar3: Any) -> None:
-    cfg, levels = planar3
+def test_hdaqp_refuses_damping(seed_problem: Any) -> None:
+    cfg, levels = seed_problem
     with pytest.raises(diffik.InvalidInput, match=r"hdaqp backend cannot damp.*damping=0.1"):
         diffik.solve_ik(cfg, levels, 0.01, "hdaqp", damping=0.1)
     with pytest.raises(diffik.InvalidInput, match=r"damping must be finite and >= 0, got -1"):
         diffik.solve_ik(cfg, levels, 0.01, "daqp", damping=-1.0)
 
 
-def test_iteration_limit_is_a_solver_failure_with_level_and_problem(planar3: Any) -> None:
-    cfg, levels = planar3
+def test_iteration_limit_is_a_solver_failure_with_level_and_problem(seed_problem: Any) -> None:
+    cfg, levels = seed_problem
     limits = [diffik.velocity_limit(cfg.model, scale=0.05)]
     with pytest.raises(diffik.SolverFailure, match=r"solver 'osqp' failed on level 1") as info:
         diffik.solve_ik(cfg, levels, 0.01, "osqp", limits=limits, max_iter=1)
