@@ -45,7 +45,7 @@ An entry is classified in that order: inequality first, then equality, then obje
 
 ``isinstance`` on a runtime-checkable Protocol costs ~10 us; :func:`entry_kind` asks
 the same questions with ``hasattr`` on the Protocols' member names (~0.1 us), and the
-per-step paths use it (``tests/test_task_kinds.py`` checks the two agree).
+per-step paths use it (``tests/tasks/test_task_kinds.py`` checks the two agree).
 """
 
 from __future__ import annotations

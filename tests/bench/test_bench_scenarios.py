@@ -35,7 +35,7 @@ def test_every_scenario_builds_what_it_declares() -> None:
     every = scenarios.scenario_names()
     assert len(every) == len(set(every)) == 19
     names = [n for n in every if "robot" not in scenarios.get_scenario(n).tags]
-    assert len(names) == 15  # the four robot-<name> ones: tests/test_bench_robots.py
+    assert len(names) == 15  # the four robot-<name> ones: tests/bench/test_bench_robots.py
     for n in scenarios.SCALING_LINKS:
         assert f"scale-planar{n}" in names
     for name in names:
