@@ -26,7 +26,7 @@ Adding a backend:
 2. import it in ``diffik/solve/backends/__init__.py``;
 3. name it in :func:`available_solvers` and :func:`backend_of`, and table its settings
    and tolerance in :data:`SOLVERS` (the tests hold it to that tolerance);
-4. add it to ``tests/test_hqp_backends.py``'s comparison with the closed form.
+4. add it to ``tests/solve/test_hqp_backends.py``'s comparison with the closed form.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ TIGHT = 1e-6
 #: "property": the worst relative level-residual error and failures over 600 random
 #: hierarchies of raw rows (nv 3 to 9, 2 or 3 levels, a rank-deficient level 30 % of the
 #: time, a velocity box) against a lexicographic reference (bounded least squares for
-#: level 1, the higher levels locked for the next; tests/test_cascade_property.py; the
+#: level 1, the higher levels locked for the next; tests/solve/test_cascade_property.py; the
 #: reference is good to about 2e-7 on later levels).
 #: ``regularization`` is the cascade's own
 #: option (weight on the directions a level leaves free, relative to sigma_1^2; it
@@ -167,7 +167,7 @@ SOLVERS: dict[str, SolverSpec] = {
         " 2 (static regularization 1e-10 or 1e-8: level 3 or 1; tests/test_real_robots.py)",
     ),
     # PIQP at eps 1e-10 misses the lexicographic optimum of the property test by up to
-    # 2.8e-5 (level 2 of 600 random box hierarchies, tests/test_cascade_property.py);
+    # 2.8e-5 (level 2 of 600 random box hierarchies, tests/solve/test_cascade_property.py);
     # at eps and duality gaps 1e-12 it meets it to 1.4e-8 but hits its iteration limit
     # on 1 of 344 free problems and 3 of 320 arm steps (max_iter 2000). Not tight.
     "piqp": SolverSpec(

@@ -77,7 +77,7 @@ REGULARIZATION = 1e-9
 #: indefinite and quadprog refuses it ("matrix P is not positive definite"; measured:
 #: eigenvalue -5e-17 for s = 3.7e-10 s_1 on planar3 pointed at a far target; a
 #: straight-kneed humanoid's feet do the same), and DAQP's cascade fails on such a level
-#: below a floor of 1e-11 (tests/test_far_targets.py). Such a direction (``s`` below
+#: below a floor of 1e-11 (tests/solve/test_far_targets.py). Such a direction (``s`` below
 #: ``sqrt(PD_FLOOR) = 1e-5 sigma_1``) is damped to the floor instead: its step is
 #: ``s y / (s^2 + floor)`` rather than ``y / s``, which only differs where the exact step
 #: would be 1e5 times the level's residual over ``sigma_1``.

@@ -65,7 +65,7 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). Two 
   the last is met (:func:`_met_above_last`: nothing to trade). Measured over the four
   robots' benchmark runs (5 x 180 steps each): level-1 drift <= 1e-10 on every robot
   (H1 9.9e-11, aloha 4.6e-11, G1 5.0e-11, iiwa 1.2e-17), 0 failed steps; the ALOHA LookAtTask
-  levels of ``tests/test_mink_tasks.py`` now within the tolerance 1e-7. ``exact=False``
+  levels of ``tests/tasks/test_mink_tasks.py`` now within the tolerance 1e-7. ``exact=False``
   returns DAQP's answer as is.
 
 A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
