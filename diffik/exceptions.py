@@ -8,7 +8,9 @@ Messages name the bad value and what was expected.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Iterable
+from types import ModuleType
 from typing import Any
 
 
@@ -56,6 +58,45 @@ class RobotUnavailable(DiffIKError):
         self.name = name
         self.reason = reason
         super().__init__(f"MuJoCo Menagerie robot {name!r} is unavailable: {reason}")
+
+
+class MissingExtra(DiffIKError, ImportError):
+    """A feature needs an optional dependency that is not installed: the message names
+    the extra of diffik that installs it (``pip install 'diffik[viz]'``).
+
+    The core (``pip install diffik``) solves, runs the loop and prints; figures and
+    videos need ``viz``, ``diffik bench`` needs ``bench``, ``--scheduler`` needs
+    ``dask``. Also an :class:`ImportError`, for callers that catch one.
+
+    Attributes:
+        module: the module that could not be imported (``"matplotlib"``).
+        extra: the extra of diffik that installs it (``"viz"``).
+        feature: what needs it (``"figures"``).
+    """
+
+    def __init__(self, module: str, extra: str, feature: str):
+        self.module = module
+        self.extra = extra
+        self.feature = feature
+        super().__init__(
+            f"{module} is not installed (needed for {feature}): pip install 'diffik[{extra}]'",
+            name=module,
+        )
+
+
+def import_extra(module: str, extra: str, feature: str) -> ModuleType:
+    """Import ``module`` of an optional extra, or raise :class:`MissingExtra`.
+
+    Args:
+        module: the module (``"matplotlib.figure"``); its top-level package is named in
+            the error.
+        extra: the extra of diffik that installs it (``"viz"``).
+        feature: what needs it, for the message (``"figures"``).
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise MissingExtra(module.split(".")[0], extra, feature) from exc
 
 
 class UnknownSolver(InvalidInput):

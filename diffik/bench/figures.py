@@ -15,14 +15,16 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.figure import Figure
 
-from ..viz.common import FLOOR, save_png
+from ..viz.common import FLOOR, new_figure, save_png
 from .methods import BASELINE, MINK_WEIGHTS, mink_method_name
 from .targets import CASCADE_DAQP, CLOSED_FORM, HDAQP, MINK_DAQP, Key, label, select, tight_keys
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 Row = Mapping[str, Any]
 #: Methods drawn in the scaling and trace figures.
@@ -44,7 +46,7 @@ def step_time_figure(rows: Sequence[Row], keys: Sequence[Key], path: Path) -> Pa
     scenarios = [
         s for s in ("seed", "arm7-seed", "arm7-poses") if any(r["scenario"] == s for r in rows)
     ]
-    fig = Figure(figsize=(10, 0.32 * max(len(keys), 4) + 1.5))
+    fig = new_figure("bench", figsize=(10, 0.32 * max(len(keys), 4) + 1.5))
     ax = fig.add_subplot(1, 1, 1)
     height = 0.8 / max(len(scenarios), 1)
     for i, scenario in enumerate(scenarios):
@@ -80,7 +82,7 @@ def scaling_figure(rows: Sequence[Row], path: Path) -> Path | None:
             lines.append((key, points))
     if not lines:
         return None
-    fig = Figure(figsize=(6.5, 4.5))
+    fig = new_figure("bench", figsize=(6.5, 4.5))
     ax = fig.add_subplot(1, 1, 1)
     for key, points in lines:
         ax.plot(*zip(*points, strict=True), marker="o", label=label(key))
@@ -97,7 +99,7 @@ def scaling_figure(rows: Sequence[Row], path: Path) -> Path | None:
 def leakage_figure(rows: Sequence[Row], path: Path) -> Path:
     """Per scenario: mink's leakage at each posture weight and diffik's worst tight backend."""
     scenarios = list(dict.fromkeys(str(r["scenario"]) for r in rows))
-    fig = Figure(figsize=(10, 4.5))
+    fig = new_figure("bench", figsize=(10, 4.5))
     ax = fig.add_subplot(1, 1, 1)
     x = np.arange(len(scenarios))
 
@@ -134,7 +136,7 @@ def trace_figure(traces: Mapping[str, Mapping[str, Any]], scenario: str, path: P
     present = [(k, t) for k, t in chosen if t and t.get("residuals")]
     if not present:
         return None
-    fig = Figure(figsize=(10, 4))
+    fig = new_figure("bench", figsize=(10, 4))
     for level in (0, 1):
         ax = fig.add_subplot(1, 2, level + 1)
         for key, trace in present:

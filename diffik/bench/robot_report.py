@@ -16,9 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
+from ..viz.common import new_figure
 from . import robots
 from .tables import aggregate, fmt_pct, fmt_ratio, fmt_sci, fmt_time, table
 from .targets import Key, label, select
@@ -158,8 +157,7 @@ def drift_figure(rows: Sequence[Row], path: Path) -> Path | None:
     if not present:
         return None
     keys = [robots.MINK_STACK, *FIGURE_KEYS]
-    fig = Figure(figsize=(8, 4.2))
-    FigureCanvasAgg(fig)
+    fig = new_figure("bench", figsize=(8, 4.2))
     ax = fig.add_subplot(1, 1, 1)
     width = 0.8 / len(keys)
     x = np.arange(len(present))

@@ -26,13 +26,14 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from tqdm import tqdm
-
-from ..exceptions import InvalidInput, UnknownSolver
+from ..exceptions import InvalidInput, UnknownSolver, import_extra
 from . import store
 from .timing import Job, JobResult, run_group
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 #: The module that defines the real scenarios and methods.
 DEFAULT_CATALOGUE = "diffik.bench.scenarios"
@@ -190,12 +191,8 @@ def _pool(work: Sequence[Group], workers: int, bar: tqdm) -> Iterator[list[JobRe
 
 
 def _dask(work: Sequence[Group], address: str, bar: tqdm) -> Iterator[list[JobResult]]:
-    try:
-        from distributed import Client, as_completed
-    except ImportError as exc:  # pragma: no cover - dask is an optional extra
-        raise InvalidInput(
-            "--scheduler needs dask.distributed: pip install 'diffik[dask]'"
-        ) from exc
+    distributed = import_extra("distributed", "dask", "diffik bench --scheduler")
+    Client, as_completed = distributed.Client, distributed.as_completed
     with Client(address) as client:
         futures = client.map(run_group, list(work), pure=False)
         sizes = {f.key: _blocks(g) for f, g in zip(futures, work, strict=True)}
@@ -211,9 +208,17 @@ def sweep(options: SweepOptions) -> SweepResult:
         InvalidInput: bad options (unknown scenario, ``workers < 1``, a CSV with
             other columns).
         UnknownSolver: an unknown solver name.
+        MissingExtra: tqdm, or matplotlib for the report, is not installed
+            (``pip install 'diffik[bench]'``), or Dask for ``scheduler``
+            (``'diffik[dask]'``); checked before anything runs.
     """
     if options.workers < 1:
         raise InvalidInput(f"workers must be >= 1, got {options.workers!r}")
+    progress_bar = import_extra("tqdm", "bench", "diffik bench").tqdm
+    if options.report:
+        import_extra("matplotlib", "bench", "the benchmark's report")
+    if options.scheduler is not None:
+        import_extra("distributed", "dask", "diffik bench --scheduler")
     out = Path(options.out)
     csv_path = out / CSV_NAME
     result = SweepResult(csv_path=csv_path, session=_session())
@@ -225,7 +230,9 @@ def sweep(options: SweepOptions) -> SweepResult:
     catalogue = importlib.import_module(options.catalogue)
     work = groups(jobs, {j.scenario: catalogue.get_scenario(j.scenario).group for j in jobs})
     total = sum(_blocks(group) for group in work)
-    with tqdm(total=total, unit="block", disable=not options.progress, desc="diffik bench") as bar:
+    with progress_bar(
+        total=total, unit="block", disable=not options.progress, desc="diffik bench"
+    ) as bar:
         if options.scheduler is not None:
             results: Iterator[list[JobResult]] = _dask(work, options.scheduler, bar)
         elif options.workers > 1 and len(work) > 1:

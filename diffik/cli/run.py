@@ -48,6 +48,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from ..exceptions import import_extra
 from .common import CLIError, parse_vector
 
 MODES = ("kinematic", "actuated")
@@ -407,6 +408,13 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError("--viewer needs a display: neither DISPLAY nor WAYLAND_DISPLAY is set")
     if args.video is not None and args.video.suffix.lower() not in (".mp4", ".gif"):
         raise CLIError(f"--video: expected a .mp4 or .gif file, got {str(args.video)!r}")
+    # The extras of --out and --video, before the run rather than after it.
+    if args.out is not None:
+        import_extra("matplotlib", "viz", "--out's figures")
+    if args.video is not None:
+        import_extra("imageio", "viz", "--video")
+        if args.video.suffix.lower() == ".mp4":
+            import_extra("imageio_ffmpeg", "viz", "--video's mp4")
     model = load_scene(args.scene)
     setup = build(model, args)
     controller, q0, joint_target, stack = (

@@ -19,11 +19,10 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from matplotlib.figure import Figure
 
 from ..loop.run_log import RunLog
 from ..scenes import is_planar, joint_names, joint_vmax, planar_links
-from .common import FLOOR, save_png
+from .common import FLOOR, new_figure, save_png
 from .seed_figures import plot_arm
 
 #: The joints figure has a legend up to this many joints.
@@ -39,7 +38,7 @@ def arm_poses_figure(log: RunLog, model: mujoco.MjModel, path: Path, poses: int 
     if not is_planar(model):
         return None
     links = planar_links(model)
-    fig = Figure(figsize=(6, 6))
+    fig = new_figure(figsize=(6, 6))
     ax = fig.add_subplot(1, 1, 1)
     travel = np.concatenate(
         [[0.0], np.cumsum(np.linalg.norm(np.diff(log.tip_position, axis=0), axis=1))]
@@ -78,7 +77,7 @@ def _mode(log: RunLog) -> str:
 
 def tip_path_figure(log: RunLog, model: mujoco.MjModel, path: Path) -> Path:
     """The tip against the target, and the tip error over time."""
-    fig = Figure(figsize=(11, 4.5))
+    fig = new_figure(figsize=(11, 4.5))
     ax = fig.add_subplot(1, 2, 1)
     if is_planar(model):
         ax.plot(*log.tip_position[:, :2].T, color="tab:red", label="tip")
@@ -108,7 +107,7 @@ def tip_path_figure(log: RunLog, model: mujoco.MjModel, path: Path) -> Path:
 
 def residuals_figure(log: RunLog, path: Path, names: Sequence[str] | None = None) -> Path:
     """Each level's residual over time, log scale."""
-    fig = Figure(figsize=(7, 4.5))
+    fig = new_figure(figsize=(7, 4.5))
     ax = fig.add_subplot(1, 1, 1)
     levels = log.level_residuals.shape[1]
     labels = list(names) if names is not None else [f"level {k + 1}" for k in range(levels)]
@@ -130,7 +129,7 @@ def joints_figure(
     ``vmax`` (nv,) [rad/s] (inf: none) defaults to the scene's ``diffik_vmax``. Past
     :data:`LEGEND_JOINTS` joints the legend is left out (a humanoid has dozens).
     """
-    fig = Figure(figsize=(11, 4.5))
+    fig = new_figure(figsize=(11, 4.5))
     ax, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     names = joint_names(model)
     vmax = joint_vmax(model) if vmax is None else vmax

@@ -9,18 +9,20 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.artist import Artist
-from matplotlib.axes import Axes
-from matplotlib.figure import Figure
 
 from ..exceptions import InvalidInput
 from ..seed.manifold import ManifoldResult
 from ..seed.planar import check_links, planar_joint_positions
 from ..seed.position_ik import PositionIKResult
-from .common import save_png
+from .common import new_figure, save_png
+
+if TYPE_CHECKING:
+    from matplotlib.artist import Artist
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 __all__ = [
     "manifold_figures",
@@ -97,13 +99,13 @@ def save_ik_figures(
     """Write ``pose.png`` (the final pose) and ``error_trace.png`` into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    fig = Figure(figsize=(6, 6))
+    fig = new_figure(figsize=(6, 6))
     ax = fig.add_subplot()
     plot_arm(ax, links, result.q, target)
     ax.set_title(f"Final pose: {result.reason}, tip error {result.error:.2e} m")
     pose = out / "pose.png"
     save_png(fig, pose)
-    fig = Figure(figsize=(7, 4))
+    fig = new_figure(figsize=(7, 4))
     ax = fig.add_subplot()
     plot_error_trace(ax, result.error_trace, tol)
     ax.set_title(f"Error trace: {result.iterations} iterations")
@@ -145,7 +147,7 @@ def plot_manifold(result: ManifoldResult) -> tuple[Figure, Figure]:
         f"Self-motion manifold of target ({result.target[0]:g}, {result.target[1]:g}), "
         f"{result.method}, {len(pts)} points" + (", closed" if result.closed else "")
     )
-    fig3d = Figure(figsize=(7, 7))
+    fig3d = new_figure(figsize=(7, 7))
     ax = fig3d.add_subplot(projection="3d")
     ax.plot(line[:, 0], line[:, 1], line[:, 2], "-", lw=1)
     ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=6)
@@ -155,7 +157,7 @@ def plot_manifold(result: ManifoldResult) -> tuple[Figure, Figure]:
     ax.set_ylabel("q2 [rad]")
     ax.set_zlabel("q3 [rad]")
     ax.set_title(title)
-    fig2d = Figure(figsize=(12, 4))
+    fig2d = new_figure(figsize=(12, 4))
     axes = fig2d.subplots(1, 3)
     for ax2, (i, j) in zip(axes, PROJECTIONS, strict=True):
         ax2.plot(line[:, i], line[:, j], "-", lw=1)

@@ -19,7 +19,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from ..exceptions import InvalidInput
+from ..exceptions import InvalidInput, import_extra
 from ..loop.run_log import RunLog
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -180,12 +180,18 @@ def write_video(
 
     Returns:
         The path written.
-    """
-    import imageio.v2 as imageio
 
+    Raises:
+        InvalidInput: ``path`` ends in neither ``.mp4`` nor ``.gif``.
+        MissingExtra: imageio (or, for ``.mp4``, imageio-ffmpeg) is not installed
+            (``pip install 'diffik[viz]'``).
+    """
     path = Path(path)
     if path.suffix.lower() not in VIDEO_SUFFIXES:
         raise InvalidInput(f"video file must end in .mp4 or .gif, got {str(path)!r}")
+    imageio = import_extra("imageio.v2", "viz", "videos")
+    if path.suffix.lower() == ".mp4":
+        import_extra("imageio_ffmpeg", "viz", "mp4 videos")
     rows = frame_indices(log.t, fps, speed)
     width, height = int(size[0]), int(size[1])
     drawn = log.target_position if targets is None else np.asarray(targets, dtype=float)
