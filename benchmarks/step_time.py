@@ -22,7 +22,8 @@ the tasks' own calls) and "fk+build" (the update and ``IKSolver.build``).
 
 Protocol: every method runs a block of ``--block`` consecutive steps over the same
 ``--block`` configurations (a short seeded walk), the order of the methods rotated
-between rounds; per-step times are the block time over its length; medians and p99
+between rounds (``diffik.bench.timing.time_blocks``, the sweep's protocol); per-step times
+are the block time over its length; medians and p99
 over ``--rounds`` rounds; ratios are of medians, all measured in this one process.
 
 Two loop figures (issue 5): arm7 with three levels (pose, posture, damping) and all
@@ -46,6 +47,7 @@ import mink
 import numpy as np
 
 import diffik
+from diffik.bench.timing import time_blocks
 from diffik.tasks import JointTargetTask, VelocityTask
 
 Step = Callable[[np.ndarray], Any]
@@ -181,23 +183,6 @@ def configurations(scene: str, n: int, seed: int = 0) -> list[np.ndarray]:
     return [q0 + 0.05 * rng.standard_normal(q0.size) for _ in range(n)]
 
 
-def time_blocks(steps: dict[str, Step], qs: list[np.ndarray], rounds: int) -> dict[str, np.ndarray]:
-    names = list(steps)
-    for name in names:  # warm-up
-        for q in qs[:5]:
-            steps[name](q)
-    times: dict[str, list[float]] = {n: [] for n in names}
-    for r in range(rounds):
-        order = names[r % len(names) :] + names[: r % len(names)]
-        for name in order:
-            step = steps[name]
-            start = time.perf_counter()
-            for q in qs:
-                step(q)
-            times[name].append((time.perf_counter() - start) / len(qs))
-    return {n: np.array(t) for n, t in times.items()}
-
-
 def arm7_three_levels(steps: int, seed: int = 0) -> np.ndarray:
     """Single-step times [s] of arm7 with pose, posture and damping and all limits.
 
@@ -261,15 +246,8 @@ def planar_loop(n: int) -> dict[str, Callable[[], None]]:
 def scaling(rounds: int, block: int) -> dict[str, float]:
     """Median step [s] of planar3 and planar50, interleaved blocks, both paths."""
     loops = {f"planar{n} {kind}": f for n in (3, 50) for kind, f in planar_loop(n).items()}
-    times: dict[str, list[float]] = {k: [] for k in loops}
-    names = list(loops)
-    for r in range(rounds):
-        for name in names[r % len(names) :] + names[: r % len(names)]:
-            step = loops[name]
-            start = time.perf_counter()
-            for _ in range(block):
-                step()
-            times[name].append((time.perf_counter() - start) / block)
+    steps = {name: (lambda _, loop=loop: loop()) for name, loop in loops.items()}
+    times = time_blocks(steps, range(block), rounds, warmup=0)
     return {k: float(np.median(v)) for k, v in times.items()}
 
 

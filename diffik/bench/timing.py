@@ -25,7 +25,7 @@ import socket
 import sys
 import time
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -190,9 +190,40 @@ def run_block(
     return block
 
 
-def _rotate(items: Sequence[Any], r: int) -> list[Any]:
+def rotated(items: Sequence[Any], r: int) -> list[Any]:
+    """``items`` rotated left by ``r`` (mod its length): round ``r``'s order of methods."""
     shift = r % len(items) if items else 0
     return list(items[shift:]) + list(items[:shift])
+
+
+def time_blocks(
+    steps: Mapping[str, Callable[[Any], Any]],
+    inputs: Sequence[Any],
+    rounds: int,
+    warmup: int = 5,
+) -> dict[str, np.ndarray]:
+    """The protocol of :func:`run_scenario` for plain callables: per-step times [s].
+
+    Each round runs one block per name, the block calling its step once per input, the
+    order of the names :func:`rotated` by one between rounds; before round 0 each step
+    runs on the first ``warmup`` inputs, untimed. Used by ``benchmarks/step_time.py``.
+
+    Returns:
+        ``{name: (rounds,) array}``, each entry a block's time over its length.
+    """
+    names = list(steps)
+    for name in names:
+        for x in inputs[:warmup]:
+            steps[name](x)
+    times: dict[str, list[float]] = {n: [] for n in names}
+    for r in range(rounds):
+        for name in rotated(names, r):
+            step = steps[name]
+            start = time.perf_counter()
+            for x in inputs:
+                step(x)
+            times[name].append((time.perf_counter() - start) / len(inputs))
+    return {n: np.array(t) for n, t in times.items()}
 
 
 def run_scenario(job: Job, progress: Callable[[int], None] | None = None) -> JobResult:
@@ -219,7 +250,7 @@ def run_scenario(job: Job, progress: Callable[[int], None] | None = None) -> Job
             if job.warmup > 0:
                 run_block(scenario, method, 0, job.warmup, job.budget)
         for run in range(job.runs):
-            for key, method in _rotate(methods, run):
+            for key, method in rotated(methods, run):
                 blocks[key, run] = run_block(scenario, method, run, job.steps, job.budget)
                 if progress is not None:
                     progress(1)
