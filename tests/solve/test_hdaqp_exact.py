@@ -16,7 +16,6 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-import daqp
 import numpy as np
 import pytest
 
@@ -25,6 +24,7 @@ import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
 from diffik.solve.registry import SOLVERS
+from tests.helpers.daqp_cold import cold_flag
 
 DATA = Path(__file__).resolve().parent.parent / "data"
 
@@ -40,15 +40,6 @@ def _load(name: str) -> Hierarchy:
     return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, z["general"])
 
 
-def _cold_flag(hierarchy: Hierarchy, **settings: float) -> int:
-    p = hdaqp.lift(hierarchy)
-    _, _, flag, _ = daqp.solve(
-        p["H"], p["f"], p["A"], p["bupper"], p["blower"], p["sense"],
-        break_points=p["break_points"], **settings,
-    )  # fmt: skip
-    return int(flag)
-
-
 def _leakage(hierarchy: Hierarchy, **options: Any) -> float:
     """Level 1's residual with every level minus with level 1 alone, both by hdaqp."""
     alone = dataclasses.replace(hierarchy, levels=hierarchy.levels[:1])
@@ -60,10 +51,10 @@ def _leakage(hierarchy: Hierarchy, **options: Any) -> float:
 def test_g1_bench_step_stops_daqp_at_a_constrained_point() -> None:
     """The reproduction: cold, at the table's settings, DAQP returns flag 3 here."""
     h = _load("g1_bench_flag3.npz")
-    assert _cold_flag(h, **SOLVERS["hdaqp"].settings) == hdaqp.CONSTRAINED_POINT
-    assert _cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": 1e-6}) == 3
-    assert _cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": 1e-9}) == 3
-    assert _cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": hdaqp.RETRY_RHO_SOFT}) == 2
+    assert cold_flag(h, **SOLVERS["hdaqp"].settings) == hdaqp.CONSTRAINED_POINT
+    assert cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": 1e-6}) == 3
+    assert cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": 1e-9}) == 3
+    assert cold_flag(h, **{**SOLVERS["hdaqp"].settings, "rho_soft": hdaqp.RETRY_RHO_SOFT}) == 2
 
 
 def _check_against_quadprog(h: Hierarchy, dq: np.ndarray) -> None:

@@ -15,7 +15,6 @@ import itertools
 from pathlib import Path
 from typing import Any
 
-import daqp
 import mink
 import mujoco
 import numpy as np
@@ -28,6 +27,7 @@ from diffik.exceptions import SolverFailure
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.registry import SOLVERS
+from tests.helpers.daqp_cold import cold_flag
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "g1_stand_palms.npz"
 
@@ -41,21 +41,12 @@ def _g1_step() -> Hierarchy:
     return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv)
 
 
-def _cold(hierarchy: Hierarchy, **settings: float) -> int:
-    p = hdaqp.lift(hierarchy)
-    _, _, flag, _ = daqp.solve(
-        p["H"], p["f"], p["A"], p["bupper"], p["blower"], p["sense"],
-        break_points=p["break_points"], **settings,
-    )  # fmt: skip
-    return int(flag)
-
-
 def test_default_sing_tol_stops_daqp_at_a_constrained_point() -> None:
     """The reproduction: DAQP 0.11 at its default sing_tol returns flag 3 here, cold."""
     h = _g1_step()
-    assert _cold(h, primal_tol=1e-10) == hdaqp.CONSTRAINED_POINT
-    assert _cold(h) == hdaqp.CONSTRAINED_POINT  # not the primal_tol of the table either
-    assert _cold(h, **SOLVERS["hdaqp"].settings) == 2  # diffik's settings: solved
+    assert cold_flag(h, primal_tol=1e-10) == hdaqp.CONSTRAINED_POINT
+    assert cold_flag(h) == hdaqp.CONSTRAINED_POINT  # not the primal_tol of the table either
+    assert cold_flag(h, **SOLVERS["hdaqp"].settings) == 2  # diffik's settings: solved
 
 
 def test_hdaqp_solves_the_g1_step_as_the_cascades_do() -> None:
@@ -175,10 +166,10 @@ def test_flag_3_with_box_bounds_is_retried_with_a_smaller_rho_soft() -> None:
     h = Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, np.zeros(0, dtype=int))
     table = SOLVERS["hdaqp"].settings
     assert table["rho_soft"] == 1e-8
-    assert _cold(h, **{**table, "rho_soft": 1e-6}) == hdaqp.CONSTRAINED_POINT
-    assert _cold(h, **{**table, "rho_soft": 1e-6, "sing_tol": 1e-15}) == 3
-    assert _cold(h, **table) == 2
-    assert _cold(h, **{**table, "rho_soft": hdaqp.RETRY_RHO_SOFT}) == 2
+    assert cold_flag(h, **{**table, "rho_soft": 1e-6}) == hdaqp.CONSTRAINED_POINT
+    assert cold_flag(h, **{**table, "rho_soft": 1e-6, "sing_tol": 1e-15}) == 3
+    assert cold_flag(h, **table) == 2
+    assert cold_flag(h, **{**table, "rho_soft": hdaqp.RETRY_RHO_SOFT}) == 2
     sol = diffik.solve_hierarchy(h, "hdaqp")
     ref = diffik.solve_hierarchy(h, "quadprog")
     assert float((h.G @ sol.dq - h.h).max()) <= 1e-8
