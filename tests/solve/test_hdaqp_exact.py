@@ -74,14 +74,44 @@ def test_g1_bench_flag3_step_is_solved() -> None:
 
 
 def test_the_g1_bench_step_fails_without_the_retry(monkeypatch: pytest.MonkeyPatch) -> None:
-    """With the rho_soft retry made a no-op the flag 3 is named, never a silent answer."""
+    """With the rho_soft retries made no-ops the flag 3 is named, never a silent answer."""
     h = _load("g1_bench_flag3.npz")
-    monkeypatch.setattr(hdaqp, "RETRY_RHO_SOFT", SOLVERS["hdaqp"].settings["rho_soft"])
+    monkeypatch.setattr(hdaqp, "RETRY_RHO_SOFTS", ())
     with pytest.raises(diffik.SolverFailure, match=r"DAQP exit flag 3 \(DAQP_EXIT_CONSTRAINED"):
         hdaqp.solve_hdaqp(h, reuse=False, **SOLVERS["hdaqp"].settings)
     # The default solver then answers through its backup, and says so.
     sol = diffik.solve_hierarchy(h)
     assert sol.fallback == "solver:daqp" and sol.backend == "cascade"
+
+
+def test_flag_3_walks_the_rho_soft_ladder_until_a_solve_succeeds(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A cold flag 3 is retried at each rho_soft of RETRY_RHO_SOFTS in order (the table's
+    own skipped), stopping at the first success; the answer is that solve's, polished."""
+    h = _load("g1_bench_flag3.npz")
+    table = SOLVERS["hdaqp"].settings
+    solve_cold = hdaqp._solve_cold
+    tried: list[float] = []
+
+    def only_the_last(lay: Any, settings: dict[str, Any]) -> tuple[np.ndarray, int]:
+        rho = float(settings["rho_soft"])
+        tried.append(rho)
+        if rho != hdaqp.RETRY_RHO_SOFTS[-1]:
+            return np.zeros(lay.n), hdaqp.CONSTRAINED_POINT
+        return solve_cold(lay, settings)
+
+    monkeypatch.setattr(hdaqp, "_solve_cold", only_the_last)
+    dq = hdaqp.solve_hdaqp(h, reuse=False, **table)
+    assert tried[: 1 + len(hdaqp.RETRY_RHO_SOFTS)] == [table["rho_soft"], *hdaqp.RETRY_RHO_SOFTS]
+    # Against quadprog's cascade: level 1 exact (strict); level 2 within the table's level
+    # tolerance, 10 x hdaqp's 1e-7 (measured 4.1e-8: at rho_soft 1e-5 the polish does not
+    # recover all of DAQP's bias); level 3 (a posture, ill-conditioned on this step, see
+    # test_hdaqp_flags) within 1e-3.
+    ours, theirs = level_residuals(h, dq), diffik.solve_hierarchy(h, "quadprog").level_residuals
+    assert abs(ours[0] - theirs[0]) <= 1e-8
+    assert abs(ours[1] - theirs[1]) <= 10 * SOLVERS["hdaqp"].tolerance
+    assert ours[2] <= theirs[2] * (1 + 1e-3)
 
 
 def test_h1_bench_step_leaks_at_daqps_default_rho_soft() -> None:

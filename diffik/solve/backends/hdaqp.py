@@ -103,6 +103,11 @@ CONSTRAINED_POINT = 3
 
 #: DAQP's ``rho_soft`` of the retry after flag 3 (module notes; the table's is 1e-8).
 RETRY_RHO_SOFT = 1e-7
+#: The retries of a flag 3, in order: which ``rho_soft`` lets DAQP's inner level solves
+#: through differs from step to step (the bench's G1 step: 1e-7 only; unitree_g1 under
+#: ``diffik run`` at dt 1 ms: 5 of 1,000 steps failed at 1e-8 and 1e-7, 4 of them solved at
+#: DAQP's own 1e-6, the last at 1e-5); the polish then removes the larger bias.
+RETRY_RHO_SOFTS = (RETRY_RHO_SOFT, 1e-6, 1e-5)
 
 #: DAQP's own default ``rho_soft``: the re-solve of an answer over the limits.
 DAQP_RHO_SOFT = 1e-6
@@ -135,13 +140,13 @@ __all__ = [
 
 def flag_message(flag: int, cold: bool = False, rho: bool = False) -> str:
     """``"DAQP exit flag 3 (DAQP_EXIT_CONSTRAINED_POINT: ...)"``: the flag, named (and
-    the retries made: from a cold start, with ``rho_soft`` :data:`RETRY_RHO_SOFT`)."""
+    the retries made: from a cold start, with each ``rho_soft`` of :data:`RETRY_RHO_SOFTS`)."""
     name = FLAG_NAMES.get(flag, "unknown flag")
     if flag == CONSTRAINED_POINT:
         name += ": a level's inner solve failed, DAQP stopped at the point of the levels before it"
     retry = ", also from a cold start" if cold else ""
     if rho:
-        retry += f" and with rho_soft {RETRY_RHO_SOFT:g}"
+        retry += " and with rho_soft " + " and ".join(f"{r:g}" for r in RETRY_RHO_SOFTS)
     return f"DAQP exit flag {flag} ({name}){retry}"
 
 
@@ -219,9 +224,14 @@ def solve_hdaqp(
                 x, flag = _solve_cold(lay, settings)
         else:
             x, flag = _solve_cold(lay, settings)
-        retried = flag == CONSTRAINED_POINT and settings.get("rho_soft") != RETRY_RHO_SOFT
-        if retried:  # a level's inner solve failed: once more, the soft levels weighted apart
-            x, flag = _solve_cold(lay, {**settings, "rho_soft": RETRY_RHO_SOFT})
+        retried = flag == CONSTRAINED_POINT
+        for rho in RETRY_RHO_SOFTS if retried else ():
+            if flag != CONSTRAINED_POINT:
+                break
+            if settings.get("rho_soft") == rho:
+                continue
+            # A level's inner solve failed: again, the soft levels weighted apart.
+            x, flag = _solve_cold(lay, {**settings, "rho_soft": rho})
     except (TypeError, ValueError, RuntimeError) as exc:
         raise SolverFailure("hdaqp", None, f"{type(exc).__name__}: {exc}", lift(hierarchy)) from exc
     if flag not in SUCCESS:
