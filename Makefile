@@ -39,7 +39,7 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy diffik tests benchmarks
+	$(BIN)/mypy diffik tests benchmarks examples
 
 # Build the wheel, install it in a fresh venv in a temporary directory outside the
 # checkout and run `diffik run --scene arm7 --json` there (needs only python3 and pip).
