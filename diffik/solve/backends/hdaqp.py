@@ -79,20 +79,17 @@ is accepted only through the cascade and the closed form (here it is refused).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import daqp
 import numpy as np
-import scipy.linalg.lapack as lapack
 
 from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
-from ...hqp.linalg import svd
+from ...hqp.problem import Hierarchy, Level
 from ..registry import register
+from .closed_form import solve_closed_form
 from .hdaqp_layout import Layout, fill
-
-if TYPE_CHECKING:
-    from ...hqp.problem import Hierarchy, Level
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
@@ -300,9 +297,6 @@ def _solve_with_model(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray
 #: row counts as active at DAQP's answer (DAQP holds its working set to ``primal_tol``).
 ACTIVE_TOL = 1e-9
 
-#: Relative cut-off of the singular values in the polish's null-space recursion.
-POLISH_RCOND = 1e-10
-
 #: Most primal active-set steps of :func:`polish` (each adds the hard row that blocked).
 POLISH_ROUNDS = 64
 
@@ -370,6 +364,14 @@ def _level_value(lv: Level, dq: np.ndarray) -> float:
     return float(r @ r + s @ s)
 
 
+def _equalities(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> Hierarchy:
+    """Equality blocks ``(A, b)``, highest priority first, as a hierarchy without hard rows
+    (what the closed form solves: the null-space recursion, then the minimum norm)."""
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    levels = [Level(a, b, empty_c, empty_d, ()) for a, b in blocks]
+    return Hierarchy(levels, np.zeros((0, nv)), np.zeros(0), (), (), nv)
+
+
 def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     """The exact lexicographic optimum from DAQP's answer ``dq`` on, or None.
 
@@ -378,8 +380,9 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     by up to 3.5e-6. From ``dq`` (feasible), the hard rows active there (box bounds and
     general rows within :data:`ACTIVE_TOL`) are held as equalities, and each level in
     turn, its equality rows with its inequality rows violated or active at ``dq``, is
-    solved by least squares in the null space of everything before it (the recursive
-    projector through SVD, :data:`POLISH_RCOND`; what is left takes the minimum norm).
+    solved by least squares in the null space of everything before it (the closed form,
+    :func:`~diffik.solve.backends.closed_form.solve_closed_form`: the recursive projector,
+    its rank cut-off, then the minimum norm).
     A primal active-set step then moves toward that point as far as the hard rows allow;
     the row that blocks joins the active set and the levels are solved again, at most
     :data:`POLISH_ROUNDS` times. Rows are never released, so a working set DAQP got
@@ -422,7 +425,7 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
                 rows[np.arange(fixed.size), fixed] = 1.0
                 hard_a = np.vstack([hard_a, rows])
                 hard_b = np.concatenate([hard_b, np.where(at_lb[fixed], lb[fixed], ub[fixed])])
-        x = _recursion([(hard_a, hard_b), *levels], nv)
+        x = solve_closed_form(_equalities([(hard_a, hard_b), *levels], nv))
         if not np.all(np.isfinite(x)):
             return None
         tol = POLISH_FEASIBLE_TOL
@@ -474,32 +477,6 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
         if new < before - eps:
             return p
     return p
-
-
-def _recursion(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> np.ndarray:
-    """Lexicographic least squares of equality blocks ``(A, b)`` by the null-space
-    recursion (SVD, :data:`POLISH_RCOND`), then the minimum norm: (nv,)."""
-    x = np.zeros(nv)
-    z: np.ndarray | None = None  # basis of the null space so far (None: identity)
-    last = max((i for i, (a, _) in enumerate(blocks) if a.shape[0]), default=-1)
-    for i, (a, b) in enumerate(blocks):
-        if a.shape[0] == 0:
-            continue
-        m = a if z is None else a @ z
-        if m.shape[1] == 0:
-            break
-        if i == last:  # no null space needed after the last block: the thin SVD
-            u, s, vt, _ = lapack.dgesvd(m, compute_uv=1, full_matrices=0)
-        else:
-            u, s, vt = svd(m)
-        top = float(s[0]) if s.size else 0.0
-        rank = int(np.count_nonzero(s > POLISH_RCOND * top)) if top > 0.0 else 0
-        if rank:
-            y = vt[:rank].T @ ((u[:, :rank].T @ (b - a @ x)) / s[:rank])
-            x += y if z is None else z @ y
-        rest = vt[rank:].T
-        z = rest if z is None else z @ rest
-    return x
 
 
 register("hdaqp", solve_hdaqp)
