@@ -62,9 +62,9 @@ def test_robot_scenario_builds_and_runs_a_short_episode(
         row = block_row(scenario, key, 0, block)
         assert row["exceptions"] == 0 and math.isfinite(row["leakage"])
         if key[0] == "hdaqp":
-            # Strict up to hdaqp's accuracy: H1 shows 2e-8 in 4 steps, 1.1e-6 worst in the
-            # checked-in sweep (the daqp cascade 2e-17): reported, not hidden here.
-            assert row["leakage"] < 1e-6
+            # Strict: issue 9's 1e-8 (the checked-in sweep: 1e-10 at worst, on H1; before
+            # rho_soft 1e-8 and the polish, 1.1e-6 there).
+            assert row["leakage"] < 1e-8
             if kind == "humanoid":
                 assert row["held_drift"] < robots.HELD_TOL
 
