@@ -53,17 +53,8 @@ EXTRA_MODULES = {
     "dask",
     "distributed",
     "mujoco_menagerie",
-    "quadprog",
-    "clarabel",
-    "piqp",
-    "highspy",
-    "scs",
-    "qpalm",
-    "ecos",
-    "cvxopt",
-    "pyqpmad",
-    "qpmad",
-}
+    "qpmad",  # pyqpmad's import name
+} | OTHER_SOLVERS
 
 
 def _names(requirements: list[str]) -> set[str]:
