@@ -57,6 +57,7 @@ from .rows import (
     task_cost,
     task_error,
 )
+from .task_rows import plan_task_rows
 
 __all__ = ["HierarchyBuilder", "joint_range_limits"]
 
@@ -102,7 +103,8 @@ class HierarchyBuilder:
         self.hard = LimitRows(self.limits, model)
         self.keep = keep
         # Per equality task: (task, where, e shape, J shape, kept rows, has feed-forward,
-        # its A rows, its b rows), the rows being views into self._rows.
+        # its A rows, its b rows, its fast rows or None), the rows being views into
+        # self._rows; fast rows (task_rows.py) for mink's Frame/Com/Posture/DampingTask.
         self._fast: list[tuple[Any, ...]] = []
         # Per objective-only task: (task, where, its A rows, its b rows), views as above.
         self._objectives: list[tuple[Any, tuple[int, int], np.ndarray, np.ndarray]] = []
@@ -146,7 +148,13 @@ class HierarchyBuilder:
         """Write every task's rows in place; False when a shape changed or a value is bad."""
         where = None
         try:
-            for task, where, e_shape, j_shape, keep, has_ff, a, b in self._fast:
+            for task, where, e_shape, j_shape, keep, has_ff, a, b, fast in self._fast:
+                if fast is not None:  # a known mink task's rows, from MuJoCo in place
+                    done = fast.fill(configuration)
+                    if done:
+                        continue
+                    if done is False:
+                        return False
                 e = task.compute_error(configuration)
                 jac = task.compute_jacobian(configuration)
                 ff = task.compute_feedforward(configuration, dt) if has_ff else None
@@ -218,7 +226,14 @@ class HierarchyBuilder:
                 fill_equality_rows(e, jac, cost, float(task.gain), ff, keep, a, b)
                 if not math.isfinite(np.add.reduce(a, None) + np.add.reduce(b)):
                     raise non_finite_rows(task, (k, i), e, jac, cost, ff)
-                self._fast.append((task, (k, i), e.shape, jac.shape, keep, ff is not None, a, b))
+                fast = (
+                    None
+                    if ff is not None
+                    else plan_task_rows(task, configuration.model, keep, a, b)
+                )
+                self._fast.append(
+                    (task, (k, i), e.shape, jac.shape, keep, ff is not None, a, b, fast)
+                )
             spans[k] = (spans[k][0] if spans[k][1] > spans[k][0] else start, start + m)
             start += m
         empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
