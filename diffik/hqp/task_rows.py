@@ -242,7 +242,12 @@ class PostureRows(TaskRows):
         self.k = int(model.nv)
         super().__init__(task, model, keep, a, b)
         self.damping = type(task) is mink.DampingTask
-        self.free_dofs = free_dofs
+        # The free joints' dofs (zeroed in e), a slice when they are a run (one free base).
+        self.free_dofs: slice | np.ndarray | None = free_dofs
+        if free_dofs is not None and free_dofs.size:
+            lo, hi = int(free_dofs[0]), int(free_dofs[-1]) + 1
+            if np.array_equal(free_dofs, np.arange(lo, hi)):
+                self.free_dofs = slice(lo, hi)
         self.e = np.zeros(self.k)  # the damping task's error stays 0
         jac = np.eye(self.k)
         if free_dofs is not None:
