@@ -366,3 +366,48 @@ def test_a_frame_task_subclass_takes_the_generic_path(model) -> None:
         assert np.allclose(hierarchy.levels[0].b, 2.0 * plain_b, rtol=0, atol=1e-15)
         assert np.abs(plain_b).max() > 0.1
         cfg.update(random_q(model, np.random.default_rng(6), model.qpos0))
+
+
+def test_ik_solver_builds_the_arrays_of_build_hierarchy_on_g1(menagerie_model) -> None:
+    # The public doors: a kept IKSolver (fast rows after its first step) and the
+    # functional build_hierarchy (a throwaway builder: the validated, generic path).
+    model = menagerie_model("unitree_g1")
+    stack = diffik.make_stack(model)
+    cfg = diffik.home_configuration(model)
+    stack.hold(cfg)
+    ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits)
+    rng = np.random.default_rng(8)
+    q0 = cfg.q.copy()
+    for step in range(5):
+        cfg.update(random_q(model, rng, q0))
+        random_targets(stack.levels, cfg, rng, step)
+        want = diffik.build_hierarchy(cfg, stack.levels, DT, limits=stack.limits)
+        got = ik.build(cfg)
+        for k, (lv_got, lv_want) in enumerate(zip(got.levels, want.levels, strict=True)):
+            assert np.array_equal(lv_got.A, lv_want.A), f"step {step}, level {k + 1}"
+            assert np.array_equal(lv_got.b, lv_want.b), f"step {step}, level {k + 1}"
+
+
+def test_without_minks_compiled_lie_ops_a_frame_task_keeps_the_generic_path(
+    model, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # mink computes with its Python lie groups then: the fast rows must not stand in.
+    import diffik.hqp.task_rows as task_rows
+
+    monkeypatch.setattr(task_rows, "_NATIVE", None)
+    cfg = mink.Configuration(model)
+    levels = mjcf_levels(model)
+    random_targets(levels, cfg, np.random.default_rng(9), 1)
+    builder = HierarchyBuilder(model, levels, [], keep=True)
+    builder.build(cfg, DT)
+    frame = levels[0][0]
+    calls = []
+    original = mink.FrameTask.compute_error
+
+    def counted(self: mink.FrameTask, configuration: mink.Configuration) -> np.ndarray:
+        calls.append(self)
+        return original(self, configuration)
+
+    monkeypatch.setattr(mink.FrameTask, "compute_error", counted)
+    assert_replanned_equal(builder, levels, cfg)
+    assert sum(c is frame for c in calls) == 2  # once for the reference, once by the build
