@@ -1,4 +1,5 @@
-"""The linear-algebra kernels the backends share: the rank cut-off and a fast SVD.
+"""The linear-algebra kernels the backends share: the rank cut-off, a fast SVD, and one
+level's least-squares step with the freedom it leaves.
 
 Used by the reference projector (:mod:`diffik.hqp.projector`), the closed form and the
 cascade (:mod:`diffik.solve.backends`), so every one cuts rank at the same place.
@@ -6,13 +7,23 @@ cascade (:mod:`diffik.solve.backends`), so every one cuts rank at the same place
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.linalg.lapack as lapack
 
-__all__ = ["RCOND", "svd"]
+__all__ = ["FULL_RANK_MARGIN", "QR_MIN_RANK", "RCOND", "full_row_rank_step", "level_step", "svd"]
 
 #: Relative singular-value cut-off of the undamped pseudo-inverses.
 RCOND = 1e-10
+
+#: How far (a factor) above the rank cut-off a pivoted QR must prove the smallest singular
+#: value of a level for :func:`level_step` to use it; nearer the cut, the SVD decides.
+FULL_RANK_MARGIN = 1e4
+#: Smallest ``min(m, n)`` of a level for which :func:`level_step` tries the pivoted QR:
+#: below it the SVD is cheaper (measured here: 6 x 28, SVD 22 us against QR 34 us; 15 x 25,
+#: SVD 56 us against QR 42 us; the QR's cost is mostly its four LAPACK calls).
+QR_MIN_RANK = 12
 
 
 def svd(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -24,3 +35,116 @@ def svd(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if info != 0:
         return np.linalg.svd(x, full_matrices=True)
     return u, s, vt
+
+
+def level_step(
+    x: np.ndarray, res: np.ndarray, norm_a: float | None, lam2: float = 0.0, basis: bool = True
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    r"""One level of the null-space recursion: ``(y, N)`` for ``X = A_k Z`` (m, n).
+
+    ``y`` (n,) is the minimum-norm least-squares solution of ``X y = res`` (damped by
+    ``lam2 = l^2``: ``X^T (X X^T + l^2 I)^{-1} res``), singular values at or below
+    ``RCOND * max(sigma_1, norm_a)`` cut (``norm_a``: the norm of ``A_k``, None for the
+    first level), or None when ``X`` has no rank left; ``N`` an orthonormal basis (n, n -
+    rank) of ``X``'s null space (None unless ``basis``).
+
+    **Two factorizations, one answer.** Where a pivoted QR (LAPACK's dgeqp3, of ``X^T``
+    when ``m <= n``, of ``X`` when taller) proves ``X`` of full rank ``min(m, n)`` with the
+    smallest singular value at least :data:`FULL_RANK_MARGIN` times above the cut (the
+    triangle's condition estimate, dtrcon), the step is solved on it: the same rank and
+    the same minimum-norm solution as the SVD's, backward stable, in about a third of
+    dgesvd's time at these sizes (15 x 43: 25 against 67 us here). Anything nearer the cut,
+    smaller levels (below :data:`QR_MIN_RANK`) and every damped level go through the SVD
+    (:func:`svd`).
+    """
+    m, n = x.shape
+    if not lam2 and min(m, n) >= QR_MIN_RANK:
+        step = _full_rank_qr(x, res, norm_a, basis)
+        if step is not None:
+            return step
+    return _svd_step(x, res, norm_a, lam2, basis)
+
+
+def full_row_rank_step(
+    x: np.ndarray, res: np.ndarray, basis: bool = True
+) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """``(y, N)`` of :func:`level_step` when a pivoted QR proves ``x`` (m <= n) of full
+    row rank, its smallest singular value :data:`FULL_RANK_MARGIN` times above the cut;
+    else None (the caller takes another way)."""
+    if x.shape[0] > x.shape[1]:
+        return None
+    return _full_rank_qr(x, res, None, basis)
+
+
+def _full_rank_qr(
+    x: np.ndarray, res: np.ndarray, norm_a: float | None, basis: bool
+) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """The pivoted-QR step of :func:`level_step`, or None when it does not prove full rank."""
+    m, n = x.shape
+    wide = m <= n
+    k = m if wide else n
+    qr, jpvt, tau, _, info = lapack.dgeqp3(x.T if wide else x)
+    if info != 0:
+        return None
+    tri = qr[:k, :k]  # dtrcon and dtrtrs read its upper triangle only
+    rc, info_c = lapack.dtrcon(tri, norm="1")
+    top = abs(float(qr[0, 0]))
+    # sigma_min >= |R_00| rc / k (|R_00| <= |R|_2, k kappa_1 >= kappa_2), and
+    # sigma_1 <= sqrt(k) |R_00| bounds the SVD's cut from above.
+    cut = RCOND * max(math.sqrt(k) * top, norm_a or 0.0)
+    if info_c != 0 or not top * float(rc) / k > FULL_RANK_MARGIN * cut:
+        return None
+    return _qr_step(qr, jpvt, tau, tri, res, wide, basis)
+
+
+def _qr_step(
+    qr: np.ndarray,
+    jpvt: np.ndarray,
+    tau: np.ndarray,
+    tri: np.ndarray,
+    res: np.ndarray,
+    wide: bool,
+    basis: bool,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The full-rank step on the pivoted QR (see :func:`level_step`)."""
+    rows, k = qr.shape
+    perm = jpvt - 1
+    if wide:  # X^T P = Q R: X y = res <=> R^T (Q_1^T y) = P^T res; y = Q_1 R^-T P^T res
+        if basis and rows > k:
+            full = np.zeros((rows, rows))
+            full[:, :k] = qr
+            q, _, _ = lapack.dorgqr(full, tau)
+        else:
+            q, _, _ = lapack.dorgqr(qr, tau)
+        w, _ = lapack.dtrtrs(tri, res[perm], trans=1)
+        return q[:, :k] @ w, (q[:, k:] if basis else None)
+    # X P = Q R (X tall, full column rank): y = P R^-1 Q_1^T res; no freedom is left.
+    q, _, _ = lapack.dorgqr(qr, tau)
+    w, _ = lapack.dtrtrs(tri, res @ q)
+    y = np.empty(k)
+    y[perm] = w
+    return y, (np.zeros((k, 0)) if basis else None)
+
+
+def _svd_step(
+    x: np.ndarray, res: np.ndarray, norm_a: float | None, lam2: float, basis: bool
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The step through the SVD (see :func:`level_step`)."""
+    u, s, vt = svd(x)
+    sv = s.tolist()  # a few values: Python floats are cheaper than numpy scalars
+    # Relative to the level's own scale: A_k P_{k-1} of round-off size is no freedom.
+    scale = sv[0] if norm_a is None else max(sv[0], norm_a)
+    cut = RCOND * scale
+    rank = len(sv)
+    while rank and sv[rank - 1] <= cut:  # singular values come sorted, largest first
+        rank -= 1
+    y = None
+    if rank:
+        y = res @ (u if rank == u.shape[1] else u[:, :rank])
+        s_r = s if rank == s.size else s[:rank]
+        if lam2:
+            y *= s_r / (s_r * s_r + lam2)
+        else:
+            y /= s_r
+        y = y @ (vt if rank == vt.shape[0] else vt[:rank])
+    return y, (vt[rank:].T if basis else None)

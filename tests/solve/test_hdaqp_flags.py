@@ -79,7 +79,9 @@ def test_a_failed_warm_solve_is_retried_cold(monkeypatch: pytest.MonkeyPatch) ->
     """A reused workspace that stops at flag 3 gets one cold solve, then is rebuilt."""
     h = _g1_step()
     h.workspace = {}  # kept between solves, as an IKSolver's hierarchy: a warm DAQP model
-    ref = diffik.solve_hierarchy(h, "hdaqp").dq
+    # The whole hierarchy in one DAQP call (no levels eliminated first: that path's
+    # failures go straight to this one, tests/solve/test_hdaqp_reduce.py).
+    ref = diffik.solve_hierarchy(h, "hdaqp", reduce=False).dq
     calls: list[int] = []
 
     def stuck(lay: object, settings: object) -> tuple[np.ndarray, int]:
@@ -87,7 +89,7 @@ def test_a_failed_warm_solve_is_retried_cold(monkeypatch: pytest.MonkeyPatch) ->
         return np.zeros(1), hdaqp.CONSTRAINED_POINT
 
     monkeypatch.setattr(hdaqp, "_solve_with_model", stuck)
-    dq = diffik.solve_hierarchy(h, "hdaqp").dq
+    dq = diffik.solve_hierarchy(h, "hdaqp", reduce=False).dq
     assert calls == [1]
     np.testing.assert_allclose(dq, ref, atol=1e-12)
     assert fill(h).model is None  # the next warm solve builds a fresh workspace

@@ -88,8 +88,16 @@ from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
 from ..registry import register
-from .closed_form import solve_closed_form
+from .closed_form import leading_optimum, level_state, solve_closed_form
 from .hdaqp_layout import Layout, fill
+from .hdaqp_reduce import (
+    equality_prefix,
+    guess,
+    last_level_qp,
+    next_guess,
+    reduced,
+    remember,
+)
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
@@ -177,9 +185,11 @@ def solve_hdaqp(
     damping: float = 0.0,
     reuse: bool = True,
     exact: bool = True,
+    reduce: bool = True,
     **settings: Any,
 ) -> np.ndarray:
-    """Solve ``hierarchy`` with one DAQP solve of the whole hierarchy.
+    """Solve ``hierarchy`` with DAQP: the levels the limits leave optimal eliminated
+    first (:mod:`~diffik.solve.backends.hdaqp_reduce`), else one solve of the whole.
 
     Args:
         hierarchy: the problem.
@@ -190,7 +200,10 @@ def solve_hdaqp(
             (see :func:`_solve_with_model`); ``False``, or a one-off hierarchy: a fresh
             ``daqp.solve`` call.
         exact: polish DAQP's answer (:func:`polish`, module notes); ``False``: DAQP's
-            answer as is.
+            answer as is (and no reduction).
+        reduce: eliminate the leading equality levels whose optima meet the hard rows
+            before calling DAQP (:func:`_solve_reduced`); ``False``: always the whole
+            hierarchy in one call.
         settings: DAQP settings (``primal_tol``, ``iter_limit``, ...), passed untouched.
 
     Returns:
@@ -207,6 +220,128 @@ def solve_hdaqp(
             f"the hdaqp backend cannot damp a level (damping={damping!r}): "
             "use the cascade (any qpsolvers name) or closed-form for damping > 0"
         )
+    if reduce and exact:
+        dq_red = _solve_reduced(hierarchy, settings, reuse)
+        if dq_red is not None:
+            return dq_red
+    dq = _solve_whole(hierarchy, settings, reuse, exact)
+    if reduce and exact:  # the next step eliminates the levels met at this answer
+        remember(hierarchy, next_guess(hierarchy, dq, 0, _worst(hierarchy, dq)))
+    return dq
+
+
+def _solve_reduced(
+    hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool
+) -> np.ndarray | None:
+    """The step with the first ``j`` levels eliminated (:mod:`.hdaqp_reduce`; ``j`` by
+    :func:`~.hdaqp_reduce.guess`), or None: nothing to eliminate, or the eliminated levels'
+    optima miss the hard rows (the caller then solves the whole hierarchy)."""
+    levels = hierarchy.levels
+    p = len(levels)
+    prefix = equality_prefix(hierarchy)
+    want = guess(hierarchy, prefix)
+    if want == 0:
+        return None
+    closed = want == p  # every level eliminated: the closed form's step, if feasible
+    depth = p - 1 if closed else min(want, p - 1)  # a reduced problem needs a level left
+    x0, basis = leading_optimum(levels[:depth])
+    if closed:
+        top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
+        if top is not None:
+            worst = _worst(hierarchy, top)
+            if worst <= POLISH_FEASIBLE_TOL:  # then it is the constrained optimum too
+                remember(hierarchy, next_guess(hierarchy, top, p, worst))
+                return top
+    if depth == 0 or basis is None:  # no level with rows yet: nothing to eliminate
+        return None
+    if x0 is None:
+        x0 = np.zeros(hierarchy.nv)
+    if not basis.shape[1]:  # no freedom left: the optimum of levels 1..j, if feasible
+        dq = x0
+    else:
+        qp = last_level_qp(hierarchy, x0, basis) if depth == p - 1 else None
+        if qp is not None:
+            z = _solve_qp(hierarchy, qp, settings, reuse)
+        else:
+            z = _attempt(reduced(hierarchy, depth, x0, basis), settings, reuse)
+        if z is None:
+            return None
+        dq = x0 + basis @ z
+    worst = _worst(hierarchy, dq)
+    if worst > POLISH_FEASIBLE_TOL:
+        return None
+    remember(hierarchy, next_guess(hierarchy, dq, depth, worst))
+    return dq
+
+
+#: The workspace key of the DAQP models of the last level's plain QPs (by shape).
+QP_MODELS = "hdaqp_qp"
+
+
+def _solve_qp(
+    hierarchy: Hierarchy,
+    qp: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    settings: dict[str, Any],
+    reuse: bool,
+) -> np.ndarray | None:
+    """DAQP's optimum of the plain QP of :func:`~.hdaqp_reduce.last_level_qp`, or None
+    when it does not succeed. A kept hierarchy reuses one ``daqp.Model`` per shape."""
+    hess, f, a, bu, bl = qp
+    sense = np.zeros(bu.size, dtype=np.int32)
+    plain = {k: v for k, v in settings.items() if k != "rho_soft"}
+    space = hierarchy.workspace
+    try:
+        if reuse and space is not None and plain.keys() <= _MODEL_SETTINGS:
+            models: dict[tuple[int, int], Any] = space.setdefault(QP_MODELS, {})
+            key = a.shape
+            model = models.get(key)
+            if model is None:
+                model = daqp.Model()
+                setup = model.setup(hess, f, a, bu, bl, sense)
+                flag = int(setup[0] if isinstance(setup, tuple) else setup)
+                if flag < 0:
+                    return None
+                if plain:
+                    current = model.settings
+                    current.update(plain)
+                    model.settings = current
+                models[key] = model
+            else:
+                model.update(H=hess, f=f, A=a, bupper=bu, blower=bl)
+            x, _, flag, _ = model.solve()
+            if int(flag) not in SUCCESS:
+                del models[key]  # a failed workspace is rebuilt (module notes)
+                return None
+        else:
+            x, _, flag, _ = daqp.solve(hess, f, a, bu, bl, sense, **plain)
+            if int(flag) not in SUCCESS:
+                return None
+    except (TypeError, ValueError, RuntimeError):
+        return None
+    return np.array(x, dtype=float)
+
+
+def _attempt(hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool) -> np.ndarray | None:
+    """DAQP's answer for a reduced hierarchy, refined as :func:`_solve_whole`'s; None
+    when DAQP does not succeed (infeasible: the eliminated levels' optima miss the hard
+    rows), without the retries of the whole solve."""
+    lay = fill(hierarchy)
+    warm = reuse and hierarchy.workspace is not None and settings.keys() <= _MODEL_SETTINGS
+    try:
+        x, flag = _solve_with_model(lay, settings) if warm else _solve_cold(lay, settings)
+    except (TypeError, ValueError, RuntimeError):
+        lay.model = None
+        return None
+    if flag not in SUCCESS:
+        lay.model = None  # a failed workspace is rebuilt (module notes)
+        return None
+    return _refine(hierarchy, lay, np.array(x[: hierarchy.nv], dtype=float), settings)
+
+
+def _solve_whole(
+    hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool, exact: bool
+) -> np.ndarray:
+    """One DAQP solve of the whole hierarchy, with the retries of the module notes."""
     lay = fill(hierarchy)
     # A one-off hierarchy (no workspace) keeps no model: one fresh daqp.solve (the same
     # numbers as a fresh daqp.Model, measured bit for bit, and 15-25 us cheaper).
@@ -236,14 +371,25 @@ def solve_hdaqp(
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
         raise SolverFailure("hdaqp", None, flag_message(flag, warm, retried), lift(hierarchy))
     dq = np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
-    if exact and settings.get("rho_soft") != DAQP_RHO_SOFT and not _feasible(hierarchy, dq):
+    return _refine(hierarchy, lay, dq, settings) if exact else dq
+
+
+def _refine(
+    hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any]
+) -> np.ndarray:
+    """DAQP's answer made exact: solved again at DAQP's ``rho_soft`` if over the limits,
+    then polished (:func:`polish`) unless every level above the last is met or the
+    problem had no soft level (the last level as the objective of a plain QP)."""
+    if len(lay.breaks) == 1 and lay.f is not None and _feasible(hierarchy, dq):
+        return dq  # a plain QP: DAQP's optimum carries no soft levels' bias
+    if settings.get("rho_soft") != DAQP_RHO_SOFT and not _feasible(hierarchy, dq):
         # Over the limits: DAQP at a small rho_soft is worse conditioned (5.3e-8 over the
         # box on a 20-link arm at 1e-8, cold as warm; 1.8e-10 at 1e-6). Once more at
         # DAQP's own rho_soft, then the polish removes that one's bias.
         x_def, flag_def = _solve_cold(lay, {**settings, "rho_soft": DAQP_RHO_SOFT})
         if flag_def in SUCCESS:
             dq = np.array(x_def[: hierarchy.nv], dtype=float)
-    if exact and not _met_above_last(hierarchy, dq):
+    if not _met_above_last(hierarchy, dq):
         better = polish(hierarchy, dq)
         if better is not None:
             return better
@@ -348,10 +494,15 @@ def _met_above_last(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
     return True
 
 
+def _worst(hierarchy: Hierarchy, dq: np.ndarray) -> float:
+    """The largest ``G dq - h`` of the hard rows [rad] (``-inf`` without hard rows)."""
+    g = hierarchy.G
+    return float(np.max(g @ dq - hierarchy.h)) if g.shape[0] else -math.inf
+
+
 def _feasible(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
     """Whether ``dq`` meets every hard row to :data:`POLISH_FEASIBLE_TOL`."""
-    g = hierarchy.G
-    return not g.shape[0] or float(np.max(g @ dq - hierarchy.h)) <= POLISH_FEASIBLE_TOL
+    return _worst(hierarchy, dq) <= POLISH_FEASIBLE_TOL
 
 
 def _level_value(lv: Level, dq: np.ndarray) -> float:

@@ -77,21 +77,27 @@ def _needs_lift(rows: np.ndarray, metric: np.ndarray | None = None) -> bool:
     return m > 1 and top - min(norms) > EQUAL_NORMS * top
 
 
-def objective_gram(a: np.ndarray) -> np.ndarray | None:
-    """``A^T A`` (nv, nv) if Gershgorin's discs prove it positive definite with condition
-    number at most :data:`OBJECTIVE_COND`, else None (also below
-    :data:`OBJECTIVE_MIN_ROWS` rows).
+def objective_gram(a: np.ndarray, alone: bool = False) -> np.ndarray | None:
+    """``A^T A`` (nv, nv) if it is positive definite with condition number at most
+    :data:`OBJECTIVE_COND`, else None (also below :data:`OBJECTIVE_MIN_ROWS` rows, unless
+    ``alone``).
 
-    Every eigenvalue lies in ``[G_ii - R_i, G_ii + R_i]``, ``R_i = sum_{j != i} |G_ij|``;
-    exact for the diagonal Gram matrices of joint-space levels.
+    Proved by Gershgorin's discs: every eigenvalue lies in ``[G_ii - R_i, G_ii + R_i]``,
+    ``R_i = sum_{j != i} |G_ij|``; exact for the diagonal Gram matrices of joint-space
+    levels. ``alone``: the level is the only one (no soft level, so no bias follows the
+    objective: any row count, and where the discs do not prove it, the eigenvalues do).
     """
-    if a.shape[0] < max(a.shape[1], OBJECTIVE_MIN_ROWS):
+    if a.shape[0] < (a.shape[1] if alone else max(a.shape[1], OBJECTIVE_MIN_ROWS)):
         return None  # fewer rows than dofs: singular; or too few rows to be worth it
     gram = a.T @ a
     row = np.add.reduce(np.abs(gram), 1)  # G_ii + R_i (G_ii >= 0)
     low = float(np.minimum.reduce(2.0 * np.diagonal(gram) - row))
     if low > 0.0 and float(np.maximum.reduce(row)) <= OBJECTIVE_COND * low:
         return gram
+    if alone:
+        w = np.linalg.eigvalsh(gram)
+        if w[0] > 0.0 and w[-1] <= OBJECTIVE_COND * w[0]:
+            return gram
     return None
 
 
@@ -233,7 +239,7 @@ def _reuse(hierarchy: Hierarchy, nb: int, n_gen: int, work: Workspace | None) ->
     levels = hierarchy.levels
     if len(levels) != len(shape) + (lay.f is not None):
         return None
-    if lay.f is not None and not _same_objective(levels[-1], lay):
+    if lay.f is not None and not _same_objective(levels[-1], lay, len(levels) == 1):
         return None
     metric = lay.metric if lay.f is not None else None
     for lv, (m, p, lift_a, lift_c) in zip(levels, shape, strict=False):
@@ -247,7 +253,7 @@ def _reuse(hierarchy: Hierarchy, nb: int, n_gen: int, work: Workspace | None) ->
     return lay
 
 
-def _same_objective(lv: Level, lay: Layout) -> bool:
+def _same_objective(lv: Level, lay: Layout, alone: bool) -> bool:
     """Whether ``lv`` can stay the objective of ``lay`` (its H block rewritten if needed)."""
     a = lv.A
     src = lay.gram_rows
@@ -255,7 +261,7 @@ def _same_objective(lv: Level, lay: Layout) -> bool:
         return False
     if np.array_equal(a, src):
         return True
-    gram = objective_gram(a)
+    gram = objective_gram(a, alone)
     if gram is None:
         return False
     lay.set_objective(a, gram)
@@ -288,7 +294,7 @@ def fill(hierarchy: Hierarchy) -> Layout:
         top = levels[-1]
         # DAQP needs at least one row: keep a level alone (no hard rows) as its rows.
         rows = n_gen + sum([lv.A.shape[0] + lv.C.shape[0] for lv in levels[:-1]])
-        gram = None if top.C.shape[0] or not rows else objective_gram(top.A)
+        gram = None if top.C.shape[0] or not rows else objective_gram(top.A, len(levels) == 1)
         metric = None if gram is None else np.linalg.inv(gram)
         shape = []
         for lv in levels if gram is None else levels[:-1]:

@@ -1,0 +1,214 @@
+r"""Eliminate the levels the limits leave optimal: DAQP solves only what is left.
+
+The optima of the equality rows of levels ``1..j`` without the hard rows are exactly
+
+.. math::  dq = x_j + Z_j z, \qquad z \in \mathbb{R}^r,
+
+with ``x_j`` their minimum-norm lexicographic optimum and ``Z_j`` an orthonormal basis
+of the freedom they leave (the closed form's recursion,
+:func:`~diffik.solve.backends.closed_form.leading_optimum`). **If that set meets the hard
+rows**, the lexicographic optima of levels ``1..j`` *with* the hard rows are that
+intersection, and the rest of the hierarchy is solved exactly over it: the levels
+``j+1..p`` on ``z`` (rows ``A_k Z_j``, ``b_k - A_k x_j``), the hard rows on ``z``
+(``G Z_j z <= h - G x_j``; a box ``lb <= x_j + Z_j z <= ub`` becomes two rows per bounded
+dof), and the minimum norm ``|dq|^2 = |x_j|^2 + |z|^2`` (``x_j`` is orthogonal to
+``Z_j``). That reduced problem is :func:`reduced`'s. It is infeasible exactly when the
+intersection is empty, and then fewer levels are eliminated (the null-space
+formulation of de Lasa, Mordatch and Hertzmann 2010, with the hard rows of Kanoun,
+Lamiraux and Wieber 2011 kept as constraints, not levels).
+
+Why it pays: on a humanoid the feet and CoM (level 1) are met at almost every step,
+and the hands (level 2) at most: DAQP then solves the posture alone over a few free
+directions (Menagerie's unitree_g1: 22 variables instead of 64, no soft level, no
+``rho_soft`` bias, no polish). And it is exact where DAQP's lifted hierarchy is not:
+on unitree_h1 DAQP's working set left the hands' level at 0.015 m/step with the
+limits allowing 0 (``tests/data/h1_hands_missed.npz``).
+
+Which ``j`` to try (:func:`guess`): as many as were met at the last step's answer (a
+kept hierarchy's ``workspace``, :func:`remember`), else every leading equality level.
+A guess that is infeasible costs one DAQP call more, then the whole hierarchy is
+solved (:mod:`diffik.solve.backends.hdaqp`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.linalg.lapack as lapack
+
+from ...hqp.box_limits import NO_BOUND
+from ...hqp.problem import Hierarchy, Level
+
+__all__ = ["equality_prefix", "guess", "last_level_qp", "next_guess", "reduced", "remember"]
+
+#: A level counts as met at ``dq`` (:func:`next_guess`) when its residual norm is at most
+#: this (times ``max(1, |b|)``).
+MET_TOL = 1e-10
+#: A hard row whose ``G dq - h`` is above ``-ACTIVE_TOL`` [rad] counts as active.
+ACTIVE_TOL = 1e-9
+
+#: The workspace key of the reduced hierarchies (by levels eliminated and freedom left).
+REDUCED = "hdaqp_reduced"
+#: The workspace key of the number of levels to eliminate at the next step.
+GUESS = "hdaqp_prefix"
+
+
+def equality_prefix(hierarchy: Hierarchy) -> int:
+    """How many leading levels have equality rows only (those can be eliminated)."""
+    j = 0
+    for lv in hierarchy.levels:
+        if lv.C.shape[0]:
+            break
+        j += 1
+    return j
+
+
+def reduced(hierarchy: Hierarchy, start: int, x0: np.ndarray, basis: np.ndarray) -> Hierarchy:
+    """The levels ``start..p`` and the hard rows of ``hierarchy`` on ``z``, ``dq = x0 +
+    basis z`` (module notes); no box (its bounded dofs become rows). A kept hierarchy
+    (with a ``workspace``) reuses one reduced hierarchy per ``(start, r)`` and its own
+    workspace, so DAQP's layout and model are reused from step to step."""
+    r = basis.shape[1]
+    levels = []
+    for lv in hierarchy.levels[start:]:
+        a, c = lv.A, lv.C
+        levels.append(
+            Level(a @ basis, lv.b - a @ x0, c @ basis, lv.d - c @ x0, lv.names)
+            if c.shape[0]
+            else Level(a @ basis, lv.b - a @ x0, np.zeros((0, r)), lv.d, lv.names)
+        )
+    g_parts, h_parts = [], []
+    box = hierarchy.box
+    if box is not None:
+        lb, ub = box
+        upper = np.flatnonzero(ub < NO_BOUND)
+        lower = np.flatnonzero(lb > -NO_BOUND)
+        g_parts += [basis[upper], -basis[lower]]
+        h_parts += [ub[upper] - x0[upper], x0[lower] - lb[lower]]
+        general = hierarchy.general
+        g = None if general is None or not general.size else hierarchy.G[general]
+        h = None if g is None else hierarchy.h[general]
+    else:
+        g, h = hierarchy.G, hierarchy.h
+    if g is not None and g.shape[0]:
+        g_parts.append(g @ basis)
+        h_parts.append(h - g @ x0)
+    g_red = np.concatenate(g_parts) if g_parts else np.zeros((0, r))
+    h_red = np.concatenate(h_parts) if h_parts else np.zeros(0)
+    rows = (slice(0, g_red.shape[0]),) if g_red.shape[0] else ()
+    names = ("reduced",) if rows else ()
+    space = hierarchy.workspace
+    if space is None:
+        return Hierarchy(levels, g_red, h_red, names, rows, r)
+    cache: dict[tuple[int, int], Hierarchy] = space.setdefault(REDUCED, {})
+    red = cache.get((start, r))
+    if red is None:
+        red = cache[(start, r)] = Hierarchy(levels, g_red, h_red, names, rows, r, workspace={})
+    else:  # the same object each step: hdaqp_layout reuses its layout by identity
+        red.levels, red.G, red.h, red.limit_names, red.limit_slices = (
+            levels,
+            g_red,
+            h_red,
+            names,
+            rows,
+        )
+    return red
+
+
+def next_guess(hierarchy: Hierarchy, dq: np.ndarray, start: int, worst: float) -> int:
+    """How many levels to eliminate at the next step, from this step's answer ``dq``
+    with ``start`` levels eliminated: those plus the levels after them met at ``dq``
+    (residual norm within :data:`MET_TOL` times ``max(1, |b|)`` of zero; equality levels
+    only); all of them (the closed form's step first) when every level is met or no hard
+    row is active at ``dq`` (``worst``: the largest ``G dq - h``, below ``-ACTIVE_TOL``)
+    with only the last level left."""
+    levels = hierarchy.levels
+    p = len(levels)
+    count = start
+    while count < p:
+        lv = levels[count]
+        if lv.C.shape[0]:
+            return count
+        r = lv.A @ dq - lv.b
+        scale = max(1.0, float(np.max(np.abs(lv.b), initial=0.0)))
+        if float(r @ r) > (MET_TOL * scale) ** 2:
+            break
+        count += 1
+    if count == p - 1 and worst < -ACTIVE_TOL:
+        return p  # nothing active: next time the unconstrained optimum may do
+    return count
+
+
+def guess(hierarchy: Hierarchy, prefix: int) -> int:
+    """The number of levels to eliminate first: the last step's (kept hierarchies),
+    else every leading equality level (``prefix``)."""
+    space = hierarchy.workspace
+    if space is None:
+        return prefix
+    return min(int(space.get(GUESS, prefix)), prefix)
+
+
+def remember(hierarchy: Hierarchy, value: int) -> None:
+    """Keep the number of levels to eliminate at the next step (kept hierarchies)."""
+    space: dict[str, Any] | None = hierarchy.workspace
+    if space is not None:
+        space[GUESS] = value
+
+
+#: Largest condition number of the last level's Gram matrix on ``z`` for
+#: :func:`last_level_qp` (DAQP factors it: its relative error grows with it).
+QP_COND = 1e8
+
+
+def last_level_qp(
+    hierarchy: Hierarchy, x0: np.ndarray, basis: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    r"""The last level alone on ``z`` as one plain QP: ``(H, f, A, bu, bl)``, or None.
+
+    With every level above the last eliminated (``dq = x0 + Z z``), the last level's
+    equality rows ``M = A_p Z``, ``c = b_p - A_p x0`` give
+    ``min 1/2 z^T M^T M z - (M^T c)^T z`` (``|M z - c|^2 / 2`` up to a constant) under
+    two-sided rows: the bounded dofs of the box, ``lb - x0 <= Z z <= ub - x0``, and the
+    other hard rows, ``G Z z <= h - G x0``. When ``M^T M`` is positive definite (its
+    Cholesky factor's condition estimate at most :data:`QP_COND` squared-root) the
+    optimum is unique: the minimum norm decides nothing, and no soft level is left for
+    DAQP's ``rho_soft`` to bias. None otherwise (the level leaves freedom on ``z``, or
+    has inequality rows): then the reduced hierarchy is solved as a hierarchy.
+    """
+    lv = hierarchy.levels[-1]
+    if lv.C.shape[0] or lv.A.shape[0] < basis.shape[1]:
+        return None
+    m = lv.A @ basis
+    c = lv.b - lv.A @ x0
+    hess = m.T @ m
+    low, info = lapack.dpotrf(hess, lower=1, clean=0)
+    if info != 0:
+        return None
+    rc, info = lapack.dtrcon(low, norm="1", uplo="L")
+    if info != 0 or float(rc) * float(rc) * QP_COND < 1.0:
+        return None
+    box = hierarchy.box
+    parts, upper, lower = [], [], []
+    if box is not None:
+        lb, ub = box
+        bounded = np.flatnonzero((ub < NO_BOUND) | (lb > -NO_BOUND))
+        parts.append(basis[bounded])
+        upper.append(ub[bounded] - x0[bounded])
+        lower.append(lb[bounded] - x0[bounded])
+        general = hierarchy.general
+        g = None if general is None or not general.size else hierarchy.G[general]
+        h = None if g is None else hierarchy.h[general]
+    else:
+        g, h = hierarchy.G, hierarchy.h
+    if g is not None and g.shape[0]:
+        parts.append(g @ basis)
+        upper.append(h - g @ x0)
+        lower.append(np.full(g.shape[0], -NO_BOUND))
+    if not parts:
+        return None
+    bu = np.concatenate(upper)
+    np.minimum(bu, NO_BOUND, out=bu)
+    bl = np.concatenate(lower)
+    np.maximum(bl, -NO_BOUND, out=bl)
+    return hess, -(c @ m), np.concatenate(parts), bu, bl

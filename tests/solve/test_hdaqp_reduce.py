@@ -1,0 +1,241 @@
+"""hdaqp's elimination of the levels the limits leave optimal (diffik.solve.backends.hdaqp_reduce).
+
+- ``tests/data/h1_hands_missed.npz``: Menagerie's unitree_h1 (nv 25), feet + CoM / wrists /
+  posture with the limits as a box, a step of a closed loop toward random wrist goals
+  (``diffik.make_stack``, dt 0.01) where the whole hierarchy in one DAQP call left the
+  wrists' level at 0.020 with the limits allowing 1.6e-17.
+
+References are independent of DAQP: the recursion by SVD (diffik.hqp.projector), an
+exhaustive active-set search of a two-level box problem (tests/test_robust_limits.py),
+and quadprog on the null space of the eliminated levels.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mink
+import numpy as np
+import pytest
+import quadprog
+import scipy.linalg
+
+import diffik
+import diffik.solve.backends.hdaqp as hdaqp
+from diffik.hqp.box_limits import NO_BOUND
+from diffik.hqp.linalg import _svd_step, full_row_rank_step, level_step
+from diffik.hqp.problem import Hierarchy, Level
+from diffik.hqp.projector import task_priority
+from diffik.hqp.results import level_residuals
+from diffik.solve.backends.closed_form import leading_optimum, level_state
+from diffik.solve.backends.hdaqp_reduce import GUESS, next_guess, reduced
+from diffik.solve.registry import SOLVERS
+from tests.solve.test_hdaqp_exact import _load
+from tests.test_robust_limits import lexicographic_reference, planar3_box, seed_levels
+
+DATA = Path(__file__).resolve().parent.parent / "data"
+TABLE = SOLVERS["hdaqp"].settings
+
+
+def _random_levels(rng: np.random.Generator, nv: int, rows: list[int]) -> list[Level]:
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    return [
+        Level(rng.standard_normal((m, nv)), rng.standard_normal(m), empty_c, empty_d, ())
+        for m in rows
+    ]
+
+
+# The linear algebra: QR where it proves full rank, the SVD otherwise, the same answer. ----
+
+
+@pytest.mark.parametrize("shape", [(15, 43), (37, 22), (12, 12), (21, 43)])
+def test_the_qr_step_is_the_svd_step(shape: tuple[int, int]) -> None:
+    """Full rank: the minimum-norm least-squares step and the null space agree to round-off
+    (1e-12: both backward stable, condition numbers below 10 here)."""
+    rng = np.random.default_rng(shape[0])
+    x, res = rng.standard_normal(shape), rng.standard_normal(shape[0])
+    y_qr, null_qr = level_step(x, res, None)
+    y_svd, null_svd = _svd_step(x, res, None, 0.0, True)
+    assert y_qr is not None and y_svd is not None and null_qr is not None and null_svd is not None
+    np.testing.assert_allclose(y_qr, y_svd, atol=1e-12)
+    assert null_qr.shape == null_svd.shape
+    np.testing.assert_allclose(null_qr @ null_qr.T, null_svd @ null_svd.T, atol=1e-12)
+    np.testing.assert_allclose(null_qr.T @ null_qr, np.eye(null_qr.shape[1]), atol=1e-12)
+
+
+def test_near_the_rank_cut_the_svd_decides() -> None:
+    """A 15 x 43 level with one singular value at 1e3 times the cut: the QR does not prove
+    full rank (FULL_RANK_MARGIN is 1e4), the SVD keeps that value; at 1e-3 times the cut
+    the SVD drops it: one more free direction."""
+    rng = np.random.default_rng(3)
+    u, _ = np.linalg.qr(rng.standard_normal((15, 15)))
+    v, _ = np.linalg.qr(rng.standard_normal((43, 15)))
+    res = rng.standard_normal(15)
+    for small, rank in ((1e-7, 15), (1e-13, 14)):  # the cut is 1e-10 (sigma_1 = 1)
+        s = np.ones(15)
+        s[-1] = small
+        x = (u * s) @ v.T
+        assert full_row_rank_step(x, res) is None
+        _, null = level_step(x, res, None)
+        assert null is not None and null.shape[1] == 43 - rank
+
+
+def test_stacked_levels_give_the_recursions_optimum() -> None:
+    """Levels whose rows together have full row rank: one factorization, the same optimum
+    and freedom as the level-by-level recursion (1e-12); a level inside the span of the
+    one before it is not stacked (then the recursion's SVD gives the projector's answer)."""
+    rng = np.random.default_rng(8)
+    levels = _random_levels(rng, 30, [6, 9, 5])
+    dq, basis = leading_optimum(levels)
+    state: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+    for lv in levels:
+        state = level_state(lv, state)
+    assert dq is not None and basis is not None and state[0] is not None and state[1] is not None
+    np.testing.assert_allclose(dq, state[0], atol=1e-12)
+    np.testing.assert_allclose(basis @ basis.T, state[1] @ state[1].T, atol=1e-12)
+    # Rank-deficient stack: level 2 repeats two rows of level 1 with other targets.
+    a2 = np.vstack([levels[0].A[:2], rng.standard_normal((3, 30))])
+    deficient = [levels[0], Level(a2, rng.standard_normal(5), levels[0].C, levels[0].d, ())]
+    dq_def, _ = leading_optimum(deficient)
+    ref = task_priority([(lv.A, lv.b) for lv in deficient])[0]
+    assert dq_def is not None
+    np.testing.assert_allclose(dq_def, ref, atol=1e-10)
+
+
+# The reduced problem: the same rows on z. ---------------------------------------------------
+
+
+def test_the_reduced_rows_are_the_hierarchys_rows_on_z() -> None:
+    """``dq = x0 + Z z``: every level's residual, every bounded dof's box and every general
+    row read the same on z as on dq (1e-12); unbounded dofs give no row."""
+    rng = np.random.default_rng(2)
+    nv = 9
+    levels = _random_levels(rng, nv, [3, 2, 9])
+    lb, ub = -rng.uniform(0.1, 1.0, nv), rng.uniform(0.1, 1.0, nv)
+    lb[0], ub[0] = -NO_BOUND, NO_BOUND  # a floating dof
+    general = rng.standard_normal((2, nv))
+    eye = np.eye(nv)
+    g = np.vstack([eye[1:], -eye[1:], general])
+    h = np.concatenate([ub[1:], -lb[1:], rng.uniform(0.5, 1.0, 2)])
+    gen_idx = np.array([2 * (nv - 1), 2 * (nv - 1) + 1])
+    hier = Hierarchy(
+        levels, g, h, ("box", "rows"), (slice(0, 16), slice(16, 18)), nv, (lb, ub), gen_idx
+    )
+    x0, basis = leading_optimum(levels[:2])
+    assert x0 is not None and basis is not None and basis.shape == (nv, 4)
+    red = reduced(hier, 2, x0, basis)
+    assert red.nv == 4 and red.G.shape == (2 * (nv - 1) + 2, 4) and red.box is None
+    for _ in range(5):
+        z = rng.standard_normal(4)
+        dq = x0 + basis @ z
+        lv, red_lv = levels[2], red.levels[0]
+        np.testing.assert_allclose(red_lv.A @ z - red_lv.b, lv.A @ dq - lv.b, atol=1e-12)
+        want = np.concatenate([dq[1:] - ub[1:], lb[1:] - dq[1:], general @ dq - h[16:]])
+        np.testing.assert_allclose(red.G @ z - red.h, want, atol=1e-12)
+
+
+# Exactness: against references independent of DAQP. ---------------------------------------
+
+
+def _null_space_qp(h: Hierarchy, eliminated: int) -> np.ndarray:
+    """The last level over the optima of the others within the box, by quadprog on their
+    null space (scipy's SVD): the reference of the reduction's plain QP."""
+    a = np.vstack([lv.A for lv in h.levels[:eliminated]])
+    b = np.concatenate([lv.b for lv in h.levels[:eliminated]])
+    x0 = np.linalg.lstsq(a, b, rcond=None)[0]
+    z = scipy.linalg.null_space(a)
+    assert h.box is not None
+    lb, ub = h.box
+    ok = (ub < NO_BOUND) | (lb > -NO_BOUND)
+    last = h.levels[-1]
+    m, c = last.A @ z, last.b - last.A @ x0
+    rows = np.vstack([-z[ok], z[ok]])  # quadprog: C^T x >= b
+    bounds = np.concatenate([x0[ok] - ub[ok], lb[ok] - x0[ok]])
+    sol = quadprog.solve_qp(m.T @ m, m.T @ c, rows.T, bounds)[0]
+    return x0 + z @ sol
+
+
+def test_the_reduction_meets_the_wrist_level_that_the_whole_solve_missed() -> None:
+    h = _load("h1_hands_missed.npz")
+    whole = hdaqp.solve_hdaqp(h, reduce=False, **TABLE)
+    assert level_residuals(h, whole)[1] > 1e-2  # the bug: 0.020 where 1.6e-17 is allowed
+    dq = hdaqp.solve_hdaqp(h, **TABLE)
+    r = level_residuals(h, dq)
+    assert r[0] <= 1e-12 and r[1] <= 1e-12  # met: both levels are consistent in the box
+    assert h.box is not None
+    lb, ub = h.box
+    assert np.all(dq >= lb - 1e-11) and np.all(dq <= ub + 1e-11)
+    ref = _null_space_qp(h, 2)
+    assert np.all(ref >= lb - 1e-9) and np.all(ref <= ub + 1e-9)
+    # The posture over that set: quadprog's optimum, to its accuracy (1e-9 here).
+    assert r[2] == pytest.approx(level_residuals(h, ref)[2], rel=1e-9)
+    np.testing.assert_allclose(dq, ref, atol=1e-8)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_reduction_is_lexicographic_when_level_1_cannot_be_met(seed: int) -> None:
+    """planar3, the box a tenth of what level 1 asks (test_robust_limits' case): level 1's
+    optima miss the box, the reduction is refused, the whole solve answers; with the box
+    wide, level 1 is eliminated. Both against the exhaustive reference (1e-8)."""
+    model = diffik.load_scene("planar3")
+    dt = 1e-2
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-2.0, 2.0, 3)
+    cfg = mink.Configuration(model, q)
+    levels = seed_levels(model, dt, rng.uniform(-1, 1, 3), rng.uniform(-6, 6, 2))
+    for scale in (0.02, 1.0):
+        limits = [mink.ConfigurationLimit(model), diffik.velocity_limit(model, scale=scale)]
+        h = diffik.build_hierarchy(cfg, levels, dt, limits)
+        (a1, b1), (a2, b2) = [(lv.A, lv.b) for lv in h.levels]
+        lb, ub = planar3_box(q, dt, scale)
+        r1, r2 = lexicographic_reference(a1, b1, a2, b2, lb, ub)
+        dq = hdaqp.solve_hdaqp(h, **TABLE)
+        tol = 1e-8 * max(1.0, float(np.abs(b1).max()))
+        got = level_residuals(h, dq)
+        assert got[0] == pytest.approx(r1, abs=tol)
+        assert got[1] == pytest.approx(r2, abs=tol)
+        assert np.all(dq >= lb - 1e-11) and np.all(dq <= ub + 1e-11)
+
+
+def test_a_kept_solver_guesses_from_the_last_step() -> None:
+    """arm7 pose / posture in a loop: at rest the closed form's step is feasible (the
+    guess is every level); a pose goal 22 cm away first saturates the velocity limit
+    with the pose unmet (guess 0: the whole solve), then with the pose met (guess 1: the
+    posture alone on the freedom left, the plain QP), then nothing is active (guess 2).
+    Every step equals the whole solve's within the table's tolerance (1e-7 relative)."""
+    model = diffik.load_scene("arm7")
+    cfg = mink.Configuration(model, np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0]))
+    pose = mink.FrameTask("tip", "site", position_cost=1.0, orientation_cost=1.0, gain=0.06)
+    pose.set_target_from_configuration(cfg)
+    posture = mink.PostureTask(model, cost=1.0)
+    posture.set_target_from_configuration(cfg)
+    limits = [mink.ConfigurationLimit(model), diffik.velocity_limit(model)]
+    ik = diffik.IKSolver(model, [[pose], [posture]], 0.01, solver="hdaqp", limits=limits)
+    ik.solve(cfg)
+    assert ik.hierarchy is not None and ik.hierarchy.workspace is not None
+    assert ik.hierarchy.workspace[GUESS] == 2  # every level met, nothing active
+    target = cfg.get_transform_frame_to_world("tip", "site")
+    pose.set_target(mink.SE3.from_translation(np.array([0.2, 0.1, 0.0])) @ target)
+    guesses = []
+    for _ in range(30):
+        res = ik.solve(cfg)
+        h = ik.hierarchy
+        assert h is not None and h.workspace is not None
+        guesses.append(h.workspace[GUESS])
+        copy = Hierarchy(h.levels, h.G, h.h, h.limit_names, h.limit_slices, h.nv, h.box, h.general)
+        whole = hdaqp.solve_hdaqp(copy, reduce=False, **TABLE)
+        np.testing.assert_allclose(res.dq, whole, atol=1e-7 * max(1.0, np.abs(whole).max()))
+        cfg.integrate_inplace(res.v, 0.01)
+    assert {0, 1, 2} <= set(guesses)
+    assert hdaqp.QP_MODELS in ik.hierarchy.workspace
+
+
+def test_next_guess_counts_the_levels_met() -> None:
+    rng = np.random.default_rng(1)
+    levels = _random_levels(rng, 6, [2, 2, 6])
+    h = Hierarchy(levels, np.zeros((0, 6)), np.zeros(0), (), (), 6)
+    x2, _ = leading_optimum(levels[:2])
+    assert x2 is not None
+    assert next_guess(h, x2, 0, -np.inf) == 3  # levels 1 and 2 met, nothing active: all
+    assert next_guess(h, x2, 0, 0.0) == 2  # a hard row active: the last level stays
+    assert next_guess(h, np.zeros(6), 0, -np.inf) == 0
