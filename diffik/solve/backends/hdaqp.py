@@ -523,6 +523,38 @@ def _equalities(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> Hierarc
     return Hierarchy(levels, np.zeros((0, nv)), np.zeros(0), (), (), nv)
 
 
+def _solve_on_free(
+    levels: list[tuple[np.ndarray, np.ndarray]],
+    hard_a: np.ndarray,
+    hard_b: np.ndarray,
+    at_lb: np.ndarray,
+    at_ub: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+) -> np.ndarray:
+    """The levels (after the active general rows ``hard_a dq = hard_b``) by the closed
+    form with the dofs at a bound held there: on the free dofs' columns only, the held
+    dofs' part moved to the right-hand sides (the same optimum as unit rows for them in
+    the first level, without their rows)."""
+    held = at_lb | at_ub
+    x = np.where(at_lb, lb, ub)
+    free = np.flatnonzero(~held)
+    if not free.size:
+        return x
+    if free.size == x.size:
+        blocks = [(hard_a, hard_b), *levels]
+    else:
+        fixed = np.flatnonzero(held)
+        value = x[fixed]
+        blocks = [(a[:, free], b - a[:, fixed] @ value) for a, b in [(hard_a, hard_b), *levels]]
+    empty_c, empty_d = np.zeros((0, free.size)), np.zeros(0)
+    sub, _ = leading_optimum(
+        [Level(a, b, empty_c, empty_d, ()) for a, b in blocks if a.shape[0]], last_basis=False
+    )
+    x[free] = 0.0 if sub is None else sub
+    return x
+
+
 def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     """The exact lexicographic optimum from DAQP's answer ``dq`` on, or None.
 
@@ -568,15 +600,10 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     box = hierarchy.box is not None
     p = dq
     for _ in range(POLISH_ROUNDS):
-        hard_a, hard_b = g[on_g], hg[on_g]
         if box:
-            fixed = np.flatnonzero(at_lb | at_ub)
-            if fixed.size:
-                rows = np.zeros((fixed.size, nv))
-                rows[np.arange(fixed.size), fixed] = 1.0
-                hard_a = np.vstack([hard_a, rows])
-                hard_b = np.concatenate([hard_b, np.where(at_lb[fixed], lb[fixed], ub[fixed])])
-        x = solve_closed_form(_equalities([(hard_a, hard_b), *levels], nv))
+            x = _solve_on_free(levels, g[on_g], hg[on_g], at_lb, at_ub, lb, ub)
+        else:
+            x = solve_closed_form(_equalities([(g[on_g], hg[on_g]), *levels], nv))
         if not np.all(np.isfinite(x)):
             return None
         tol = POLISH_FEASIBLE_TOL
