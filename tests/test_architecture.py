@@ -49,7 +49,11 @@ MEMOIZED = {("diffik.bench.robots", "_load")}
 #: Per-object memos (``setattr(obj, NAME, ...)``): the box layout a limit's plan and a list
 #: of limits' stack, kept on the limit objects themselves, checked against the model
 #: (:mod:`diffik.hqp.box_limits`). Any other ``setattr`` in the package fails the test.
-PER_OBJECT = {("diffik.hqp.box_limits", "PLAN_ATTR"), ("diffik.hqp.box_limits", "STACK_ATTR")}
+PER_OBJECT = {
+    ("diffik.hqp.box_limits", "PLAN_ATTR"),
+    ("diffik.hqp.box_limits", "STACK_ATTR"),
+    ("diffik.hqp.build", "BUILDER_ATTR"),
+}
 
 
 def _modules() -> dict[str, Path]:

@@ -36,6 +36,7 @@ limits does not lay it out again. One builder per thread.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -61,7 +62,7 @@ from .rows import (
 )
 from .task_rows import plan_task_rows
 
-__all__ = ["HierarchyBuilder", "joint_range_limits"]
+__all__ = ["BUILDER_ATTR", "HierarchyBuilder", "joint_range_limits", "reused_builder"]
 
 
 def joint_range_limits(model: mujoco.MjModel) -> list[Any]:
@@ -279,3 +280,58 @@ class HierarchyBuilder:
         hierarchy.G, hierarchy.h, hierarchy.box = hard.G, hard.h, hard.box
         hierarchy.limit_names, hierarchy.limit_slices = hard.names, hard.slices
         hierarchy.general = hard.general
+
+
+#: The attribute of a hierarchy's first task holding the builders of the functional calls
+#: on it (:func:`reused_builder`), one per thread: the per-object memo of this module.
+BUILDER_ATTR = "_diffik_builders"
+
+
+def _same(a: Sequence[Any] | None, b: Sequence[Any] | None) -> bool:
+    """Whether two sequences hold the same objects (identity) in the same places."""
+    if a is None or b is None:
+        return a is b
+    return len(a) == len(b) and all(x is y for x, y in zip(a, b, strict=True))
+
+
+def reused_builder(
+    model: mujoco.MjModel, levels: Sequence[Sequence[Any]], limits: Sequence[Any] | None
+) -> HierarchyBuilder:
+    """The builder of a functional call (:func:`diffik.solve_ik`), reused across calls.
+
+    Per-object memo: the first task of the first level keeps, per thread, the last
+    builder made for this model, these task objects in these places and these limit
+    objects (all compared by identity, so a level edited in place or another limit
+    list gets a new builder). Its hierarchy keeps no workspace (``keep=False``): every
+    solve starts cold and the answer depends only on the call's arguments; only the
+    checks and the row layout of the first call are reused, the rows are written anew
+    (:meth:`HierarchyBuilder.build`). Not for :func:`diffik.build_hierarchy`, whose
+    arrays the caller keeps: they would be the memo's buffers.
+    """
+    try:
+        first = levels[0][0]
+        memo = getattr(first, BUILDER_ATTR, None)
+    except (TypeError, IndexError, KeyError):
+        return HierarchyBuilder(model, levels, limits, keep=False)  # the checks name it
+    thread = threading.get_ident()
+    if isinstance(memo, dict):
+        entry = memo.get(thread)
+        if (
+            entry is not None
+            and entry[0] is model
+            and _same(entry[2], limits)
+            and len(entry[1]) == len(levels)
+            and all(_same(a, b) for a, b in zip(entry[1], levels, strict=True))
+        ):
+            return entry[3]
+    builder = HierarchyBuilder(model, levels, limits, keep=False)
+    frozen = [tuple(level) for level in levels]
+    record = (model, frozen, None if limits is None else tuple(limits), builder)
+    try:
+        if not isinstance(memo, dict):
+            memo = {}
+            setattr(first, BUILDER_ATTR, memo)
+        memo[thread] = record
+    except (AttributeError, TypeError):
+        pass  # a task that takes no attribute: no memo, a fresh builder each call
+    return builder

@@ -45,7 +45,7 @@ import mink
 import numpy as np
 
 from ..exceptions import InfeasibleLimits, InvalidInput
-from ..hqp.build import HierarchyBuilder
+from ..hqp.build import HierarchyBuilder, reused_builder
 from ..hqp.conflicts import explain_infeasible
 from ..hqp.problem import Hierarchy, Level
 from ..hqp.results import ACTIVE_TOL, HierarchySolution, IKResult, active_limits, level_residuals
@@ -209,9 +209,27 @@ def solve_ik_result(
         The errors of :func:`build_hierarchy` and :func:`solve_hierarchy`.
     """
     start = time.perf_counter()
-    hierarchy = build_hierarchy(configuration, levels, dt, limits)
+    hierarchy = _build_reused(configuration, levels, dt, limits)
     _check_solve(hierarchy, solver, fallback)
     return solve_built(hierarchy, dt, solver, options, fallback, start=start)
+
+
+def _build_reused(
+    configuration: mink.Configuration,
+    levels: Sequence[Sequence[Any]],
+    dt: float,
+    limits: Sequence[Any] | None,
+) -> Hierarchy:
+    """:func:`build_hierarchy` through the builder memoized on the tasks
+    (:func:`~diffik.hqp.build.reused_builder`): the same checks and arrays, the checks and
+    the layout made once for a call repeated on the same objects."""
+    dt = check_dt(dt)
+    if getattr(configuration, "data", None) is None or not hasattr(configuration, "model"):
+        raise InvalidInput(
+            f"configuration must be a mink.Configuration (with model and data), "
+            f"got {type(configuration).__name__}"
+        )
+    return reused_builder(configuration.model, levels, limits).build(configuration, dt)
 
 
 def solve_built(
@@ -264,6 +282,6 @@ def solve_ik(
         (nv,) tangent velocity [rad/s]; integrate it with
         ``configuration.integrate_inplace(v, dt)``.
     """
-    hierarchy = build_hierarchy(configuration, levels, dt, limits)
+    hierarchy = _build_reused(configuration, levels, dt, limits)
     _check_solve(hierarchy, solver, fallback)
     return run_solve(hierarchy, solver, options, fallback).dq / float(dt)
