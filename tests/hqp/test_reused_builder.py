@@ -68,7 +68,7 @@ def test_other_objects_get_another_builder() -> None:
 
 
 def test_each_thread_has_its_own_builder() -> None:
-    model, cfg, levels, limits = _arm7()
+    model, _cfg, levels, limits = _arm7()
     mine = reused_builder(model, levels, limits)
     theirs: list[Any] = []
     worker = threading.Thread(target=lambda: theirs.append(reused_builder(model, levels, limits)))
@@ -79,7 +79,7 @@ def test_each_thread_has_its_own_builder() -> None:
 
 
 def test_a_bad_call_still_names_the_task() -> None:
-    model, cfg, levels, limits = _arm7()
+    _model, cfg, levels, limits = _arm7()
     diffik.solve_ik(cfg, levels, 0.01, limits=limits)
     unset = mink.FrameTask("tip", "site", position_cost=1.0, orientation_cost=1.0)
     try:
