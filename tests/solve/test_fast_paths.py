@@ -98,7 +98,13 @@ def test_objective_only_for_provably_well_conditioned_large_levels() -> None:
     rng = np.random.default_rng(2)
     dense = rng.normal(size=(3 * n, n))  # well conditioned but not diagonally dominant
     assert np.linalg.cond(dense.T @ dense) < layout.OBJECTIVE_COND
-    assert layout.objective_gram(dense) is None  # Gershgorin cannot prove it: soft rows
+    gram = layout.objective_gram(dense)  # not by Gershgorin: by the Cholesky estimate
+    assert gram is not None
+    np.testing.assert_allclose(gram, dense.T @ dense, rtol=1e-14)
+    # Dense and ill conditioned (cond 1e6): refused by the estimate too.
+    u, _ = np.linalg.qr(rng.normal(size=(3 * n, n)))
+    v, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    assert layout.objective_gram((u * np.geomspace(1.0, 1e-3, n)) @ v.T) is None
 
 
 def test_soft_row_norms_in_daqps_metric() -> None:

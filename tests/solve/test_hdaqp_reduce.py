@@ -2,8 +2,9 @@
 
 - ``tests/data/h1_hands_missed.npz``: Menagerie's unitree_h1 (nv 25), feet + CoM / wrists /
   posture with the limits as a box, a step of a closed loop toward random wrist goals
-  (``diffik.make_stack``, dt 0.01) where the whole hierarchy in one DAQP call left the
-  wrists' level at 0.020 with the limits allowing 1.6e-17.
+  (``diffik.make_stack``, dt 0.01) where the whole hierarchy in one DAQP call, refined as
+  it was (solved again at DAQP's rho_soft, then polished), left the wrists' level at
+  0.020 with the limits allowing 1.6e-17.
 
 References are independent of DAQP: the recursion by SVD (diffik.hqp.projector), an
 exhaustive active-set search of a two-level box problem (tests/test_robust_limits.py),
@@ -23,6 +24,7 @@ import scipy.linalg
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.box_limits import NO_BOUND
+from diffik.solve.backends.hdaqp_layout import fill
 from diffik.hqp.linalg import _svd_step, full_row_rank_step, level_step
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
@@ -155,21 +157,29 @@ def _null_space_qp(h: Hierarchy, eliminated: int) -> np.ndarray:
     return x0 + z @ sol
 
 
-def test_the_reduction_meets_the_wrist_level_that_the_whole_solve_missed() -> None:
+def test_the_wrist_step_is_exact_by_both_paths() -> None:
+    """The captured step: DAQP at the table's rho_soft ends 3.5e-11 over a bound; the
+    refinement used to solve it again at DAQP's own 1e-6, whose answer left level 1 at
+    5e-6, and the polish from that working set left the wrists at 0.020 (the limits
+    allow 1.6e-17). Now a violation within DAQP's tolerance is polished directly, and the
+    reduction (the default) never gets there: both meet levels 1 and 2 and match quadprog
+    on the null space."""
     h = _load("h1_hands_missed.npz")
-    whole = hdaqp.solve_hdaqp(h, reduce=False, **TABLE)
-    assert level_residuals(h, whole)[1] > 1e-2  # the bug: 0.020 where 1.6e-17 is allowed
-    dq = hdaqp.solve_hdaqp(h, **TABLE)
-    r = level_residuals(h, dq)
-    assert r[0] <= 1e-12 and r[1] <= 1e-12  # met: both levels are consistent in the box
+    resolved, flag = hdaqp._solve_cold(fill(h), {**TABLE, "rho_soft": hdaqp.DAQP_RHO_SOFT})
+    assert flag in hdaqp.SUCCESS
+    assert level_residuals(h, np.array(resolved[: h.nv]))[0] > 1e-6  # why not to re-solve
     assert h.box is not None
     lb, ub = h.box
-    assert np.all(dq >= lb - 1e-11) and np.all(dq <= ub + 1e-11)
     ref = _null_space_qp(h, 2)
     assert np.all(ref >= lb - 1e-9) and np.all(ref <= ub + 1e-9)
-    # The posture over that set: quadprog's optimum, to its accuracy (1e-9 here).
-    assert r[2] == pytest.approx(level_residuals(h, ref)[2], rel=1e-9)
-    np.testing.assert_allclose(dq, ref, atol=1e-8)
+    for reduce in (True, False):
+        dq = hdaqp.solve_hdaqp(h, reduce=reduce, **TABLE)
+        r = level_residuals(h, dq)
+        assert r[0] <= 1e-12 and r[1] <= 1e-12  # met: both levels are consistent in the box
+        assert np.all(dq >= lb - 1e-11) and np.all(dq <= ub + 1e-11)
+        # The posture over that set: quadprog's optimum, to its accuracy (1e-9 here).
+        assert r[2] == pytest.approx(level_residuals(h, ref)[2], rel=1e-9)
+        np.testing.assert_allclose(dq, ref, atol=1e-8)
 
 
 @pytest.mark.parametrize("seed", range(12))

@@ -377,12 +377,22 @@ def _solve_whole(
 def _refine(
     hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any]
 ) -> np.ndarray:
-    """DAQP's answer made exact: solved again at DAQP's ``rho_soft`` if over the limits,
-    then polished (:func:`polish`) unless every level above the last is met or the
-    problem had no soft level (the last level as the objective of a plain QP)."""
-    if len(lay.breaks) == 1 and lay.f is not None and _feasible(hierarchy, dq):
+    """DAQP's answer made exact: polished (:func:`polish`) unless every level above the
+    last is met or the problem had no soft level (the last level as the objective of a
+    plain QP); solved again at DAQP's ``rho_soft`` first if it is over the limits by more
+    than DAQP's tolerance on a row (:data:`ACTIVE_TOL`: the polish holds such a row)."""
+    worst = _worst(hierarchy, dq)
+    if len(lay.breaks) == 1 and lay.f is not None and worst <= POLISH_FEASIBLE_TOL:
         return dq  # a plain QP: DAQP's optimum carries no soft levels' bias
-    if settings.get("rho_soft") != DAQP_RHO_SOFT and not _feasible(hierarchy, dq):
+    if worst <= ACTIVE_TOL:
+        if worst <= POLISH_FEASIBLE_TOL and _met_above_last(hierarchy, dq):
+            return dq
+        better = polish(hierarchy, dq)
+        if better is not None:
+            return better
+        if worst <= POLISH_FEASIBLE_TOL:
+            return dq
+    if settings.get("rho_soft") != DAQP_RHO_SOFT:
         # Over the limits: DAQP at a small rho_soft is worse conditioned (5.3e-8 over the
         # box on a 20-link arm at 1e-8, cold as warm; 1.8e-10 at 1e-6). Once more at
         # DAQP's own rho_soft, then the polish removes that one's bias.

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import scipy.linalg.lapack as lapack
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
@@ -84,8 +85,11 @@ def objective_gram(a: np.ndarray, alone: bool = False) -> np.ndarray | None:
 
     Proved by Gershgorin's discs: every eigenvalue lies in ``[G_ii - R_i, G_ii + R_i]``,
     ``R_i = sum_{j != i} |G_ij|``; exact for the diagonal Gram matrices of joint-space
-    levels. ``alone``: the level is the only one (no soft level, so no bias follows the
-    objective: any row count, and where the discs do not prove it, the eigenvalues do).
+    levels. Where the discs cannot (a dense ``A^T A``), by LAPACK's estimate of the
+    1-norm condition of its Cholesky factor ``L`` (dtrcon): ``cond_1(L)^2``, an estimate
+    of ``cond_2(A^T A) = cond_2(L)^2``, at most :data:`OBJECTIVE_COND`. ``alone``: the
+    level is the only one (no soft level, so no bias follows the objective): any row
+    count.
     """
     if a.shape[0] < (a.shape[1] if alone else max(a.shape[1], OBJECTIVE_MIN_ROWS)):
         return None  # fewer rows than dofs: singular; or too few rows to be worth it
@@ -94,9 +98,12 @@ def objective_gram(a: np.ndarray, alone: bool = False) -> np.ndarray | None:
     low = float(np.minimum.reduce(2.0 * np.diagonal(gram) - row))
     if low > 0.0 and float(np.maximum.reduce(row)) <= OBJECTIVE_COND * low:
         return gram
-    if alone:
-        w = np.linalg.eigvalsh(gram)
-        if w[0] > 0.0 and w[-1] <= OBJECTIVE_COND * w[0]:
+    # Not proved by the discs (a dense Gram matrix: a level on a reduced problem's z,
+    # diffik.solve.backends.hdaqp_reduce): its Cholesky factor's condition estimate.
+    low_f, info = lapack.dpotrf(gram, lower=1, clean=0)
+    if info == 0:
+        rc, info = lapack.dtrcon(low_f, norm="1", uplo="L")
+        if info == 0 and float(rc) ** 2 * OBJECTIVE_COND >= 1.0:  # cond_1(L)^2 <= COND
             return gram
     return None
 
