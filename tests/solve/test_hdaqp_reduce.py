@@ -24,12 +24,12 @@ import scipy.linalg
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.box_limits import NO_BOUND
-from diffik.solve.backends.hdaqp_layout import fill
 from diffik.hqp.linalg import _svd_step, full_row_rank_step, level_step
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.hqp.results import level_residuals
 from diffik.solve.backends.closed_form import leading_optimum, level_state
+from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.backends.hdaqp_reduce import GUESS, next_guess, reduced
 from diffik.solve.registry import SOLVERS
 from tests.solve.test_hdaqp_exact import _load
