@@ -74,14 +74,19 @@ def test_g1_bench_flag3_step_is_solved() -> None:
 
 
 def test_the_g1_bench_step_fails_without_the_retry(monkeypatch: pytest.MonkeyPatch) -> None:
-    """With the rho_soft retries made no-ops the flag 3 is named, never a silent answer."""
+    """With the rho_soft retries made no-ops the whole hierarchy's flag 3 is named, never a
+    silent answer; the default solver then answers through its backup, and says so. The
+    reduction (the default) never meets the flag here: the feet and CoM eliminated, DAQP
+    solves the rest (diffik.solve.backends.hdaqp_reduce)."""
     h = _load("g1_bench_flag3.npz")
     monkeypatch.setattr(hdaqp, "RETRY_RHO_SOFTS", ())
     with pytest.raises(diffik.SolverFailure, match=r"DAQP exit flag 3 \(DAQP_EXIT_CONSTRAINED"):
-        hdaqp.solve_hdaqp(h, reuse=False, **SOLVERS["hdaqp"].settings)
-    # The default solver then answers through its backup, and says so.
-    sol = diffik.solve_hierarchy(h)
+        hdaqp.solve_hdaqp(h, reuse=False, reduce=False, **SOLVERS["hdaqp"].settings)
+    sol = diffik.solve_hierarchy(h, reduce=False)
     assert sol.fallback == "solver:daqp" and sol.backend == "cascade"
+    sol = diffik.solve_hierarchy(h)
+    assert sol.fallback is None and sol.backend == "hdaqp"
+    _check_against_quadprog(h, sol.dq)
 
 
 def test_flag_3_walks_the_rho_soft_ladder_until_a_solve_succeeds(
@@ -102,7 +107,7 @@ def test_flag_3_walks_the_rho_soft_ladder_until_a_solve_succeeds(
         return solve_cold(lay, settings)
 
     monkeypatch.setattr(hdaqp, "_solve_cold", only_the_last)
-    dq = hdaqp.solve_hdaqp(h, reuse=False, **table)
+    dq = hdaqp.solve_hdaqp(h, reuse=False, reduce=False, **table)
     assert tried[: 1 + len(hdaqp.RETRY_RHO_SOFTS)] == [table["rho_soft"], *hdaqp.RETRY_RHO_SOFTS]
     # Against quadprog's cascade: level 1 exact (strict); level 2 within the table's level
     # tolerance, 10 x hdaqp's 1e-7 (measured 4.1e-8: at rho_soft 1e-5 the polish does not

@@ -252,6 +252,30 @@ def _solve_reduced(
             if worst <= POLISH_FEASIBLE_TOL:  # then it is the constrained optimum too
                 remember(hierarchy, next_guess(hierarchy, top, p, worst))
                 return top
+    dq = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
+    if dq is None and depth > 1:
+        # The guessed levels' optima miss the hard rows now: once more with one level
+        # fewer eliminated (a humanoid's hands blocked by the limits, the feet and CoM
+        # still met) before the whole hierarchy.
+        depth -= 1
+        x0, basis = leading_optimum(levels[:depth])
+        dq = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
+    if dq is None:
+        return None
+    remember(hierarchy, next_guess(hierarchy, dq, depth, _worst(hierarchy, dq)))
+    return dq
+
+
+def _eliminated(
+    hierarchy: Hierarchy,
+    depth: int,
+    x0: np.ndarray | None,
+    basis: np.ndarray | None,
+    settings: dict[str, Any],
+    reuse: bool,
+) -> np.ndarray | None:
+    """The step with levels ``1..depth`` eliminated (their optima ``x0 + basis z``), or
+    None when those optima miss the hard rows (or nothing is eliminated)."""
     if depth == 0 or basis is None:  # no level with rows yet: nothing to eliminate
         return None
     if x0 is None:
@@ -259,7 +283,8 @@ def _solve_reduced(
     if not basis.shape[1]:  # no freedom left: the optimum of levels 1..j, if feasible
         dq = x0
     else:
-        qp = last_level_qp(hierarchy, x0, basis) if depth == p - 1 else None
+        last = depth == len(hierarchy.levels) - 1
+        qp = last_level_qp(hierarchy, x0, basis) if last else None
         if qp is not None:
             z = _solve_qp(hierarchy, qp, settings, reuse)
         else:
@@ -267,11 +292,7 @@ def _solve_reduced(
         if z is None:
             return None
         dq = x0 + basis @ z
-    worst = _worst(hierarchy, dq)
-    if worst > POLISH_FEASIBLE_TOL:
-        return None
-    remember(hierarchy, next_guess(hierarchy, dq, depth, worst))
-    return dq
+    return dq if _worst(hierarchy, dq) <= POLISH_FEASIBLE_TOL else None
 
 
 #: The workspace key of the DAQP models of the last level's plain QPs (by shape).
