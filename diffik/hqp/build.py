@@ -256,8 +256,13 @@ class HierarchyBuilder:
             hard = HardRows(
                 stack_.g, box.h, stack_.names, stack_.slices, self._pair, stack_.general
             )
-        else:
-            hard = self.hard.rows(configuration, dt)
+        else:  # box limits and others: the box in place, only the others evaluated
+            hard, in_range = self.hard.fill(configuration, dt)
+            if in_range:
+                hierarchy.G, hierarchy.h, hierarchy.box = hard.G, hard.h, hard.box
+                hierarchy.limit_names, hierarchy.limit_slices = hard.names, hard.slices
+                hierarchy.general = hard.general
+                return
         hard = recover_range(hard, self.limits)
         hierarchy.G, hierarchy.h, hierarchy.box = hard.G, hard.h, hard.box
         hierarchy.limit_names, hierarchy.limit_slices = hard.names, hard.slices

@@ -11,6 +11,7 @@ way the unit rows ``+-e_i`` make the box ``lb <= dq <= ub`` (DAQP's simple bound
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -123,6 +124,13 @@ class LimitRows:
         self.sub: BoxStack | None = None
         if self.stack is None and self.limits:
             self.positions, self.sub = box_split(self.limits, nv, model)
+        #: Position in :attr:`limits` of each box limit -> its index in :attr:`sub`.
+        self._boxed = {i: k for k, i in enumerate(self.positions)}
+        #: The other limits, with their positions.
+        self._others = [(i, lim) for i, lim in enumerate(self.limits) if i not in self._boxed]
+        #: :meth:`fill`'s box bounds, kept (made at its first call).
+        self._own: BoxBuffers | None = None
+        self._plan: _MixedPlan | None = None
 
     def rows(self, configuration: mink.Configuration, dt: float, check: bool = True) -> HardRows:
         """The hard rows at ``configuration`` for the time step ``dt`` [s].
@@ -145,31 +153,47 @@ class LimitRows:
             return HardRows(
                 stack.g, own.h, stack.names, stack.slices, (own.lb, own.ub), stack.general
             )
-        positions, sub = self.positions, self.sub
-        boxed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        if sub is not None:  # the box limits' rows in place, mink only for the others
-            # Fresh buffers: the other limits' unit rows are merged into this box below.
-            out = BoxBuffers(sub)
-            out.fill(configuration.data.qpos, dt)
-            for k, i in enumerate(positions):
-                rows = sub.slices[k]
-                boxed[i] = (sub.g[rows], out.h[rows])
-        blocks, names, slices, unit, start = [], [], [], [], 0
+        sub = self.sub
+        blocks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for i, limit in enumerate(limits):
-            block = boxed.get(i)
-            g, h = inequality_rows(limit, configuration, dt, (-1, i)) if block is None else block
+            if i not in self._boxed:
+                blocks[i] = inequality_rows(limit, configuration, dt, (-1, i))
+        if sub is None:
+            return self._assemble(blocks, None)
+        # Fresh buffers: the other limits' unit rows are merged into this box.
+        out = BoxBuffers(sub)
+        out.fill(configuration.data.qpos, dt, check)
+        return self._assemble(blocks, out)
+
+    def _assemble(
+        self, blocks: dict[int, tuple[np.ndarray, np.ndarray]], out: BoxBuffers | None
+    ) -> HardRows:
+        """The rows of the box limits (their bounds in ``out``, whose ``lb, ub`` the other
+        limits' unit rows tighten) and of the other limits (``blocks``, by position)."""
+        nv = self.model.nv
+        sub = self.sub
+        parts_g, parts_h, names, slices, unit, start = [], [], [], [], [], 0
+        for i, limit in enumerate(self.limits):
+            k = self._boxed.get(i)
+            if k is None:
+                g, h = blocks[i]
+            else:
+                assert sub is not None and out is not None
+                rows = sub.slices[k]
+                g, h = sub.g[rows], out.h[rows]
             if g.shape[0]:
-                blocks.append((g, h))
+                parts_g.append(g)
+                parts_h.append(h)
                 names.append(entry_name(limit))
                 slices.append(slice(start, start + g.shape[0]))
-                if block is None:
+                if k is None:
                     unit.append((start, g, h))
                 start += g.shape[0]
-        if not blocks:
+        if not parts_g:
             return _no_rows(nv)
-        g = np.vstack([b[0] for b in blocks]) if len(blocks) > 1 else blocks[0][0]
-        h = np.concatenate([b[1] for b in blocks]) if len(blocks) > 1 else blocks[0][1]
-        if sub is None:
+        g = np.vstack(parts_g) if len(parts_g) > 1 else parts_g[0]
+        h = np.concatenate(parts_h) if len(parts_h) > 1 else parts_h[0]
+        if out is None:
             box, general = unit_box(g, h)
             return HardRows(g, h, tuple(names), tuple(slices), box, general)
         lb, ub = out.lb, out.ub
@@ -182,6 +206,128 @@ class LimitRows:
             parts.append(first + general_o)
         general = np.concatenate(parts) if parts else np.zeros(0, dtype=int)
         return HardRows(g, h, tuple(names), tuple(slices), (lb, ub), general)
+
+    def fill(self, configuration: mink.Configuration, dt: float) -> tuple[HardRows, bool]:
+        """The hard rows of a list that mixes box limits with others, in place.
+
+        The box limits' bounds are written into buffers kept from step to step and only
+        the other limits are evaluated; while each of them gives as many rows as at the
+        last step, and none of those rows has a single nonzero (a unit row would join the
+        box), their rows are copied into the kept ``G, h`` (:class:`_MixedPlan`), checked
+        by one finiteness test per limit. Anything else (a changed row count, a unit row,
+        a value that is not a finite float array of the right shape) goes through the
+        validated assembly (:meth:`_assemble`), and a bad value through :meth:`rows`,
+        which raises the InvalidInput naming the limit. The caller has checked that
+        ``q`` is finite; this is for a kept builder (:class:`~diffik.hqp.build.HierarchyBuilder`).
+
+        Returns:
+            ``(rows, in_range)``: ``in_range`` True when the box is not empty, so no joint
+            needs range recovery (:mod:`diffik.hqp.range_recovery`: with no unit or
+            single-nonzero row outside the box, its emptiness is the test); False: the
+            caller runs :func:`~diffik.hqp.range_recovery.recover_range`.
+
+        Raises:
+            InvalidInput: bad rows from a limit.
+        """
+        own = self._own
+        if own is None:
+            if self.sub is None:  # all box limits (the caller's own path), none, no box
+                return self.rows(configuration, dt, check=False), False
+            own = self._own = BoxBuffers(self.sub)
+        own.fill(configuration.data.qpos, dt, check=False)
+        nv = self.model.nv
+        blocks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        single = False
+        for i, limit in self._others:
+            try:
+                con = limit.compute_qp_inequalities(configuration, dt)
+            except Exception:
+                return self.rows(configuration, dt, check=False), False
+            g, h = con.G, con.h
+            if g is None and h is None:
+                blocks[i] = (np.zeros((0, nv)), np.zeros(0))
+                continue
+            if (
+                type(g) is not np.ndarray
+                or type(h) is not np.ndarray
+                or g.dtype != np.float64
+                or h.dtype != np.float64
+                or g.ndim != 2
+                or g.shape[1] != nv
+                or h.shape != (g.shape[0],)
+            ):
+                return self.rows(configuration, dt, check=False), False
+            cost = getattr(limit, "cost", 1.0)
+            if cost != 1.0:
+                if not (isinstance(cost, (float, int)) and 0.0 < cost < math.inf):
+                    return self.rows(configuration, dt, check=False), False
+                g, h = cost * g, cost * h
+            if not math.isfinite(np.add.reduce(g, None)):
+                return self.rows(configuration, dt, check=False), False
+            if not math.isfinite(np.add.reduce(h)):  # +inf rows are dropped, as mink's
+                keep = h != math.inf
+                g, h = g[keep], h[keep]
+                if not math.isfinite(np.add.reduce(h)):  # NaN or -inf
+                    return self.rows(configuration, dt, check=False), False
+            if g.shape[0] and not single:
+                single = bool(np.count_nonzero(np.count_nonzero(g, axis=1) == 1))
+            blocks[i] = (g, h)
+        if single:  # a unit row may join the box: fresh bounds, the validated assembly
+            out = BoxBuffers(own.stack)
+            out.fill(configuration.data.qpos, dt, check=False)
+            return self._assemble(blocks, out), False
+        counts = tuple(blocks[i][0].shape[0] for i, _ in self._others)
+        plan = self._plan
+        if plan is None or plan.counts != counts:
+            plan = self._plan = _MixedPlan(self, own, counts)
+        gbuf, hbuf = plan.g, plan.h
+        for rows, sub_rows in plan.box_rows:
+            hbuf[rows] = own.h[sub_rows]
+        for i, rows in plan.other_rows:
+            gbuf[rows], hbuf[rows] = blocks[i]
+        return plan.hard, not np.count_nonzero(np.greater(own.lb, own.ub))
+
+
+class _MixedPlan:
+    """The kept rows of :meth:`LimitRows.fill` for one row count of each non-box limit.
+
+    ``G`` holds the box limits' constant rows, written once; each step writes the box
+    bounds and the other limits' rows into their slices of ``G, h``, in the order of the
+    limits (as :meth:`LimitRows.rows`). ``hard`` is the :class:`HardRows` of these
+    buffers; ``general`` the other limits' rows (none of them a unit row).
+    """
+
+    def __init__(self, rows: LimitRows, own: BoxBuffers, counts: tuple[int, ...]):
+        sub = own.stack
+        nv = rows.model.nv
+        others = dict(zip((i for i, _ in rows._others), counts, strict=True))
+        names, slices, general = [], [], []
+        self.box_rows: list[tuple[slice, slice]] = []
+        self.other_rows: list[tuple[int, slice]] = []
+        start = 0
+        box_g = []
+        for i, limit in enumerate(rows.limits):
+            k = rows._boxed.get(i)
+            m = others[i] if k is None else sub.slices[k].stop - sub.slices[k].start
+            if not m:
+                continue
+            where = slice(start, start + m)
+            names.append(entry_name(limit))
+            slices.append(where)
+            if k is None:
+                self.other_rows.append((i, where))
+                general.append(np.arange(start, start + m))
+            else:
+                self.box_rows.append((where, sub.slices[k]))
+                box_g.append((where, sub.g[sub.slices[k]]))
+            start += m
+        self.counts = counts
+        self.g = np.zeros((start, nv))
+        self.h = np.zeros(start)
+        for where, g in box_g:
+            self.g[where] = g
+        idx = np.concatenate(general) if general else np.zeros(0, dtype=int)
+        self.hard = HardRows(self.g, self.h, tuple(names), tuple(slices), (own.lb, own.ub), idx)
 
 
 def check_limits(limits: Any, model: Any) -> list[Any]:
