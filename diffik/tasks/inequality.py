@@ -9,7 +9,9 @@ rows inside a level.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from typing import Any
 
 import mink
 import mujoco
@@ -204,11 +206,170 @@ class StepCollisionAvoidanceLimit(mink.CollisionAvoidanceLimit):
             super().__init__(model, geom_pairs, gain, low, high, bound_relaxation)
         except mink.exceptions.MinkError as exc:
             raise InvalidInput(f"StepCollisionAvoidanceLimit: {exc}") from exc
+        self._state: _PairState | None = None  # made at the first evaluation
 
     def compute_qp_inequalities(
         self, configuration: mink.Configuration, dt: float
     ) -> mink.Constraint:
-        con = super().compute_qp_inequalities(configuration, dt)
-        if con.h is None:
-            return con
-        return mink.Constraint(G=con.G, h=np.asarray(con.h) * dt)
+        r"""The rows of the pairs within the detection distance, in mink's pair order.
+
+        mink's rows without those of the pairs beyond the detection distance (mink's
+        ``h = +inf`` rows, of zero ``G``), ``h`` multiplied by ``dt``: ``G`` (k, nv) and
+        ``h`` (k,), ``k`` the number of pairs within the detection distance (0 when
+        none). The same pairs as mink's (its broadphase, then ``mj_geomDistance`` per
+        survivor) and the same formulas, but the broadphase on kept buffers and the rows
+        ``-+n^T (J_2 - J_1)`` of all the pairs at once (:meth:`_rows`) instead of two
+        ``mj_jac`` per pair: ``h`` equal to mink's times ``dt``, ``G`` to round-off (tested).
+        """
+        model = self.model
+        data = configuration.data
+        state = self._state
+        if state is None or state.pairs is not self.geom_id_pairs or state.model is not model:
+            state = self._state = _PairState(self, model)
+        distmax = self.collision_detection_distance
+        survivors: Any
+        if self.broadphase and self.max_num_contacts >= self.broadphase_min_pairs:
+            survivors = state.survivors(self, data, distmax)
+        else:
+            survivors = range(self.max_num_contacts)
+        fromto, ids = state.fromto, state.ids
+        gain, low = self.gain, self.minimum_distance_from_collisions
+        relax = self.bound_relaxation
+        found: list[int] = []
+        bounds: list[float] = []
+        signs: list[float] = []
+        geom_distance = mujoco.mj_geomDistance
+        for j in survivors:
+            g1, g2 = ids[j]
+            dist = geom_distance(model, data, g1, g2, distmax, fromto[j])
+            if abs(dist - distmax) < 1e-12:
+                continue
+            found.append(j)
+            # mink's bound, times dt
+            bounds.append(((gain * (dist - low) / dt) + relax if dist > low else relax) * dt)
+            signs.append(-1.0 if dist >= 0 else 1.0)
+        if not found:
+            return mink.Constraint(G=np.zeros((0, model.nv)), h=np.zeros(0))
+        g = self._rows(state, data, np.array(found), np.array(signs))
+        return mink.Constraint(G=g, h=np.array(bounds))
+
+    @staticmethod
+    def _rows(
+        state: _PairState, data: mujoco.MjData, idx: np.ndarray, sign: np.ndarray
+    ) -> np.ndarray:
+        r"""The rows ``sign n^T (J_2 - J_1)`` (k, nv) of the pairs ``idx`` (their points
+        ``p_1, p_2`` in ``state.fromto``), mink's formula on all the pairs at once.
+
+        ``n`` is mink's ``mju_normalize3(p_2 - p_1)`` and ``J_i`` MuJoCo's ``mj_jac`` at
+        ``p_i`` on geom ``i``'s body: over the dofs of the body's chain (``state.chain``),
+        ``cdof_lin + cdof_ang x (p_i - c)`` with ``c`` the subtree centre of mass of its
+        tree, zero elsewhere. So ``n^T J_i`` is ``cdof . [(p_i - c) x n, n]`` on the chain:
+        one product with ``cdof^T`` for all the points.
+        """
+        k = idx.size
+        ft = state.fromto[idx]  # (k, 6): p_1, p_2
+        normal = ft[:, 3:] - ft[:, :3]
+        norm = np.sqrt(np.einsum("ij,ij->i", normal, normal))
+        tiny = norm < _MJ_MINVAL
+        if tiny.any():  # mju_normalize3's (1, 0, 0)
+            normal[tiny], norm[tiny] = (1.0, 0.0, 0.0), 1.0
+        normal *= (sign / norm)[:, None]  # the sign of each row folded into n
+        off = ft.reshape(k, 2, 3) - data.subtree_com[state.roots[idx]]  # (k, 2, 3)
+        w = np.empty((k, 2, 6))
+        w[:, :, 3:] = normal[:, None, :]
+        nx, ny, nz = normal[:, 0:1], normal[:, 1:2], normal[:, 2:3]
+        ox, oy, oz = off[:, :, 0], off[:, :, 1], off[:, :, 2]
+        w[:, :, 0] = oy * nz - oz * ny
+        w[:, :, 1] = oz * nx - ox * nz
+        w[:, :, 2] = ox * ny - oy * nx
+        proj = w.reshape(2 * k, 6) @ data.cdof.T  # (2 k, nv): n^T J(p) on every dof
+        proj = proj.reshape(k, 2, -1)
+        proj *= state.chains[idx]  # -1 on p_1's chain, +1 on p_2's, 0 elsewhere
+        return proj[:, 0] + proj[:, 1]
+
+
+#: MuJoCo's ``mjMINVAL``: ``mju_normalize3`` gives ``(1, 0, 0)`` below this norm.
+_MJ_MINVAL = 1e-15
+#: Slack [m] of the kept broadphase over mink's: a few more survivors (for round-off),
+#: never fewer; a survivor beyond the detection distance gives no row.
+_BROADPHASE_SLACK = 1e-9
+
+
+class _PairState:
+    """What :class:`StepCollisionAvoidanceLimit` keeps for its pairs on one model.
+
+    ``ids`` the pairs as Python ints, ``fromto`` (pairs, 6) the points of the last
+    ``mj_geomDistance`` of each, ``roots`` (pairs, 2) the tree root body of each geom,
+    ``chains`` (pairs, 2, nv) ``-1`` (first geom) and ``+1`` (second) at the dofs that
+    move its body (``mj_jac``'s chain), 0 elsewhere; and the buffers of the broadphase's
+    sphere-sphere test (mink's ``_broadphase_survivors``; its other groups, planes and
+    unbounded geoms, are left to mink's).
+    """
+
+    def __init__(self, limit: StepCollisionAvoidanceLimit, model: mujoco.MjModel):
+        self.pairs = limit.geom_id_pairs
+        self.model = model
+        pairs = np.array(self.pairs, dtype=int).reshape(-1, 2)
+        self.ids = [(int(a), int(b)) for a, b in pairs]
+        self.fromto = np.zeros((len(self.ids), 6))
+        bodies = model.geom_bodyid[pairs]
+        self.roots = model.body_rootid[bodies]
+        self.chains = _chains(model)[bodies] * np.array([-1.0, 1.0])[None, :, None]
+        limit._init_broadphase(model)  # mink's groups, for these pairs
+        ss = limit._ss_idx
+        self.ss = ss
+        n = ss.size
+        self.rsum = limit._ss_rsum
+        # Flat indices into geom_xpos of the coordinates (rows) of the first geoms of the
+        # pairs, then of the second ones (columns): every product below runs along pairs.
+        geoms = np.concatenate([limit._ss_g1, limit._ss_g2])
+        self._flat = 3 * geoms[None, :] + np.arange(3)[:, None]  # (3, 2n)
+        self._ab = np.empty((3, 2 * n))
+        self._diff = np.empty((3, n))
+        self._dist = np.empty(n)
+        self._margin = math.nan
+        self._bound = np.empty(n)
+        self._all = bool(np.array_equal(ss, np.arange(len(self.ids))))
+        self.others = bool(limit._keep_idx.size or limit._pg_idx.size)
+
+    def survivors(
+        self, limit: StepCollisionAvoidanceLimit, data: mujoco.MjData, margin: float
+    ) -> np.ndarray:
+        """mink's broadphase survivors (and a few more, :data:`_BROADPHASE_SLACK`), in
+        increasing pair order."""
+        if margin != self._margin:
+            bound = self.rsum + (margin + _BROADPHASE_SLACK)
+            self._bound = bound * bound
+            self._margin = margin
+        ab, diff, dist = self._ab, self._diff, self._dist
+        n = dist.size
+        np.take(data.geom_xpos.reshape(-1), self._flat, out=ab, mode="clip")
+        np.subtract(ab[:, :n], ab[:, n:], out=diff)
+        np.multiply(diff, diff, out=diff)
+        np.add.reduce(diff, axis=0, out=dist)
+        near = dist <= self._bound
+        kept = np.flatnonzero(near) if self._all else self.ss[near]
+        if not self.others:  # only sphere-sphere pairs (ALOHA's)
+            return kept
+        return np.sort(limit._broadphase_survivors(data))  # planes, unbounded geoms: mink's
+
+
+def _chains(model: mujoco.MjModel) -> np.ndarray:
+    """(nbody, nv): 1 at the dofs ``mj_jac`` sums for a point on each body, else 0.
+
+    ``mj_jac``'s chain: from the body's first ancestor (itself included) with dofs, its
+    last dof and the dofs' parents (``dof_parentid``) up to the root; none for a body
+    welded to the world.
+    """
+    out = np.zeros((model.nbody, model.nv))
+    for body in range(model.nbody):
+        b = body
+        while b and not model.body_dofnum[b]:
+            b = int(model.body_parentid[b])
+        if not b:
+            continue
+        i = int(model.body_dofadr[b] + model.body_dofnum[b] - 1)
+        while i >= 0:
+            out[body, i] = 1.0
+            i = int(model.dof_parentid[i])
+    return out

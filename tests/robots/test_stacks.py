@@ -177,7 +177,8 @@ def _handover(model: mujoco.MjModel, limit_type: type) -> tuple[float, Any, Any]
 def test_the_step_collision_limit_keeps_the_minimum_distance_where_minks_crosses_it() -> None:
     """mink's bound ``a (d - d_min) / dt`` on the step lets ALOHA's arms cross d_min = 10 mm
     within a step at dt = 0.01; the stack's bound ``a (d - d_min)`` keeps it (to the
-    linearization, 1e-5 m), and its rows are mink's with h multiplied by dt."""
+    linearization, 1e-5 m), and its rows are mink's with h multiplied by dt (mink's
+    +inf rows, the pairs beyond the detection distance, left out)."""
     model = robot("aloha")
     ours, limit, cfg = _handover(model, diffik.StepCollisionAvoidanceLimit)
     theirs, _, _ = _handover(model, mink.CollisionAvoidanceLimit)
@@ -187,8 +188,10 @@ def test_the_step_collision_limit_keeps_the_minimum_distance_where_minks_crosses
     plain = mink.CollisionAvoidanceLimit.compute_qp_inequalities(limit, cfg, DT)
     step = limit.compute_qp_inequalities(cfg, DT)
     assert plain.h is not None and step.h is not None
-    np.testing.assert_array_equal(step.G, plain.G)
-    np.testing.assert_array_equal(step.h, plain.h * DT)
+    near = np.isfinite(plain.h)
+    assert near.any()
+    np.testing.assert_allclose(step.G, plain.G[near], rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(step.h, plain.h[near] * DT)
 
 
 @pytest.mark.parametrize("name", ["unitree_g1", "unitree_h1", "kuka_iiwa_14", "aloha", "arm7"])
