@@ -214,8 +214,9 @@ class LimitRows:
         the other limits are evaluated; while each of them gives as many rows as at the
         last step, and none of those rows has a single nonzero (a unit row would join the
         box), their rows are copied into the kept ``G, h`` (:class:`_MixedPlan`), checked
-        by one finiteness test per limit. Anything else (a changed row count, a unit row,
-        a value that is not a finite float array of the right shape) goes through the
+        by one finiteness test of each limit's ``G`` and one of its ``h``. Anything else
+        (a changed row count, a unit row, a value that is not a finite float array of the
+        right shape) goes through the
         validated assembly (:meth:`_assemble`), and a bad value through :meth:`rows`,
         which raises the InvalidInput naming the limit. The caller has checked that
         ``q`` is finite; this is for a kept builder (:class:`~diffik.hqp.build.HierarchyBuilder`).
@@ -262,12 +263,13 @@ class LimitRows:
                 if not (isinstance(cost, (float, int)) and 0.0 < cost < math.inf):
                     return self.rows(configuration, dt, check=False), False
                 g, h = cost * g, cost * h
-            if not math.isfinite(np.add.reduce(g, None)):
+            # Sums of squares: finite when every entry is (and no inf - inf to warn about).
+            if not math.isfinite(np.vdot(g, g)):
                 return self.rows(configuration, dt, check=False), False
-            if not math.isfinite(np.add.reduce(h)):  # +inf rows are dropped, as mink's
+            if not math.isfinite(h @ h):  # +inf rows are dropped, as mink's
                 keep = h != math.inf
                 g, h = g[keep], h[keep]
-                if not math.isfinite(np.add.reduce(h)):  # NaN or -inf
+                if not math.isfinite(h @ h):  # NaN or -inf
                     return self.rows(configuration, dt, check=False), False
             if g.shape[0] and not single:
                 single = bool(np.count_nonzero(np.count_nonzero(g, axis=1) == 1))

@@ -187,7 +187,7 @@ def test_the_step_collision_limit_keeps_the_minimum_distance_where_minks_crosses
     assert theirs < 0.005
     plain = mink.CollisionAvoidanceLimit.compute_qp_inequalities(limit, cfg, DT)
     step = limit.compute_qp_inequalities(cfg, DT)
-    assert plain.h is not None and step.h is not None
+    assert plain.h is not None and step.h is not None and plain.G is not None
     near = np.isfinite(plain.h)
     assert near.any()
     np.testing.assert_allclose(step.G, plain.G[near], rtol=0, atol=1e-14)
