@@ -237,56 +237,60 @@ class LimitRows:
             own = self._own = BoxBuffers(self.sub)
         own.fill(configuration.data.qpos, dt, check=False)
         nv = self.model.nv
-        blocks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        plan = self._plan
+        same = plan is not None  # every limit gives the rows the plan has room for
+        blocks: list[tuple[np.ndarray, np.ndarray]] = []
         single = False
-        for i, limit in self._others:
+        for k, (_, limit) in enumerate(self._others):
             try:
                 con = limit.compute_qp_inequalities(configuration, dt)
             except Exception:
                 return self.rows(configuration, dt, check=False), False
             g, h = con.G, con.h
-            if g is None and h is None:
-                blocks[i] = (np.zeros((0, nv)), np.zeros(0))
-                continue
-            if (
-                type(g) is not np.ndarray
-                or type(h) is not np.ndarray
-                or g.dtype != np.float64
+            if type(g) is not np.ndarray or type(h) is not np.ndarray:
+                if g is not None or h is not None:  # lists, say: converted, checked
+                    return self.rows(configuration, dt, check=False), False
+                g, h = np.zeros((0, nv)), np.zeros(0)
+            elif (
+                g.dtype != np.float64
                 or h.dtype != np.float64
                 or g.ndim != 2
                 or g.shape[1] != nv
                 or h.shape != (g.shape[0],)
             ):
                 return self.rows(configuration, dt, check=False), False
-            cost = getattr(limit, "cost", 1.0)
-            if cost != 1.0:
-                if not (isinstance(cost, (float, int)) and 0.0 < cost < math.inf):
+            if g.shape[0]:
+                cost = getattr(limit, "cost", 1.0)
+                if cost != 1.0:
+                    if not (isinstance(cost, (float, int)) and 0.0 < cost < math.inf):
+                        return self.rows(configuration, dt, check=False), False
+                    g, h = cost * g, cost * h
+                # Sums of squares: finite when every entry is (no inf - inf to warn about).
+                if not math.isfinite(np.vdot(g, g)):
                     return self.rows(configuration, dt, check=False), False
-                g, h = cost * g, cost * h
-            # Sums of squares: finite when every entry is (and no inf - inf to warn about).
-            if not math.isfinite(np.vdot(g, g)):
-                return self.rows(configuration, dt, check=False), False
-            if not math.isfinite(h @ h):  # +inf rows are dropped, as mink's
-                keep = h != math.inf
-                g, h = g[keep], h[keep]
-                if not math.isfinite(h @ h):  # NaN or -inf
-                    return self.rows(configuration, dt, check=False), False
-            if g.shape[0] and not single:
-                single = bool(np.count_nonzero(np.count_nonzero(g, axis=1) == 1))
-            blocks[i] = (g, h)
+                if not math.isfinite(h @ h):  # +inf rows are dropped, as mink's
+                    keep = h != math.inf
+                    g, h = g[keep], h[keep]
+                    if not math.isfinite(h @ h):  # NaN or -inf
+                        return self.rows(configuration, dt, check=False), False
+                if g.shape[0] and not single:
+                    single = bool(np.count_nonzero(np.count_nonzero(g, axis=1) == 1))
+            if same:
+                assert plan is not None
+                same = g.shape[0] == plan.counts[k]
+            blocks.append((g, h))
         if single:  # a unit row may join the box: fresh bounds, the validated assembly
             out = BoxBuffers(own.stack)
             out.fill(configuration.data.qpos, dt, check=False)
-            return self._assemble(blocks, out), False
-        counts = tuple(blocks[i][0].shape[0] for i, _ in self._others)
-        plan = self._plan
-        if plan is None or plan.counts != counts:
-            plan = self._plan = _MixedPlan(self, own, counts)
+            by_position = {i: blk for (i, _), blk in zip(self._others, blocks, strict=True)}
+            return self._assemble(by_position, out), False
+        if not same or plan is None:
+            plan = self._plan = _MixedPlan(self, own, tuple(g.shape[0] for g, _ in blocks))
         gbuf, hbuf = plan.g, plan.h
         for rows, sub_rows in plan.box_rows:
             hbuf[rows] = own.h[sub_rows]
-        for i, rows in plan.other_rows:
-            gbuf[rows], hbuf[rows] = blocks[i]
+        for k, rows in plan.other_rows:
+            gbuf[rows], hbuf[rows] = blocks[k]
         return plan.hard, not np.count_nonzero(np.greater(own.lb, own.ub))
 
 
@@ -302,7 +306,7 @@ class _MixedPlan:
     def __init__(self, rows: LimitRows, own: BoxBuffers, counts: tuple[int, ...]):
         sub = own.stack
         nv = rows.model.nv
-        others = dict(zip((i for i, _ in rows._others), counts, strict=True))
+        others = {i: (k, m) for k, ((i, _), m) in enumerate(zip(rows._others, counts, strict=True))}
         names, slices, general = [], [], []
         self.box_rows: list[tuple[slice, slice]] = []
         self.other_rows: list[tuple[int, slice]] = []
@@ -310,18 +314,30 @@ class _MixedPlan:
         box_g = []
         for i, limit in enumerate(rows.limits):
             k = rows._boxed.get(i)
-            m = others[i] if k is None else sub.slices[k].stop - sub.slices[k].start
+            if k is None:
+                j, m = others[i]
+            else:
+                m = sub.slices[k].stop - sub.slices[k].start
             if not m:
                 continue
             where = slice(start, start + m)
             names.append(entry_name(limit))
             slices.append(where)
             if k is None:
-                self.other_rows.append((i, where))
+                self.other_rows.append((j, where))
                 general.append(np.arange(start, start + m))
             else:
-                self.box_rows.append((where, sub.slices[k]))
-                box_g.append((where, sub.g[sub.slices[k]]))
+                part = sub.slices[k]
+                box_g.append((where, sub.g[part]))
+                last = self.box_rows[-1] if self.box_rows else None
+                if last is not None and last[0].stop == start and last[1].stop == part.start:
+                    # one copy for consecutive box limits
+                    self.box_rows[-1] = (
+                        slice(last[0].start, where.stop),
+                        slice(last[1].start, part.stop),
+                    )
+                else:
+                    self.box_rows.append((where, part))
             start += m
         self.counts = counts
         self.g = np.zeros((start, nv))
