@@ -263,31 +263,34 @@ class StepCollisionAvoidanceLimit(mink.CollisionAvoidanceLimit):
         ``n`` is mink's ``mju_normalize3(p_2 - p_1)`` and ``J_i`` MuJoCo's ``mj_jac`` at
         ``p_i`` on geom ``i``'s body: over the dofs of the body's chain (``state.chain``),
         ``cdof_lin + cdof_ang x (p_i - c)`` with ``c`` the subtree centre of mass of its
-        tree, zero elsewhere. So ``n^T J_i`` is ``cdof . [(p_i - c) x n, n]`` on the chain:
-        one product with ``cdof^T`` for all the points.
+        tree, zero elsewhere. So ``n^T J_i`` is ``n^T [cdof_ang]x (p_i - c) + n^T
+        cdof_lin`` on the chain: one product for all the points and dofs.
         """
         k = idx.size
         ft = state.fromto[idx]  # (k, 6): p_1, p_2
         normal = ft[:, 3:] - ft[:, :3]
         norm = np.sqrt(np.einsum("ij,ij->i", normal, normal))
-        tiny = norm < _MJ_MINVAL
-        if tiny.any():  # mju_normalize3's (1, 0, 0)
+        if norm.min() < _MJ_MINVAL:  # mju_normalize3's (1, 0, 0)
+            tiny = norm < _MJ_MINVAL
             normal[tiny], norm[tiny] = (1.0, 0.0, 0.0), 1.0
         normal *= (sign / norm)[:, None]  # the sign of each row folded into n
         off = ft.reshape(k, 2, 3) - data.subtree_com[state.roots[idx]]  # (k, 2, 3)
-        w = np.empty((k, 2, 6))
-        w[:, :, 3:] = normal[:, None, :]
-        nx, ny, nz = normal[:, 0:1], normal[:, 1:2], normal[:, 2:3]
-        ox, oy, oz = off[:, :, 0], off[:, :, 1], off[:, :, 2]
-        w[:, :, 0] = oy * nz - oz * ny
-        w[:, :, 1] = oz * nx - ox * nz
-        w[:, :, 2] = ox * ny - oy * nx
-        proj = w.reshape(2 * k, 6) @ data.cdof.T  # (2 k, nv): n^T J(p) on every dof
-        proj = proj.reshape(k, 2, -1)
+        # n . (a x o) = n^T [a]x o = sum_rs n_r o_s [a]x_rs: one product with the
+        # skew matrices [a]x of the dofs' cdof_ang (9 rows) and cdof_lin (3 rows).
+        w = np.empty((k, 2, 4, 3))
+        np.multiply(normal[:, None, :, None], off[:, :, None, :], out=w[:, :, :3])
+        w[:, :, 3] = normal[:, None, :]
+        basis = np.take(data.cdof, _SKEW_LIN, axis=1)  # (nv, 12)
+        basis *= _SKEW_SIGN
+        proj = (w.reshape(2 * k, 12) @ basis.T).reshape(k, 2, -1)  # n^T J(p) on every dof
         proj *= state.chains[idx]  # -1 on p_1's chain, +1 on p_2's, 0 elsewhere
         return proj[:, 0] + proj[:, 1]
 
 
+#: The columns of cdof (ang 0-2, lin 3-5) and their signs making ``[a]x`` (row-major,
+#: 9 entries: 0, -a2, a1; a2, 0, -a0; -a1, a0, 0) and then ``lin``.
+_SKEW_LIN = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0, 3, 4, 5])
+_SKEW_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0, 1.0, 1.0, 1.0])
 #: MuJoCo's ``mjMINVAL``: ``mju_normalize3`` gives ``(1, 0, 0)`` below this norm.
 _MJ_MINVAL = 1e-15
 #: Slack [m] of the kept broadphase over mink's: a few more survivors (for round-off),
