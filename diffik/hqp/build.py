@@ -14,8 +14,10 @@ r"""The one builder of a :class:`~diffik.hqp.problem.Hierarchy`: levels and limi
   the equality rows, ``A`` (M, nv) and ``b`` (M,), each level a contiguous block of it.
 - At every later build each task's error, Jacobian and feed-forward are written in place
   (:func:`~diffik.hqp.rows.fill_equality_rows`, the one formula ``A = diag(c) J``,
-  ``b = c (f - a e)``), box limits fill their bounds in place, and a single finiteness
-  check runs on the assembled rows. An objective-only task's rows
+  ``b = c (f - a e)``), box limits fill their bounds in place (mixed with other
+  limits, a collision limit say, only those are evaluated, their rows copied into kept
+  buffers while their row counts hold: :meth:`~diffik.hqp.hard_rows.LimitRows.fill`),
+  and a single finiteness check runs on the assembled rows. An objective-only task's rows
   (:func:`~diffik.hqp.rows.objective_rows`) are factored anew each build and copied into
   their block. A non-finite value, or a shape that changed, sends the build through the
   validated path again, which names the task and the bad quantity.

@@ -7,6 +7,12 @@ model, made by the :class:`~diffik.hqp.build.HierarchyBuilder` that evaluates th
 after step (:func:`hard_rows`, the one-off evaluation, makes a throwaway one). Either
 way the unit rows ``+-e_i`` make the box ``lb <= dq <= ub`` (DAQP's simple bounds;
 ``+-NO_BOUND`` at the dofs no row bounds) and only the other rows are ``general``.
+
+:meth:`LimitRows.rows` is the validated path (every limit's rows checked, stacked anew);
+a kept builder takes :meth:`LimitRows.fill` for a list that mixes box limits with others
+(ALOHA's ConfigurationLimit, VelocityLimit and collision limit): the same rows, written
+into buffers kept while the other limits' row counts hold, and the validated path for
+anything else (a new row count, a unit row, a bad value: its InvalidInput).
 """
 
 from __future__ import annotations
