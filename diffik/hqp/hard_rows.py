@@ -267,10 +267,11 @@ class LimitRows:
                 return self.rows(configuration, dt, check=False), False
             if g.shape[0]:
                 cost = getattr(limit, "cost", 1.0)
-                if cost != 1.0:
-                    if not (isinstance(cost, (float, int)) and 0.0 < cost < math.inf):
+                if type(cost) is not float or cost != 1.0:  # scaled, as inequality_rows
+                    ok = isinstance(cost, (float, int)) and not isinstance(cost, bool)
+                    if not (ok and 0.0 < cost < math.inf):  # an array, 0, bad: validated
                         return self.rows(configuration, dt, check=False), False
-                    g, h = cost * g, cost * h
+                    g, h = float(cost) * g, float(cost) * h
                 # Sums of squares: finite when every entry is (no inf - inf to warn about).
                 if not math.isfinite(np.vdot(g, g)):
                     return self.rows(configuration, dt, check=False), False

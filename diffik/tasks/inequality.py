@@ -224,12 +224,18 @@ class StepCollisionAvoidanceLimit(mink.CollisionAvoidanceLimit):
         model = self.model
         data = configuration.data
         state = self._state
-        if state is None or state.pairs is not self.geom_id_pairs or state.model is not model:
+        pairs = self.geom_id_pairs
+        if (
+            state is None
+            or state.pairs is not pairs
+            or len(state.ids) != len(pairs)
+            or state.model is not model
+        ):  # the pairs (or the model) changed since: laid out again
             state = self._state = _PairState(self, model)
         distmax = self.collision_detection_distance
         survivors: Any
         if self.broadphase and self.max_num_contacts >= self.broadphase_min_pairs:
-            survivors = state.survivors(self, data, distmax)
+            survivors = state.survivors(self, data, distmax).tolist()
         else:
             survivors = range(self.max_num_contacts)
         fromto, ids = state.fromto, state.ids

@@ -176,7 +176,7 @@ def arm_limits(model: mujoco.MjModel, cost: float = 1.0) -> list[Any]:
     ]
 
 
-@pytest.mark.parametrize("cost", [1.0, 2.5])
+@pytest.mark.parametrize("cost", [1.0, 2.5, np.float64(0.5), 3])
 def test_a_user_limit_of_varying_rows_gives_the_validated_rows(cost: float) -> None:
     model = mujoco.MjModel.from_xml_string(ARM)
     limits = arm_limits(model, cost)
@@ -240,6 +240,19 @@ def test_bad_values_from_a_user_limit_raise_naming_it(bad: str, message: str) ->
         LimitRows(limits, model).rows(cfg, DT)
     limits[1].bad = None  # good again: the same rows as before
     assert_same(builder.build(cfg, DT), validated(limits, model, cfg))
+
+
+def test_a_user_limit_of_zero_cost_gives_no_rows() -> None:
+    model = mujoco.MjModel.from_xml_string(ARM)
+    limits = arm_limits(model, cost=0.0)
+    builder = HierarchyBuilder(model, [[mink.PostureTask(model, cost=1.0)]], limits)
+    builder.levels[0][0].set_target(np.zeros(model.nq))
+    cfg = mink.Configuration(model)
+    for q0 in (0.6, 0.9, 0.6):
+        cfg.update(np.array([q0, 0.7, 0.0, 0.0]))  # 2 or 3 rows and a unit row, all dropped
+        built = builder.build(cfg, DT)
+        assert_same(built, validated(limits, model, cfg))
+        assert built.limit_names == ("ConfigurationLimit", "VelocityLimit")
 
 
 def test_a_limit_of_negative_cost_raises_naming_it() -> None:

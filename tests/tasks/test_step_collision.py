@@ -124,3 +124,6 @@ def test_new_pairs_after_construction_are_used() -> None:
     limit.geom_id_pairs = [*limit.geom_id_pairs, (1, 4)]  # a1 and b2, set by hand
     limit.max_num_contacts = 2
     assert assert_rows_are_minks(limit, cfg) == 2
+    limit.geom_id_pairs.append((2, 3))  # a2 and b1, in place
+    limit.max_num_contacts = 3
+    assert assert_rows_are_minks(limit, cfg) == 3
