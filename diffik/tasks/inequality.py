@@ -332,8 +332,12 @@ class _PairState:
         # Flat indices into geom_xpos of the coordinates (rows) of the first geoms of the
         # pairs, then of the second ones (columns): every product below runs along pairs.
         geoms = np.concatenate([limit._ss_g1, limit._ss_g2])
-        self._flat = 3 * geoms[None, :] + np.arange(3)[:, None]  # (3, 2n)
-        self._ab = np.empty((3, 2 * n))
+        self._flat = (3 * geoms[None, :] + np.arange(3)[:, None]).reshape(-1)  # (3, 2n)
+        self._ab = np.empty(6 * n)
+        ab = self._ab.reshape(3, 2 * n)
+        self._first, self._second = ab[:, :n], ab[:, n:]
+        self._data: mujoco.MjData | None = None
+        self._xpos = np.zeros(0)
         self._diff = np.empty((3, n))
         self._dist = np.empty(n)
         self._margin = math.nan
@@ -350,14 +354,15 @@ class _PairState:
             bound = self.rsum + (margin + _BROADPHASE_SLACK)
             self._bound = bound * bound
             self._margin = margin
-        ab, diff, dist = self._ab, self._diff, self._dist
-        n = dist.size
-        np.take(data.geom_xpos.reshape(-1), self._flat, out=ab, mode="clip")
-        np.subtract(ab[:, :n], ab[:, n:], out=diff)
-        np.multiply(diff, diff, out=diff)
-        np.add.reduce(diff, axis=0, out=dist)
+        if data is not self._data:  # geom_xpos flat, a view of this MjData's own array
+            self._data, self._xpos = data, data.geom_xpos.reshape(-1)
+        diff, dist = self._diff, self._dist
+        self._xpos.take(self._flat, 0, self._ab, "clip")
+        np.subtract(self._first, self._second, diff)
+        np.multiply(diff, diff, diff)
+        np.add.reduce(diff, 0, out=dist)
         near = dist <= self._bound
-        kept = np.flatnonzero(near) if self._all else self.ss[near]
+        kept = near.nonzero()[0] if self._all else self.ss[near]
         if not self.others:  # only sphere-sphere pairs (ALOHA's)
             return kept
         return np.sort(limit._broadphase_survivors(data))  # planes, unbounded geoms: mink's

@@ -127,3 +127,18 @@ def test_new_pairs_after_construction_are_used() -> None:
     limit.geom_id_pairs.append((2, 3))  # a2 and b1, in place
     limit.max_num_contacts = 3
     assert assert_rows_are_minks(limit, cfg) == 3
+
+
+def test_two_configurations_in_turn_each_get_their_own_rows() -> None:
+    """The broadphase keeps a view of the last MjData's geom positions: another
+    configuration (another MjData) is read from its own."""
+    model = mujoco.MjModel.from_xml_string(SCENE)
+    limit = diffik.StepCollisionAvoidanceLimit(
+        model, [(["a1", "a2"], ["b1", "b2"])], collision_detection_distance=0.1
+    )
+    limit.broadphase_min_pairs = 0
+    near = mink.Configuration(model, np.array([0.3, 0.0, 0.0, 0.0]))
+    far = mink.Configuration(model, np.array([-0.5, 0.0, 0.0, 0.0]))
+    for _ in range(2):
+        assert assert_rows_are_minks(limit, near) > 0
+        assert assert_rows_are_minks(limit, far) == 0
