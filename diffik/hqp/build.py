@@ -16,8 +16,10 @@ r"""The one builder of a :class:`~diffik.hqp.problem.Hierarchy`: levels and limi
   (:func:`~diffik.hqp.rows.fill_equality_rows`, the one formula ``A = diag(c) J``,
   ``b = c (f - a e)``; mink's ``FrameTask``, ``ComTask``, ``PostureTask`` and
   ``DampingTask`` straight from MuJoCo, bitwise the same rows,
-  :mod:`~diffik.hqp.task_rows`), box limits fill their bounds in place, and a single finiteness
-  check runs on the assembled rows. An objective-only task's rows
+  :mod:`~diffik.hqp.task_rows`), box limits fill their bounds in place (mixed with other
+  limits, a collision limit say, only those are evaluated, their rows copied into kept
+  buffers while their row counts hold: :meth:`~diffik.hqp.hard_rows.LimitRows.fill`),
+  and a single finiteness check runs on the assembled rows. An objective-only task's rows
   (:func:`~diffik.hqp.rows.objective_rows`) are factored anew each build and copied into
   their block. A non-finite value, or a shape that changed, sends the build through the
   validated path again, which names the task and the bad quantity.
@@ -274,8 +276,13 @@ class HierarchyBuilder:
             hard = HardRows(
                 stack_.g, box.h, stack_.names, stack_.slices, self._pair, stack_.general
             )
-        else:
-            hard = self.hard.rows(configuration, dt)
+        else:  # box limits and others: the box in place, only the others evaluated
+            hard, in_range = self.hard.fill(configuration, dt)
+            if in_range:
+                hierarchy.G, hierarchy.h, hierarchy.box = hard.G, hard.h, hard.box
+                hierarchy.limit_names, hierarchy.limit_slices = hard.names, hard.slices
+                hierarchy.general = hard.general
+                return
         hard = recover_range(hard, self.limits)
         hierarchy.G, hierarchy.h, hierarchy.box = hard.G, hard.h, hard.box
         hierarchy.limit_names, hierarchy.limit_slices = hard.names, hard.slices
