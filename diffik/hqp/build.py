@@ -292,6 +292,9 @@ class HierarchyBuilder:
 #: The attribute of a hierarchy's first task holding the builders of the functional calls
 #: on it (:func:`reused_builder`), one per thread: the per-object memo of this module.
 BUILDER_ATTR = "_diffik_builders"
+#: Most builders the memo keeps per thread (the newest first): a loop that alternates a
+#: few hierarchies on the same first task (the levels, then level 1 alone) keeps them all.
+MEMO_BUILDERS = 4
 
 
 def _same(a: Sequence[Any] | None, b: Sequence[Any] | None) -> bool:
@@ -307,9 +310,9 @@ def reused_builder(
     """The builder of a functional call (:func:`diffik.solve_ik`), reused across calls.
 
     Per-object memo: the first task of the first level keeps, per thread, the last
-    builder made for this model, these task objects in these places and these limit
-    objects (all compared by identity, so a level edited in place or another limit
-    list gets a new builder). Its hierarchy keeps no workspace (``keep=False``): every
+    :data:`MEMO_BUILDERS` builders made for a model, task objects in their places and
+    limit objects (all compared by identity, so a level edited in place or another
+    limit list gets a new builder). Its hierarchy keeps no workspace (``keep=False``): every
     solve starts cold and the answer depends only on the call's arguments; only the
     checks and the row layout of the first call are reused, the rows are written anew
     (:meth:`HierarchyBuilder.build`). Not for :func:`diffik.build_hierarchy`, whose
@@ -321,11 +324,10 @@ def reused_builder(
     except (TypeError, IndexError, KeyError):
         return HierarchyBuilder(model, levels, limits, keep=False)  # the checks name it
     thread = threading.get_ident()
-    if isinstance(memo, dict):
-        entry = memo.get(thread)
+    kept = memo.get(thread) if isinstance(memo, dict) else None
+    for entry in kept or ():
         if (
-            entry is not None
-            and entry[0] is model
+            entry[0] is model
             and _same(entry[2], limits)
             and len(entry[1]) == len(levels)
             and all(_same(a, b) for a, b in zip(entry[1], levels, strict=True))
@@ -338,7 +340,7 @@ def reused_builder(
         if not isinstance(memo, dict):
             memo = {}
             setattr(first, BUILDER_ATTR, memo)
-        memo[thread] = record
+        memo[thread] = [record, *(kept or [])][:MEMO_BUILDERS]
     except (AttributeError, TypeError):
         pass  # a task that takes no attribute: no memo, a fresh builder each call
     return builder

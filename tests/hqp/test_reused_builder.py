@@ -15,7 +15,7 @@ import mink
 import numpy as np
 
 import diffik
-from diffik.hqp.build import BUILDER_ATTR, reused_builder
+from diffik.hqp.build import BUILDER_ATTR, MEMO_BUILDERS, reused_builder
 from diffik.solve.api import run_solve
 
 
@@ -65,6 +65,23 @@ def test_other_objects_get_another_builder() -> None:
     assert reused_builder(model, levels, limits).levels[1] == levels[1]
     v = diffik.solve_ik(cfg, levels, 0.01, limits=limits)
     np.testing.assert_array_equal(v, _fresh(cfg, levels, limits))
+
+
+def test_alternating_hierarchies_keep_their_builders() -> None:
+    """The levels, then level 1 alone, in turn (the benchmark's drift measure): both kept,
+    the oldest dropped past MEMO_BUILDERS."""
+    model, _cfg, levels, limits = _arm7()
+    full, first = reused_builder(model, levels, limits), reused_builder(model, levels[:1], limits)
+    assert full is not first
+    for _ in range(3):
+        assert reused_builder(model, levels, limits) is full
+        assert reused_builder(model, levels[:1], limits) is first
+    others = [[], [limits[0]], [limits[1]], [limits[1], limits[0]]]
+    assert len(others) == MEMO_BUILDERS
+    for other in others:
+        reused_builder(model, levels, other)
+    assert len(getattr(levels[0][0], BUILDER_ATTR)[threading.get_ident()]) == MEMO_BUILDERS
+    assert reused_builder(model, levels[:1], limits) is not first
 
 
 def test_each_thread_has_its_own_builder() -> None:
