@@ -20,6 +20,19 @@ damping) becomes DAQP's objective instead, ``H = A_p^T A_p``, ``f = -A_p^T b_p``
 same optimum with fewer rows (:mod:`diffik.solve.backends.hdaqp_layout` writes the problem). Exit
 flag 2 is DAQP's normal success for hierarchies.
 
+**The levels the limits leave optimal come first** (:mod:`.hdaqp_reduce`). Before the
+one call, the leading equality levels whose optima (without the hard rows, by the closed
+form's recursion) meet the hard rows are eliminated, ``dq = x_j + Z_j z``: then DAQP
+solves only what is left on ``z``, the last level alone as one plain QP where it is
+definite (no soft level, so no ``rho_soft`` bias and no polish), else the remaining
+levels as a reduced hierarchy; where the closed form's step itself meets the limits, it
+is the answer. How many levels to eliminate is guessed from the last step's answer (a
+kept hierarchy; a functional call tries them all); a guess whose optima miss the limits
+is tried once with one level fewer, then the whole hierarchy is solved as below.
+Measured in one process (``solve_hdaqp`` alone, 240-step loops toward random hand
+goals): unitree_g1 220 against 448 us, unitree_h1 331 against 422 us; level-1 drift 1e-17.
+``reduce=False`` solves the whole hierarchy at once.
+
 **Exit flag 3.** DAQP 0.11's hierarchical mode returns ``DAQP_EXIT_CONSTRAINED_POINT``
 when a level's inner solve fails (it then returns the point of the levels before it).
 Two causes were found, both fixed here:
