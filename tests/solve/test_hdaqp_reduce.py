@@ -28,7 +28,7 @@ from diffik.hqp.linalg import _svd_step, full_row_rank_step, level_step
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.hqp.results import level_residuals
-from diffik.solve.backends.closed_form import leading_optimum, level_state
+from diffik.solve.backends.elimination import leading_optimum, level_state
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.backends.hdaqp_reduce import GUESS, next_guess, reduced
 from diffik.solve.registry import SOLVERS

@@ -53,16 +53,27 @@ active-set solvers. Its price is one SVD per level, 2 us at these sizes.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ...exceptions import InvalidInput, SolverFailure
+from ...hqp.box_limits import NO_BOUND
 from ...hqp.conflicts import check_feasible
 from ...hqp.linalg import RCOND, svd
 from ..registry import POSITIVE_DEFINITE, register
 from .cascade_qp import solve_qp
-from .cascade_rows import lock_slacks, locked_rows, merged_hard_rows
+from .cascade_rows import (
+    FEASIBLE_TOL,
+    box_direction_bounds,
+    direction_bounds,
+    lock_slacks,
+    locked_rows,
+    merged_hard_rows,
+    start_rows,
+)
+from .elimination import equality_prefix, guess, leading_optimum, level_state, next_guess, remember
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
@@ -94,6 +105,7 @@ def solve_cascade(
     damping: float = 0.0,
     regularization: float = REGULARIZATION,
     relax: float = 0.0,
+    eliminate: bool = True,
     **settings: Any,
 ) -> np.ndarray:
     """Solve ``hierarchy`` level by level with the qpsolvers solver ``solver``.
@@ -107,6 +119,9 @@ def solve_cascade(
         relax: floor [rad] of the locked rows' slack ``h - G dq*`` (see
             :func:`diffik.solve.backends.cascade_rows.locked_rows`); 0 by default, quadprog's table
             entry sets 1e-10.
+        eliminate: undamped, solve the leading equality levels whose optima meet the hard
+            rows in closed form first (:func:`_solve_eliminated`, module notes); ``False``:
+            one QP per level from the first.
         settings: passed to the solver untouched.
 
     Returns:
@@ -116,31 +131,204 @@ def solve_cascade(
         SolverFailure: the solver failed on a level (carries the level and problem).
         InfeasibleLimits: the hard rows alone are infeasible.
     """
-    for name, value in (("damping", damping), ("regularization", regularization), ("relax", relax)):
-        if not (math.isfinite(value) and value >= 0.0):
-            raise InvalidInput(f"{name} must be finite and >= 0, got {value!r}")
+    if not (
+        0.0 <= damping < math.inf and 0.0 <= regularization < math.inf and 0.0 <= relax < math.inf
+    ):
+        for name, value in (
+            ("damping", damping),
+            ("regularization", regularization),
+            ("relax", relax),
+        ):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InvalidInput(f"{name} must be finite and >= 0, got {value!r}")
+    if damping or not eliminate:
+        return _cascade(
+            hierarchy, solver, 0, None, None, damping * damping, regularization, relax, settings
+        )
+    dq = _solve_eliminated(hierarchy, solver, regularization, relax, settings)
+    if dq is None:
+        dq = _cascade(hierarchy, solver, 0, None, None, 0.0, regularization, relax, settings)
+        if hierarchy.workspace is not None:  # how many to eliminate at the next step
+            remember(hierarchy, next_guess(hierarchy, dq, 0), GUESS)
+    return dq
+
+
+#: The workspace key of the number of levels the cascade eliminates at the next step.
+GUESS = "cascade_prefix"
+
+
+def _solve_eliminated(
+    hierarchy: Hierarchy, solver: str, regularization: float, relax: float, settings: dict[str, Any]
+) -> np.ndarray | None:
+    """The step with the first ``j`` equality levels solved in closed form (module notes;
+    ``j`` by :func:`~.elimination.guess`), or None: nothing to eliminate, or their optima
+    miss the hard rows (then the caller solves the whole cascade)."""
+    levels = hierarchy.levels
+    p = len(levels)
+    want = guess(hierarchy, equality_prefix(hierarchy), GUESS)
+    if want == 0:
+        return None
+    depth = p - 1 if want == p else want
+    x0, basis = leading_optimum(levels[:depth])
+    if want == p:  # every level: the closed form's step, if it meets the limits
+        top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
+        if top is None:
+            top = np.zeros(hierarchy.nv)
+        worst = _worst(hierarchy, top)
+        if worst <= FEASIBLE_TOL:  # then it is the constrained optimum too
+            remember(hierarchy, p, GUESS)
+            return top
+    dq = _eliminated(hierarchy, solver, depth, x0, basis, regularization, relax, settings)
+    if dq is None and depth > 1:
+        # The guessed levels' optima miss the hard rows now: once more with one level
+        # fewer eliminated before the whole cascade.
+        depth -= 1
+        x0, basis = leading_optimum(levels[:depth])
+        dq = _eliminated(hierarchy, solver, depth, x0, basis, regularization, relax, settings)
+    if dq is not None and hierarchy.workspace is not None:
+        remember(hierarchy, next_guess(hierarchy, dq, depth), GUESS)
+    return dq
+
+
+def _eliminated(
+    hierarchy: Hierarchy,
+    solver: str,
+    depth: int,
+    x0: np.ndarray | None,
+    basis: np.ndarray | None,
+    regularization: float,
+    relax: float,
+    settings: dict[str, Any],
+) -> np.ndarray | None:
+    """The cascade of levels ``depth + 1..p`` on ``z`` in ``dq = x0 + basis z`` (the
+    optima of levels ``1..depth``), or None when those optima miss the hard rows."""
+    if depth == 0 or basis is None:  # no level with rows yet: nothing to eliminate
+        return None
+    if x0 is None:
+        x0 = np.zeros(hierarchy.nv)
+    if not basis.shape[1]:  # no freedom left: their optimum, if it meets the hard rows
+        return x0 if _worst(hierarchy, x0) <= FEASIBLE_TOL else None
+    if solver == "daqp":  # DAQP's calls warn of nothing (cascade_qp calls it directly)
+        try:
+            return _cascade(
+                hierarchy, solver, depth, x0, basis, 0.0, regularization, relax, settings, True
+            )
+        except (SolverFailure, _Missed):
+            return None
+    # A solver's warnings about a QP of an attempt that fails (qpsolvers: "primal
+    # infeasible") are no news: the whole cascade follows. Kept for an answer.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            dq = _cascade(
+                hierarchy, solver, depth, x0, basis, 0.0, regularization, relax, settings, True
+            )
+        except (SolverFailure, _Missed):
+            return None
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return dq
+
+
+class _Missed(Exception):
+    """The eliminated levels' optima miss a hard row that no lower level can move."""
+
+
+def _worst(hierarchy: Hierarchy, dq: np.ndarray) -> float:
+    """The largest ``G dq - h`` of the hard rows, relative to ``max(1, |h|)`` above 1
+    (``-inf`` without hard rows)."""
+    g = hierarchy.G
+    if not g.shape[0]:
+        return -math.inf
+    excess = g @ dq - hierarchy.h
+    worst = float(np.max(excess))
+    if worst > FEASIBLE_TOL:  # relative: a row of h = +inf has excess -inf, stays -inf
+        scale = np.maximum(1.0, np.abs(hierarchy.h))
+        worst = float(np.max(np.divide(excess, scale, out=excess, where=scale < math.inf)))
+    return worst
+
+
+def _cascade(
+    hierarchy: Hierarchy,
+    solver: str,
+    start: int,
+    dq_start: np.ndarray | None,
+    z_start: np.ndarray | None,
+    lam2: float,
+    regularization: float,
+    relax: float,
+    settings: dict[str, Any],
+    strict: bool = False,
+) -> np.ndarray:
+    """The cascade of levels ``start + 1..p`` from ``dq_start + z_start z`` (None, None:
+    from the first level, ``dq = 0`` and ``Z = I``); ``strict``: that start is the
+    eliminated levels' optimum, not an accepted step (:func:`~.cascade_rows.start_rows`
+    writes the hard rows for the first QP, :class:`_Missed` when it misses a row).
+
+    **The box alone.** When the hard rows are a box bounding every dof and nothing else
+    (ConfigurationLimit with VelocityLimit, the usual case), the rows ``[I; -I] dq <= [ub;
+    -lb]`` are written out only for a QP that needs them: a level with one direction left
+    reads the bounds themselves (:func:`~.cascade_rows.box_direction_bounds`), and a QP
+    over all of ``dq`` hands them to :func:`~.cascade_qp.solve_qp` as the box (DAQP's
+    simple bounds; the same rows for every other solver).
+    """
     nv = hierarchy.nv
-    lam2 = damping * damping
     definite = solver in POSITIVE_DEFINITE
-    dq = np.zeros(nv)
-    moved = False  # whether dq is nonzero yet (level 1 then needs no residual update)
-    z_basis: np.ndarray | None = None  # None: the identity (nothing locked yet)
-    g_lock, h_lock = merged_hard_rows(hierarchy)
-    lock_norms = 1e-20 * np.add.reduce(g_lock * g_lock, 1)  # a row moves above this
-    for k, lv in enumerate(hierarchy.levels):
+    dq = dq_start
+    z_basis = z_start  # None: the identity (nothing locked yet)
+    box = hierarchy.box
+    general = hierarchy.general
+    if box is not None and general is not None and not general.size:
+        lb, ub = box
+        if not (float(ub.max()) < NO_BOUND and float(lb.min()) > -NO_BOUND):
+            box = None  # a dof no limit bounds (NaN: the max is NaN)
+    else:
+        box = None
+    # The locked rows (merged_hard_rows, then each level's inequality rows), written out
+    # at the first QP that needs them; None until then (then box stands for them).
+    g_lock: np.ndarray | None = None
+    h_lock = lock_norms = np.zeros(0)
+    levels = hierarchy.levels
+    for k in range(start, len(levels)):
+        lv = levels[k]
         m, p = lv.A.shape[0], lv.C.shape[0]
         r = nv if z_basis is None else z_basis.shape[1]
         if (m == 0 and p == 0) or r == 0:
             if p:
-                g_lock, h_lock, lock_norms = lock_slacks(lv, dq, g_lock, h_lock, lock_norms)
+                if g_lock is None:
+                    g_lock, h_lock, lock_norms = _lock_start(hierarchy, box)
+                g_lock, h_lock, lock_norms = lock_slacks(
+                    lv, _or_zero(dq, nv), g_lock, h_lock, lock_norms
+                )
+                box = None
+            continue
+        if m and r == 1 and not p:
+            # One direction u left, no inequality rows of its own: a QP in one variable,
+            # solved exactly on the interval the hard rows leave (no solver call).
+            u = np.ones(1) if z_basis is None else z_basis[:, 0]
+            a1, g1, full = _one_direction(lv, u, dq, lam2, regularization)
+            here = _or_zero(dq, nv)
+            if box is not None:
+                bounds = box_direction_bounds(box[0], box[1], u, here, relax, strict)
+            else:
+                if g_lock is None:
+                    g_lock, h_lock, lock_norms = _lock_start(hierarchy, None)
+                bounds = direction_bounds(g_lock, h_lock, lock_norms, u, here, relax, strict)
+            t = _along(solver, k, a1, g1, bounds)
+            strict = False
+            if t:
+                dq = here + t * u
+            if full:
+                z_basis = u[:, None][:, :0]
             continue
         # Level k's Hessian in z from one SVD of A_k Z = U S V^T (truncated at the rank):
         # V diag(s^2 + l^2 on the row space, mu + l^2 on the null space) V^T, i.e. the
         # damped closed form's, with the regularization mu only on the free directions.
         if m and r == 1:
-            hess, grad, null = _one_direction(
-                lv, z_basis, dq if moved else None, lam2, regularization
-            )
+            u = np.ones(1) if z_basis is None else z_basis[:, 0]
+            a1, g1, full = _one_direction(lv, u, dq, lam2, regularization)
+            hess, grad = np.array([[a1]]), np.array([g1])
+            null = np.zeros((1, 0)) if full else None
         elif m:
             x = lv.A if z_basis is None else lv.A @ z_basis
             u, sv, vt = svd(x)
@@ -157,17 +345,19 @@ def solve_cascade(
             while rank and s_list[rank - 1] <= cut:  # sorted, largest first
                 rank -= 1
             mu = regularization * max(1.0, top * top)
-            s_r = sv[:rank]
             kept = [v * v for v in s_list[:rank]]
             if definite and rank and kept[-1] < PD_FLOOR * top * top:
                 floor = PD_FLOOR * top * top  # see PD_FLOOR
                 kept = [max(v, floor) for v in kept]
             diag = np.array([v + lam2 for v in kept] + [mu + lam2] * (r - rank))
             hess = (vt.T * diag) @ vt
-            resid = lv.b - lv.A @ dq if moved else lv.b
-            y = resid @ (u if rank == u.shape[1] else u[:, :rank])
-            y *= s_r
-            grad = y @ vt[:rank]
+            resid = lv.b if dq is None else lv.b - lv.A @ dq
+            if rank == x.shape[0]:  # full row rank: V_r S U^T r = X^T r, one product
+                grad = resid @ x
+            else:
+                y = resid @ (u if rank == u.shape[1] else u[:, :rank])
+                y *= sv[:rank]
+                grad = y @ vt[:rank]
             np.negative(grad, out=grad)
             null = vt[rank:].T
         else:
@@ -180,60 +370,143 @@ def solve_cascade(
             hess = np.eye(r) * (mu + lam2)
             grad = np.zeros(r)
             null = None
-        g, h = locked_rows(g_lock, h_lock, lock_norms, z_basis, dq if moved else None, relax)
+        qp_box = None
+        if z_basis is None and box is not None and not p:
+            g, h = None, None  # the box alone on dq itself: handed over as the box
+            qp_box = box
+        else:
+            if g_lock is None:
+                g_lock, h_lock, lock_norms = _lock_start(hierarchy, box)
+            g, h = _rows(strict, g_lock, h_lock, lock_norms, z_basis, dq, relax)
+        strict = False
         if p:
+            here = _or_zero(dq, nv)
             c = lv.C if z_basis is None else lv.C @ z_basis
             big = np.zeros((r + p, r + p))
             big[:r, :r] = hess
             big[r:, r:] = np.eye(p)
             hess, grad = big, np.concatenate([grad, np.zeros(p)])
             g = np.block([[g, np.zeros((g.shape[0], p))], [c, -np.eye(p)]])
-            h = np.concatenate([h, lv.d - lv.C @ dq])
+            h = np.concatenate([h, lv.d - lv.C @ here])
         try:
-            x = solve_qp(solver, k, hess, grad, g, h, settings)
+            x = solve_qp(solver, k, hess, grad, g, h, settings, qp_box)
         except SolverFailure:
             if k == 0 and hierarchy.G.shape[0]:
                 check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
             raise
-        dq = dq + (x[:r] if z_basis is None else z_basis @ x[:r])
-        moved = True
+        step = x[:r] if z_basis is None else z_basis @ x[:r]
+        dq = step if dq is None else dq + step
         if p:
+            assert g_lock is not None
             g_lock, h_lock, lock_norms = lock_slacks(lv, dq, g_lock, h_lock, lock_norms)
+            box = None
         if null is not None:
             z_basis = null if z_basis is None else z_basis @ null
+    dq = _or_zero(dq, nv)
     if z_basis is None:
         z_basis = np.eye(nv)
     r = z_basis.shape[1]
-    if r:
-        g, h = locked_rows(g_lock, h_lock, lock_norms, z_basis, dq if moved else None, relax)
-        if g.shape[0]:
-            hess = np.eye(r) * (1.0 + regularization)
-            x = solve_qp(solver, len(hierarchy.levels) - 1, hess, z_basis.T @ dq, g, h, settings)
-            dq = dq + z_basis @ x
+    if not r:
+        return dq
+    if r == 1:  # the minimum norm along the one direction left, exactly
+        u = z_basis[:, 0]
+        if box is not None:
+            bounds = box_direction_bounds(box[0], box[1], u, dq, relax, strict)
         else:
-            dq = dq - z_basis @ (z_basis.T @ dq)
-    return dq
+            if g_lock is None:
+                g_lock, h_lock, lock_norms = _lock_start(hierarchy, None)
+            bounds = direction_bounds(g_lock, h_lock, lock_norms, u, dq, relax, strict)
+        t = _along(solver, len(levels) - 1, 1.0 + regularization, float(u @ dq), bounds)
+        return dq + t * u if t else dq
+    if g_lock is None:
+        g_lock, h_lock, lock_norms = _lock_start(hierarchy, box)
+    g, h = _rows(strict, g_lock, h_lock, lock_norms, z_basis, dq, relax)
+    if g.shape[0]:
+        hess = np.eye(r) * (1.0 + regularization)
+        x = solve_qp(solver, len(levels) - 1, hess, z_basis.T @ dq, g, h, settings)
+        return dq + z_basis @ x
+    return dq - z_basis @ (z_basis.T @ dq)
+
+
+def _or_zero(dq: np.ndarray | None, nv: int) -> np.ndarray:
+    """``dq``, or zeros (nv,) when nothing has moved yet (None)."""
+    return np.zeros(nv) if dq is None else dq
+
+
+def _lock_start(
+    hierarchy: Hierarchy, box: tuple[np.ndarray, np.ndarray] | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hard rows as locked rows: :func:`~.cascade_rows.merged_hard_rows` and 1e-20
+    times their squared norms (``box`` not None: they are the box's unit rows)."""
+    g_lock, h_lock = merged_hard_rows(hierarchy)
+    if box is not None and g_lock.shape[0] == 2 * hierarchy.nv:
+        return g_lock, h_lock, np.full(g_lock.shape[0], 1e-20)
+    return g_lock, h_lock, 1e-20 * np.add.reduce(g_lock * g_lock, 1)
+
+
+def _rows(
+    strict: bool,
+    g_lock: np.ndarray,
+    h_lock: np.ndarray,
+    norms: np.ndarray,
+    z_basis: np.ndarray | None,
+    dq: np.ndarray | None,
+    relax: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of a level's QP: :func:`~.cascade_rows.locked_rows`, or for the first QP
+    after the eliminated levels (``strict``) :func:`~.cascade_rows.start_rows`
+    (:class:`_Missed` when their optimum misses a row no lower level can move)."""
+    if not strict:
+        return locked_rows(g_lock, h_lock, norms, z_basis, dq, relax)
+    assert z_basis is not None and dq is not None  # the eliminated levels' optimum
+    rows = start_rows(g_lock, h_lock, norms, z_basis, dq, relax)
+    if rows is None:
+        raise _Missed
+    return rows
 
 
 def _one_direction(
-    lv: Level, z_basis: np.ndarray | None, dq: np.ndarray | None, lam2: float, reg: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Level ``lv``'s ``(hess, grad, null)`` when one direction ``z`` (nv, 1) is left.
+    lv: Level, u: np.ndarray, dq: np.ndarray | None, lam2: float, reg: float
+) -> tuple[float, float, bool]:
+    """Level ``lv``'s ``(hess, grad, full)`` on ``dq + t u`` when one direction ``u`` (nv,)
+    is left.
 
-    ``X = A_k z`` is a column: its one singular value is ``|X|`` and the SVD form above
-    reduces to ``hess = |X|^2 + l^2``, ``grad = -X^T r_k`` (rank 1, no freedom left), or
-    ``hess = mu + l^2``, ``grad = 0`` when ``|X|`` is below the cut (rank 0; ``null``
-    None: ``z`` stays free).
+    ``X = A_k u`` is a column: its one singular value is ``|X|`` and the SVD form above
+    reduces to ``hess = |X|^2 + l^2``, ``grad = -X^T r_k`` (rank 1: ``full``, no freedom
+    left), or ``hess = mu + l^2``, ``grad = 0`` when ``|X|`` is below the cut (rank 0:
+    ``t`` stays free).
     """
     a = lv.A
-    col = a[:, 0] if z_basis is None else (a @ z_basis)[:, 0]
+    col = a @ u
     g = float(col @ col)
     top = math.sqrt(g)
     if top > RCOND * max(top, math.sqrt(float(np.vdot(a, a)))):
         resid = lv.b if dq is None else lv.b - a @ dq
-        return np.array([[g + lam2]]), np.array([-float(col @ resid)]), np.zeros((1, 0))
-    mu = reg * max(1.0, g)
-    return np.array([[mu + lam2]]), np.zeros(1), None  # z stays free
+        return g + lam2, -float(col @ resid), True
+    return reg * max(1.0, g) + lam2, 0.0, False
+
+
+def _along(
+    solver: str, k: int, hess: float, grad: float, bounds: tuple[float, float] | None
+) -> float:
+    """The optimum ``t`` of ``hess t^2 / 2 + grad t`` on the interval ``bounds`` the
+    locked rows leave (:func:`~.cascade_rows.direction_bounds`): the unconstrained
+    ``-grad / hess`` clipped to it. What every solver approximates; exact here, no call.
+
+    Raises:
+        SolverFailure: the interval is empty (the solver's infeasibility report).
+        _Missed: ``bounds`` is None (the eliminated levels' optimum misses a row).
+    """
+    if bounds is None:
+        raise _Missed
+    lo, hi = bounds
+    if lo > hi:
+        raise SolverFailure(
+            solver,
+            k,
+            f"no solution found (one direction left, its rows allow none: [{lo:.3g}, {hi:.3g}])",
+        )
+    return min(max(-grad / hess, lo), hi)
 
 
 register("cascade", solve_cascade)

@@ -5,6 +5,16 @@ that take only sparse ones (no per-call conversion or warning in qpsolvers), a f
 for the solvers that qpsolvers would otherwise hand to SciPy's LSQR, and a
 :class:`~diffik.exceptions.SolverFailure` carrying the level and the problem when the
 solver fails.
+
+**DAQP without the wrapper's overhead.** qpsolvers' DAQP interface
+(``qpsolvers/solvers/daqp_.py``) builds a ``Problem``, checks and unpacks it, stacks the
+rows, allocates ``blower = -1e30`` and a ``ctypes.c_int`` sense array (a dtype
+conversion from ctypes each call), calls ``daqp.solve(H, f, A, bupper, blower, sense,
+**settings)`` and wraps the answer in a ``Solution``: 22 us per call here, of which
+DAQP's solve is 6. :func:`solve_qp` makes that same ``daqp.solve`` call with the same
+arrays (inequality rows only, no box, settings DAQP takes), so the answer is the one
+qpsolvers returns, bit for bit (``tests/solve/test_cascade_elimination.py``), with the
+failure rule qpsolvers applies (``exitflag > 0`` is found).
 """
 
 from __future__ import annotations
@@ -12,6 +22,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import daqp
 import numpy as np
 import qpsolvers
 import scipy.sparse as sp
@@ -30,6 +41,8 @@ INACCURATE_OK = frozenset({"osqp", "scs"})
 INACCURATE_FEAS = 1e-7
 #: The far box [rad]: far beyond any step of a time step, never active.
 FAR = 1e6
+#: The settings ``daqp.solve`` takes: with others the call goes through qpsolvers.
+DAQP_SETTINGS = frozenset(daqp.Model().settings)
 
 
 def solve_qp(
@@ -40,10 +53,23 @@ def solve_qp(
     g: np.ndarray | None,
     h: np.ndarray | None,
     settings: dict[str, Any],
+    box: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """One QP ``min 1/2 x^T p x + q^T x s.t. g x <= h``, or :class:`SolverFailure`."""
+    """One QP ``min 1/2 x^T p x + q^T x s.t. g x <= h``, or :class:`SolverFailure`.
+
+    ``box = (lb, ub)`` (finite) instead of ``g, h``: the rows ``[I; -I] x <= [ub; -lb]``,
+    written out for every solver but DAQP, which takes them as its simple bounds.
+    """
+    fast = solver == "daqp" and settings.keys() <= DAQP_SETTINGS
+    if box is not None:
+        lb, ub = box
+        if fast:
+            return _daqp(level, p, q, np.zeros((0, q.shape[0])), ub, settings, lb)
+        g, h = np.vstack([np.eye(q.shape[0]), -np.eye(q.shape[0])]), np.concatenate([ub, -lb])
     if g is not None and not g.shape[0]:
         g = h = None
+    if fast:
+        return _daqp(level, p, q, g, h, settings)
     lb = ub = None
     if g is None and solver in NO_UNCONSTRAINED:
         lb, ub = np.full(q.shape, -FAR), np.full(q.shape, FAR)
@@ -64,6 +90,44 @@ def solve_qp(
     if not solution.found and not _acceptable(solver, solution, g, h, x):
         raise SolverFailure(solver, level, f"no solution found ({_status(solution)})", problem)
     return np.asarray(x, dtype=float)
+
+
+def _daqp(
+    level: int | None,
+    p: np.ndarray,
+    q: np.ndarray,
+    g: np.ndarray | None,
+    h: np.ndarray | None,
+    settings: dict[str, Any],
+    lb: np.ndarray | None = None,
+) -> np.ndarray:
+    """qpsolvers' DAQP call without its wrapper (module notes): the same ``daqp.solve``
+    (DAQP's defaults ``blower = -1e30``, ``sense = 0`` are qpsolvers' arrays). ``lb``:
+    ``g`` has no rows and ``lb <= x <= h`` are DAQP's simple bounds."""
+    if g is None or h is None:
+        g, h = np.zeros((0, q.shape[0])), np.zeros(0)
+    try:
+        x, _, flag, _ = daqp.solve(p, q, g, h, lb, **settings)
+    except Exception as exc:  # as solve_qp's: DAQP raises TypeError, ValueError
+        first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+        raise SolverFailure(
+            "daqp", level, f"{type(exc).__name__}: {first}", _problem(p, q, g, h, lb)
+        ) from exc
+    if flag <= 0 or not math.isfinite(x.sum()):
+        raise SolverFailure(
+            "daqp", level, f"no solution found (DAQP exit flag {flag})", _problem(p, q, g, h, lb)
+        )
+    return x
+
+
+def _problem(
+    p: np.ndarray, q: np.ndarray, g: np.ndarray, h: np.ndarray, lb: np.ndarray | None
+) -> qpsolvers.Problem:
+    """The problem of a failed DAQP call, as qpsolvers writes it."""
+    if lb is not None:
+        return qpsolvers.Problem(p, q, lb=lb, ub=h)
+    m = h.shape[0]
+    return qpsolvers.Problem(p, q, g if m else None, h if m else None)
 
 
 def _status(solution: qpsolvers.Solution) -> str:

@@ -10,6 +10,7 @@ writes them in ``z``: ``G Z z <= h - G dq*``.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -19,10 +20,24 @@ from ...hqp.box_limits import NO_BOUND
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
 
-__all__ = ["SLACK_TOL", "box_rows", "lock_slacks", "locked_rows", "merged_hard_rows"]
+__all__ = [
+    "FEASIBLE_TOL",
+    "SLACK_TOL",
+    "box_direction_bounds",
+    "box_rows",
+    "direction_bounds",
+    "lock_slacks",
+    "locked_rows",
+    "merged_hard_rows",
+    "start_rows",
+]
 
 #: Excess of ``G dq* - h`` (relative) still counted as meeting a locked row.
 SLACK_TOL = 1e-6
+#: Excess [rad] of ``G dq - h`` (relative to ``max(1, |h|)``) within which the eliminated
+#: levels' optimum (or the closed form's step) counts as meeting a hard row
+#: (:func:`start_rows`).
+FEASIBLE_TOL = 1e-11
 
 
 def lock_slacks(
@@ -63,9 +78,11 @@ def merged_hard_rows(hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
         return hierarchy.G, hierarchy.h
     lb, ub = hierarchy.box
     general = hierarchy.general
+    if general is not None and not general.size:
+        h = np.concatenate([ub, -lb])
+        if float(np.abs(h).max()) < NO_BOUND:  # every dof bounded (NaN: max is NaN)
+            return box_rows(hierarchy), h
     up, low = np.abs(ub) < NO_BOUND, np.abs(lb) < NO_BOUND  # NaN: not a bound
-    if general is not None and not general.size and up.all() and low.all():
-        return box_rows(hierarchy), np.concatenate([ub, -lb])
     eye = np.eye(hierarchy.nv)
     g_gen = hierarchy.G if general is None else hierarchy.G[general]
     h_gen = hierarchy.h if general is None else hierarchy.h[general]
@@ -119,3 +136,138 @@ def locked_rows(
     if np.count_nonzero(moving) < moving.size:
         g, h = g[moving], h[moving]
     return g, h
+
+
+def start_rows(
+    g_lock: np.ndarray,
+    h_lock: np.ndarray,
+    norms: np.ndarray,
+    z_basis: np.ndarray,
+    x0: np.ndarray,
+    relax: float,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The hard rows ``G Z z <= h - G x0`` of the first QP after the eliminated levels
+    (``dq = x0 + Z z``, their optima), or None when those optima miss a row.
+
+    Unlike :func:`locked_rows`, ``x0`` is no accepted step: it may violate rows. A row it
+    violates by more than :data:`FEASIBLE_TOL` keeps its negative right-hand side (the QP
+    must move it back, or reports that it cannot); a row ``Z`` cannot move (``G_i Z = 0``)
+    that ``x0`` violates so means the optima miss the hard rows: None. The other rows are
+    floored at ``relax`` as there.
+    """
+    h = h_lock - g_lock @ x0
+    g = g_lock @ z_basis
+    moving = np.add.reduce(g * g, 1) > norms  # norms: 1e-20 |G_i|^2
+    low = float(np.minimum.reduce(h)) if h.size else 0.0
+    if low < relax:
+        met = h >= -FEASIBLE_TOL * np.maximum(1.0, np.abs(h_lock))
+        if not np.all(met | moving):
+            return None
+        h = np.where(met, np.maximum(h, relax), h)
+    if np.count_nonzero(moving) < moving.size:
+        g, h = g[moving], h[moving]
+    return g, h
+
+
+def direction_bounds(
+    g_lock: np.ndarray,
+    h_lock: np.ndarray,
+    norms: np.ndarray,
+    direction: np.ndarray,
+    dq: np.ndarray,
+    relax: float,
+    strict: bool = False,
+) -> tuple[float, float] | None:
+    """``[lo, hi]``: the ``t`` for which ``dq + t u`` (``u = direction``, (nv,)) meets the
+    rows :func:`locked_rows` (``strict``: :func:`start_rows`) would give for ``Z = u``, with
+    the same floors, without writing them out (a level with one direction left is a QP
+    in one variable). None where :func:`start_rows` is None. ``lo > hi``: no ``t`` does.
+    A loop over Python floats: a handful of rows, cheaper than a dozen numpy calls."""
+    c = (g_lock @ direction).tolist()
+    n = norms.tolist()
+    return _interval(
+        c,
+        (h_lock - g_lock @ dq).tolist(),
+        h_lock.tolist(),
+        [x * x > y for x, y in zip(c, n, strict=True)],
+        relax,
+        strict,
+    )
+
+
+def box_direction_bounds(
+    lb: np.ndarray,
+    ub: np.ndarray,
+    direction: np.ndarray,
+    dq: np.ndarray,
+    relax: float,
+    strict: bool = False,
+) -> tuple[float, float] | None:
+    """:func:`direction_bounds` for the rows of :func:`merged_hard_rows` when they are the
+    box alone (``[I; -I] dq <= [ub; -lb]``, unit rows, every dof bounded), from the bounds
+    themselves: the same rows, the same floors (:func:`_floor`), no product."""
+    tol = FEASIBLE_TOL if strict else SLACK_TOL
+    lo, hi = -math.inf, math.inf
+    for c, d, low, up in zip(
+        direction.tolist(), dq.tolist(), lb.tolist(), ub.tolist(), strict=True
+    ):
+        on = c * c > 1e-20  # 1e-20 |G_i|^2 of a unit row
+        h_up, h_low = up - d, d - low  # the slacks of the rows dq_i <= ub_i, -dq_i <= -lb_i
+        if h_up < relax:
+            h_up = _floor(h_up, up, relax, tol, strict, on)
+            if h_up is None:
+                return None
+        if h_low < relax:
+            h_low = _floor(h_low, -low, relax, tol, strict, on)
+            if h_low is None:
+                return None
+        if on:
+            if c > 0.0:  # c t <= h_up, -c t <= h_low
+                hi = min(hi, h_up / c)
+                lo = max(lo, -h_low / c)
+            else:
+                lo = max(lo, h_up / c)
+                hi = min(hi, -h_low / c)
+    return lo, hi
+
+
+def _floor(h: float, h0: float, relax: float, tol: float, strict: bool, on: bool) -> float | None:
+    """One row's slack ``h < relax`` after the floors of :func:`locked_rows` (``strict``:
+    :func:`start_rows`): ``relax`` when met to ``tol`` (relative to ``max(1, |h0|)``,
+    ``h0`` the row's own bound), else ``h`` itself, or None (``strict``, a row ``on`` is
+    False for: no ``t`` moves it).
+
+    :func:`locked_rows` floors every row when all are met to ``SLACK_TOL`` in absolute
+    terms, else the rows met to it relatively: one rule, since ``max(1, |h0|) >= 1``.
+    """
+    if h >= -tol * max(1.0, abs(h0)):
+        return relax
+    if strict and not on:
+        return None
+    return h
+
+
+def _interval(
+    c_list: list[float],
+    h_list: list[float],
+    h0_list: list[float],
+    moving: list[bool],
+    relax: float,
+    strict: bool,
+) -> tuple[float, float] | None:
+    """``[lo, hi]`` of ``t`` with ``c_i t <= h_i`` for the rows ``i`` that move (``h0``:
+    the rows' own bounds, for the relative tolerances), after the floors of
+    :func:`locked_rows` (``strict``: :func:`start_rows`; None where that is None)."""
+    tol = FEASIBLE_TOL if strict else SLACK_TOL
+    lo, hi = -math.inf, math.inf
+    for c, h, h0, on in zip(c_list, h_list, h0_list, moving, strict=True):
+        if h < relax:
+            h = _floor(h, h0, relax, tol, strict, on)
+            if h is None:
+                return None
+        if on:
+            if c > 0.0:
+                hi = min(hi, h / c)
+            else:
+                lo = max(lo, h / c)
+    return lo, hi

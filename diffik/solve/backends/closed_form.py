@@ -22,17 +22,16 @@ answer is exact; otherwise the call is refused the same way.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ...exceptions import InvalidInput, LimitsNotSupported
-from ...hqp.linalg import RCOND, full_row_rank_step, level_step
 from ..registry import available_solvers, register
+from .elimination import leading_optimum
 
 if TYPE_CHECKING:
-    from ...hqp.problem import Hierarchy, Level
+    from ...hqp.problem import Hierarchy
 
 #: Slack [rad] allowed on ``G dq <= h`` before the closed form refuses hard limits.
 LIMIT_TOL = 1e-9
@@ -93,89 +92,6 @@ def solve_closed_form(
             )
             raise _refuse(f"the active hard limit {name} (row {bad} exceeded by {viol[bad]:.3g})")
     return dq
-
-
-State = tuple["np.ndarray | None", "np.ndarray | None"]
-"""``(dq, Z)`` after some levels: their minimum-norm lexicographic optimum (None: still
-zero) and an orthonormal basis (nv, r) of the freedom they leave (None: all of it)."""
-
-
-def leading_optimum(
-    levels: Sequence[Level], damping: float = 0.0, last_basis: bool = True
-) -> State:
-    r"""``(dq, Z)`` after the equality rows of ``levels``: the recursion of the module notes.
-
-    ``dq`` is the lexicographic least-squares optimum of the levels of minimum norm
-    (``None``: zero, no level had rows) and ``Z`` an orthonormal basis (nv, r) of the
-    freedom they leave (``None``: all of it; ``r`` may be 0), so their optima are exactly
-    ``dq + Z z``, with ``dq`` orthogonal to ``Z``. ``last_basis=False``: no basis after the
-    last level (``Z`` is None then: what :func:`solve_closed_form` needs). Inequality rows
-    are not looked at (the caller refuses or skips them).
-
-    **Stacked levels.** Undamped, the leading levels whose rows together are no more than
-    ``nv`` are first factored as one block: when that block has full row rank (proved by
-    :func:`~diffik.hqp.linalg.full_row_rank_step`) every one of those levels is met
-    exactly, so their lexicographic optima are the solutions of the block, and its
-    minimum-norm solution and null space are the recursion's; one factorization instead
-    of one per level (Menagerie's unitree_g1 feet, CoM and palms: 21 x 43, 40 against 70
-    us). Otherwise, and for the levels after the block, level by level.
-    """
-    state: State = (None, None)
-    lam2 = damping * damping
-    start = 0
-    if not lam2 and len(levels) > 1:
-        nv = levels[0].A.shape[1]
-        rows, count = 0, 0
-        for lv in levels:
-            if rows + lv.A.shape[0] > nv:
-                break
-            rows += lv.A.shape[0]
-            count += 1
-        if count > 1 and rows:
-            a = np.concatenate([lv.A for lv in levels[:count]])
-            b = np.concatenate([lv.b for lv in levels[:count]])
-            block = full_row_rank_step(a, b, last_basis or count < len(levels))
-            if block is not None:
-                state, start = block, count
-    last = len(levels) - 1
-    for k in range(start, len(levels)):
-        state = level_state(levels[k], state, lam2, last_basis or k < last)
-    return state
-
-
-def level_state(lv: Level, state: State, lam2: float = 0.0, basis_after: bool = True) -> State:
-    """One level of the recursion from ``state`` (:data:`State`); ``lam2`` the squared
-    damping; ``basis_after=False``: no basis after it (None)."""
-    dq, basis = state
-    a = lv.A
-    if not a.shape[0]:
-        return dq, (basis if basis_after else None)
-    if basis is None:
-        x = a
-    elif basis.shape[1] == 1:
-        # One free direction z left: X = A_k z is a column, X^# = X^T / (|X|^2 + l^2),
-        # its one singular value |X| (kept above the same cut as below). No SVD needed.
-        col = (a @ basis)[:, 0]
-        g = float(col @ col)
-        if math.sqrt(g) > RCOND * max(math.sqrt(g), math.sqrt(float(np.vdot(a, a)))):
-            res = lv.b if dq is None else lv.b - a @ dq
-            step = basis[:, 0] * (float(col @ res) / (g + lam2))
-            dq = step if dq is None else dq + step
-            basis = basis[:, :0]
-        return dq, (basis if basis_after else None)
-    elif basis.shape[1]:
-        x = a @ basis
-    else:
-        return dq, (basis if basis_after else None)
-    res = lv.b if dq is None else lv.b - a @ dq
-    norm_a = None if basis is None else math.sqrt(float(np.vdot(a, a)))
-    y, null = level_step(x, res, norm_a, lam2, basis_after)
-    if y is not None:
-        step = y if basis is None else basis @ y
-        dq = step if dq is None else dq + step
-    if null is None:
-        return dq, None
-    return dq, (null if basis is None else basis @ null)
 
 
 register("closed-form", solve_closed_form)

@@ -101,7 +101,8 @@ from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
 from ..registry import register
-from .closed_form import leading_optimum, level_state, solve_closed_form
+from .closed_form import solve_closed_form
+from .elimination import leading_optimum, level_state
 from .hdaqp_layout import Layout, fill
 from .hdaqp_reduce import (
     equality_prefix,
