@@ -280,14 +280,14 @@ def _cascade(
     general = hierarchy.general
     if box is not None and general is not None and not general.size:
         lb, ub = box
-        if not (float(ub.max()) < NO_BOUND and float(lb.min()) > -NO_BOUND):
+        if not (float(_MAX(ub)) < NO_BOUND and float(_MIN(lb)) > -NO_BOUND):
             box = None  # a dof no limit bounds (NaN: the max is NaN)
     else:
         box = None
     # The locked rows (merged_hard_rows, then each level's inequality rows), written out
     # at the first QP that needs them; None until then (then box stands for them).
     g_lock: np.ndarray | None = None
-    h_lock = lock_norms = np.zeros(0)
+    h_lock = lock_norms = _NO_ROWS
     levels = hierarchy.levels
     for k in range(start, len(levels)):
         lv = levels[k]
@@ -428,6 +428,12 @@ def _cascade(
     return dq - z_basis @ (z_basis.T @ dq)
 
 
+#: An empty array for the locked rows not written out yet (read-only; never used as rows).
+_NO_ROWS = np.zeros(0)
+_NO_ROWS.setflags(write=False)
+_MAX, _MIN = np.maximum.reduce, np.minimum.reduce  # the ufuncs' own reductions: no wrapper
+
+
 def _or_zero(dq: np.ndarray | None, nv: int) -> np.ndarray:
     """``dq``, or zeros (nv,) when nothing has moved yet (None)."""
     return np.zeros(nv) if dq is None else dq
@@ -477,12 +483,16 @@ def _one_direction(
     ``t`` stays free).
     """
     a = lv.A
-    col = a @ u
-    g = float(col @ col)
+    col = (a @ u).tolist()  # a few rows: Python's sums are cheaper than numpy's calls
+    g = sum([c * c for c in col])
     top = math.sqrt(g)
     if top > RCOND * max(top, math.sqrt(float(np.vdot(a, a)))):
-        resid = lv.b if dq is None else lv.b - a @ dq
-        return g + lam2, -float(col @ resid), True
+        b = lv.b.tolist()
+        if dq is None:
+            return g + lam2, -sum([c * y for c, y in zip(col, b, strict=True)]), True
+        done = (a @ dq).tolist()
+        grad = -sum([c * (y - w) for c, y, w in zip(col, b, done, strict=True)])
+        return g + lam2, grad, True
     return reg * max(1.0, g) + lam2, 0.0, False
 
 

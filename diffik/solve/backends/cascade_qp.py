@@ -113,7 +113,7 @@ def _daqp(
         raise SolverFailure(
             "daqp", level, f"{type(exc).__name__}: {first}", _problem(p, q, g, h, lb)
         ) from exc
-    if flag <= 0 or not math.isfinite(x.sum()):
+    if flag <= 0 or not math.isfinite(np.add.reduce(x)):
         raise SolverFailure(
             "daqp", level, f"no solution found (DAQP exit flag {flag})", _problem(p, q, g, h, lb)
         )
