@@ -49,11 +49,23 @@ def _within_limits(h: diffik.Hierarchy, dq: np.ndarray, solver: str) -> bool:
     return bool(excess.max() <= violation_tolerance(solver))
 
 
+#: The cascades' failures with ``eliminate=False``: with it, levels whose optima the closed
+#: form gives exactly (and levels left with one direction) are solved without the solver,
+#: and a failing solver would not be asked on every level.
 FAILURES = [
-    ("osqp", {"max_iter": 1}, r"solver 'osqp' failed on level 1: no solution found"),
+    (
+        "osqp",
+        {"max_iter": 1, "eliminate": False},
+        r"solver 'osqp' failed on level 1: no solution found",
+    ),
     ("hdaqp", {"iter_limit": 1}, r"solver 'hdaqp' failed on the hierarchy: DAQP exit flag"),
     ("daqp", {"iter_limit": 1}, r"solver 'daqp' failed on level 1"),
-    ("scs", {"eps_abs": 0.1, "eps_rel": 0.1}, r"'scs' .*violates the hard limit VelocityLimit"),
+    (
+        "scs",
+        {"eps_abs": 0.1, "eps_rel": 0.1, "eliminate": False},
+        # its loose level 1 passes the limit: the check says so, or level 2 finds no room
+        r"'scs' .*(violates the hard limit VelocityLimit|no solution found)",
+    ),
     ("closed-form", {}, r"closed-form backend cannot honour the active hard limit VelocityLimit"),
 ]
 #: The first backup of diffik.solve.fallback.BACKUP_SOLVERS that is not the failing solver.
@@ -111,7 +123,7 @@ def test_the_clipped_step_is_the_longest_feasible_one_toward_the_closed_form() -
         g = np.vstack([np.eye(4), -np.eye(4), rng.normal(size=(3, 4))])
         h_vec = np.concatenate([np.full(8, 0.3), rng.uniform(0.01, 0.2, 3)])  # 0 is feasible
         hier = diffik.Hierarchy.from_arrays([(a1, b1)], G=g, h=h_vec)
-        res = diffik.solve_hierarchy(hier, "osqp", fallback=(), max_iter=1)
+        res = diffik.solve_hierarchy(hier, "osqp", fallback=(), max_iter=1, eliminate=False)
         assert res.fallback == "clipped"
         target, _ = diffik.task_priority(
             [(a1, b1)], CLIP_DAMPING * max(1.0, float(np.linalg.norm(a1)))
@@ -177,7 +189,8 @@ def _loop(solver: str, fallback: Any = True, **options: Any) -> diffik.RunLog:
 
 
 def test_the_loop_survives_a_failing_solver_and_counts_each_fallback() -> None:
-    log = _loop("osqp", max_iter=1)  # every step fails: one iteration never converges
+    # Every step fails: one iteration never converges (eliminate=False: see FAILURES).
+    log = _loop("osqp", max_iter=1, eliminate=False)
     reference = _loop("hdaqp")
     counts = count_fallbacks(log.fallback)
     assert counts == {"solver": log.steps, "clipped": 0, "zero": 0}
@@ -196,7 +209,7 @@ def test_the_loop_without_fallback_raises_mid_motion() -> None:
     tip, joints = diffik.seed_levels(model)
     tip.set_target(position=[3.0, 3.0, 0.0])
     controller = diffik.Controller(model, [[tip], [joints]], solver="osqp", fallback=False,
-                                   max_iter=1)  # fmt: skip
+                                   max_iter=1, eliminate=False)  # fmt: skip
     with pytest.raises(diffik.SolverFailure, match=r"solver 'osqp' failed on level 1"):
         controller.step(mujoco.MjData(model))
 

@@ -63,7 +63,7 @@ from ...hqp.box_limits import NO_BOUND
 from ...hqp.conflicts import check_feasible
 from ...hqp.linalg import RCOND, svd
 from ..registry import POSITIVE_DEFINITE, register
-from .cascade_qp import solve_qp
+from .cascade_qp import DAQP_SETTINGS, solve_qp
 from .cascade_rows import (
     FEASIBLE_TOL,
     box_direction_bounds,
@@ -141,6 +141,13 @@ def solve_cascade(
         ):
             if not (math.isfinite(value) and value >= 0.0):
                 raise InvalidInput(f"{name} must be finite and >= 0, got {value!r}")
+    if solver == "daqp" and not settings.keys() <= DAQP_KEYS:
+        # A level may need no DAQP call (closed form, one direction left): the settings
+        # are checked here as DAQP would (solve_checked names them: InvalidInput).
+        bad = sorted(settings.keys() - DAQP_KEYS)
+        raise SolverFailure(solver, None, f"unknown settings {bad}") from TypeError(
+            f"daqp got an unexpected keyword argument {bad[0]!r}"
+        )
     if damping or not eliminate:
         return _cascade(
             hierarchy, solver, 0, None, None, damping * damping, regularization, relax, settings
@@ -152,6 +159,9 @@ def solve_cascade(
             remember(hierarchy, next_guess(hierarchy, dq, 0), GUESS)
     return dq
 
+
+#: The settings the ``"daqp"`` cascade takes: DAQP's and qpsolvers' own for it.
+DAQP_KEYS = DAQP_SETTINGS | {"verbose", "initvals"}
 
 #: The workspace key of the number of levels the cascade eliminates at the next step.
 GUESS = "cascade_prefix"
@@ -380,6 +390,7 @@ def _cascade(
             g, h = _rows(strict, g_lock, h_lock, lock_norms, z_basis, dq, relax)
         strict = False
         if p:
+            assert g is not None and h is not None  # no box hand-over with inequality rows
             here = _or_zero(dq, nv)
             c = lv.C if z_basis is None else lv.C @ z_basis
             big = np.zeros((r + p, r + p))
@@ -483,16 +494,12 @@ def _one_direction(
     ``t`` stays free).
     """
     a = lv.A
-    col = (a @ u).tolist()  # a few rows: Python's sums are cheaper than numpy's calls
-    g = sum([c * c for c in col])
+    col = a @ u
+    g = float(col @ col)
     top = math.sqrt(g)
     if top > RCOND * max(top, math.sqrt(float(np.vdot(a, a)))):
-        b = lv.b.tolist()
-        if dq is None:
-            return g + lam2, -sum([c * y for c, y in zip(col, b, strict=True)]), True
-        done = (a @ dq).tolist()
-        grad = -sum([c * (y - w) for c, y, w in zip(col, b, done, strict=True)])
-        return g + lam2, grad, True
+        resid = lv.b if dq is None else lv.b - a @ dq
+        return g + lam2, -float(col @ resid), True
     return reg * max(1.0, g) + lam2, 0.0, False
 
 

@@ -62,15 +62,16 @@ def solve_qp(
     """
     fast = solver == "daqp" and settings.keys() <= DAQP_SETTINGS
     if box is not None:
-        lb, ub = box
         if fast:
-            return _daqp(level, p, q, np.zeros((0, q.shape[0])), ub, settings, lb)
-        g, h = np.vstack([np.eye(q.shape[0]), -np.eye(q.shape[0])]), np.concatenate([ub, -lb])
+            return _daqp(level, p, q, np.zeros((0, q.shape[0])), box[1], settings, box[0])
+        eye = np.eye(q.shape[0])
+        g, h = np.vstack([eye, -eye]), np.concatenate([box[1], -box[0]])
     if g is not None and not g.shape[0]:
         g = h = None
     if fast:
         return _daqp(level, p, q, g, h, settings)
-    lb = ub = None
+    lb: np.ndarray | None = None
+    ub: np.ndarray | None = None
     if g is None and solver in NO_UNCONSTRAINED:
         lb, ub = np.full(q.shape, -FAR), np.full(q.shape, FAR)
     if solver not in DENSE:

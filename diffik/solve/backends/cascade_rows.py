@@ -260,11 +260,10 @@ def _interval(
     :func:`locked_rows` (``strict``: :func:`start_rows`; None where that is None)."""
     tol = FEASIBLE_TOL if strict else SLACK_TOL
     lo, hi = -math.inf, math.inf
-    for c, h, h0, on in zip(c_list, h_list, h0_list, moving, strict=True):
-        if h < relax:
-            h = _floor(h, h0, relax, tol, strict, on)
-            if h is None:
-                return None
+    for c, slack, h0, on in zip(c_list, h_list, h0_list, moving, strict=True):
+        h = _floor(slack, h0, relax, tol, strict, on) if slack < relax else slack
+        if h is None:
+            return None
         if on:
             if c > 0.0:
                 hi = min(hi, h / c)
