@@ -48,6 +48,35 @@ rank-deficient or repeats a higher direction (quadprog: "constraints are
 inconsistent"), its ``eps |dq|^2`` biases every level, and its QPs do not shrink;
 the null-space form is exact by construction, smaller, and faster with the
 active-set solvers. Its price is one SVD per level, 2 us at these sizes.
+
+**What needs no QP** (undamped; ``eliminate=False`` turns the first off).
+
+- *The levels the limits leave optimal.* The optima of the leading equality levels
+  ``1..j`` are ``x_j + Z_j z`` (the closed form's recursion,
+  :func:`~diffik.solve.backends.elimination.leading_optimum`); where that set meets the
+  hard rows it is their lexicographic optimum with the limits too, and the cascade goes
+  on from ``dq* = x_j``, ``Z = Z_j``, its first QP holding the hard rows as they are at
+  ``x_j`` (:func:`~diffik.solve.backends.cascade_rows.start_rows`: no floor hides an
+  excess of ``x_j``). Where the whole closed form's step meets them it is the answer.
+  ``j`` is guessed as hdaqp guesses (:mod:`~diffik.solve.backends.elimination`: the
+  levels met at the last step's answer, kept in the workspace of an ``IKSolver``'s
+  hierarchy; a one-off problem tries every leading equality level where their
+  minimum-norm optimum meets the limits); an attempt whose QP is infeasible, or whose
+  optimum misses a row no lower level can move, is dropped for one level fewer, then for
+  the whole cascade. Exact, hence not with damping (a damped level is damped relative to
+  the step of the levels above, not eliminated).
+- *A level with one direction left* (and no inequality rows): its QP is in one variable,
+  its feasible set an interval, its optimum the unconstrained one clipped to it
+  (:func:`_along`, :func:`~diffik.solve.backends.cascade_rows.direction_bounds`, the same
+  rows and floors as the QP would get): exact, no solver call. A 7-dof arm under a
+  6-d pose task, planar3 under its tip, every step.
+
+DAQP itself is called without qpsolvers' wrapper (:mod:`~diffik.solve.backends.cascade_qp`:
+the same call, the same answer), the box as its simple bounds. Measured in one process
+(``benchmarks/step_time.py --rounds 20 --block 30``, ``cascade-daqp ik / mink-daqp``,
+the level-1 target beyond the velocity limit: one DAQP call per step): planar3 1.45 ->
+0.99, arm7 1.62 -> 1.02; the robot benchmark (``diffik bench --quick``): unitree_g1
+2.38 -> 0.82, kuka_iiwa_14 1.62 -> 0.79.
 """
 
 from __future__ import annotations
@@ -218,6 +247,11 @@ def _eliminated(
         x0 = np.zeros(hierarchy.nv)
     if not basis.shape[1]:  # no freedom left: their optimum, if it meets the hard rows
         return x0 if _worst(hierarchy, x0) <= FEASIBLE_TOL else None
+    if hierarchy.workspace is None and _worst(hierarchy, x0) > FEASIBLE_TOL:
+        # A one-off problem has no last step to guess from: where even the minimum-norm
+        # optimum misses the hard rows (an arm at its velocity limit), the attempt would
+        # mostly fail; the whole cascade at once (a guess only: the answer is the same).
+        return None
     if solver == "daqp":  # DAQP's calls warn of nothing (cascade_qp calls it directly)
         try:
             return _cascade(
