@@ -86,6 +86,7 @@ import warnings
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import scipy.linalg.lapack as lapack
 
 from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.box_limits import NO_BOUND
@@ -375,7 +376,12 @@ def _cascade(
             null = np.zeros((1, 0)) if full else None
         elif m:
             x = lv.A if z_basis is None else lv.A @ z_basis
-            u, sv, vt = svd(x)
+            if x.shape[0] > x.shape[1]:  # tall: V is whole in the thin SVD, U's rest unused
+                u, sv, vt, info = lapack.dgesvd(x, compute_uv=1, full_matrices=0)
+                if info != 0:
+                    u, sv, vt = np.linalg.svd(x, full_matrices=False)
+            else:
+                u, sv, vt = svd(x)
             s_list = sv.tolist()
             top = s_list[0]
             # |A_k|_F: with nothing locked yet it is sqrt(sum s^2) of this very SVD.
@@ -489,10 +495,29 @@ def _lock_start(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The hard rows as locked rows: :func:`~.cascade_rows.merged_hard_rows` and 1e-20
     times their squared norms (``box`` not None: they are the box's unit rows)."""
+    space, general = hierarchy.workspace, hierarchy.general
+    if hierarchy.box is not None and space is not None and general is not None and not general.size:
+        # The box alone, some dofs unbounded (a floating base): merged_hard_rows' rows
+        # [I_up; -I_low], kept per pattern of bounded dofs (they are the same every step),
+        # their bounds taken fresh. Pinned dofs (lb = ub) take merged_hard_rows' way.
+        lb, ub = hierarchy.box
+        up, low = np.abs(ub) < NO_BOUND, np.abs(lb) < NO_BOUND  # NaN: not a bound
+        if bool(np.all(lb < ub)):
+            kept: dict[tuple[bytes, bytes], np.ndarray] = space.setdefault(LOCK_ROWS, {})
+            key = (up.tobytes(), low.tobytes())
+            rows = kept.get(key)
+            if rows is None:
+                eye = np.eye(hierarchy.nv)
+                rows = kept[key] = np.vstack([eye[up], -eye[low]])
+            return rows, np.concatenate([ub[up], -lb[low]]), np.full(rows.shape[0], 1e-20)
     g_lock, h_lock = merged_hard_rows(hierarchy)
     if box is not None and g_lock.shape[0] == 2 * hierarchy.nv:
         return g_lock, h_lock, np.full(g_lock.shape[0], 1e-20)
     return g_lock, h_lock, 1e-20 * np.add.reduce(g_lock * g_lock, 1)
+
+
+#: The workspace key (with the patterns of bounded dofs) of the box's unit rows.
+LOCK_ROWS = "cascade_box_rows"
 
 
 def _rows(
