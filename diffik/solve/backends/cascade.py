@@ -374,6 +374,9 @@ def _cascade(
             a1, g1, full = _one_direction(lv, u, dq, lam2, regularization)
             hess, grad = np.array([[a1]]), np.array([g1])
             null = np.zeros((1, 0)) if full else None
+        elif m and (cols := _full_column(lv, z_basis, dq, lam2)) is not None:
+            hess, grad = cols  # the level fixes every direction left (module notes)
+            null = np.zeros((r, 0))
         elif m:
             x = lv.A if z_basis is None else lv.A @ z_basis
             if x.shape[0] > x.shape[1]:  # tall: V is whole in the thin SVD, U's rest unused
@@ -539,6 +542,42 @@ def _rows(
     if rows is None:
         raise _Missed
     return rows
+
+
+#: Largest condition number of a level's Gram matrix ``X^T X`` for :func:`_full_column`
+#: (the Cholesky factor's estimate squared): far inside the SVD's rank cut (1e20) and
+#: its PD_FLOOR (1e10), so the rank and the Hessian are the SVD's.
+GRAM_COND = 1e8
+
+
+def _full_column(
+    lv: Level, z_basis: np.ndarray | None, dq: np.ndarray | None, lam2: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(hess, grad)`` of a level with at least as many rows as directions left when
+    ``X = A_k Z`` has full column rank, proved by a Cholesky factor of ``X^T X`` of
+    condition (squared) below :data:`GRAM_COND`; else None (the SVD decides).
+
+    Then the SVD form is ``V diag(s^2 + l^2) V^T = X^T X + l^2 I`` and ``V S U^T r = X^T
+    r``: the same QP without the SVD (a humanoid's posture over the 22 directions its feet,
+    CoM and palms leave: 37 x 22, the thin SVD 50 us, this 10).
+    """
+    r = lv.A.shape[1] if z_basis is None else z_basis.shape[1]
+    if lv.A.shape[0] < r or r < 2:
+        return None
+    x = lv.A if z_basis is None else lv.A @ z_basis
+    gram = x.T @ x
+    low, info = lapack.dpotrf(gram, lower=1, clean=0)
+    if info != 0:
+        return None
+    rc, info = lapack.dtrcon(low, norm="1", uplo="L")
+    if info != 0 or float(rc) * float(rc) * GRAM_COND < 1.0:
+        return None
+    if lam2:
+        gram[np.diag_indices_from(gram)] += lam2
+    resid = lv.b if dq is None else lv.b - lv.A @ dq
+    grad = resid @ x
+    np.negative(grad, out=grad)
+    return gram, grad
 
 
 def _one_direction(
