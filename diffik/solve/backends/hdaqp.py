@@ -265,17 +265,18 @@ def _solve_reduced(
             if worst <= POLISH_FEASIBLE_TOL:  # then it is the constrained optimum too
                 remember(hierarchy, next_guess(hierarchy, top, p, worst))
                 return top
-    dq = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
-    if dq is None and depth > 1:
+    found = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
+    if found is None and depth > 1:
         # The guessed levels' optima miss the hard rows now: once more with one level
         # fewer eliminated (a humanoid's hands blocked by the limits, the feet and CoM
         # still met) before the whole hierarchy.
         depth -= 1
         x0, basis = leading_optimum(levels[:depth])
-        dq = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
-    if dq is None:
+        found = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
+    if found is None:
         return None
-    remember(hierarchy, next_guess(hierarchy, dq, depth, _worst(hierarchy, dq)))
+    dq, worst = found
+    remember(hierarchy, next_guess(hierarchy, dq, depth, worst))
     return dq
 
 
@@ -286,9 +287,10 @@ def _eliminated(
     basis: np.ndarray | None,
     settings: dict[str, Any],
     reuse: bool,
-) -> np.ndarray | None:
-    """The step with levels ``1..depth`` eliminated (their optima ``x0 + basis z``), or
-    None when those optima miss the hard rows (or nothing is eliminated)."""
+) -> tuple[np.ndarray, float] | None:
+    """The step with levels ``1..depth`` eliminated (their optima ``x0 + basis z``) and
+    its largest hard-row excess (:func:`_worst`), or None when those optima miss the hard
+    rows (or nothing is eliminated)."""
     if depth == 0 or basis is None:  # no level with rows yet: nothing to eliminate
         return None
     if x0 is None:
@@ -305,7 +307,8 @@ def _eliminated(
         if z is None:
             return None
         dq = x0 + basis @ z
-    return dq if _worst(hierarchy, dq) <= POLISH_FEASIBLE_TOL else None
+    worst = _worst(hierarchy, dq)
+    return (dq, worst) if worst <= POLISH_FEASIBLE_TOL else None
 
 
 #: The workspace key of the DAQP models of the last level's plain QPs (by shape).
@@ -539,9 +542,18 @@ def _met_above_last(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
 
 
 def _worst(hierarchy: Hierarchy, dq: np.ndarray) -> float:
-    """The largest ``G dq - h`` of the hard rows [rad] (``-inf`` without hard rows)."""
+    """The largest ``G dq - h`` of the hard rows [rad] (``-inf`` without hard rows); with
+    a box, its unit rows read off the bounds (the same numbers, without the product)."""
     g = hierarchy.G
-    return float(np.max(g @ dq - hierarchy.h)) if g.shape[0] else -math.inf
+    if not g.shape[0]:
+        return -math.inf
+    box, general = hierarchy.box, hierarchy.general
+    if box is None or general is None:
+        return float(np.max(g @ dq - hierarchy.h))
+    worst = max(float(np.max(dq - box[1])), float(np.max(box[0] - dq)))
+    if general.size:
+        worst = max(worst, float(np.max(g[general] @ dq - hierarchy.h[general])))
+    return worst
 
 
 def _feasible(hierarchy: Hierarchy, dq: np.ndarray) -> bool:

@@ -137,7 +137,8 @@ class Layout:
     # block (the metric of the soft rows on dq, see _needs_lift), and whether H changed
     # since the DAQP workspace last saw it.
     gram_rows: np.ndarray | None = None
-    metric: np.ndarray | None = None
+    gram: np.ndarray | None = None
+    inverse: np.ndarray | None = None
     h_changed: bool = False
     # The DAQP workspace reused across solves of this layout, and its settings.
     model: Any = None
@@ -148,8 +149,17 @@ class Layout:
         nv = a.shape[1]
         self.H[:nv, :nv] = gram
         self.gram_rows = np.array(a)
-        self.metric = np.linalg.inv(gram)
+        self.gram, self.inverse = gram, None
         self.h_changed = True
+
+    @property
+    def metric(self) -> np.ndarray | None:
+        """``H^-1`` of the objective block (the soft rows' metric, :func:`_needs_lift`),
+        inverted when first asked for after :meth:`set_objective` (a layout whose soft
+        levels are all lifted never asks)."""
+        if self.inverse is None and self.gram is not None:
+            self.inverse = np.linalg.inv(self.gram)
+        return self.inverse
 
 
 class Workspace:
@@ -248,15 +258,16 @@ def _reuse(hierarchy: Hierarchy, nb: int, n_gen: int, work: Workspace | None) ->
         return None
     if lay.f is not None and not _same_objective(levels[-1], lay, len(levels) == 1):
         return None
-    metric = lay.metric if lay.f is not None else None
     for lv, (m, p, lift_a, lift_c) in zip(levels, shape, strict=False):
         a_k, c_k = lv.A, lv.C
         if a_k.shape[0] != m or c_k.shape[0] != p:
             return None
-        if (m and not lift_a and _needs_lift(a_k, metric)) or (
-            p and not lift_c and _needs_lift(c_k, metric)
-        ):
-            return None
+        if (m and not lift_a) or (p and not lift_c):
+            metric = lay.metric if lay.f is not None else None
+            if (m and not lift_a and _needs_lift(a_k, metric)) or (
+                p and not lift_c and _needs_lift(c_k, metric)
+            ):
+                return None
     return lay
 
 
