@@ -132,6 +132,11 @@ SOLVERS: dict[str, SolverSpec] = {
     # Its Cholesky refused a level Hessian with a kept singular value below ~1e-8 sigma_1
     # ("matrix P is not positive definite"); the cascade floors such eigenvalues
     # (diffik.solve.backends.cascade.PD_FLOOR).
+    # A pinned dof (lb == ub) as two opposite rows made it report "constraints are
+    # inconsistent" on 12 of 100 stretched planar3 steps with joint 1 pinned (the
+    # range-recovery step of tests/test_robust_limits.py among them); the cascade fixes
+    # pinned directions before level 1 (cascade_rows.pinned_start): 0 of 100
+    # (tests/solve/test_cascade_pinned.py).
     "quadprog": SolverSpec(
         {"relax": 1e-10},
         1e-8,

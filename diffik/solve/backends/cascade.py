@@ -26,7 +26,12 @@ definite for every solver, and there it only breaks ties. The locked slacks are
 for every lower level: an infeasible level never makes a lower QP infeasible.
 After the last level the remaining freedom goes to the minimum-norm ``dq`` (a QP
 over ``z`` when inequality rows exist, ``z = -Z^T dq`` when not). Box limits
-enter merged (one row per dof and side), never as parallel duplicates.
+enter merged (one row per dof and side), never as parallel duplicates. A pinned
+direction (``lb == ub``, or two opposite hard rows of zero width, to
+:data:`~diffik.solve.backends.cascade_rows.PIN_TOL`) never reaches a solver as a pair
+of opposite rows, a degenerate vertex on which quadprog's dual active set fails: it is
+fixed before level 1 (``dq*_0`` its value, ``Z`` the free directions;
+:func:`~diffik.solve.backends.cascade_rows.pinned_start`), as a locked level would be.
 
 Why the null-space form and not the equality form (``A_j dq = A_j dq*_j`` as QP
 equalities over all of ``dq``, ``eps |dq|^2`` for definiteness), measured by
@@ -62,7 +67,7 @@ from ...hqp.conflicts import check_feasible
 from ...hqp.linalg import RCOND, svd
 from ..registry import POSITIVE_DEFINITE, register
 from .cascade_qp import solve_qp
-from .cascade_rows import lock_slacks, locked_rows, merged_hard_rows
+from .cascade_rows import lock_slacks, locked_rows, merged_hard_rows, pinned_start
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
@@ -127,6 +132,10 @@ def solve_cascade(
     z_basis: np.ndarray | None = None  # None: the identity (nothing locked yet)
     g_lock, h_lock = merged_hard_rows(hierarchy)
     lock_norms = 1e-20 * np.add.reduce(g_lock * g_lock, 1)  # a row moves above this
+    start = pinned_start(hierarchy, g_lock, h_lock)  # pinned dofs: fixed, not rows
+    if start is not None:
+        dq, z_basis = start
+        moved = True
     for k, lv in enumerate(hierarchy.levels):
         m, p = lv.A.shape[0], lv.C.shape[0]
         r = nv if z_basis is None else z_basis.shape[1]

@@ -6,6 +6,9 @@ Every inequality it must respect is a row ``G dq <= h``: the hard limits (box li
 merged to one row per dof and side, :func:`merged_hard_rows`) and the inequality rows of the
 higher levels with the slack each achieved (:func:`lock_slacks`); :func:`locked_rows`
 writes them in ``z``: ``G Z z <= h - G dq*``.
+A pinned direction (a box with ``lb == ub``, or two opposite rows of zero width) is not
+passed as rows at all: :func:`pinned_start` fixes it before level 1 (``dq*`` and ``Z``
+start from it), and :func:`locked_rows` then drops its rows, which ``Z`` cannot move.
 """
 
 from __future__ import annotations
@@ -15,14 +18,31 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ...hqp.box_limits import NO_BOUND
+from ...hqp.linalg import RCOND, svd
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
 
-__all__ = ["SLACK_TOL", "box_rows", "lock_slacks", "locked_rows", "merged_hard_rows"]
+__all__ = [
+    "PIN_TOL",
+    "SLACK_TOL",
+    "box_rows",
+    "lock_slacks",
+    "locked_rows",
+    "merged_hard_rows",
+    "pinned_start",
+]
 
 #: Excess of ``G dq* - h`` (relative) still counted as meeting a locked row.
 SLACK_TOL = 1e-6
+
+#: Width [rad, per unit row norm] up to which a two-sided bound counts as pinned: a box
+#: ``ub - lb <= PIN_TOL`` (range recovery pins a joint far outside its range at exactly
+#: ``lb == ub = -v_max dt``, :mod:`diffik.hqp.range_recovery`), or two opposite rows
+#: ``g dq <= h_1``, ``-g dq <= h_2`` with ``|h_1 + h_2| <= PIN_TOL |g|``. The direction is
+#: fixed at the midpoint, within ``PIN_TOL / 2`` of both bounds: far below every solver's
+#: tolerance (1e-8 at best, :data:`diffik.solve.registry.SOLVERS`).
+PIN_TOL = 1e-12
 
 
 def lock_slacks(
@@ -119,3 +139,77 @@ def locked_rows(
     if np.count_nonzero(moving) < moving.size:
         g, h = g[moving], h[moving]
     return g, h
+
+
+def pinned_start(
+    hierarchy: Hierarchy, g_lock: np.ndarray, h_lock: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(dq0, Z)``: the pinned directions fixed at their value, or ``None`` if none is.
+
+    A pinned dof's pair of opposite rows is a degenerate vertex for an active-set solver:
+    quadprog's dual method adds one, then finds the other violated by a rounding and
+    linearly dependent on it, and reports "constraints are inconsistent" (measured on
+    planar3 stretched at ``q = [5, 0, 0]``, ``dt = 1e-3``: joint 1 pinned at ``-v_max dt``,
+    a rank-1 level 1). The cascade instead starts from ``dq* = dq0`` (the pinned values;
+    the minimum-norm point of the pinned equalities ``E dq = f``) with ``Z`` an orthonormal
+    basis of ``E``'s null space (the identity's free columns for box pins), exactly as a
+    higher level's locked equality rows; every solver then sees only the free directions.
+
+    ``None`` as well when the pins contradict each other (``|E dq0 - f| > PIN_TOL``) or a
+    hard row that only the pinned directions move does not hold at ``dq0`` (by more than
+    ``PIN_TOL``): the solver then gets the rows as they are and reports the infeasibility.
+    ``g_lock, h_lock`` are :func:`merged_hard_rows`.
+    """
+    nv = hierarchy.nv
+    rows: list[np.ndarray] = []
+    values: list[float] = []
+    box_pins = np.zeros(nv, dtype=bool)
+    box_mid = np.zeros(nv)
+    if hierarchy.box is not None:
+        lb, ub = hierarchy.box
+        width = ub - lb
+        if float(np.minimum.reduce(width)) <= PIN_TOL:  # NaN: never pinned
+            box_pins = (np.abs(width) <= PIN_TOL) & (np.abs(lb) < NO_BOUND)  # not an empty box
+            box_mid[box_pins] = 0.5 * (lb[box_pins] + ub[box_pins])
+    general = hierarchy.general
+    if general is None or general.size > 1:
+        g_gen = hierarchy.G if general is None else hierarchy.G[general]
+        h_gen = hierarchy.h if general is None else hierarchy.h[general]
+        norm = np.sqrt(np.add.reduce(g_gen * g_gen, 1))
+        # A zero-width pair has e_i + e_j in [-PIN_TOL, PIN_TOL] (e = h / |g|): one of
+        # them has e <= PIN_TOL / 2; a hierarchy without such a row costs nothing more.
+        cand = np.flatnonzero((h_gen <= 0.5 * PIN_TOL * norm) & (norm > 0.0))
+        if cand.size:
+            ok = norm > 0.0
+            unit = np.zeros_like(g_gen)
+            unit[ok] = g_gen[ok] / norm[ok, None]
+            e = np.full(h_gen.shape, np.inf)
+            e[ok] = h_gen[ok] / norm[ok]
+            opposite = (unit[cand] @ unit.T <= -1.0 + 1e-12) & (
+                np.abs(e[cand, None] + e[None, :]) <= PIN_TOL
+            )
+            for i, hits in zip(cand.tolist(), opposite, strict=True):
+                if hits.any():
+                    j = int(np.flatnonzero(hits)[0])
+                    rows.append(unit[i])
+                    values.append(0.5 * float(e[i] - e[j]))
+    if not rows:
+        if not box_pins.any():
+            return None
+        dq0 = box_mid
+        z_basis = np.eye(nv)[:, ~box_pins]
+    else:
+        e_rows = np.vstack([np.eye(nv)[box_pins], np.array(rows)])
+        f = np.concatenate([box_mid[box_pins], values])
+        u, s, vt = svd(e_rows)
+        rank = int(np.count_nonzero(s > RCOND * s[0]))
+        dq0 = vt[:rank].T @ ((u[:, :rank].T @ f) / s[:rank])
+        if np.abs(e_rows @ dq0 - f).max() > PIN_TOL:
+            return None  # contradicting pins
+        z_basis = vt[rank:].T
+    if g_lock.shape[0]:
+        g = g_lock @ z_basis
+        fixed = np.add.reduce(g * g, 1) <= 1e-20 * np.add.reduce(g_lock * g_lock, 1)
+        if fixed.any() and np.any(g_lock[fixed] @ dq0 > h_lock[fixed] + PIN_TOL):
+            return None  # a row only the pins move is broken: the solver reports it
+    return dq0, z_basis
