@@ -155,7 +155,7 @@ def checks(rows: Sequence[Row]) -> list[Check]:
     )
     value, how = paired_ratio(rows, HDAQP, HDAQP, "scale-planar50", "scale-planar3")
     out.append(
-        Check("50-link planar arm's step <= 3 x the 3-link arm's", value, 3.0, "",
+        Check("50-link planar arm's step <= 2 x the 3-link arm's", value, SCALING_TARGET, "",
               f"hdaqp, scale-planar50 / scale-planar3: {how}")
     )  # fmt: skip
     tight = [(label(k), max_leakage(rows, k)) for k in tight_keys()]
@@ -176,4 +176,54 @@ def checks(rows: Sequence[Row]) -> list[Check]:
             + (f"; mink (daqp), worst over scenarios: {peers}" if peers else ""),
         )
     )
+    return out + robot_checks(rows)
+
+
+#: Issue 11's scaling target (issue 5 asked 3).
+SCALING_TARGET = 2.0
+#: The robot scenarios' weighted peer and the functional call (diffik.bench.robots).
+MINK_STACK: Key = ("mink-stack", "daqp")
+SOLVE_IK: Key = ("solve_ik", "hdaqp")
+#: Issue 11: diffik.IKSolver (hdaqp) against mink's weighted step, per robot.
+ROBOT_TARGETS = (("unitree_g1", 1.0), ("unitree_h1", 1.0), ("aloha", 0.8), ("kuka_iiwa_14", 0.35))
+#: Issue 11: a humanoid's p99 step at most this times its median.
+P99_RATIO = 2.0
+
+
+def robot_checks(rows: Sequence[Row]) -> list[Check]:
+    """Issue 11's targets on the robot scenarios and arm7 (ratios of one worker and run);
+    none when no robot scenario was measured (a sweep without them)."""
+    if not any(str(r["scenario"]).startswith("robot-") for r in rows):
+        return []
+    out = [
+        _ratio_check(rows, f"IKSolver (hdaqp) <= {bound:g} x mink's weighted step, {robot}",
+                     HDAQP, MINK_STACK, f"robot-{robot}", bound)
+        for robot, bound in ROBOT_TARGETS
+    ]  # fmt: skip
+    out.append(
+        _ratio_check(rows, "IKSolver (hdaqp) <= 0.35 x mink (daqp), arm7 pose / posture / damping",
+                     HDAQP, MINK_DAQP, "arm7-poses", 0.35)
+    )  # fmt: skip
+    out.append(
+        _ratio_check(rows, "functional solve_ik <= 0.6 x mink's weighted step, kuka_iiwa_14",
+                     SOLVE_IK, MINK_STACK, "robot-kuka_iiwa_14", 0.6)
+    )  # fmt: skip
+    for robot in ("unitree_g1", "unitree_h1"):
+        own = _finite(
+            r["t_p99_us"] / r["t_median_us"] for r in select(rows, f"robot-{robot}", HDAQP)
+        )
+        out.append(
+            Check(
+                f"IKSolver (hdaqp) p99 <= {P99_RATIO:g} x its median, {robot}",
+                float(np.median(own)) if own else None,
+                P99_RATIO,
+                "",
+                f"hdaqp on robot-{robot}: median over {len(own)} runs of p99 / median",
+            )
+        )
+    for robot, _ in ROBOT_TARGETS:
+        out.append(
+            _ratio_check(rows, f"cascade (daqp) <= 1.0 x mink's weighted step, {robot}",
+                         CASCADE_DAQP, MINK_STACK, f"robot-{robot}", 1.0)
+        )  # fmt: skip
     return out

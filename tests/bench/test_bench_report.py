@@ -53,7 +53,8 @@ def by_name(found: list[targets.Check]) -> dict[str, targets.Check]:
 def test_targets_pair_runs_of_one_worker(rows: list[dict[str, Any]]) -> None:
     found = targets.checks(rows)
     names = [c.name for c in found]
-    assert len(found) == 8
+    assert len(found) == 8  # no robot rows: issue 11's robot targets are left out
+    assert targets.robot_checks(rows) == []
     seed_hdaqp = found[0]
     assert seed_hdaqp.value == pytest.approx(0.3)  # median of 20/100 and 40/100
     assert seed_hdaqp.met is True
@@ -66,9 +67,41 @@ def test_targets_pair_runs_of_one_worker(rows: list[dict[str, Any]]) -> None:
     assert "worst run 1300 us" in p99.detail
     scaling = by_name(found)[names[6]]
     assert scaling.value == pytest.approx(4.0) and scaling.met is False
+    assert scaling.threshold == targets.SCALING_TARGET == 2.0
     leak = found[7]
     assert leak.value == pytest.approx(1e-12) and leak.met is True
     assert "mink 1e-02: 1.0e-05" in leak.detail
+
+
+def test_issue_11_robot_targets() -> None:
+    """Each robot's hdaqp / mink-stack ratio against its bound, the humanoids' p99 over
+    median, the functional call on the iiwa, the cascade against the same peer."""
+    rows = []
+    for run in (0, 1):
+        for robot, t in (("unitree_g1", 90.0), ("unitree_h1", 110.0), ("aloha", 70.0),
+                         ("kuka_iiwa_14", 30.0)):  # fmt: skip
+            scenario = f"robot-{robot}"
+            rows += [
+                timed(scenario, targets.MINK_STACK, run, 100.0, 100.0),
+                timed(scenario, targets.HDAQP, run, t, 100.0, p99=(1.5, 3.0)[run] * t),
+                timed(scenario, targets.CASCADE_DAQP, run, 120.0, 100.0),
+                timed(scenario, targets.SOLVE_IK, run, 50.0, 100.0),
+            ]
+    found = {c.name: c for c in targets.robot_checks(rows)}
+    g1 = found["IKSolver (hdaqp) <= 1 x mink's weighted step, unitree_g1"]
+    assert g1.value == pytest.approx(0.9) and g1.met is True
+    h1 = found["IKSolver (hdaqp) <= 1 x mink's weighted step, unitree_h1"]
+    assert h1.value == pytest.approx(1.1) and h1.met is False
+    assert found["IKSolver (hdaqp) <= 0.8 x mink's weighted step, aloha"].met is True
+    assert found["IKSolver (hdaqp) <= 0.35 x mink's weighted step, kuka_iiwa_14"].met is True
+    fn = found["functional solve_ik <= 0.6 x mink's weighted step, kuka_iiwa_14"]
+    assert fn.value == pytest.approx(0.5) and fn.met is True
+    p99 = found["IKSolver (hdaqp) p99 <= 2 x its median, unitree_g1"]
+    assert p99.value == pytest.approx(2.25) and p99.met is False  # median of 1.5 and 3
+    cascade = found["cascade (daqp) <= 1.0 x mink's weighted step, aloha"]
+    assert cascade.value == pytest.approx(1.2) and cascade.met is False
+    arm7 = found["IKSolver (hdaqp) <= 0.35 x mink (daqp), arm7 pose / posture / damping"]
+    assert arm7.value is None and arm7.met is None  # no arm7-poses rows of mink
 
 
 def test_ratio_across_sessions_goes_through_the_baseline(rows: list[dict[str, Any]]) -> None:
