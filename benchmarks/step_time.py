@@ -52,15 +52,17 @@ from diffik.tasks import JointTargetTask, VelocityTask
 
 Step = Callable[[np.ndarray], Any]
 
-#: Targets: (method, peer, at most this ratio of medians).
+#: Targets: (method, peer, at most this ratio of medians); issue 11 asks 0.35 of the
+#: stateful step and 0.6 of the functional one on a 7-DOF arm (arm7), 0.5 on planar3.
 TARGETS = (
     ("hdaqp ik", "mink-daqp", 0.5),
     ("cascade-daqp ik", "mink-daqp", 1.0),
     ("closed-form ik", "numpy-pinv", 0.75),
 )
-#: Issue 5: p99 of arm7's three-level step [s]; planar50 / planar3 median step.
+ARM7_TARGETS = {"hdaqp ik": 0.35, "hdaqp fn": 0.6}
+#: Issue 5: p99 of arm7's three-level step [s]; issue 11: planar50 / planar3 median step.
 P99_TARGET = 1e-3
-SCALING_TARGET = 3.0
+SCALING_TARGET = 2.0
 
 
 def planar3_setup() -> tuple[mink.Configuration, list[list[Any]], list[Any], np.ndarray]:
@@ -284,6 +286,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     f"  {name} / {peer} = {ratio:.2f} (target <= {target}): {verdict}"
                     f"   [functional {fn_name}: {fn_ratio:.2f}]"
                 )
+        if scene == "arm7":
+            for name, target in ARM7_TARGETS.items():
+                ratio = med[name] / med["mink-daqp"]
+                verdict = "met" if ratio <= target else "MISSED"
+                print(f"  {name} / mink-daqp = {ratio:.2f} (issue 11: <= {target}): {verdict}")
         report[scene] = {"median_s": med, "p99_s": p99, "ratios": ratios}
     single = arm7_three_levels(max(2000, 40 * args.rounds))[50:]
     p99_single = float(np.percentile(single, 99))
