@@ -132,7 +132,7 @@ def test_the_reduced_rows_are_the_hierarchys_rows_on_z() -> None:
         dq = x0 + basis @ z
         lv, red_lv = levels[2], red.levels[0]
         np.testing.assert_allclose(red_lv.A @ z - red_lv.b, lv.A @ dq - lv.b, atol=1e-12)
-        want = np.concatenate([dq[1:] - ub[1:], lb[1:] - dq[1:], general @ dq - h[16:]])
+        want = np.concatenate([dq[1:] - ub[1:], general @ dq - h[16:], lb[1:] - dq[1:]])
         np.testing.assert_allclose(red.G @ z - red.h, want, atol=1e-12)
 
 

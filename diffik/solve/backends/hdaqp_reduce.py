@@ -64,6 +64,40 @@ def equality_prefix(hierarchy: Hierarchy) -> int:
     return j
 
 
+def rows_on_z(
+    hierarchy: Hierarchy, x0: np.ndarray, basis: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hard rows on ``z`` (``dq = x0 + basis z``), two-sided: ``(A, lower, upper)``
+    with ``lower <= A z <= upper``; a box gives its bounded dofs' rows ``basis[i]``
+    (``lb - x0 <= . <= ub - x0``), the other rows ``G basis`` (``. <= h - G x0``, no
+    lower bound); ``+-NO_BOUND`` where a side is unbounded (DAQP's infinity)."""
+    r = basis.shape[1]
+    parts, lower, upper = [], [], []
+    box = hierarchy.box
+    if box is not None:
+        lb, ub = box
+        bounded = np.flatnonzero((ub < NO_BOUND) | (lb > -NO_BOUND))
+        parts.append(basis[bounded])
+        upper.append(ub[bounded] - x0[bounded])
+        lower.append(lb[bounded] - x0[bounded])
+        general = hierarchy.general
+        g = None if general is None or not general.size else hierarchy.G[general]
+        h = None if g is None else hierarchy.h[general]
+    else:
+        g, h = hierarchy.G, hierarchy.h
+    if g is not None and g.shape[0]:
+        parts.append(g @ basis)
+        upper.append(h - g @ x0)
+        lower.append(np.full(g.shape[0], -NO_BOUND))
+    if not parts:
+        return np.zeros((0, r)), np.zeros(0), np.zeros(0)
+    bu = np.concatenate(upper)
+    np.minimum(bu, NO_BOUND, out=bu)
+    bl = np.concatenate(lower)
+    np.maximum(bl, -NO_BOUND, out=bl)
+    return np.concatenate(parts), bl, bu
+
+
 def reduced(hierarchy: Hierarchy, start: int, x0: np.ndarray, basis: np.ndarray) -> Hierarchy:
     """The levels ``start..p`` and the hard rows of ``hierarchy`` on ``z``, ``dq = x0 +
     basis z`` (module notes); no box (its bounded dofs become rows). A kept hierarchy
@@ -78,24 +112,10 @@ def reduced(hierarchy: Hierarchy, start: int, x0: np.ndarray, basis: np.ndarray)
             if c.shape[0]
             else Level(a @ basis, lv.b - a @ x0, np.zeros((0, r)), lv.d, lv.names)
         )
-    g_parts, h_parts = [], []
-    box = hierarchy.box
-    if box is not None:
-        lb, ub = box
-        upper = np.flatnonzero(ub < NO_BOUND)
-        lower = np.flatnonzero(lb > -NO_BOUND)
-        g_parts += [basis[upper], -basis[lower]]
-        h_parts += [ub[upper] - x0[upper], x0[lower] - lb[lower]]
-        general = hierarchy.general
-        g = None if general is None or not general.size else hierarchy.G[general]
-        h = None if g is None else hierarchy.h[general]
-    else:
-        g, h = hierarchy.G, hierarchy.h
-    if g is not None and g.shape[0]:
-        g_parts.append(g @ basis)
-        h_parts.append(h - g @ x0)
-    g_red = np.concatenate(g_parts) if g_parts else np.zeros((0, r))
-    h_red = np.concatenate(h_parts) if h_parts else np.zeros(0)
+    a, lower, upper = rows_on_z(hierarchy, x0, basis)
+    up, low = np.flatnonzero(upper < NO_BOUND), np.flatnonzero(lower > -NO_BOUND)
+    g_red = np.concatenate([a[up], -a[low]])
+    h_red = np.concatenate([upper[up], -lower[low]])
     rows = (slice(0, g_red.shape[0]),) if g_red.shape[0] else ()
     names = ("reduced",) if rows else ()
     space = hierarchy.workspace
@@ -188,27 +208,7 @@ def last_level_qp(
     rc, info = lapack.dtrcon(low, norm="1", uplo="L")
     if info != 0 or float(rc) * float(rc) * QP_COND < 1.0:
         return None
-    box = hierarchy.box
-    parts, upper, lower = [], [], []
-    if box is not None:
-        lb, ub = box
-        bounded = np.flatnonzero((ub < NO_BOUND) | (lb > -NO_BOUND))
-        parts.append(basis[bounded])
-        upper.append(ub[bounded] - x0[bounded])
-        lower.append(lb[bounded] - x0[bounded])
-        general = hierarchy.general
-        g = None if general is None or not general.size else hierarchy.G[general]
-        h = None if g is None else hierarchy.h[general]
-    else:
-        g, h = hierarchy.G, hierarchy.h
-    if g is not None and g.shape[0]:
-        parts.append(g @ basis)
-        upper.append(h - g @ x0)
-        lower.append(np.full(g.shape[0], -NO_BOUND))
-    if not parts:
+    a, bl, bu = rows_on_z(hierarchy, x0, basis)
+    if not a.shape[0]:
         return None
-    bu = np.concatenate(upper)
-    np.minimum(bu, NO_BOUND, out=bu)
-    bl = np.concatenate(lower)
-    np.maximum(bl, -NO_BOUND, out=bl)
-    return hess, -(c @ m), np.concatenate(parts), bu, bl
+    return hess, -(c @ m), a, bu, bl
