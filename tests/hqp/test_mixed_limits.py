@@ -20,6 +20,7 @@ from diffik.hqp.build import HierarchyBuilder
 from diffik.hqp.hard_rows import HardRows, LimitRows
 from diffik.hqp.problem import Hierarchy
 from diffik.hqp.range_recovery import recover_range
+from tests.helpers.aloha import closing_in
 
 DT = 0.01
 
@@ -53,15 +54,7 @@ def aloha_walk(
 ) -> tuple[mujoco.MjModel, diffik.Stack, list[np.ndarray]]:
     """ALOHA's dual stack and configurations of its arms closing in (0, few, many rows)."""
     model = menagerie_model("aloha")
-    stack = diffik.make_stack(model)
-    cfg = diffik.home_configuration(model)
-    stack.hold(cfg)
-    first, second = stack.goals
-    targets = [stack.goals[name].transform_target_to_world for name in (first, second)]
-    meet = sum(t.translation() for t in targets if t is not None) / 2
-    for name in (first, second):
-        stack.set_goal(name, position=meet + np.array([0.0, 0.0, 0.1]))
-    solver = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits)
+    stack, solver, cfg = closing_in(model)
     qs = []
     for _ in range(40):
         qs.append(cfg.q.copy())

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import diffik
+from tests.helpers.aloha import closing_in
 
 DT = 0.01
 #: |G - mink's G| allowed: the contact Jacobians are summed in another order.
@@ -41,17 +42,9 @@ def test_aloha_rows_are_minks_as_the_arms_close_in(
     menagerie_model: Callable[..., mujoco.MjModel],
 ) -> None:
     model = menagerie_model("aloha")
-    stack = diffik.make_stack(model)
+    stack, solver, cfg = closing_in(model)
     limit = stack.limits[-1]
     assert isinstance(limit, diffik.StepCollisionAvoidanceLimit)
-    cfg = diffik.home_configuration(model)
-    stack.hold(cfg)
-    first, second = stack.goals
-    targets = [stack.goals[name].transform_target_to_world for name in (first, second)]
-    meet = sum(t.translation() for t in targets if t is not None) / 2
-    for name in (first, second):
-        stack.set_goal(name, position=meet + np.array([0.0, 0.0, 0.1]))
-    solver = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits)
     counts = []
     for _ in range(40):
         counts.append(assert_rows_are_minks(limit, cfg))
