@@ -38,15 +38,21 @@ def svd(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def level_step(
-    x: np.ndarray, res: np.ndarray, norm_a: float | None, lam2: float = 0.0, basis: bool = True
-) -> tuple[np.ndarray | None, np.ndarray | None]:
+    x: np.ndarray,
+    res: np.ndarray,
+    norm_a: float | None,
+    lam2: float = 0.0,
+    basis: bool = True,
+    qr: bool = True,
+) -> tuple[np.ndarray | None, np.ndarray | None, bool | None]:
     r"""One level of the null-space recursion: ``(y, N)`` for ``X = A_k Z`` (m, n).
 
     ``y`` (n,) is the minimum-norm least-squares solution of ``X y = res`` (damped by
     ``lam2 = l^2``: ``X^T (X X^T + l^2 I)^{-1} res``), singular values at or below
     ``RCOND * max(sigma_1, norm_a)`` cut (``norm_a``: the norm of ``A_k``, None for the
     first level), or None when ``X`` has no rank left; ``N`` an orthonormal basis (n, n -
-    rank) of ``X``'s null space (None unless ``basis``).
+    rank) of ``X``'s null space (None unless ``basis``); and whether the QR below was
+    tried and proved the rank (None: not tried; ``qr=False`` does not try it).
 
     **Two factorizations, one answer.** Where a pivoted QR (LAPACK's dgeqp3, of ``X^T``
     when ``m <= n``, of ``X`` when taller) proves ``X`` of full rank ``min(m, n)`` with the
@@ -58,11 +64,14 @@ def level_step(
     (:func:`svd`).
     """
     m, n = x.shape
-    if not lam2 and min(m, n) >= QR_MIN_RANK:
+    proved = None
+    if qr and not lam2 and min(m, n) >= QR_MIN_RANK:
         step = _full_rank_qr(x, res, norm_a, basis)
         if step is not None:
-            return step
-    return _svd_step(x, res, norm_a, lam2, basis)
+            return step[0], step[1], True
+        proved = False
+    y, null = _svd_step(x, res, norm_a, lam2, basis)
+    return y, null, proved
 
 
 def full_row_rank_step(

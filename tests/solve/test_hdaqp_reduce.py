@@ -14,6 +14,7 @@ and quadprog on the null space of the eliminated levels.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import mink
 import numpy as np
@@ -28,7 +29,7 @@ from diffik.hqp.linalg import _svd_step, full_row_rank_step, level_step
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.hqp.results import level_residuals
-from diffik.solve.backends.closed_form import leading_optimum, level_state
+from diffik.solve.backends.closed_form import QR_RETRY, leading_optimum, level_state
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.backends.hdaqp_reduce import GUESS, next_guess, reduced
 from diffik.solve.registry import SOLVERS
@@ -56,7 +57,8 @@ def test_the_qr_step_is_the_svd_step(shape: tuple[int, int]) -> None:
     (1e-12: both backward stable, condition numbers below 10 here)."""
     rng = np.random.default_rng(shape[0])
     x, res = rng.standard_normal(shape), rng.standard_normal(shape[0])
-    y_qr, null_qr = level_step(x, res, None)
+    y_qr, null_qr, proved = level_step(x, res, None)
+    assert proved is True
     y_svd, null_svd = _svd_step(x, res, None, 0.0, True)
     assert y_qr is not None and y_svd is not None and null_qr is not None and null_svd is not None
     np.testing.assert_allclose(y_qr, y_svd, atol=1e-12)
@@ -78,7 +80,8 @@ def test_near_the_rank_cut_the_svd_decides() -> None:
         s[-1] = small
         x = (u * s) @ v.T
         assert full_row_rank_step(x, res) is None
-        _, null = level_step(x, res, None)
+        _, null, proved = level_step(x, res, None)
+        assert proved is False
         assert null is not None and null.shape[1] == 43 - rank
 
 
@@ -102,6 +105,35 @@ def test_stacked_levels_give_the_recursions_optimum() -> None:
     ref = task_priority([(lv.A, lv.b) for lv in deficient])[0]
     assert dq_def is not None
     np.testing.assert_allclose(dq_def, ref, atol=1e-10)
+
+
+def test_a_failed_qr_is_not_tried_again_for_a_while() -> None:
+    """Rank-deficient leading levels (row 15 of level 1 the sum of rows 1 and 2): the stacked
+    block's and level 1's QRs do not prove the rank, the memo skips them for QR_RETRY
+    calls, and the answers are bit for bit the memo-less ones (the SVD decides both)."""
+    rng = np.random.default_rng(4)
+    a1 = rng.standard_normal((15, 25))
+    a1[14] = a1[0] + a1[1]
+    b1 = a1 @ rng.standard_normal(25)  # consistent
+    empty_c, empty_d = np.zeros((0, 25)), np.zeros(0)
+    levels = [
+        Level(a1, b1, empty_c, empty_d, ()),
+        Level(rng.standard_normal((6, 25)), rng.standard_normal(6), empty_c, empty_d, ()),
+    ]
+    memo: dict[Any, int] = {}
+    first = leading_optimum(levels, memo=memo)
+    assert memo == {("stack", 2): QR_RETRY, ("qr", 0): QR_RETRY}
+    for left in range(QR_RETRY - 1, -1, -1):
+        dq, basis = leading_optimum(levels, memo=memo)
+        assert memo == {("stack", 2): left, ("qr", 0): left}
+        ref_dq, ref_basis = leading_optimum(levels)
+        assert basis is not None and ref_basis is not None
+        np.testing.assert_array_equal(basis, ref_basis)
+        assert dq is not None and ref_dq is not None and first[0] is not None
+        np.testing.assert_array_equal(dq, ref_dq)
+        np.testing.assert_array_equal(dq, first[0])
+    leading_optimum(levels, memo=memo)  # tried again: still unproved, skipped again
+    assert memo == {("stack", 2): QR_RETRY, ("qr", 0): QR_RETRY}
 
 
 # The reduced problem: the same rows on z. ---------------------------------------------------

@@ -100,8 +100,28 @@ State = tuple["np.ndarray | None", "np.ndarray | None"]
 zero) and an orthonormal basis (nv, r) of the freedom they leave (None: all of it)."""
 
 
+#: After a QR that did not prove the rank (rank-deficient levels: the SVD decided), how
+#: many calls with the same ``memo`` go straight to the SVD before the QR is tried again.
+QR_RETRY = 16
+
+
+def _skip(memo: dict[Any, int] | None, key: Any) -> bool:
+    """Whether the fast path of ``key`` failed within the last :data:`QR_RETRY` calls
+    (then count this call down)."""
+    if memo is None:
+        return False
+    left = memo.get(key, 0)
+    if left > 0:
+        memo[key] = left - 1
+        return True
+    return False
+
+
 def leading_optimum(
-    levels: Sequence[Level], damping: float = 0.0, last_basis: bool = True
+    levels: Sequence[Level],
+    damping: float = 0.0,
+    last_basis: bool = True,
+    memo: dict[Any, int] | None = None,
 ) -> State:
     r"""``(dq, Z)`` after the equality rows of ``levels``: the recursion of the module notes.
 
@@ -119,6 +139,12 @@ def leading_optimum(
     minimum-norm solution and null space are the recursion's; one factorization instead
     of one per level (Menagerie's unitree_g1 feet, CoM and palms: 21 x 43, 40 against 70
     us). Otherwise, and for the levels after the block, level by level.
+
+    ``memo`` (a dict kept by the caller from step to step, e.g. a hierarchy's workspace):
+    where the stacked block or a level's QR did not prove the rank (Menagerie's
+    unitree_h1: its feet and CoM are rank-deficient), the next :data:`QR_RETRY` calls go
+    straight to the level-by-level SVD: the same answer (the SVD is what decides), without
+    the QR's cost (17 and 15 us there).
     """
     state: State = (None, None)
     lam2 = damping * damping
@@ -131,25 +157,39 @@ def leading_optimum(
                 break
             rows += lv.A.shape[0]
             count += 1
-        if count > 1 and rows:
+        if count > 1 and rows and not _skip(memo, ("stack", count)):
             a = np.concatenate([lv.A for lv in levels[:count]])
             b = np.concatenate([lv.b for lv in levels[:count]])
             block = full_row_rank_step(a, b, last_basis or count < len(levels))
             if block is not None:
                 state, start = block, count
+            elif memo is not None:
+                memo[("stack", count)] = QR_RETRY
     last = len(levels) - 1
     for k in range(start, len(levels)):
-        state = level_state(levels[k], state, lam2, last_basis or k < last)
+        key = ("qr", k)
+        qr = not _skip(memo, key)
+        state, proved = _level_state(levels[k], state, lam2, last_basis or k < last, qr)
+        if qr and proved is False and memo is not None:
+            memo[key] = QR_RETRY
     return state
 
 
 def level_state(lv: Level, state: State, lam2: float = 0.0, basis_after: bool = True) -> State:
     """One level of the recursion from ``state`` (:data:`State`); ``lam2`` the squared
     damping; ``basis_after=False``: no basis after it (None)."""
+    return _level_state(lv, state, lam2, basis_after, True)[0]
+
+
+def _level_state(
+    lv: Level, state: State, lam2: float, basis_after: bool, qr: bool
+) -> tuple[State, bool | None]:
+    """:func:`level_state`, and whether a QR was tried and proved the rank (None: none
+    was tried); ``qr=False``: the SVD without trying."""
     dq, basis = state
     a = lv.A
     if not a.shape[0]:
-        return dq, (basis if basis_after else None)
+        return (dq, (basis if basis_after else None)), None
     if basis is None:
         x = a
     elif basis.shape[1] == 1:
@@ -162,20 +202,20 @@ def level_state(lv: Level, state: State, lam2: float = 0.0, basis_after: bool = 
             step = basis[:, 0] * (float(col @ res) / (g + lam2))
             dq = step if dq is None else dq + step
             basis = basis[:, :0]
-        return dq, (basis if basis_after else None)
+        return (dq, (basis if basis_after else None)), None
     elif basis.shape[1]:
         x = a @ basis
     else:
-        return dq, (basis if basis_after else None)
+        return (dq, (basis if basis_after else None)), None
     res = lv.b if dq is None else lv.b - a @ dq
     norm_a = None if basis is None else math.sqrt(float(np.vdot(a, a)))
-    y, null = level_step(x, res, norm_a, lam2, basis_after)
+    y, null, proved = level_step(x, res, norm_a, lam2, basis_after, qr)
     if y is not None:
         step = y if basis is None else basis @ y
         dq = step if dq is None else dq + step
     if null is None:
-        return dq, None
-    return dq, (null if basis is None else basis @ null)
+        return (dq, None), proved
+    return (dq, (null if basis is None else basis @ null)), proved
 
 
 register("closed-form", solve_closed_form)

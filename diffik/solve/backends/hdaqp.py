@@ -257,7 +257,7 @@ def _solve_reduced(
         return None
     closed = want == p  # every level eliminated: the closed form's step, if feasible
     depth = p - 1 if closed else min(want, p - 1)  # a reduced problem needs a level left
-    x0, basis = leading_optimum(levels[:depth])
+    x0, basis = leading_optimum(levels[:depth], memo=_memo(hierarchy))
     if closed:
         top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
         if top is not None:
@@ -271,13 +271,23 @@ def _solve_reduced(
         # fewer eliminated (a humanoid's hands blocked by the limits, the feet and CoM
         # still met) before the whole hierarchy.
         depth -= 1
-        x0, basis = leading_optimum(levels[:depth])
+        x0, basis = leading_optimum(levels[:depth], memo=_memo(hierarchy))
         found = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
     if found is None:
         return None
     dq, worst = found
     remember(hierarchy, next_guess(hierarchy, dq, depth, worst))
     return dq
+
+
+#: The workspace key of the closed form's record of which QRs did not prove the rank.
+RANK_MEMO = "hdaqp_rank"
+
+
+def _memo(hierarchy: Hierarchy) -> dict[Any, int] | None:
+    """A kept hierarchy's record for :func:`~.closed_form.leading_optimum` (None: one-off)."""
+    space = hierarchy.workspace
+    return None if space is None else space.setdefault(RANK_MEMO, {})
 
 
 def _eliminated(
