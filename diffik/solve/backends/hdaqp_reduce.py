@@ -20,14 +20,15 @@ Lamiraux and Wieber 2011 kept as constraints, not levels).
 Why it pays: on a humanoid the feet and CoM (level 1) are met at almost every step,
 and the hands (level 2) at most: DAQP then solves the posture alone over a few free
 directions (Menagerie's unitree_g1: 22 variables instead of 64, no soft level, no
-``rho_soft`` bias, no polish). And it is exact where DAQP's lifted hierarchy is not:
-on unitree_h1 DAQP's working set left the hands' level at 0.015 m/step with the
-limits allowing 0 (``tests/data/h1_hands_missed.npz``).
+``rho_soft`` bias, no polish); where nothing is active, the closed form's step is the
+answer and DAQP is not called. Level-1 drift on the robot benchmark went from 1e-10 to
+1e-17.
 
-Which ``j`` to try (:func:`guess`): as many as were met at the last step's answer (a
-kept hierarchy's ``workspace``, :func:`remember`), else every leading equality level.
-A guess that is infeasible costs one DAQP call more, then the whole hierarchy is
-solved (:mod:`diffik.solve.backends.hdaqp`).
+Which ``j`` to try (:func:`guess`, :func:`next_guess`): as many as were met at the last
+step's answer (a kept hierarchy's ``workspace``, :func:`remember`), all of them when
+nothing was active, else (a one-off hierarchy) every leading equality level. A guess
+whose optima miss the limits is tried once more with one level fewer, then the whole
+hierarchy is solved (:mod:`diffik.solve.backends.hdaqp`).
 """
 
 from __future__ import annotations
