@@ -110,7 +110,8 @@ def leading_optimum(
     freedom they leave (``None``: all of it; ``r`` may be 0), so their optima are exactly
     ``dq + Z z``, with ``dq`` orthogonal to ``Z``. ``last_basis=False``: no basis after the
     last level (``Z`` is None then: what :func:`solve_closed_form` needs). Inequality rows
-    are not looked at (the caller refuses or skips them).
+    are not looked at (the caller refuses or skips them). :func:`blocks_optimum` on the
+    levels' ``(A, b)``.
 
     **Stacked levels.** Undamped, the leading levels whose rows together are no more than
     ``nv`` are first factored as one block: when that block has full row rank (proved by
@@ -120,54 +121,77 @@ def leading_optimum(
     of one per level (Menagerie's unitree_g1 feet, CoM and palms: 21 x 43, 40 against 70
     us). Otherwise, and for the levels after the block, level by level.
     """
+    return blocks_optimum([(lv.A, lv.b) for lv in levels], damping, last_basis)
+
+
+Block = tuple[np.ndarray, np.ndarray]
+"""One level's equality rows ``(A, b)``: (m, nv) and (m,)."""
+
+
+def blocks_optimum(blocks: Sequence[Block], damping: float = 0.0, last_basis: bool = True) -> State:
+    """:func:`leading_optimum` of equality blocks ``(A, b)``, highest priority first (no
+    :class:`~diffik.hqp.problem.Level` needed: what the hdaqp polish solves each round).
+    Once no freedom is left the later blocks cannot move ``dq``: they are not looked at."""
     state: State = (None, None)
     lam2 = damping * damping
     start = 0
-    if not lam2 and len(levels) > 1:
-        nv = levels[0].A.shape[1]
-        rows, count = 0, 0
-        for lv in levels:
-            if rows + lv.A.shape[0] > nv:
+    count = len(blocks)
+    if not lam2 and count > 1:
+        nv = blocks[0][0].shape[1]
+        rows, stack = 0, 0
+        for a, _ in blocks:
+            if rows + a.shape[0] > nv:
                 break
-            rows += lv.A.shape[0]
-            count += 1
-        if count > 1 and rows:
-            a = np.concatenate([lv.A for lv in levels[:count]])
-            b = np.concatenate([lv.b for lv in levels[:count]])
-            block = full_row_rank_step(a, b, last_basis or count < len(levels))
+            rows += a.shape[0]
+            stack += 1
+        if stack > 1 and rows:
+            a = np.concatenate([a for a, _ in blocks[:stack]])
+            b = np.concatenate([b for _, b in blocks[:stack]])
+            block = full_row_rank_step(a, b, last_basis or stack < count)
             if block is not None:
-                state, start = block, count
-    last = len(levels) - 1
-    for k in range(start, len(levels)):
-        state = level_state(levels[k], state, lam2, last_basis or k < last)
+                state, start = block, stack
+    last = count - 1
+    for k in range(start, count):
+        basis = state[1]
+        if basis is not None and not basis.shape[1]:  # no freedom left
+            return state[0], (basis if last_basis else None)
+        a, b = blocks[k]
+        state = block_state(a, b, state, lam2, last_basis or k < last)
     return state
 
 
 def level_state(lv: Level, state: State, lam2: float = 0.0, basis_after: bool = True) -> State:
     """One level of the recursion from ``state`` (:data:`State`); ``lam2`` the squared
     damping; ``basis_after=False``: no basis after it (None)."""
+    return block_state(lv.A, lv.b, state, lam2, basis_after)
+
+
+def block_state(
+    a: np.ndarray, b: np.ndarray, state: State, lam2: float = 0.0, basis_after: bool = True
+) -> State:
+    """:func:`level_state` of the equality rows ``a dq = b``."""
     dq, basis = state
-    a = lv.A
     if not a.shape[0]:
         return dq, (basis if basis_after else None)
     if basis is None:
         x = a
-    elif basis.shape[1] == 1:
-        # One free direction z left: X = A_k z is a column, X^# = X^T / (|X|^2 + l^2),
-        # its one singular value |X| (kept above the same cut as below). No SVD needed.
-        col = (a @ basis)[:, 0]
-        g = float(col @ col)
-        if math.sqrt(g) > RCOND * max(math.sqrt(g), math.sqrt(float(np.vdot(a, a)))):
-            res = lv.b if dq is None else lv.b - a @ dq
-            step = basis[:, 0] * (float(col @ res) / (g + lam2))
-            dq = step if dq is None else dq + step
-            basis = basis[:, :0]
-        return dq, (basis if basis_after else None)
-    elif basis.shape[1]:
-        x = a @ basis
     else:
-        return dq, (basis if basis_after else None)
-    res = lv.b if dq is None else lv.b - a @ dq
+        r = basis.shape[1]
+        if r == 1:
+            # One free direction z left: X = A_k z is a column, X^# = X^T / (|X|^2 + l^2),
+            # its one singular value |X| (kept above the same cut as below). No SVD needed.
+            col = (a @ basis)[:, 0]
+            g = float(col @ col)
+            if math.sqrt(g) > RCOND * max(math.sqrt(g), math.sqrt(float(np.vdot(a, a)))):
+                res = b if dq is None else b - a @ dq
+                step = basis[:, 0] * (float(col @ res) / (g + lam2))
+                dq = step if dq is None else dq + step
+                basis = basis[:, :0]
+            return dq, (basis if basis_after else None)
+        if not r:
+            return dq, (basis if basis_after else None)
+        x = a @ basis
+    res = b if dq is None else b - a @ dq
     norm_a = None if basis is None else math.sqrt(float(np.vdot(a, a)))
     y, null = level_step(x, res, norm_a, lam2, basis_after)
     if y is not None:

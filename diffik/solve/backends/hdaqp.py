@@ -101,7 +101,7 @@ from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
 from ..registry import register
-from .closed_form import leading_optimum, level_state, solve_closed_form
+from .closed_form import blocks_optimum, leading_optimum, level_state
 from .hdaqp_layout import Layout, fill
 from .hdaqp_reduce import (
     equality_prefix,
@@ -555,47 +555,48 @@ def _level_value(lv: Level, dq: np.ndarray) -> float:
     r -= lv.b
     if not lv.C.shape[0]:  # no inequality rows: |max(...)|^2 is 0.0, adding it changes nothing
         return float(r @ r)
-    s = np.maximum(lv.C @ dq - lv.d, 0.0)
+    s = lv.C @ dq
+    s -= lv.d
+    np.maximum(s, 0.0, out=s)
     return float(r @ r + s @ s)
 
 
-def _equalities(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> Hierarchy:
-    """Equality blocks ``(A, b)``, highest priority first, as a hierarchy without hard rows
-    (what the closed form solves: the null-space recursion, then the minimum norm)."""
-    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
-    levels = [Level(a, b, empty_c, empty_d, ()) for a, b in blocks]
-    return Hierarchy(levels, np.zeros((0, nv)), np.zeros(0), (), (), nv)
+def _optimum(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> np.ndarray:
+    """The closed form's step of equality blocks ``(A, b)`` (highest priority first, none
+    empty after the first): the null-space recursion, then the minimum norm (zeros when
+    no block has rows)."""
+    sub, _ = blocks_optimum(blocks, last_basis=False)
+    return np.zeros(nv) if sub is None else sub
 
 
-def _solve_on_free(
-    levels: list[tuple[np.ndarray, np.ndarray]],
-    hard_a: np.ndarray,
-    hard_b: np.ndarray,
+def _solve_held(
+    blocks: list[tuple[np.ndarray, np.ndarray]],
+    held: np.ndarray | None,
     at_lb: np.ndarray,
-    at_ub: np.ndarray,
     lb: np.ndarray,
     ub: np.ndarray,
 ) -> np.ndarray:
-    """The levels (after the active general rows ``hard_a dq = hard_b``) by the closed
-    form with the dofs at a bound held there: on the free dofs' columns only, the held
-    dofs' part moved to the right-hand sides (the same optimum as unit rows for them in
-    the first level, without their rows)."""
-    held = at_lb | at_ub
+    """The blocks (the active general rows first, then the levels) by the closed form with
+    the dofs ``held`` at a bound (``at_lb``: the lower one, else the upper) kept there: on
+    the free dofs' columns only, the held dofs' part moved to the right-hand sides (the
+    same optimum as unit rows for them in a first level, without their rows); ``held``
+    None: no dof held."""
+    if held is None:
+        return _optimum([ab for ab in blocks if ab[0].shape[0]], lb.size)
     x = np.where(at_lb, lb, ub)
-    free = np.flatnonzero(~held)
+    free = (~held).nonzero()[0]
     if not free.size:
         return x
-    if free.size == x.size:
-        blocks = [(hard_a, hard_b), *levels]
-    else:
-        fixed = np.flatnonzero(held)
-        value = x[fixed]
-        blocks = [(a[:, free], b - a[:, fixed] @ value) for a, b in [(hard_a, hard_b), *levels]]
-    empty_c, empty_d = np.zeros((0, free.size)), np.zeros(0)
-    sub, _ = leading_optimum(
-        [Level(a, b, empty_c, empty_d, ()) for a, b in blocks if a.shape[0]], last_basis=False
+    fixed = held.nonzero()[0]
+    value = x.take(fixed)
+    x[free] = _optimum(
+        [
+            (a.take(free, axis=1), b - a.take(fixed, axis=1) @ value)
+            for a, b in blocks
+            if a.shape[0]
+        ],
+        free.size,
     )
-    x[free] = 0.0 if sub is None else sub
     return x
 
 
@@ -621,75 +622,89 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
         first level whose residual norm differs by more than :data:`POLISH_TIE` must be
         the better), else None (keep ``dq``).
     """
-    nv = hierarchy.nv
-    if hierarchy.box is not None:
-        lb, ub = hierarchy.box
+    box = hierarchy.box
+    g, hg = hierarchy.G, hierarchy.h
+    if box is not None:
+        lb, ub = box
         general = hierarchy.general  # as hdaqp_layout.fill: None, no general rows
-        if general is None:
-            general = np.zeros(0, dtype=int)
-        g, hg = hierarchy.G[general], hierarchy.h[general]
+        if general is not None and general.size:
+            g, hg = g[general], hg[general]
+        else:
+            g = None
         at_lb = np.abs(dq - lb) <= ACTIVE_TOL * np.maximum(1.0, np.abs(lb))
         at_ub = np.abs(dq - ub) <= ACTIVE_TOL * np.maximum(1.0, np.abs(ub))
+        held = at_lb | at_ub
+        any_held = bool(held.nonzero()[0].size)
+    elif not g.shape[0]:
+        g = None
+    if g is not None:
+        on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
+        hard = (g[on_g], hg[on_g])
     else:
-        g, hg = hierarchy.G, hierarchy.h
-    on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
-    levels = []
+        hard = (hierarchy.G[:0], hierarchy.h[:0])
+    blocks = [hard]
     for lv in hierarchy.levels:
         a, b = lv.A, lv.b
         if lv.C.shape[0]:
             on = lv.C @ dq >= lv.d - ACTIVE_TOL * np.maximum(1.0, np.abs(lv.d))
             if on.any():
                 a, b = np.vstack([a, lv.C[on]]), np.concatenate([b, lv.d[on]])
-        levels.append((a, b))
-    box = hierarchy.box is not None
+        blocks.append((a, b))
+    if box is None:  # the closed form's levels: up to the last with rows
+        last = len(blocks)
+        while last > 1 and not blocks[last - 1][0].shape[0]:
+            last -= 1
+        del blocks[last:]
+    tol = POLISH_FEASIBLE_TOL
     p = dq
     for _ in range(POLISH_ROUNDS):
-        if box:
-            x = _solve_on_free(levels, g[on_g], hg[on_g], at_lb, at_ub, lb, ub)
+        if box is not None:
+            x = _solve_held(blocks, held if any_held else None, at_lb, lb, ub)
         else:
-            x = solve_closed_form(_equalities([(g[on_g], hg[on_g]), *levels], nv))
-        if not np.all(np.isfinite(x)):
+            x = _optimum(blocks, hierarchy.nv)
+        if not np.isfinite(x).all():
             return None
-        tol = POLISH_FEASIBLE_TOL
-        if (not g.shape[0] or float(np.max(g @ x - hg)) <= tol) and (
-            not box or float(np.max(np.maximum(lb - x, x - ub))) <= tol
+        viol = None if g is None else g @ x
+        if viol is not None:
+            viol -= hg
+        if (viol is None or viol.max() <= tol) and (
+            box is None or ((lb - x).max() <= tol and (x - ub).max() <= tol)
         ):
             p = x  # the whole step: the usual case, DAQP's working set was right
             break
         # A primal active-set step from the feasible p toward x: stop at the first hard
         # row that blocks (it joins the active set).
         d = x - p
-        step, block = 1.0, ("", 0)
-        if g.shape[0]:
+        step, kind, j = 1.0, "", 0
+        if g is not None:
             gd = g @ d
             with np.errstate(divide="ignore", invalid="ignore"):
                 ratio = np.where(~on_g & (gd > 0.0), (hg - g @ p) / gd, np.inf)
-            j = int(ratio.argmin())
-            if float(ratio[j]) < step:
-                step, block = max(float(ratio[j]), 0.0), ("g", j)
-        if box:
-            free = ~(at_lb | at_ub)
+            k = int(ratio.argmin())
+            if float(ratio[k]) < step:
+                step, kind, j = max(float(ratio[k]), 0.0), "g", k
+        if box is not None:
+            free = ~held
             with np.errstate(divide="ignore", invalid="ignore"):
                 lo = np.where(free & (d < 0.0), (lb - p) / d, np.inf)
                 hi = np.where(free & (d > 0.0), (ub - p) / d, np.inf)
-            for kind, r in (("lb", lo), ("ub", hi)):
-                j = int(r.argmin())
-                if float(r[j]) < step:
-                    step, block = max(float(r[j]), 0.0), (kind, j)
+            for side, r in (("lb", lo), ("ub", hi)):
+                k = int(r.argmin())
+                if float(r[k]) < step:
+                    step, kind, j = max(float(r[k]), 0.0), side, k
         p = p + step * d
-        kind, j = block
         if kind == "g":
             on_g[j] = True
-        elif kind == "lb":
-            at_lb[j] = True
-        elif kind == "ub":
-            at_ub[j] = True
+            blocks[0] = (g[on_g], hg[on_g])
+        elif kind:
+            (at_lb if kind == "lb" else at_ub)[j] = True
+            held[j] = any_held = True
         else:  # no row blocks, yet x is infeasible (rounding): keep DAQP's
             return None
     else:
-        if g.shape[0] and float(np.max(g @ p - hg)) > POLISH_FEASIBLE_TOL:
+        if g is not None and float(np.max(g @ p - hg)) > tol:
             return None
-        if box and float(np.max(np.maximum(lb - p, p - ub))) > POLISH_FEASIBLE_TOL:
+        if box is not None and float(np.max(np.maximum(lb - p, p - ub))) > tol:
             return None
     for lv in hierarchy.levels:  # level by level: the first that differs decides
         new, before = math.sqrt(_level_value(lv, p)), math.sqrt(_level_value(lv, dq))
