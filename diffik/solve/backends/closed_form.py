@@ -128,16 +128,38 @@ Block = tuple[np.ndarray, np.ndarray]
 """One level's equality rows ``(A, b)``: (m, nv) and (m,)."""
 
 
-def blocks_optimum(blocks: Sequence[Block], damping: float = 0.0, last_basis: bool = True) -> State:
+def blocks_optimum(
+    blocks: Sequence[Block],
+    damping: float = 0.0,
+    last_basis: bool = True,
+    held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> State:
     """:func:`leading_optimum` of equality blocks ``(A, b)``, highest priority first (no
     :class:`~diffik.hqp.problem.Level` needed: what the hdaqp polish solves each round).
-    Once no freedom is left the later blocks cannot move ``dq``: they are not looked at."""
+
+    ``held``: ``(free, fixed, value)``, the dofs ``fixed`` held at ``value``: the blocks
+    are solved on the ``free`` dofs' columns, the held dofs' part moved to the right-hand
+    sides (``a[:, free]``, ``b - a[:, fixed] value``), and ``dq`` and ``Z`` are over the
+    free dofs. Once no freedom is left the later blocks cannot move ``dq``: they are not
+    looked at (nor, with ``held``, their columns taken)."""
+    count = len(blocks)
+    taken: list[Block | None] = [None] * count
+
+    def block(k: int) -> Block:
+        got = taken[k]
+        if got is None:
+            a, b = blocks[k]
+            if held is not None:
+                free, fixed, value = held
+                a, b = a.take(free, axis=1), b - a.take(fixed, axis=1) @ value
+            got = taken[k] = (a, b)
+        return got
+
     state: State = (None, None)
     lam2 = damping * damping
     start = 0
-    count = len(blocks)
     if not lam2 and count > 1:
-        nv = blocks[0][0].shape[1]
+        nv = blocks[0][0].shape[1] if held is None else held[0].size
         rows, stack = 0, 0
         for a, _ in blocks:
             if rows + a.shape[0] > nv:
@@ -145,17 +167,17 @@ def blocks_optimum(blocks: Sequence[Block], damping: float = 0.0, last_basis: bo
             rows += a.shape[0]
             stack += 1
         if stack > 1 and rows:
-            a = np.concatenate([a for a, _ in blocks[:stack]])
-            b = np.concatenate([b for _, b in blocks[:stack]])
-            block = full_row_rank_step(a, b, last_basis or stack < count)
-            if block is not None:
-                state, start = block, stack
+            a = np.concatenate([block(k)[0] for k in range(stack)])
+            b = np.concatenate([block(k)[1] for k in range(stack)])
+            found = full_row_rank_step(a, b, last_basis or stack < count)
+            if found is not None:
+                state, start = found, stack
     last = count - 1
     for k in range(start, count):
         basis = state[1]
         if basis is not None and not basis.shape[1]:  # no freedom left
             return state[0], (basis if last_basis else None)
-        a, b = blocks[k]
+        a, b = block(k)
         state = block_state(a, b, state, lam2, last_basis or k < last)
     return state
 

@@ -588,15 +588,12 @@ def _solve_held(
     if not free.size:
         return x
     fixed = held.nonzero()[0]
-    value = x.take(fixed)
-    x[free] = _optimum(
-        [
-            (a.take(free, axis=1), b - a.take(fixed, axis=1) @ value)
-            for a, b in blocks
-            if a.shape[0]
-        ],
-        free.size,
+    sub, _ = blocks_optimum(
+        [ab for ab in blocks if ab[0].shape[0]],
+        last_basis=False,
+        held=(free, fixed, x.take(fixed)),
     )
+    x[free] = 0.0 if sub is None else sub
     return x
 
 
@@ -662,16 +659,20 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
             x = _solve_held(blocks, held if any_held else None, at_lb, lb, ub)
         else:
             x = _optimum(blocks, hierarchy.nv)
-        if not np.isfinite(x).all():
-            return None
         viol = None if g is None else g @ x
         if viol is not None:
             viol -= hg
         if (viol is None or viol.max() <= tol) and (
             box is None or ((lb - x).max() <= tol and (x - ub).max() <= tol)
         ):
+            # Within every hard row: x is finite (a NaN or inf makes some G x - h or
+            # bound gap NaN or inf, and max() carries it), unless there is no hard row.
+            if g is None and box is None and not np.isfinite(x).all():
+                return None
             p = x  # the whole step: the usual case, DAQP's working set was right
             break
+        if not np.isfinite(x).all():
+            return None
         # A primal active-set step from the feasible p toward x: stop at the first hard
         # row that blocks (it joins the active set).
         d = x - p
