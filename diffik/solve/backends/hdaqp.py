@@ -636,7 +636,8 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
         g = None
     if g is not None:
         on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
-        hard = (g[on_g], hg[on_g])
+        rows = on_g.nonzero()[0]
+        hard = (g.take(rows, axis=0), hg.take(rows))
     else:
         hard = (hierarchy.G[:0], hierarchy.h[:0])
     blocks = [hard]
@@ -696,7 +697,8 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
         p = p + step * d
         if kind == "g":
             on_g[j] = True
-            blocks[0] = (g[on_g], hg[on_g])
+            rows = on_g.nonzero()[0]
+            blocks[0] = (g.take(rows, axis=0), hg.take(rows))
         elif kind:
             (at_lb if kind == "lb" else at_ub)[j] = True
             held[j] = any_held = True

@@ -1,0 +1,267 @@
+"""hdaqp's polish (diffik.solve.backends.hdaqp.polish) against its contract, written out.
+
+:func:`_reference` below is the docstring of ``polish`` done the plain way, on an
+independent linear algebra: the working set read off the start point (box bounds, general
+rows and each level's inequality rows within ``ACTIVE_TOL``, the violated ones too), the
+held dofs as a first level of unit rows instead of eliminated columns, the recursion by the
+SVD projector (:func:`diffik.hqp.projector.task_priority`), the primal active-set steps
+(the first row that blocks joins), then the lexicographic comparison with DAQP's point.
+The polish must give the same answer to 1e-12, and None exactly where the reference does.
+
+Start points: DAQP's own answers (``exact=False``, the table's settings, and DAQP's
+``rho_soft`` 1e-6, whose bias the polish removes) on random hierarchies with a box,
+general rows and inequality rows in the levels, and on the captured Menagerie steps of
+``tests/data``; hand-made ones for several rounds and for the None of a worse answer.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+import diffik.solve.backends.hdaqp as hdaqp
+from diffik.hqp.problem import Hierarchy, Level
+from diffik.hqp.projector import task_priority
+from diffik.solve.registry import SOLVERS
+from tests.solve.test_hdaqp_exact import _load
+
+TABLE = SOLVERS["hdaqp"].settings
+#: Agreement of the polish with the reference [rad], times max(1, |dq|).
+SAME = 1e-12
+
+
+def _active(values: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """Rows ``values >= bound`` within ACTIVE_TOL (relative above 1): active or violated."""
+    return values >= bound - hdaqp.ACTIVE_TOL * np.maximum(1.0, np.abs(bound))
+
+
+def _value(lv: Level, x: np.ndarray) -> float:
+    """The level's residual norm ``sqrt(|A x - b|^2 + |max(C x - d, 0)|^2)``."""
+    r, s = lv.A @ x - lv.b, np.maximum(lv.C @ x - lv.d, 0.0)
+    return math.sqrt(float(r @ r) + float(s @ s))
+
+
+def _reference(h: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
+    """The polish's contract: the exact lexicographic optimum of the working set at ``dq``
+    (rows added as they block, never released), if feasible and no worse, else None."""
+    nv = h.nv
+    if h.box is not None:
+        lb, ub = h.box
+        general = np.zeros(0, dtype=int) if h.general is None else h.general
+        at_lb = np.abs(dq - lb) <= hdaqp.ACTIVE_TOL * np.maximum(1.0, np.abs(lb))
+        at_ub = np.abs(dq - ub) <= hdaqp.ACTIVE_TOL * np.maximum(1.0, np.abs(ub))
+    else:
+        lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+        general = np.arange(h.G.shape[0])
+        at_lb, at_ub = np.zeros(nv, dtype=bool), np.zeros(nv, dtype=bool)
+    g, hg = h.G[general], h.h[general]
+    on_g = _active(g @ dq, hg)
+    levels = []
+    for lv in h.levels:
+        on = _active(lv.C @ dq, lv.d)
+        levels.append((np.vstack([lv.A, lv.C[on]]), np.concatenate([lv.b, lv.d[on]])))
+
+    def infeasible(x: np.ndarray) -> bool:
+        over = np.concatenate([g @ x - hg, lb - x, x - ub])
+        return bool(over.size) and float(over.max()) > hdaqp.POLISH_FEASIBLE_TOL
+
+    p = dq
+    for _ in range(hdaqp.POLISH_ROUNDS):
+        held = at_lb | at_ub
+        unit = np.eye(nv)[held]
+        x, _ = task_priority(
+            [(unit, np.where(at_lb, lb, ub)[held]), (g[on_g], hg[on_g]), *levels], nv=nv
+        )
+        if not infeasible(x):
+            p = x
+            break
+        d = x - p
+        # The first row that blocks the step p -> x: general rows, then lower, then upper
+        # bounds, each in index order (a later one must block strictly earlier).
+        candidates = [
+            *(
+                ((hg[i] - g[i] @ p) / (g[i] @ d), "g", i)
+                for i in range(len(hg))
+                if not on_g[i] and g[i] @ d > 0
+            ),
+            *(((lb[i] - p[i]) / d[i], "lb", i) for i in range(nv) if not held[i] and d[i] < 0),
+            *(((ub[i] - p[i]) / d[i], "ub", i) for i in range(nv) if not held[i] and d[i] > 0),
+        ]
+        step, kind, j = 1.0, "", 0
+        for ratio, side, i in candidates:
+            if ratio < step:
+                step, kind, j = max(ratio, 0.0), side, i
+        if not kind:
+            return None
+        p = p + step * d
+        {"g": on_g, "lb": at_lb, "ub": at_ub}[kind][j] = True
+    else:
+        if infeasible(p):
+            return None
+    for lv in h.levels:
+        new, before = _value(lv, p), _value(lv, dq)
+        eps = hdaqp.POLISH_TIE * max(1.0, before)
+        if new > before + eps:
+            return None
+        if new < before - eps:
+            return p
+    return p
+
+
+def _check(h: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
+    """The polish and the reference agree: both None, or the same step to SAME."""
+    ours, ref = hdaqp.polish(h, dq), _reference(h, dq)
+    assert (ours is None) == (ref is None), (ours, ref)
+    if ours is not None and ref is not None:
+        scale = max(1.0, float(np.abs(ref).max()))
+        assert float(np.abs(ours - ref).max()) <= SAME * scale
+    return ours
+
+
+def _random(seed: int, box: bool, general: int, ineq: int) -> Hierarchy:
+    """A random 3-level hierarchy (nv 7 to 12): an underdetermined first level, level 2
+    with ``ineq`` inequality rows, a full-rank last level; a tight box (``box``) and
+    ``general`` general rows, all feasible at 0."""
+    rng = np.random.default_rng(seed)
+    nv = int(rng.integers(7, 13))
+    m1, m2 = int(rng.integers(2, 5)), int(rng.integers(1, 4))
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    levels = [
+        Level(rng.standard_normal((m1, nv)), rng.standard_normal(m1), empty_c, empty_d),
+        Level(
+            rng.standard_normal((m2, nv)),
+            rng.standard_normal(m2),
+            rng.standard_normal((ineq, nv)),
+            rng.uniform(-0.5, 0.2, ineq),
+        ),
+        Level(np.eye(nv), 0.1 * rng.standard_normal(nv), empty_c, empty_d),
+    ]
+    gen_g = rng.standard_normal((general, nv))
+    gen_h = rng.uniform(0.05, 0.5, general)
+    if not box:
+        return Hierarchy(levels, gen_g, gen_h, ("general",), (slice(0, general),), nv)
+    lb, ub = -rng.uniform(0.02, 0.3, nv), rng.uniform(0.02, 0.3, nv)
+    eye = np.eye(nv)
+    big_g = np.vstack([eye, -eye, gen_g])
+    big_h = np.concatenate([ub, -lb, gen_h])
+    rows = (slice(0, 2 * nv), slice(2 * nv, 2 * nv + general))
+    return Hierarchy(
+        levels,
+        big_g,
+        big_h,
+        ("box", "general"),
+        rows,
+        nv,
+        (lb, ub),
+        np.arange(2 * nv, 2 * nv + general),
+    )
+
+
+def _daqp(h: Hierarchy, **settings: Any) -> np.ndarray:
+    """DAQP's answer as is (no polish, no reduction)."""
+    return hdaqp.solve_hdaqp(h, reuse=False, reduce=False, exact=False, **{**TABLE, **settings})
+
+
+CASES = [(box, general, ineq) for box in (True, False) for general in (0, 3) for ineq in (0, 2)]
+
+
+@pytest.mark.parametrize(("box", "general", "ineq"), CASES)
+def test_polish_is_its_contract_on_random_hierarchies(box: bool, general: int, ineq: int) -> None:
+    """From DAQP's answers (the table's rho_soft and DAQP's 1e-6) on 12 random hierarchies
+    per shape: the same step or the same None as the reference; and the polish is used (a
+    step returned) on most of them, with bounds and rows active."""
+    if not box and not general:
+        general = 1  # no hard row at all: nothing can be active
+    returned, active = 0, 0
+    for seed in range(12):
+        h = _random(100 * seed + 10 * general + ineq + box, box, general, ineq)
+        for rho in (TABLE["rho_soft"], 1e-6):
+            dq = _daqp(h, rho_soft=rho)
+            out = _check(h, dq)
+            returned += out is not None
+            active += bool(np.any(_active(h.G @ dq, h.h)))
+    assert returned >= 18  # of 24
+    assert active >= 6
+
+
+@pytest.mark.parametrize("name", ["h1_bench_leak.npz", "g1_bench_flag3.npz"])
+def test_polish_is_its_contract_on_captured_steps(name: str) -> None:
+    """Menagerie's unitree_h1 and unitree_g1 steps of tests/data (a box and its general
+    rows): from DAQP's answers at rho_soft 1e-6 and 1e-7 the polish is the reference."""
+    h = _load(name)
+    for rho in (1e-6, 1e-7):
+        dq = _daqp(h, rho_soft=rho)
+        assert _check(h, dq) is not None
+
+
+def test_polish_takes_several_rounds_when_bounds_block(monkeypatch: pytest.MonkeyPatch) -> None:
+    """From 0 toward (2, 3) in the box [-1, 1]^2 (no row active at the start): round 1 is
+    blocked by the upper bound of dof 2 (ratio 1/3), round 2 by dof 1's; round 3 is the
+    optimum (1, 1), held on both bounds, better than the start for level 1."""
+    rounds: list[str] = []
+    for name in ("_solve_held", "_optimum"):  # the box's round, the general rows' round
+        real = getattr(hdaqp, name)
+
+        def counted(*args: Any, real: Any = real, name: str = name) -> Any:
+            rounds.append(name)
+            return real(*args)
+
+        monkeypatch.setattr(hdaqp, name, counted)
+    nv = 2
+    level = Level(np.eye(nv), np.array([2.0, 3.0]), np.zeros((0, nv)), np.zeros(0))
+    lb, ub = -np.ones(nv), np.ones(nv)
+    eye = np.eye(nv)
+    h = Hierarchy(
+        [level],
+        np.vstack([eye, -eye]),
+        np.concatenate([ub, -lb]),
+        ("box",),
+        (slice(0, 4),),
+        nv,
+        (lb, ub),
+        np.zeros(0, dtype=int),
+    )
+    out = _check(h, np.zeros(nv))
+    assert out is not None and rounds.count("_solve_held") == 3
+    np.testing.assert_allclose(out, [1.0, 1.0], atol=1e-15)
+    # The same problem without the box (the limits as general rows): the same rounds.
+    g = Hierarchy([level], h.G, h.h, ("rows",), (slice(0, 4),), nv)
+    rounds.clear()
+    out_g = _check(g, np.zeros(nv))
+    assert out_g is not None and rounds == ["_optimum"] * 3
+    np.testing.assert_allclose(out_g, [1.0, 1.0], atol=1e-15)
+
+
+def test_polish_returns_none_when_its_working_set_is_worse() -> None:
+    """Level 1's inequality x_1 <= 1 is within ACTIVE_TOL of active at the start (x_1 = 1 -
+    5e-10), so the polish holds it as x_1 = 1; level 2 asks exactly the start, which the
+    held row then misses by 5e-10 > POLISH_TIE: worse, None (keep the start); the same
+    with a box. From a start over the box the polished step is feasible and better."""
+    nv = 2
+    start = np.array([1.0 - 5e-10, 0.25])
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    levels = [
+        Level(np.zeros((0, nv)), np.zeros(0), np.array([[1.0, 0.0]]), np.array([1.0])),
+        Level(np.eye(nv), start.copy(), empty_c, empty_d),
+    ]
+    h = Hierarchy(levels, np.zeros((0, nv)), np.zeros(0), (), (), nv)
+    assert _check(h, start) is None
+    lb, ub = -np.ones(nv), np.ones(nv)
+    eye = np.eye(nv)
+    boxed = Hierarchy(
+        levels,
+        np.vstack([eye, -eye]),
+        np.concatenate([ub, -lb]),
+        ("box",),
+        (slice(0, 4),),
+        nv,
+        (lb, ub),
+        np.zeros(0, dtype=int),
+    )
+    assert _check(boxed, start) is None
+    out = _check(boxed, np.array([3.0, 0.0]))
+    assert out is not None
+    np.testing.assert_allclose(out, [1.0, 0.25], atol=1e-15)
