@@ -419,9 +419,10 @@ def _refine(
     if len(lay.breaks) == 1 and lay.f is not None and worst <= POLISH_FEASIBLE_TOL:
         return dq  # a plain QP: DAQP's optimum carries no soft levels' bias
     if worst <= ACTIVE_TOL:
-        if worst <= POLISH_FEASIBLE_TOL and _met_above_last(hierarchy, dq):
+        values: list[float] = []
+        if worst <= POLISH_FEASIBLE_TOL and _met_above_last(hierarchy, dq, values):
             return dq
-        better = polish(hierarchy, dq)
+        better = polish(hierarchy, dq, values)
         if better is not None:
             return better
         if worst <= POLISH_FEASIBLE_TOL:
@@ -433,8 +434,9 @@ def _refine(
         x_def, flag_def = _solve_cold(lay, {**settings, "rho_soft": DAQP_RHO_SOFT})
         if flag_def in SUCCESS:
             dq = np.array(x_def[: hierarchy.nv], dtype=float)
-    if not _met_above_last(hierarchy, dq):
-        better = polish(hierarchy, dq)
+    values = []
+    if not _met_above_last(hierarchy, dq, values):
+        better = polish(hierarchy, dq, values)
         if better is not None:
             return better
     return dq
@@ -510,9 +512,12 @@ POLISH_TIE = 1e-11
 MET_TOL = 1e-10
 
 
-def _met_above_last(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
+def _met_above_last(
+    hierarchy: Hierarchy, dq: np.ndarray, values: list[float] | None = None
+) -> bool:
     """Whether every level but the last (a single level: that one) is met at ``dq`` (to
-    :data:`MET_TOL`).
+    :data:`MET_TOL`); ``values`` (a list) gets the squared residual (:func:`_level_value`)
+    of each level looked at, in order (what :func:`polish` compares with).
 
     Then no soft level trades its residual against a lower one (the bias the polish
     removes): DAQP's answer is exact up to its tolerances, the polish is skipped. The
@@ -533,6 +538,8 @@ def _met_above_last(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
             np.maximum(c, 0.0, out=c)
             total += float(c @ c)
             scale += float(lv.d @ lv.d)
+        if values is not None:
+            values.append(total)
         if total > MET_TOL * MET_TOL * max(1.0, scale):
             return False
     return True
@@ -597,7 +604,9 @@ def _solve_held(
     return x
 
 
-def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
+def polish(
+    hierarchy: Hierarchy, dq: np.ndarray, values: list[float] | None = None
+) -> np.ndarray | None:
     """The exact lexicographic optimum from DAQP's answer ``dq`` on, or None.
 
     DAQP meets the soft levels only up to a bias of about ``rho_soft |grad|`` (module
@@ -612,6 +621,21 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     the row that blocks joins the active set and the levels are solved again, at most
     :data:`POLISH_ROUNDS` times. Rows are never released, so a working set DAQP got
     wrong in the other direction is kept (then the answer is still no worse than DAQP's).
+
+    **Cost.** Each round is one pass of the closed form's recursion on ``(A, b)`` blocks
+    (:func:`~diffik.solve.backends.closed_form.blocks_optimum`: no ``Level`` or
+    ``Hierarchy`` built, the held dofs' columns taken only for the levels it reaches, none
+    after the freedom is used up); the residuals of ``dq`` that :func:`_met_above_last`
+    computed are not computed again. Measured against the previous implementation, in one
+    process on steps captured at its calls: arm7 (benchmarks/step_time.py, a held dof)
+    1.6-1.75x, unitree_h1 and unitree_g1 reduced problems 1.2-1.3x; the rest is LAPACK's
+    factorizations and numpy's per-call overhead (see the report of issue 11).
+
+    Args:
+        hierarchy: the problem.
+        dq: (nv,) DAQP's answer.
+        values: the squared residuals (:func:`_level_value`) of the first levels at ``dq``
+            if already computed (:func:`_met_above_last`), else None.
 
     Returns:
         (nv,) the polished step if it satisfies every hard row to
@@ -709,8 +733,10 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
             return None
         if box is not None and float(np.max(np.maximum(lb - p, p - ub))) > tol:
             return None
-    for lv in hierarchy.levels:  # level by level: the first that differs decides
-        new, before = math.sqrt(_level_value(lv, p)), math.sqrt(_level_value(lv, dq))
+    known = () if values is None else values
+    for k, lv in enumerate(hierarchy.levels):  # level by level: the first that differs decides
+        before = math.sqrt(known[k] if k < len(known) else _level_value(lv, dq))
+        new = math.sqrt(_level_value(lv, p))
         eps = POLISH_TIE * max(1.0, before)
         if new > before + eps:
             return None
