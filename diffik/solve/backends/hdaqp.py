@@ -569,9 +569,8 @@ def _level_value(lv: Level, dq: np.ndarray) -> float:
 
 
 def _optimum(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> np.ndarray:
-    """The closed form's step of equality blocks ``(A, b)`` (highest priority first, none
-    empty after the first): the null-space recursion, then the minimum norm (zeros when
-    no block has rows)."""
+    """The closed form's step of equality blocks ``(A, b)``, highest priority first: the
+    null-space recursion, then the minimum norm (zeros when no block has rows)."""
     sub, _ = blocks_optimum(blocks, last_basis=False)
     return np.zeros(nv) if sub is None else sub
 
@@ -644,19 +643,20 @@ def polish(
         the better), else None (keep ``dq``).
     """
     box = hierarchy.box
-    g, hg = hierarchy.G, hierarchy.h
+    g: np.ndarray | None = hierarchy.G  # the general rows (None: none)
+    hg = hierarchy.h
     if box is not None:
         lb, ub = box
         general = hierarchy.general  # as hdaqp_layout.fill: None, no general rows
         if general is not None and general.size:
-            g, hg = g[general], hg[general]
+            g, hg = hierarchy.G[general], hg[general]
         else:
             g = None
         at_lb = np.abs(dq - lb) <= ACTIVE_TOL * np.maximum(1.0, np.abs(lb))
         at_ub = np.abs(dq - ub) <= ACTIVE_TOL * np.maximum(1.0, np.abs(ub))
         held = at_lb | at_ub
         any_held = bool(held.nonzero()[0].size)
-    elif not g.shape[0]:
+    elif not hierarchy.G.shape[0]:
         g = None
     if g is not None:
         on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
@@ -719,7 +719,7 @@ def polish(
                 if float(r[k]) < step:
                     step, kind, j = max(float(r[k]), 0.0), side, k
         p = p + step * d
-        if kind == "g":
+        if kind == "g" and g is not None:
             on_g[j] = True
             rows = on_g.nonzero()[0]
             blocks[0] = (g.take(rows, axis=0), hg.take(rows))
