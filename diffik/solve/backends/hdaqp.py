@@ -626,9 +626,13 @@ def polish(
     ``Hierarchy`` built, the held dofs' columns taken only for the levels it reaches, none
     after the freedom is used up); the residuals of ``dq`` that :func:`_met_above_last`
     computed are not computed again. Measured against the previous implementation, in one
-    process on steps captured at its calls: arm7 (benchmarks/step_time.py, a held dof)
-    1.6-1.75x, unitree_h1 and unitree_g1 reduced problems 1.2-1.3x; the rest is LAPACK's
-    factorizations and numpy's per-call overhead (see the report of issue 11).
+    process, interleaved, on the steps captured at its calls (``_met_above_last`` and the
+    polish, as :func:`_refine` calls them): arm7 (benchmarks/step_time.py, one dof held)
+    118 against 71 us; arm7 with pose, posture and damping 94 against 65 us; the reduced
+    problems of Menagerie's unitree_h1 and unitree_g1 toward random hand goals 121 against
+    96 and 161 against 134 us. What is left is mostly LAPACK's factorizations (on G1 the
+    pivoted QR and its condition estimate of the 24 active rows in 28 dims, then an SVD)
+    and numpy's per-call overhead, about 0.5 us for each of the few dozen small operations.
 
     Args:
         hierarchy: the problem.
