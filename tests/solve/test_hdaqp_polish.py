@@ -172,10 +172,11 @@ CASES = [(box, general, ineq) for box in (True, False) for general in (0, 3) for
 def test_polish_is_its_contract_on_random_hierarchies(box: bool, general: int, ineq: int) -> None:
     """From DAQP's answers (the table's rho_soft and DAQP's 1e-6) on 12 random hierarchies
     per shape: the same step or the same None as the reference; and the polish is used (a
-    step returned) on most of them, with bounds and rows active."""
+    step returned) on most of them, with hard rows active and level 2's inequality rows
+    active or violated (so held as equalities)."""
     if not box and not general:
         general = 1  # no hard row at all: nothing can be active
-    returned, active = 0, 0
+    returned, active, held_ineq = 0, 0, 0
     for seed in range(12):
         h = _random(100 * seed + 10 * general + ineq + box, box, general, ineq)
         for rho in (TABLE["rho_soft"], 1e-6):
@@ -183,8 +184,10 @@ def test_polish_is_its_contract_on_random_hierarchies(box: bool, general: int, i
             out = _check(h, dq)
             returned += out is not None
             active += bool(np.any(_active(h.G @ dq, h.h)))
+            held_ineq += bool(np.any(_active(h.levels[1].C @ dq, h.levels[1].d)))
     assert returned >= 18  # of 24
     assert active >= 6
+    assert held_ineq >= (12 if ineq else 0)  # level 2's inequality rows held (16 to 22)
 
 
 @pytest.mark.parametrize("name", ["h1_bench_leak.npz", "g1_bench_flag3.npz"])
