@@ -104,8 +104,10 @@ zero) and an orthonormal basis (nv, r) of the freedom they leave (None: all of i
 #: many calls with the same ``memo`` go straight to the SVD before the QR is tried again.
 QR_RETRY = 16
 
+Memo = dict[Any, int]
 
-def _skip(memo: dict[Any, int] | None, key: Any) -> bool:
+
+def _skip(memo: Memo | None, key: Any) -> bool:
     """Whether the fast path of ``key`` failed within the last :data:`QR_RETRY` calls
     (then count this call down)."""
     if memo is None:
@@ -121,7 +123,7 @@ def leading_optimum(
     levels: Sequence[Level],
     damping: float = 0.0,
     last_basis: bool = True,
-    memo: dict[Any, int] | None = None,
+    memo: Memo | None = None,
 ) -> State:
     r"""``(dq, Z)`` after the equality rows of ``levels``: the recursion of the module notes.
 
@@ -130,7 +132,8 @@ def leading_optimum(
     freedom they leave (``None``: all of it; ``r`` may be 0), so their optima are exactly
     ``dq + Z z``, with ``dq`` orthogonal to ``Z``. ``last_basis=False``: no basis after the
     last level (``Z`` is None then: what :func:`solve_closed_form` needs). Inequality rows
-    are not looked at (the caller refuses or skips them).
+    are not looked at (the caller refuses or skips them). :func:`blocks_optimum` on the
+    levels' ``(A, b)``.
 
     **Stacked levels.** Undamped, the leading levels whose rows together are no more than
     ``nv`` are first factored as one block: when that block has full row rank (proved by
@@ -146,30 +149,70 @@ def leading_optimum(
     straight to the level-by-level SVD: the same answer (the SVD is what decides), without
     the QR's cost (17 and 15 us there).
     """
+    return blocks_optimum([(lv.A, lv.b) for lv in levels], damping, last_basis, memo=memo)
+
+
+Block = tuple[np.ndarray, np.ndarray]
+"""One level's equality rows ``(A, b)``: (m, nv) and (m,)."""
+
+
+def blocks_optimum(
+    blocks: Sequence[Block],
+    damping: float = 0.0,
+    last_basis: bool = True,
+    held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    memo: Memo | None = None,
+) -> State:
+    """:func:`leading_optimum` of equality blocks ``(A, b)``, highest priority first (no
+    :class:`~diffik.hqp.problem.Level` needed: what the hdaqp polish solves each round).
+
+    ``held``: ``(free, fixed, value)``, the dofs ``fixed`` held at ``value``: the blocks
+    are solved on the ``free`` dofs' columns, the held dofs' part moved to the right-hand
+    sides (``a[:, free]``, ``b - a[:, fixed] value``), and ``dq`` and ``Z`` are over the
+    free dofs. Once no freedom is left the later blocks cannot move ``dq``: they are not
+    looked at (nor, with ``held``, their columns taken). ``memo``: as
+    :func:`leading_optimum`'s."""
+    count = len(blocks)
+    taken: list[Block | None] = [None] * count
+
+    def block(k: int) -> Block:
+        got = taken[k]
+        if got is None:
+            a, b = blocks[k]
+            if held is not None:
+                free, fixed, value = held
+                a, b = a.take(free, axis=1), b - a.take(fixed, axis=1) @ value
+            got = taken[k] = (a, b)
+        return got
+
     state: State = (None, None)
     lam2 = damping * damping
     start = 0
-    if not lam2 and len(levels) > 1:
-        nv = levels[0].A.shape[1]
-        rows, count = 0, 0
-        for lv in levels:
-            if rows + lv.A.shape[0] > nv:
+    if not lam2 and count > 1:
+        nv = blocks[0][0].shape[1] if held is None else held[0].size
+        rows, stack = 0, 0
+        for a, _ in blocks:
+            if rows + a.shape[0] > nv:
                 break
-            rows += lv.A.shape[0]
-            count += 1
-        if count > 1 and rows and not _skip(memo, ("stack", count)):
-            a = np.concatenate([lv.A for lv in levels[:count]])
-            b = np.concatenate([lv.b for lv in levels[:count]])
-            block = full_row_rank_step(a, b, last_basis or count < len(levels))
-            if block is not None:
-                state, start = block, count
+            rows += a.shape[0]
+            stack += 1
+        if stack > 1 and rows and not _skip(memo, ("stack", stack)):
+            a = np.concatenate([block(k)[0] for k in range(stack)])
+            b = np.concatenate([block(k)[1] for k in range(stack)])
+            found = full_row_rank_step(a, b, last_basis or stack < count)
+            if found is not None:
+                state, start = found, stack
             elif memo is not None:
-                memo[("stack", count)] = QR_RETRY
-    last = len(levels) - 1
-    for k in range(start, len(levels)):
+                memo[("stack", stack)] = QR_RETRY
+    last = count - 1
+    for k in range(start, count):
+        basis = state[1]
+        if basis is not None and not basis.shape[1]:  # no freedom left
+            return state[0], (basis if last_basis else None)
+        a, b = block(k)
         key = ("qr", k)
         qr = not _skip(memo, key)
-        state, proved = _level_state(levels[k], state, lam2, last_basis or k < last, qr)
+        state, proved = _block_state(a, b, state, lam2, last_basis or k < last, qr)
         if qr and proved is False and memo is not None:
             memo[key] = QR_RETRY
     return state
@@ -178,36 +221,43 @@ def leading_optimum(
 def level_state(lv: Level, state: State, lam2: float = 0.0, basis_after: bool = True) -> State:
     """One level of the recursion from ``state`` (:data:`State`); ``lam2`` the squared
     damping; ``basis_after=False``: no basis after it (None)."""
-    return _level_state(lv, state, lam2, basis_after, True)[0]
+    return block_state(lv.A, lv.b, state, lam2, basis_after)
 
 
-def _level_state(
-    lv: Level, state: State, lam2: float, basis_after: bool, qr: bool
+def block_state(
+    a: np.ndarray, b: np.ndarray, state: State, lam2: float = 0.0, basis_after: bool = True
+) -> State:
+    """:func:`level_state` of the equality rows ``a dq = b``."""
+    return _block_state(a, b, state, lam2, basis_after, True)[0]
+
+
+def _block_state(
+    a: np.ndarray, b: np.ndarray, state: State, lam2: float, basis_after: bool, qr: bool
 ) -> tuple[State, bool | None]:
-    """:func:`level_state`, and whether a QR was tried and proved the rank (None: none
-    was tried); ``qr=False``: the SVD without trying."""
+    """:func:`block_state`, and whether a QR was tried and proved the rank (None: none was
+    tried); ``qr=False``: the SVD without trying."""
     dq, basis = state
-    a = lv.A
     if not a.shape[0]:
         return (dq, (basis if basis_after else None)), None
     if basis is None:
         x = a
-    elif basis.shape[1] == 1:
-        # One free direction z left: X = A_k z is a column, X^# = X^T / (|X|^2 + l^2),
-        # its one singular value |X| (kept above the same cut as below). No SVD needed.
-        col = (a @ basis)[:, 0]
-        g = float(col @ col)
-        if math.sqrt(g) > RCOND * max(math.sqrt(g), math.sqrt(float(np.vdot(a, a)))):
-            res = lv.b if dq is None else lv.b - a @ dq
-            step = basis[:, 0] * (float(col @ res) / (g + lam2))
-            dq = step if dq is None else dq + step
-            basis = basis[:, :0]
-        return (dq, (basis if basis_after else None)), None
-    elif basis.shape[1]:
-        x = a @ basis
     else:
-        return (dq, (basis if basis_after else None)), None
-    res = lv.b if dq is None else lv.b - a @ dq
+        r = basis.shape[1]
+        if r == 1:
+            # One free direction z left: X = A_k z is a column, X^# = X^T / (|X|^2 + l^2),
+            # its one singular value |X| (kept above the same cut as below). No SVD needed.
+            col = (a @ basis)[:, 0]
+            g = float(col @ col)
+            if math.sqrt(g) > RCOND * max(math.sqrt(g), math.sqrt(float(np.vdot(a, a)))):
+                res = b if dq is None else b - a @ dq
+                step = basis[:, 0] * (float(col @ res) / (g + lam2))
+                dq = step if dq is None else dq + step
+                basis = basis[:, :0]
+            return (dq, (basis if basis_after else None)), None
+        if not r:
+            return (dq, (basis if basis_after else None)), None
+        x = a @ basis
+    res = b if dq is None else b - a @ dq
     norm_a = None if basis is None else math.sqrt(float(np.vdot(a, a)))
     y, null, proved = level_step(x, res, norm_a, lam2, basis_after, qr)
     if y is not None:

@@ -101,7 +101,7 @@ from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
 from ..registry import register
-from .closed_form import leading_optimum, level_state, solve_closed_form
+from .closed_form import blocks_optimum, leading_optimum, level_state
 from .hdaqp_layout import Layout, fill
 from .hdaqp_reduce import (
     equality_prefix,
@@ -432,9 +432,10 @@ def _refine(
     if len(lay.breaks) == 1 and lay.f is not None and worst <= POLISH_FEASIBLE_TOL:
         return dq  # a plain QP: DAQP's optimum carries no soft levels' bias
     if worst <= ACTIVE_TOL:
-        if worst <= POLISH_FEASIBLE_TOL and _met_above_last(hierarchy, dq):
+        values: list[float] = []
+        if worst <= POLISH_FEASIBLE_TOL and _met_above_last(hierarchy, dq, values):
             return dq
-        better = polish(hierarchy, dq)
+        better = polish(hierarchy, dq, values)
         if better is not None:
             return better
         if worst <= POLISH_FEASIBLE_TOL:
@@ -446,8 +447,9 @@ def _refine(
         x_def, flag_def = _solve_cold(lay, {**settings, "rho_soft": DAQP_RHO_SOFT})
         if flag_def in SUCCESS:
             dq = np.array(x_def[: hierarchy.nv], dtype=float)
-    if not _met_above_last(hierarchy, dq):
-        better = polish(hierarchy, dq)
+    values = []
+    if not _met_above_last(hierarchy, dq, values):
+        better = polish(hierarchy, dq, values)
         if better is not None:
             return better
     return dq
@@ -523,9 +525,12 @@ POLISH_TIE = 1e-11
 MET_TOL = 1e-10
 
 
-def _met_above_last(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
+def _met_above_last(
+    hierarchy: Hierarchy, dq: np.ndarray, values: list[float] | None = None
+) -> bool:
     """Whether every level but the last (a single level: that one) is met at ``dq`` (to
-    :data:`MET_TOL`).
+    :data:`MET_TOL`); ``values`` (a list) gets the squared residual (:func:`_level_value`)
+    of each level looked at, in order (what :func:`polish` compares with).
 
     Then no soft level trades its residual against a lower one (the bias the polish
     removes): DAQP's answer is exact up to its tolerances, the polish is skipped. The
@@ -546,6 +551,8 @@ def _met_above_last(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
             np.maximum(c, 0.0, out=c)
             total += float(c @ c)
             scale += float(lv.d @ lv.d)
+        if values is not None:
+            values.append(total)
         if total > MET_TOL * MET_TOL * max(1.0, scale):
             return False
     return True
@@ -577,51 +584,50 @@ def _level_value(lv: Level, dq: np.ndarray) -> float:
     r -= lv.b
     if not lv.C.shape[0]:  # no inequality rows: |max(...)|^2 is 0.0, adding it changes nothing
         return float(r @ r)
-    s = np.maximum(lv.C @ dq - lv.d, 0.0)
+    s = lv.C @ dq
+    s -= lv.d
+    np.maximum(s, 0.0, out=s)
     return float(r @ r + s @ s)
 
 
-def _equalities(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> Hierarchy:
-    """Equality blocks ``(A, b)``, highest priority first, as a hierarchy without hard rows
-    (what the closed form solves: the null-space recursion, then the minimum norm)."""
-    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
-    levels = [Level(a, b, empty_c, empty_d, ()) for a, b in blocks]
-    return Hierarchy(levels, np.zeros((0, nv)), np.zeros(0), (), (), nv)
+def _optimum(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> np.ndarray:
+    """The closed form's step of equality blocks ``(A, b)``, highest priority first: the
+    null-space recursion, then the minimum norm (zeros when no block has rows)."""
+    sub, _ = blocks_optimum(blocks, last_basis=False)
+    return np.zeros(nv) if sub is None else sub
 
 
-def _solve_on_free(
-    levels: list[tuple[np.ndarray, np.ndarray]],
-    hard_a: np.ndarray,
-    hard_b: np.ndarray,
+def _solve_held(
+    blocks: list[tuple[np.ndarray, np.ndarray]],
+    held: np.ndarray | None,
     at_lb: np.ndarray,
-    at_ub: np.ndarray,
     lb: np.ndarray,
     ub: np.ndarray,
 ) -> np.ndarray:
-    """The levels (after the active general rows ``hard_a dq = hard_b``) by the closed
-    form with the dofs at a bound held there: on the free dofs' columns only, the held
-    dofs' part moved to the right-hand sides (the same optimum as unit rows for them in
-    the first level, without their rows)."""
-    held = at_lb | at_ub
+    """The blocks (the active general rows first, then the levels) by the closed form with
+    the dofs ``held`` at a bound (``at_lb``: the lower one, else the upper) kept there: on
+    the free dofs' columns only, the held dofs' part moved to the right-hand sides (the
+    same optimum as unit rows for them in a first level, without their rows); ``held``
+    None: no dof held."""
+    if held is None:
+        return _optimum([ab for ab in blocks if ab[0].shape[0]], lb.size)
     x = np.where(at_lb, lb, ub)
-    free = np.flatnonzero(~held)
+    free = (~held).nonzero()[0]
     if not free.size:
         return x
-    if free.size == x.size:
-        blocks = [(hard_a, hard_b), *levels]
-    else:
-        fixed = np.flatnonzero(held)
-        value = x[fixed]
-        blocks = [(a[:, free], b - a[:, fixed] @ value) for a, b in [(hard_a, hard_b), *levels]]
-    empty_c, empty_d = np.zeros((0, free.size)), np.zeros(0)
-    sub, _ = leading_optimum(
-        [Level(a, b, empty_c, empty_d, ()) for a, b in blocks if a.shape[0]], last_basis=False
+    fixed = held.nonzero()[0]
+    sub, _ = blocks_optimum(
+        [ab for ab in blocks if ab[0].shape[0]],
+        last_basis=False,
+        held=(free, fixed, x.take(fixed)),
     )
     x[free] = 0.0 if sub is None else sub
     return x
 
 
-def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
+def polish(
+    hierarchy: Hierarchy, dq: np.ndarray, values: list[float] | None = None
+) -> np.ndarray | None:
     """The exact lexicographic optimum from DAQP's answer ``dq`` on, or None.
 
     DAQP meets the soft levels only up to a bias of about ``rho_soft |grad|`` (module
@@ -637,84 +643,126 @@ def polish(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     :data:`POLISH_ROUNDS` times. Rows are never released, so a working set DAQP got
     wrong in the other direction is kept (then the answer is still no worse than DAQP's).
 
+    **Cost.** Each round is one pass of the closed form's recursion on ``(A, b)`` blocks
+    (:func:`~diffik.solve.backends.closed_form.blocks_optimum`: no ``Level`` or
+    ``Hierarchy`` built, the held dofs' columns taken only for the levels it reaches, none
+    after the freedom is used up); the residuals of ``dq`` that :func:`_met_above_last`
+    computed are not computed again. Measured against the previous implementation, in one
+    process, interleaved, on the steps captured at its calls (``_met_above_last`` and the
+    polish, as :func:`_refine` calls them): arm7 (benchmarks/step_time.py, one dof held)
+    118 against 71 us; arm7 with pose, posture and damping 94 against 65 us; the reduced
+    problems of Menagerie's unitree_h1 and unitree_g1 toward random hand goals 121 against
+    96 and 161 against 134 us. What is left is mostly LAPACK's factorizations (on G1 the
+    pivoted QR and its condition estimate of the 24 active rows in 28 dims, then an SVD)
+    and numpy's per-call overhead, about 0.5 us for each of the few dozen small operations.
+
+    Args:
+        hierarchy: the problem.
+        dq: (nv,) DAQP's answer.
+        values: the squared residuals (:func:`_level_value`) of the first levels at ``dq``
+            if already computed (:func:`_met_above_last`), else None.
+
     Returns:
         (nv,) the polished step if it satisfies every hard row to
         :data:`POLISH_FEASIBLE_TOL` and is lexicographically no worse than ``dq`` (the
         first level whose residual norm differs by more than :data:`POLISH_TIE` must be
         the better), else None (keep ``dq``).
     """
-    nv = hierarchy.nv
-    if hierarchy.box is not None:
-        lb, ub = hierarchy.box
+    box = hierarchy.box
+    g: np.ndarray | None = hierarchy.G  # the general rows (None: none)
+    hg = hierarchy.h
+    if box is not None:
+        lb, ub = box
         general = hierarchy.general  # as hdaqp_layout.fill: None, no general rows
-        if general is None:
-            general = np.zeros(0, dtype=int)
-        g, hg = hierarchy.G[general], hierarchy.h[general]
+        if general is not None and general.size:
+            g, hg = hierarchy.G[general], hg[general]
+        else:
+            g = None
         at_lb = np.abs(dq - lb) <= ACTIVE_TOL * np.maximum(1.0, np.abs(lb))
         at_ub = np.abs(dq - ub) <= ACTIVE_TOL * np.maximum(1.0, np.abs(ub))
+        held = at_lb | at_ub
+        any_held = bool(held.nonzero()[0].size)
+    elif not hierarchy.G.shape[0]:
+        g = None
+    if g is not None:
+        on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
+        rows = on_g.nonzero()[0]
+        hard = (g.take(rows, axis=0), hg.take(rows))
     else:
-        g, hg = hierarchy.G, hierarchy.h
-    on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
-    levels = []
+        hard = (hierarchy.G[:0], hierarchy.h[:0])
+    blocks = [hard]
     for lv in hierarchy.levels:
         a, b = lv.A, lv.b
         if lv.C.shape[0]:
             on = lv.C @ dq >= lv.d - ACTIVE_TOL * np.maximum(1.0, np.abs(lv.d))
             if on.any():
                 a, b = np.vstack([a, lv.C[on]]), np.concatenate([b, lv.d[on]])
-        levels.append((a, b))
-    box = hierarchy.box is not None
+        blocks.append((a, b))
+    if box is None:  # the closed form's levels: up to the last with rows
+        last = len(blocks)
+        while last > 1 and not blocks[last - 1][0].shape[0]:
+            last -= 1
+        del blocks[last:]
+    tol = POLISH_FEASIBLE_TOL
     p = dq
     for _ in range(POLISH_ROUNDS):
-        if box:
-            x = _solve_on_free(levels, g[on_g], hg[on_g], at_lb, at_ub, lb, ub)
+        if box is not None:
+            x = _solve_held(blocks, held if any_held else None, at_lb, lb, ub)
         else:
-            x = solve_closed_form(_equalities([(g[on_g], hg[on_g]), *levels], nv))
-        if not np.all(np.isfinite(x)):
-            return None
-        tol = POLISH_FEASIBLE_TOL
-        if (not g.shape[0] or float(np.max(g @ x - hg)) <= tol) and (
-            not box or float(np.max(np.maximum(lb - x, x - ub))) <= tol
+            x = _optimum(blocks, hierarchy.nv)
+        viol = None if g is None else g @ x
+        if viol is not None:
+            viol -= hg
+        if (viol is None or viol.max() <= tol) and (
+            box is None or ((lb - x).max() <= tol and (x - ub).max() <= tol)
         ):
+            # Within every hard row: x is finite (a NaN or inf makes some G x - h or
+            # bound gap NaN or inf, and max() carries it), unless there is no hard row.
+            if g is None and box is None and not np.isfinite(x).all():
+                return None
             p = x  # the whole step: the usual case, DAQP's working set was right
             break
+        if not np.isfinite(x).all():
+            return None
         # A primal active-set step from the feasible p toward x: stop at the first hard
         # row that blocks (it joins the active set).
         d = x - p
-        step, block = 1.0, ("", 0)
-        if g.shape[0]:
+        step, kind, j = 1.0, "", 0
+        if g is not None:
             gd = g @ d
             with np.errstate(divide="ignore", invalid="ignore"):
                 ratio = np.where(~on_g & (gd > 0.0), (hg - g @ p) / gd, np.inf)
-            j = int(ratio.argmin())
-            if float(ratio[j]) < step:
-                step, block = max(float(ratio[j]), 0.0), ("g", j)
-        if box:
-            free = ~(at_lb | at_ub)
+            k = int(ratio.argmin())
+            if float(ratio[k]) < step:
+                step, kind, j = max(float(ratio[k]), 0.0), "g", k
+        if box is not None:
+            free = ~held
             with np.errstate(divide="ignore", invalid="ignore"):
                 lo = np.where(free & (d < 0.0), (lb - p) / d, np.inf)
                 hi = np.where(free & (d > 0.0), (ub - p) / d, np.inf)
-            for kind, r in (("lb", lo), ("ub", hi)):
-                j = int(r.argmin())
-                if float(r[j]) < step:
-                    step, block = max(float(r[j]), 0.0), (kind, j)
+            for side, r in (("lb", lo), ("ub", hi)):
+                k = int(r.argmin())
+                if float(r[k]) < step:
+                    step, kind, j = max(float(r[k]), 0.0), side, k
         p = p + step * d
-        kind, j = block
-        if kind == "g":
+        if kind == "g" and g is not None:
             on_g[j] = True
-        elif kind == "lb":
-            at_lb[j] = True
-        elif kind == "ub":
-            at_ub[j] = True
+            rows = on_g.nonzero()[0]
+            blocks[0] = (g.take(rows, axis=0), hg.take(rows))
+        elif kind:
+            (at_lb if kind == "lb" else at_ub)[j] = True
+            held[j] = any_held = True
         else:  # no row blocks, yet x is infeasible (rounding): keep DAQP's
             return None
     else:
-        if g.shape[0] and float(np.max(g @ p - hg)) > POLISH_FEASIBLE_TOL:
+        if g is not None and float(np.max(g @ p - hg)) > tol:
             return None
-        if box and float(np.max(np.maximum(lb - p, p - ub))) > POLISH_FEASIBLE_TOL:
+        if box is not None and float(np.max(np.maximum(lb - p, p - ub))) > tol:
             return None
-    for lv in hierarchy.levels:  # level by level: the first that differs decides
-        new, before = math.sqrt(_level_value(lv, p)), math.sqrt(_level_value(lv, dq))
+    known = () if values is None else values
+    for k, lv in enumerate(hierarchy.levels):  # level by level: the first that differs decides
+        before = math.sqrt(known[k] if k < len(known) else _level_value(lv, dq))
+        new = math.sqrt(_level_value(lv, p))
         eps = POLISH_TIE * max(1.0, before)
         if new > before + eps:
             return None
