@@ -75,15 +75,20 @@ def test_g1_bench_flag3_step_is_solved() -> None:
 
 def test_the_g1_bench_step_fails_without_the_retry(monkeypatch: pytest.MonkeyPatch) -> None:
     """With the rho_soft retries made no-ops the whole hierarchy's flag 3 is named, never a
-    silent answer; the default solver then answers through its backup, and says so. The
-    reduction (the default) never meets the flag here: the feet and CoM eliminated, DAQP
-    solves the rest (diffik.solve.backends.hdaqp_reduce)."""
+    silent answer; the default solver then answers through its backup, and says so. A
+    kept hierarchy's reduction never meets the flag here: the feet and CoM eliminated,
+    DAQP solves the rest (diffik.solve.backends.hdaqp_reduce)."""
     h = _load("g1_bench_flag3.npz")
     monkeypatch.setattr(hdaqp, "RETRY_RHO_SOFTS", ())
     with pytest.raises(diffik.SolverFailure, match=r"DAQP exit flag 3 \(DAQP_EXIT_CONSTRAINED"):
         hdaqp.solve_hdaqp(h, reuse=False, reduce=False, **SOLVERS["hdaqp"].settings)
     sol = diffik.solve_hierarchy(h, reduce=False)
     assert sol.fallback == "solver:daqp" and sol.backend == "cascade"
+    # A one-off hierarchy: the closed form's step and the posture alone miss the limits,
+    # then the whole hierarchy (flag 3 again); a kept one (an IKSolver's) also tries the
+    # feet and CoM eliminated, which DAQP solves.
+    assert diffik.solve_hierarchy(h).fallback == "solver:daqp"
+    h.workspace = {}
     sol = diffik.solve_hierarchy(h)
     assert sol.fallback is None and sol.backend == "hdaqp"
     _check_against_quadprog(h, sol.dq)

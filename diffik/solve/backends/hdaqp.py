@@ -266,10 +266,13 @@ def _solve_reduced(
                 remember(hierarchy, next_guess(hierarchy, top, p, worst))
                 return top
     found = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
-    if found is None and depth > 1:
+    if found is None and depth > 1 and hierarchy.workspace is not None:
         # The guessed levels' optima miss the hard rows now: once more with one level
         # fewer eliminated (a humanoid's hands blocked by the limits, the feet and CoM
-        # still met) before the whole hierarchy.
+        # still met) before the whole hierarchy. A one-off hierarchy (a functional call,
+        # no last step to guess from) goes to the whole hierarchy at once: on Menagerie's
+        # aloha, whose first gripper is often held back by the velocity limit, the
+        # attempts that fail cost more than the ones that succeed save.
         depth -= 1
         x0, basis = leading_optimum(levels[:depth], memo=_memo(hierarchy))
         found = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
