@@ -281,3 +281,52 @@ def test_next_guess_counts_the_levels_met() -> None:
     assert next_guess(h, x2, 0, -np.inf) == 3  # levels 1 and 2 met, nothing active: all
     assert next_guess(h, x2, 0, 0.0) == 2  # a hard row active: the last level stays
     assert next_guess(h, np.zeros(6), 0, -np.inf) == 0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_a_kept_hierarchy_stays_lexicographic_through_its_guesses(seed: int) -> None:
+    """Random two-level box problems (nv 4; level 1 two rows, rank-deficient for odd seeds;
+    level 2 four rows) solved in sequence on one kept hierarchy, each a small change of the
+    last, so every guess of the reduction is exercised (met, missed, closed form): every
+    answer within 1e-8 of the exhaustive reference, level by level, and inside the box to
+    DAQP's primal tolerance (the table's 1e-10: a warm whole solve may end 3.7e-11 over a
+    bound, which its polish cannot remove without a worse level)."""
+    rng = np.random.default_rng(seed)
+    nv = 4
+    a1 = rng.standard_normal((2, nv))
+    if seed % 2:
+        a1[1] = 2.0 * a1[0]  # dependent rows
+    a2 = rng.standard_normal((4, nv))
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    h = Hierarchy(
+        [
+            Level(a1, np.zeros(2), empty_c, empty_d, ()),
+            Level(a2, np.zeros(4), empty_c, empty_d, ()),
+        ],
+        np.vstack([np.eye(nv), -np.eye(nv)]),
+        np.zeros(2 * nv),
+        ("box",),
+        (slice(0, 2 * nv),),
+        nv,
+        (np.zeros(nv), np.zeros(nv)),
+        np.zeros(0, dtype=int),
+        workspace={},
+    )
+    for _ in range(6):
+        b1 = rng.uniform(-1.0, 1.0, 2)
+        if seed % 2:
+            b1[1] = 2.0 * b1[0] + rng.choice([0.0, 0.3])  # consistent or not
+        half = rng.uniform(0.05, 1.0, nv)
+        lb, ub = -half, half * rng.uniform(0.2, 1.0, nv)
+        h.levels[0].b[...] = b1
+        h.levels[1].b[...] = rng.uniform(-1.0, 1.0, 4)
+        assert h.box is not None
+        h.box[0][...], h.box[1][...] = lb, ub
+        h.h[...] = np.concatenate([ub, -lb])
+        dq = hdaqp.solve_hdaqp(h, **TABLE)
+        r1, r2 = lexicographic_reference(a1, b1, a2, h.levels[1].b, lb, ub)
+        got = level_residuals(h, dq)
+        assert got[0] == pytest.approx(r1, abs=1e-8)
+        assert got[1] == pytest.approx(r2, abs=1e-8)
+        primal = TABLE["primal_tol"]
+        assert np.all(dq >= lb - primal) and np.all(dq <= ub + primal)
