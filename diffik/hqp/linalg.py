@@ -38,15 +38,21 @@ def svd(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def level_step(
-    x: np.ndarray, res: np.ndarray, norm_a: float | None, lam2: float = 0.0, basis: bool = True
-) -> tuple[np.ndarray | None, np.ndarray | None]:
+    x: np.ndarray,
+    res: np.ndarray,
+    norm_a: float | None,
+    lam2: float = 0.0,
+    basis: bool = True,
+    qr: bool = True,
+) -> tuple[np.ndarray | None, np.ndarray | None, bool | None]:
     r"""One level of the null-space recursion: ``(y, N)`` for ``X = A_k Z`` (m, n).
 
     ``y`` (n,) is the minimum-norm least-squares solution of ``X y = res`` (damped by
     ``lam2 = l^2``: ``X^T (X X^T + l^2 I)^{-1} res``), singular values at or below
     ``RCOND * max(sigma_1, norm_a)`` cut (``norm_a``: the norm of ``A_k``, None for the
     first level), or None when ``X`` has no rank left; ``N`` an orthonormal basis (n, n -
-    rank) of ``X``'s null space (None unless ``basis``).
+    rank) of ``X``'s null space (None unless ``basis``); and whether the QR below was
+    tried and proved the rank (None: not tried; ``qr=False`` does not try it).
 
     **Two factorizations, one answer.** Where a pivoted QR (LAPACK's dgeqp3, of ``X^T``
     when ``m <= n``, of ``X`` when taller) proves ``X`` of full rank ``min(m, n)`` with the
@@ -58,11 +64,14 @@ def level_step(
     (:func:`svd`).
     """
     m, n = x.shape
-    if not lam2 and min(m, n) >= QR_MIN_RANK:
+    proved = None
+    if qr and not lam2 and min(m, n) >= QR_MIN_RANK:
         step = _full_rank_qr(x, res, norm_a, basis)
         if step is not None:
-            return step
-    return _svd_step(x, res, norm_a, lam2, basis)
+            return step[0], step[1], True
+        proved = False
+    y, null = _svd_step(x, res, norm_a, lam2, basis)
+    return y, null, proved
 
 
 def full_row_rank_step(
@@ -110,14 +119,16 @@ def _qr_step(
     rows, k = qr.shape
     perm = jpvt - 1
     if wide:  # X^T P = Q R: X y = res <=> R^T (Q_1^T y) = P^T res; y = Q_1 R^-T P^T res
-        if basis and rows > k:
-            full = np.zeros((rows, rows))
-            full[:, :k] = qr
-            q, _, _ = lapack.dorgqr(full, tau)
-        else:
-            q, _, _ = lapack.dorgqr(qr, tau)
-        w, _ = lapack.dtrtrs(tri, res[perm], trans=1)
-        return q[:, :k] @ w, (q[:, k:] if basis else None)
+        w, _ = lapack.dtrtrs(tri, res.take(perm), trans=1)
+        # y = Q [w; 0] and the null space Q [0; I] by one application of the reflectors
+        # (dormqr), not Q formed (dorgqr) and multiplied: 29 against 25 us on 24 x 28.
+        free = rows - k if basis else 0
+        c = np.zeros((rows, 1 + free), order="F")
+        c[:k, 0] = w
+        if free:
+            c[k:, 1:] = np.eye(free)
+        out, _, _ = lapack.dormqr("L", "N", qr, tau, c, c.shape[1], overwrite_c=1)
+        return out[:, 0], (out[:, 1:] if basis else None)
     # X P = Q R (X tall, full column rank): y = P R^-1 Q_1^T res; no freedom is left.
     q, _, _ = lapack.dorgqr(qr, tau)
     w, _ = lapack.dtrtrs(tri, res @ q)

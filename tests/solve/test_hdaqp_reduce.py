@@ -14,6 +14,7 @@ and quadprog on the null space of the eliminated levels.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import mink
 import numpy as np
@@ -28,7 +29,7 @@ from diffik.hqp.linalg import _svd_step, full_row_rank_step, level_step
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.hqp.results import level_residuals
-from diffik.solve.backends.elimination import leading_optimum, level_state
+from diffik.solve.backends.closed_form import QR_RETRY, leading_optimum, level_state
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.backends.hdaqp_reduce import GUESS, next_guess, reduced
 from diffik.solve.registry import SOLVERS
@@ -56,7 +57,8 @@ def test_the_qr_step_is_the_svd_step(shape: tuple[int, int]) -> None:
     (1e-12: both backward stable, condition numbers below 10 here)."""
     rng = np.random.default_rng(shape[0])
     x, res = rng.standard_normal(shape), rng.standard_normal(shape[0])
-    y_qr, null_qr = level_step(x, res, None)
+    y_qr, null_qr, proved = level_step(x, res, None)
+    assert proved is True
     y_svd, null_svd = _svd_step(x, res, None, 0.0, True)
     assert y_qr is not None and y_svd is not None and null_qr is not None and null_svd is not None
     np.testing.assert_allclose(y_qr, y_svd, atol=1e-12)
@@ -78,7 +80,8 @@ def test_near_the_rank_cut_the_svd_decides() -> None:
         s[-1] = small
         x = (u * s) @ v.T
         assert full_row_rank_step(x, res) is None
-        _, null = level_step(x, res, None)
+        _, null, proved = level_step(x, res, None)
+        assert proved is False
         assert null is not None and null.shape[1] == 43 - rank
 
 
@@ -102,6 +105,35 @@ def test_stacked_levels_give_the_recursions_optimum() -> None:
     ref = task_priority([(lv.A, lv.b) for lv in deficient])[0]
     assert dq_def is not None
     np.testing.assert_allclose(dq_def, ref, atol=1e-10)
+
+
+def test_a_failed_qr_is_not_tried_again_for_a_while() -> None:
+    """Rank-deficient leading levels (row 15 of level 1 the sum of rows 1 and 2): the stacked
+    block's and level 1's QRs do not prove the rank, the memo skips them for QR_RETRY
+    calls, and the answers are bit for bit the memo-less ones (the SVD decides both)."""
+    rng = np.random.default_rng(4)
+    a1 = rng.standard_normal((15, 25))
+    a1[14] = a1[0] + a1[1]
+    b1 = a1 @ rng.standard_normal(25)  # consistent
+    empty_c, empty_d = np.zeros((0, 25)), np.zeros(0)
+    levels = [
+        Level(a1, b1, empty_c, empty_d, ()),
+        Level(rng.standard_normal((6, 25)), rng.standard_normal(6), empty_c, empty_d, ()),
+    ]
+    memo: dict[Any, int] = {}
+    first = leading_optimum(levels, memo=memo)
+    assert memo == {("stack", 2): QR_RETRY, ("qr", 0): QR_RETRY}
+    for left in range(QR_RETRY - 1, -1, -1):
+        dq, basis = leading_optimum(levels, memo=memo)
+        assert memo == {("stack", 2): left, ("qr", 0): left}
+        ref_dq, ref_basis = leading_optimum(levels)
+        assert basis is not None and ref_basis is not None
+        np.testing.assert_array_equal(basis, ref_basis)
+        assert dq is not None and ref_dq is not None and first[0] is not None
+        np.testing.assert_array_equal(dq, ref_dq)
+        np.testing.assert_array_equal(dq, first[0])
+    leading_optimum(levels, memo=memo)  # tried again: still unproved, skipped again
+    assert memo == {("stack", 2): QR_RETRY, ("qr", 0): QR_RETRY}
 
 
 # The reduced problem: the same rows on z. ---------------------------------------------------
@@ -132,7 +164,7 @@ def test_the_reduced_rows_are_the_hierarchys_rows_on_z() -> None:
         dq = x0 + basis @ z
         lv, red_lv = levels[2], red.levels[0]
         np.testing.assert_allclose(red_lv.A @ z - red_lv.b, lv.A @ dq - lv.b, atol=1e-12)
-        want = np.concatenate([dq[1:] - ub[1:], lb[1:] - dq[1:], general @ dq - h[16:]])
+        want = np.concatenate([dq[1:] - ub[1:], general @ dq - h[16:], lb[1:] - dq[1:]])
         np.testing.assert_allclose(red.G @ z - red.h, want, atol=1e-12)
 
 
@@ -249,3 +281,52 @@ def test_next_guess_counts_the_levels_met() -> None:
     assert next_guess(h, x2, 0, -np.inf) == 3  # levels 1 and 2 met, nothing active: all
     assert next_guess(h, x2, 0, 0.0) == 2  # a hard row active: the last level stays
     assert next_guess(h, np.zeros(6), 0, -np.inf) == 0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_a_kept_hierarchy_stays_lexicographic_through_its_guesses(seed: int) -> None:
+    """Random two-level box problems (nv 4; level 1 two rows, rank-deficient for odd seeds;
+    level 2 four rows) solved in sequence on one kept hierarchy, each a small change of the
+    last, so every guess of the reduction is exercised (met, missed, closed form): every
+    answer within 1e-8 of the exhaustive reference, level by level, and inside the box to
+    DAQP's primal tolerance (the table's 1e-10: a warm whole solve may end 3.7e-11 over a
+    bound, which its polish cannot remove without a worse level)."""
+    rng = np.random.default_rng(seed)
+    nv = 4
+    a1 = rng.standard_normal((2, nv))
+    if seed % 2:
+        a1[1] = 2.0 * a1[0]  # dependent rows
+    a2 = rng.standard_normal((4, nv))
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    h = Hierarchy(
+        [
+            Level(a1, np.zeros(2), empty_c, empty_d, ()),
+            Level(a2, np.zeros(4), empty_c, empty_d, ()),
+        ],
+        np.vstack([np.eye(nv), -np.eye(nv)]),
+        np.zeros(2 * nv),
+        ("box",),
+        (slice(0, 2 * nv),),
+        nv,
+        (np.zeros(nv), np.zeros(nv)),
+        np.zeros(0, dtype=int),
+        workspace={},
+    )
+    for _ in range(6):
+        b1 = rng.uniform(-1.0, 1.0, 2)
+        if seed % 2:
+            b1[1] = 2.0 * b1[0] + rng.choice([0.0, 0.3])  # consistent or not
+        half = rng.uniform(0.05, 1.0, nv)
+        lb, ub = -half, half * rng.uniform(0.2, 1.0, nv)
+        h.levels[0].b[...] = b1
+        h.levels[1].b[...] = rng.uniform(-1.0, 1.0, 4)
+        assert h.box is not None
+        h.box[0][...], h.box[1][...] = lb, ub
+        h.h[...] = np.concatenate([ub, -lb])
+        dq = hdaqp.solve_hdaqp(h, **TABLE)
+        r1, r2 = lexicographic_reference(a1, b1, a2, h.levels[1].b, lb, ub)
+        got = level_residuals(h, dq)
+        assert got[0] == pytest.approx(r1, abs=1e-8)
+        assert got[1] == pytest.approx(r2, abs=1e-8)
+        primal = TABLE["primal_tol"]
+        assert np.all(dq >= lb - primal) and np.all(dq <= ub + primal)

@@ -26,7 +26,12 @@ definite for every solver, and there it only breaks ties. The locked slacks are
 for every lower level: an infeasible level never makes a lower QP infeasible.
 After the last level the remaining freedom goes to the minimum-norm ``dq`` (a QP
 over ``z`` when inequality rows exist, ``z = -Z^T dq`` when not). Box limits
-enter merged (one row per dof and side), never as parallel duplicates.
+enter merged (one row per dof and side), never as parallel duplicates. A pinned
+direction (``lb == ub``, or two opposite hard rows of zero width, to
+:data:`~diffik.solve.backends.cascade_rows.PIN_TOL`) never reaches a solver as a pair
+of opposite rows, a degenerate vertex on which quadprog's dual active set fails: it is
+fixed before level 1 (``dq*_0`` its value, ``Z`` the free directions;
+:func:`~diffik.solve.backends.cascade_rows.pinned_start`), as a locked level would be.
 
 Why the null-space form and not the equality form (``A_j dq = A_j dq*_j`` as QP
 equalities over all of ``dq``, ``eps |dq|^2`` for definiteness), measured by
@@ -96,11 +101,13 @@ from ..registry import POSITIVE_DEFINITE, register
 from .cascade_qp import DAQP_SETTINGS, solve_qp
 from .cascade_rows import (
     FEASIBLE_TOL,
+    PIN_TOL,
     box_direction_bounds,
     direction_bounds,
     lock_slacks,
     locked_rows,
     merged_hard_rows,
+    pinned_start,
     start_rows,
 )
 from .elimination import equality_prefix, guess, leading_optimum, level_state, next_guess, remember
@@ -333,6 +340,13 @@ def _cascade(
     # at the first QP that needs them; None until then (then box stands for them).
     g_lock: np.ndarray | None = None
     h_lock = lock_norms = _NO_ROWS
+    if dq_start is None and (box is None or not float(_MIN(box[1] - box[0])) > PIN_TOL):
+        # Pinned dofs (lb == ub, or opposite rows of zero width) may exist: fixed before
+        # level 1, not rows (module notes; a box wider than PIN_TOL everywhere has none).
+        g_lock, h_lock, lock_norms = _lock_start(hierarchy, box)
+        pinned = pinned_start(hierarchy, g_lock, h_lock)
+        if pinned is not None:
+            dq, z_basis = pinned
     levels = hierarchy.levels
     for k in range(start, len(levels)):
         lv = levels[k]

@@ -22,16 +22,17 @@ answer is exact; otherwise the call is refused the same way.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ...exceptions import InvalidInput, LimitsNotSupported
+from ...hqp.linalg import RCOND, full_row_rank_step, level_step
 from ..registry import available_solvers, register
-from .elimination import leading_optimum
 
 if TYPE_CHECKING:
-    from ...hqp.problem import Hierarchy
+    from ...hqp.problem import Hierarchy, Level
 
 #: Slack [rad] allowed on ``G dq <= h`` before the closed form refuses hard limits.
 LIMIT_TOL = 1e-9
@@ -92,6 +93,179 @@ def solve_closed_form(
             )
             raise _refuse(f"the active hard limit {name} (row {bad} exceeded by {viol[bad]:.3g})")
     return dq
+
+
+State = tuple["np.ndarray | None", "np.ndarray | None"]
+"""``(dq, Z)`` after some levels: their minimum-norm lexicographic optimum (None: still
+zero) and an orthonormal basis (nv, r) of the freedom they leave (None: all of it)."""
+
+
+#: After a QR that did not prove the rank (rank-deficient levels: the SVD decided), how
+#: many calls with the same ``memo`` go straight to the SVD before the QR is tried again.
+QR_RETRY = 16
+
+Memo = dict[Any, int]
+
+
+def _skip(memo: Memo | None, key: Any) -> bool:
+    """Whether the fast path of ``key`` failed within the last :data:`QR_RETRY` calls
+    (then count this call down)."""
+    if memo is None:
+        return False
+    left = memo.get(key, 0)
+    if left > 0:
+        memo[key] = left - 1
+        return True
+    return False
+
+
+def leading_optimum(
+    levels: Sequence[Level],
+    damping: float = 0.0,
+    last_basis: bool = True,
+    memo: Memo | None = None,
+) -> State:
+    r"""``(dq, Z)`` after the equality rows of ``levels``: the recursion of the module notes.
+
+    ``dq`` is the lexicographic least-squares optimum of the levels of minimum norm
+    (``None``: zero, no level had rows) and ``Z`` an orthonormal basis (nv, r) of the
+    freedom they leave (``None``: all of it; ``r`` may be 0), so their optima are exactly
+    ``dq + Z z``, with ``dq`` orthogonal to ``Z``. ``last_basis=False``: no basis after the
+    last level (``Z`` is None then: what :func:`solve_closed_form` needs). Inequality rows
+    are not looked at (the caller refuses or skips them). :func:`blocks_optimum` on the
+    levels' ``(A, b)``.
+
+    **Stacked levels.** Undamped, the leading levels whose rows together are no more than
+    ``nv`` are first factored as one block: when that block has full row rank (proved by
+    :func:`~diffik.hqp.linalg.full_row_rank_step`) every one of those levels is met
+    exactly, so their lexicographic optima are the solutions of the block, and its
+    minimum-norm solution and null space are the recursion's; one factorization instead
+    of one per level (Menagerie's unitree_g1 feet, CoM and palms: 21 x 43, 40 against 70
+    us). Otherwise, and for the levels after the block, level by level.
+
+    ``memo`` (a dict kept by the caller from step to step, e.g. a hierarchy's workspace):
+    where the stacked block or a level's QR did not prove the rank (Menagerie's
+    unitree_h1: its feet and CoM are rank-deficient), the next :data:`QR_RETRY` calls go
+    straight to the level-by-level SVD: the same answer (the SVD is what decides), without
+    the QR's cost (17 and 15 us there).
+    """
+    return blocks_optimum([(lv.A, lv.b) for lv in levels], damping, last_basis, memo=memo)
+
+
+Block = tuple[np.ndarray, np.ndarray]
+"""One level's equality rows ``(A, b)``: (m, nv) and (m,)."""
+
+
+def blocks_optimum(
+    blocks: Sequence[Block],
+    damping: float = 0.0,
+    last_basis: bool = True,
+    held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    memo: Memo | None = None,
+) -> State:
+    """:func:`leading_optimum` of equality blocks ``(A, b)``, highest priority first (no
+    :class:`~diffik.hqp.problem.Level` needed: what the hdaqp polish solves each round).
+
+    ``held``: ``(free, fixed, value)``, the dofs ``fixed`` held at ``value``: the blocks
+    are solved on the ``free`` dofs' columns, the held dofs' part moved to the right-hand
+    sides (``a[:, free]``, ``b - a[:, fixed] value``), and ``dq`` and ``Z`` are over the
+    free dofs. Once no freedom is left the later blocks cannot move ``dq``: they are not
+    looked at (nor, with ``held``, their columns taken). ``memo``: as
+    :func:`leading_optimum`'s."""
+    count = len(blocks)
+    taken: list[Block | None] = [None] * count
+
+    def block(k: int) -> Block:
+        got = taken[k]
+        if got is None:
+            a, b = blocks[k]
+            if held is not None:
+                free, fixed, value = held
+                a, b = a.take(free, axis=1), b - a.take(fixed, axis=1) @ value
+            got = taken[k] = (a, b)
+        return got
+
+    state: State = (None, None)
+    lam2 = damping * damping
+    start = 0
+    if not lam2 and count > 1:
+        nv = blocks[0][0].shape[1] if held is None else held[0].size
+        rows, stack = 0, 0
+        for a, _ in blocks:
+            if rows + a.shape[0] > nv:
+                break
+            rows += a.shape[0]
+            stack += 1
+        if stack > 1 and rows and not _skip(memo, ("stack", stack)):
+            a = np.concatenate([block(k)[0] for k in range(stack)])
+            b = np.concatenate([block(k)[1] for k in range(stack)])
+            found = full_row_rank_step(a, b, last_basis or stack < count)
+            if found is not None:
+                state, start = found, stack
+            elif memo is not None:
+                memo[("stack", stack)] = QR_RETRY
+    last = count - 1
+    for k in range(start, count):
+        basis = state[1]
+        if basis is not None and not basis.shape[1]:  # no freedom left
+            return state[0], (basis if last_basis else None)
+        a, b = block(k)
+        key = ("qr", k)
+        qr = not _skip(memo, key)
+        state, proved = _block_state(a, b, state, lam2, last_basis or k < last, qr)
+        if qr and proved is False and memo is not None:
+            memo[key] = QR_RETRY
+    return state
+
+
+def level_state(lv: Level, state: State, lam2: float = 0.0, basis_after: bool = True) -> State:
+    """One level of the recursion from ``state`` (:data:`State`); ``lam2`` the squared
+    damping; ``basis_after=False``: no basis after it (None)."""
+    return block_state(lv.A, lv.b, state, lam2, basis_after)
+
+
+def block_state(
+    a: np.ndarray, b: np.ndarray, state: State, lam2: float = 0.0, basis_after: bool = True
+) -> State:
+    """:func:`level_state` of the equality rows ``a dq = b``."""
+    return _block_state(a, b, state, lam2, basis_after, True)[0]
+
+
+def _block_state(
+    a: np.ndarray, b: np.ndarray, state: State, lam2: float, basis_after: bool, qr: bool
+) -> tuple[State, bool | None]:
+    """:func:`block_state`, and whether a QR was tried and proved the rank (None: none was
+    tried); ``qr=False``: the SVD without trying."""
+    dq, basis = state
+    if not a.shape[0]:
+        return (dq, (basis if basis_after else None)), None
+    if basis is None:
+        x = a
+    else:
+        r = basis.shape[1]
+        if r == 1:
+            # One free direction z left: X = A_k z is a column, X^# = X^T / (|X|^2 + l^2),
+            # its one singular value |X| (kept above the same cut as below). No SVD needed.
+            col = (a @ basis)[:, 0]
+            g = float(col @ col)
+            if math.sqrt(g) > RCOND * max(math.sqrt(g), math.sqrt(float(np.vdot(a, a)))):
+                res = b if dq is None else b - a @ dq
+                step = basis[:, 0] * (float(col @ res) / (g + lam2))
+                dq = step if dq is None else dq + step
+                basis = basis[:, :0]
+            return (dq, (basis if basis_after else None)), None
+        if not r:
+            return (dq, (basis if basis_after else None)), None
+        x = a @ basis
+    res = b if dq is None else b - a @ dq
+    norm_a = None if basis is None else math.sqrt(float(np.vdot(a, a)))
+    y, null, proved = level_step(x, res, norm_a, lam2, basis_after, qr)
+    if y is not None:
+        step = y if basis is None else basis @ y
+        dq = step if dq is None else dq + step
+    if null is None:
+        return (dq, None), proved
+    return (dq, (null if basis is None else basis @ null)), proved
 
 
 register("closed-form", solve_closed_form)

@@ -6,7 +6,7 @@ The optima of the equality rows of levels ``1..j`` without the hard rows are exa
 
 with ``x_j`` their minimum-norm lexicographic optimum and ``Z_j`` an orthonormal basis
 of the freedom they leave (the closed form's recursion,
-:func:`~diffik.solve.backends.elimination.leading_optimum`). **If that set meets the hard
+:func:`~diffik.solve.backends.closed_form.leading_optimum`). **If that set meets the hard
 rows**, the lexicographic optima of levels ``1..j`` *with* the hard rows are that
 intersection, and the rest of the hierarchy is solved exactly over it: the levels
 ``j+1..p`` on ``z`` (rows ``A_k Z_j``, ``b_k - A_k x_j``), the hard rows on ``z``
@@ -20,33 +20,83 @@ Lamiraux and Wieber 2011 kept as constraints, not levels).
 Why it pays: on a humanoid the feet and CoM (level 1) are met at almost every step,
 and the hands (level 2) at most: DAQP then solves the posture alone over a few free
 directions (Menagerie's unitree_g1: 22 variables instead of 64, no soft level, no
-``rho_soft`` bias, no polish). And it is exact where DAQP's lifted hierarchy is not:
-on unitree_h1 DAQP's working set left the hands' level at 0.015 m/step with the
-limits allowing 0 (``tests/data/h1_hands_missed.npz``).
+``rho_soft`` bias, no polish); where nothing is active, the closed form's step is the
+answer and DAQP is not called. Level-1 drift on the robot benchmark went from 1e-10 to
+1e-17.
 
-Which ``j`` to try (:func:`guess`): as many as were met at the last step's answer (a
-kept hierarchy's ``workspace``, :func:`remember`), else every leading equality level.
-A guess that is infeasible costs one DAQP call more, then the whole hierarchy is
-solved (:mod:`diffik.solve.backends.hdaqp`).
+Which ``j`` to try (:func:`guess`, :func:`next_guess`): as many as were met at the last
+step's answer (a kept hierarchy's ``workspace``, :func:`remember`), all of them when
+nothing was active, else (a one-off hierarchy) every leading equality level. A guess
+whose optima miss the limits is tried once more with one level fewer, then the whole
+hierarchy is solved (:mod:`diffik.solve.backends.hdaqp`).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import scipy.linalg.lapack as lapack
 
 from ...hqp.box_limits import NO_BOUND
 from ...hqp.problem import Hierarchy, Level
-from .elimination import equality_prefix, next_guess
-from .elimination import guess as _guess
-from .elimination import remember as _remember
 
 __all__ = ["equality_prefix", "guess", "last_level_qp", "next_guess", "reduced", "remember"]
+
+#: A level counts as met at ``dq`` (:func:`next_guess`) when its residual norm is at most
+#: this (times ``max(1, |b|)``).
+MET_TOL = 1e-10
+#: A hard row whose ``G dq - h`` is above ``-ACTIVE_TOL`` [rad] counts as active.
+ACTIVE_TOL = 1e-9
 
 #: The workspace key of the reduced hierarchies (by levels eliminated and freedom left).
 REDUCED = "hdaqp_reduced"
 #: The workspace key of the number of levels to eliminate at the next step.
 GUESS = "hdaqp_prefix"
+
+
+def equality_prefix(hierarchy: Hierarchy) -> int:
+    """How many leading levels have equality rows only (those can be eliminated)."""
+    j = 0
+    for lv in hierarchy.levels:
+        if lv.C.shape[0]:
+            break
+        j += 1
+    return j
+
+
+def rows_on_z(
+    hierarchy: Hierarchy, x0: np.ndarray, basis: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hard rows on ``z`` (``dq = x0 + basis z``), two-sided: ``(A, lower, upper)``
+    with ``lower <= A z <= upper``; a box gives its bounded dofs' rows ``basis[i]``
+    (``lb - x0 <= . <= ub - x0``), the other rows ``G basis`` (``. <= h - G x0``, no
+    lower bound); ``+-NO_BOUND`` where a side is unbounded (DAQP's infinity)."""
+    r = basis.shape[1]
+    parts, lower, upper = [], [], []
+    box = hierarchy.box
+    if box is not None:
+        lb, ub = box
+        bounded = np.flatnonzero((ub < NO_BOUND) | (lb > -NO_BOUND))
+        parts.append(basis[bounded])
+        upper.append(ub[bounded] - x0[bounded])
+        lower.append(lb[bounded] - x0[bounded])
+        general = hierarchy.general
+        g = None if general is None or not general.size else hierarchy.G[general]
+        h = None if g is None else hierarchy.h[general]
+    else:
+        g, h = hierarchy.G, hierarchy.h
+    if g is not None and g.shape[0]:
+        parts.append(g @ basis)
+        upper.append(h - g @ x0)
+        lower.append(np.full(g.shape[0], -NO_BOUND))
+    if not parts:
+        return np.zeros((0, r)), np.zeros(0), np.zeros(0)
+    bu = np.concatenate(upper)
+    np.minimum(bu, NO_BOUND, out=bu)
+    bl = np.concatenate(lower)
+    np.maximum(bl, -NO_BOUND, out=bl)
+    return np.concatenate(parts), bl, bu
 
 
 def reduced(hierarchy: Hierarchy, start: int, x0: np.ndarray, basis: np.ndarray) -> Hierarchy:
@@ -63,24 +113,10 @@ def reduced(hierarchy: Hierarchy, start: int, x0: np.ndarray, basis: np.ndarray)
             if c.shape[0]
             else Level(a @ basis, lv.b - a @ x0, np.zeros((0, r)), lv.d, lv.names)
         )
-    g_parts, h_parts = [], []
-    box = hierarchy.box
-    if box is not None:
-        lb, ub = box
-        upper = np.flatnonzero(ub < NO_BOUND)
-        lower = np.flatnonzero(lb > -NO_BOUND)
-        g_parts += [basis[upper], -basis[lower]]
-        h_parts += [ub[upper] - x0[upper], x0[lower] - lb[lower]]
-        general = hierarchy.general
-        g = None if general is None or not general.size else hierarchy.G[general]
-        h = None if g is None else hierarchy.h[general]
-    else:
-        g, h = hierarchy.G, hierarchy.h
-    if g is not None and g.shape[0]:
-        g_parts.append(g @ basis)
-        h_parts.append(h - g @ x0)
-    g_red = np.concatenate(g_parts) if g_parts else np.zeros((0, r))
-    h_red = np.concatenate(h_parts) if h_parts else np.zeros(0)
+    a, lower, upper = rows_on_z(hierarchy, x0, basis)
+    up, low = np.flatnonzero(upper < NO_BOUND), np.flatnonzero(lower > -NO_BOUND)
+    g_red = np.concatenate([a[up], -a[low]])
+    h_red = np.concatenate([upper[up], -lower[low]])
     rows = (slice(0, g_red.shape[0]),) if g_red.shape[0] else ()
     names = ("reduced",) if rows else ()
     space = hierarchy.workspace
@@ -101,14 +137,44 @@ def reduced(hierarchy: Hierarchy, start: int, x0: np.ndarray, basis: np.ndarray)
     return red
 
 
+def next_guess(hierarchy: Hierarchy, dq: np.ndarray, start: int, worst: float) -> int:
+    """How many levels to eliminate at the next step, from this step's answer ``dq``
+    with ``start`` levels eliminated: those plus the levels after them met at ``dq``
+    (residual norm within :data:`MET_TOL` times ``max(1, |b|)`` of zero; equality levels
+    only); all of them (the closed form's step first) when every level is met or no hard
+    row is active at ``dq`` (``worst``: the largest ``G dq - h``, below ``-ACTIVE_TOL``)
+    with only the last level left."""
+    levels = hierarchy.levels
+    p = len(levels)
+    count = start
+    while count < p:
+        lv = levels[count]
+        if lv.C.shape[0]:
+            return count
+        r = lv.A @ dq - lv.b
+        scale = max(1.0, float(np.max(np.abs(lv.b), initial=0.0)))
+        if float(r @ r) > (MET_TOL * scale) ** 2:
+            break
+        count += 1
+    if count == p - 1 and worst < -ACTIVE_TOL:
+        return p  # nothing active: next time the unconstrained optimum may do
+    return count
+
+
 def guess(hierarchy: Hierarchy, prefix: int) -> int:
-    """hdaqp's number of levels to eliminate first (:func:`~.elimination.guess`)."""
-    return _guess(hierarchy, prefix, GUESS)
+    """The number of levels to eliminate first: the last step's (kept hierarchies),
+    else every leading equality level (``prefix``)."""
+    space = hierarchy.workspace
+    if space is None:
+        return prefix
+    return min(int(space.get(GUESS, prefix)), prefix)
 
 
 def remember(hierarchy: Hierarchy, value: int) -> None:
-    """Keep hdaqp's number of levels to eliminate at the next step."""
-    _remember(hierarchy, value, GUESS)
+    """Keep the number of levels to eliminate at the next step (kept hierarchies)."""
+    space: dict[str, Any] | None = hierarchy.workspace
+    if space is not None:
+        space[GUESS] = value
 
 
 #: Largest condition number of the last level's Gram matrix on ``z`` for
@@ -143,27 +209,7 @@ def last_level_qp(
     rc, info = lapack.dtrcon(low, norm="1", uplo="L")
     if info != 0 or float(rc) * float(rc) * QP_COND < 1.0:
         return None
-    box = hierarchy.box
-    parts, upper, lower = [], [], []
-    if box is not None:
-        lb, ub = box
-        bounded = np.flatnonzero((ub < NO_BOUND) | (lb > -NO_BOUND))
-        parts.append(basis[bounded])
-        upper.append(ub[bounded] - x0[bounded])
-        lower.append(lb[bounded] - x0[bounded])
-        general = hierarchy.general
-        g = None if general is None or not general.size else hierarchy.G[general]
-        h = None if g is None else hierarchy.h[general]
-    else:
-        g, h = hierarchy.G, hierarchy.h
-    if g is not None and g.shape[0]:
-        parts.append(g @ basis)
-        upper.append(h - g @ x0)
-        lower.append(np.full(g.shape[0], -NO_BOUND))
-    if not parts:
+    a, bl, bu = rows_on_z(hierarchy, x0, basis)
+    if not a.shape[0]:
         return None
-    bu = np.concatenate(upper)
-    np.minimum(bu, NO_BOUND, out=bu)
-    bl = np.concatenate(lower)
-    np.maximum(bl, -NO_BOUND, out=bl)
-    return hess, -(c @ m), np.concatenate(parts), bu, bl
+    return hess, -(c @ m), a, bu, bl
