@@ -30,8 +30,9 @@ from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.hqp.results import level_residuals
 from diffik.solve.backends.closed_form import QR_RETRY, leading_optimum, level_state
+from diffik.solve.backends.elimination import next_guess
 from diffik.solve.backends.hdaqp_layout import fill
-from diffik.solve.backends.hdaqp_reduce import GUESS, next_guess, reduced
+from diffik.solve.backends.hdaqp_reduce import GUESS, reduced
 from diffik.solve.registry import SOLVERS
 from tests.solve.test_hdaqp_exact import _load
 from tests.test_robust_limits import lexicographic_reference, planar3_box, seed_levels

@@ -15,8 +15,7 @@ hierarchy's ``workspace`` under each backend's own key, :func:`guess`, :func:`re
 else every leading equality level (:func:`equality_prefix`).
 
 The recursion itself (:func:`leading_optimum`, :func:`level_state`) is the closed form's,
-re-exported here; hdaqp's reduction keeps its own copy of the guess
-(:mod:`~diffik.solve.backends.hdaqp_reduce`: to be merged with this one).
+re-exported here.
 """
 
 from __future__ import annotations

@@ -102,15 +102,9 @@ from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
 from ..registry import register
 from .closed_form import blocks_optimum, leading_optimum, level_state
+from .elimination import equality_prefix, guess, next_guess, remember
 from .hdaqp_layout import Layout, fill
-from .hdaqp_reduce import (
-    equality_prefix,
-    guess,
-    last_level_qp,
-    next_guess,
-    reduced,
-    remember,
-)
+from .hdaqp_reduce import GUESS, last_level_qp, reduced
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
@@ -239,7 +233,7 @@ def solve_hdaqp(
             return dq_red
     dq = _solve_whole(hierarchy, settings, reuse, exact)
     if reduce and exact:  # the next step eliminates the levels met at this answer
-        remember(hierarchy, next_guess(hierarchy, dq, 0, _worst(hierarchy, dq)))
+        remember(hierarchy, next_guess(hierarchy, dq, 0, _worst(hierarchy, dq)), GUESS)
     return dq
 
 
@@ -247,12 +241,12 @@ def _solve_reduced(
     hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool
 ) -> np.ndarray | None:
     """The step with the first ``j`` levels eliminated (:mod:`.hdaqp_reduce`; ``j`` by
-    :func:`~.hdaqp_reduce.guess`), or None: nothing to eliminate, or the eliminated levels'
+    :func:`~.elimination.guess`), or None: nothing to eliminate, or the eliminated levels'
     optima miss the hard rows (the caller then solves the whole hierarchy)."""
     levels = hierarchy.levels
     p = len(levels)
     prefix = equality_prefix(hierarchy)
-    want = guess(hierarchy, prefix)
+    want = guess(hierarchy, prefix, GUESS)
     if want == 0:
         return None
     closed = want == p  # every level eliminated: the closed form's step, if feasible
@@ -263,7 +257,7 @@ def _solve_reduced(
         if top is not None:
             worst = _worst(hierarchy, top)
             if worst <= POLISH_FEASIBLE_TOL:  # then it is the constrained optimum too
-                remember(hierarchy, next_guess(hierarchy, top, p, worst))
+                remember(hierarchy, next_guess(hierarchy, top, p, worst), GUESS)
                 return top
     found = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
     if found is None and depth > 1 and hierarchy.workspace is not None:
@@ -279,7 +273,7 @@ def _solve_reduced(
     if found is None:
         return None
     dq, worst = found
-    remember(hierarchy, next_guess(hierarchy, dq, depth, worst))
+    remember(hierarchy, next_guess(hierarchy, dq, depth, worst), GUESS)
     return dq
 
 

@@ -24,16 +24,15 @@ directions (Menagerie's unitree_g1: 22 variables instead of 64, no soft level, n
 answer and DAQP is not called. Level-1 drift on the robot benchmark went from 1e-10 to
 1e-17.
 
-Which ``j`` to try (:func:`guess`, :func:`next_guess`): as many as were met at the last
-step's answer (a kept hierarchy's ``workspace``, :func:`remember`), all of them when
-nothing was active, else (a one-off hierarchy) every leading equality level. A guess
+Which ``j`` to try (:func:`~diffik.solve.backends.elimination.next_guess`, shared with
+the cascade's elimination, kept under :data:`GUESS`): as many as were met at the last
+step's answer (a kept hierarchy's ``workspace``), all of them when nothing was active,
+else (a one-off hierarchy) every leading equality level. A guess
 whose optima miss the limits is tried once more with one level fewer, then the whole
 hierarchy is solved (:mod:`diffik.solve.backends.hdaqp`).
 """
 
 from __future__ import annotations
-
-from typing import Any
 
 import numpy as np
 import scipy.linalg.lapack as lapack
@@ -41,28 +40,12 @@ import scipy.linalg.lapack as lapack
 from ...hqp.box_limits import NO_BOUND
 from ...hqp.problem import Hierarchy, Level
 
-__all__ = ["equality_prefix", "guess", "last_level_qp", "next_guess", "reduced", "remember"]
-
-#: A level counts as met at ``dq`` (:func:`next_guess`) when its residual norm is at most
-#: this (times ``max(1, |b|)``).
-MET_TOL = 1e-10
-#: A hard row whose ``G dq - h`` is above ``-ACTIVE_TOL`` [rad] counts as active.
-ACTIVE_TOL = 1e-9
+__all__ = ["GUESS", "REDUCED", "last_level_qp", "reduced", "rows_on_z"]
 
 #: The workspace key of the reduced hierarchies (by levels eliminated and freedom left).
 REDUCED = "hdaqp_reduced"
 #: The workspace key of the number of levels to eliminate at the next step.
 GUESS = "hdaqp_prefix"
-
-
-def equality_prefix(hierarchy: Hierarchy) -> int:
-    """How many leading levels have equality rows only (those can be eliminated)."""
-    j = 0
-    for lv in hierarchy.levels:
-        if lv.C.shape[0]:
-            break
-        j += 1
-    return j
 
 
 def rows_on_z(
@@ -135,46 +118,6 @@ def reduced(hierarchy: Hierarchy, start: int, x0: np.ndarray, basis: np.ndarray)
             rows,
         )
     return red
-
-
-def next_guess(hierarchy: Hierarchy, dq: np.ndarray, start: int, worst: float) -> int:
-    """How many levels to eliminate at the next step, from this step's answer ``dq``
-    with ``start`` levels eliminated: those plus the levels after them met at ``dq``
-    (residual norm within :data:`MET_TOL` times ``max(1, |b|)`` of zero; equality levels
-    only); all of them (the closed form's step first) when every level is met or no hard
-    row is active at ``dq`` (``worst``: the largest ``G dq - h``, below ``-ACTIVE_TOL``)
-    with only the last level left."""
-    levels = hierarchy.levels
-    p = len(levels)
-    count = start
-    while count < p:
-        lv = levels[count]
-        if lv.C.shape[0]:
-            return count
-        r = lv.A @ dq - lv.b
-        scale = max(1.0, float(np.max(np.abs(lv.b), initial=0.0)))
-        if float(r @ r) > (MET_TOL * scale) ** 2:
-            break
-        count += 1
-    if count == p - 1 and worst < -ACTIVE_TOL:
-        return p  # nothing active: next time the unconstrained optimum may do
-    return count
-
-
-def guess(hierarchy: Hierarchy, prefix: int) -> int:
-    """The number of levels to eliminate first: the last step's (kept hierarchies),
-    else every leading equality level (``prefix``)."""
-    space = hierarchy.workspace
-    if space is None:
-        return prefix
-    return min(int(space.get(GUESS, prefix)), prefix)
-
-
-def remember(hierarchy: Hierarchy, value: int) -> None:
-    """Keep the number of levels to eliminate at the next step (kept hierarchies)."""
-    space: dict[str, Any] | None = hierarchy.workspace
-    if space is not None:
-        space[GUESS] = value
 
 
 #: Largest condition number of the last level's Gram matrix on ``z`` for
