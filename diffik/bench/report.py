@@ -257,7 +257,7 @@ def write_report(
     rows = [r for r in rows if not is_robot(str(r["scenario"]))]
     keys = method_keys(rows)
     scenarios = scenario_order(rows)
-    found = checks(rows)
+    found = checks(all_rows)  # the robot targets select their own rows
     figures = write_figures(out, rows, traces, keys) if rows else {}
     drift = drift_figure(robot_rows, out / "robot_drift.png")
     sessions = sorted({str(r["session"]) for r in all_rows})
@@ -293,5 +293,5 @@ def write_report(
         md += ["## Closing note", "", notes.strip(), ""]
     path = out / "report.md"
     path.write_text("\n".join(md))
-    (out / "headline.md").write_text(headline(rows))
+    (out / "headline.md").write_text(headline(all_rows))
     return path

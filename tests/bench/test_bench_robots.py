@@ -191,9 +191,11 @@ def test_robot_section_renders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     assert "](robot_drift.png)" in text
     path = diffik.bench.write_report(tmp_path, robot_rows(), traces={})
     report = path.read_text()
-    assert (
-        "## Real robots" in report and "robot-unitree_g1" not in report.split("## Real robots")[0]
-    )
+    assert "## Real robots" in report
+    before = report.split("## Real robots")[0]
+    # The generic tables leave the robots out; issue 11's targets name their scenarios.
+    assert "robot-unitree_g1" not in before.split("## Results by metric")[1]
+    assert "IKSolver (hdaqp) <= 1 x mink's weighted step, unitree_g1" in before
 
 
 def test_old_csv_is_migrated_and_robots_stay_out_of_quick(
