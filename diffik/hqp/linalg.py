@@ -159,3 +159,14 @@ def _svd_step(
             y /= s_r
         y = y @ (vt if rank == vt.shape[0] else vt[:rank])
     return y, (vt[rank:].T if basis else None)
+
+
+def gram_conditioned(gram: np.ndarray, cond: float) -> bool:
+    """Whether the symmetric ``gram`` (n, n) is positive definite with condition number at
+    most ``cond``, by LAPACK: its Cholesky factor ``L`` exists (dpotrf) and the estimate
+    of ``cond_1(L)^2`` (dtrcon), that of ``cond_2(gram) = cond_2(L)^2``, is within ``cond``."""
+    low, info = lapack.dpotrf(gram, lower=1, clean=0)
+    if info != 0:
+        return False
+    rc, info = lapack.dtrcon(low, norm="1", uplo="L")
+    return info == 0 and float(rc) * float(rc) * cond >= 1.0

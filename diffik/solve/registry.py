@@ -100,12 +100,14 @@ SOLVERS: dict[str, SolverSpec] = {
     # lower ones by about rho_soft; with the polish (diffik.solve.backends.hdaqp notes) the robot
     # benchmark's level-1 drift went from 1.1e-6 (unitree_h1) and 3.5e-6 (aloha) to
     # below 1e-10 on all four robots, 0 failed steps of 3600 (unitree_g1 had 55 flag-3
-    # steps in 900 with the retry at 1e-8; the retry is now 1e-7).
+    # steps in 900 with the retry at 1e-8; the retry is now 1e-7); with the levels the
+    # limits leave optimal eliminated first (diffik.solve.backends.hdaqp_reduce), 1e-17 on
+    # the humanoids and the iiwa, 4e-11 on aloha (the checked-in run of issue 11).
     "hdaqp": SolverSpec(
         {"primal_tol": 1e-10, "sing_tol": 1e-13, "rho_soft": 1e-8},
         1e-7,
         True,
-        "free 1.5e-8, limits 2.5e-12, arm 0/320; robots: level-1 drift <= 1e-10, 0/3600 failed",
+        "free 1.5e-8, limits 2.5e-12, arm 0/320; robots: level-1 drift <= 4e-11, 0/3600 failed",
     ),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
     # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a

@@ -96,7 +96,7 @@ import scipy.linalg.lapack as lapack
 from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.box_limits import NO_BOUND
 from ...hqp.conflicts import check_feasible
-from ...hqp.linalg import RCOND, svd
+from ...hqp.linalg import RCOND, gram_conditioned, svd
 from ..registry import POSITIVE_DEFINITE, register
 from .cascade_qp import DAQP_SETTINGS, solve_qp
 from .cascade_rows import (
@@ -580,11 +580,7 @@ def _full_column(
         return None
     x = lv.A if z_basis is None else lv.A @ z_basis
     gram = x.T @ x
-    low, info = lapack.dpotrf(gram, lower=1, clean=0)
-    if info != 0:
-        return None
-    rc, info = lapack.dtrcon(low, norm="1", uplo="L")
-    if info != 0 or float(rc) * float(rc) * GRAM_COND < 1.0:
+    if not gram_conditioned(gram, GRAM_COND):
         return None
     if lam2:
         gram[np.diag_indices_from(gram)] += lam2

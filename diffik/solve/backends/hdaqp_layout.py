@@ -42,7 +42,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.linalg.lapack as lapack
+
+from ...hqp.linalg import gram_conditioned
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
@@ -100,12 +101,7 @@ def objective_gram(a: np.ndarray, alone: bool = False) -> np.ndarray | None:
         return gram
     # Not proved by the discs (a dense Gram matrix: a level on a reduced problem's z,
     # diffik.solve.backends.hdaqp_reduce): its Cholesky factor's condition estimate.
-    low_f, info = lapack.dpotrf(gram, lower=1, clean=0)
-    if info == 0:
-        rc, info = lapack.dtrcon(low_f, norm="1", uplo="L")
-        if info == 0 and float(rc) ** 2 * OBJECTIVE_COND >= 1.0:  # cond_1(L)^2 <= COND
-            return gram
-    return None
+    return gram if gram_conditioned(gram, OBJECTIVE_COND) else None
 
 
 @dataclass

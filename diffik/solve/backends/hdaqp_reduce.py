@@ -35,9 +35,9 @@ hierarchy is solved (:mod:`diffik.solve.backends.hdaqp`).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg.lapack as lapack
 
 from ...hqp.box_limits import NO_BOUND
+from ...hqp.linalg import gram_conditioned
 from ...hqp.problem import Hierarchy, Level
 
 __all__ = ["GUESS", "REDUCED", "last_level_qp", "reduced", "rows_on_z"]
@@ -146,11 +146,7 @@ def last_level_qp(
     m = lv.A @ basis
     c = lv.b - lv.A @ x0
     hess = m.T @ m
-    low, info = lapack.dpotrf(hess, lower=1, clean=0)
-    if info != 0:
-        return None
-    rc, info = lapack.dtrcon(low, norm="1", uplo="L")
-    if info != 0 or float(rc) * float(rc) * QP_COND < 1.0:
+    if not gram_conditioned(hess, QP_COND):
         return None
     a, bl, bu = rows_on_z(hierarchy, x0, basis)
     if not a.shape[0]:
