@@ -96,14 +96,20 @@ def violation(g: np.ndarray, h: np.ndarray, dq: np.ndarray, relative: bool = Fal
     """The largest violation of hard rows ``G dq <= h``, G (r, nv), h (r,): the one measure.
 
     ``max(0, max_i (G_i dq - h_i) / s_i)`` [rad], ``s_i = max(1, |h_i|)`` when ``relative``
-    (the step check's, :func:`worst_violation`), else 1 (the benchmark's); 0.0 without rows.
+    (the step check's, :func:`worst_violation`; not for rows of infinite ``h``), else 1
+    (the benchmark's); 0.0 without rows.
     """
     if not g.shape[0]:
         return 0.0
     excess = g @ dq - h
-    if relative:
-        excess = excess / np.maximum(1.0, np.abs(h))
-    return max(0.0, float(excess.max()))
+    worst = float(excess.max())
+    if worst <= 0.0:  # every row holds: 0 whatever the scaling
+        return 0.0
+    if relative:  # a row of h = +inf has excess -inf and keeps it (no inf / inf)
+        scale = np.maximum(1.0, np.abs(h))
+        np.divide(excess, scale, out=excess, where=scale < np.inf)
+        worst = float(excess.max())
+    return max(0.0, worst)
 
 
 def worst_violation(hierarchy: Hierarchy, dq: np.ndarray) -> float:

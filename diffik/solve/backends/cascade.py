@@ -97,6 +97,7 @@ from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.box_limits import NO_BOUND
 from ...hqp.conflicts import check_feasible
 from ...hqp.linalg import RCOND, gram_conditioned, svd
+from ...hqp.results import worst_violation
 from ..registry import POSITIVE_DEFINITE, register
 from .cascade_qp import DAQP_SETTINGS, solve_qp
 from .cascade_rows import (
@@ -110,7 +111,7 @@ from .cascade_rows import (
     pinned_start,
     start_rows,
 )
-from .elimination import equality_prefix, guess, leading_optimum, level_state, next_guess, remember
+from .elimination import next_guess, remember, solve_eliminated
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
@@ -208,33 +209,18 @@ def _solve_eliminated(
     hierarchy: Hierarchy, solver: str, regularization: float, relax: float, settings: dict[str, Any]
 ) -> np.ndarray | None:
     """The step with the first ``j`` equality levels solved in closed form (module notes;
-    ``j`` by :func:`~.elimination.guess`), or None: nothing to eliminate, or their optima
-    miss the hard rows (then the caller solves the whole cascade)."""
-    levels = hierarchy.levels
-    p = len(levels)
-    want = guess(hierarchy, equality_prefix(hierarchy), GUESS)
-    if want == 0:
-        return None
-    depth = p - 1 if want == p else want
-    x0, basis = leading_optimum(levels[:depth])
-    if want == p:  # every level: the closed form's step, if it meets the limits
-        top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
-        if top is None:
-            top = np.zeros(hierarchy.nv)
-        worst = _worst(hierarchy, top)
-        if worst <= FEASIBLE_TOL:  # then it is the constrained optimum too
-            remember(hierarchy, p, GUESS)
-            return top
-    dq = _eliminated(hierarchy, solver, depth, x0, basis, regularization, relax, settings)
-    if dq is None and depth > 1:
-        # The guessed levels' optima miss the hard rows now: once more with one level
-        # fewer eliminated before the whole cascade.
-        depth -= 1
-        x0, basis = leading_optimum(levels[:depth])
+    by :func:`~.elimination.solve_eliminated`), or None: nothing to eliminate, or their
+    optima miss the hard rows (then the caller solves the whole cascade)."""
+
+    def attempt(
+        depth: int, x0: np.ndarray | None, basis: np.ndarray | None
+    ) -> tuple[np.ndarray, float | None] | None:
         dq = _eliminated(hierarchy, solver, depth, x0, basis, regularization, relax, settings)
-    if dq is not None and hierarchy.workspace is not None:
-        remember(hierarchy, next_guess(hierarchy, dq, depth), GUESS)
-    return dq
+        return None if dq is None else (dq, None)
+
+    return solve_eliminated(
+        hierarchy, GUESS, attempt, lambda dq: worst_violation(hierarchy, dq), FEASIBLE_TOL
+    )
 
 
 def _eliminated(
@@ -254,8 +240,8 @@ def _eliminated(
     if x0 is None:
         x0 = np.zeros(hierarchy.nv)
     if not basis.shape[1]:  # no freedom left: their optimum, if it meets the hard rows
-        return x0 if _worst(hierarchy, x0) <= FEASIBLE_TOL else None
-    if hierarchy.workspace is None and _worst(hierarchy, x0) > FEASIBLE_TOL:
+        return x0 if worst_violation(hierarchy, x0) <= FEASIBLE_TOL else None
+    if hierarchy.workspace is None and worst_violation(hierarchy, x0) > FEASIBLE_TOL:
         # A one-off problem has no last step to guess from: where even the minimum-norm
         # optimum misses the hard rows (an arm at its velocity limit), the attempt would
         # mostly fail; the whole cascade at once (a guess only: the answer is the same).
@@ -284,20 +270,6 @@ def _eliminated(
 
 class _Missed(Exception):
     """The eliminated levels' optima miss a hard row that no lower level can move."""
-
-
-def _worst(hierarchy: Hierarchy, dq: np.ndarray) -> float:
-    """The largest ``G dq - h`` of the hard rows, relative to ``max(1, |h|)`` above 1
-    (``-inf`` without hard rows)."""
-    g = hierarchy.G
-    if not g.shape[0]:
-        return -math.inf
-    excess = g @ dq - hierarchy.h
-    worst = float(np.max(excess))
-    if worst > FEASIBLE_TOL:  # relative: a row of h = +inf has excess -inf, stays -inf
-        scale = np.maximum(1.0, np.abs(hierarchy.h))
-        worst = float(np.max(np.divide(excess, scale, out=excess, where=scale < math.inf)))
-    return worst
 
 
 def _cascade(

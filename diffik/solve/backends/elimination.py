@@ -21,6 +21,7 @@ re-exported here.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -40,6 +41,7 @@ __all__ = [
     "level_state",
     "next_guess",
     "remember",
+    "solve_eliminated",
 ]
 
 #: A level counts as met at ``dq`` (:func:`next_guess`) when its residual norm is at most
@@ -104,3 +106,61 @@ def remember(hierarchy: Hierarchy, value: int, key: str) -> None:
     space: dict[str, Any] | None = hierarchy.workspace
     if space is not None:
         space[key] = value
+
+
+#: A backend's solve of the levels after the first ``depth``, given their optima
+#: ``x0 + basis z``: ``(dq, its largest hard-row excess or None)``, or None when those
+#: optima miss the hard rows (see :func:`solve_eliminated`).
+Attempt = Callable[
+    [int, "np.ndarray | None", "np.ndarray | None"], "tuple[np.ndarray, float | None] | None"
+]
+
+
+def solve_eliminated(
+    hierarchy: Hierarchy,
+    key: str,
+    attempt: Attempt,
+    worst: Callable[[np.ndarray], float],
+    tol: float,
+    memo: dict[Any, int] | None = None,
+    retry_one_off: bool = True,
+) -> np.ndarray | None:
+    """The step with the guessed leading levels eliminated, or None (then the backend
+    solves the whole hierarchy): the one driver of hdaqp's reduction and the cascade's
+    elimination.
+
+    ``j`` levels are guessed (:func:`guess`, under the backend's ``key``). Every level:
+    the closed form's step, the answer if its hard-row excess (``worst``) is within
+    ``tol``. Else ``attempt(j, x_j, Z_j)`` (at most ``p - 1`` levels: a level must be
+    left), and where it fails once more with one level fewer (not for a one-off
+    hierarchy unless ``retry_one_off``). The levels met at the answer are remembered for
+    the next step (:func:`next_guess`). ``memo``: :func:`leading_optimum`'s.
+    """
+    levels = hierarchy.levels
+    p = len(levels)
+    want = guess(hierarchy, equality_prefix(hierarchy), key)
+    if want == 0:
+        return None
+    depth = p - 1 if want == p else want
+    x0, basis = leading_optimum(levels[:depth], memo=memo)
+    if want == p:
+        top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
+        if top is None:
+            top = np.zeros(hierarchy.nv)
+        if worst(top) <= tol:  # then it is the constrained optimum too
+            remember(hierarchy, p, key)
+            return top
+    found = attempt(depth, x0, basis)
+    if found is None and depth > 1 and (retry_one_off or hierarchy.workspace is not None):
+        # The guessed levels' optima miss the hard rows now: once more with one level
+        # fewer eliminated (a humanoid's hands blocked by the limits, the feet and CoM
+        # still met) before the whole hierarchy.
+        depth -= 1
+        x0, basis = leading_optimum(levels[:depth], memo=memo)
+        found = attempt(depth, x0, basis)
+    if found is None:
+        return None
+    dq, excess = found
+    if hierarchy.workspace is not None:
+        remember(hierarchy, next_guess(hierarchy, dq, depth, excess), key)
+    return dq

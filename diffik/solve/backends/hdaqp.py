@@ -101,8 +101,8 @@ from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
 from ..registry import register
-from .closed_form import blocks_optimum, leading_optimum, level_state
-from .elimination import equality_prefix, guess, next_guess, remember
+from .closed_form import blocks_optimum
+from .elimination import ACTIVE_TOL, MET_TOL, next_guess, remember, solve_eliminated
 from .hdaqp_layout import Layout, fill
 from .hdaqp_reduce import GUESS, last_level_qp, reduced
 
@@ -240,41 +240,22 @@ def solve_hdaqp(
 def _solve_reduced(
     hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool
 ) -> np.ndarray | None:
-    """The step with the first ``j`` levels eliminated (:mod:`.hdaqp_reduce`; ``j`` by
-    :func:`~.elimination.guess`), or None: nothing to eliminate, or the eliminated levels'
-    optima miss the hard rows (the caller then solves the whole hierarchy)."""
-    levels = hierarchy.levels
-    p = len(levels)
-    prefix = equality_prefix(hierarchy)
-    want = guess(hierarchy, prefix, GUESS)
-    if want == 0:
-        return None
-    closed = want == p  # every level eliminated: the closed form's step, if feasible
-    depth = p - 1 if closed else min(want, p - 1)  # a reduced problem needs a level left
-    x0, basis = leading_optimum(levels[:depth], memo=_memo(hierarchy))
-    if closed:
-        top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
-        if top is not None:
-            worst = _worst(hierarchy, top)
-            if worst <= POLISH_FEASIBLE_TOL:  # then it is the constrained optimum too
-                remember(hierarchy, next_guess(hierarchy, top, p, worst), GUESS)
-                return top
-    found = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
-    if found is None and depth > 1 and hierarchy.workspace is not None:
-        # The guessed levels' optima miss the hard rows now: once more with one level
-        # fewer eliminated (a humanoid's hands blocked by the limits, the feet and CoM
-        # still met) before the whole hierarchy. A one-off hierarchy (a functional call,
-        # no last step to guess from) goes to the whole hierarchy at once: on Menagerie's
-        # aloha, whose first gripper is often held back by the velocity limit, the
-        # attempts that fail cost more than the ones that succeed save.
-        depth -= 1
-        x0, basis = leading_optimum(levels[:depth], memo=_memo(hierarchy))
-        found = _eliminated(hierarchy, depth, x0, basis, settings, reuse)
-    if found is None:
-        return None
-    dq, worst = found
-    remember(hierarchy, next_guess(hierarchy, dq, depth, worst), GUESS)
-    return dq
+    """The step with the first ``j`` levels eliminated (:mod:`.hdaqp_reduce`, by
+    :func:`~.elimination.solve_eliminated`), or None: nothing to eliminate, or the
+    eliminated levels' optima miss the hard rows (the caller then solves the whole
+    hierarchy). A one-off hierarchy (a functional call, no last step to guess from) is
+    not tried again with one level fewer: on Menagerie's aloha, whose first gripper is
+    often held back by the velocity limit, the attempts that fail cost more than the ones
+    that succeed save."""
+    return solve_eliminated(
+        hierarchy,
+        GUESS,
+        lambda depth, x0, basis: _eliminated(hierarchy, depth, x0, basis, settings, reuse),
+        lambda dq: _worst(hierarchy, dq),
+        POLISH_FEASIBLE_TOL,
+        memo=_memo(hierarchy),
+        retry_one_off=False,
+    )
 
 
 #: The workspace key of the closed form's record of which QRs did not prove the rank.
@@ -495,9 +476,9 @@ def _solve_with_model(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray
     return x, int(flag)
 
 
-#: Tolerance [rad, or the row's units] within which a hard row or a level's inequality
-#: row counts as active at DAQP's answer (DAQP holds its working set to ``primal_tol``).
-ACTIVE_TOL = 1e-9
+# ACTIVE_TOL (elimination.py, 1e-9 [rad, or the row's units]): within it a hard row or a
+# level's inequality row counts as active at DAQP's answer (DAQP holds its working set
+# to primal_tol); relative above 1 in the polish.
 
 #: Most primal active-set steps of :func:`polish` (each adds the hard row that blocked).
 POLISH_ROUNDS = 64
@@ -517,9 +498,9 @@ POLISH_FEASIBLE_TOL = 1e-11
 POLISH_TIE = 1e-11
 
 
-#: A level whose residual norm is at most this (times ``max(1, |b|)``) counts as met:
-#: when every level above the last is met, DAQP's answer is kept without a polish.
-MET_TOL = 1e-10
+# MET_TOL (elimination.py, 1e-10): a level whose residual norm is at most this (times
+# max(1, |b|)) counts as met; when every level above the last is, DAQP's answer is kept
+# without a polish.
 
 
 def _met_above_last(
@@ -568,11 +549,6 @@ def _worst(hierarchy: Hierarchy, dq: np.ndarray) -> float:
     if general.size:
         worst = max(worst, float(np.max(g[general] @ dq - hierarchy.h[general])))
     return worst
-
-
-def _feasible(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
-    """Whether ``dq`` meets every hard row to :data:`POLISH_FEASIBLE_TOL`."""
-    return _worst(hierarchy, dq) <= POLISH_FEASIBLE_TOL
 
 
 def _level_value(lv: Level, dq: np.ndarray) -> float:
