@@ -63,8 +63,9 @@ FAILURES = [
     (
         "scs",
         {"eps_abs": 0.1, "eps_rel": 0.1, "eliminate": False},
-        # its loose level 1 passes the limit: the check says so, or level 2 finds no room
-        r"'scs' .*(violates the hard limit VelocityLimit|no solution found)",
+        # its loose level 1 leaves level 2's one direction no room within the limit
+        r"solver 'scs' failed on level 2: no solution found \(one direction left, its rows "
+        r"allow none",
     ),
     ("closed-form", {}, r"closed-form backend cannot honour the active hard limit VelocityLimit"),
 ]
