@@ -312,17 +312,16 @@ def _solve_qp(
     """DAQP's optimum of the plain QP of :func:`~.hdaqp_reduce.last_level_qp`, or None
     when it does not succeed. A kept hierarchy reuses one ``daqp.Model`` per shape."""
     hess, f, a, bu, bl = qp
-    sense = np.zeros(bu.size, dtype=np.int32)
-    plain = {k: v for k, v in settings.items() if k != "rho_soft"}
+    plain = {k: v for k, v in settings.items() if k != "rho_soft"} if settings else settings
     space = hierarchy.workspace
     try:
         if reuse and space is not None and plain.keys() <= _MODEL_SETTINGS:
             models: dict[tuple[int, int], Any] = space.setdefault(QP_MODELS, {})
             key = a.shape
             model = models.get(key)
-            if model is None:
+            if model is None:  # (a warm update needs no senses: all rows inequalities)
                 model = daqp.Model()
-                setup = model.setup(hess, f, a, bu, bl, sense)
+                setup = model.setup(hess, f, a, bu, bl, np.zeros(bu.size, dtype=np.int32))
                 flag = int(setup[0] if isinstance(setup, tuple) else setup)
                 if flag < 0:
                     return None
@@ -338,6 +337,7 @@ def _solve_qp(
                 del models[key]  # a failed workspace is rebuilt (module notes)
                 return None
         else:
+            sense = np.zeros(bu.size, dtype=np.int32)
             x, _, flag, _ = daqp.solve(hess, f, a, bu, bl, sense, **plain)
             if int(flag) not in SUCCESS:
                 return None
