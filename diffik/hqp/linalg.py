@@ -19,7 +19,13 @@ RCOND = 1e-10
 
 #: How far (a factor) above the rank cut-off a pivoted QR must prove the smallest singular
 #: value of a level for :func:`level_step` to use it; nearer the cut, the SVD decides.
-FULL_RANK_MARGIN = 1e4
+#: The proof (:func:`_full_rank_qr`) is itself 28 to 44 times below the true smallest
+#: singular value on Menagerie's unitree_h1 feet and CoM while it walks (3 benchmark runs,
+#: 540 steps), and LAPACK's condition estimate it rests on is rarely off by more than a
+#: factor 3: 1e3 leaves to the SVD every level within about 1e4 of the cut. There it
+#: proves 96 % of the steps (1e4: 60 %); the earlier bound (``|R_00| rc / k``, the cut at
+#: ``sqrt(k) |R_00|``, 1e4) proved none, and the level went through the SVD.
+FULL_RANK_MARGIN = 1e3
 #: Smallest ``min(m, n)`` of a level for which :func:`level_step` tries the pivoted QR:
 #: below it the SVD is cheaper (measured here: 6 x 28, SVD 22 us against QR 34 us; 15 x 25,
 #: SVD 56 us against QR 42 us; the QR's cost is mostly its four LAPACK calls).
@@ -98,10 +104,11 @@ def _full_rank_qr(
     tri = qr[:k, :k]  # dtrcon and dtrtrs read its upper triangle only
     rc, info_c = lapack.dtrcon(tri, norm="1")
     top = abs(float(qr[0, 0]))
-    # sigma_min >= |R_00| rc / k (|R_00| <= |R|_2, k kappa_1 >= kappa_2), and
-    # sigma_1 <= sqrt(k) |R_00| bounds the SVD's cut from above.
-    cut = RCOND * max(math.sqrt(k) * top, norm_a or 0.0)
-    if info_c != 0 or not top * float(rc) / k > FULL_RANK_MARGIN * cut:
+    # rc = 1 / (|R|_1 |R^-1|_1) (|R^-1|_1 estimated), |R^-1|_2 <= sqrt(k) |R^-1|_1 and
+    # |R|_1 >= |R_00|: sigma_min >= |R_00| rc / sqrt(k). sigma_1 <= |X|_F (= |R|_F) bounds
+    # the SVD's cut from above.
+    cut = RCOND * max(math.sqrt(float(np.vdot(x, x))), norm_a or 0.0)
+    if info_c != 0 or not top * float(rc) / math.sqrt(k) > FULL_RANK_MARGIN * cut:
         return None
     return _qr_step(qr, jpvt, tau, tri, res, wide, basis)
 

@@ -70,8 +70,8 @@ def test_the_qr_step_is_the_svd_step(shape: tuple[int, int]) -> None:
 
 def test_near_the_rank_cut_the_svd_decides() -> None:
     """A 15 x 43 level with one singular value at 1e3 times the cut: the QR does not prove
-    full rank (FULL_RANK_MARGIN is 1e4), the SVD keeps that value; at 1e-3 times the cut
-    the SVD drops it: one more free direction."""
+    full rank (FULL_RANK_MARGIN is 1e3, and its bound is below the true value), the SVD
+    keeps that value; at 1e-3 times the cut the SVD drops it: one more free direction."""
     rng = np.random.default_rng(3)
     u, _ = np.linalg.qr(rng.standard_normal((15, 15)))
     v, _ = np.linalg.qr(rng.standard_normal((43, 15)))
@@ -84,6 +84,28 @@ def test_near_the_rank_cut_the_svd_decides() -> None:
         _, null, proved = level_step(x, res, None)
         assert proved is False
         assert null is not None and null.shape[1] == 43 - rank
+
+
+@pytest.mark.parametrize("small", [1e-4, 1e-3])
+def test_an_ill_conditioned_full_rank_level_takes_the_qr(small: float) -> None:
+    """unitree_h1's feet and CoM while it walks: 15 x 25, smallest singular value 3e5 and
+    3e6 times the cut (the robot's median is 4e5; condition 3e4 and 3e3). The QR proves
+    full rank and its step is the SVD's: the step to 1e-9 of its size (condition times
+    round-off), the null space to 1e-12."""
+    rng = np.random.default_rng(11)
+    u, _ = np.linalg.qr(rng.standard_normal((15, 15)))
+    v, _ = np.linalg.qr(rng.standard_normal((25, 15)))
+    s = np.linspace(2.9, 0.05, 15)
+    s[-1] = small
+    x = (u * s) @ v.T
+    res = rng.standard_normal(15)
+    y_qr, null_qr, proved = level_step(x, res, None)
+    assert proved is True
+    y_svd, null_svd = _svd_step(x, res, None, 0.0, True)
+    assert y_qr is not None and y_svd is not None and null_qr is not None and null_svd is not None
+    assert np.abs(y_svd).max() > 0.1 / small  # the small direction is in the step
+    np.testing.assert_allclose(y_qr, y_svd, rtol=0, atol=1e-9 * np.abs(y_svd).max())
+    np.testing.assert_allclose(null_qr @ null_qr.T, null_svd @ null_svd.T, atol=1e-12)
 
 
 def test_stacked_levels_give_the_recursions_optimum() -> None:

@@ -102,7 +102,10 @@ zero) and an orthonormal basis (nv, r) of the freedom they leave (None: all of i
 
 #: After a QR that did not prove the rank (rank-deficient levels: the SVD decided), how
 #: many calls with the same ``memo`` go straight to the SVD before the QR is tried again.
-QR_RETRY = 16
+#: 4, not 16: unitree_h1's feet and CoM fail the proof on a few scattered steps (4 % while
+#: it walks), and 16 calls after each left most steps to the SVD (leading levels 85
+#: against 91 us, median, one process).
+QR_RETRY = 4
 
 Memo = dict[Any, int]
 
