@@ -538,16 +538,18 @@ def _met_above_last(
 
 def _worst(hierarchy: Hierarchy, dq: np.ndarray) -> float:
     """The largest ``G dq - h`` of the hard rows [rad] (``-inf`` without hard rows); with
-    a box, its unit rows read off the bounds (the same numbers, without the product)."""
+    a box, its unit rows read off the bounds (the same numbers, without the product).
+    (Array methods, not ``np.max``: numpy's function wrapper costs more than the two
+    reductions, 10.7 against 4.6 us on 25 dofs.)"""
     g = hierarchy.G
     if not g.shape[0]:
         return -math.inf
     box, general = hierarchy.box, hierarchy.general
     if box is None or general is None:
-        return float(np.max(g @ dq - hierarchy.h))
-    worst = max(float(np.max(dq - box[1])), float(np.max(box[0] - dq)))
+        return float((g @ dq - hierarchy.h).max())
+    worst = max(float((dq - box[1]).max()), float((box[0] - dq).max()))
     if general.size:
-        worst = max(worst, float(np.max(g[general] @ dq - hierarchy.h[general])))
+        worst = max(worst, float((g[general] @ dq - hierarchy.h[general]).max()))
     return worst
 
 
@@ -728,9 +730,9 @@ def polish(
         else:  # no row blocks, yet x is infeasible (rounding): keep DAQP's
             return None
     else:
-        if g is not None and float(np.max(g @ p - hg)) > tol:
+        if g is not None and float((g @ p - hg).max()) > tol:
             return None
-        if box is not None and float(np.max(np.maximum(lb - p, p - ub))) > tol:
+        if box is not None and float(np.maximum(lb - p, p - ub).max()) > tol:
             return None
     known = () if values is None else values
     for k, lv in enumerate(hierarchy.levels):  # level by level: the first that differs decides
