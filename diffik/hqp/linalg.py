@@ -12,7 +12,15 @@ import math
 import numpy as np
 import scipy.linalg.lapack as lapack
 
-__all__ = ["FULL_RANK_MARGIN", "QR_MIN_RANK", "RCOND", "full_row_rank_step", "level_step", "svd"]
+__all__ = [
+    "FULL_RANK_MARGIN",
+    "QR_MIN_RANK",
+    "RCOND",
+    "TALL_GRAM_COND",
+    "full_row_rank_step",
+    "level_step",
+    "svd",
+]
 
 #: Relative singular-value cut-off of the undamped pseudo-inverses.
 RCOND = 1e-10
@@ -68,9 +76,18 @@ def level_step(
     dgesvd's time at these sizes (15 x 43: 25 against 67 us here). Anything nearer the cut,
     smaller levels (below :data:`QR_MIN_RANK`) and every damped level go through the SVD
     (:func:`svd`).
+
+    **A tall, well-conditioned level** (``m >= n``: a posture or joint target on the
+    freedom left, which it then uses up) is solved by its normal equations first
+    (:func:`_tall_gram_step`), when their Cholesky factor proves the condition number at
+    most :data:`TALL_GRAM_COND`.
     """
     m, n = x.shape
     proved = None
+    if qr and not lam2 and m >= n:
+        y = _tall_gram_step(x, res, norm_a)
+        if y is not None:
+            return y, (np.zeros((n, 0)) if basis else None), True
     if qr and not lam2 and min(m, n) >= QR_MIN_RANK:
         step = _full_rank_qr(x, res, norm_a, basis)
         if step is not None:
@@ -78,6 +95,41 @@ def level_step(
         proved = False
     y, null = _svd_step(x, res, norm_a, lam2, basis)
     return y, null, proved
+
+
+#: Largest condition number of a tall level ``X`` (m >= n) that :func:`level_step` solves
+#: by its normal equations: their forward error is about ``cond^2`` times round-off, 1e-12
+#: relative at 100, where the SVD's and the QR's are ``cond`` times round-off plus a
+#: ``cond^2`` term of the residual; a posture or joint target on the freedom left is
+#: usually of condition 1 to 10. Measured: planar50's joint target on the 48 directions
+#: its tip leaves, 126 us by the pivoted QR, 20 us by the normal equations.
+TALL_GRAM_COND = 100.0
+
+
+def _tall_gram_step(x: np.ndarray, res: np.ndarray, norm_a: float | None) -> np.ndarray | None:
+    """The least-squares solution of ``X y = res`` (``X`` (m, n), m >= n) through the
+    Cholesky factor ``L`` of ``X^T X`` when it proves ``X`` of full column rank with
+    condition number at most :data:`TALL_GRAM_COND`, else None.
+
+    ``X = Q L^T``, so ``X`` and ``L`` share their singular values, and ``cond_2(L) <=
+    sqrt(cond_1(L) cond_inf(L))`` (``|M|_2^2 <= |M|_1 |M|_inf``), both estimated by LAPACK
+    (dtrcon). The smallest singular value is then at least ``|X|_F / (sqrt(n) cond)``,
+    which must be :data:`FULL_RANK_MARGIN` times above the cut (the same rank as the
+    SVD's)."""
+    n = x.shape[1]
+    low, info = lapack.dpotrf(x.T @ x, lower=1, clean=0)
+    if info != 0:
+        return None
+    rc1, info1 = lapack.dtrcon(low, norm="1", uplo="L")
+    rci, infoi = lapack.dtrcon(low, norm="I", uplo="L")
+    rc = float(rc1) * float(rci)
+    if info1 != 0 or infoi != 0 or not rc * TALL_GRAM_COND * TALL_GRAM_COND >= 1.0:
+        return None
+    fro = math.sqrt(float(np.vdot(x, x)))
+    if not fro * math.sqrt(rc) / math.sqrt(n) > FULL_RANK_MARGIN * RCOND * max(fro, norm_a or 0.0):
+        return None
+    y, info = lapack.dpotrs(low, res @ x, lower=1)
+    return y if info == 0 else None
 
 
 def full_row_rank_step(

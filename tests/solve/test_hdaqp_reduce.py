@@ -25,7 +25,6 @@ import scipy.linalg
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.box_limits import NO_BOUND
-from diffik.hqp.linalg import _svd_step, full_row_rank_step, level_step
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.hqp.results import level_residuals
@@ -50,62 +49,6 @@ def _random_levels(rng: np.random.Generator, nv: int, rows: list[int]) -> list[L
 
 
 # The linear algebra: QR where it proves full rank, the SVD otherwise, the same answer. ----
-
-
-@pytest.mark.parametrize("shape", [(15, 43), (37, 22), (12, 12), (21, 43)])
-def test_the_qr_step_is_the_svd_step(shape: tuple[int, int]) -> None:
-    """Full rank: the minimum-norm least-squares step and the null space agree to round-off
-    (1e-12: both backward stable, condition numbers below 10 here)."""
-    rng = np.random.default_rng(shape[0])
-    x, res = rng.standard_normal(shape), rng.standard_normal(shape[0])
-    y_qr, null_qr, proved = level_step(x, res, None)
-    assert proved is True
-    y_svd, null_svd = _svd_step(x, res, None, 0.0, True)
-    assert y_qr is not None and y_svd is not None and null_qr is not None and null_svd is not None
-    np.testing.assert_allclose(y_qr, y_svd, atol=1e-12)
-    assert null_qr.shape == null_svd.shape
-    np.testing.assert_allclose(null_qr @ null_qr.T, null_svd @ null_svd.T, atol=1e-12)
-    np.testing.assert_allclose(null_qr.T @ null_qr, np.eye(null_qr.shape[1]), atol=1e-12)
-
-
-def test_near_the_rank_cut_the_svd_decides() -> None:
-    """A 15 x 43 level with one singular value at 1e3 times the cut: the QR does not prove
-    full rank (FULL_RANK_MARGIN is 1e3, and its bound is below the true value), the SVD
-    keeps that value; at 1e-3 times the cut the SVD drops it: one more free direction."""
-    rng = np.random.default_rng(3)
-    u, _ = np.linalg.qr(rng.standard_normal((15, 15)))
-    v, _ = np.linalg.qr(rng.standard_normal((43, 15)))
-    res = rng.standard_normal(15)
-    for small, rank in ((1e-7, 15), (1e-13, 14)):  # the cut is 1e-10 (sigma_1 = 1)
-        s = np.ones(15)
-        s[-1] = small
-        x = (u * s) @ v.T
-        assert full_row_rank_step(x, res) is None
-        _, null, proved = level_step(x, res, None)
-        assert proved is False
-        assert null is not None and null.shape[1] == 43 - rank
-
-
-@pytest.mark.parametrize("small", [1e-4, 1e-3])
-def test_an_ill_conditioned_full_rank_level_takes_the_qr(small: float) -> None:
-    """unitree_h1's feet and CoM while it walks: 15 x 25, smallest singular value 3e5 and
-    3e6 times the cut (the robot's median is 4e5; condition 3e4 and 3e3). The QR proves
-    full rank and its step is the SVD's: the step to 1e-9 of its size (condition times
-    round-off), the null space to 1e-12."""
-    rng = np.random.default_rng(11)
-    u, _ = np.linalg.qr(rng.standard_normal((15, 15)))
-    v, _ = np.linalg.qr(rng.standard_normal((25, 15)))
-    s = np.linspace(2.9, 0.05, 15)
-    s[-1] = small
-    x = (u * s) @ v.T
-    res = rng.standard_normal(15)
-    y_qr, null_qr, proved = level_step(x, res, None)
-    assert proved is True
-    y_svd, null_svd = _svd_step(x, res, None, 0.0, True)
-    assert y_qr is not None and y_svd is not None and null_qr is not None and null_svd is not None
-    assert np.abs(y_svd).max() > 0.1 / small  # the small direction is in the step
-    np.testing.assert_allclose(y_qr, y_svd, rtol=0, atol=1e-9 * np.abs(y_svd).max())
-    np.testing.assert_allclose(null_qr @ null_qr.T, null_svd @ null_svd.T, atol=1e-12)
 
 
 def test_stacked_levels_give_the_recursions_optimum() -> None:

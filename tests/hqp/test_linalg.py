@@ -1,0 +1,138 @@
+"""The linear-algebra kernels of the recursion (diffik.hqp.linalg): every fast path
+(the pivoted QR, the normal equations of a tall level) gives the SVD's step, or declines
+and leaves it to the SVD. The SVD (LAPACK's dgesvd) is the reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from diffik.hqp.linalg import (
+    TALL_GRAM_COND,
+    _svd_step,
+    _tall_gram_step,
+    full_row_rank_step,
+    level_step,
+)
+
+
+@pytest.mark.parametrize("shape", [(15, 43), (37, 22), (12, 12), (21, 43)])
+def test_the_qr_step_is_the_svd_step(shape: tuple[int, int]) -> None:
+    """Full rank: the minimum-norm least-squares step and the null space agree to round-off
+    (1e-12: both backward stable, condition numbers below 10 here)."""
+    rng = np.random.default_rng(shape[0])
+    x, res = rng.standard_normal(shape), rng.standard_normal(shape[0])
+    y_qr, null_qr, proved = level_step(x, res, None)
+    assert proved is True
+    y_svd, null_svd = _svd_step(x, res, None, 0.0, True)
+    assert y_qr is not None and y_svd is not None and null_qr is not None and null_svd is not None
+    np.testing.assert_allclose(y_qr, y_svd, atol=1e-12)
+    assert null_qr.shape == null_svd.shape
+    np.testing.assert_allclose(null_qr @ null_qr.T, null_svd @ null_svd.T, atol=1e-12)
+    np.testing.assert_allclose(null_qr.T @ null_qr, np.eye(null_qr.shape[1]), atol=1e-12)
+
+
+def test_near_the_rank_cut_the_svd_decides() -> None:
+    """A 15 x 43 level with one singular value at 1e3 times the cut: the QR does not prove
+    full rank (FULL_RANK_MARGIN is 1e3, and its bound is below the true value), the SVD
+    keeps that value; at 1e-3 times the cut the SVD drops it: one more free direction."""
+    rng = np.random.default_rng(3)
+    u, _ = np.linalg.qr(rng.standard_normal((15, 15)))
+    v, _ = np.linalg.qr(rng.standard_normal((43, 15)))
+    res = rng.standard_normal(15)
+    for small, rank in ((1e-7, 15), (1e-13, 14)):  # the cut is 1e-10 (sigma_1 = 1)
+        s = np.ones(15)
+        s[-1] = small
+        x = (u * s) @ v.T
+        assert full_row_rank_step(x, res) is None
+        _, null, proved = level_step(x, res, None)
+        assert proved is False
+        assert null is not None and null.shape[1] == 43 - rank
+
+
+@pytest.mark.parametrize("small", [1e-4, 1e-3])
+def test_an_ill_conditioned_full_rank_level_takes_the_qr(small: float) -> None:
+    """unitree_h1's feet and CoM while it walks: 15 x 25, smallest singular value 3e5 and
+    3e6 times the cut (the robot's median is 4e5; condition 3e4 and 3e3). The QR proves
+    full rank and its step is the SVD's: the step to 1e-9 of its size (condition times
+    round-off), the null space to 1e-12."""
+    rng = np.random.default_rng(11)
+    u, _ = np.linalg.qr(rng.standard_normal((15, 15)))
+    v, _ = np.linalg.qr(rng.standard_normal((25, 15)))
+    s = np.linspace(2.9, 0.05, 15)
+    s[-1] = small
+    x = (u * s) @ v.T
+    res = rng.standard_normal(15)
+    y_qr, null_qr, proved = level_step(x, res, None)
+    assert proved is True
+    y_svd, null_svd = _svd_step(x, res, None, 0.0, True)
+    assert y_qr is not None and y_svd is not None and null_qr is not None and null_svd is not None
+    assert np.abs(y_svd).max() > 0.1 / small  # the small direction is in the step
+    np.testing.assert_allclose(y_qr, y_svd, rtol=0, atol=1e-9 * np.abs(y_svd).max())
+    np.testing.assert_allclose(null_qr @ null_qr.T, null_svd @ null_svd.T, atol=1e-12)
+
+
+def _with_singular_values(rng: np.random.Generator, m: int, s: np.ndarray) -> np.ndarray:
+    """A random (m, n) matrix of singular values ``s`` (n of them, m >= n)."""
+    u, _ = np.linalg.qr(rng.standard_normal((m, s.size)))
+    v, _ = np.linalg.qr(rng.standard_normal((s.size, s.size)))
+    return (u * s) @ v.T
+
+
+@pytest.mark.parametrize(("m", "n", "cond"), [(50, 48, 1.0), (19, 4, 10.0), (37, 6, 30.0)])
+def test_a_tall_well_conditioned_level_takes_the_normal_equations(
+    m: int, n: int, cond: float
+) -> None:
+    """planar50's joint target on its 48 free directions (condition 1), a humanoid's
+    posture on the few left (19 x 4): the normal equations prove full column rank and
+    give the SVD's step to 1e-13 of its size (cond^2 times round-off), no freedom left."""
+    rng = np.random.default_rng(m)
+    x = _with_singular_values(rng, m, np.geomspace(1.0, 1.0 / cond, n))
+    res = rng.standard_normal(m)
+    y, null, proved = level_step(x, res, None)
+    assert proved is True and null is not None and null.shape == (n, 0)
+    assert _tall_gram_step(x, res, None) is not None
+    y_svd, null_svd = _svd_step(x, res, None, 0.0, True)
+    assert y is not None and y_svd is not None and null_svd is not None
+    assert null_svd.shape == (n, 0)
+    np.testing.assert_allclose(y, y_svd, rtol=0, atol=1e-13 * np.abs(y_svd).max())
+
+
+@pytest.mark.parametrize("cond", [1e3, 1e8])
+def test_an_ill_conditioned_tall_level_is_left_to_the_others(cond: float) -> None:
+    """Above TALL_GRAM_COND (100) the normal equations decline (their error would be
+    cond^2 times round-off); level_step's answer is then the SVD's (to cond times
+    round-off)."""
+    assert cond > TALL_GRAM_COND
+    rng = np.random.default_rng(int(np.log10(cond)))
+    x = _with_singular_values(rng, 19, np.geomspace(1.0, 1.0 / cond, 4))
+    res = rng.standard_normal(19)
+    assert _tall_gram_step(x, res, None) is None
+    y, _, proved = level_step(x, res, None)
+    assert proved is None  # 4 columns: below QR_MIN_RANK, the SVD's step
+    y_svd, _ = _svd_step(x, res, None, 0.0, True)
+    assert y is not None and y_svd is not None
+    np.testing.assert_allclose(y, y_svd, rtol=0, atol=1e-15 * cond * np.abs(y_svd).max())
+
+
+def test_a_rank_deficient_tall_level_keeps_its_freedom() -> None:
+    """A 19 x 4 level of rank 3 (one column repeated): the normal equations decline and
+    the SVD leaves one free direction, the repeated columns' difference."""
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((19, 4))
+    x[:, 3] = x[:, 2]
+    res = rng.standard_normal(19)
+    assert _tall_gram_step(x, res, None) is None
+    _, null, _ = level_step(x, res, None)
+    assert null is not None and null.shape == (4, 1)
+    np.testing.assert_allclose(np.abs(null[:, 0]), [0.0, 0.0, 2**-0.5, 2**-0.5], atol=1e-12)
+
+
+def test_a_level_small_beside_its_rows_is_not_proved() -> None:
+    """X = A Z of round-off size against |A| (a level almost inside the freedom already
+    used): the normal equations must not call it full rank, whatever its own condition."""
+    rng = np.random.default_rng(6)
+    x = _with_singular_values(rng, 19, np.ones(4)) * 1e-12
+    res = rng.standard_normal(19)
+    assert _tall_gram_step(x, res, None) is not None  # alone: well conditioned
+    assert _tall_gram_step(x, res, 1.0) is None  # beside |A| = 1: below the cut's margin
