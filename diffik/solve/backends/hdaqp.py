@@ -565,10 +565,13 @@ def _level_value(lv: Level, dq: np.ndarray) -> float:
     return float(r @ r + s @ s)
 
 
-def _optimum(blocks: list[tuple[np.ndarray, np.ndarray]], nv: int) -> np.ndarray:
+def _optimum(
+    blocks: list[tuple[np.ndarray, np.ndarray]], nv: int, memo: dict[Any, int] | None = None
+) -> np.ndarray:
     """The closed form's step of equality blocks ``(A, b)``, highest priority first: the
-    null-space recursion, then the minimum norm (zeros when no block has rows)."""
-    sub, _ = blocks_optimum(blocks, last_basis=False)
+    null-space recursion, then the minimum norm (zeros when no block has rows). ``memo``:
+    :func:`~.closed_form.blocks_optimum`'s."""
+    sub, _ = blocks_optimum(blocks, last_basis=False, memo=memo)
     return np.zeros(nv) if sub is None else sub
 
 
@@ -578,14 +581,15 @@ def _solve_held(
     at_lb: np.ndarray,
     lb: np.ndarray,
     ub: np.ndarray,
+    memo: dict[Any, int] | None = None,
 ) -> np.ndarray:
     """The blocks (the active general rows first, then the levels) by the closed form with
     the dofs ``held`` at a bound (``at_lb``: the lower one, else the upper) kept there: on
     the free dofs' columns only, the held dofs' part moved to the right-hand sides (the
     same optimum as unit rows for them in a first level, without their rows); ``held``
-    None: no dof held."""
+    None: no dof held. ``memo``: :func:`~.closed_form.blocks_optimum`'s."""
     if held is None:
-        return _optimum([ab for ab in blocks if ab[0].shape[0]], lb.size)
+        return _optimum([ab for ab in blocks if ab[0].shape[0]], lb.size, memo)
     x = np.where(at_lb, lb, ub)
     free = (~held).nonzero()[0]
     if not free.size:
@@ -595,9 +599,15 @@ def _solve_held(
         [ab for ab in blocks if ab[0].shape[0]],
         last_basis=False,
         held=(free, fixed, x.take(fixed)),
+        memo=memo,
     )
     x[free] = 0.0 if sub is None else sub
     return x
+
+
+#: The workspace key of the polish's record of which QRs did not prove the rank (apart
+#: from :data:`RANK_MEMO`: the polish factors the free dofs' columns, another matrix).
+POLISH_MEMO = "hdaqp_polish_rank"
 
 
 def polish(
@@ -680,11 +690,13 @@ def polish(
         del blocks[last:]
     tol = POLISH_FEASIBLE_TOL
     p = dq
+    space = hierarchy.workspace
+    memo = None if space is None else space.setdefault(POLISH_MEMO, {})
     for _ in range(POLISH_ROUNDS):
         if box is not None:
-            x = _solve_held(blocks, held if any_held else None, at_lb, lb, ub)
+            x = _solve_held(blocks, held if any_held else None, at_lb, lb, ub, memo)
         else:
-            x = _optimum(blocks, hierarchy.nv)
+            x = _optimum(blocks, hierarchy.nv, memo)
         viol = None if g is None else g @ x
         if viol is not None:
             viol -= hg
