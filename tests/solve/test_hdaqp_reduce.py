@@ -205,12 +205,13 @@ def test_reduction_is_lexicographic_when_level_1_cannot_be_met(seed: int) -> Non
         assert np.all(dq >= lb - 1e-11) and np.all(dq <= ub + 1e-11)
 
 
-def test_a_kept_solver_guesses_from_the_last_step() -> None:
+def test_a_kept_solver_guesses_from_the_last_step(monkeypatch: pytest.MonkeyPatch) -> None:
     """arm7 pose / posture in a loop: at rest the closed form's step is feasible (the
     guess is every level); a pose goal 22 cm away first saturates the velocity limit
     with the pose unmet (guess 0: the whole solve), then with the pose met (guess 1: the
-    posture alone on the freedom left, the plain QP), then nothing is active (guess 2).
-    Every step equals the whole solve's within the table's tolerance (1e-7 relative)."""
+    posture alone on the one direction left, clipped to its interval without a DAQP
+    call), then nothing is active (guess 2). Every step equals the whole solve's within
+    the table's tolerance (1e-7 relative)."""
     model = diffik.load_scene("arm7")
     cfg = mink.Configuration(model, np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0]))
     pose = mink.FrameTask("tip", "site", position_cost=1.0, orientation_cost=1.0, gain=0.06)
@@ -219,6 +220,15 @@ def test_a_kept_solver_guesses_from_the_last_step() -> None:
     posture.set_target_from_configuration(cfg)
     limits = [mink.ConfigurationLimit(model), diffik.velocity_limit(model)]
     ik = diffik.IKSolver(model, [[pose], [posture]], 0.01, solver="hdaqp", limits=limits)
+    directions: list[bool] = []
+    real = hdaqp.one_direction_step
+
+    def counted(*args: Any) -> np.ndarray | None:
+        out = real(*args)
+        directions.append(out is not None)
+        return out
+
+    monkeypatch.setattr(hdaqp, "one_direction_step", counted)
     ik.solve(cfg)
     assert ik.hierarchy is not None and ik.hierarchy.workspace is not None
     assert ik.hierarchy.workspace[GUESS] == 2  # every level met, nothing active
@@ -235,7 +245,112 @@ def test_a_kept_solver_guesses_from_the_last_step() -> None:
         np.testing.assert_allclose(res.dq, whole, atol=1e-7 * max(1.0, np.abs(whole).max()))
         cfg.integrate_inplace(res.v, 0.01)
     assert {0, 1, 2} <= set(guesses)
-    assert hdaqp.QP_MODELS in ik.hierarchy.workspace
+    assert directions.count(True) >= guesses.count(1)  # every guess-1 step, exactly
+    assert hdaqp.QP_MODELS not in ik.hierarchy.workspace  # no plain QP was needed
+
+
+def _one_direction_problem(
+    rng: np.random.Generator, box: bool, decides: bool
+) -> tuple[Hierarchy, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """nv 3, level 1 two rows met inside the box (one direction ``u`` left), level 2 three
+    rows (``decides``: it moves along ``u``; else its rows are orthogonal to ``u`` and the
+    minimum norm decides). The limits as a box, or (``box=False``) as general rows."""
+    nv = 3
+    a1 = rng.standard_normal((2, nv))
+    u = scipy.linalg.null_space(a1)[:, 0]
+    half = rng.uniform(0.2, 1.0, nv)
+    lb, ub = -half, half
+    b1 = a1 @ rng.uniform(0.5 * lb, 0.5 * ub)  # met at an inner point
+    a2 = rng.standard_normal((3, nv))
+    if not decides:
+        a2 -= np.outer(a2 @ u, u)
+    b2 = rng.uniform(-3.0, 3.0, 3)
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    levels = [Level(a1, b1, empty_c, empty_d, ()), Level(a2, b2, empty_c, empty_d, ())]
+    g, h = np.vstack([np.eye(nv), -np.eye(nv)]), np.concatenate([ub, -lb])
+    if box:
+        hier = Hierarchy(
+            levels, g, h, ("box",), (slice(0, 2 * nv),), nv, (lb, ub), np.zeros(0, dtype=int)
+        )
+    else:
+        hier = Hierarchy(levels, g, h, ("rows",), (slice(0, 2 * nv),), nv)
+    return hier, a2, b2, lb, ub
+
+
+@pytest.mark.parametrize("box", [True, False])
+@pytest.mark.parametrize("seed", range(12))
+def test_one_direction_left_is_the_lexicographic_optimum(seed: int, box: bool) -> None:
+    """Level 1 met with one direction left: the reduction clips level 2's (or the minimum
+    norm's) optimum along it to the interval the limits leave, without DAQP. Against the
+    exhaustive reference level by level (1e-10), the whole DAQP solve to its tolerance
+    (1e-8), and inside the limits; a level 2 orthogonal to the direction leaves the
+    minimum norm to decide: against quadprog's minimum-norm point of level 1's optima in
+    the box (1e-10; DAQP's whole solve, whose norm is its last and least accurate stage,
+    is 1e-6 away there with the same residuals)."""
+    rng = np.random.default_rng(seed)
+    decides = seed % 3 != 0
+    hier, a2, b2, lb, ub = _one_direction_problem(rng, box, decides)
+    calls: list[bool] = []
+    real = hdaqp.one_direction_step
+
+    def counted(*args: Any) -> np.ndarray | None:
+        out = real(*args)
+        calls.append(out is not None)
+        return out
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(hdaqp, "one_direction_step", counted)
+        dq = hdaqp.solve_hdaqp(hier, **TABLE)
+    whole = hdaqp.solve_hdaqp(hier, reduce=False, **TABLE)
+    lv1 = hier.levels[0]
+    r1, r2 = lexicographic_reference(lv1.A, lv1.b, a2, b2, lb, ub)
+    got = level_residuals(hier, dq)
+    assert got[0] == pytest.approx(r1, abs=1e-10) and r1 < 1e-12
+    assert got[1] == pytest.approx(r2, abs=1e-10)
+    if decides:
+        np.testing.assert_allclose(dq, whole, atol=1e-8)
+    else:
+        nv = lb.size
+        cons = np.hstack([lv1.A.T, np.eye(nv), -np.eye(nv)])
+        rhs = np.concatenate([lv1.b, lb, -ub])
+        ref = quadprog.solve_qp(np.eye(nv), np.zeros(nv), cons, rhs, meq=lv1.A.shape[0])[0]
+        np.testing.assert_allclose(dq, ref, atol=1e-10)
+        np.testing.assert_allclose(dq, whole, atol=1e-5)
+    assert np.all(dq >= lb - 1e-12) and np.all(dq <= ub + 1e-12)
+    closed, _ = leading_optimum(hier.levels)
+    assert closed is not None
+    if np.all(closed >= lb) and np.all(closed <= ub):
+        assert calls == []  # the closed form's step was the answer
+    else:
+        assert calls == [True]
+
+
+def test_one_direction_left_misses_a_row_it_cannot_move() -> None:
+    """Level 1 met only outside the box along a dof the direction does not move: no
+    interval, None (the caller eliminates fewer levels)."""
+    nv = 3
+    a1 = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # u = e_3
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    levels = [
+        Level(a1, np.array([2.0, 0.0]), empty_c, empty_d, ()),
+        Level(np.eye(nv), np.zeros(nv), empty_c, empty_d, ()),
+    ]
+    lb, ub = -np.ones(nv), np.ones(nv)
+    hier = Hierarchy(
+        levels,
+        np.vstack([np.eye(nv), -np.eye(nv)]),
+        np.concatenate([ub, -lb]),
+        ("box",),
+        (slice(0, 2 * nv),),
+        nv,
+        (lb, ub),
+        np.zeros(0, dtype=int),
+    )
+    x0, basis = leading_optimum(levels[:1])
+    assert x0 is not None and basis is not None and basis.shape == (3, 1)
+    assert hdaqp.one_direction_step(hier, 1, x0, basis[:, 0]) is None
+    dq = hdaqp.solve_hdaqp(hier, **TABLE)  # the whole solve: dof 1 at its bound
+    np.testing.assert_allclose(dq, [1.0, 0.0, 0.0], atol=1e-9)
 
 
 def test_next_guess_counts_the_levels_met() -> None:

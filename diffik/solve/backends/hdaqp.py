@@ -104,7 +104,7 @@ from ..registry import register
 from .closed_form import blocks_optimum
 from .elimination import ACTIVE_TOL, MET_TOL, next_guess, remember, solve_eliminated
 from .hdaqp_layout import Layout, fill
-from .hdaqp_reduce import GUESS, last_level_qp, reduced
+from .hdaqp_reduce import GUESS, last_level_qp, one_direction_step, reduced
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
@@ -285,6 +285,11 @@ def _eliminated(
         x0 = np.zeros(hierarchy.nv)
     if not basis.shape[1]:  # no freedom left: the optimum of levels 1..j, if feasible
         dq = x0
+    elif basis.shape[1] == 1 and not any(lv.C.shape[0] for lv in hierarchy.levels[depth:]):
+        one = one_direction_step(hierarchy, depth, x0, basis[:, 0])  # exact, no DAQP call
+        if one is None:
+            return None
+        dq = one
     else:
         last = depth == len(hierarchy.levels) - 1
         qp = last_level_qp(hierarchy, x0, basis) if last else None

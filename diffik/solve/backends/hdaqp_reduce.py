@@ -30,17 +30,27 @@ step's answer (a kept hierarchy's ``workspace``), all of them when nothing was a
 else (a one-off hierarchy) every leading equality level. A guess
 whose optima miss the limits is tried once more with one level fewer, then the whole
 hierarchy is solved (:mod:`diffik.solve.backends.hdaqp`).
+
+**One direction left** (:func:`one_direction_step`: a 7-dof arm under a 6-d pose,
+planar3 under its 2-d tip): the rest of the hierarchy is a problem in one variable ``t``
+on ``dq = x_j + t u``, whose feasible set is the interval the hard rows leave; its
+lexicographic optimum is the first level's that depends on ``t`` (or the minimum norm)
+clipped to it. Exact, and no DAQP call: the cascade's rule for such a level
+(:func:`~diffik.solve.backends.cascade_rows.box_direction_bounds`, the same interval).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ...hqp.box_limits import NO_BOUND
-from ...hqp.linalg import gram_conditioned
+from ...hqp.linalg import RCOND, gram_conditioned
 from ...hqp.problem import Hierarchy, Level
+from .cascade_rows import box_direction_bounds, direction_bounds
 
-__all__ = ["GUESS", "REDUCED", "last_level_qp", "reduced", "rows_on_z"]
+__all__ = ["GUESS", "REDUCED", "last_level_qp", "one_direction_step", "reduced", "rows_on_z"]
 
 #: The workspace key of the reduced hierarchies (by levels eliminated and freedom left).
 REDUCED = "hdaqp_reduced"
@@ -152,3 +162,58 @@ def last_level_qp(
     if not a.shape[0]:
         return None
     return hess, -(c @ m), a, bu, bl
+
+
+def one_direction_step(
+    hierarchy: Hierarchy, start: int, x0: np.ndarray, u: np.ndarray
+) -> np.ndarray | None:
+    """The lexicographic optimum of levels ``start + 1..p`` (equality rows only) on ``dq =
+    x0 + t u`` (``u`` (nv,) the one direction levels ``1..start`` leave, of unit norm)
+    within the hard rows, or None when no ``t`` meets them (the eliminated levels' optima
+    miss the limits; a row ``u`` cannot move that ``x0`` breaks by more than the
+    cascade's ``FEASIBLE_TOL``).
+
+    The first level whose ``A_k u`` is above the recursion's cut (``RCOND`` times
+    ``max(|A_k u|, |A_k|)``) decides ``t``: its least-squares ``t`` clipped to the
+    interval (the level is a convex parabola in ``t``; the ones after it cannot move
+    ``t``). None decides: the minimum norm, ``t = -u^T x0`` clipped."""
+    box, general = hierarchy.box, hierarchy.general
+    bounds: tuple[float, float] | None = (-math.inf, math.inf)
+    if box is not None and general is not None:
+        bounds = box_direction_bounds(box[0], box[1], u, x0, 0.0, strict=True)
+        if bounds is not None and general.size:
+            bounds = _meet(
+                bounds, _rows_interval(hierarchy.G[general], hierarchy.h[general], u, x0)
+            )
+    elif hierarchy.G.shape[0]:
+        bounds = _rows_interval(hierarchy.G, hierarchy.h, u, x0)
+    if bounds is None or not bounds[0] <= bounds[1]:
+        return None
+    t = None
+    for lv in hierarchy.levels[start:]:
+        col = lv.A @ u
+        g = float(col @ col)
+        top = math.sqrt(g)
+        if top > RCOND * max(top, math.sqrt(float(np.vdot(lv.A, lv.A)))):
+            t = float(col @ (lv.b - lv.A @ x0)) / g
+            break
+    if t is None:
+        t = -float(u @ x0) / float(u @ u)
+    t = min(max(t, bounds[0]), bounds[1])
+    return x0 + t * u
+
+
+def _rows_interval(
+    g: np.ndarray, h: np.ndarray, u: np.ndarray, x0: np.ndarray
+) -> tuple[float, float] | None:
+    """:func:`~.cascade_rows.direction_bounds` of the rows ``g dq <= h`` (a row moves with
+    ``t`` when ``(g_i u)^2 > 1e-20 |g_i|^2``, as there)."""
+    norms = 1e-20 * np.einsum("ij,ij->i", g, g)
+    return direction_bounds(g, h, norms, u, x0, 0.0, strict=True)
+
+
+def _meet(a: tuple[float, float], b: tuple[float, float] | None) -> tuple[float, float] | None:
+    """The intersection of two intervals (None: the second is None)."""
+    if b is None:
+        return None
+    return max(a[0], b[0]), min(a[1], b[1])
