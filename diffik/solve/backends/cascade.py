@@ -491,7 +491,7 @@ def _lock_start(
         # their bounds taken fresh. Pinned dofs (lb = ub) take merged_hard_rows' way.
         lb, ub = hierarchy.box
         up, low = np.abs(ub) < NO_BOUND, np.abs(lb) < NO_BOUND  # NaN: not a bound
-        if bool(np.all(lb < ub)):
+        if bool((lb < ub).all()):
             kept: dict[tuple[bytes, bytes], np.ndarray] = space.setdefault(LOCK_ROWS, {})
             key = (up.tobytes(), low.tobytes())
             rows = kept.get(key)

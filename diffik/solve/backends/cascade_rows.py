@@ -175,7 +175,7 @@ def start_rows(
     low = float(np.minimum.reduce(h)) if h.size else 0.0
     if low < relax:
         met = h >= -FEASIBLE_TOL * np.maximum(1.0, np.abs(h_lock))
-        if not np.all(met | moving):
+        if not (met | moving).all():
             return None
         h = np.where(met, np.maximum(h, relax), h)
     if np.count_nonzero(moving) < moving.size:
