@@ -15,6 +15,7 @@ import mink
 import numpy as np
 
 import diffik
+from diffik.hqp.problem import Hierarchy, Level
 from diffik.seed import reference as seed
 
 #: The seed's gains, clamp and target (diffik.seed.reference, experiment 1).
@@ -74,3 +75,28 @@ def seed_step(configuration: mink.Configuration, mask: np.ndarray, formulation: 
 def relative_error(dq: np.ndarray, ref: np.ndarray) -> float:
     """``|dq - ref|_inf / max(1, |ref|_inf)``: the measure of the tolerance table."""
     return float(np.abs(dq - ref).max() / max(1.0, np.abs(ref).max()))
+
+
+def box_hierarchy(
+    levels: list[tuple[np.ndarray, np.ndarray]],
+    lb: np.ndarray,
+    ub: np.ndarray,
+    workspace: dict[str, Any] | None = None,
+) -> Hierarchy:
+    """Equality levels ``(A, b)`` under the box ``lb <= dq <= ub`` (its rows in ``G``, no
+    general row); ``workspace``: a kept one (the guesses go from call to call, as an
+    IKSolver's), None for a one-off hierarchy."""
+    nv = lb.size
+    eye = np.eye(nv)
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    return Hierarchy(
+        [Level(a, b, empty_c, empty_d, ("array",)) for a, b in levels],
+        np.vstack([eye, -eye]),
+        np.concatenate([ub, -lb]),
+        ("box",),
+        (slice(0, 2 * nv),),
+        nv,
+        (lb, ub),
+        np.zeros(0, dtype=int),
+        workspace=workspace,
+    )

@@ -19,10 +19,11 @@ import pytest
 import qpsolvers
 
 import diffik
-from diffik.hqp.problem import Hierarchy, Level
+from diffik.hqp.problem import Hierarchy
 from diffik.solve.backends import cascade_qp, cascade_rows
 from diffik.solve.backends.cascade import GUESS, solve_cascade
 from diffik.solve.registry import SOLVERS, available_solvers, tight_solvers, tolerance
+from tests.helpers.hqp_helpers import box_hierarchy
 from tests.test_robust_limits import lexicographic_reference
 
 QP_SOLVERS = [s for s in available_solvers() if s not in ("closed-form", "hdaqp")]
@@ -32,22 +33,9 @@ TIGHT = [s for s in tight_solvers() if s in QP_SOLVERS]
 def _box_hierarchy(
     levels: list[tuple[np.ndarray, np.ndarray]], lb: np.ndarray, ub: np.ndarray
 ) -> Hierarchy:
-    """Equality levels under the box ``lb <= dq <= ub`` (its rows in ``G``, no general
-    row), with a workspace (the guess is kept from call to call, as an IKSolver's)."""
-    nv = lb.size
-    eye = np.eye(nv)
-    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
-    return Hierarchy(
-        [Level(a, b, empty_c, empty_d, ("array",)) for a, b in levels],
-        np.vstack([eye, -eye]),
-        np.concatenate([ub, -lb]),
-        ("box",),
-        (slice(0, 2 * nv),),
-        nv,
-        (lb, ub),
-        np.zeros(0, dtype=int),
-        workspace={},
-    )
+    """:func:`~tests.helpers.hqp_helpers.box_hierarchy` with a workspace (the guess is kept
+    from call to call, as an IKSolver's)."""
+    return box_hierarchy(levels, lb, ub, workspace={})
 
 
 def _problem(seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray, np.ndarray]:

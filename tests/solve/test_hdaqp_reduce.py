@@ -33,6 +33,7 @@ from diffik.solve.backends.elimination import next_guess
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.backends.hdaqp_reduce import GUESS, reduced
 from diffik.solve.registry import SOLVERS
+from tests.helpers.hqp_helpers import box_hierarchy
 from tests.solve.test_hdaqp_exact import _load
 from tests.test_robust_limits import lexicographic_reference, planar3_box, seed_levels
 
@@ -220,15 +221,7 @@ def test_a_kept_solver_guesses_from_the_last_step(monkeypatch: pytest.MonkeyPatc
     posture.set_target_from_configuration(cfg)
     limits = [mink.ConfigurationLimit(model), diffik.velocity_limit(model)]
     ik = diffik.IKSolver(model, [[pose], [posture]], 0.01, solver="hdaqp", limits=limits)
-    directions: list[bool] = []
-    real = hdaqp.one_direction_step
-
-    def counted(*args: Any) -> np.ndarray | None:
-        out = real(*args)
-        directions.append(out is not None)
-        return out
-
-    monkeypatch.setattr(hdaqp, "one_direction_step", counted)
+    directions = _count_one_direction(monkeypatch)
     ik.solve(cfg)
     assert ik.hierarchy is not None and ik.hierarchy.workspace is not None
     assert ik.hierarchy.workspace[GUESS] == 2  # every level met, nothing active
@@ -249,6 +242,20 @@ def test_a_kept_solver_guesses_from_the_last_step(monkeypatch: pytest.MonkeyPatc
     assert hdaqp.QP_MODELS not in ik.hierarchy.workspace  # no plain QP was needed
 
 
+def _count_one_direction(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
+    """Record each call of hdaqp's one-direction step (True: it found the answer)."""
+    calls: list[bool] = []
+    real = hdaqp.one_direction_step
+
+    def counted(*args: Any) -> np.ndarray | None:
+        out = real(*args)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr(hdaqp, "one_direction_step", counted)
+    return calls
+
+
 def _one_direction_problem(
     rng: np.random.Generator, box: bool, decides: bool
 ) -> tuple[Hierarchy, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -265,15 +272,9 @@ def _one_direction_problem(
     if not decides:
         a2 -= np.outer(a2 @ u, u)
     b2 = rng.uniform(-3.0, 3.0, 3)
-    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
-    levels = [Level(a1, b1, empty_c, empty_d, ()), Level(a2, b2, empty_c, empty_d, ())]
-    g, h = np.vstack([np.eye(nv), -np.eye(nv)]), np.concatenate([ub, -lb])
-    if box:
-        hier = Hierarchy(
-            levels, g, h, ("box",), (slice(0, 2 * nv),), nv, (lb, ub), np.zeros(0, dtype=int)
-        )
-    else:
-        hier = Hierarchy(levels, g, h, ("rows",), (slice(0, 2 * nv),), nv)
+    hier = box_hierarchy([(a1, b1), (a2, b2)], lb, ub)
+    if not box:
+        hier = Hierarchy(hier.levels, hier.G, hier.h, ("rows",), hier.limit_slices, nv)
     return hier, a2, b2, lb, ub
 
 
@@ -290,16 +291,8 @@ def test_one_direction_left_is_the_lexicographic_optimum(seed: int, box: bool) -
     rng = np.random.default_rng(seed)
     decides = seed % 3 != 0
     hier, a2, b2, lb, ub = _one_direction_problem(rng, box, decides)
-    calls: list[bool] = []
-    real = hdaqp.one_direction_step
-
-    def counted(*args: Any) -> np.ndarray | None:
-        out = real(*args)
-        calls.append(out is not None)
-        return out
-
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(hdaqp, "one_direction_step", counted)
+        calls = _count_one_direction(mp)
         dq = hdaqp.solve_hdaqp(hier, **TABLE)
     whole = hdaqp.solve_hdaqp(hier, reduce=False, **TABLE)
     lv1 = hier.levels[0]
@@ -330,23 +323,9 @@ def test_one_direction_left_misses_a_row_it_cannot_move() -> None:
     interval, None (the caller eliminates fewer levels)."""
     nv = 3
     a1 = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # u = e_3
-    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
-    levels = [
-        Level(a1, np.array([2.0, 0.0]), empty_c, empty_d, ()),
-        Level(np.eye(nv), np.zeros(nv), empty_c, empty_d, ()),
-    ]
     lb, ub = -np.ones(nv), np.ones(nv)
-    hier = Hierarchy(
-        levels,
-        np.vstack([np.eye(nv), -np.eye(nv)]),
-        np.concatenate([ub, -lb]),
-        ("box",),
-        (slice(0, 2 * nv),),
-        nv,
-        (lb, ub),
-        np.zeros(0, dtype=int),
-    )
-    x0, basis = leading_optimum(levels[:1])
+    hier = box_hierarchy([(a1, np.array([2.0, 0.0])), (np.eye(nv), np.zeros(nv))], lb, ub)
+    x0, basis = leading_optimum(hier.levels[:1])
     assert x0 is not None and basis is not None and basis.shape == (3, 1)
     assert hdaqp.one_direction_step(hier, 1, x0, basis[:, 0]) is None
     dq = hdaqp.solve_hdaqp(hier, **TABLE)  # the whole solve: dof 1 at its bound

@@ -148,9 +148,10 @@ def leading_optimum(
 
     ``memo`` (a dict kept by the caller from step to step, e.g. a hierarchy's workspace):
     where the stacked block or a level's QR did not prove the rank (Menagerie's
-    unitree_h1: its feet and CoM are rank-deficient), the next :data:`QR_RETRY` calls go
-    straight to the level-by-level SVD: the same answer (the SVD is what decides), without
-    the QR's cost (17 and 15 us there).
+    unitree_h1 at its home pose: its feet and CoM are then rank-deficient; of condition
+    4e5 once it moves), the next :data:`QR_RETRY` calls go straight to the level-by-level
+    SVD: the same answer (the SVD is what decides), without the QR's cost (17 and 15 us
+    there).
     """
     return blocks_optimum([(lv.A, lv.b) for lv in levels], damping, last_basis, memo=memo)
 
