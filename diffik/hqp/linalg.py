@@ -115,21 +115,44 @@ def _tall_gram_step(x: np.ndarray, res: np.ndarray, norm_a: float | None) -> np.
     sqrt(cond_1(L) cond_inf(L))`` (``|M|_2^2 <= |M|_1 |M|_inf``), both estimated by LAPACK
     (dtrcon). The smallest singular value is then at least ``|X|_F / (sqrt(n) cond)``,
     which must be :data:`FULL_RANK_MARGIN` times above the cut (the same rank as the
-    SVD's)."""
+    SVD's).
+
+    From :data:`GERSHGORIN_MIN` columns on, Gershgorin's discs of ``X^T X`` are tried
+    first: eigenvalues within ``[min(2 g_ii - r_i), max(r_i)]`` (``r_i`` the absolute row
+    sums), which proves both bounds at once for a nearly orthogonal ``X`` (a joint target
+    on the freedom left, ``X = c Z``) for a third of the two estimates' cost (48 columns:
+    6 against 17 us)."""
     n = x.shape[1]
-    low, info = lapack.dpotrf(x.T @ x, lower=1, clean=0)
+    gram = x.T @ x
+    low, info = lapack.dpotrf(gram, lower=1, clean=0)
     if info != 0:
         return None
-    rc1, info1 = lapack.dtrcon(low, norm="1", uplo="L")
-    rci, infoi = lapack.dtrcon(low, norm="I", uplo="L")
-    rc = float(rc1) * float(rci)
-    if info1 != 0 or infoi != 0 or not rc * TALL_GRAM_COND * TALL_GRAM_COND >= 1.0:
-        return None
     fro = math.sqrt(float(np.vdot(x, x)))
-    if not fro * math.sqrt(rc) / math.sqrt(n) > FULL_RANK_MARGIN * RCOND * max(fro, norm_a or 0.0):
-        return None
+    cut = FULL_RANK_MARGIN * RCOND * max(fro, norm_a or 0.0)
+    proved = False
+    if n >= GERSHGORIN_MIN:
+        rows = np.abs(gram).sum(axis=1)
+        lowest = float((2.0 * gram.diagonal() - rows).min())
+        proved = (
+            lowest > 0.0
+            and float(rows.max()) <= TALL_GRAM_COND * TALL_GRAM_COND * lowest
+            and math.sqrt(lowest) > cut
+        )
+    if not proved:
+        rc1, info1 = lapack.dtrcon(low, norm="1", uplo="L")
+        rci, infoi = lapack.dtrcon(low, norm="I", uplo="L")
+        rc = float(rc1) * float(rci)
+        if info1 != 0 or infoi != 0 or not rc * TALL_GRAM_COND * TALL_GRAM_COND >= 1.0:
+            return None
+        if not fro * math.sqrt(rc) / math.sqrt(n) > cut:
+            return None
     y, info = lapack.dpotrs(low, res @ x, lower=1)
     return y if info == 0 else None
+
+
+#: Fewest columns of a tall level for which :func:`_tall_gram_step` tries Gershgorin's
+#: discs before LAPACK's condition estimates (below it the estimates are cheaper).
+GERSHGORIN_MIN = 16
 
 
 def full_row_rank_step(

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import diffik.hqp.linalg as linalg
 from diffik.hqp.linalg import (
     TALL_GRAM_COND,
     _svd_step,
@@ -136,3 +137,31 @@ def test_a_level_small_beside_its_rows_is_not_proved() -> None:
     res = rng.standard_normal(19)
     assert _tall_gram_step(x, res, None) is not None  # alone: well conditioned
     assert _tall_gram_step(x, res, 1.0) is None  # beside |A| = 1: below the cut's margin
+
+
+@pytest.mark.parametrize(("m", "n", "cond", "estimates"), [(50, 48, 1.0, 0), (40, 20, 10.0, 2)])
+def test_gershgorin_proves_a_nearly_orthogonal_tall_level(
+    monkeypatch: pytest.MonkeyPatch, m: int, n: int, cond: float, estimates: int
+) -> None:
+    """From GERSHGORIN_MIN columns on, a nearly orthogonal level (planar50's joint target
+    on its 48 free directions) is proved by Gershgorin's discs alone, no condition
+    estimate; a mixed one of condition 10 is not, and LAPACK's two estimates decide (their
+    bound, sqrt(cond_1 cond_inf) = 46 here, within TALL_GRAM_COND). Both give the SVD's
+    step."""
+    assert n >= linalg.GERSHGORIN_MIN
+    calls: list[str] = []
+    real = linalg.lapack.dtrcon
+
+    def counted(*args: object, **kwargs: object) -> object:
+        calls.append("dtrcon")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(linalg.lapack, "dtrcon", counted)
+    rng = np.random.default_rng(n)
+    x = _with_singular_values(rng, m, np.geomspace(1.0, 1.0 / cond, n))
+    res = rng.standard_normal(m)
+    y = _tall_gram_step(x, res, None)
+    assert y is not None and len(calls) == estimates
+    y_svd, _ = _svd_step(x, res, None, 0.0, True)
+    assert y_svd is not None
+    np.testing.assert_allclose(y, y_svd, rtol=0, atol=1e-13 * np.abs(y_svd).max())
