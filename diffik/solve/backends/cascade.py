@@ -492,13 +492,21 @@ def _lock_start(
         lb, ub = hierarchy.box
         up, low = np.abs(ub) < NO_BOUND, np.abs(lb) < NO_BOUND  # NaN: not a bound
         if bool((lb < ub).all()):
-            kept: dict[tuple[bytes, bytes], np.ndarray] = space.setdefault(LOCK_ROWS, {})
+            kept: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray, bool]]
+            kept = space.setdefault(LOCK_ROWS, {})
             key = (up.tobytes(), low.tobytes())
-            rows = kept.get(key)
-            if rows is None:
+            got = kept.get(key)
+            if got is None:
                 eye = np.eye(hierarchy.nv)
-                rows = kept[key] = np.vstack([eye[up], -eye[low]])
-            return rows, np.concatenate([ub[up], -lb[low]]), np.full(rows.shape[0], 1e-20)
+                rows = np.vstack([eye[up], -eye[low]])
+                got = kept[key] = (
+                    rows,
+                    np.full(rows.shape[0], 1e-20),
+                    bool(up.all() and low.all()),
+                )
+            rows, norms, every = got
+            bounds = np.concatenate([ub, -lb] if every else [ub[up], -lb[low]])
+            return rows, bounds, norms
     g_lock, h_lock = merged_hard_rows(hierarchy)
     if box is not None and g_lock.shape[0] == 2 * hierarchy.nv:
         return g_lock, h_lock, np.full(g_lock.shape[0], 1e-20)
