@@ -8,6 +8,11 @@
   DAQP's answer at its default ``rho_soft`` 1e-6 leaves level 1 at 2.2e-6 (2e-14
   reachable with the limits) to meet level 2 better: no bound active where three are at
   the optimum, and level 1 moves by 3.3e-8 because the lower levels exist.
+- ``tests/data/h1_bias_set.npz``: unitree_h1, the same stack through the functional
+  ``diffik.solve_ik`` (``diffik bench``'s ``solve_ik/hdaqp``, run 4 step 120): at the
+  table's ``rho_soft`` 1e-8 DAQP holds 9 dofs at a bound and leaves the feet and CoM at
+  7.9e-8; that working set is wrong, and its polish (which adds rows, never releases
+  one) stops at 4.7e-8. quadprog's cascade meets them (2e-17).
 """
 
 from __future__ import annotations
@@ -159,3 +164,28 @@ def test_polish_refuses_a_start_outside_the_limits() -> None:
     assert out is not None
     assert float((h.G @ out - h.h).max()) <= hdaqp.POLISH_FEASIBLE_TOL
     assert level_residuals(h, out)[0] <= 1e-12 < level_residuals(h, raw)[0]
+
+
+def test_a_working_set_biased_by_rho_soft_is_solved_again() -> None:
+    """h1_bias_set.npz: the polish of DAQP's answer at the table's rho_soft leaves level 1
+    nearly met (4.7e-8, inside BIAS_SUSPECT); the refinement then solves DAQP again at
+    BIAS_RETRY_RHO, whose working set is right: level 1 met to 1e-15, level 2 within
+    1e-10 of quadprog's cascade (the independent reference), the posture within 1e-8 (the
+    cascades of quadprog, daqp and proxqp spread by 1.3e-9 there: the last level is met
+    to each QP solver's tolerance)."""
+    h = _load("h1_bias_set.npz")
+    settings = SOLVERS["hdaqp"].settings
+    raw = hdaqp.solve_hdaqp(h, reduce=False, exact=False, **settings)
+    lay = hdaqp.fill(h)
+    once = hdaqp._refine_once(h, lay, raw, dict(settings))
+    first = level_residuals(h, once)[0]
+    assert 1e-8 < first <= hdaqp.BIAS_SUSPECT
+    assert hdaqp._nearly_met(h, once)
+    dq = hdaqp.solve_hdaqp(h, **settings)
+    got = level_residuals(h, dq)
+    ref = level_residuals(h, diffik.solve_hierarchy(h, "quadprog").dq)
+    assert got[0] < 1e-15 and ref[0] < 1e-15
+    assert got[1] == pytest.approx(ref[1], abs=1e-10)
+    assert got[2] == pytest.approx(ref[2], abs=1e-8)
+    assert hdaqp._worst(h, dq) <= hdaqp.POLISH_FEASIBLE_TOL
+    assert _leakage(h) < 1e-15

@@ -80,6 +80,13 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). Two 
   (H1 9.9e-11, aloha 4.6e-11, G1 5.0e-11, iiwa 1.2e-17), 0 failed steps; the ALOHA LookAtTask
   levels of ``tests/tasks/test_mink_tasks.py`` now within the tolerance 1e-7. ``exact=False``
   returns DAQP's answer as is.
+- the polish never releases a row, so a working set that the bias made wrong stays: on a
+  unitree_h1 step of the functional ``solve_ik`` (``tests/data/h1_bias_set.npz``) the feet
+  and CoM were left at 4.7e-8. A level above the last left nearly met but not met
+  (:data:`BIAS_SUSPECT`) is therefore solved once more, cold, at ``rho_soft =``
+  :data:`BIAS_RETRY_RHO`, and the better of the two refined answers kept (there: 1.8e-17,
+  as quadprog's cascade). It triggered on 1 of about 1,000 refinements over the four
+  robots' benchmark runs.
 
 A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
 and from a poor point (planar3 at ``iter_limit=1``) it stayed 3e-4 above level 1's optimum.
@@ -404,7 +411,76 @@ def _solve_whole(
     return _refine(hierarchy, lay, dq, settings) if exact else dq
 
 
+#: A level above the last whose residual norm is still between :data:`MET_TOL` and this
+#: (both times ``max(1, |b|)``) after the polish is suspected of carrying DAQP's
+#: ``rho_soft`` bias in its working set: the polish never releases a row, so a wrong set
+#: stays. Menagerie's unitree_h1 (``tests/data/h1_bias_set.npz``): at the table's 1e-8
+#: DAQP held 9 dofs and left the feet and CoM at 7.9e-8, the polish of that set at
+#: 4.7e-8; at 1e-9 to 1e-11 the set is right and the polish meets them (1.8e-17), as
+#: quadprog's cascade does. A level held back for real is far above this (a gripper
+#: blocked by the velocity limit: 1e-3 to 1).
+BIAS_SUSPECT = 1e-6
+#: The ``rho_soft`` of the second solve of a suspected answer (:func:`_refine`).
+BIAS_RETRY_RHO = 1e-10
+
+
 def _refine(
+    hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any]
+) -> np.ndarray:
+    """DAQP's answer made exact (:func:`_refine_once`); where a level above the last is
+    then nearly met but not met (:data:`BIAS_SUSPECT`), DAQP once more from a cold start
+    at ``rho_soft =`` :data:`BIAS_RETRY_RHO`, refined the same way, kept if it is
+    lexicographically better (:func:`_compare`)."""
+    out = _refine_once(hierarchy, lay, dq, settings)
+    if not _nearly_met(hierarchy, out):
+        return out
+    x, flag = _solve_cold(lay, {**settings, "rho_soft": BIAS_RETRY_RHO})
+    if flag not in SUCCESS:
+        return out
+    again = np.array(x[: hierarchy.nv], dtype=float)
+    if _worst(hierarchy, again) > ACTIVE_TOL:
+        return out
+    values: list[float] = []
+    _met_above_last(hierarchy, again, values)
+    polished = polish(hierarchy, again, values)
+    if polished is None:
+        if _worst(hierarchy, again) > POLISH_FEASIBLE_TOL:
+            return out
+        polished = again
+    return polished if _compare(hierarchy, polished, out) < 0 else out
+
+
+def _nearly_met(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
+    """Whether a level above the last (a single level: that one) has a residual norm in
+    ``(MET_TOL, BIAS_SUSPECT]`` times ``max(1, |b|)`` (as :func:`_met_above_last` scales)."""
+    levels = hierarchy.levels
+    for lv in levels[:-1] if len(levels) > 1 else levels:
+        value = _level_value(lv, dq)
+        scale = max(1.0, float(lv.b @ lv.b) + float(lv.d @ lv.d))
+        if MET_TOL * MET_TOL * scale < value <= BIAS_SUSPECT * BIAS_SUSPECT * scale:
+            return True
+    return False
+
+
+def _compare(
+    hierarchy: Hierarchy, new: np.ndarray, old: np.ndarray, known: list[float] | tuple = ()
+) -> int:
+    """-1 when ``new`` is lexicographically better than ``old``, 1 when worse, 0 when they
+    tie: level by level, the first whose residual norms differ by more than
+    :data:`POLISH_TIE` (relative above 1) decides. ``known``: the squared residuals of
+    ``old``'s first levels when already computed (:func:`_level_value`)."""
+    for k, lv in enumerate(hierarchy.levels):
+        before = math.sqrt(known[k] if k < len(known) else _level_value(lv, old))
+        after = math.sqrt(_level_value(lv, new))
+        eps = POLISH_TIE * max(1.0, before)
+        if after > before + eps:
+            return 1
+        if after < before - eps:
+            return -1
+    return 0
+
+
+def _refine_once(
     hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any]
 ) -> np.ndarray:
     """DAQP's answer made exact: polished (:func:`polish`) unless every level above the
@@ -751,16 +827,7 @@ def polish(
             return None
         if box is not None and float(np.maximum(lb - p, p - ub).max()) > tol:
             return None
-    known = () if values is None else values
-    for k, lv in enumerate(hierarchy.levels):  # level by level: the first that differs decides
-        before = math.sqrt(known[k] if k < len(known) else _level_value(lv, dq))
-        new = math.sqrt(_level_value(lv, p))
-        eps = POLISH_TIE * max(1.0, before)
-        if new > before + eps:
-            return None
-        if new < before - eps:
-            return p
-    return p
+    return None if _compare(hierarchy, p, dq, () if values is None else values) > 0 else p
 
 
 register("hdaqp", solve_hdaqp)
