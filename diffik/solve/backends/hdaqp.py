@@ -251,9 +251,10 @@ def _solve_reduced(
     :func:`~.elimination.solve_eliminated`), or None: nothing to eliminate, or the
     eliminated levels' optima miss the hard rows (the caller then solves the whole
     hierarchy). A one-off hierarchy (a functional call, no last step to guess from) is
-    not tried again with one level fewer: on Menagerie's aloha, whose first gripper is
-    often held back by the velocity limit, the attempts that fail cost more than the ones
-    that succeed save."""
+    not tried again with one level fewer, nor at all where the eliminated levels'
+    minimum-norm optimum misses the hard rows: on Menagerie's aloha, whose first gripper
+    is often held back by the velocity limit, the attempts that fail cost more than the
+    ones that succeed save (the functional ``solve_ik`` 10 % faster there without them)."""
     return solve_eliminated(
         hierarchy,
         GUESS,
@@ -297,6 +298,12 @@ def _eliminated(
         if one is None:
             return None
         dq = one
+    elif hierarchy.workspace is None and _worst(hierarchy, x0) > POLISH_FEASIBLE_TOL:
+        # A one-off problem has no last step to guess from: where even the eliminated
+        # levels' minimum-norm optimum misses the hard rows (a gripper at its velocity
+        # limit), the attempt would mostly fail; the whole hierarchy at once (a guess
+        # only, as the cascade's: the answer is the same).
+        return None
     else:
         last = depth == len(hierarchy.levels) - 1
         qp = last_level_qp(hierarchy, x0, basis) if last else None
