@@ -13,6 +13,9 @@
   table's ``rho_soft`` 1e-8 DAQP holds 9 dofs at a bound and leaves the feet and CoM at
   7.9e-8; that working set is wrong, and its polish (which adds rows, never releases
   one) stops at 4.7e-8. quadprog's cascade meets them (2e-17).
+- ``tests/data/h1_bias_flag3.npz``: the same, run 3 step 60: the table's ``rho_soft``
+  leaves the feet and CoM at 9.7e-8 after the polish; DAQP stops at flag 3 at 1e-10 and
+  1e-9, succeeds at 1e-11.
 """
 
 from __future__ import annotations
@@ -166,20 +169,26 @@ def test_polish_refuses_a_start_outside_the_limits() -> None:
     assert level_residuals(h, out)[0] <= 1e-12 < level_residuals(h, raw)[0]
 
 
-def test_a_working_set_biased_by_rho_soft_is_solved_again() -> None:
-    """h1_bias_set.npz: the polish of DAQP's answer at the table's rho_soft leaves level 1
-    nearly met (4.7e-8, inside BIAS_SUSPECT); the refinement then solves DAQP again at
-    BIAS_RETRY_RHO, whose working set is right: level 1 met to 1e-15, level 2 within
-    1e-10 of quadprog's cascade (the independent reference), the posture within 1e-8 (the
+@pytest.mark.parametrize(
+    ("name", "flag3_first"), [("h1_bias_set.npz", False), ("h1_bias_flag3.npz", True)]
+)
+def test_a_working_set_biased_by_rho_soft_is_solved_again(name: str, flag3_first: bool) -> None:
+    """The polish of DAQP's answer at the table's rho_soft leaves level 1 nearly met
+    (4.7e-8 and 9.7e-8, inside BIAS_SUSPECT); the refinement then solves DAQP again at
+    the smaller rho_soft of BIAS_RETRY_RHOS (on h1_bias_flag3.npz the first stops at
+    flag 3), whose working set is right: level 1 met to 1e-15, level 2 within 1e-10 of
+    quadprog's cascade (the independent reference), the posture within 1e-8 (the
     cascades of quadprog, daqp and proxqp spread by 1.3e-9 there: the last level is met
     to each QP solver's tolerance)."""
-    h = _load("h1_bias_set.npz")
+    h = _load(name)
     settings = SOLVERS["hdaqp"].settings
     raw = hdaqp.solve_hdaqp(h, reduce=False, exact=False, **settings)
     lay = hdaqp.fill(h)
     once = hdaqp._refine_once(h, lay, raw, dict(settings))
     first = level_residuals(h, once)[0]
     assert 1e-8 < first <= hdaqp.BIAS_SUSPECT
+    first_retry = cold_flag(h, **{**settings, "rho_soft": hdaqp.BIAS_RETRY_RHOS[0]})
+    assert (first_retry == hdaqp.CONSTRAINED_POINT) is flag3_first
     assert hdaqp._nearly_met(h, once)
     dq = hdaqp.solve_hdaqp(h, **settings)
     got = level_residuals(h, dq)

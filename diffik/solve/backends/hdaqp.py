@@ -83,10 +83,12 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). Two 
 - the polish never releases a row, so a working set that the bias made wrong stays: on a
   unitree_h1 step of the functional ``solve_ik`` (``tests/data/h1_bias_set.npz``) the feet
   and CoM were left at 4.7e-8. A level above the last left nearly met but not met
-  (:data:`BIAS_SUSPECT`) is therefore solved once more, cold, at ``rho_soft =``
-  :data:`BIAS_RETRY_RHO`, and the better of the two refined answers kept (there: 1.8e-17,
-  as quadprog's cascade). It triggered on 1 of about 1,000 refinements over the four
-  robots' benchmark runs.
+  (between :data:`BIAS_FLOOR` and :data:`BIAS_SUSPECT`) is therefore solved again, cold,
+  at the smaller ``rho_soft`` values of :data:`BIAS_RETRY_RHOS` (the first where DAQP
+  succeeds), and the better refined answer kept (there: 1.8e-17, as quadprog's
+  cascade). Over 3 benchmark runs of each of the four robots it triggered on 17 of about
+  640 refinements (16 on aloha) and improved 4 (aloha's level 1 from 1e-11 to 1e-15 and
+  below).
 
 A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
 and from a poor point (planar3 at ``iter_limit=1``) it stayed 3e-4 above level 1's optimum.
@@ -418,7 +420,7 @@ def _solve_whole(
     return _refine(hierarchy, lay, dq, settings) if exact else dq
 
 
-#: A level above the last whose residual norm is still between :data:`MET_TOL` and this
+#: A level above the last whose residual norm is still between :data:`BIAS_FLOOR` and this
 #: (both times ``max(1, |b|)``) after the polish is suspected of carrying DAQP's
 #: ``rho_soft`` bias in its working set: the polish never releases a row, so a wrong set
 #: stays. Menagerie's unitree_h1 (``tests/data/h1_bias_set.npz``): at the table's 1e-8
@@ -427,44 +429,64 @@ def _solve_whole(
 #: quadprog's cascade does. A level held back for real is far above this (a gripper
 #: blocked by the velocity limit: 1e-3 to 1).
 BIAS_SUSPECT = 1e-6
-#: The ``rho_soft`` of the second solve of a suspected answer (:func:`_refine`).
-BIAS_RETRY_RHO = 1e-10
+#: ... and above this: a level met to round-off (1e-17 on the robots) is not suspected;
+#: one at 7e-11 (below :data:`MET_TOL`, a functional unitree_h1 step) is.
+BIAS_FLOOR = 1e-12
+#: The ``rho_soft`` values of the further solves of a suspected answer (:func:`_refine`),
+#: in order: on ``tests/data/h1_bias_flag3.npz`` DAQP stops at flag 3 at 1e-10 and 1e-9
+#: and succeeds at 1e-11 (then the polish meets the feet and CoM, 4e-17, where the
+#: table's 1e-8 left them at 9.7e-8).
+BIAS_RETRY_RHOS = (1e-10, 1e-11, 1e-9)
 
 
 def _refine(
     hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any]
 ) -> np.ndarray:
     """DAQP's answer made exact (:func:`_refine_once`); where a level above the last is
-    then nearly met but not met (:data:`BIAS_SUSPECT`), DAQP once more from a cold start
-    at ``rho_soft =`` :data:`BIAS_RETRY_RHO`, refined the same way, kept if it is
-    lexicographically better (:func:`_compare`)."""
-    out = _refine_once(hierarchy, lay, dq, settings)
-    if not _nearly_met(hierarchy, out):
-        return out
-    x, flag = _solve_cold(lay, {**settings, "rho_soft": BIAS_RETRY_RHO})
+    then nearly met but not met (:data:`BIAS_SUSPECT`), DAQP again from a cold start at
+    the first ``rho_soft`` of :data:`BIAS_RETRY_RHOS` where it succeeds, polished, and
+    kept if it is lexicographically better (:func:`_compare`)."""
+    best = _refine_once(hierarchy, lay, dq, settings)
+    if not _nearly_met(hierarchy, best):
+        return best
+    for rho in BIAS_RETRY_RHOS:
+        again = _polished_at(hierarchy, lay, settings, rho)
+        if again is None:
+            continue  # DAQP stopped (flag 3) or ended over the limits: the next rho_soft
+        return again if _compare(hierarchy, again, best) < 0 else best
+    return best
+
+
+def _polished_at(
+    hierarchy: Hierarchy, lay: Layout, settings: dict[str, Any], rho: float
+) -> np.ndarray | None:
+    """DAQP's cold answer at ``rho_soft = rho``, polished (or as is when the polish finds
+    nothing better and it is within the limits); None when DAQP does not succeed or the
+    answer is over a hard row by more than :data:`ACTIVE_TOL`."""
+    x, flag = _solve_cold(lay, {**settings, "rho_soft": rho})
     if flag not in SUCCESS:
-        return out
+        return None
     again = np.array(x[: hierarchy.nv], dtype=float)
-    if _worst(hierarchy, again) > ACTIVE_TOL:
-        return out
+    worst = _worst(hierarchy, again)
+    if worst > ACTIVE_TOL:
+        return None
     values: list[float] = []
     _met_above_last(hierarchy, again, values)
     polished = polish(hierarchy, again, values)
-    if polished is None:
-        if _worst(hierarchy, again) > POLISH_FEASIBLE_TOL:
-            return out
-        polished = again
-    return polished if _compare(hierarchy, polished, out) < 0 else out
+    if polished is not None:
+        return polished
+    return again if worst <= POLISH_FEASIBLE_TOL else None
 
 
 def _nearly_met(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
     """Whether a level above the last (a single level: that one) has a residual norm in
-    ``(MET_TOL, BIAS_SUSPECT]`` times ``max(1, |b|)`` (as :func:`_met_above_last` scales)."""
+    ``(BIAS_FLOOR, BIAS_SUSPECT]`` times ``max(1, |b|)`` (as :func:`_met_above_last`
+    scales)."""
     levels = hierarchy.levels
     for lv in levels[:-1] if len(levels) > 1 else levels:
         value = _level_value(lv, dq)
         scale = max(1.0, float(lv.b @ lv.b) + float(lv.d @ lv.d))
-        if MET_TOL * MET_TOL * scale < value <= BIAS_SUSPECT * BIAS_SUSPECT * scale:
+        if BIAS_FLOOR * BIAS_FLOOR * scale < value <= BIAS_SUSPECT * BIAS_SUSPECT * scale:
             return True
     return False
 
