@@ -18,6 +18,8 @@ __all__ = [
     "RCOND",
     "TALL_GRAM_COND",
     "full_row_rank_step",
+    "gershgorin_floor",
+    "gram_conditioned",
     "level_step",
     "svd",
 ]
@@ -102,7 +104,8 @@ def level_step(
 #: relative at 100, where the SVD's and the QR's are ``cond`` times round-off plus a
 #: ``cond^2`` term of the residual; a posture or joint target on the freedom left is
 #: usually of condition 1 to 10. Measured: planar50's joint target on the 48 directions
-#: its tip leaves, 126 us by the pivoted QR, 20 us by the normal equations.
+#: its tip leaves, that level's step 126 us by the pivoted QR, 75 us by the normal
+#: equations (one process, 180-step loops).
 TALL_GRAM_COND = 100.0
 
 
@@ -129,16 +132,10 @@ def _tall_gram_step(x: np.ndarray, res: np.ndarray, norm_a: float | None) -> np.
         return None
     fro = math.sqrt(float(np.vdot(x, x)))
     cut = FULL_RANK_MARGIN * RCOND * max(fro, norm_a or 0.0)
-    proved = False
-    if n >= GERSHGORIN_MIN:
-        rows = np.abs(gram).sum(axis=1)
-        lowest = float((2.0 * gram.diagonal() - rows).min())
-        proved = (
-            lowest > 0.0
-            and float(rows.max()) <= TALL_GRAM_COND * TALL_GRAM_COND * lowest
-            and math.sqrt(lowest) > cut
-        )
-    if not proved:
+    lowest = (
+        gershgorin_floor(gram, TALL_GRAM_COND * TALL_GRAM_COND) if n >= GERSHGORIN_MIN else None
+    )
+    if lowest is None or not math.sqrt(lowest) > cut:
         rc1, info1 = lapack.dtrcon(low, norm="1", uplo="L")
         rci, infoi = lapack.dtrcon(low, norm="I", uplo="L")
         rc = float(rc1) * float(rci)
@@ -241,6 +238,21 @@ def _svd_step(
             y /= s_r
         y = y @ (vt if rank == vt.shape[0] else vt[:rank])
     return y, (vt[rank:].T if basis else None)
+
+
+def gershgorin_floor(gram: np.ndarray, cond: float) -> float | None:
+    """A lower bound of the eigenvalues of the symmetric ``gram`` (n, n) when Gershgorin's
+    discs prove it positive definite with condition number at most ``cond``, else None.
+
+    Every eigenvalue lies in ``[G_ii - R_i, G_ii + R_i]``, ``R_i = sum_{j != i} |G_ij|``:
+    between ``min(2 G_ii - r_i)`` and ``max(r_i)`` with ``r_i`` the absolute row sums
+    (``G_ii >= 0`` on a Gram matrix's diagonal). Exact for a diagonal ``gram``; cheap, and
+    the first test of a joint-space level or a nearly orthogonal one."""
+    rows = np.add.reduce(np.abs(gram), 1)
+    lowest = float(np.minimum.reduce(2.0 * np.diagonal(gram) - rows))
+    if lowest > 0.0 and float(np.maximum.reduce(rows)) <= cond * lowest:
+        return lowest
+    return None
 
 
 def gram_conditioned(gram: np.ndarray, cond: float) -> bool:

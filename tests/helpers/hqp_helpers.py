@@ -83,14 +83,25 @@ def box_hierarchy(
     ub: np.ndarray,
     workspace: dict[str, Any] | None = None,
 ) -> Hierarchy:
-    """Equality levels ``(A, b)`` under the box ``lb <= dq <= ub`` (its rows in ``G``, no
-    general row); ``workspace``: a kept one (the guesses go from call to call, as an
-    IKSolver's), None for a one-off hierarchy."""
+    """Equality levels ``(A, b)`` under the box ``lb <= dq <= ub`` (:func:`boxed`)."""
+    nv = lb.size
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    return boxed([Level(a, b, empty_c, empty_d, ("array",)) for a, b in levels], lb, ub, workspace)
+
+
+def boxed(
+    levels: list[Level],
+    lb: np.ndarray,
+    ub: np.ndarray,
+    workspace: dict[str, Any] | None = None,
+) -> Hierarchy:
+    """``levels`` under the box ``lb <= dq <= ub`` (its rows in ``G``, no general row);
+    ``workspace``: a kept one (the guesses go from call to call, as an IKSolver's), None
+    for a one-off hierarchy."""
     nv = lb.size
     eye = np.eye(nv)
-    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
     return Hierarchy(
-        [Level(a, b, empty_c, empty_d, ("array",)) for a, b in levels],
+        levels,
         np.vstack([eye, -eye]),
         np.concatenate([ub, -lb]),
         ("box",),

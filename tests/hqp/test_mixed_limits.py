@@ -107,6 +107,7 @@ def test_the_four_robots_kept_builder_equals_the_validated_rows(
 
 ARM = """
 <mujoco>
+  <compiler angle="radian"/>
   <worldbody>
     <body name="l1">
       <joint name="j1" type="hinge" axis="0 0 1" range="-1 1"/>

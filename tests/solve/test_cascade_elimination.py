@@ -155,7 +155,8 @@ def test_missed_optima_fall_back_to_the_whole_cascade() -> None:
     dq = solve_cascade(hierarchy, "daqp", **SOLVERS["daqp"].settings)
     assert r1 > 1e-3  # level 1 really is out of reach
     res = _residuals(levels, dq)
-    assert res[0] == pytest.approx(r1, abs=1e-5) and res[1] == pytest.approx(r2, abs=1e-5)
+    tol = 10 * tolerance("daqp")  # the table's tolerance, as the tests above
+    assert res[0] == pytest.approx(r1, abs=tol) and res[1] == pytest.approx(r2, abs=tol)
     assert hierarchy.workspace[GUESS] == 0
 
 

@@ -26,6 +26,7 @@ import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.solve.registry import SOLVERS
+from tests.helpers.hqp_helpers import boxed
 from tests.solve.test_hdaqp_exact import _load
 
 TABLE = SOLVERS["hdaqp"].settings
@@ -215,18 +216,7 @@ def test_polish_takes_several_rounds_when_bounds_block(monkeypatch: pytest.Monke
         monkeypatch.setattr(hdaqp, name, counted)
     nv = 2
     level = Level(np.eye(nv), np.array([2.0, 3.0]), np.zeros((0, nv)), np.zeros(0))
-    lb, ub = -np.ones(nv), np.ones(nv)
-    eye = np.eye(nv)
-    h = Hierarchy(
-        [level],
-        np.vstack([eye, -eye]),
-        np.concatenate([ub, -lb]),
-        ("box",),
-        (slice(0, 4),),
-        nv,
-        (lb, ub),
-        np.zeros(0, dtype=int),
-    )
+    h = boxed([level], -np.ones(nv), np.ones(nv))
     out = _check(h, np.zeros(nv))
     assert out is not None and rounds.count("_solve_held") == 3
     np.testing.assert_allclose(out, [1.0, 1.0], atol=1e-15)
@@ -252,19 +242,8 @@ def test_polish_returns_none_when_its_working_set_is_worse() -> None:
     ]
     h = Hierarchy(levels, np.zeros((0, nv)), np.zeros(0), (), (), nv)
     assert _check(h, start) is None
-    lb, ub = -np.ones(nv), np.ones(nv)
-    eye = np.eye(nv)
-    boxed = Hierarchy(
-        levels,
-        np.vstack([eye, -eye]),
-        np.concatenate([ub, -lb]),
-        ("box",),
-        (slice(0, 4),),
-        nv,
-        (lb, ub),
-        np.zeros(0, dtype=int),
-    )
-    assert _check(boxed, start) is None
-    out = _check(boxed, np.array([3.0, 0.0]))
+    box_h = boxed(levels, -np.ones(nv), np.ones(nv))
+    assert _check(box_h, start) is None
+    out = _check(box_h, np.array([3.0, 0.0]))
     assert out is not None
     np.testing.assert_allclose(out, [1.0, 0.25], atol=1e-15)

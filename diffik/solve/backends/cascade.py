@@ -497,8 +497,7 @@ def _lock_start(
             key = (up.tobytes(), low.tobytes())
             got = kept.get(key)
             if got is None:
-                eye = np.eye(hierarchy.nv)
-                rows = np.vstack([eye[up], -eye[low]])
+                rows, _ = merged_hard_rows(hierarchy)  # [I_up; -I_low]: no general row
                 got = kept[key] = (
                     rows,
                     np.full(rows.shape[0], 1e-20),

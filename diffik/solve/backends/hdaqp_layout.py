@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ...hqp.linalg import gram_conditioned
+from ...hqp.linalg import gershgorin_floor, gram_conditioned
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
@@ -95,9 +95,7 @@ def objective_gram(a: np.ndarray, alone: bool = False) -> np.ndarray | None:
     if a.shape[0] < (a.shape[1] if alone else max(a.shape[1], OBJECTIVE_MIN_ROWS)):
         return None  # fewer rows than dofs: singular; or too few rows to be worth it
     gram = a.T @ a
-    row = np.add.reduce(np.abs(gram), 1)  # G_ii + R_i (G_ii >= 0)
-    low = float(np.minimum.reduce(2.0 * np.diagonal(gram) - row))
-    if low > 0.0 and float(np.maximum.reduce(row)) <= OBJECTIVE_COND * low:
+    if gershgorin_floor(gram, OBJECTIVE_COND) is not None:
         return gram
     # Not proved by the discs (a dense Gram matrix: a level on a reduced problem's z,
     # diffik.solve.backends.hdaqp_reduce): its Cholesky factor's condition estimate.
