@@ -175,13 +175,17 @@ def test_bad_duration_exit_2(tmp_path: Path) -> None:
 
 @contextlib.contextmanager
 def virtual_display() -> Any:
-    """An Xvfb server on a free display number; yields ``":N"``."""
+    """An Xvfb server on a free display number; yields ``":N"``. ``-noreset``: an X server
+    resets when its last client leaves, and a client connecting then is refused: the
+    likely cause of the viewer's "Failed to open display" right after the screenshot's
+    connection closed (once in six CI runs)."""
     exe = shutil.which("Xvfb")
     if exe is None:
         pytest.skip("no virtual display here: Xvfb not found (apt-get install xvfb)")
     read, write = os.pipe()
+    args = ["-displayfd", str(write), "-screen", "0", "1280x1024x24", "-br", "-noreset"]
     server = subprocess.Popen(
-        [exe, "-displayfd", str(write), "-screen", "0", "1280x1024x24", "-br", "-nolisten", "tcp"],
+        [exe, *args, "-nolisten", "tcp"],
         pass_fds=(write,),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
