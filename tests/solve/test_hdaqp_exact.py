@@ -16,6 +16,10 @@
 - ``tests/data/h1_bias_flag3.npz``: the same, run 3 step 60: the table's ``rho_soft``
   leaves the feet and CoM at 9.7e-8 after the polish; DAQP stops at flag 3 at 1e-10 and
   1e-9, succeeds at 1e-11.
+- ``tests/data/g1_over_limits.npz``: unitree_g1, the same stack, run 0: the reduced
+  problem (the feet and CoM eliminated: the palms and the posture on the 28 directions
+  left, the limits as 74 general rows) and the warm DAQP answer ``dq`` that is over a
+  limit by 2.6e-10, inside DAQP's tolerance but outside the polish's.
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ def _load(name: str) -> Hierarchy:
         Level(z[f"A{k}"], z[f"b{k}"], z[f"C{k}"], z[f"d{k}"], ()) for k in range(int(z["nlevels"]))
     ]
     rows = slice(0, z["G"].shape[0])
+    if "lb" not in z:  # a reduced problem: its limits are general rows only
+        return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv)
     box = (z["lb"], z["ub"])
     return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, z["general"])
 
@@ -198,3 +204,40 @@ def test_a_working_set_biased_by_rho_soft_is_solved_again(name: str, flag3_first
     assert got[2] == pytest.approx(ref[2], abs=1e-8)
     assert hdaqp._worst(h, dq) <= hdaqp.POLISH_FEASIBLE_TOL
     assert _leakage(h) < 1e-15
+
+
+def test_an_answer_over_the_limits_is_no_incumbent(monkeypatch: pytest.MonkeyPatch) -> None:
+    """DAQP's warm answer here is over a limit by 2.6e-10 (within DAQP's own tolerance,
+    outside POLISH_FEASIBLE_TOL) and buys 1e-10 of posture with it: compared with it, the
+    polish's exact point (its first round, on DAQP's working set) lost, and the step cost
+    one more DAQP solve and polish. As no incumbent, the first round is kept: within the
+    limits, equal to what that second solve and polish give (1e-12, measured bit for bit),
+    the palms equal to pyqpmad's cascade to 1e-12 (measured 3.6e-14), the posture to 1e-9
+    (measured 2.8e-11). How much an excess buys here: quadprog's cascade, 1e-10 over a
+    limit (its feasibility tolerance), has the posture 1e-6 lower."""
+    h = _load("g1_over_limits.npz")
+    dq = np.load(DATA / "g1_over_limits.npz")["dq"]
+    worst = hdaqp._worst(h, dq)
+    assert hdaqp.POLISH_FEASIBLE_TOL < worst <= hdaqp.ACTIVE_TOL
+    assert hdaqp.polish(h, dq) is None  # compared with dq, the exact point loses
+    out = hdaqp.polish(h, dq, incumbent=False)
+    assert out is not None
+    assert hdaqp._worst(h, out) <= hdaqp.POLISH_FEASIBLE_TOL
+    settings = dict(SOLVERS["hdaqp"].settings)
+    again = hdaqp.solve_hdaqp(h, reduce=False, **settings)  # cold: the second solve's path
+    assert float(np.abs(out - again).max()) <= 1e-12
+    got = level_residuals(h, out)
+    ref = diffik.solve_hierarchy(h, "pyqpmad").dq
+    assert hdaqp._worst(h, ref) <= hdaqp.POLISH_FEASIBLE_TOL
+    assert got[0] == pytest.approx(level_residuals(h, ref)[0], abs=1e-12)
+    assert got[1] == pytest.approx(level_residuals(h, ref)[1], abs=1e-9)
+    over = diffik.solve_hierarchy(h, "quadprog").dq
+    assert 1e-11 < hdaqp._worst(h, over) <= 2e-10
+    assert level_residuals(h, over)[1] < got[1] - 5e-7
+
+    def no_daqp(*args: Any, **kwargs: Any) -> None:
+        raise AssertionError("the refinement called DAQP again")
+
+    monkeypatch.setattr(hdaqp, "_solve_cold", no_daqp)
+    refined = hdaqp._refine_once(h, hdaqp.fill(h), dq, settings)
+    assert np.array_equal(refined, out)

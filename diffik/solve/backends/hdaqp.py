@@ -472,7 +472,7 @@ def _polished_at(
         return None
     values: list[float] = []
     _met_above_last(hierarchy, again, values)
-    polished = polish(hierarchy, again, values)
+    polished = polish(hierarchy, again, values, incumbent=worst <= POLISH_FEASIBLE_TOL)
     if polished is not None:
         return polished
     return again if worst <= POLISH_FEASIBLE_TOL else None
@@ -515,18 +515,21 @@ def _refine_once(
     """DAQP's answer made exact: polished (:func:`polish`) unless every level above the
     last is met or the problem had no soft level (the last level as the objective of a
     plain QP); solved again at DAQP's ``rho_soft`` first if it is over the limits by more
-    than DAQP's tolerance on a row (:data:`ACTIVE_TOL`: the polish holds such a row)."""
+    than DAQP's tolerance on a row (:data:`ACTIVE_TOL`: the polish holds such a row), or
+    over them by less and the polish's first round does not meet them either (an answer
+    over the limits is no incumbent, see :func:`polish`)."""
     worst = _worst(hierarchy, dq)
     if len(lay.breaks) == 1 and lay.f is not None and worst <= POLISH_FEASIBLE_TOL:
         return dq  # a plain QP: DAQP's optimum carries no soft levels' bias
     if worst <= ACTIVE_TOL:
         values: list[float] = []
-        if worst <= POLISH_FEASIBLE_TOL and _met_above_last(hierarchy, dq, values):
+        feasible = worst <= POLISH_FEASIBLE_TOL
+        if feasible and _met_above_last(hierarchy, dq, values):
             return dq
-        better = polish(hierarchy, dq, values)
+        better = polish(hierarchy, dq, values, incumbent=feasible)
         if better is not None:
             return better
-        if worst <= POLISH_FEASIBLE_TOL:
+        if feasible:
             return dq
     if settings.get("rho_soft") != DAQP_RHO_SOFT:
         # Over the limits: DAQP at a small rho_soft is worse conditioned (5.3e-8 over the
@@ -721,7 +724,10 @@ POLISH_MEMO = "hdaqp_polish_rank"
 
 
 def polish(
-    hierarchy: Hierarchy, dq: np.ndarray, values: list[float] | None = None
+    hierarchy: Hierarchy,
+    dq: np.ndarray,
+    values: list[float] | None = None,
+    incumbent: bool = True,
 ) -> np.ndarray | None:
     """The exact lexicographic optimum from DAQP's answer ``dq`` on, or None.
 
@@ -756,6 +762,13 @@ def polish(
         dq: (nv,) DAQP's answer.
         values: the squared residuals (:func:`_level_value`) of the first levels at ``dq``
             if already computed (:func:`_met_above_last`), else None.
+        incumbent: whether ``dq`` is within the hard rows (to :data:`POLISH_FEASIBLE_TOL`)
+            and so an answer to compare with. ``False`` (DAQP's answer over a row by more
+            than that, within its own tolerance :data:`ACTIVE_TOL`): its residuals are
+            bought with the excess (on unitree_g1, 1e-10 of posture for 2.6e-10 rad over
+            a velocity limit), so no comparison is made; the first round's point is kept
+            if it meets every hard row (then it is the exact optimum on DAQP's own working
+            set), else None.
 
     Returns:
         (nv,) the polished step if it satisfies every hard row to
@@ -819,7 +832,7 @@ def polish(
                 return None
             p = x  # the whole step: the usual case, DAQP's working set was right
             break
-        if not np.isfinite(x).all():
+        if not incumbent or not np.isfinite(x).all():
             return None
         # A primal active-set step from the feasible p toward x: stop at the first hard
         # row that blocks (it joins the active set).
@@ -856,6 +869,8 @@ def polish(
             return None
         if box is not None and float(np.maximum(lb - p, p - ub).max()) > tol:
             return None
+    if not incumbent:
+        return p
     return None if _compare(hierarchy, p, dq, () if values is None else values) > 0 else p
 
 
