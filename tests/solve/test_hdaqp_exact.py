@@ -20,6 +20,10 @@
   problem (the feet and CoM eliminated: the palms and the posture on the 28 directions
   left, the limits as 74 general rows) and the warm DAQP answer ``dq`` that is over a
   limit by 2.6e-10, inside DAQP's tolerance but outside the polish's.
+- ``tests/data/floating_last_level.npz``: the floating-base model of
+  ``tests/hqp/test_limits_models.py`` (hand / other tip / posture, velocity limits on a
+  few dofs only), its third step: the posture is met (3e-16) only with the free base
+  moving 142 in the step.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ import diffik
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
+from diffik.solve.backends.elimination import far_outside
 from diffik.solve.registry import SOLVERS
 from tests.helpers.daqp_cold import cold_flag
 
@@ -241,3 +246,24 @@ def test_an_answer_over_the_limits_is_no_incumbent(monkeypatch: pytest.MonkeyPat
     monkeypatch.setattr(hdaqp, "_solve_cold", no_daqp)
     refined = hdaqp._refine_once(h, hdaqp.fill(h), dq, settings)
     assert np.array_equal(refined, out)
+
+
+def test_a_soft_last_level_is_solved_exactly_on_the_optima_above() -> None:
+    """The eliminated levels' optimum is far outside the box here (elimination.far_outside
+    skips the guess), so the whole hierarchy goes to DAQP. Its last level is a soft level
+    (the posture leaves the free base's columns empty: no objective), which DAQP trades
+    against the minimum norm: 2.7e-4 at its answer, 1.5e-4 after the polish (its working
+    set, picked with that bias, blocks). Levels 1 and 2 are met there, so the posture is
+    solved once more on their optima: equal to pyqpmad's and quadprog's cascades (1e-12;
+    measured to the last digit printed, 3.3e-16)."""
+    h = _load("floating_last_level.npz")
+    settings = dict(SOLVERS["hdaqp"].settings)
+    x0, _ = hdaqp.leading_optimum(h.levels[:2])
+    assert far_outside(h, x0)
+    whole = level_residuals(h, hdaqp.solve_hdaqp(h, reduce=False, **settings))
+    assert whole[0] < 1e-12 and whole[1] < 1e-12 and whole[2] > 1e-5
+    got = level_residuals(h, hdaqp.solve_hdaqp(h, **settings))
+    for name in ("pyqpmad", "quadprog"):
+        ref = level_residuals(h, diffik.solve_hierarchy(h, name).dq)
+        assert got == pytest.approx(ref, abs=1e-12)
+    assert got[2] < 1e-14

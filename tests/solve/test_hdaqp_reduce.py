@@ -29,7 +29,7 @@ from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.hqp.results import level_residuals
 from diffik.solve.backends.closed_form import QR_RETRY, leading_optimum, level_state
-from diffik.solve.backends.elimination import next_guess
+from diffik.solve.backends.elimination import far_outside, next_guess, solve_eliminated
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.backends.hdaqp_reduce import GUESS, reduced
 from diffik.solve.registry import SOLVERS
@@ -390,3 +390,47 @@ def test_a_kept_hierarchy_stays_lexicographic_through_its_guesses(seed: int) -> 
         assert got[1] == pytest.approx(r2, abs=1e-8)
         primal = TABLE["primal_tol"]
         assert np.all(dq >= lb - primal) and np.all(dq <= ub + primal)
+
+
+def test_far_outside_measures_the_excess_in_box_widths() -> None:
+    """Outside by more than the box is wide on some dof: True; by less, or inside, or on
+    a dof without a bound (NO_BOUND), or without a box: False. A zero-width box (a pinned
+    dof) counts from ACTIVE_TOL."""
+    lb, ub = np.array([-0.1, -NO_BOUND, 0.2]), np.array([0.1, NO_BOUND, 0.2])
+    h = box_hierarchy([(np.eye(3)[:1], np.zeros(1))], lb, ub)
+    assert not far_outside(h, np.array([0.0, 0.0, 0.2]))
+    assert not far_outside(h, np.array([0.29, 5.0, 0.2]))  # 0.19 out: under 0.2 wide
+    assert far_outside(h, np.array([0.31, 0.0, 0.2]))
+    assert far_outside(h, np.array([-0.31, 0.0, 0.2]))
+    assert not far_outside(h, np.array([0.0, 1e29, 0.2]))  # no bound: never far
+    assert not far_outside(h, np.array([0.0, 0.0, 0.2 + 1e-10]))
+    assert far_outside(h, np.array([0.0, 0.0, 0.2 + 1e-8]))  # a pinned dof
+    assert not far_outside(h, None)
+    rows = Hierarchy(h.levels, h.G, h.h, ("rows",), h.limit_slices, 3)  # no box
+    assert not far_outside(rows, np.array([9.0, 0.0, 0.2]))
+
+
+def test_a_guess_far_outside_the_box_is_not_attempted() -> None:
+    """solve_eliminated hands no far-outside guess to the backend's attempt, at either
+    depth: level 1 asking dof 0 for twenty box widths, neither depth 2 nor the retry at
+    depth 1 is attempted (None: the whole hierarchy next); 0.05 out, both are; level 2
+    far out alone, only depth 1 is."""
+    lb, ub = np.full(3, -0.1), np.full(3, 0.1)
+    a1, a2 = np.eye(3)[:1], np.eye(3)[1:2]
+    calls: list[int] = []
+
+    def attempt(depth: int, x0: Any, basis: Any) -> None:
+        calls.append(depth)
+        return None
+
+    def solve(b1: float, b2: float) -> list[int]:
+        levels = [(a1, np.array([b1])), (a2, np.array([b2])), (np.eye(3), np.zeros(3))]
+        h = box_hierarchy(levels, lb, ub)
+        worst = lambda dq: float(np.maximum(dq - ub, lb - dq).max())  # noqa: E731
+        calls.clear()
+        assert solve_eliminated(h, GUESS, attempt, worst, 1e-11) is None
+        return list(calls)
+
+    assert solve(4.0, 0.0) == []
+    assert solve(0.15, 0.0) == [2, 1]
+    assert solve(0.05, 4.0) == [1]

@@ -111,7 +111,14 @@ from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
 from ..registry import register
 from .closed_form import blocks_optimum
-from .elimination import ACTIVE_TOL, MET_TOL, next_guess, remember, solve_eliminated
+from .elimination import (
+    ACTIVE_TOL,
+    MET_TOL,
+    leading_optimum,
+    next_guess,
+    remember,
+    solve_eliminated,
+)
 from .hdaqp_layout import Layout, fill
 from .hdaqp_reduce import GUESS, last_level_qp, one_direction_step, reduced
 
@@ -240,10 +247,41 @@ def solve_hdaqp(
         dq_red = _solve_reduced(hierarchy, settings, reuse)
         if dq_red is not None:
             return dq_red
-    dq = _solve_whole(hierarchy, settings, reuse, exact)
+    dq, lay = _solve_whole(hierarchy, settings, reuse, exact)
     if reduce and exact:  # the next step eliminates the levels met at this answer
-        remember(hierarchy, next_guess(hierarchy, dq, 0, _worst(hierarchy, dq)), GUESS)
+        met = next_guess(hierarchy, dq, 0, _worst(hierarchy, dq))
+        p = len(hierarchy.levels)
+        if lay.f is None and 1 < p <= met + 1:
+            dq = _exact_last(hierarchy, dq, settings, reuse)
+        remember(hierarchy, met, GUESS)
     return dq
+
+
+def _exact_last(
+    hierarchy: Hierarchy, dq: np.ndarray, settings: dict[str, Any], reuse: bool
+) -> np.ndarray:
+    """The whole solve's answer ``dq`` with every level above the last met, its last
+    level (a soft level of DAQP's, not the objective) solved exactly on their optima:
+    the reduction's solve of the last level (:func:`_eliminated`), kept if it is within
+    the limits and lexicographically no worse (:func:`_compare`); ``dq`` when the last
+    level is met already or that solve fails.
+
+    DAQP trades a soft last level against the minimum norm (:func:`_met_above_last`),
+    and may pick its working set with that bias, which the polish cannot undo: on the
+    floating-base model of ``tests/hqp/test_limits_models.py`` (velocity limits on a few
+    dofs) the polished posture stayed at 1.5e-4 where 2e-16 is reachable, and this
+    solve reaches it.
+    """
+    levels = hierarchy.levels
+    last = levels[-1]
+    scale = max(1.0, float(last.b @ last.b) + float(last.d @ last.d))
+    if _level_value(last, dq) <= MET_TOL * MET_TOL * scale:
+        return dq
+    x0, basis = leading_optimum(levels[:-1], memo=_memo(hierarchy))
+    found = _eliminated(hierarchy, len(levels) - 1, x0, basis, settings, reuse, feasible=True)
+    if found is None or _compare(hierarchy, found[0], dq) > 0:
+        return dq
+    return found[0]
 
 
 def _solve_reduced(
@@ -285,10 +323,12 @@ def _eliminated(
     basis: np.ndarray | None,
     settings: dict[str, Any],
     reuse: bool,
+    feasible: bool = False,
 ) -> tuple[np.ndarray, float] | None:
     """The step with levels ``1..depth`` eliminated (their optima ``x0 + basis z``) and
     its largest hard-row excess (:func:`_worst`), or None when those optima miss the hard
-    rows (or nothing is eliminated)."""
+    rows (or nothing is eliminated). ``feasible``: those optima are known to meet the
+    hard rows (a one-off hierarchy is then tried even where ``x0`` misses them)."""
     if depth == 0 or basis is None:  # no level with rows yet: nothing to eliminate
         return None
     if x0 is None:
@@ -300,7 +340,9 @@ def _eliminated(
         if one is None:
             return None
         dq = one
-    elif hierarchy.workspace is None and _worst(hierarchy, x0) > POLISH_FEASIBLE_TOL:
+    elif (
+        not feasible and hierarchy.workspace is None and _worst(hierarchy, x0) > POLISH_FEASIBLE_TOL
+    ):
         # A one-off problem has no last step to guess from: where even the eliminated
         # levels' minimum-norm optimum misses the hard rows (a gripper at its velocity
         # limit), the attempt would mostly fail; the whole hierarchy at once (a guess
@@ -386,8 +428,9 @@ def _attempt(hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool) -> np.
 
 def _solve_whole(
     hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool, exact: bool
-) -> np.ndarray:
-    """One DAQP solve of the whole hierarchy, with the retries of the module notes."""
+) -> tuple[np.ndarray, Layout]:
+    """One DAQP solve of the whole hierarchy, with the retries of the module notes, and
+    the layout solved."""
     lay = fill(hierarchy)
     # A one-off hierarchy (no workspace) keeps no model: one fresh daqp.solve (the same
     # numbers as a fresh daqp.Model, measured bit for bit, and 15-25 us cheaper).
@@ -417,7 +460,7 @@ def _solve_whole(
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
         raise SolverFailure("hdaqp", None, flag_message(flag, warm, retried), lift(hierarchy))
     dq = np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
-    return _refine(hierarchy, lay, dq, settings) if exact else dq
+    return (_refine(hierarchy, lay, dq, settings) if exact else dq), lay
 
 
 #: A level above the last whose residual norm is still between :data:`BIAS_FLOOR` and this
@@ -524,7 +567,7 @@ def _refine_once(
     if worst <= ACTIVE_TOL:
         values: list[float] = []
         feasible = worst <= POLISH_FEASIBLE_TOL
-        if feasible and _met_above_last(hierarchy, dq, values):
+        if feasible and _met_above_last(hierarchy, dq, values, lay):
             return dq
         better = polish(hierarchy, dq, values, incumbent=feasible)
         if better is not None:
@@ -539,7 +582,7 @@ def _refine_once(
         if flag_def in SUCCESS:
             dq = np.array(x_def[: hierarchy.nv], dtype=float)
     values = []
-    if not _met_above_last(hierarchy, dq, values):
+    if not _met_above_last(hierarchy, dq, values, lay):
         better = polish(hierarchy, dq, values)
         if better is not None:
             return better
@@ -617,21 +660,30 @@ POLISH_TIE = 1e-11
 
 
 def _met_above_last(
-    hierarchy: Hierarchy, dq: np.ndarray, values: list[float] | None = None
+    hierarchy: Hierarchy,
+    dq: np.ndarray,
+    values: list[float] | None = None,
+    lay: Layout | None = None,
 ) -> bool:
     """Whether every level but the last (a single level: that one) is met at ``dq`` (to
     :data:`MET_TOL`); ``values`` (a list) gets the squared residual (:func:`_level_value`)
     of each level looked at, in order (what :func:`polish` compares with).
 
     Then no soft level trades its residual against a lower one (the bias the polish
-    removes): DAQP's answer is exact up to its tolerances, the polish is skipped. The
-    last level's own bias is about ``rho_soft |dq|`` (the objective's gradient, ``H =
-    I``): 1e-10 at the table's ``rho_soft`` on these steps. A single unmet level is
-    polished: its bias against the hard rows was 2.2e-6 on unitree_h1 at ``rho_soft``
-    1e-6 (``tests/data/h1_bench_leak.npz``, level 1 alone).
+    removes): DAQP's answer is exact up to its tolerances, the polish is skipped. A
+    single unmet level is polished: its bias against the hard rows was 2.2e-6 on
+    unitree_h1 at ``rho_soft`` 1e-6 (``tests/data/h1_bench_leak.npz``, level 1 alone).
+
+    The last level is exact only where ``lay`` (the layout DAQP solved) made it the
+    objective (``lay.f``). As a soft level it trades its residual against the minimum
+    norm, by about ``rho_soft |dq|`` over its curvature: on the floating-base model of
+    ``tests/hqp/test_limits_models.py`` (velocity limits on a few dofs, the free base
+    moving 142 in a step) DAQP left the posture at 2.7e-4 where 2e-16 is reachable.
+    With ``lay`` given and the last level soft, it must be met too.
     """
     levels = hierarchy.levels
-    for lv in levels[:-1] if len(levels) > 1 else levels:
+    last_too = lay is not None and lay.f is None
+    for lv in levels if last_too or len(levels) == 1 else levels[:-1]:
         r = lv.A @ dq
         r -= lv.b
         total = float(r @ r)
