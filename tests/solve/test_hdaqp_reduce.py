@@ -411,20 +411,21 @@ def test_far_outside_measures_the_excess_in_box_widths() -> None:
 
 
 def test_a_guess_far_outside_the_box_is_not_attempted() -> None:
-    """solve_eliminated hands no far-outside guess to the backend's attempt, at either
-    depth: level 1 asking dof 0 for twenty box widths, neither depth 2 nor the retry at
-    depth 1 is attempted (None: the whole hierarchy next); 0.05 out, both are; level 2
-    far out alone, only depth 1 is."""
-    lb, ub = np.full(3, -0.1), np.full(3, 0.1)
-    a1, a2 = np.eye(3)[:1], np.eye(3)[1:2]
+    """solve_eliminated hands no far-outside guess with more than one direction left to
+    the backend's attempt, at either depth: level 1 asking dof 0 for twenty box widths,
+    neither depth 2 nor the retry at depth 1 is attempted (None: the whole hierarchy
+    next); 0.05 out, both are; level 2 far out alone, only depth 1 is. With one direction
+    left (3 dofs) the attempt is made anyway (it is an interval)."""
     calls: list[int] = []
 
     def attempt(depth: int, x0: Any, basis: Any) -> None:
         calls.append(depth)
         return None
 
-    def solve(b1: float, b2: float) -> list[int]:
-        levels = [(a1, np.array([b1])), (a2, np.array([b2])), (np.eye(3), np.zeros(3))]
+    def solve(b1: float, b2: float, nv: int = 4) -> list[int]:
+        eye = np.eye(nv)
+        levels = [(eye[:1], np.array([b1])), (eye[1:2], np.array([b2])), (eye, np.zeros(nv))]
+        lb, ub = np.full(nv, -0.1), np.full(nv, 0.1)
         h = box_hierarchy(levels, lb, ub)
         worst = lambda dq: float(np.maximum(dq - ub, lb - dq).max())  # noqa: E731
         calls.clear()
@@ -434,3 +435,4 @@ def test_a_guess_far_outside_the_box_is_not_attempted() -> None:
     assert solve(4.0, 0.0) == []
     assert solve(0.15, 0.0) == [2, 1]
     assert solve(0.05, 4.0) == [1]
+    assert solve(4.0, 0.0, nv=3) == [2]  # one direction left at depth 2

@@ -111,12 +111,15 @@ def far_outside(hierarchy: Hierarchy, x0: np.ndarray | None) -> bool:
     if box is None or x0 is None:
         return False
     lb, ub = box
-    excess = x0 - ub
-    np.maximum(excess, lb - x0, out=excess)
-    width = ub - lb
-    np.maximum(width, ACTIVE_TOL, out=width)
-    excess -= width
-    return float(excess.max()) > 0.0
+    # |x0 - c| > 3 r for the box's centre c and half-width r (pinned: r = ACTIVE_TOL / 2)
+    return bool((np.abs(x0 + x0 - lb - ub) > 3.0 * (ub - lb) + 2.0 * ACTIVE_TOL).any())
+
+
+def _skip(hierarchy: Hierarchy, x0: np.ndarray | None, basis: np.ndarray | None) -> bool:
+    """Whether not to attempt this guess: ``x0`` far outside the box (:func:`far_outside`)
+    with more than one direction left (with one or none the attempt is an interval or a
+    feasibility check, cheaper than the test)."""
+    return basis is not None and basis.shape[1] > 1 and far_outside(hierarchy, x0)
 
 
 def guess(hierarchy: Hierarchy, prefix: int, key: str) -> int:
@@ -160,7 +163,8 @@ def solve_eliminated(
     ``j`` levels are guessed (:func:`guess`, under the backend's ``key``). Every level:
     the closed form's step, the answer if its hard-row excess (``worst``) is within
     ``tol``. Else ``attempt(j, x_j, Z_j)`` (at most ``p - 1`` levels: a level must be
-    left; not made when ``x_j`` is far outside the box, :func:`far_outside`), and where
+    left; not made when ``x_j`` is far outside the box with more than one direction
+    left, :func:`far_outside`), and where
     it fails once more with one level fewer (not for a one-off hierarchy unless
     ``retry_one_off``). The levels met at the answer are remembered for
     the next step (:func:`next_guess`). ``memo``: :func:`leading_optimum`'s.
@@ -179,14 +183,14 @@ def solve_eliminated(
         if worst(top) <= tol:  # then it is the constrained optimum too
             remember(hierarchy, p, key)
             return top
-    found = None if far_outside(hierarchy, x0) else attempt(depth, x0, basis)
+    found = None if _skip(hierarchy, x0, basis) else attempt(depth, x0, basis)
     if found is None and depth > 1 and (retry_one_off or hierarchy.workspace is not None):
         # The guessed levels' optima miss the hard rows now: once more with one level
         # fewer eliminated (a humanoid's hands blocked by the limits, the feet and CoM
         # still met) before the whole hierarchy.
         depth -= 1
         x0, basis = leading_optimum(levels[:depth], memo=memo)
-        found = None if far_outside(hierarchy, x0) else attempt(depth, x0, basis)
+        found = None if _skip(hierarchy, x0, basis) else attempt(depth, x0, basis)
     if found is None:
         return None
     dq, excess = found
