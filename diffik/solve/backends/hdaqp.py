@@ -67,7 +67,7 @@ Two causes were found, both fixed here:
 with that bias: on Menagerie's unitree_h1 (``tests/data/h1_bench_leak.npz``), at DAQP's
 ``rho_soft`` 1e-6, it left level 1 (feet and CoM) at 2.2e-6 with no bound active, where
 three active bounds reach 2e-14, to meet the hands better; over the robot benchmark the
-lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). Two fixes:
+lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The fixes:
 
 - the table's ``rho_soft`` is 1e-8: the bias and the wrong working sets mostly go (H1:
   7.5e-7 of drift left); its conditioning is worse: an answer over the limits (5.3e-8
@@ -75,7 +75,8 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). Two 
 - :func:`polish`: from DAQP's answer, the exact lexicographic optimum of its working set
   (the null-space recursion), with primal active-set steps when a bound blocks, kept
   only if it is feasible and lexicographically no worse. Skipped when every level above
-  the last is met (:func:`_met_above_last`: nothing to trade). Measured over the four
+  the last is met, and the last too unless it is DAQP's objective (:func:`_met_above_last`:
+  nothing to trade). Measured over the four
   robots' benchmark runs (5 x 180 steps each): level-1 drift <= 1e-10 on every robot
   (H1 9.9e-11, aloha 4.6e-11, G1 5.0e-11, iiwa 1.2e-17), 0 failed steps; the ALOHA LookAtTask
   levels of ``tests/tasks/test_mink_tasks.py`` now within the tolerance 1e-7. ``exact=False``
@@ -89,6 +90,15 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). Two 
   cascade). Over 3 benchmark runs of each of the four robots it triggered on 17 of about
   640 refinements (16 on aloha) and improved 4 (aloha's level 1 from 1e-11 to 1e-15 and
   below).
+- an answer over a hard row by more than :data:`POLISH_FEASIBLE_TOL` (within DAQP's own
+  tolerance) is no incumbent: its residuals are bought with the excess (on unitree_g1 2.6e-10
+  over a velocity limit bought 1e-10 of posture, ``tests/data/g1_over_limits.npz``), so the
+  polish's first round, within the limits, is kept without comparing (10 of 360 G1 steps
+  had paid a second DAQP solve and polish for the same point).
+- a last level that is not DAQP's objective is a soft level, traded against the minimum
+  norm: it is polished too, and after a whole solve that meets every level above it, it is
+  solved once more on their optima (:func:`_exact_last`; the floating-base model of
+  ``tests/data/floating_last_level.npz``: 1.5e-4 after the polish, 3e-16 then).
 
 A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
 and from a poor point (planar3 at ``iter_limit=1``) it stayed 3e-4 above level 1's optimum.
