@@ -323,6 +323,7 @@ def fill(hierarchy: Hierarchy) -> Layout:
             work.layouts[key] = lay
         if gram is not None and (lay.gram_rows is None or not np.array_equal(top.A, lay.gram_rows)):
             lay.set_objective(top.A, gram)
+            lay.inverse = metric  # inverted above already: not again when _reuse asks
         if work is not None:
             work.last = (hierarchy, nb, n_gen, tuple(shape), lay)
     copy = np.copyto
