@@ -252,18 +252,23 @@ def test_a_soft_last_level_is_solved_exactly_on_the_optima_above() -> None:
     """The eliminated levels' optimum is far outside the box here (elimination.far_outside
     skips the guess), so the whole hierarchy goes to DAQP. Its last level is a soft level
     (the posture leaves the free base's columns empty: no objective), which DAQP trades
-    against the minimum norm: 2.7e-4 at its answer, 1.5e-4 after the polish (its working
-    set, picked with that bias, blocks). Levels 1 and 2 are met there, so the posture is
-    solved once more on their optima: equal to pyqpmad's and quadprog's cascades (1e-12;
-    measured to the last digit printed, 3.3e-16)."""
+    against the minimum norm: 2.7e-4 at its answer, and still 1.5e-4 after a polish (the
+    working set picked with that bias blocks it). Levels 1 and 2 are met there, so the
+    posture is solved once more on their optima: equal to pyqpmad's and quadprog's
+    cascades (1e-12; the posture measured at 3.3e-16 and, without the reduction, 4.1e-13:
+    the plain QP's own tolerance), with and without the reduction."""
     h = _load("floating_last_level.npz")
     settings = dict(SOLVERS["hdaqp"].settings)
     x0, _ = hdaqp.leading_optimum(h.levels[:2])
     assert far_outside(h, x0)
-    whole = level_residuals(h, hdaqp.solve_hdaqp(h, reduce=False, **settings))
-    assert whole[0] < 1e-12 and whole[1] < 1e-12 and whole[2] > 1e-5
-    got = level_residuals(h, hdaqp.solve_hdaqp(h, **settings))
-    for name in ("pyqpmad", "quadprog"):
-        ref = level_residuals(h, diffik.solve_hierarchy(h, name).dq)
-        assert got == pytest.approx(ref, abs=1e-12)
-    assert got[2] < 1e-14
+    raw = hdaqp.solve_hdaqp(h, reduce=False, exact=False, **settings)
+    daqp_only = level_residuals(h, raw)
+    assert daqp_only[0] < 1e-12 and daqp_only[1] < 1e-12 and daqp_only[2] > 1e-4
+    polished = hdaqp.polish(h, raw)
+    assert polished is not None and level_residuals(h, polished)[2] > 1e-4
+    refs = [level_residuals(h, diffik.solve_hierarchy(h, n).dq) for n in ("pyqpmad", "quadprog")]
+    for reduce in (True, False):
+        got = level_residuals(h, hdaqp.solve_hdaqp(h, reduce=reduce, **settings))
+        for ref in refs:
+            assert got == pytest.approx(ref, abs=1e-12)
+        assert got[2] < 1e-12

@@ -75,8 +75,8 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
 - :func:`polish`: from DAQP's answer, the exact lexicographic optimum of its working set
   (the null-space recursion), with primal active-set steps when a bound blocks, kept
   only if it is feasible and lexicographically no worse. Skipped when every level above
-  the last is met, and the last too unless it is DAQP's objective (:func:`_met_above_last`:
-  nothing to trade). Measured over the four
+  the last is met (:func:`_met_above_last`: nothing to trade; a soft last level is then
+  solved on their optima, below). Measured over the four
   robots' benchmark runs (5 x 180 steps each): level-1 drift <= 1e-10 on every robot
   (H1 9.9e-11, aloha 4.6e-11, G1 5.0e-11, iiwa 1.2e-17), 0 failed steps; the ALOHA LookAtTask
   levels of ``tests/tasks/test_mink_tasks.py`` now within the tolerance 1e-7. ``exact=False``
@@ -96,9 +96,9 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
   polish's first round, within the limits, is kept without comparing (10 of 360 G1 steps
   had paid a second DAQP solve and polish for the same point).
 - a last level that is not DAQP's objective is a soft level, traded against the minimum
-  norm: it is polished too, and after a whole solve that meets every level above it, it is
-  solved once more on their optima (:func:`_exact_last`; the floating-base model of
-  ``tests/data/floating_last_level.npz``: 1.5e-4 after the polish, 3e-16 then).
+  norm: where every level above it is met, it is solved once more on their optima
+  (:func:`_exact_last`; the floating-base model of ``tests/data/floating_last_level.npz``:
+  2.7e-4 from DAQP, 1.5e-4 after a polish, 3e-16 then).
 
 A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
 and from a poor point (planar3 at ``iter_limit=1``) it stayed 3e-4 above level 1's optimum.
@@ -257,32 +257,31 @@ def solve_hdaqp(
         dq_red = _solve_reduced(hierarchy, settings, reuse)
         if dq_red is not None:
             return dq_red
-    dq, lay = _solve_whole(hierarchy, settings, reuse, exact)
+    dq = _solve_whole(hierarchy, settings, reuse, exact)
     if reduce and exact:  # the next step eliminates the levels met at this answer
-        met = next_guess(hierarchy, dq, 0, _worst(hierarchy, dq))
-        p = len(hierarchy.levels)
-        if lay.f is None and 1 < p <= met + 1:
-            dq = _exact_last(hierarchy, dq, settings, reuse)
-        remember(hierarchy, met, GUESS)
+        remember(hierarchy, next_guess(hierarchy, dq, 0, _worst(hierarchy, dq)), GUESS)
     return dq
 
 
 def _exact_last(
-    hierarchy: Hierarchy, dq: np.ndarray, settings: dict[str, Any], reuse: bool
+    hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any], reuse: bool
 ) -> np.ndarray:
-    """The whole solve's answer ``dq`` with every level above the last met, its last
-    level (a soft level of DAQP's, not the objective) solved exactly on their optima:
-    the reduction's solve of the last level (:func:`_eliminated`), kept if it is within
-    the limits and lexicographically no worse (:func:`_compare`); ``dq`` when the last
-    level is met already or that solve fails.
+    """DAQP's answer ``dq`` (within the limits, every level above the last met), its
+    last level solved exactly on their optima when DAQP had it as a soft level (not the
+    objective, ``lay.f``): the reduction's solve of the last level (:func:`_eliminated`),
+    kept if it is within the limits and lexicographically no worse (:func:`_compare`);
+    ``dq`` when the last level was the objective or is met, or that solve fails.
 
-    DAQP trades a soft last level against the minimum norm (:func:`_met_above_last`),
-    and may pick its working set with that bias, which the polish cannot undo: on the
-    floating-base model of ``tests/hqp/test_limits_models.py`` (velocity limits on a few
-    dofs) the polished posture stayed at 1.5e-4 where 2e-16 is reachable, and this
-    solve reaches it.
+    DAQP trades a soft last level against the minimum norm, by about ``rho_soft |dq|``
+    over its curvature, and may pick its working set with that bias, which the polish
+    (it never releases a row) cannot undo: on the floating-base model of
+    ``tests/data/floating_last_level.npz`` (velocity limits on a few dofs, the free base
+    moving 142 in the step) DAQP left the posture at 2.7e-4 and its polish at 1.5e-4,
+    where this solve reaches 3e-16.
     """
     levels = hierarchy.levels
+    if lay.f is not None or len(levels) == 1:
+        return dq
     last = levels[-1]
     scale = max(1.0, float(last.b @ last.b) + float(last.d @ last.d))
     if _level_value(last, dq) <= MET_TOL * MET_TOL * scale:
@@ -433,14 +432,13 @@ def _attempt(hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool) -> np.
     if flag not in SUCCESS:
         lay.model = None  # a failed workspace is rebuilt (module notes)
         return None
-    return _refine(hierarchy, lay, np.array(x[: hierarchy.nv], dtype=float), settings)
+    return _refine(hierarchy, lay, np.array(x[: hierarchy.nv], dtype=float), settings, reuse)
 
 
 def _solve_whole(
     hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool, exact: bool
-) -> tuple[np.ndarray, Layout]:
-    """One DAQP solve of the whole hierarchy, with the retries of the module notes, and
-    the layout solved."""
+) -> np.ndarray:
+    """One DAQP solve of the whole hierarchy, with the retries of the module notes."""
     lay = fill(hierarchy)
     # A one-off hierarchy (no workspace) keeps no model: one fresh daqp.solve (the same
     # numbers as a fresh daqp.Model, measured bit for bit, and 15-25 us cheaper).
@@ -470,7 +468,7 @@ def _solve_whole(
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
         raise SolverFailure("hdaqp", None, flag_message(flag, warm, retried), lift(hierarchy))
     dq = np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
-    return (_refine(hierarchy, lay, dq, settings) if exact else dq), lay
+    return _refine(hierarchy, lay, dq, settings, reuse) if exact else dq
 
 
 #: A level above the last whose residual norm is still between :data:`BIAS_FLOOR` and this
@@ -493,13 +491,14 @@ BIAS_RETRY_RHOS = (1e-10, 1e-11, 1e-9)
 
 
 def _refine(
-    hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any]
+    hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any], reuse: bool
 ) -> np.ndarray:
     """DAQP's answer made exact (:func:`_refine_once`); where a level above the last is
     then nearly met but not met (:data:`BIAS_SUSPECT`), DAQP again from a cold start at
     the first ``rho_soft`` of :data:`BIAS_RETRY_RHOS` where it succeeds, polished, and
-    kept if it is lexicographically better (:func:`_compare`)."""
-    best = _refine_once(hierarchy, lay, dq, settings)
+    kept if it is lexicographically better (:func:`_compare`). ``reuse``: as
+    :func:`solve_hdaqp`'s (for :func:`_exact_last`)."""
+    best = _refine_once(hierarchy, lay, dq, settings, reuse)
     if not _nearly_met(hierarchy, best):
         return best
     for rho in BIAS_RETRY_RHOS:
@@ -563,11 +562,16 @@ def _compare(
 
 
 def _refine_once(
-    hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any]
+    hierarchy: Hierarchy,
+    lay: Layout,
+    dq: np.ndarray,
+    settings: dict[str, Any],
+    reuse: bool = True,
 ) -> np.ndarray:
     """DAQP's answer made exact: polished (:func:`polish`) unless every level above the
-    last is met or the problem had no soft level (the last level as the objective of a
-    plain QP); solved again at DAQP's ``rho_soft`` first if it is over the limits by more
+    last is met (then a soft last level is solved on their optima, :func:`_exact_last`)
+    or the problem had no soft level (the last level as the objective of a plain QP);
+    solved again at DAQP's ``rho_soft`` first if it is over the limits by more
     than DAQP's tolerance on a row (:data:`ACTIVE_TOL`: the polish holds such a row), or
     over them by less and the polish's first round does not meet them either (an answer
     over the limits is no incumbent, see :func:`polish`)."""
@@ -577,8 +581,8 @@ def _refine_once(
     if worst <= ACTIVE_TOL:
         values: list[float] = []
         feasible = worst <= POLISH_FEASIBLE_TOL
-        if feasible and _met_above_last(hierarchy, dq, values, lay):
-            return dq
+        if feasible and _met_above_last(hierarchy, dq, values):
+            return _exact_last(hierarchy, lay, dq, settings, reuse)
         better = polish(hierarchy, dq, values, incumbent=feasible)
         if better is not None:
             return better
@@ -592,10 +596,12 @@ def _refine_once(
         if flag_def in SUCCESS:
             dq = np.array(x_def[: hierarchy.nv], dtype=float)
     values = []
-    if not _met_above_last(hierarchy, dq, values, lay):
+    if not _met_above_last(hierarchy, dq, values):
         better = polish(hierarchy, dq, values)
         if better is not None:
             return better
+    elif _worst(hierarchy, dq) <= POLISH_FEASIBLE_TOL:
+        return _exact_last(hierarchy, lay, dq, settings, reuse)
     return dq
 
 
@@ -670,30 +676,21 @@ POLISH_TIE = 1e-11
 
 
 def _met_above_last(
-    hierarchy: Hierarchy,
-    dq: np.ndarray,
-    values: list[float] | None = None,
-    lay: Layout | None = None,
+    hierarchy: Hierarchy, dq: np.ndarray, values: list[float] | None = None
 ) -> bool:
     """Whether every level but the last (a single level: that one) is met at ``dq`` (to
     :data:`MET_TOL`); ``values`` (a list) gets the squared residual (:func:`_level_value`)
     of each level looked at, in order (what :func:`polish` compares with).
 
     Then no soft level trades its residual against a lower one (the bias the polish
-    removes): DAQP's answer is exact up to its tolerances, the polish is skipped. A
+    removes): DAQP's answer is exact up to its tolerances, the polish is skipped. The
+    last level is exact where DAQP had it as its objective; as a soft level it trades
+    its residual against the minimum norm, and :func:`_exact_last` solves it again. A
     single unmet level is polished: its bias against the hard rows was 2.2e-6 on
     unitree_h1 at ``rho_soft`` 1e-6 (``tests/data/h1_bench_leak.npz``, level 1 alone).
-
-    The last level is exact only where ``lay`` (the layout DAQP solved) made it the
-    objective (``lay.f``). As a soft level it trades its residual against the minimum
-    norm, by about ``rho_soft |dq|`` over its curvature: on the floating-base model of
-    ``tests/hqp/test_limits_models.py`` (velocity limits on a few dofs, the free base
-    moving 142 in a step) DAQP left the posture at 2.7e-4 where 2e-16 is reachable.
-    With ``lay`` given and the last level soft, it must be met too.
     """
     levels = hierarchy.levels
-    last_too = lay is not None and lay.f is None
-    for lv in levels if last_too or len(levels) == 1 else levels[:-1]:
+    for lv in levels[:-1] if len(levels) > 1 else levels:
         r = lv.A @ dq
         r -= lv.b
         total = float(r @ r)
