@@ -42,6 +42,8 @@ from diffik.hqp.results import level_residuals
 from diffik.solve.backends.elimination import far_outside
 from diffik.solve.registry import SOLVERS
 from tests.helpers.daqp_cold import cold_flag
+from tests.helpers.hqp_helpers import box_hierarchy
+from tests.test_robust_limits import lexicographic_reference
 
 DATA = Path(__file__).resolve().parent.parent / "data"
 
@@ -272,3 +274,47 @@ def test_a_soft_last_level_is_solved_exactly_on_the_optima_above() -> None:
         for ref in refs:
             assert got == pytest.approx(ref, abs=1e-12)
         assert got[2] < 1e-12
+
+
+def test_the_last_level_is_exact_when_a_free_base_moves_far() -> None:
+    """Random two-level problems shaped like a floating base: two "base" dofs (bounds
+    1e4: free) that move level 1 little per unit, and four joints in a tight box; level 1
+    (two rows on every dof) is met only with the base moving 300 to 4000; level 2 a
+    posture on the joints (weight 0.1, targets outside the box, the base columns empty:
+    a soft level). DAQP's answer misses level 1 by up to 7e-8 and picks its working set
+    with that bias; its polish meets level 1 but, holding that set, leaves the posture
+    up to 1.3e-2 above its optimum on some seeds. Against the exhaustive lexicographic
+    reference (every face of the box): level 1 to 1e-11 (measured 1.6e-12: the base's
+    columns make it of condition about 500), the posture to 1e-9 (measured 1.3e-14), by
+    hdaqp as a kept solver uses it (twice: the second solve starts from its guess) and
+    one-off, with and without the reduction. (The QP cascades are no reference here:
+    quadprog's, pyqpmad's and daqp's leave level 1 at 1e-3 to 0.6.)"""
+    settings = dict(SOLVERS["hdaqp"].settings)
+    polish_off = 0
+    for seed in range(6):
+        rng = np.random.default_rng(100 + seed)
+        nv = 6
+        a1 = rng.standard_normal((2, nv))
+        a1[:, :2] *= 0.002
+        b1 = rng.uniform(0.5, 1.0, 2) * rng.choice([-1.0, 1.0], 2)
+        a2 = np.zeros((nv - 2, nv))
+        a2[:, 2:] = 0.1 * np.eye(nv - 2)
+        b2 = 0.1 * rng.uniform(-0.5, 0.5, nv - 2)
+        lb = np.concatenate([np.full(2, -1e4), np.full(nv - 2, -0.05)])
+        ub = -lb
+        r1, r2 = lexicographic_reference(a1, b1, a2, b2, lb, ub)
+        one_off = box_hierarchy([(a1, b1), (a2, b2)], lb, ub)
+        raw = hdaqp.solve_hdaqp(one_off, reduce=False, exact=False, **settings)
+        polished = hdaqp.polish(one_off, raw)
+        if polished is not None and level_residuals(one_off, polished)[1] > r2 + 1e-4:
+            polish_off += 1
+        for kept in (False, True):
+            for reduce in (True, False):
+                h = box_hierarchy([(a1, b1), (a2, b2)], lb, ub, {} if kept else None)
+                for _ in range(2 if kept else 1):
+                    dq = hdaqp.solve_hdaqp(h, reduce=reduce, **settings)
+                    got = level_residuals(h, dq)
+                    assert got[0] == pytest.approx(r1, abs=1e-11)
+                    assert got[1] == pytest.approx(r2, abs=1e-9)
+                    assert hdaqp._worst(h, dq) <= hdaqp.POLISH_FEASIBLE_TOL
+    assert polish_off >= 2  # the polish alone would fail this test

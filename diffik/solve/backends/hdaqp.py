@@ -263,14 +263,34 @@ def solve_hdaqp(
     return dq
 
 
-def _exact_last(
+def _polished_last(
     hierarchy: Hierarchy, lay: Layout, dq: np.ndarray, settings: dict[str, Any], reuse: bool
+) -> np.ndarray:
+    """The polished answer ``dq``, its last level solved on the optima above it when the
+    polish left every level above the last met (:func:`_exact_last`, whatever DAQP's
+    objective was: the polish holds DAQP's working set, which the levels' bias picked, and
+    the last level is exact only on the right one). On ``tests/solve/test_hdaqp_exact.py``'s
+    free-base problems DAQP left level 1 at 3.6e-9, its polish met it (6e-16) and left the
+    posture at 0.0778 where 0.0648 is reachable."""
+    if len(hierarchy.levels) > 1 and _met_above_last(hierarchy, dq):
+        return _exact_last(hierarchy, lay, dq, settings, reuse, trust_objective=False)
+    return dq
+
+
+def _exact_last(
+    hierarchy: Hierarchy,
+    lay: Layout,
+    dq: np.ndarray,
+    settings: dict[str, Any],
+    reuse: bool,
+    trust_objective: bool = True,
 ) -> np.ndarray:
     """DAQP's answer ``dq`` (within the limits, every level above the last met), its
     last level solved exactly on their optima when DAQP had it as a soft level (not the
     objective, ``lay.f``): the reduction's solve of the last level (:func:`_eliminated`),
     kept if it is within the limits and lexicographically no worse (:func:`_compare`);
-    ``dq`` when the last level was the objective or is met, or that solve fails.
+    ``dq`` when the last level was the objective (and ``trust_objective``: ``dq`` is
+    DAQP's own answer) or is met, or that solve fails.
 
     DAQP trades a soft last level against the minimum norm, by about ``rho_soft |dq|``
     over its curvature, and may pick its working set with that bias, which the polish
@@ -280,7 +300,7 @@ def _exact_last(
     where this solve reaches 3e-16.
     """
     levels = hierarchy.levels
-    if lay.f is not None or len(levels) == 1:
+    if (trust_objective and lay.f is not None) or len(levels) == 1:
         return dq
     last = levels[-1]
     scale = max(1.0, float(last.b @ last.b) + float(last.d @ last.d))
@@ -585,7 +605,7 @@ def _refine_once(
             return _exact_last(hierarchy, lay, dq, settings, reuse)
         better = polish(hierarchy, dq, values, incumbent=feasible)
         if better is not None:
-            return better
+            return _polished_last(hierarchy, lay, better, settings, reuse)
         if feasible:
             return dq
     if settings.get("rho_soft") != DAQP_RHO_SOFT:
@@ -599,7 +619,7 @@ def _refine_once(
     if not _met_above_last(hierarchy, dq, values):
         better = polish(hierarchy, dq, values)
         if better is not None:
-            return better
+            return _polished_last(hierarchy, lay, better, settings, reuse)
     elif _worst(hierarchy, dq) <= POLISH_FEASIBLE_TOL:
         return _exact_last(hierarchy, lay, dq, settings, reuse)
     return dq
