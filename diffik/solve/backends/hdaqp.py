@@ -98,7 +98,12 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
 - a last level that is not DAQP's objective is a soft level, traded against the minimum
   norm: where every level above it is met, it is solved once more on their optima
   (:func:`_exact_last`; the floating-base model of ``tests/data/floating_last_level.npz``:
-  2.7e-4 from DAQP, 1.5e-4 after a polish, 3e-16 then).
+  2.7e-4 from DAQP, 1.5e-4 after a polish, 3e-16 then). The same after a polish that
+  meets every level above the last, whatever DAQP's objective was (:func:`_polished_last`:
+  the polish holds the working set the levels' bias picked): on random free-base problems
+  (``tests/solve/test_hdaqp_exact.py``) the posture was up to 1.3e-2 above its optimum
+  there. On the robot benchmark's steps it costs the one residual test of level 1 (about
+  3 us) after each polish and rarely solves anything (2 of 540 iiwa steps).
 
 A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
 and from a poor point (planar3 at ``iter_limit=1``) it stayed 3e-4 above level 1's optimum.
