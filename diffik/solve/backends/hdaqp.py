@@ -102,8 +102,10 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
   meets every level above the last, whatever DAQP's objective was (:func:`_polished_last`:
   the polish holds the working set the levels' bias picked): on random free-base problems
   (``tests/solve/test_hdaqp_exact.py``) the posture was up to 1.3e-2 above its optimum
-  there. On the robot benchmark's steps it costs the one residual test of level 1 (about
-  3 us) after each polish and rarely solves anything (2 of 540 iiwa steps).
+  there. On the robot benchmark's steps it costs the residual test of level 1 after each
+  polish (about 3 us) and never solved the last level again (3 runs of 180 steps of each
+  of the four robots: 39 to 321 polishes each); interleaved A/B in one process, arm7-poses
+  and aloha within the noise.
 
 A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
 and from a poor point (planar3 at ``iter_limit=1``) it stayed 3e-4 above level 1's optimum.
