@@ -17,6 +17,7 @@ __all__ = [
     "QR_MIN_RANK",
     "RCOND",
     "TALL_GRAM_COND",
+    "constrained_step",
     "full_row_rank_step",
     "gershgorin_floor",
     "gram_conditioned",
@@ -183,6 +184,52 @@ def _full_rank_qr(
     if info_c != 0 or not top * float(rc) / math.sqrt(k) > FULL_RANK_MARGIN * cut:
         return None
     return _qr_step(qr, jpvt, tau, tri, res, wide, basis)
+
+
+def constrained_step(
+    a: np.ndarray, c: np.ndarray, b: np.ndarray, d: np.ndarray
+) -> np.ndarray | None:
+    r"""``argmin |a x - c|`` subject to ``b x = d`` (``a`` (m, n), ``b`` (p, n), ``0 < p < n
+    <= m + p``) by LAPACK's dgglse, when its factors prove ``b`` of full row rank and ``a``
+    of full column rank on ``b``'s null space, each :data:`FULL_RANK_MARGIN` times above
+    its cut; else None.
+
+    dgglse factors the pair (generalized RQ): ``b Q^T = [0 T]`` and ``W^T a Q^T = [R11 R12;
+    0 R22]`` with ``T`` (p, p) and ``R11`` (n - p, n - p) upper triangular, ``Q`` and ``W``
+    orthogonal. ``T`` has ``b``'s singular values and ``R11`` those of ``a`` on ``b``'s
+    null space (``a Q^T`` restricted to its first ``n - p`` columns). Each is proved as
+    :func:`_full_rank_qr` proves its triangle: ``sigma_min >= rc |R|_1 / sqrt(k)`` (dtrcon's
+    ``rc``, ``|R|_1`` bounded below by the largest diagonal entry) above
+    ``FULL_RANK_MARGIN * RCOND`` times ``|b|_F`` and ``|a|_F``. Then ``b`` stacks levels that
+    are all met exactly and ``a`` is a last level that uses up the freedom they leave: the
+    answer is the recursion's (every level of ``b`` keeps full rank in the recursion, its
+    Schur complements' eigenvalues being at least those of ``b b^T``; the last level's cut
+    is at most ``RCOND |a|_F``), unique, and backward stable, in one LAPACK call where the
+    recursion takes a factorization of ``b``, its null space and a solve of ``a`` on it
+    (Menagerie's unitree_h1 feet, CoM and wrists stacked, 21 x 25, then its posture: 35
+    against 106 us here, with the condition estimates).
+    """
+    p, n = b.shape
+    m = a.shape[0]
+    if not 0 < p < n or m + p < n:
+        return None
+    t, r, _, x, info = lapack.dgglse(a, b, c, d)
+    if info != 0:
+        return None
+    k = n - p
+    tri_b, tri_a = r[:, k:], t[:k, :k]  # dtrcon reads their upper triangles only
+    rc_b, info_b = lapack.dtrcon(tri_b, norm="1")
+    rc_a, info_a = lapack.dtrcon(tri_a, norm="1")
+    if info_b != 0 or info_a != 0:
+        return None
+    cut = FULL_RANK_MARGIN * RCOND
+    top_b = max(abs(v) for v in tri_b.diagonal().tolist())
+    if not top_b * float(rc_b) / math.sqrt(p) > cut * math.sqrt(float(np.vdot(b, b))):
+        return None
+    top_a = max(abs(v) for v in tri_a.diagonal().tolist())
+    if not top_a * float(rc_a) / math.sqrt(k) > cut * math.sqrt(float(np.vdot(a, a))):
+        return None
+    return x
 
 
 def _qr_step(

@@ -1,6 +1,7 @@
 """The linear-algebra kernels of the recursion (diffik.hqp.linalg): every fast path
-(the pivoted QR, the normal equations of a tall level) gives the SVD's step, or declines
-and leaves it to the SVD. The SVD (LAPACK's dgesvd) is the reference."""
+(the pivoted QR, the normal equations of a tall level, the constrained least squares of
+stacked levels and a last one) gives the SVD's step, or declines and leaves it to the
+SVD. The SVD (LAPACK's dgesvd) is the reference."""
 
 from __future__ import annotations
 
@@ -9,9 +10,11 @@ import pytest
 
 import diffik.hqp.linalg as linalg
 from diffik.hqp.linalg import (
+    RCOND,
     TALL_GRAM_COND,
     _svd_step,
     _tall_gram_step,
+    constrained_step,
     full_row_rank_step,
     level_step,
 )
@@ -165,3 +168,71 @@ def test_gershgorin_proves_a_nearly_orthogonal_tall_level(
     y_svd, _ = _svd_step(x, res, None, 0.0, True)
     assert y_svd is not None
     np.testing.assert_allclose(y, y_svd, rtol=0, atol=1e-13 * np.abs(y_svd).max())
+
+
+def _svd_constrained(a: np.ndarray, c: np.ndarray, b: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """The recursion by SVD: ``b``'s minimum-norm solution, its null space, then ``a``'s
+    least squares on it (the reference of the constrained step)."""
+    y_b, null = _svd_step(b, d, None, 0.0, True)
+    assert y_b is not None and null is not None
+    y_a, _ = _svd_step(a @ null, c - a @ y_b, float(np.linalg.norm(a)), 0.0, False)
+    assert y_a is not None
+    return y_b + null @ y_a
+
+
+@pytest.mark.parametrize(("m", "p", "n"), [(19, 21, 25), (37, 21, 43), (7, 6, 7), (3, 2, 3)])
+def test_the_constrained_step_is_the_recursions(m: int, p: int, n: int) -> None:
+    """unitree_h1's and unitree_g1's feet, CoM and hands stacked (21 rows) under their
+    posture, an arm's pose under its posture, planar3's tip under its joint target, random
+    and well conditioned: dgglse proves both ranks and its solution is the SVD recursion's
+    to 1e-12 of its size (both backward stable, condition below 100 here); the stacked
+    rows are met to 1e-13."""
+    rng = np.random.default_rng(m + p + n)
+    a, c = rng.standard_normal((m, n)), rng.standard_normal(m)
+    b, d = rng.standard_normal((p, n)), rng.standard_normal(p)
+    x = constrained_step(a, c, b, d)
+    assert x is not None
+    ref = _svd_constrained(a, c, b, d)
+    np.testing.assert_allclose(x, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    np.testing.assert_allclose(b @ x, d, rtol=0, atol=1e-13 * max(1.0, np.abs(d).max()))
+
+
+def test_the_constrained_step_declines_what_it_cannot_prove() -> None:
+    """A stacked block of rank p - 1 (a repeated row), a last level of rank n - p - 1 on the
+    stacked block's null space (one row of it inside b's row space: it cannot fill the
+    freedom), and shapes it does not take (no freedom left, too few rows to use it up, no
+    stacked row): None, and the caller takes the recursion."""
+    rng = np.random.default_rng(21)
+    m, p, n = 19, 21, 25
+    a, c = rng.standard_normal((m, n)), rng.standard_normal(m)
+    b, d = rng.standard_normal((p, n)), rng.standard_normal(p)
+    b_def = b.copy()
+    b_def[-1] = b_def[0]
+    assert constrained_step(a, c, b_def, d) is None
+    # 4 rows for the 4 free directions, one of them in b's row space: rank 3 there.
+    a_def = np.vstack([b[0] + b[1], rng.standard_normal((3, n))])
+    assert constrained_step(a_def, c[:4], b, d) is None
+    assert constrained_step(a[:, :p], c, b[:, :p], d) is None  # p == n: no freedom left
+    assert constrained_step(a[:3], c[:3], b, d) is None  # 3 + 21 < 25 rows
+    assert constrained_step(a, c, b[:0], d[:0]) is None  # nothing stacked
+
+
+@pytest.mark.parametrize(("small", "proved"), [(1e-4, True), (1e2 * RCOND, False)])
+def test_near_the_cut_the_constrained_step_leaves_it_to_the_svd(small: float, proved: bool) -> None:
+    """The stacked block's smallest singular value at 1e-4 (the cut RCOND |b|_F is 5.8e-10
+    here: 1.7e5 times it, as unitree_h1's feet and CoM while it walks): proved, the SVD's
+    answer to cond times round-off; at 1e-8 (17 times the cut, inside the margin of
+    FULL_RANK_MARGIN = 1e3 times): not proved."""
+    rng = np.random.default_rng(31)
+    u, _ = np.linalg.qr(rng.standard_normal((21, 21)))
+    v, _ = np.linalg.qr(rng.standard_normal((25, 21)))
+    s = np.linspace(2.0, 0.5, 21)
+    s[-1] = small
+    b = (u * s) @ v.T
+    d = rng.standard_normal(21)
+    a, c = rng.standard_normal((19, 25)), rng.standard_normal(19)
+    x = constrained_step(a, c, b, d)
+    assert (x is not None) is proved
+    if x is not None:
+        ref = _svd_constrained(a, c, b, d)
+        np.testing.assert_allclose(x, ref, rtol=0, atol=1e-15 / small * np.abs(ref).max())

@@ -23,12 +23,20 @@ import quadprog
 import scipy.linalg
 
 import diffik
+import diffik.solve.backends.closed_form as closed_form
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.box_limits import NO_BOUND
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.hqp.results import level_residuals
-from diffik.solve.backends.closed_form import QR_RETRY, leading_optimum, level_state
+from diffik.solve.backends.closed_form import (
+    CONSTRAINED,
+    QR_RETRY,
+    blocks_optimum,
+    constrained_optimum,
+    leading_optimum,
+    level_state,
+)
 from diffik.solve.backends.elimination import far_outside, next_guess, solve_eliminated
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.backends.hdaqp_reduce import GUESS, reduced
@@ -101,6 +109,51 @@ def test_a_failed_qr_is_not_tried_again_for_a_while() -> None:
         np.testing.assert_array_equal(dq, first[0])
     leading_optimum(levels, memo=memo)  # tried again: still unproved, skipped again
     assert memo == {("stack", 2): QR_RETRY, ("qr", 0): QR_RETRY}
+
+
+def test_stacked_levels_and_a_last_one_in_one_constrained_solve(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Levels 1 and 2 of 6 and 9 rows on 25 dofs, a last level of 14 rows: one dgglse
+    (constrained_optimum, and blocks_optimum without a basis after the last level) gives
+    the projector's optimum (diffik.task_priority, pinv-based) to 1e-12. With level 2
+    repeating a row of level 1 (stack rank-deficient) it declines, remembers it, and the
+    next QR_RETRY calls do not try; blocks_optimum then answers by the recursion, still
+    the projector's (1e-10)."""
+    rng = np.random.default_rng(12)
+    levels = _random_levels(rng, 25, [6, 9, 14])
+    blocks = [(lv.A, lv.b) for lv in levels]
+    ref = task_priority(blocks)[0]
+    x = constrained_optimum(levels)
+    assert x is not None
+    np.testing.assert_allclose(x, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    dq, basis = blocks_optimum(blocks, last_basis=False)
+    assert dq is not None and basis is None
+    np.testing.assert_array_equal(dq, x)
+    calls: list[int] = []
+    real = closed_form.constrained_step
+
+    def counted(*args: np.ndarray) -> np.ndarray | None:
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(closed_form, "constrained_step", counted)
+    a2 = levels[1].A.copy()
+    a2[0] = levels[0].A[0]
+    deficient = [levels[0], Level(a2, levels[1].b, levels[1].C, levels[1].d, ()), levels[2]]
+    memo: dict[Any, int] = {}
+    assert constrained_optimum(deficient, memo) is None
+    assert calls == [1] and memo[CONSTRAINED] == QR_RETRY
+    for _ in range(QR_RETRY):
+        assert constrained_optimum(deficient, memo) is None
+    assert calls == [1] and memo[CONSTRAINED] == 0
+    dq_def, _ = blocks_optimum([(lv.A, lv.b) for lv in deficient], last_basis=False, memo=memo)
+    assert calls == [1, 1]  # tried again once the count ran out, and declined
+    ref_def = task_priority([(lv.A, lv.b) for lv in deficient])[0]
+    assert dq_def is not None
+    np.testing.assert_allclose(dq_def, ref_def, rtol=0, atol=1e-10 * np.abs(ref_def).max())
+    assert constrained_optimum(levels[:1]) is None  # one level: nothing to stack
+    assert constrained_optimum(_random_levels(rng, 25, [20, 9, 14])) is None  # 29 rows > 25
 
 
 # The reduced problem: the same rows on z. ---------------------------------------------------

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ...exceptions import InvalidInput, LimitsNotSupported
-from ...hqp.linalg import RCOND, full_row_rank_step, level_step
+from ...hqp.linalg import RCOND, constrained_step, full_row_rank_step, level_step
 from ..registry import available_solvers, register
 
 if TYPE_CHECKING:
@@ -200,6 +200,12 @@ def blocks_optimum(
                 break
             rows += a.shape[0]
             stack += 1
+        if stack == count - 1 and rows and not last_basis:
+            # Every block but the last stacked, the last using up their freedom: one
+            # constrained least squares (:func:`constrained_optimum`).
+            x = _constrained([block(k) for k in range(stack)], block(stack), memo)
+            if x is not None:
+                return x, None
         if stack > 1 and rows and not _skip(memo, ("stack", stack)):
             a = np.concatenate([block(k)[0] for k in range(stack)])
             b = np.concatenate([block(k)[1] for k in range(stack)])
@@ -220,6 +226,57 @@ def blocks_optimum(
         if qr and proved is False and memo is not None:
             memo[key] = QR_RETRY
     return state
+
+
+#: The memo key of :func:`constrained_optimum`'s path (:func:`blocks_optimum`).
+CONSTRAINED = "constrained"
+
+
+def constrained_optimum(levels: Sequence[Level], memo: Memo | None = None) -> np.ndarray | None:
+    r"""The lexicographic optimum of ``levels`` (equality rows) when every level but the
+    last together have at most ``nv`` rows and full row rank, and the last uses up the
+    freedom they leave: then all of them are met and the last is least squares on their
+    solutions, one constrained least squares (:func:`~diffik.hqp.linalg.constrained_step`,
+    LAPACK's dgglse, both ranks proved). None where that does not hold or is not proved
+    (the caller takes the recursion, :func:`leading_optimum`); ``memo``: as its (a failed
+    proof skips this path for the next :data:`QR_RETRY` calls).
+
+    The same answer as the recursion (see ``constrained_step``), which :func:`blocks_optimum`
+    also takes this way when it needs no basis after the last level. Measured in one
+    process on the leading levels and the posture of the robot benchmark's first steps:
+    unitree_h1 35 against 106 us, unitree_g1 114 against 199, kuka_iiwa_14 22 against 64;
+    per step (both ways on the same states, alternating): ``IKSolver`` on unitree_h1 0.87
+    to 0.89 x, the iiwa 0.84 to 0.90, arm7's tip and posture 0.88 to 0.91, the closed form
+    on planar3 0.88, unitree_g1 and aloha unchanged (their limits are active on most
+    steps). Accuracy against a 50-digit solution of the KKT system, on unitree_h1's worst
+    steps (the feet and CoM of condition 2e5 to 3e5): the step within 3.5e-10 of its size
+    (the recursion 7e-11), the stacked levels met to 1e-19 and the posture at its optimum
+    to 4e-16, as the recursion's.
+    """
+    if len(levels) < 2:
+        return None
+    above = levels[:-1]
+    rows = sum(lv.A.shape[0] for lv in above)
+    if not rows or rows > levels[0].A.shape[1]:
+        return None
+    last = levels[-1]
+    return _constrained([(lv.A, lv.b) for lv in above], (last.A, last.b), memo)
+
+
+def _constrained(above: list[Block], last: Block, memo: Memo | None) -> np.ndarray | None:
+    """:func:`~diffik.hqp.linalg.constrained_step` of the blocks ``above`` stacked and the
+    block ``last`` (None: not proved, or skipped after a recent failure, :data:`QR_RETRY`)."""
+    if _skip(memo, CONSTRAINED):
+        return None
+    if len(above) == 1:
+        a, b = above[0]
+    else:
+        a = np.concatenate([ab[0] for ab in above])
+        b = np.concatenate([ab[1] for ab in above])
+    x = constrained_step(last[0], last[1], a, b)
+    if x is None and memo is not None:
+        memo[CONSTRAINED] = QR_RETRY
+    return x
 
 
 def level_state(lv: Level, state: State, lam2: float = 0.0, basis_after: bool = True) -> State:

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .closed_form import State, leading_optimum, level_state
+from .closed_form import State, constrained_optimum, leading_optimum, level_state
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy
@@ -165,13 +165,14 @@ def solve_eliminated(
     elimination.
 
     ``j`` levels are guessed (:func:`guess`, under the backend's ``key``). Every level:
-    the closed form's step, the answer if its hard-row excess (``worst``) is within
-    ``tol``. Else ``attempt(j, x_j, Z_j)`` (at most ``p - 1`` levels: a level must be
-    left; not made when ``x_j`` is far outside the box with more than one direction
-    left, :func:`far_outside`), and where
-    it fails once more with one level fewer (not for a one-off hierarchy unless
-    ``retry_one_off``). The levels met at the answer are remembered for
-    the next step (:func:`next_guess`). ``memo``: :func:`leading_optimum`'s.
+    the closed form's step (in one constrained least squares where it proves the ranks,
+    :func:`~.closed_form.constrained_optimum`, else by the recursion), the answer if its
+    hard-row excess (``worst``) is within ``tol``. Else ``attempt(j, x_j, Z_j)`` (at most
+    ``p - 1`` levels: a level must be left; not made when ``x_j`` is far outside the box
+    with more than one direction left, :func:`far_outside`), and where it fails once more
+    with one level fewer (not for a one-off hierarchy unless ``retry_one_off``). The levels
+    met at the answer are remembered for the next step (:func:`next_guess`). ``memo``:
+    :func:`leading_optimum`'s.
     """
     levels = hierarchy.levels
     p = len(levels)
@@ -179,12 +180,16 @@ def solve_eliminated(
     if want == 0:
         return None
     depth = p - 1 if want == p else want
+    top = constrained_optimum(levels, memo) if want == p else None
+    if top is not None and worst(top) <= tol:  # then it is the constrained optimum too
+        remember(hierarchy, p, key)
+        return top
     x0, basis = leading_optimum(levels[:depth], memo=memo)
-    if want == p:
+    if want == p and top is None:  # not proved in one solve: the recursion's last level
         top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
         if top is None:
             top = np.zeros(hierarchy.nv)
-        if worst(top) <= tol:  # then it is the constrained optimum too
+        if worst(top) <= tol:
             remember(hierarchy, p, key)
             return top
     found = None if _skip(hierarchy, x0, basis) else attempt(depth, x0, basis)
