@@ -153,7 +153,9 @@ def test_stacked_levels_and_a_last_one_in_one_constrained_solve(
     assert dq_def is not None
     np.testing.assert_allclose(dq_def, ref_def, rtol=0, atol=1e-10 * np.abs(ref_def).max())
     assert constrained_optimum(levels[:1]) is None  # one level: nothing to stack
-    assert constrained_optimum(_random_levels(rng, 25, [20, 9, 14])) is None  # 29 rows > 25
+    tall: dict[Any, int] = {}  # 29 rows > 25: not a shape it takes, and not a failure
+    assert constrained_optimum(_random_levels(rng, 25, [20, 9, 14]), tall) is None
+    assert tall == {}
 
 
 # The reduced problem: the same rows on z. ---------------------------------------------------

@@ -255,18 +255,17 @@ def constrained_optimum(levels: Sequence[Level], memo: Memo | None = None) -> np
     """
     if len(levels) < 2:
         return None
-    above = levels[:-1]
-    rows = sum(lv.A.shape[0] for lv in above)
-    if not rows or rows > levels[0].A.shape[1]:
-        return None
     last = levels[-1]
-    return _constrained([(lv.A, lv.b) for lv in above], (last.A, last.b), memo)
+    return _constrained([(lv.A, lv.b) for lv in levels[:-1]], (last.A, last.b), memo)
 
 
 def _constrained(above: list[Block], last: Block, memo: Memo | None) -> np.ndarray | None:
     """:func:`~diffik.hqp.linalg.constrained_step` of the blocks ``above`` stacked and the
-    block ``last`` (None: not proved, or skipped after a recent failure, :data:`QR_RETRY`)."""
-    if _skip(memo, CONSTRAINED):
+    block ``last``; None where the shapes do not fit (``0 < p < n <= m + p``), or it is not
+    proved (then the next :data:`QR_RETRY` calls skip it), or skipped."""
+    m, n = last[0].shape
+    p = sum(ab[0].shape[0] for ab in above)
+    if not 0 < p < n or m + p < n or _skip(memo, CONSTRAINED):
         return None
     if len(above) == 1:
         a, b = above[0]
