@@ -116,10 +116,11 @@ def test_stacked_levels_and_a_last_one_in_one_constrained_solve(
 ) -> None:
     """Levels 1 and 2 of 6 and 9 rows on 25 dofs, a last level of 14 rows: one dgglse
     (constrained_optimum, and blocks_optimum without a basis after the last level) gives
-    the projector's optimum (diffik.task_priority, pinv-based) to 1e-12. With level 2
-    repeating a row of level 1 (stack rank-deficient) it declines, remembers it, and the
-    next QR_RETRY calls do not try; blocks_optimum then answers by the recursion, still
-    the projector's (1e-10)."""
+    the projector's optimum (diffik.task_priority, pinv-based) to 1e-12; so does a level
+    that uses up the freedom before the last (20 rows, then 9 on the 5 directions left).
+    With level 2 repeating a row of level 1 (stack rank-deficient) it declines, remembers
+    it, and the next QR_RETRY calls do not try; blocks_optimum then answers by the
+    recursion, still the projector's (1e-10)."""
     rng = np.random.default_rng(12)
     levels = _random_levels(rng, 25, [6, 9, 14])
     blocks = [(lv.A, lv.b) for lv in levels]
@@ -153,9 +154,15 @@ def test_stacked_levels_and_a_last_one_in_one_constrained_solve(
     assert dq_def is not None
     np.testing.assert_allclose(dq_def, ref_def, rtol=0, atol=1e-10 * np.abs(ref_def).max())
     assert constrained_optimum(levels[:1]) is None  # one level: nothing to stack
-    tall: dict[Any, int] = {}  # 29 rows > 25: not a shape it takes, and not a failure
-    assert constrained_optimum(_random_levels(rng, 25, [20, 9, 14]), tall) is None
-    assert tall == {}
+    # 20 rows stacked, 9 use up the 5 directions left: level 3 cannot move dq.
+    used_up = _random_levels(rng, 25, [20, 9, 14])
+    x_up = constrained_optimum(used_up)
+    ref_up = task_priority([(lv.A, lv.b) for lv in used_up])[0]
+    assert x_up is not None
+    np.testing.assert_allclose(x_up, ref_up, rtol=0, atol=1e-12 * np.abs(ref_up).max())
+    short: dict[Any, int] = {}  # 24 rows in all: freedom left, not a shape it takes
+    assert constrained_optimum(_random_levels(rng, 25, [20, 3, 1]), short) is None
+    assert short == {}
 
 
 # The reduced problem: the same rows on z. ---------------------------------------------------

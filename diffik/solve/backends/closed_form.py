@@ -200,9 +200,9 @@ def blocks_optimum(
                 break
             rows += a.shape[0]
             stack += 1
-        if stack == count - 1 and rows and not last_basis:
-            # Every block but the last stacked, the last using up their freedom: one
-            # constrained least squares (:func:`constrained_optimum`).
+        if stack < count and rows and not last_basis:
+            # The leading blocks stacked, the next using up their freedom (the later ones
+            # cannot move dq then): one constrained least squares (constrained_optimum).
             x = _constrained([block(k) for k in range(stack)], block(stack), memo)
             if x is not None:
                 return x, None
@@ -233,13 +233,14 @@ CONSTRAINED = "constrained"
 
 
 def constrained_optimum(levels: Sequence[Level], memo: Memo | None = None) -> np.ndarray | None:
-    r"""The lexicographic optimum of ``levels`` (equality rows) when every level but the
-    last together have at most ``nv`` rows and full row rank, and the last uses up the
-    freedom they leave: then all of them are met and the last is least squares on their
-    solutions, one constrained least squares (:func:`~diffik.hqp.linalg.constrained_step`,
-    LAPACK's dgglse, both ranks proved). None where that does not hold or is not proved
-    (the caller takes the recursion, :func:`leading_optimum`); ``memo``: as its (a failed
-    proof skips this path for the next :data:`QR_RETRY` calls).
+    r"""The lexicographic optimum of ``levels`` (equality rows) when the leading levels
+    whose rows together are at most ``nv`` have full row rank and the next level uses up
+    the freedom they leave: then those are all met, the next is least squares on their
+    solutions, and the later levels cannot move ``dq``. One constrained least squares
+    (:func:`~diffik.hqp.linalg.constrained_step`, LAPACK's dgglse, both ranks proved).
+    None where that does not hold or is not proved (the caller takes the recursion,
+    :func:`leading_optimum`); ``memo``: as its (a failed proof skips this path for the next
+    :data:`QR_RETRY` calls).
 
     The same answer as the recursion (see ``constrained_step``), which :func:`blocks_optimum`
     also takes this way when it needs no basis after the last level. Measured in one
@@ -255,8 +256,17 @@ def constrained_optimum(levels: Sequence[Level], memo: Memo | None = None) -> np
     """
     if len(levels) < 2:
         return None
-    last = levels[-1]
-    return _constrained([(lv.A, lv.b) for lv in levels[:-1]], (last.A, last.b), memo)
+    nv = levels[0].A.shape[1]
+    rows, stack = 0, 0
+    for lv in levels:
+        if rows + lv.A.shape[0] > nv:
+            break
+        rows += lv.A.shape[0]
+        stack += 1
+    if stack == len(levels):
+        return None
+    nxt = levels[stack]
+    return _constrained([(lv.A, lv.b) for lv in levels[:stack]], (nxt.A, nxt.b), memo)
 
 
 def _constrained(above: list[Block], last: Block, memo: Memo | None) -> np.ndarray | None:
