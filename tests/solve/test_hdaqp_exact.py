@@ -215,9 +215,11 @@ def test_a_working_set_biased_by_rho_soft_is_solved_again(name: str, flag3_first
 
 def test_an_answer_over_the_limits_is_no_incumbent(monkeypatch: pytest.MonkeyPatch) -> None:
     """DAQP's warm answer here is over a limit by 2.6e-10 (within DAQP's own tolerance,
-    outside POLISH_FEASIBLE_TOL) and buys 1e-10 of posture with it: compared with it, the
-    polish's exact point (its first round, on DAQP's working set) lost, and the step cost
-    one more DAQP solve and polish. As no incumbent, the first round is kept: within the
+    outside POLISH_FEASIBLE_TOL) and buys 1e-10 of posture with it: compared with it by a
+    tie of 1e-11, the polish's exact point (its first round, on DAQP's working set) lost,
+    and the step cost one more DAQP solve and polish. As no incumbent, the first round is
+    kept, and compared it now ties too (a gain within |A_k| times the better step's excess
+    is no gain): within the
     limits, equal to what that second solve and polish give (1e-12, measured bit for bit),
     the palms equal to pyqpmad's cascade to 1e-12 (measured 3.6e-14), the posture to 1e-9
     (measured 2.8e-11). How much an excess buys here: quadprog's cascade, 1e-10 over a
@@ -226,9 +228,10 @@ def test_an_answer_over_the_limits_is_no_incumbent(monkeypatch: pytest.MonkeyPat
     dq = np.load(DATA / "g1_over_limits.npz")["dq"]
     worst = hdaqp._worst(h, dq)
     assert hdaqp.POLISH_FEASIBLE_TOL < worst <= hdaqp.ACTIVE_TOL
-    assert hdaqp.polish(h, dq) is None  # compared with dq, the exact point loses
     out = hdaqp.polish(h, dq, incumbent=False)
     assert out is not None
+    compared = hdaqp.polish(h, dq)  # the excess's gain is a tie: the exact point is kept
+    assert compared is not None and np.array_equal(compared, out)
     assert hdaqp._worst(h, out) <= hdaqp.POLISH_FEASIBLE_TOL
     settings = dict(SOLVERS["hdaqp"].settings)
     again = hdaqp.solve_hdaqp(h, reduce=False, **settings)  # cold: the second solve's path
@@ -247,6 +250,29 @@ def test_an_answer_over_the_limits_is_no_incumbent(monkeypatch: pytest.MonkeyPat
 
     monkeypatch.setattr(hdaqp, "_solve_cold", no_daqp)
     refined = hdaqp._refine_once(h, hdaqp.fill(h), dq, settings)
+    assert np.array_equal(refined, out)
+
+
+def test_a_tie_is_round_off_not_a_trade() -> None:
+    """Menagerie's kuka_iiwa_14 (tests/data/iiwa_tie.npz, a step of the robot benchmark):
+    the pose, held back by the limits, has its optimum at 3.8e-3; DAQP's warm answer left
+    it 8.3e-12 above that for 2.6e-11 less posture. A tie of 1e-11 (relative above 1)
+    called level 1 equal and kept DAQP's answer; the tie at round-off (1e-12 of |A| |dq| +
+    |b|: 1.6e-13 for level 1 here) keeps the polish's, which is quadprog's and pyqpmad's
+    cascade: level 1 to 1e-15, level 2 to 1e-12."""
+    h = _load("iiwa_tie.npz")
+    dq = np.load(DATA / "iiwa_tie.npz")["dq"]
+    refs = [diffik.solve_hierarchy(h, s).dq for s in ("quadprog", "pyqpmad")]
+    best = [level_residuals(h, ref) for ref in refs]
+    assert abs(best[0][0] - best[1][0]) <= 1e-15
+    start = level_residuals(h, dq)
+    assert start[0] - best[0][0] > 8e-12 and start[1] < best[0][1] - 2e-11  # the trade
+    out = hdaqp.polish(h, dq)
+    assert out is not None
+    got = level_residuals(h, out)
+    assert got[0] == pytest.approx(best[0][0], abs=1e-15)
+    assert got[1] == pytest.approx(best[0][1], abs=1e-12)
+    refined = hdaqp._refine_once(h, hdaqp.fill(h), dq, dict(SOLVERS["hdaqp"].settings))
     assert np.array_equal(refined, out)
 
 

@@ -102,13 +102,17 @@ def _reference(h: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     else:
         if infeasible(p):
             return None
+    # The lexicographic comparison: a level's gap within its round-off tie, or within what
+    # the better step's excess over a hard row may buy (|A_k| times it), is a tie.
+    size = max(float(np.linalg.norm(p)), float(np.linalg.norm(dq)))
     for lv in h.levels:
         new, before = _value(lv, p), _value(lv, dq)
-        eps = hdaqp.POLISH_TIE * max(1.0, before)
-        if new > before + eps:
-            return None
-        if new < before - eps:
-            return p
+        better = dq if new > before else p
+        excess = max([0.0, float((h.G @ better - h.h).max())] if h.G.shape[0] else [0.0])
+        eps, norm_a = hdaqp.tie(lv, size)
+        if abs(new - before) <= eps + norm_a * excess:
+            continue
+        return None if new > before else p
     return p
 
 
@@ -231,7 +235,7 @@ def test_polish_takes_several_rounds_when_bounds_block(monkeypatch: pytest.Monke
 def test_polish_returns_none_when_its_working_set_is_worse() -> None:
     """Level 1's inequality x_1 <= 1 is within ACTIVE_TOL of active at the start (x_1 = 1 -
     5e-10), so the polish holds it as x_1 = 1; level 2 asks exactly the start, which the
-    held row then misses by 5e-10 > POLISH_TIE: worse, None (keep the start); the same
+    held row then misses by 5e-10, beyond the tie: worse, None (keep the start); the same
     with a box. From a start over the box the polished step is feasible and better."""
     nv = 2
     start = np.array([1.0 - 5e-10, 0.25])

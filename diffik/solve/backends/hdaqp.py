@@ -574,18 +574,32 @@ def _compare(
     hierarchy: Hierarchy, new: np.ndarray, old: np.ndarray, known: list[float] | tuple = ()
 ) -> int:
     """-1 when ``new`` is lexicographically better than ``old``, 1 when worse, 0 when they
-    tie: level by level, the first whose residual norms differ by more than
-    :data:`POLISH_TIE` (relative above 1) decides. ``known``: the squared residuals of
-    ``old``'s first levels when already computed (:func:`_level_value`)."""
+    tie: level by level, the first whose residual norms differ by more than the level's
+    tie (:func:`tie`) decides. ``known``: the squared residuals of ``old``'s first levels
+    when already computed (:func:`_level_value`)."""
+    size = math.sqrt(max(float(new @ new), float(old @ old)))
     for k, lv in enumerate(hierarchy.levels):
         before = math.sqrt(known[k] if k < len(known) else _level_value(lv, old))
         after = math.sqrt(_level_value(lv, new))
-        eps = POLISH_TIE * max(1.0, before)
-        if after > before + eps:
-            return 1
-        if after < before - eps:
-            return -1
+        gap = after - before
+        eps, norm_a = tie(lv, size)
+        if abs(gap) <= eps:
+            continue
+        # What the better one's excess over a hard row may buy (|A_k| times it) is no gain.
+        excess = _worst(hierarchy, old if gap > 0.0 else new)
+        if excess > 0.0 and abs(gap) <= eps + norm_a * excess:
+            continue
+        return 1 if gap > 0.0 else -1
     return 0
+
+
+def tie(lv: Level, size: float) -> tuple[float, float]:
+    """``(eps, |A_k|)``: residual norms of level ``lv`` within ``eps`` of each other count
+    as equal, :data:`POLISH_TIE` times the scale of their round-off, ``|A_k|_F size +
+    |b_k|`` (``size`` the larger step norm; ``A_k`` and ``b_k`` with the inequality rows)."""
+    norm_a = math.sqrt(float(np.vdot(lv.A, lv.A)) + float(np.vdot(lv.C, lv.C)))
+    norm_b = math.sqrt(float(lv.b @ lv.b) + float(lv.d @ lv.d))
+    return POLISH_TIE * (norm_a * size + norm_b), norm_a
 
 
 def _refine_once(
@@ -689,12 +703,17 @@ POLISH_ROUNDS = 64
 POLISH_FEASIBLE_TOL = 1e-11
 
 
-#: Level residuals [task units] of the polished and DAQP's steps closer than this
-#: (relative above 1) count as equal in the lexicographic comparison of :func:`polish`.
-#: 1e-9 was too loose: on unitree_h1 without limits DAQP kept level 1 1.7e-10 above the
-#: optimum (a level of smallest singular value 2e-4) for a better level 2, its answer
-#: tied and was kept, 4.6e-7 from the closed form's; at 1e-11, 5.4e-8.
-POLISH_TIE = 1e-11
+#: Level residual norms of two steps closer than this, relative to the scale of their
+#: round-off (``|A_k| |dq| + |b_k|``, :func:`tie`), count as equal in the lexicographic
+#: comparison (:func:`_compare`); so does a gap up to ``|A_k|`` times the better step's
+#: excess over a hard row (what that excess may buy). 1e-9, then 1e-11 relative above 1
+#: were too loose: on unitree_h1 without limits DAQP kept level 1 1.7e-10 above the
+#: optimum (a level of smallest singular value 2e-4) for a better level 2, its answer tied
+#: and was kept, 4.6e-7 from the closed form's (5.4e-8 at 1e-11); on kuka_iiwa_14
+#: (``tests/data/iiwa_tie.npz``, a warm DAQP answer) 1e-11 let level 1, held back by the
+#: limits at 3.8e-3, stay 8.3e-12 above its optimum for 2.6e-11 of posture, where the
+#: polish (and every cascade) reaches the optimum.
+POLISH_TIE = 1e-12
 
 
 # MET_TOL (elimination.py, 1e-10): a level whose residual norm is at most this (times
@@ -859,7 +878,7 @@ def polish(
     Returns:
         (nv,) the polished step if it satisfies every hard row to
         :data:`POLISH_FEASIBLE_TOL` and is lexicographically no worse than ``dq`` (the
-        first level whose residual norm differs by more than :data:`POLISH_TIE` must be
+        first level whose residual norm differs by more than its tie (:func:`tie`) must be
         the better), else None (keep ``dq``).
     """
     box = hierarchy.box
