@@ -54,6 +54,13 @@ def test_near_the_rank_cut_the_svd_decides() -> None:
         assert null is not None and null.shape[1] == 43 - rank
 
 
+def _with_singular_values(rng: np.random.Generator, m: int, s: np.ndarray) -> np.ndarray:
+    """A random (m, n) matrix of singular values ``s`` (n of them, m >= n)."""
+    u, _ = np.linalg.qr(rng.standard_normal((m, s.size)))
+    v, _ = np.linalg.qr(rng.standard_normal((s.size, s.size)))
+    return (u * s) @ v.T
+
+
 @pytest.mark.parametrize("small", [1e-4, 1e-3])
 def test_an_ill_conditioned_full_rank_level_takes_the_qr(small: float) -> None:
     """unitree_h1's feet and CoM while it walks: 15 x 25, smallest singular value 3e5 and
@@ -61,11 +68,9 @@ def test_an_ill_conditioned_full_rank_level_takes_the_qr(small: float) -> None:
     full rank and its step is the SVD's: the step to 1e-9 of its size (condition times
     round-off), the null space to 1e-12."""
     rng = np.random.default_rng(11)
-    u, _ = np.linalg.qr(rng.standard_normal((15, 15)))
-    v, _ = np.linalg.qr(rng.standard_normal((25, 15)))
     s = np.linspace(2.9, 0.05, 15)
     s[-1] = small
-    x = (u * s) @ v.T
+    x = _with_singular_values(rng, 25, s).T
     res = rng.standard_normal(15)
     y_qr, null_qr, proved = level_step(x, res, None)
     assert proved is True
@@ -74,13 +79,6 @@ def test_an_ill_conditioned_full_rank_level_takes_the_qr(small: float) -> None:
     assert np.abs(y_svd).max() > 0.1 / small  # the small direction is in the step
     np.testing.assert_allclose(y_qr, y_svd, rtol=0, atol=1e-9 * np.abs(y_svd).max())
     np.testing.assert_allclose(null_qr @ null_qr.T, null_svd @ null_svd.T, atol=1e-12)
-
-
-def _with_singular_values(rng: np.random.Generator, m: int, s: np.ndarray) -> np.ndarray:
-    """A random (m, n) matrix of singular values ``s`` (n of them, m >= n)."""
-    u, _ = np.linalg.qr(rng.standard_normal((m, s.size)))
-    v, _ = np.linalg.qr(rng.standard_normal((s.size, s.size)))
-    return (u * s) @ v.T
 
 
 @pytest.mark.parametrize(("m", "n", "cond"), [(50, 48, 1.0), (19, 4, 10.0), (37, 6, 30.0)])
@@ -224,11 +222,9 @@ def test_near_the_cut_the_constrained_step_leaves_it_to_the_svd(small: float, pr
     answer to cond times round-off; at 1e-8 (17 times the cut, inside the margin of
     FULL_RANK_MARGIN = 1e3 times): not proved."""
     rng = np.random.default_rng(31)
-    u, _ = np.linalg.qr(rng.standard_normal((21, 21)))
-    v, _ = np.linalg.qr(rng.standard_normal((25, 21)))
     s = np.linspace(2.0, 0.5, 21)
     s[-1] = small
-    b = (u * s) @ v.T
+    b = _with_singular_values(rng, 25, s).T
     d = rng.standard_normal(21)
     a, c = rng.standard_normal((19, 25)), rng.standard_normal(19)
     x = constrained_step(a, c, b, d)
