@@ -246,13 +246,13 @@ def constrained_optimum(levels: Sequence[Level], memo: Memo | None = None) -> np
     also takes this way when it needs no basis after the last level. Measured in one
     process on the leading levels and the posture of the robot benchmark's first steps:
     unitree_h1 35 against 106 us, unitree_g1 114 against 199, kuka_iiwa_14 22 against 64;
-    per step (both ways on the same states, alternating): ``IKSolver`` on unitree_h1 0.87
-    to 0.89 x, the iiwa 0.84 to 0.90, arm7's tip and posture 0.88 to 0.91, the closed form
-    on planar3 0.88, unitree_g1 and aloha unchanged (their limits are active on most
-    steps). Accuracy against a 50-digit solution of the KKT system, on unitree_h1's worst
-    steps (the feet and CoM of condition 2e5 to 3e5): the step within 3.5e-10 of its size
-    (the recursion 7e-11), the stacked levels met to 1e-19 and the posture at its optimum
-    to 4e-16, as the recursion's.
+    per step (both ways on the same states, alternating; three runs each): ``IKSolver`` on
+    unitree_h1 0.84 to 0.89 x, the iiwa 0.84 to 0.95, arm7's tip and posture 0.88 to 0.91,
+    the closed form on planar3 0.88, unitree_g1 and aloha unchanged (a limit is active on
+    most of their steps). Accuracy against a 50-digit solution of the KKT system, on
+    unitree_h1's worst steps (the feet and CoM of condition 2e5 to 3e5): the step within
+    3.5e-10 of its size (the recursion 7e-11), the stacked levels met to 1e-19 and the
+    posture at its optimum to 4e-16, as the recursion's.
     """
     if len(levels) < 2:
         return None
