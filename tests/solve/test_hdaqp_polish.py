@@ -108,7 +108,7 @@ def _reference(h: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     for lv in h.levels:
         new, before = _value(lv, p), _value(lv, dq)
         better = dq if new > before else p
-        excess = max([0.0, float((h.G @ better - h.h).max())] if h.G.shape[0] else [0.0])
+        excess = max(0.0, float((h.G @ better - h.h).max())) if h.G.shape[0] else 0.0
         eps, norm_a = hdaqp.tie(lv, size)
         if abs(new - before) <= eps + norm_a * excess:
             continue

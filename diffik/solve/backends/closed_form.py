@@ -144,7 +144,9 @@ def leading_optimum(
     exactly, so their lexicographic optima are the solutions of the block, and its
     minimum-norm solution and null space are the recursion's; one factorization instead
     of one per level (Menagerie's unitree_g1 feet, CoM and palms: 21 x 43, 40 against 70
-    us). Otherwise, and for the levels after the block, level by level.
+    us). Otherwise, and for the levels after the block, level by level. With
+    ``last_basis=False`` the block and the next level, when that level uses up the
+    freedom, are first one constrained least squares (:func:`constrained_optimum`).
 
     ``memo`` (a dict kept by the caller from step to step, e.g. a hierarchy's workspace):
     where the stacked block or a level's QR did not prove the rank (Menagerie's
@@ -194,12 +196,7 @@ def blocks_optimum(
     start = 0
     if not lam2 and count > 1:
         nv = blocks[0][0].shape[1] if held is None else held[0].size
-        rows, stack = 0, 0
-        for a, _ in blocks:
-            if rows + a.shape[0] > nv:
-                break
-            rows += a.shape[0]
-            stack += 1
+        rows, stack = _fitting([a.shape[0] for a, _ in blocks], nv)
         if stack < count and rows and not last_basis:
             # The leading blocks stacked, the next using up their freedom (the later ones
             # cannot move dq then): one constrained least squares (constrained_optimum).
@@ -256,17 +253,23 @@ def constrained_optimum(levels: Sequence[Level], memo: Memo | None = None) -> np
     """
     if len(levels) < 2:
         return None
-    nv = levels[0].A.shape[1]
-    rows, stack = 0, 0
-    for lv in levels:
-        if rows + lv.A.shape[0] > nv:
-            break
-        rows += lv.A.shape[0]
-        stack += 1
+    _, stack = _fitting([lv.A.shape[0] for lv in levels], levels[0].A.shape[1])
     if stack == len(levels):
         return None
     nxt = levels[stack]
     return _constrained([(lv.A, lv.b) for lv in levels[:stack]], (nxt.A, nxt.b), memo)
+
+
+def _fitting(rows: list[int], nv: int) -> tuple[int, int]:
+    """``(total, count)``: the rows and the number of the leading blocks (``rows`` each)
+    whose rows together are at most ``nv`` (what may be stacked as one full-row-rank block)."""
+    total = count = 0
+    for m in rows:
+        if total + m > nv:
+            break
+        total += m
+        count += 1
+    return total, count
 
 
 def _constrained(above: list[Block], last: Block, memo: Memo | None) -> np.ndarray | None:
