@@ -40,6 +40,7 @@ import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
 from diffik.solve.backends.elimination import far_outside
+from diffik.solve.backends.hdaqp_reduce import GUESS, reduced
 from diffik.solve.registry import SOLVERS
 from tests.helpers.daqp_cold import cold_flag
 from tests.helpers.hqp_helpers import box_hierarchy
@@ -344,3 +345,75 @@ def test_the_last_level_is_exact_when_a_free_base_moves_far() -> None:
                     assert got[1] == pytest.approx(r2, abs=1e-9)
                     assert hdaqp._worst(h, dq) <= hdaqp.POLISH_FEASIBLE_TOL
     assert polish_off >= 2  # the polish alone would fail this test
+
+
+def test_an_objective_last_level_is_solved_again_on_the_optima_above() -> None:
+    """Menagerie's unitree_h1 (tests/data/h1_objective_set.npz, a step of the robot
+    benchmark): a kept hierarchy whose hands were held back at the last step eliminates
+    the feet and CoM only, and DAQP solves the hands and the posture on their freedom, the
+    posture as its objective. DAQP meets the hands (5e-15) and leaves the posture 7.6e-10
+    above its optimum with two bounds free that it should hold: the step 5.9e-8 from
+    quadprog's and pyqpmad's cascades, which agree to 1.4e-17. The posture is now solved
+    again on the optima above whether or not it was DAQP's objective: 1.7e-15 from them
+    (bound 1e-13, a hundred times that and far below the 5.9e-8), the posture equal to
+    6.7e-16 (bound 1e-14)."""
+    h = _load("h1_objective_set.npz")
+    settings = dict(SOLVERS["hdaqp"].settings)
+    refs = [diffik.solve_hierarchy(h, s).dq for s in ("quadprog", "pyqpmad")]
+    assert np.abs(refs[0] - refs[1]).max() <= 1e-15
+    best = level_residuals(h, refs[0])
+    # The trap: DAQP's own answer of the reduced problem, the posture its objective.
+    x0, basis = hdaqp.leading_optimum(h.levels[:1])
+    assert x0 is not None and basis is not None
+    red = reduced(h, 1, x0, basis)
+    lay = hdaqp.fill(red)
+    assert lay.f is not None  # the posture is DAQP's objective there
+    z, flag = hdaqp._solve_cold(lay, settings)
+    assert flag in hdaqp.SUCCESS
+    raw = x0 + basis @ np.asarray(z[: red.nv])
+    got_raw = level_residuals(h, raw)
+    assert got_raw[1] < 1e-13 and got_raw[2] - best[2] > 5e-10
+    # A kept hierarchy that eliminates one level takes that path; a one-off one does not.
+    for workspace in ({GUESS: 1}, None):
+        out = hdaqp.solve_hdaqp(dataclasses.replace(h, workspace=workspace), **settings)
+        assert np.abs(out - refs[0]).max() <= 1e-13
+        assert level_residuals(h, out)[2] == pytest.approx(best[2], abs=1e-14)
+
+
+def test_the_polish_wins_a_gain_the_tie_hid() -> None:
+    """Menagerie's aloha (tests/data/aloha_tie_trade.npz, a step of the robot benchmark):
+    DAQP's answer left the second gripper 2.0e-14 above its optimum for 4.6e-10 less
+    posture. A symmetric tie (1.6e-13 at that level) called the grippers equal and kept
+    DAQP's answer, 3.0e-9 from quadprog's and pyqpmad's cascades (which agree to 4.4e-16).
+    The polish's point is better there by more than round-off (CANDIDATE_GAIN: 1.6e-15
+    here) and is kept: the cascades' step to 1e-13 (measured 1.3e-14), every level to
+    1e-15 of theirs."""
+    _polished_is_the_cascades("aloha_tie_trade.npz", excess=False)
+
+
+def test_a_gain_bought_over_a_limit_loses_to_a_step_within_them() -> None:
+    """Menagerie's aloha (tests/data/aloha_excess_trade.npz): DAQP's answer, 6.3e-12 over a
+    velocity limit (within POLISH_FEASIBLE_TOL), was better than the polish's point by
+    2.9e-13 at the second gripper and 6.5e-11 of posture, more than |A_k| times its excess
+    at the posture: it was kept, 3.8e-10 from the cascades. A gain over a hard row (beyond
+    EXCESS_ROUND) is none against a step within them: the polish's point, the cascades' to
+    1e-13 (measured 4e-16)."""
+    _polished_is_the_cascades("aloha_excess_trade.npz", excess=True)
+
+
+def _polished_is_the_cascades(name: str, excess: bool) -> None:
+    h = _load(name)
+    dq = np.load(DATA / name)["dq"]
+    refs = [diffik.solve_hierarchy(h, s).dq for s in ("quadprog", "pyqpmad")]
+    assert np.abs(refs[0] - refs[1]).max() <= 1e-15
+    assert np.abs(dq - refs[0]).max() > 3e-10  # DAQP's answer: the trade
+    assert (hdaqp._worst(h, dq) > hdaqp.EXCESS_ROUND) is excess
+    best = level_residuals(h, refs[0])
+    for out in (
+        hdaqp.polish(h, dq),
+        hdaqp._refine_once(h, hdaqp.fill(h), dq, dict(SOLVERS["hdaqp"].settings)),
+    ):
+        assert out is not None
+        assert np.abs(out - refs[0]).max() <= 1e-13
+        assert hdaqp._worst(h, out) <= hdaqp.EXCESS_ROUND
+        assert np.allclose(level_residuals(h, out), best, rtol=0.0, atol=1e-15)

@@ -102,15 +102,23 @@ def _reference(h: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     else:
         if infeasible(p):
             return None
-    # The lexicographic comparison: a level's gap within its round-off tie, or within what
-    # the better step's excess over a hard row may buy (|A_k| times it), is a tie.
+    # The lexicographic comparison: the polished point better than round-off, or DAQP's
+    # worse than the tie, decides; a gain bought over a hard row (beyond round-off) is none
+    # against a step within them, nor, both over, within |A_k| times the excess.
     size = max(float(np.linalg.norm(p)), float(np.linalg.norm(dq)))
+
+    def over(x: np.ndarray) -> float:
+        return max(0.0, float((h.G @ x - h.h).max())) if h.G.shape[0] else 0.0
+
     for lv in h.levels:
         new, before = _value(lv, p), _value(lv, dq)
-        better = dq if new > before else p
-        excess = max(0.0, float((h.G @ better - h.h).max())) if h.G.shape[0] else 0.0
         eps, norm_a = hdaqp.tie(lv, size)
-        if abs(new - before) <= eps + norm_a * excess:
+        if -eps * hdaqp.CANDIDATE_GAIN / hdaqp.POLISH_TIE <= new - before <= eps:
+            continue
+        better, worse = (dq, p) if new > before else (p, dq)
+        if over(better) > hdaqp.EXCESS_ROUND and (
+            over(worse) <= hdaqp.EXCESS_ROUND or abs(new - before) <= eps + norm_a * over(better)
+        ):
             continue
         return None if new > before else p
     return p

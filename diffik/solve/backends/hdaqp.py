@@ -95,10 +95,14 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
   over a velocity limit bought 1e-10 of posture, ``tests/data/g1_over_limits.npz``), so the
   polish's first round, within the limits, is kept without comparing (10 of 360 G1 steps
   had paid a second DAQP solve and polish for the same point).
-- a last level that is not DAQP's objective is a soft level, traded against the minimum
-  norm: where every level above it is met, it is solved once more on their optima
-  (:func:`_exact_last`; the floating-base model of ``tests/data/floating_last_level.npz``:
-  2.7e-4 from DAQP, 1.5e-4 after a polish, 3e-16 then). The same after a polish that
+- where every level above the last is met, the last level is solved once more on their
+  optima (:func:`_exact_last`). As a soft level (not DAQP's objective) it is traded
+  against the minimum norm: the floating-base model of
+  ``tests/data/floating_last_level.npz``, 2.7e-4 from DAQP, 1.5e-4 after a polish, 3e-16
+  then. As DAQP's objective it is picked on the working set the soft levels' bias left:
+  unitree_h1 (``tests/data/h1_objective_set.npz``, a kept hierarchy's reduced problem of
+  the hands and the posture), the posture 7.6e-10 above its optimum, the step 5.9e-8 from
+  quadprog's and pyqpmad's cascades, then equal to them. The same after a polish that
   meets every level above the last, whatever DAQP's objective was (:func:`_polished_last`:
   the polish holds the working set the levels' bias picked): on random free-base problems
   (``tests/solve/test_hdaqp_exact.py``) the posture was up to 1.3e-2 above its optimum
@@ -280,7 +284,7 @@ def _polished_last(
     free-base problems DAQP left level 1 at 3.6e-9, its polish met it (6e-16) and left the
     posture at 0.0778 where 0.0648 is reachable."""
     if len(hierarchy.levels) > 1 and _met_above_last(hierarchy, dq):
-        return _exact_last(hierarchy, lay, dq, settings, reuse, trust_objective=False)
+        return _exact_last(hierarchy, lay, dq, settings, reuse)
     return dq
 
 
@@ -290,24 +294,31 @@ def _exact_last(
     dq: np.ndarray,
     settings: dict[str, Any],
     reuse: bool,
-    trust_objective: bool = True,
 ) -> np.ndarray:
-    """DAQP's answer ``dq`` (within the limits, every level above the last met), its
-    last level solved exactly on their optima when DAQP had it as a soft level (not the
-    objective, ``lay.f``): the reduction's solve of the last level (:func:`_eliminated`),
-    kept if it is within the limits and lexicographically no worse (:func:`_compare`);
-    ``dq`` when the last level was the objective (and ``trust_objective``: ``dq`` is
-    DAQP's own answer) or is met, or that solve fails.
+    """DAQP's (or the polish's) answer ``dq`` (within the limits, every level above the
+    last met), its last level solved exactly on their optima: the reduction's solve of the
+    last level (:func:`_eliminated`), kept if it is within the limits and
+    lexicographically no worse (:func:`_compare`); ``dq`` when the last level is met, or
+    that solve fails.
 
     DAQP trades a soft last level against the minimum norm, by about ``rho_soft |dq|``
     over its curvature, and may pick its working set with that bias, which the polish
     (it never releases a row) cannot undo: on the floating-base model of
     ``tests/data/floating_last_level.npz`` (velocity limits on a few dofs, the free base
     moving 142 in the step) DAQP left the posture at 2.7e-4 and its polish at 1.5e-4,
-    where this solve reaches 3e-16.
+    where this solve reaches 3e-16. A last level that is DAQP's objective is no better
+    off: the soft levels above it are met only to DAQP's ``rho_soft`` there, and the
+    objective's working set is picked on that. On Menagerie's unitree_h1
+    (``tests/data/h1_objective_set.npz``, the robot benchmark's kept hierarchy one step
+    after its hands were held back: the hands and the posture on the freedom the feet
+    leave) DAQP met the hands to 5e-15 and left the posture 7.6e-10 above its optimum
+    with two bounds it should hold free, the step 5.9e-8 from quadprog's and pyqpmad's
+    cascades (which agree to 1e-17); 14 of 496 such H1 steps were off by more than
+    1e-11. Solving it again costs nothing measurable (per step, both ways on the same
+    states: unitree_h1 and unitree_g1 within 1 %, the mean equal).
     """
     levels = hierarchy.levels
-    if (trust_objective and lay.f is not None) or len(levels) == 1:
+    if len(levels) == 1:
         return dq
     last = levels[-1]
     scale = max(1.0, float(last.b @ last.b) + float(last.d @ last.d))
@@ -573,24 +584,47 @@ def _nearly_met(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
 def _compare(
     hierarchy: Hierarchy, new: np.ndarray, old: np.ndarray, known: list[float] | tuple = ()
 ) -> int:
-    """-1 when ``new`` is lexicographically better than ``old``, 1 when worse, 0 when they
-    tie: level by level, the first whose residual norms differ by more than the level's
-    tie (:func:`tie`) decides. ``known``: the squared residuals of ``old``'s first levels
-    when already computed (:func:`_level_value`)."""
+    """-1 when ``new`` (the exact candidate: a polish, a solve on the optima above) is
+    lexicographically better than ``old``, 1 when worse, 0 when they tie: level by level,
+    the first where ``new`` is better by more than round-off (:data:`CANDIDATE_GAIN` of the
+    level's scale, :func:`tie`) or worse by more than the tie (:data:`POLISH_TIE` of it)
+    decides. A gain of the step over a hard row by more than :data:`EXCESS_ROUND` is no
+    gain against one within them, nor, both over, within ``|A_k|`` times its excess.
+    ``known``: the squared residuals of ``old``'s first levels when already computed
+    (:func:`_level_value`).
+
+    Why the two sides differ: ``new`` is exact up to its own round-off, so ``old``
+    (DAQP's answer, biased by its ``rho_soft``) must beat it by more than that noise, the
+    tie; ``new`` better than the precision of the residuals is better. On Menagerie's
+    aloha (``tests/data/aloha_tie_trade.npz``) DAQP's answer left the second gripper
+    2.0e-14 above its optimum (5.1e-3) for 4.6e-10 less posture: within a symmetric tie
+    (1.6e-13 there) it was kept, 3.0e-9 from quadprog's and pyqpmad's cascades (which agree
+    to 4e-16); the polish's point is theirs to 1.3e-14.
+    """
     size = math.sqrt(max(float(new @ new), float(old @ old)))
+    excess: dict[bool, float] = {}
     for k, lv in enumerate(hierarchy.levels):
         before = math.sqrt(known[k] if k < len(known) else _level_value(lv, old))
         after = math.sqrt(_level_value(lv, new))
         gap = after - before
         eps, norm_a = tie(lv, size)
-        if abs(gap) <= eps:
+        if -eps * (CANDIDATE_GAIN / POLISH_TIE) <= gap <= eps:
             continue
-        # What the better one's excess over a hard row may buy (|A_k| times it) is no gain.
-        excess = _worst(hierarchy, old if gap > 0.0 else new)
-        if excess > 0.0 and abs(gap) <= eps + norm_a * excess:
-            continue
-        return 1 if gap > 0.0 else -1
+        gain = gap < 0.0  # new is the better one at this level
+        over = _excess(hierarchy, excess, gain, new if gain else old)
+        if over > EXCESS_ROUND:  # the better one is over a hard row: what that buys is no gain
+            other = _excess(hierarchy, excess, not gain, old if gain else new)
+            if other <= EXCESS_ROUND or abs(gap) <= eps + norm_a * over:
+                continue
+        return -1 if gain else 1
     return 0
+
+
+def _excess(hierarchy: Hierarchy, known: dict[bool, float], key: bool, dq: np.ndarray) -> float:
+    """``dq``'s largest hard-row excess (:func:`_worst`), kept in ``known`` under ``key``."""
+    if key not in known:
+        known[key] = _worst(hierarchy, dq)
+    return known[key]
 
 
 def tie(lv: Level, size: float) -> tuple[float, float]:
@@ -610,7 +644,7 @@ def _refine_once(
     reuse: bool = True,
 ) -> np.ndarray:
     """DAQP's answer made exact: polished (:func:`polish`) unless every level above the
-    last is met (then a soft last level is solved on their optima, :func:`_exact_last`)
+    last is met (then the last level is solved on their optima, :func:`_exact_last`)
     or the problem had no soft level (the last level as the objective of a plain QP);
     solved again at DAQP's ``rho_soft`` first if it is over the limits by more
     than DAQP's tolerance on a row (:data:`ACTIVE_TOL`: the polish holds such a row), or
@@ -714,6 +748,26 @@ POLISH_FEASIBLE_TOL = 1e-11
 #: limits at 3.8e-3, stay 8.3e-12 above its optimum for 2.6e-11 of posture, where the
 #: polish (and every cascade) reaches the optimum.
 POLISH_TIE = 1e-12
+
+#: :func:`_compare`'s exact candidate (a polish, a solve on the optima above) better than
+#: the incumbent by more than this, relative to the scale of :data:`POLISH_TIE`, is better:
+#: the residual norms carry about ``n eps`` of round-off (4.8e-15 on 43 dofs). The
+#: incumbent (DAQP's answer, biased by its ``rho_soft``) must be better by the tie. On
+#: Menagerie's aloha (``tests/data/aloha_tie_trade.npz``) the candidate was better at the
+#: second gripper by 1.3e-13 of the scale, which the tie (1e-12) called equal.
+CANDIDATE_GAIN = 1e-14
+
+#: A step over a hard row by more than this [rad, or the row's units] is outside the limits
+#: by more than round-off: its gains against a step within them are no gains
+#: (:func:`_compare`). A polished step holds its active rows as equalities, to round-off:
+#: up to 1.8e-14 on the random general rows of ``tests/solve/test_hdaqp_polish.py`` (norms
+#: about 3), 1e-16 on the robots' box. On Menagerie's aloha
+#: (``tests/data/aloha_excess_trade.npz``) DAQP's answer, 6.3e-12 over a velocity limit,
+#: was better than the polish's point by 2.9e-13 at the second gripper and 6.5e-11 of
+#: posture. ``|A_k|`` times the excess (the allowance before) tied the first (1.6e-11) and
+#: not the second (2.5e-11): it was kept, 3.8e-10 from quadprog's and pyqpmad's cascades,
+#: which the polish's point meets to 4e-16.
+EXCESS_ROUND = 1e-13
 
 
 # MET_TOL (elimination.py, 1e-10): a level whose residual norm is at most this (times
