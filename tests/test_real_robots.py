@@ -46,6 +46,7 @@ import numpy as np
 import pytest
 
 import diffik
+from diffik.hqp.results import level_residuals
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
 
@@ -71,6 +72,8 @@ STEP_TOL = 1e-7
 
 ROBOTS = ("unitree_g1", "unitree_h1", "kuka_iiwa_14", "aloha")
 LIMITED = [s for s in tight_solvers() if s != "closed-form"]
+#: The independent references of the exactness check (their own cascades).
+REFERENCES = ("quadprog", "pyqpmad")
 
 _HINGE_SLIDE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
@@ -303,3 +306,61 @@ def test_humanoid_feet_hold_where_minks_weighted_feet_slide(name: str) -> None:
     print(f"\n{name}: worst feet/CoM drift diffik {ours.held:.3g} m, mink {theirs.held:.3g} m")
     assert ours.held < HELD_TOL  # measured: G1 0.61 mm, H1 0.34 mm
     assert theirs.held > 10 * ours.held  # measured: G1 5.7 cm, H1 7.3 cm
+
+
+#: quadprog's and pyqpmad's cascades are the reference at a step where their steps agree to
+#: REF_AGREE [rad] (they are good to about 1e-10 on unitree_g1: their regularization,
+#: diffik.solve.backends.cascade.REGULARIZATION, sets that floor; 1e-17 elsewhere). There
+#: hdaqp's step must be within EXACT_TOL [rad] of the nearer one, or better
+#: lexicographically (the cascades' own inexactness: on kuka_iiwa_14 both left the pose at
+#: 2.1e-10 where hdaqp meets it to 4e-17) and within the hard rows to EXCESS_TOL [rad].
+#: Measured: within 1e-12 of them on every robot.
+REF_AGREE, EXACT_TOL, EXCESS_TOL = 1e-10, 1e-10, 1e-13
+#: Residual norms closer than this [rad, m] are equal in that comparison.
+LEVEL_TIE = 1e-13
+
+
+def _better(h: diffik.Hierarchy, ours: np.ndarray, ref: np.ndarray) -> bool:
+    """Whether ``ours`` is lexicographically better than ``ref`` (the first level whose
+    residual norms differ by more than LEVEL_TIE decides) and within the hard rows."""
+    excess = float(np.max(h.G @ ours - h.h)) if h.G.shape[0] else 0.0
+    if excess > EXCESS_TOL:
+        return False
+    for a, b in zip(level_residuals(h, ours), level_residuals(h, ref), strict=True):
+        if abs(a - b) > LEVEL_TIE:
+            return a < b
+    return False
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_the_kept_solver_is_the_reference_cascades_with_limits(name: str) -> None:
+    """hdaqp through a kept ``IKSolver`` (its guesses and warm DAQP models, the way a loop
+    uses it) over the closed loops of :func:`goals`: at every step where quadprog's and
+    pyqpmad's cascades agree (REF_AGREE), their step (EXACT_TOL) or a better one. Found by
+    this check on the robot benchmark's runs, before the fixes: unitree_h1's posture
+    7.6e-10 above its optimum (the step 5.9e-8 off) where DAQP had it as its objective,
+    aloha's steps 3.0e-9 and 3.8e-10 off where DAQP's answer beat the polish by a tie or by
+    an excess over a limit (tests/solve/test_hdaqp_exact.py keeps those steps)."""
+    model, stack = robot(name)
+    ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits, fallback=False)
+    compared, worst = 0, 0.0
+    for poses in goals(name):
+        configuration = diffik.home_configuration(model)
+        stack.hold(configuration)
+        for goal, (position, rotation) in poses.items():
+            stack.set_goal(goal, position=position, orientation=rotation)
+        for _ in range(STEPS):
+            h = diffik.build_hierarchy(configuration, stack.levels, DT, stack.limits)
+            result = ik.solve(configuration)
+            assert result.fallback is None
+            refs = [diffik.solve_hierarchy(h, s, fallback=False).dq for s in REFERENCES]
+            if float(np.max(np.abs(refs[0] - refs[1]))) <= REF_AGREE:
+                compared += 1
+                gap = min(float(np.max(np.abs(result.dq - ref))) for ref in refs)
+                if gap > EXACT_TOL:
+                    assert _better(h, result.dq, refs[0]), (name, gap)
+                else:
+                    worst = max(worst, gap)
+            configuration.integrate_inplace(result.v, DT)
+    print(f"\n{name}: {compared} of {GOALS * STEPS} steps compared, worst gap {worst:.3g}")
+    assert compared >= GOALS * STEPS // 4  # measured: 33 (unitree_g1) to 120 (aloha)
