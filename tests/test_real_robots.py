@@ -46,9 +46,9 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.hqp.results import level_residuals
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
+from tests.helpers.hqp_helpers import lexicographically_better
 
 DT = 0.01
 #: Goals per robot and steps per goal.
@@ -320,18 +320,6 @@ REF_AGREE, EXACT_TOL, EXCESS_TOL = 1e-10, 1e-10, 1e-13
 LEVEL_TIE = 1e-13
 
 
-def _better(h: diffik.Hierarchy, ours: np.ndarray, ref: np.ndarray) -> bool:
-    """Whether ``ours`` is lexicographically better than ``ref`` (the first level whose
-    residual norms differ by more than LEVEL_TIE decides) and within the hard rows."""
-    excess = float(np.max(h.G @ ours - h.h)) if h.G.shape[0] else 0.0
-    if excess > EXCESS_TOL:
-        return False
-    for a, b in zip(level_residuals(h, ours), level_residuals(h, ref), strict=True):
-        if abs(a - b) > LEVEL_TIE:
-            return a < b
-    return False
-
-
 @pytest.mark.parametrize("name", ROBOTS)
 def test_the_kept_solver_is_the_reference_cascades_with_limits(name: str) -> None:
     """hdaqp through a kept ``IKSolver`` (its guesses and warm DAQP models, the way a loop
@@ -358,7 +346,10 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(name: str) -> Non
                 compared += 1
                 gap = min(float(np.max(np.abs(result.dq - ref))) for ref in refs)
                 if gap > EXACT_TOL:
-                    assert _better(h, result.dq, refs[0]), (name, gap)
+                    assert lexicographically_better(h, result.dq, refs[0], LEVEL_TIE, EXCESS_TOL), (
+                        name,
+                        gap,
+                    )
                 else:
                     worst = max(worst, gap)
             configuration.integrate_inplace(result.v, DT)

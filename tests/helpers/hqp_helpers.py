@@ -16,6 +16,7 @@ import numpy as np
 
 import diffik
 from diffik.hqp.problem import Hierarchy, Level
+from diffik.hqp.results import level_residuals
 from diffik.seed import reference as seed
 
 #: The seed's gains, clamp and target (diffik.seed.reference, experiment 1).
@@ -111,3 +112,19 @@ def boxed(
         np.zeros(0, dtype=int),
         workspace=workspace,
     )
+
+
+def lexicographically_better(
+    h: Hierarchy, ours: np.ndarray, ref: np.ndarray, tie: float, excess_tol: float
+) -> bool:
+    """Whether ``ours`` is lexicographically better than ``ref`` (the first level whose
+    residual norms differ by more than ``tie`` decides) and within the hard rows of ``h``
+    to ``excess_tol``: what an exactness check accepts where a reference is itself
+    inexact."""
+    excess = float(np.max(h.G @ ours - h.h)) if h.G.shape[0] else 0.0
+    if excess > excess_tol:
+        return False
+    for a, b in zip(level_residuals(h, ours), level_residuals(h, ref), strict=True):
+        if abs(a - b) > tie:
+            return a < b
+    return False

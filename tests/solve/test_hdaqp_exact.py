@@ -43,7 +43,7 @@ from diffik.solve.backends.elimination import far_outside
 from diffik.solve.backends.hdaqp_reduce import GUESS, reduced
 from diffik.solve.registry import SOLVERS
 from tests.helpers.daqp_cold import cold_flag
-from tests.helpers.hqp_helpers import box_hierarchy
+from tests.helpers.hqp_helpers import box_hierarchy, lexicographically_better
 from tests.test_robust_limits import lexicographic_reference
 
 DATA = Path(__file__).resolve().parent.parent / "data"
@@ -417,3 +417,44 @@ def _polished_is_the_cascades(name: str, excess: bool) -> None:
         assert np.abs(out - refs[0]).max() <= 1e-13
         assert hdaqp._worst(h, out) <= hdaqp.EXCESS_ROUND
         assert np.allclose(level_residuals(h, out), best, rtol=0.0, atol=1e-15)
+
+
+def _guess_problem(seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray, np.ndarray]:
+    """A random humanoid-like hierarchy (nv 10 to 19): two underdetermined task levels and
+    a posture without the first 0 to 3 ("free base") columns, under a tight box."""
+    rng = np.random.default_rng(seed)
+    nv, base = int(rng.integers(10, 20)), int(rng.integers(0, 4))
+    m1, m2 = int(rng.integers(3, 7)), int(rng.integers(2, 6))
+    levels = [
+        (rng.standard_normal((m1, nv)), 0.05 * rng.standard_normal(m1)),
+        (rng.standard_normal((m2, nv)), 0.3 * rng.standard_normal(m2)),
+        (np.eye(nv)[base:], 0.2 * rng.standard_normal(nv - base)),
+    ]
+    width = rng.uniform(0.02, 0.1, nv)
+    return levels, -width, width
+
+
+def test_every_guess_of_a_kept_hierarchy_is_the_reference() -> None:
+    """A kept hierarchy eliminates as many levels as its guess says (0 to 3 here: the whole
+    hierarchy to DAQP, the reduced problems, the closed form's step): on 200 random
+    humanoid-like hierarchies under a tight box, wherever quadprog's and pyqpmad's cascades
+    agree (to 1e-12: 29 of them), every guess gives their step to 1e-10 (measured 2.8e-11)
+    or a lexicographically better one within the box (the cascades' own inexactness, one
+    problem). Before the last level was solved again as DAQP's objective and the exact
+    candidate favoured in the comparison, 12 of the 116 solves were worse than the
+    cascades by 1.3e-10 to 1e-9."""
+    settings = dict(SOLVERS["hdaqp"].settings)
+    compared = 0
+    for seed in range(200):
+        levels, lb, ub = _guess_problem(seed)
+        h = box_hierarchy(levels, lb, ub)
+        refs = [diffik.solve_hierarchy(h, s).dq for s in ("quadprog", "pyqpmad")]
+        if np.abs(refs[0] - refs[1]).max() > 1e-12:
+            continue
+        compared += 1
+        for guess in range(4):
+            kept = box_hierarchy(levels, lb, ub, workspace={GUESS: guess})
+            out = hdaqp.solve_hdaqp(kept, **settings)
+            if np.abs(out - refs[0]).max() > 1e-10:
+                assert lexicographically_better(h, out, refs[0], 1e-13, 1e-13), (seed, guess)
+    assert compared >= 25
