@@ -102,13 +102,14 @@ SOLVERS: dict[str, SolverSpec] = {
     # below 1e-10 on all four robots, 0 failed steps of 3600 (unitree_g1 had 55 flag-3
     # steps in 900 with the retry at 1e-8; the retry is now 1e-7); with the levels the
     # limits leave optimal eliminated first (diffik.solve.backends.hdaqp_reduce), 1e-17 on
-    # the humanoids and the iiwa, 4e-11 on aloha (the checked-in run of issue 11). With the
-    # last level solved again on the optima above and the comparison favouring the exact
-    # candidate (diffik.solve.backends.hdaqp._compare), solver_accuracy.py measures 1.2e-14
-    # free and 9.5e-16 with limits (1.5e-8 and 2.5e-12 before), and on the four robots'
-    # closed loops the step is within 3e-14 of quadprog's and pyqpmad's cascades wherever
-    # they agree (tests/test_real_robots.py). The tolerance stays 1e-7: it also sets the
-    # step check's allowed excess (diffik.solve.fallback.violation_tolerance).
+    # the humanoids and the iiwa, 4e-11 on aloha (the checked-in run of issue 11).
+    # solver_accuracy.py measures 1.2e-14 free and 9.5e-16 with limits (the note's 1.5e-8
+    # and 2.5e-12 were from before the reduction and the polish). With the last level solved
+    # again on the optima above and the comparison favouring the exact candidate
+    # (diffik.solve.backends.hdaqp._compare), the step of the four robots' closed loops is
+    # within 3e-14 of quadprog's and pyqpmad's cascades wherever they agree
+    # (tests/test_real_robots.py; before, 5.5e-8 off on unitree_g1). The tolerance stays
+    # 1e-7: it also sets the step check's allowed excess (fallback.violation_tolerance).
     "hdaqp": SolverSpec(
         {"primal_tol": 1e-10, "sing_tol": 1e-13, "rho_soft": 1e-8},
         1e-7,
