@@ -108,4 +108,5 @@ def block_row(scenario: Scenario, key: MethodKey, run: int, block: Block) -> dic
     row["exceptions"] = block.failures
     row["goal_success"] = float(block.extra.get("goal_success", math.nan))
     row["held_drift"] = float(block.extra.get("held_drift", math.nan))
+    row["reference_gap"] = float(block.extra.get("reference_gap", math.nan))
     return row

@@ -2,10 +2,10 @@
 
 :func:`robot_section` renders one table per Menagerie robot (``robot-<name>`` scenarios of
 :mod:`diffik.bench.robots`): per method, the goals reached, exceptions, worst hard-limit
-violation, level-1 drift, feet/CoM drift (humanoids), step time median and p99, and the
-ratio to mink's weighted step of the same run and worker. A robot without rows says why
-(its Menagerie model unavailable, or not run in this sweep). :func:`drift_figure` draws
-the level-1 drift per robot on a log axis.
+violation, level-1 drift, feet/CoM drift (humanoids), the gap to the reference cascades,
+step time median and p99, and the ratio to mink's weighted step of the same run and
+worker. A robot without rows says why (its Menagerie model unavailable, or not run in
+this sweep). :func:`drift_figure` draws the level-1 drift per robot on a log axis.
 """
 
 from __future__ import annotations
@@ -50,7 +50,12 @@ INTRO = (
     "run and worker, median over runs. Exceptions: steps that raised, summed over runs (the "
     "robot then holds still for that step; step times and drift cover the steps that "
     "returned). diffik's methods are `diffik.IKSolver` with the backend named, so a failing "
-    "backend raises instead of falling back."
+    "backend raises instead of falling back. Gap to the cascades: every "
+    f"{robots.REFERENCE_EVERY}th step, untimed, the method's step against quadprog's and "
+    "pyqpmad's cascades (diffik's, an independent QP each) on the same rows, where the two "
+    f"agree to {robots.REFERENCE_AGREE:g} rad: the largest `|dq - dq_ref|` [rad] to the "
+    "nearer, over the runs (for mink: how far its weights put the step from the strict "
+    "optimum; for those two cascades: their distance from each other)."
 )
 HEAD = [
     "method",
@@ -59,6 +64,7 @@ HEAD = [
     "worst violation",
     "level-1 drift",
     "feet/CoM drift [m]",
+    "gap to the cascades [rad]",
     "median [us]",
     "p99 [us]",
     "ratio to mink",
@@ -98,6 +104,7 @@ def robot_table(rows: Sequence[Row], scenario: str) -> str | None:
                 fmt_sci(aggregate(mine, "violation", "max")),
                 fmt_sci(aggregate(mine, "leakage", "max")),
                 fmt_sci(aggregate(mine, "held_drift", "max")),
+                fmt_sci(aggregate(mine, "reference_gap", "max")),
                 fmt_time(aggregate(mine, "t_median_us")),
                 fmt_time(aggregate(mine, "t_p99_us")),
                 fmt_ratio(aggregate(mine, "ratio_to_baseline")),

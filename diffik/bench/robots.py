@@ -80,6 +80,15 @@ POSITION_TOL = 2e-3
 ORIENTATION_TOL = 1e-2
 #: On a humanoid, feet and CoM must stay within this of their start [m].
 HELD_TOL = 2e-3
+#: Every REFERENCE_EVERY-th step the method's step is compared, untimed, with quadprog's
+#: and pyqpmad's cascades on the same rows where the two agree to REFERENCE_AGREE [rad]
+#: (they are good to about 1e-10 on unitree_g1, their regularization's floor, 1e-17 on
+#: the others): ``reference_gap`` is the largest ``|dq - dq_ref|_inf`` [rad] to the nearer
+#: (:meth:`RobotEpisode.score_step`). For mink's weighted step it is how far the weights
+#: put it from the strict optimum.
+REFERENCES = ("quadprog", "pyqpmad")
+REFERENCE_EVERY = 4
+REFERENCE_AGREE = 1e-10
 #: Largest hand offset of a humanoid goal [m]; joint spread of the arm goals [rad].
 HAND_OFFSET = 0.12
 JOINT_SPREAD = 0.5
@@ -173,6 +182,8 @@ class RobotEpisode(MujocoEpisode):
         self._scored: list[bool] = []
         self._segment_drift = 0.0
         self.held_drift = 0.0
+        self.reference_gap = math.nan
+        self.reference_steps = 0
 
     def _schedule(self, k: int, t: float) -> None:
         self._k = k
@@ -196,6 +207,25 @@ class RobotEpisode(MujocoEpisode):
                 angle = float(np.linalg.norm(relative.log()))
             out[name] = (dist, angle)
         return out
+
+    def score_step(self, dq: np.ndarray) -> None:
+        """Every :data:`REFERENCE_EVERY`-th step: ``dq`` against the reference cascades on
+        this step's rows (:data:`REFERENCES`), where they agree (:data:`REFERENCE_AGREE`);
+        untimed. A reference that fails leaves the step out."""
+        if self._k % REFERENCE_EVERY:
+            return
+        from ..solve.api import solve_hierarchy
+
+        rows = self.hierarchy()
+        try:
+            refs = [solve_hierarchy(rows, s, fallback=False).dq for s in REFERENCES]
+        except DiffIKError:
+            return
+        if float(np.max(np.abs(refs[0] - refs[1]))) > REFERENCE_AGREE:
+            return
+        gap = min(float(np.max(np.abs(dq - ref))) for ref in refs)
+        self.reference_steps += 1
+        self.reference_gap = gap if math.isnan(self.reference_gap) else max(self.reference_gap, gap)
 
     def _goal_reached(self, index: int) -> bool:
         for dist, angle in self.goal_errors(index).values():
@@ -233,7 +263,8 @@ class RobotEpisode(MujocoEpisode):
         return max(dist for dist, _ in self.goal_errors(index).values())
 
     def summary(self) -> dict[str, float]:
-        """``goal_success`` (fraction of goals reached) and ``held_drift`` [m] (NaN: no feet).
+        """``goal_success`` (fraction of goals reached), ``held_drift`` [m] (NaN: no feet)
+        and ``reference_gap`` [rad] (NaN: no step compared, :meth:`score_step`).
 
         Scores the final state as the end of the last goal's segment.
         """
@@ -247,7 +278,7 @@ class RobotEpisode(MujocoEpisode):
             self._close(len(self._scored))
         success = float(np.mean(self._scored)) if self._scored else math.nan
         held = self.held_drift if self.stack.held else math.nan
-        return {"goal_success": success, "held_drift": held}
+        return {"goal_success": success, "held_drift": held, "reference_gap": self.reference_gap}
 
 
 def _goals(

@@ -50,15 +50,21 @@ COLUMNS: tuple[str, ...] = (
     "exceptions",
     "goal_success",
     "held_drift",
+    # Added with the robots' check against the reference cascades:
+    "reference_gap",
 )
 #: The columns of CSVs written before the real-robot scenarios: read as NaN, migrated on append.
 OLD_COLUMNS: tuple[str, ...] = COLUMNS[: COLUMNS.index("note") + 1]
+#: ... and before the reference gap.
+ROBOT_COLUMNS: tuple[str, ...] = COLUMNS[: COLUMNS.index("held_drift") + 1]
+#: Every earlier header: its rows are read with the later cells NaN, rewritten on append.
+EARLIER = (OLD_COLUMNS, ROBOT_COLUMNS)
 _TEXT = frozenset({"scenario", "scene", "method", "solver", "worker", "session", "note"})
 _INT = frozenset({"run", "levels", "nlinks", "steps"})
 
 
 def _known_header(header: Any) -> bool:
-    return header is not None and tuple(header) in (COLUMNS, OLD_COLUMNS)
+    return header is not None and (tuple(header) == COLUMNS or tuple(header) in EARLIER)
 
 
 Key = tuple[str, str, str, int]
@@ -93,7 +99,7 @@ def append_rows(path: Path, rows: Iterable[Mapping[str, Any]]) -> int:
 
     Raises:
         InvalidInput: a row lacks a column of :data:`COLUMNS`, or the existing
-            file has a different header (one of :data:`OLD_COLUMNS` is rewritten under
+            file has a different header (one of :data:`EARLIER` is rewritten under
             :data:`COLUMNS` first, its new cells empty).
     """
     rows = list(rows)
@@ -105,7 +111,7 @@ def append_rows(path: Path, rows: Iterable[Mapping[str, Any]]) -> int:
     if not new:
         with path.open(newline="") as handle:
             header = next(csv.reader(handle), [])
-        if tuple(header) == OLD_COLUMNS:
+        if tuple(header) in EARLIER:
             old = read_rows(path)
             path.write_text("")
             append_rows(path, old)

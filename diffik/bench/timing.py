@@ -180,6 +180,9 @@ def run_block(
             except Exception:  # leakage is then unknown for this step
                 alone = None
             block.alone.append(math.nan if alone is None else alone)
+            score = getattr(episode, "score_step", None)
+            if score is not None:  # the robots' check against the reference cascades
+                score(dq)
         block.errors.append(episode.primary_error())
         block.step_norms.append(float(np.linalg.norm(dq)) if dq.size else math.inf)
         if dq.size:

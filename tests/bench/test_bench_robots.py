@@ -55,7 +55,7 @@ def test_robot_scenario_builds_and_runs_a_short_episode(
     for key in keys[:2]:
         block = run_block(scenario, scenarios.make_method(*key), 0, steps=4)
         assert block.steps == 4 and block.failures == 0, (key, block.note)
-        assert set(block.extra) == {"goal_success", "held_drift"}
+        assert set(block.extra) == {"goal_success", "held_drift", "reference_gap"}
         assert block.extra["goal_success"] in (0.0, 1.0)  # 4 steps: only goal 1 is scored
         assert math.isnan(block.extra["held_drift"]) == (kind != "humanoid"), key
         assert max(block.violations) < 1e-6, key
@@ -65,6 +65,9 @@ def test_robot_scenario_builds_and_runs_a_short_episode(
             # Strict: issue 9's 1e-8 (the checked-in sweep: 1e-10 at worst, on H1; before
             # rho_soft 1e-8 and the polish, 1.1e-6 there).
             assert row["leakage"] < 1e-8
+            # The cascades' step where they agree (step 0 is scored; NaN: they did not).
+            gap = row["reference_gap"]
+            assert math.isnan(gap) or gap <= robots.REFERENCE_AGREE, gap
             if kind == "humanoid":
                 assert row["held_drift"] < robots.HELD_TOL
 
@@ -94,6 +97,7 @@ def test_goal_scores_on_a_constructed_case() -> None:
     assert episode.summary() == {
         "goal_success": 0.5,
         "held_drift": pytest.approx(math.nan, nan_ok=True),
+        "reference_gap": pytest.approx(math.nan, nan_ok=True),  # no step scored
     }
 
 
@@ -118,6 +122,31 @@ def test_held_drift_is_the_com_displacement() -> None:
     summary = episode.summary()
     assert summary["held_drift"] == pytest.approx(moved, rel=1e-9)
     assert summary["goal_success"] == 0.0  # the tip left goal 1 and the CoM moved > 2 mm
+
+
+def test_the_reference_gap_is_the_distance_to_the_nearer_cascade() -> None:
+    # arm7's pose and posture with limits, the posture pulling away from the pose: at each
+    # scored step (every REFERENCE_EVERY-th) the gap is |dq - dq_ref| to the nearer of
+    # quadprog's and pyqpmad's steps on the episode's rows, the summary the largest.
+    episode = arm7_episode()
+    episode.stack.posture.set_target(episode.q + 0.3)
+    offsets = {0: 0.0, 1: 5.0, 4: 3e-3, 8: 1e-3}  # step 1 is not scored
+    for k in range(9):
+        episode.begin_step(k)
+        if k in offsets:
+            rows = episode.hierarchy()
+            refs = [diffik.solve_hierarchy(rows, s).dq for s in robots.REFERENCES]
+            assert np.abs(refs[0] - refs[1]).max() <= robots.REFERENCE_AGREE
+            dq = refs[0].copy()
+            dq[2] += offsets[k]
+            episode.score_step(dq)
+            expected = min(float(np.abs(dq - ref).max()) for ref in refs)
+            assert expected == pytest.approx(offsets[k], abs=1e-12)
+            if k == 0:
+                assert episode.reference_gap == pytest.approx(0.0, abs=1e-12)
+        episode.advance(np.zeros(episode.model.nv))
+    assert episode.reference_steps == 3
+    assert episode.summary()["reference_gap"] == pytest.approx(3e-3, abs=1e-12)
 
 
 def test_level1_drift_is_with_minus_alone_for_mink_and_diffik() -> None:
@@ -163,10 +192,12 @@ def robot_rows() -> list[dict[str, Any]]:
     common = dict(scenario="robot-unitree_g1", scene="unitree_g1", levels=3, steps=180)
     mink_row = full_row(**common, method="mink-stack", solver="daqp", goal_success=1 / 3,
                         exceptions=0, violation=1e-7, leakage=3.2e-2, held_drift=2.9e-2,
-                        t_median_us=300.0, t_p99_us=500.0, ratio_to_baseline=1.0)  # fmt: skip
+                        reference_gap=4.1e-2, t_median_us=300.0, t_p99_us=500.0,
+                        ratio_to_baseline=1.0)  # fmt: skip
     hdaqp_row = full_row(**common, method="hdaqp", solver="hdaqp", goal_success=1.0,
                          exceptions=2, violation=1e-11, leakage=1e-10, held_drift=4e-4,
-                         t_median_us=520.0, t_p99_us=900.0, ratio_to_baseline=1.75,
+                         reference_gap=2e-14, t_median_us=520.0, t_p99_us=900.0,
+                         ratio_to_baseline=1.75,
                          note="SolverFailure: DAQP exit flag 3")  # fmt: skip
     return [mink_row, hdaqp_row]
 
@@ -181,9 +212,12 @@ def test_robot_section_renders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     lines = [ln for ln in g1.splitlines() if ln.startswith("|")]
     assert lines[0].startswith("| method | goals reached [%] | exceptions | worst violation |")
     assert (
-        lines[2] == "| mink-stack/daqp | 33 | 0 | 1.0e-07 | 3.2e-02 | 2.9e-02 | 300 | 500 | 1.00 |"
+        lines[2]
+        == "| mink-stack/daqp | 33 | 0 | 1.0e-07 | 3.2e-02 | 2.9e-02 | 4.1e-02 | 300 | 500 | 1.00 |"
     )
-    assert lines[3] == "| hdaqp | 100 | 2 | 1.0e-11 | 1.0e-10 | 4.0e-04 | 520 | 900 | 1.75 |"
+    assert (
+        lines[3] == "| hdaqp | 100 | 2 | 1.0e-11 | 1.0e-10 | 4.0e-04 | 2.0e-14 | 520 | 900 | 1.75 |"
+    )
     assert "- hdaqp: `SolverFailure: DAQP exit flag 3`" in g1
     assert "its Menagerie model is unavailable (no folder)" in text  # unitree_h1
     assert "not run in this sweep (`diffik bench --scenario robot-aloha`)" in text
@@ -208,6 +242,16 @@ def test_old_csv_is_migrated_and_robots_stay_out_of_quick(
         writer.writerow(store.OLD_COLUMNS)
         writer.writerow([store._format(old[c]) for c in store.OLD_COLUMNS])
     assert math.isnan(store.read_rows(path)[0]["goal_success"])
+    # ... and one written before the reference gap.
+    robot_path = tmp_path / "robots.csv"
+    with robot_path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(store.ROBOT_COLUMNS)
+        writer.writerow([store._format(old[c]) for c in store.ROBOT_COLUMNS])
+    assert math.isnan(store.read_rows(robot_path)[0]["reference_gap"])
+    assert store.append_rows(robot_path, [full_row(scenario="robot-aloha", reference_gap=1e-14)])
+    assert robot_path.read_text().splitlines()[0].split(",") == list(store.COLUMNS)
+    assert [r["reference_gap"] for r in store.read_rows(robot_path)][1] == 1e-14
     assert store.append_rows(path, [full_row(scenario="robot-aloha", goal_success=0.5)]) == 1
     assert path.read_text().splitlines()[0].split(",") == list(store.COLUMNS)
     back = store.read_rows(path)
