@@ -44,6 +44,7 @@ import mink
 import mujoco
 import numpy as np
 import pytest
+import scipy.optimize
 
 import diffik
 from diffik.solve.registry import tight_solvers
@@ -355,3 +356,41 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(name: str) -> Non
             configuration.integrate_inplace(result.v, DT)
     print(f"\n{name}: {compared} of {GOALS * STEPS} steps compared, worst gap {worst:.3g}")
     assert compared >= GOALS * STEPS // 4  # measured: 33 (unitree_g1) to 120 (aloha)
+
+
+#: Hand goals this far from the stand pose [m]: beyond reach, so the hands pull on the
+#: feet and CoM, which the box holds back from meeting exactly at some steps.
+FAR = 0.8
+
+
+@pytest.mark.parametrize("name", ["unitree_h1", "unitree_g1"])
+def test_the_feet_keep_their_optimum_toward_unreachable_hands(name: str) -> None:
+    """A kept hdaqp ``IKSolver`` toward hand goals FAR away (random directions, seeded):
+    at every step level 1 (feet and CoM) is at its optimum within the limits, the bounded
+    least squares of level 1 alone (scipy's BVLS, an independent reference), to 1e-12 of
+    ``max(1, r)``. Before the polish let go of rows, unitree_h1 left the feet and CoM up to
+    2e-6 above it (4 of 240 steps, three of them in this loop's 45), the hands gaining."""
+    model, stack = robot(name)
+    ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits, fallback=False)
+    rng = np.random.default_rng(0)
+    configuration = diffik.home_configuration(model)
+    stack.hold(configuration)
+    for goal, task in stack.goals.items():
+        pose = configuration.get_transform_frame_to_world(goal, task.frame_type)
+        offset = rng.standard_normal(3)
+        stack.set_goal(goal, position=pose.translation() + FAR * offset / np.linalg.norm(offset))
+    worst, unmet = 0.0, 0
+    for _ in range(45):
+        h = diffik.build_hierarchy(configuration, stack.levels, DT, stack.limits)
+        assert h.box is not None and h.general is not None and not h.general.size
+        a1, b1 = h.levels[0].A, h.levels[0].b
+        best = scipy.optimize.lsq_linear(a1, b1, bounds=h.box, method="bvls", tol=1e-15)
+        optimum = float(np.linalg.norm(a1 @ best.x - b1))
+        result = ik.solve(configuration)
+        leak = float(np.linalg.norm(a1 @ result.dq - b1)) - optimum
+        assert leak <= 1e-12 * max(1.0, optimum), (name, leak, optimum)
+        worst, unmet = max(worst, leak), unmet + (optimum > 1e-9)
+        configuration.integrate_inplace(result.v, DT)
+    print(
+        f"\n{name}: level 1 unmet at {unmet} of 45 steps, worst excess over its optimum {worst:.3g}"
+    )

@@ -29,11 +29,13 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
@@ -186,32 +188,38 @@ def test_polish_refuses_a_start_outside_the_limits() -> None:
 @pytest.mark.parametrize(
     ("name", "flag3_first"), [("h1_bias_set.npz", False), ("h1_bias_flag3.npz", True)]
 )
-def test_a_working_set_biased_by_rho_soft_is_solved_again(name: str, flag3_first: bool) -> None:
-    """The polish of DAQP's answer at the table's rho_soft leaves level 1 nearly met
-    (4.7e-8 and 9.7e-8, inside BIAS_SUSPECT); the refinement then solves DAQP again at
-    the smaller rho_soft of BIAS_RETRY_RHOS (on h1_bias_flag3.npz the first stops at
-    flag 3), whose working set is right: level 1 met to 1e-15, level 2 within 1e-10 of
-    quadprog's cascade (the independent reference), the posture within 1e-8 (the
+def test_a_working_set_biased_by_rho_soft_is_solved_again(
+    name: str, flag3_first: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A polish that holds DAQP's working set (no row let go: RELEASE_TOL infinite) leaves
+    level 1 nearly met (4.7e-8 and 9.7e-8, inside BIAS_SUSPECT); the refinement then
+    solves DAQP again at the smaller rho_soft of BIAS_RETRY_RHOS (on h1_bias_flag3.npz the
+    first stops at flag 3), whose working set is right. The polish that lets rows go meets
+    level 1 from the first answer. Either way: level 1 met to 1e-15, level 2 within 1e-10
+    of quadprog's cascade (the independent reference), the posture within 1e-8 (the
     cascades of quadprog, daqp and proxqp spread by 1.3e-9 there: the last level is met
     to each QP solver's tolerance)."""
     h = _load(name)
     settings = SOLVERS["hdaqp"].settings
     raw = hdaqp.solve_hdaqp(h, reduce=False, exact=False, **settings)
     lay = hdaqp.fill(h)
-    once = hdaqp._refine_once(h, lay, raw, dict(settings))
-    first = level_residuals(h, once)[0]
-    assert 1e-8 < first <= hdaqp.BIAS_SUSPECT
-    first_retry = cold_flag(h, **{**settings, "rho_soft": hdaqp.BIAS_RETRY_RHOS[0]})
-    assert (first_retry == hdaqp.CONSTRAINED_POINT) is flag3_first
-    assert hdaqp._nearly_met(h, once)
-    dq = hdaqp.solve_hdaqp(h, **settings)
-    got = level_residuals(h, dq)
+    assert level_residuals(h, hdaqp._refine_once(h, lay, raw, dict(settings)))[0] < 1e-15
     ref = level_residuals(h, diffik.solve_hierarchy(h, "quadprog").dq)
-    assert got[0] < 1e-15 and ref[0] < 1e-15
-    assert got[1] == pytest.approx(ref[1], abs=1e-10)
-    assert got[2] == pytest.approx(ref[2], abs=1e-8)
-    assert hdaqp._worst(h, dq) <= hdaqp.POLISH_FEASIBLE_TOL
-    assert _leakage(h) < 1e-15
+    for releases in (True, False):
+        if not releases:
+            monkeypatch.setattr(hdaqp, "RELEASE_TOL", math.inf)
+            once = hdaqp._refine_once(h, lay, raw, dict(settings))
+            assert 1e-8 < level_residuals(h, once)[0] <= hdaqp.BIAS_SUSPECT
+            first_retry = cold_flag(h, **{**settings, "rho_soft": hdaqp.BIAS_RETRY_RHOS[0]})
+            assert (first_retry == hdaqp.CONSTRAINED_POINT) is flag3_first
+            assert hdaqp._nearly_met(h, once)
+        dq = hdaqp.solve_hdaqp(h, **settings)
+        got = level_residuals(h, dq)
+        assert got[0] < 1e-15 and ref[0] < 1e-15
+        assert got[1] == pytest.approx(ref[1], abs=1e-10)
+        assert got[2] == pytest.approx(ref[2], abs=1e-8)
+        assert hdaqp._worst(h, dq) <= hdaqp.POLISH_FEASIBLE_TOL
+        assert _leakage(h) < 1e-15
 
 
 def test_an_answer_over_the_limits_is_no_incumbent(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -277,15 +285,19 @@ def test_a_tie_is_round_off_not_a_trade() -> None:
     assert np.array_equal(refined, out)
 
 
-def test_a_soft_last_level_is_solved_exactly_on_the_optima_above() -> None:
+def test_a_soft_last_level_is_solved_exactly_on_the_optima_above(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """The eliminated levels' optimum is far outside the box here (elimination.far_outside
     skips the guess), so the whole hierarchy goes to DAQP. Its last level is a soft level
     (the posture leaves the free base's columns empty: no objective), which DAQP trades
-    against the minimum norm: 2.7e-4 at its answer, and still 1.5e-4 after a polish (the
-    working set picked with that bias blocks it). Levels 1 and 2 are met there, so the
-    posture is solved once more on their optima: equal to pyqpmad's and quadprog's
-    cascades (1e-12; the posture measured at 3.3e-16 and, without the reduction, 4.1e-13:
-    the plain QP's own tolerance), with and without the reduction."""
+    against the minimum norm: 2.7e-4 at its answer, and still 1.5e-4 after a polish that
+    holds its working set (picked with that bias). The polish lets go of the rows whose
+    multipliers for the posture have the wrong sign and meets it; and where levels 1 and
+    2 are met the posture is solved once more on their optima: either way equal to
+    pyqpmad's and quadprog's cascades (1e-12; the posture measured at 3.3e-16 and,
+    without the reduction, 4.1e-13: the plain QP's own tolerance), with and without the
+    reduction."""
     h = _load("floating_last_level.npz")
     settings = dict(SOLVERS["hdaqp"].settings)
     x0, _ = hdaqp.leading_optimum(h.levels[:2])
@@ -293,24 +305,31 @@ def test_a_soft_last_level_is_solved_exactly_on_the_optima_above() -> None:
     raw = hdaqp.solve_hdaqp(h, reduce=False, exact=False, **settings)
     daqp_only = level_residuals(h, raw)
     assert daqp_only[0] < 1e-12 and daqp_only[1] < 1e-12 and daqp_only[2] > 1e-4
-    polished = hdaqp.polish(h, raw)
-    assert polished is not None and level_residuals(h, polished)[2] > 1e-4
+    polished = hdaqp.polish(h, raw)  # it lets go of the rows the posture does not need
+    assert polished is not None and level_residuals(h, polished)[2] < 1e-12
     refs = [level_residuals(h, diffik.solve_hierarchy(h, n).dq) for n in ("pyqpmad", "quadprog")]
-    for reduce in (True, False):
-        got = level_residuals(h, hdaqp.solve_hdaqp(h, reduce=reduce, **settings))
-        for ref in refs:
-            assert got == pytest.approx(ref, abs=1e-12)
-        assert got[2] < 1e-12
+    for releases in (True, False):
+        if not releases:  # holding DAQP's working set, the polish leaves the posture
+            monkeypatch.setattr(hdaqp, "RELEASE_TOL", math.inf)
+            held = hdaqp.polish(h, raw)
+            assert held is not None and level_residuals(h, held)[2] > 1e-4
+        for reduce in (True, False):
+            got = level_residuals(h, hdaqp.solve_hdaqp(h, reduce=reduce, **settings))
+            for ref in refs:
+                assert got == pytest.approx(ref, abs=1e-12)
+            assert got[2] < 1e-12
 
 
-def test_the_last_level_is_exact_when_a_free_base_moves_far() -> None:
+def test_the_last_level_is_exact_when_a_free_base_moves_far(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """Random two-level problems shaped like a floating base: two "base" dofs (bounds
     1e4: free) that move level 1 little per unit, and four joints in a tight box; level 1
     (two rows on every dof) is met only with the base moving 300 to 4000; level 2 a
     posture on the joints (weight 0.1, targets outside the box, the base columns empty:
     a soft level). DAQP's answer misses level 1 by up to 7e-8 and picks its working set
-    with that bias; its polish meets level 1 but, holding that set, leaves the posture
-    up to 1.3e-2 above its optimum on some seeds. Against the exhaustive lexicographic
+    with that bias; a polish that holds that set meets level 1 but leaves the posture up
+    to 1.3e-2 above its optimum on some seeds. Against the exhaustive lexicographic
     reference (every face of the box): level 1 to 1e-11 (measured 1.6e-12: the base's
     columns make it of condition about 500), the posture to 1e-9 (measured 1.3e-14), by
     hdaqp as a kept solver uses it (twice: the second solve starts from its guess) and
@@ -332,7 +351,9 @@ def test_the_last_level_is_exact_when_a_free_base_moves_far() -> None:
         r1, r2 = lexicographic_reference(a1, b1, a2, b2, lb, ub)
         one_off = box_hierarchy([(a1, b1), (a2, b2)], lb, ub)
         raw = hdaqp.solve_hdaqp(one_off, reduce=False, exact=False, **settings)
-        polished = hdaqp.polish(one_off, raw)
+        with monkeypatch.context() as holding:  # the polish holding DAQP's working set
+            holding.setattr(hdaqp, "RELEASE_TOL", math.inf)
+            polished = hdaqp.polish(one_off, raw)
         if polished is not None and level_residuals(one_off, polished)[1] > r2 + 1e-4:
             polish_off += 1
         for kept in (False, True):
@@ -344,7 +365,7 @@ def test_the_last_level_is_exact_when_a_free_base_moves_far() -> None:
                     assert got[0] == pytest.approx(r1, abs=1e-11)
                     assert got[1] == pytest.approx(r2, abs=1e-9)
                     assert hdaqp._worst(h, dq) <= hdaqp.POLISH_FEASIBLE_TOL
-    assert polish_off >= 2  # the polish alone would fail this test
+    assert polish_off >= 2  # the polish holding DAQP's working set would fail this test
 
 
 def test_an_objective_last_level_is_solved_again_on_the_optima_above() -> None:
@@ -458,3 +479,36 @@ def test_every_guess_of_a_kept_hierarchy_is_the_reference() -> None:
             if np.abs(out - refs[0]).max() > 1e-10:
                 assert lexicographically_better(h, out, refs[0], 1e-13, 1e-13), (seed, guess)
     assert compared >= 25
+
+
+def test_the_polish_lets_go_of_a_row_the_feet_do_not_need(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Menagerie's unitree_h1 toward hand goals 0.8 m away (tests/data/h1_feet_release.npz,
+    a kept IKSolver's step): the feet and CoM cannot be met (the box holds them), their
+    optimum 2.87e-6 (BVLS, level 1 alone: an independent reference; hdaqp alone agrees).
+    DAQP's answer leaves them at 5.4e-6 for the hands, whatever its rho_soft; holding its
+    working set, the polish reaches 4.9e-6 (a leak of 2e-6), two held dofs with
+    multipliers of the wrong sign for the feet (-0.21 and -0.24 of their gradient). The
+    polish lets them go: the feet and CoM at their optimum to 1e-17 (measured 6.5e-19),
+    within the box, and the whole solve with it. (quadprog's and pyqpmad's cascades are
+    no reference here: both leave level 1 at 3.9e-6.)"""
+    h = _load("h1_feet_release.npz")
+    settings = dict(SOLVERS["hdaqp"].settings)
+    a1, b1 = h.levels[0].A, h.levels[0].b
+    assert h.box is not None
+    best = scipy.optimize.lsq_linear(a1, b1, bounds=h.box, method="bvls", tol=1e-15)
+    optimum = float(np.linalg.norm(a1 @ best.x - b1))
+    assert 2e-6 < optimum < 4e-6
+    raw = hdaqp.solve_hdaqp(h, reduce=False, exact=False, **settings)
+    assert level_residuals(h, raw)[0] > optimum + 2e-6
+    with monkeypatch.context() as holding:
+        holding.setattr(hdaqp, "RELEASE_TOL", math.inf)
+        held = hdaqp.polish(h, raw)
+    assert held is not None and level_residuals(h, held)[0] > optimum + 1.5e-6
+    out = hdaqp.polish(h, raw)
+    assert out is not None
+    assert level_residuals(h, out)[0] == pytest.approx(optimum, abs=1e-17)
+    assert hdaqp._worst(h, out) <= hdaqp.EXCESS_ROUND
+    spaces: tuple[dict[str, Any] | None, ...] = (None, {})
+    for workspace in spaces:
+        dq = hdaqp.solve_hdaqp(dataclasses.replace(h, workspace=workspace), **settings)
+        assert level_residuals(h, dq)[0] == pytest.approx(optimum, abs=1e-17)

@@ -81,9 +81,11 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
   (H1 9.9e-11, aloha 4.6e-11, G1 5.0e-11, iiwa 1.2e-17), 0 failed steps; the ALOHA LookAtTask
   levels of ``tests/tasks/test_mink_tasks.py`` now within the tolerance 1e-7. ``exact=False``
   returns DAQP's answer as is.
-- the polish never releases a row, so a working set that the bias made wrong stays: on a
-  unitree_h1 step of the functional ``solve_ik`` (``tests/data/h1_bias_set.npz``) the feet
-  and CoM were left at 4.7e-8. A level above the last left nearly met but not met
+- the polish lets go of a held row only where the first level not met gains by it
+  (:func:`_release`), so a working set that the bias made wrong for a lower level stays:
+  on a unitree_h1 step of the functional ``solve_ik`` (``tests/data/h1_bias_set.npz``)
+  the feet and CoM were left at 4.7e-8 before rows were let go. A level above the last
+  left nearly met but not met
   (between :data:`BIAS_FLOOR` and :data:`BIAS_SUSPECT`) is therefore solved again, cold,
   at the smaller ``rho_soft`` values of :data:`BIAS_RETRY_RHOS` (the first where DAQP
   succeeds), and the better refined answer kept (there: 1.8e-17, as quadprog's
@@ -111,8 +113,8 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
   of the four robots: 39 to 321 polishes each); interleaved A/B in one process, arm7-poses
   and aloha within the noise.
 
-A flag 3 is not rescued from DAQP's constrained point: the polish never releases a row,
-and from a poor point (planar3 at ``iter_limit=1``) it stayed 3e-4 above level 1's optimum.
+A flag 3 is not rescued from DAQP's constrained point: from a poor point (planar3 at
+``iter_limit=1``) a polish that held its working set stayed 3e-4 above level 1's optimum.
 
 Damping: a damped level would have to be damped relative to the higher
 levels' step, which a single lexicographic call cannot express; ``damping > 0``
@@ -126,6 +128,7 @@ from typing import Any
 
 import daqp
 import numpy as np
+import scipy.linalg.lapack as lapack
 
 from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
@@ -302,8 +305,8 @@ def _exact_last(
     that solve fails.
 
     DAQP trades a soft last level against the minimum norm, by about ``rho_soft |dq|``
-    over its curvature, and may pick its working set with that bias, which the polish
-    (it never releases a row) cannot undo: on the floating-base model of
+    over its curvature, and may pick its working set with that bias, which a polish that
+    holds it cannot undo: on the floating-base model of
     ``tests/data/floating_last_level.npz`` (velocity limits on a few dofs, the free base
     moving 142 in the step) DAQP left the posture at 2.7e-4 and its polish at 1.5e-4,
     where this solve reaches 3e-16. A last level that is DAQP's objective is no better
@@ -511,12 +514,12 @@ def _solve_whole(
 
 #: A level above the last whose residual norm is still between :data:`BIAS_FLOOR` and this
 #: (both times ``max(1, |b|)``) after the polish is suspected of carrying DAQP's
-#: ``rho_soft`` bias in its working set: the polish never releases a row, so a wrong set
-#: stays. Menagerie's unitree_h1 (``tests/data/h1_bias_set.npz``): at the table's 1e-8
-#: DAQP held 9 dofs and left the feet and CoM at 7.9e-8, the polish of that set at
-#: 4.7e-8; at 1e-9 to 1e-11 the set is right and the polish meets them (1.8e-17), as
-#: quadprog's cascade does. A level held back for real is far above this (a gripper
-#: blocked by the velocity limit: 1e-3 to 1).
+#: ``rho_soft`` bias in its working set, which a polish holding it keeps (the one that
+#: lets rows go, :func:`_release`, now meets these steps itself). Menagerie's unitree_h1
+#: (``tests/data/h1_bias_set.npz``): at the table's 1e-8 DAQP held 9 dofs and left the
+#: feet and CoM at 7.9e-8, a polish holding that set at 4.7e-8; at 1e-9 to 1e-11 the set
+#: is right and the polish meets them (1.8e-17), as quadprog's cascade does. A level held
+#: back for real is far above this (a gripper blocked by the velocity limit: 1e-3 to 1).
 BIAS_SUSPECT = 1e-6
 #: ... and above this: a level met to round-off (1e-17 on the robots) is not suspected;
 #: one at 7e-11 (below :data:`MET_TOL`, a functional unitree_h1 step) is.
@@ -877,6 +880,117 @@ def _solve_held(
     return x
 
 
+#: A held row is let go by :func:`polish` when its multiplier at the first level not met has
+#: the wrong sign by more than this, relative to the largest entry of that level's gradient
+#: (round-off leaves about 1e-8 of it there: the gradient on the free dofs after the solve).
+#: On Menagerie's unitree_h1 toward hand goals 0.8 m away
+#: (``tests/data/h1_feet_release.npz``) DAQP's working set held two dofs whose multipliers
+#: for the feet and CoM were -0.21 and -0.24 of it: the polish left the feet and CoM at
+#: 4.9e-6 where 2.9e-6 is their optimum (BVLS agrees to 1e-19), a leak of level 1 for the
+#: hands.
+RELEASE_TOL = 1e-4
+#: Smallest reciprocal condition (LAPACK's estimate, 1-norm) of the free dofs' system that
+#: :func:`_release` reads multipliers from: at 1e-10 their error, about ``eps / rcond`` of
+#: the gradient, is far below RELEASE_TOL (unitree_h1's feet and CoM: condition up to 3e5).
+RELEASE_RCOND = 1e-10
+
+
+def _release(
+    hierarchy: Hierarchy,
+    p: np.ndarray,
+    box: tuple[np.ndarray, np.ndarray] | None,
+    general: tuple[np.ndarray, np.ndarray] | None,
+    done: set[tuple[str, int]],
+) -> tuple[str, int] | None:
+    """The held row to let go at the polished point ``p``, or None: the one whose multiplier
+    at the first level not met at ``p`` has the wrongest sign (below ``-RELEASE_TOL`` of
+    that level's gradient), not let go before (``done``).
+
+    That level ``k`` minimizes ``|A_k x - b_k|^2`` among the optima of the levels above
+    (met: ``A_j x = b_j``, equalities) within the held rows, so at ``p``: ``A_k^T r_k +
+    A_<k^T mu + N lambda = 0``, ``N`` the held rows' outward normals: ``+-e_i`` for the
+    box ``(held, at_lb)`` (a held dof not at its lower bound is at its upper), the general
+    rows ``general = (G, on)``. ``mu`` and the general rows' ``lambda`` come from the free
+    dofs' components (least squares; None where they are not well determined), the box's
+    from the held dofs'. A negative ``lambda``: level ``k`` gains by leaving that row along
+    a direction that keeps the levels above met. Only the first level not met is looked
+    at: testing every lower one too (their levels above as equalities ``A_j x = A_j p``)
+    found nothing more on unitree_h1's and unitree_g1's loops toward hand goals 0.8 m away
+    and cost 12 to 17 % of aloha's and the iiwa's polished steps (the first level alone: 4
+    to 8 %). A level with inequality rows is not looked at."""
+    on_g = None if general is None or not general[1].any() else general[1]
+    if box is None and on_g is None:
+        return None  # nothing held
+    rows_g = None if on_g is None else on_g.nonzero()[0]
+    g_rows = None if rows_g is None or general is None else general[0].take(rows_g, axis=0)
+    above: list[np.ndarray] = []
+    for lv in hierarchy.levels:
+        if lv.C.shape[0]:
+            return None
+        r = lv.A @ p
+        r -= lv.b
+        if float(r @ r) > MET_TOL * MET_TOL * max(1.0, float(lv.b @ lv.b)):
+            return _wrong_sign(lv.A.T @ r, above, g_rows, rows_g, box, done)
+        above.append(lv.A)
+    return None  # every level met: nothing to gain
+
+
+def _wrong_sign(
+    grad: np.ndarray,
+    above: list[np.ndarray],
+    g_rows: np.ndarray | None,
+    rows_g: np.ndarray | None,
+    box: tuple[np.ndarray, np.ndarray] | None,
+    done: set[tuple[str, int]],
+) -> tuple[str, int] | None:
+    """:func:`_release`'s test of one level of gradient ``grad`` (its ``A_k^T r_k``)."""
+    top = float(np.abs(grad).max())
+    if not top > 0.0:
+        return None
+    full, lam_g = grad, np.zeros(0)
+    normals = above if g_rows is None else [*above, g_rows]
+    if normals:
+        # The free dofs' components: m_F y = -grad_F in least squares, on the QR of m_F,
+        # whose triangle proves it of full column rank, its reciprocal condition at least
+        # RELEASE_RCOND (the multipliers' signs are all that is needed).
+        m = np.concatenate(normals).T  # (nv, columns): the free and the general multipliers
+        fm, fg = (m, grad) if box is None else (m[~box[0]], grad[~box[0]])
+        cols = fm.shape[1]
+        if fm.shape[0] < cols:
+            return None  # more multipliers than free components: not unique
+        qr, tau, _, info = lapack.dgeqrf(fm)
+        if info != 0:
+            return None
+        tri = qr[:cols, :cols]
+        rc, info = lapack.dtrcon(tri, norm="1")
+        if info != 0 or not float(rc) >= RELEASE_RCOND:
+            return None  # the multipliers are not well determined: no row is let go on them
+        qtb, _, info = lapack.dormqr("L", "T", qr, tau, -fg[:, None], 1, overwrite_c=1)
+        if info != 0:
+            return None
+        y, info = lapack.dtrtrs(tri, qtb[:cols, 0])
+        if info != 0:
+            return None
+        full = grad + m @ y
+        if rows_g is not None:
+            lam_g = y[cols - rows_g.size :]
+    best, pick = -RELEASE_TOL * top, None
+    if rows_g is not None:
+        for j, lam in zip(rows_g.tolist(), lam_g.tolist(), strict=True):
+            if lam < best and ("g", j) not in done:
+                best, pick = lam, ("g", j)
+    if box is not None:
+        held, at_lb = box
+        # The box's multipliers: full at a lower bound, -full at an upper one, 0 if free.
+        lam_b = np.where(at_lb, full, np.where(held, -full, 0.0))
+        j = int(lam_b.argmin())
+        if float(lam_b[j]) < best:  # usually not
+            for j in np.flatnonzero(lam_b < best).tolist():
+                if float(lam_b[j]) < best and ("b", j) not in done:
+                    best, pick = float(lam_b[j]), ("b", j)
+    return pick
+
+
 #: The workspace key of the polish's record of which QRs did not prove the rank (apart
 #: from :data:`RANK_MEMO`: the polish factors the free dofs' columns, another matrix).
 POLISH_MEMO = "hdaqp_polish_rank"
@@ -900,8 +1014,10 @@ def polish(
     its rank cut-off, then the minimum norm).
     A primal active-set step then moves toward that point as far as the hard rows allow;
     the row that blocks joins the active set and the levels are solved again, at most
-    :data:`POLISH_ROUNDS` times. Rows are never released, so a working set DAQP got
-    wrong in the other direction is kept (then the answer is still no worse than DAQP's).
+    :data:`POLISH_ROUNDS` times. At a point within the limits, a held row whose
+    multiplier at the first level not met has the wrong sign is let go (:func:`_release`,
+    each row once) and the steps go on from there; a working set DAQP got wrong for a
+    lower level is kept (then the answer is still no worse than DAQP's).
 
     **Cost.** Each round is one pass of the closed form's recursion on ``(A, b)`` blocks
     (:func:`~diffik.solve.backends.closed_form.blocks_optimum`: no ``Level`` or
@@ -974,6 +1090,7 @@ def polish(
     p = dq
     space = hierarchy.workspace
     memo = None if space is None else space.setdefault(POLISH_MEMO, {})
+    released: set[tuple[str, int]] = set()  # rows let go once (never again: no cycling)
     for _ in range(POLISH_ROUNDS):
         if box is not None:
             x = _solve_held(blocks, held if any_held else None, at_lb, lb, ub, memo)
@@ -990,8 +1107,28 @@ def polish(
             if g is None and box is None and not np.isfinite(x).all():
                 return None
             p = x  # the whole step: the usual case, DAQP's working set was right
-            break
-        if not incumbent or not np.isfinite(x).all():
+            row = _release(
+                hierarchy,
+                p,
+                (held, at_lb) if box is not None and any_held else None,
+                None if g is None else (g, on_g),
+                released,
+            )
+            if row is None:
+                break
+            # The first level not met gains by letting this row go: a primal active-set
+            # step from the feasible p without it (the rows that block join again).
+            released.add(row)
+            kind, j = row
+            if kind == "g" and g is not None:
+                on_g[j] = False
+                rows = on_g.nonzero()[0]
+                blocks[0] = (g.take(rows, axis=0), hg.take(rows))
+            else:
+                at_lb[j] = at_ub[j] = held[j] = False
+                any_held = bool(held.any())
+            continue
+        if not np.isfinite(x).all() or (not incumbent and not released):
             return None
         # A primal active-set step from the feasible p toward x: stop at the first hard
         # row that blocks (it joins the active set).
