@@ -26,7 +26,7 @@ import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.solve.registry import SOLVERS
-from tests.helpers.hqp_helpers import boxed
+from tests.helpers.hqp_helpers import box_hierarchy, boxed
 from tests.solve.test_hdaqp_exact import _load
 
 TABLE = SOLVERS["hdaqp"].settings
@@ -259,3 +259,26 @@ def test_polish_returns_none_when_its_working_set_is_worse() -> None:
     out = _check(box_h, np.array([3.0, 0.0]))
     assert out is not None
     np.testing.assert_allclose(out, [1.0, 0.25], atol=1e-15)
+
+
+def test_the_row_let_go_is_the_wrong_signed_one() -> None:
+    """min |x - b|^2 in the box |x| <= 0.1, b = (1, -1, 0.05): the optimum holds dof 0 at
+    its upper bound and dof 1 at its lower one, dof 2 free at 0.05. Held wrongly at its
+    lower bound, dof 2's multiplier is r_2 = -0.15 (the level gains by leaving it): it is
+    the row let go, once; a pinned dof (lb = ub) or one let go before is never."""
+    b = np.array([1.0, -1.0, 0.05])
+    lb, ub = np.full(3, -0.1), np.full(3, 0.1)
+    h = box_hierarchy([(np.eye(3), b)], lb, ub)
+    p = np.array([0.1, -0.1, -0.1])
+    held = np.ones(3, dtype=bool)
+    at_lb, at_ub = np.array([False, True, True]), np.array([True, False, False])
+    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, set()) == ("b", 2)
+    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {("b", 2)}) is None
+    pinned = np.array([False, True, True]), np.array([True, False, True])  # dof 2: lb = ub
+    assert hdaqp._release(h, p, (held, *pinned), None, set()) is None
+    good = np.array([0.1, -0.1, 0.05])  # the optimum: every multiplier of the right sign
+    held2 = np.array([True, True, False])
+    assert hdaqp._release(h, good, (held2, at_lb & held2, at_ub & held2), None, set()) is None
+    # The polish from the wrongly held point reaches the optimum (dof 2 let go).
+    out = hdaqp.polish(h, p)
+    assert out is not None and np.allclose(out, good, atol=1e-15)

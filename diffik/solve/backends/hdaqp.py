@@ -898,7 +898,7 @@ RELEASE_RCOND = 1e-10
 def _release(
     hierarchy: Hierarchy,
     p: np.ndarray,
-    box: tuple[np.ndarray, np.ndarray] | None,
+    box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
     general: tuple[np.ndarray, np.ndarray] | None,
     done: set[tuple[str, int]],
 ) -> tuple[str, int] | None:
@@ -909,7 +909,7 @@ def _release(
     That level ``k`` minimizes ``|A_k x - b_k|^2`` among the optima of the levels above
     (met: ``A_j x = b_j``, equalities) within the held rows, so at ``p``: ``A_k^T r_k +
     A_<k^T mu + N lambda = 0``, ``N`` the held rows' outward normals: ``+-e_i`` for the
-    box ``(held, at_lb)`` (a held dof not at its lower bound is at its upper), the general
+    box ``(held, at_lb, at_ub)``, the general
     rows ``general = (G, on)``. ``mu`` and the general rows' ``lambda`` come from the free
     dofs' components (least squares; None where they are not well determined), the box's
     from the held dofs'. A negative ``lambda``: level ``k`` gains by leaving that row along
@@ -940,7 +940,7 @@ def _wrong_sign(
     above: list[np.ndarray],
     g_rows: np.ndarray | None,
     rows_g: np.ndarray | None,
-    box: tuple[np.ndarray, np.ndarray] | None,
+    box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
     done: set[tuple[str, int]],
 ) -> tuple[str, int] | None:
     """:func:`_release`'s test of one level of gradient ``grad`` (its ``A_k^T r_k``)."""
@@ -980,9 +980,11 @@ def _wrong_sign(
             if lam < best and ("g", j) not in done:
                 best, pick = lam, ("g", j)
     if box is not None:
-        held, at_lb = box
-        # The box's multipliers: full at a lower bound, -full at an upper one, 0 if free.
+        held, at_lb, at_ub = box
+        # The box's multipliers: full at a lower bound, -full at an upper one, 0 if free
+        # or pinned (lb = ub: an equality, its multiplier of either sign).
         lam_b = np.where(at_lb, full, np.where(held, -full, 0.0))
+        lam_b[at_lb & at_ub] = 0.0
         j = int(lam_b.argmin())
         if float(lam_b[j]) < best:  # usually not
             for j in np.flatnonzero(lam_b < best).tolist():
@@ -1110,7 +1112,7 @@ def polish(
             row = _release(
                 hierarchy,
                 p,
-                (held, at_lb) if box is not None and any_held else None,
+                (held, at_lb, at_ub) if box is not None and any_held else None,
                 None if g is None else (g, on_g),
                 released,
             )
