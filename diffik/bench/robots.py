@@ -48,6 +48,7 @@ from ..exceptions import DiffIKError
 from ..robots.stack import Stack
 from ..robots.stacks import home_qpos, make_stack
 from ..scenes import load_scene
+from ..solve.api import solve_hierarchy
 from .episode import MujocoEpisode
 from .protocol import Scenario
 
@@ -214,8 +215,6 @@ class RobotEpisode(MujocoEpisode):
         untimed. A reference that fails leaves the step out."""
         if self._k % REFERENCE_EVERY:
             return
-        from ..solve.api import solve_hierarchy
-
         rows = self.hierarchy()
         try:
             refs = [solve_hierarchy(rows, s, fallback=False).dq for s in REFERENCES]

@@ -217,19 +217,23 @@ def constrained_step(
     if info != 0:
         return None
     k = n - p
-    tri_b, tri_a = r[:, k:], t[:k, :k]  # dtrcon reads their upper triangles only
-    rc_b, info_b = lapack.dtrcon(tri_b, norm="1")
-    rc_a, info_a = lapack.dtrcon(tri_a, norm="1")
-    if info_b != 0 or info_a != 0:
-        return None
-    cut = FULL_RANK_MARGIN * RCOND
-    top_b = max(abs(v) for v in tri_b.diagonal().tolist())
-    if not top_b * float(rc_b) / math.sqrt(p) > cut * math.sqrt(float(np.vdot(b, b))):
-        return None
-    top_a = max(abs(v) for v in tri_a.diagonal().tolist())
-    if not top_a * float(rc_a) / math.sqrt(k) > cut * math.sqrt(float(np.vdot(a, a))):
+    # dtrcon reads the upper triangles only: T is r's last p columns, R11 t's leading block.
+    if not _triangle_proves(r[:, k:], b) or not _triangle_proves(t[:k, :k], a):
         return None
     return x
+
+
+def _triangle_proves(tri: np.ndarray, x: np.ndarray) -> bool:
+    """Whether the upper triangle ``tri`` (k, k) of a factorization of ``x`` proves its
+    smallest singular value above :data:`FULL_RANK_MARGIN` times the cut ``RCOND |x|_F``:
+    ``sigma_min >= rc max|R_ii| / sqrt(k)`` (dtrcon's ``rc``; ``|R|_1`` is at least the
+    largest diagonal entry), as :func:`constrained_step` needs it."""
+    rc, info = lapack.dtrcon(tri, norm="1")
+    if info != 0:
+        return False
+    top = max(abs(v) for v in tri.diagonal().tolist())
+    cut = FULL_RANK_MARGIN * RCOND * math.sqrt(float(np.vdot(x, x)))
+    return top * float(rc) / math.sqrt(tri.shape[0]) > cut
 
 
 def _qr_step(

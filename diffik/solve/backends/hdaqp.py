@@ -985,17 +985,21 @@ def _wrong_sign(
         # or pinned (lb = ub: an equality, its multiplier of either sign).
         lam_b = np.where(at_lb, full, np.where(held, -full, 0.0))
         lam_b[at_lb & at_ub] = 0.0
-        j = int(lam_b.argmin())
-        if float(lam_b[j]) < best:  # usually not
-            for j in np.flatnonzero(lam_b < best).tolist():
-                if float(lam_b[j]) < best and ("b", j) not in done:
-                    best, pick = float(lam_b[j]), ("b", j)
+        for j in np.flatnonzero(lam_b < best).tolist():  # usually none
+            if float(lam_b[j]) < best and ("b", j) not in done:
+                best, pick = float(lam_b[j]), ("b", j)
     return pick
 
 
 #: The workspace key of the polish's record of which QRs did not prove the rank (apart
 #: from :data:`RANK_MEMO`: the polish factors the free dofs' columns, another matrix).
 POLISH_MEMO = "hdaqp_polish_rank"
+
+
+def _held_rows(g: np.ndarray, hg: np.ndarray, on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The general rows ``on`` of ``g dq <= hg``, as the polish's first (equality) block."""
+    rows = on.nonzero()[0]
+    return g.take(rows, axis=0), hg.take(rows)
 
 
 def polish(
@@ -1071,8 +1075,7 @@ def polish(
         g = None
     if g is not None:
         on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
-        rows = on_g.nonzero()[0]
-        hard = (g.take(rows, axis=0), hg.take(rows))
+        hard = _held_rows(g, hg, on_g)
     else:
         hard = (hierarchy.G[:0], hierarchy.h[:0])
     blocks = [hard]
@@ -1124,8 +1127,7 @@ def polish(
             kind, j = row
             if kind == "g" and g is not None:
                 on_g[j] = False
-                rows = on_g.nonzero()[0]
-                blocks[0] = (g.take(rows, axis=0), hg.take(rows))
+                blocks[0] = _held_rows(g, hg, on_g)
             else:
                 at_lb[j] = at_ub[j] = held[j] = False
                 any_held = bool(held.any())
@@ -1155,8 +1157,7 @@ def polish(
         p = p + step * d
         if kind == "g" and g is not None:
             on_g[j] = True
-            rows = on_g.nonzero()[0]
-            blocks[0] = (g.take(rows, axis=0), hg.take(rows))
+            blocks[0] = _held_rows(g, hg, on_g)
         elif kind:
             (at_lb if kind == "lb" else at_ub)[j] = True
             held[j] = any_held = True
