@@ -13,6 +13,7 @@ import argparse
 import json
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -214,7 +215,9 @@ def replay(runs: Sequence[tuple[mujoco.MjModel, np.ndarray, Any]], hold: float |
 
     for model, qs, cam in runs:
         data = mujoco.MjData(model)
+        before = set(threading.enumerate())
         viewer = mujoco.viewer.launch_passive(model, data, show_left_ui=False, show_right_ui=False)
+        window = [t for t in threading.enumerate() if t not in before]  # its render thread
         try:
             if cam is not None:
                 viewer.cam.lookat[:] = cam.lookat
@@ -233,9 +236,11 @@ def replay(runs: Sequence[tuple[mujoco.MjModel, np.ndarray, Any]], hold: float |
                 time.sleep(0.02)
         finally:
             viewer.close()
-            # The viewer's render thread may still swap buffers just after close();
-            # leaving at once crashes under Xvfb (GLXBadDrawable, a segfault).
-            time.sleep(0.5)
+            # close() only asks the render thread to stop. Leaving before it has destroyed
+            # its window runs GLFW's atexit terminate under its last buffer swap: a
+            # segfault or GLXBadDrawable under Xvfb (4 of 24 runs with a fixed sleep).
+            for thread in window:
+                thread.join(10.0)
 
 
 def camera(
