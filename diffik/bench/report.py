@@ -36,6 +36,7 @@ from .tables import (
     table,
 )
 from .targets import Check, Key, checks, label, select, tight_keys
+from .timing import TIMING_PASSES
 
 Row = Mapping[str, Any]
 #: Packages whose versions head the report.
@@ -60,7 +61,11 @@ METHOD_TEXT = (
     "runs one block per method: a fresh episode of consecutive control steps; the method order "
     "is rotated between rounds, and all methods of a scenario run in one process (the scaling "
     "arms share one, as do the 2/3/4-level hierarchies). The step time is the wall time of one "
-    "control step: configuration update, building the levels and solving. Residuals, leakage "
+    "control step: configuration update, building the levels and solving; each block is timed "
+    f"in {TIMING_PASSES} passes (after the rounds, the others replay its steps, which must "
+    "give the same answers bit for bit, interleaved across methods and runs) and a step's "
+    "time is its fastest pass, so that the shared machine's slow phases, seconds long, do "
+    "not fall on one method's block only. Residuals, leakage "
     "and violation are evaluated untimed on the scenario's own rows. Leakage: level 1's "
     "residual with the lower levels present minus level 1 solved alone (same method, limits "
     "and configuration), worst step. Violation: the largest `G dq - h` of the hard limits "

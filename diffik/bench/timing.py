@@ -12,6 +12,19 @@ Timed, per step: ``episode.begin_step(k)`` + ``method.step(episode)`` (wall
 time, ``time.perf_counter``). Untimed: the evaluation of the step on the
 scenario's rows, level 1 solved alone at the same state (leakage), the
 primary error, the integration.
+
+**Timing passes.** After the rounds, every block is timed again
+``Job.passes - 1`` times (:func:`retime_block`), the passes interleaved
+across methods and runs with the order rotated as the rounds': a fresh
+episode and method replaying the same steps, only the timed part and what
+the method's state depends on. The episode and the methods are
+deterministic, so a pass makes the very same steps: each of its answers must
+equal the first pass's bit for bit, else the pass is dropped and the row's
+note says so. A step's time is its fastest pass (``timeit``'s rule). The
+shared machine's slow phases last seconds, longer than a block: measured on
+the robot scenarios, one method's median moved by up to 35 % between two
+sweeps of the same code with one pass, so a ratio of two blocks measured in
+different phases read 0.91 to 1.37 for one run of unitree_g1.
 """
 
 from __future__ import annotations
@@ -38,6 +51,9 @@ from .records import Block, MethodKey, block_row
 BLOCK_BUDGET = 20.0
 #: The breakdown (build and solve again) runs on every this many steps.
 BREAKDOWN_EVERY = 4
+#: Timed passes of every block (module notes): the first with the untimed evaluation,
+#: the others replaying its steps.
+TIMING_PASSES = 3
 
 
 @dataclass(frozen=True)
@@ -55,6 +71,7 @@ class Job:
         warmup: untimed steps per method before round 0.
         budget: wall-time budget of one block [s] (timed and untimed parts): a
             block that exceeds it stops early, and its row says so.
+        passes: timed passes of every block (module notes; 1: the first only).
     """
 
     catalogue: str
@@ -66,6 +83,7 @@ class Job:
     skip: frozenset[tuple[str, str, int]] = frozenset()
     warmup: int = 3
     budget: float = BLOCK_BUDGET
+    passes: int = TIMING_PASSES
 
 
 @dataclass
@@ -124,7 +142,12 @@ def _failure(block: Block, exc: BaseException) -> None:
 
 
 def run_block(
-    scenario: Scenario, method: Method, run: int, steps: int, budget: float = BLOCK_BUDGET
+    scenario: Scenario,
+    method: Method,
+    run: int,
+    steps: int,
+    budget: float = BLOCK_BUDGET,
+    answers: list[np.ndarray] | None = None,
 ) -> Block:
     """Run ``steps`` consecutive control steps of a fresh episode with ``method``.
 
@@ -133,6 +156,7 @@ def run_block(
     survive any solver, so any ``Exception`` is caught here and its first
     message kept in the row's note. A block that runs longer than ``budget``
     [s] stops after the step in progress (a solver can take seconds a step).
+    ``answers``: each step's ``dq`` is appended to it (for :func:`retime_block`).
     """
     block = Block()
     episode = scenario.build(run)
@@ -185,12 +209,70 @@ def run_block(
                 score(dq)
         block.errors.append(episode.primary_error())
         block.step_norms.append(float(np.linalg.norm(dq)) if dq.size else math.inf)
+        if answers is not None:
+            answers.append(dq)
         if dq.size:
             episode.advance(dq)
     summary = getattr(episode, "summary", None)
     if summary is not None:
         block.extra = dict(summary())
     return block
+
+
+def retime_block(
+    scenario: Scenario,
+    method: Method,
+    run: int,
+    answers: Sequence[np.ndarray],
+    budget: float = BLOCK_BUDGET,
+) -> tuple[list[float], list[float]] | str:
+    """Time a block's steps once more (module notes): a fresh episode and method, the same
+    ``answers`` (each step's ``dq`` of the first pass), the breakdown's untimed solves at
+    the same steps (they update a kept solver's guesses). Only a block whose every step
+    succeeded is replayed.
+
+    Returns:
+        ``(times, update_times)`` [s] per step, or why the pass was dropped: a step's
+        answer differs from the first pass's, a step failed, or the budget ran out.
+    """
+    episode = scenario.build(run)
+    method.prepare(episode)
+    clock = time.perf_counter
+    update = bool(getattr(method, "uses_configuration", True))
+    breakdown = getattr(method, "breakdown", None)
+    times: list[float] = []
+    update_times: list[float] = []
+    start = clock()
+    for k, expected in enumerate(answers):
+        if clock() - start > budget:
+            return f"stopped at step {k}: block budget {budget:g} s"
+        t0 = clock()
+        try:
+            episode.begin_step(k, update)
+            t1 = clock()
+            dq = np.asarray(method.step(episode), dtype=float)
+            elapsed = clock() - t0
+        except Exception as exc:  # as run_block's: the pass is dropped, never the sweep
+            return f"step {k} failed: {type(exc).__name__}"
+        if not np.array_equal(dq, expected):
+            return f"step {k} answered differently"
+        times.append(elapsed)
+        update_times.append(t1 - t0)
+        if breakdown is not None and k % BREAKDOWN_EVERY == 0:
+            with contextlib.suppress(Exception):
+                breakdown(episode)
+        episode.advance(dq)
+    return times, update_times
+
+
+def _fastest(block: Block, timed: tuple[list[float], list[float]] | str, index: int) -> None:
+    """A pass's times into ``block``: each step's fastest (or the note of a dropped pass)."""
+    if isinstance(timed, str):
+        block.note = (block.note + "; " if block.note else "") + f"timing pass {index}: {timed}"
+        return
+    times, update_times = timed
+    block.times = [min(a, b) for a, b in zip(block.times, times, strict=True)]
+    block.update_times = [min(a, b) for a, b in zip(block.update_times, update_times, strict=True)]
 
 
 def rotated(items: Sequence[Any], r: int) -> list[Any]:
@@ -248,15 +330,26 @@ def run_scenario(job: Job, progress: Callable[[int], None] | None = None) -> Job
     ]
     worker = worker_id()
     blocks: dict[tuple[MethodKey, int], Block] = {}
+    answers: dict[tuple[MethodKey, int], list[np.ndarray]] = {}
     with quiet_output():
         for _, method in methods:
             if job.warmup > 0:
                 run_block(scenario, method, 0, job.warmup, job.budget)
         for run in range(job.runs):
             for key, method in rotated(methods, run):
-                blocks[key, run] = run_block(scenario, method, run, job.steps, job.budget)
+                answers[key, run] = []
+                blocks[key, run] = run_block(
+                    scenario, method, run, job.steps, job.budget, answers[key, run]
+                )
                 if progress is not None:
                     progress(1)
+        for index in range(1, job.passes):
+            for run in range(job.runs):
+                for key, method in rotated(methods, run + index):
+                    block = blocks[key, run]
+                    if block.failures == 0 and len(block.times) == block.steps == job.steps:
+                        timed = retime_block(scenario, method, run, answers[key, run], job.budget)
+                        _fastest(block, timed, index)
     baseline = job.methods[0]
     rows: list[dict[str, Any]] = []
     traces: list[dict[str, Any]] = []

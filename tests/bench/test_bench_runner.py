@@ -8,7 +8,7 @@ import pytest
 
 from diffik import InvalidInput, UnknownSolver
 from diffik.bench import runner, store
-from diffik.bench.timing import Job, run_block, run_scenario
+from diffik.bench.timing import Job, _fastest, retime_block, run_block, run_scenario
 from tests.helpers import bench_fakes
 
 CATALOGUE = "tests.helpers.bench_fakes"
@@ -61,7 +61,46 @@ def test_rows_carry_leakage_ratios_and_convergence() -> None:
     assert [c[0] for c in bench_fakes.CALLS[:4]] == names
     rounds = [[c[0] for c in bench_fakes.CALLS[4 + 4 * r : 8 + 4 * r]] for r in range(3)]
     assert rounds == [names, names[1:] + names[:1], names[2:] + names[:2]]
-    assert [c[2] for c in bench_fakes.CALLS[4:]] == [0] * 4 + [1] * 4 + [2] * 4
+    assert [c[2] for c in bench_fakes.CALLS[4:16]] == [0] * 4 + [1] * 4 + [2] * 4
+    # Then the timing passes 1 and 2, each over the runs, the order rotated once more per
+    # pass; flaky's blocks (failed steps) are not replayed.
+    replays = [
+        (name, run)
+        for index in (1, 2)
+        for run in range(3)
+        for name in (names[(run + index) % 4 :] + names[: (run + index) % 4])
+        if name != "flaky"
+    ]
+    assert [(c[0], c[2]) for c in bench_fakes.CALLS[16:]] == replays
+
+
+def test_a_timing_pass_keeps_each_steps_fastest_time_and_drops_a_diverging_pass() -> None:
+    scenario = bench_fakes.get_scenario("line")
+    method = bench_fakes.FakeMethod("exact", "s1")
+    answers: list[np.ndarray] = []
+    block = run_block(scenario, method, run=1, steps=6, answers=answers)
+    assert len(answers) == 6 and block.failures == 0
+    timed = retime_block(scenario, method, 1, answers)
+    assert not isinstance(timed, str)
+    times, updates = timed
+    assert len(times) == len(updates) == 6 and all(t > 0 for t in times)
+    first = list(block.times)
+    _fastest(block, timed, 1)
+    assert block.times == [min(a, b) for a, b in zip(first, times, strict=True)]
+    assert block.note == ""
+    # A method whose answer at step 3 is not the first pass's: the pass is dropped, named.
+    answers[3] = answers[3] + 1e-15
+    timed = retime_block(scenario, method, 1, answers)
+    assert timed == "step 3 answered differently"
+    kept = list(block.times)
+    _fastest(block, timed, 2)
+    assert block.times == kept
+    assert block.note == "timing pass 2: step 3 answered differently"
+    flaky = bench_fakes.FakeMethod("flaky", "s1")
+    assert retime_block(scenario, flaky, 1, answers) == "step 1 failed: RuntimeError"
+    assert retime_block(scenario, method, 1, answers, budget=-1.0) == (
+        "stopped at step 0: block budget -1 s"
+    )
 
 
 def test_rows_already_measured_are_skipped(tmp_path: Path) -> None:
