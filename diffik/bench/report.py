@@ -36,7 +36,7 @@ from .tables import (
     table,
 )
 from .targets import Check, Key, checks, label, select, tight_keys
-from .timing import TIMING_PASSES
+from .timing import REPLAY_TOL, TIMING_PASSES
 
 Row = Mapping[str, Any]
 #: Packages whose versions head the report.
@@ -62,8 +62,9 @@ METHOD_TEXT = (
     "is rotated between rounds, and all methods of a scenario run in one process (the scaling "
     "arms share one, as do the 2/3/4-level hierarchies). The step time is the wall time of one "
     "control step: configuration update, building the levels and solving; each block is timed "
-    f"in {TIMING_PASSES} passes (after the rounds, the others replay its steps, which must "
-    "give the same answers bit for bit, interleaved across methods and runs) and a step's "
+    f"in {TIMING_PASSES} passes (after the rounds, the others replay its states, whose answers "
+    f"must be the first pass's to {REPLAY_TOL:g} rad, interleaved across methods and runs) "
+    "and a step's "
     "time is its fastest pass, so that the shared machine's slow phases, seconds long, do "
     "not fall on one method's block only. Residuals, leakage "
     "and violation are evaluated untimed on the scenario's own rows. Leakage: level 1's "

@@ -18,9 +18,12 @@ primary error, the integration.
 across methods and runs with the order rotated as the rounds': a fresh
 episode and method replaying the same steps, only the timed part and what
 the method's state depends on. The episode and the methods are
-deterministic, so a pass makes the very same steps: each of its answers must
-equal the first pass's bit for bit, else the pass is dropped and the row's
-note says so. A step's time is its fastest pass (``timeit``'s rule). The
+deterministic, so a pass makes the same steps: each of its answers must equal
+the first pass's to :data:`REPLAY_TOL` (bit for bit but for ProxQP, whose
+answers differ in the last bits between calls), else the pass is dropped and
+the row's note says so; the pass moves on with the first pass's answer, so its
+states are the first pass's. A step's time is its fastest pass (``timeit``'s
+rule). The
 shared machine's slow phases last seconds, longer than a block: measured on
 the robot scenarios, one method's median moved by up to 35 % between two
 sweeps of the same code with one pass, so a ratio of two blocks measured in
@@ -54,6 +57,9 @@ BREAKDOWN_EVERY = 4
 #: Timed passes of every block (module notes): the first with the untimed evaluation,
 #: the others replaying its steps.
 TIMING_PASSES = 3
+#: Largest difference [rad] of a replayed step from the first pass's: far below any
+#: step, far above round-off.
+REPLAY_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -233,7 +239,8 @@ def retime_block(
 
     Returns:
         ``(times, update_times)`` [s] per step, or why the pass was dropped: a step's
-        answer differs from the first pass's, a step failed, or the budget ran out.
+        answer differs from the first pass's by more than :data:`REPLAY_TOL`, a step
+        failed, or the budget ran out.
     """
     episode = scenario.build(run)
     method.prepare(episode)
@@ -254,14 +261,15 @@ def retime_block(
             elapsed = clock() - t0
         except Exception as exc:  # as run_block's: the pass is dropped, never the sweep
             return f"step {k} failed: {type(exc).__name__}"
-        if not np.array_equal(dq, expected):
-            return f"step {k} answered differently"
+        gap = float(np.max(np.abs(dq - expected))) if dq.shape == expected.shape else math.inf
+        if not gap <= REPLAY_TOL:
+            return f"step {k} answered differently (by {gap:.1e})"
         times.append(elapsed)
         update_times.append(t1 - t0)
         if breakdown is not None and k % BREAKDOWN_EVERY == 0:
             with contextlib.suppress(Exception):
                 breakdown(episode)
-        episode.advance(dq)
+        episode.advance(expected)
     return times, update_times
 
 

@@ -8,7 +8,14 @@ import pytest
 
 from diffik import InvalidInput, UnknownSolver
 from diffik.bench import runner, store
-from diffik.bench.timing import Job, _fastest, retime_block, run_block, run_scenario
+from diffik.bench.timing import (
+    REPLAY_TOL,
+    Job,
+    _fastest,
+    retime_block,
+    run_block,
+    run_scenario,
+)
 from tests.helpers import bench_fakes
 
 CATALOGUE = "tests.helpers.bench_fakes"
@@ -88,14 +95,17 @@ def test_a_timing_pass_keeps_each_steps_fastest_time_and_drops_a_diverging_pass(
     _fastest(block, timed, 1)
     assert block.times == [min(a, b) for a, b in zip(first, times, strict=True)]
     assert block.note == ""
+    # Answers within REPLAY_TOL of the first pass's are the same steps (ProxQP's last bits).
+    answers[3] = answers[3] + 0.5 * REPLAY_TOL
+    assert not isinstance(retime_block(scenario, method, 1, answers), str)
     # A method whose answer at step 3 is not the first pass's: the pass is dropped, named.
-    answers[3] = answers[3] + 1e-15
+    answers[3] = answers[3] + 2.0 * REPLAY_TOL
     timed = retime_block(scenario, method, 1, answers)
-    assert timed == "step 3 answered differently"
+    assert timed == "step 3 answered differently (by 2.5e-09)"
     kept = list(block.times)
     _fastest(block, timed, 2)
     assert block.times == kept
-    assert block.note == "timing pass 2: step 3 answered differently"
+    assert block.note == "timing pass 2: step 3 answered differently (by 2.5e-09)"
     flaky = bench_fakes.FakeMethod("flaky", "s1")
     assert retime_block(scenario, flaky, 1, answers) == "step 1 failed: RuntimeError"
     assert retime_block(scenario, method, 1, answers, budget=-1.0) == (
