@@ -147,6 +147,18 @@ def _failure(block: Block, exc: BaseException) -> None:
         block.note = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:200]
 
 
+def _timed_step(
+    episode: Any, method: Method, k: int, update: bool
+) -> tuple[np.ndarray, float, float]:
+    """Step ``k``: ``(dq, its time, the part in begin_step)`` [s] (the module's timed part)."""
+    clock = time.perf_counter
+    t0 = clock()
+    episode.begin_step(k, update)
+    t1 = clock()
+    dq = np.asarray(method.step(episode), dtype=float)
+    return dq, clock() - t0, t1 - t0
+
+
 def run_block(
     scenario: Scenario,
     method: Method,
@@ -178,12 +190,8 @@ def run_block(
             )
             break
         block.steps += 1
-        t0 = clock()
         try:
-            episode.begin_step(k, update)
-            t1 = clock()
-            dq = np.asarray(method.step(episode), dtype=float)
-            elapsed = clock() - t0
+            dq, elapsed, updating = _timed_step(episode, method, k, update)
             if not np.all(np.isfinite(dq)):
                 raise FloatingPointError("the step is not finite")
         except Exception as exc:  # a benchmark reports failures, never dies of one
@@ -191,7 +199,7 @@ def run_block(
             dq = np.zeros(0)
         else:
             block.times.append(elapsed)
-            block.update_times.append(t1 - t0)
+            block.update_times.append(updating)
             if breakdown is not None and k % BREAKDOWN_EVERY == 0:
                 try:
                     build, solve = breakdown(episode)
@@ -253,19 +261,15 @@ def retime_block(
     for k, expected in enumerate(answers):
         if clock() - start > budget:
             return f"stopped at step {k}: block budget {budget:g} s"
-        t0 = clock()
         try:
-            episode.begin_step(k, update)
-            t1 = clock()
-            dq = np.asarray(method.step(episode), dtype=float)
-            elapsed = clock() - t0
+            dq, elapsed, updating = _timed_step(episode, method, k, update)
         except Exception as exc:  # as run_block's: the pass is dropped, never the sweep
             return f"step {k} failed: {type(exc).__name__}"
         gap = float(np.max(np.abs(dq - expected))) if dq.shape == expected.shape else math.inf
         if not gap <= REPLAY_TOL:
             return f"step {k} answered differently (by {gap:.1e})"
         times.append(elapsed)
-        update_times.append(t1 - t0)
+        update_times.append(updating)
         if breakdown is not None and k % BREAKDOWN_EVERY == 0:
             with contextlib.suppress(Exception):
                 breakdown(episode)
