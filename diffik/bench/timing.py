@@ -23,11 +23,10 @@ the first pass's to :data:`REPLAY_TOL` (bit for bit but for ProxQP, whose
 answers differ in the last bits between calls), else the pass is dropped and
 the row's note says so; the pass moves on with the first pass's answer, so its
 states are the first pass's. A step's time is its fastest pass (``timeit``'s
-rule). The
-shared machine's slow phases last seconds, longer than a block: measured on
-the robot scenarios, one method's median moved by up to 35 % between two
-sweeps of the same code with one pass, so a ratio of two blocks measured in
-different phases read 0.91 to 1.37 for one run of unitree_g1.
+rule). The shared machine's slow phases last seconds, longer than a block:
+with one pass, one method's median on a unitree_g1 run moved by up to 80 %
+between two sweeps of the same code, and the ratio of two blocks measured in
+different phases read 0.91 in one sweep and 1.37 in the other for the same run.
 """
 
 from __future__ import annotations
@@ -359,7 +358,7 @@ def run_scenario(job: Job, progress: Callable[[int], None] | None = None) -> Job
             for run in range(job.runs):
                 for key, method in rotated(methods, run + index):
                     block = blocks[key, run]
-                    if block.failures == 0 and len(block.times) == block.steps == job.steps:
+                    if block.failures == 0 and block.steps == job.steps:  # every step timed
                         timed = retime_block(scenario, method, run, answers[key, run], job.budget)
                         _fastest(block, timed, index)
     baseline = job.methods[0]
