@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import difflib
 import re
+import socket
+import urllib.parse
+import urllib.request
 from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
@@ -216,7 +219,8 @@ def load_scene(name: str | Path) -> mujoco.MjModel:
             Menagerie loader is missing).
         RobotUnavailable: a Menagerie robot that cannot be loaded here: its
             download failed, ``MENAGERIE_ROOT`` has no folder for it, or it does
-            not compile.
+            not compile. When the download host does not resolve (offline), this is
+            said at once, without the loader's retries.
     """
     text = str(name)
     path = Path(text)
@@ -272,15 +276,13 @@ def _load_menagerie(text: str) -> mujoco.MjModel:
             f"MENAGERIE_ROOT={cache.root} has no folder {robot_name!r} (put the robot's "
             "Menagerie folder there, or unset MENAGERIE_ROOT to download it)",
         )
+    down = None if cache.root is not None or cache.is_cached(robot) else _host_down(cache)
+    if down is not None:
+        raise RobotUnavailable(text, _not_downloaded(cache, robot_name, down))
     try:
         return robot.model(entry, cache)
     except mm.DownloadError as exc:
-        raise RobotUnavailable(
-            text,
-            f"it is not in the download cache {str(cache.dir)!r} and downloading it failed "
-            f"({_one_line(exc)}); without internet, set MENAGERIE_ROOT to a local "
-            f"Menagerie tree holding the {robot_name!r} folder",
-        ) from None
+        raise RobotUnavailable(text, _not_downloaded(cache, robot_name, _one_line(exc))) from None
     except mm.MenagerieError as exc:
         raise RobotUnavailable(text, _one_line(exc)) from None
     except ValueError as exc:  # MuJoCo's compile errors
@@ -288,6 +290,32 @@ def _load_menagerie(text: str) -> mujoco.MjModel:
         raise RobotUnavailable(
             text, f"its entry point does not compile from {where}: {_one_line(exc)}"
         ) from None
+
+
+def _not_downloaded(cache: Any, robot_name: str, why: str) -> str:
+    """The reason of a robot neither in the download cache nor downloadable."""
+    return (
+        f"it is not in the download cache {str(cache.dir)!r} and downloading it failed "
+        f"({why}); without internet, set MENAGERIE_ROOT to a local Menagerie tree holding "
+        f"the {robot_name!r} folder"
+    )
+
+
+def _host_down(cache: Any) -> str | None:
+    """Why a download from ``cache.base_url`` would fail at once, or None: its host does
+    not resolve (not asked behind a proxy, which resolves it itself, nor for a URL without
+    a host). The loader tries three times with 1 + 2 + 4 s of sleep: offline, a benchmark
+    asking for the four robots waited 28 s for four failures; this asks the resolver
+    (a lookup of milliseconds) and says so at once."""
+    base = str(cache.base_url)
+    host = urllib.parse.urlsplit(base).hostname
+    if not host or urllib.request.getproxies():
+        return None
+    try:
+        socket.getaddrinfo(host, None)
+    except OSError as exc:
+        return f"{base}: its host {host!r} does not resolve ({exc})"
+    return None
 
 
 def _one_line(exc: BaseException, limit: int = 300) -> str:

@@ -8,8 +8,12 @@ nothing here reaches the network.
 
 from __future__ import annotations
 
+import socket
+import urllib.error
+import urllib.request
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import pytest
@@ -127,6 +131,94 @@ def test_download_failure_names_menagerie_root(
     assert (tmp_path / "nowhere").as_uri() in text  # the loader's own detail: the URL
     assert isinstance(info.value, diffik.DiffIKError)
     assert info.value.name == "aloha"
+
+
+@pytest.fixture
+def offline_loader(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> list[str]:
+    """The loader pointed at an empty cache and an https host, no proxy; ``Robot.model``
+    (the download) records the robots asked for and fails unless a test replaces it."""
+    monkeypatch.delenv("MENAGERIE_ROOT", raising=False)
+    monkeypatch.setenv("MENAGERIE_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("MENAGERIE_BASE_URL", "https://menagerie.example/assets")
+    monkeypatch.setattr(urllib.request, "getproxies", dict)
+    asked: list[str] = []
+
+    def download(robot: Any, entry: Any = None, cache: Any = None) -> mujoco.MjModel:
+        asked.append(robot.name)
+        raise AssertionError("no download expected")
+
+    monkeypatch.setattr(mm.Robot, "model", download)
+    return asked
+
+
+def _failing(asked: list[str], cause: OSError) -> Callable[..., mujoco.MjModel]:
+    """A ``Robot.model`` that fails as the loader does after its retries, from ``cause``."""
+
+    def download(robot: Any, entry: Any = None, cache: Any = None) -> mujoco.MjModel:
+        asked.append(robot.name)
+        raise mm.DownloadError(f"https://menagerie.example/assets/{robot.name}: {cause}") from cause
+
+    return download
+
+
+def test_an_unresolvable_host_fails_at_once(
+    offline_loader: list[str], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Offline, the loader's three attempts per robot (7 s of sleeps) are not made."""
+
+    def no_dns(host: str, *args: Any) -> Any:
+        assert host == "menagerie.example"
+        raise socket.gaierror(-2, "Name or service not known")
+
+    monkeypatch.setattr(socket, "getaddrinfo", no_dns)
+    for robot in ("aloha", "unitree_g1"):
+        with pytest.raises(diffik.RobotUnavailable) as info:
+            diffik.load_scene(robot)
+        assert _one_line(info) == (
+            f"MuJoCo Menagerie robot {robot!r} is unavailable: it is not in the download cache "
+            f"{str(tmp_path / 'cache')!r} and downloading it failed "
+            "(https://menagerie.example/assets: its host 'menagerie.example' does not resolve "
+            "([Errno -2] Name or service not known)); without internet, set MENAGERIE_ROOT to "
+            f"a local Menagerie tree holding the {robot!r} folder"
+        )
+    assert offline_loader == []  # the download was never attempted
+
+
+def test_a_cached_robot_loads_offline(
+    offline_loader: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """In the download cache, a robot needs no host: the resolver is not asked."""
+    monkeypatch.setattr(socket, "getaddrinfo", lambda *a: pytest.fail("resolved the host"))
+    monkeypatch.setattr(mm.Cache, "is_cached", lambda self, robot: robot.name == "aloha")
+    planar = diffik.load_scene("planar3")
+    monkeypatch.setattr(mm.Robot, "model", lambda robot, entry=None, cache=None: planar)
+    assert diffik.load_scene("aloha") is planar
+
+
+def test_behind_a_proxy_the_host_is_not_resolved_first(
+    offline_loader: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A proxy resolves the host itself: the loader is asked, its failure reported."""
+    monkeypatch.setattr(urllib.request, "getproxies", lambda: {"https": "http://proxy:3128"})
+    monkeypatch.setattr(socket, "getaddrinfo", lambda *a: pytest.fail("resolved the host"))
+    monkeypatch.setattr(mm.Robot, "model", _failing(offline_loader, OSError("HTTP 407 from proxy")))
+    with pytest.raises(diffik.RobotUnavailable) as info:
+        diffik.load_scene("aloha")
+    assert "(https://menagerie.example/assets/aloha: HTTP 407 from proxy)" in _one_line(info)
+    assert offline_loader == ["aloha"]
+
+
+def test_a_host_that_resolves_is_downloaded_from(
+    offline_loader: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Online the loader downloads as before (here it fails: its reason is reported)."""
+    monkeypatch.setattr(socket, "getaddrinfo", lambda *a: [])
+    cause = urllib.error.URLError(ConnectionRefusedError(111, "Connection refused"))
+    monkeypatch.setattr(mm.Robot, "model", _failing(offline_loader, cause))
+    with pytest.raises(diffik.RobotUnavailable) as info:
+        diffik.load_scene("aloha")
+    assert f"(https://menagerie.example/assets/aloha: {cause}); without internet" in _one_line(info)
+    assert offline_loader == ["aloha"]
 
 
 def test_menagerie_root_without_the_robot(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
