@@ -165,6 +165,46 @@ def test_stacked_levels_and_a_last_one_in_one_constrained_solve(
     assert short == {}
 
 
+def test_held_dofs_that_leave_a_level_short_skip_the_stacked_qrs(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Two chains of 6 dofs (a dual arm): level 1 of 6 rows on the first, level 2 of 6 on
+    the second, a posture on all 12. With dof 2 of the first chain held, level 1 has 6
+    rows on 5 free columns: the stacked blocks cannot have full row rank, so neither the
+    constrained nor the stacked QR is tried (either would only fail to prove it) and the
+    recursion answers, the projector's own answer on the free dofs (1e-12). With no dof of
+    level 1's held, the constrained QR is tried and answers."""
+    rng = np.random.default_rng(5)
+    nv = 12
+    a1, a2 = np.zeros((6, nv)), np.zeros((6, nv))
+    a1[:, :6], a2[:, 6:] = rng.standard_normal((6, 6)), rng.standard_normal((6, 6))
+    blocks = [(a1, rng.standard_normal(6)), (a2, rng.standard_normal(6))]
+    blocks.append((np.eye(nv), rng.standard_normal(nv)))
+    tried: list[str] = []
+    real_c, real_s = closed_form.constrained_step, closed_form.full_row_rank_step
+
+    def constrained(*args: np.ndarray) -> np.ndarray | None:
+        tried.append("constrained")
+        return real_c(*args)
+
+    def stacked(*args: Any) -> Any:
+        tried.append("stacked")
+        return real_s(*args)
+
+    monkeypatch.setattr(closed_form, "constrained_step", constrained)
+    monkeypatch.setattr(closed_form, "full_row_rank_step", stacked)
+    for held_dof, expected in ((2, []), (8, ["constrained"])):
+        tried.clear()
+        free = np.array([i for i in range(nv) if i != held_dof])
+        fixed, value = np.array([held_dof]), np.array([0.05])
+        dq, _ = blocks_optimum(blocks, last_basis=False, held=(free, fixed, value))
+        assert tried == expected, held_dof
+        on_free = [(a[:, free], b - a[:, fixed] @ value) for a, b in blocks]
+        ref = task_priority(on_free)[0]
+        assert dq is not None
+        np.testing.assert_allclose(dq, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
 # The reduced problem: the same rows on z. ---------------------------------------------------
 
 
