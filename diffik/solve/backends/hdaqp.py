@@ -272,8 +272,10 @@ def solve_hdaqp(
         if dq_red is not None:
             return dq_red
     dq = _solve_whole(hierarchy, settings, reuse, exact)
-    if reduce and exact:  # the next step eliminates the levels met at this answer
-        remember(hierarchy, next_guess(hierarchy, dq, 0, _worst(hierarchy, dq)), GUESS)
+    if reduce and exact and hierarchy.workspace is not None:
+        # The next step eliminates the levels met at this answer (the hard rows' excess
+        # only asked for when all but the last are: rarely, where level 1 was not met).
+        remember(hierarchy, next_guess(hierarchy, dq, 0), GUESS)
     return dq
 
 
