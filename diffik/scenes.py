@@ -276,7 +276,7 @@ def _load_menagerie(text: str) -> mujoco.MjModel:
             f"MENAGERIE_ROOT={cache.root} has no folder {robot_name!r} (put the robot's "
             "Menagerie folder there, or unset MENAGERIE_ROOT to download it)",
         )
-    down = None if cache.root is not None or cache.is_cached(robot) else _host_down(cache)
+    down = None if cache.root is not None or cache.is_cached(robot) else _host_down(cache.base_url)
     if down is not None:
         raise RobotUnavailable(text, _not_downloaded(cache, robot_name, down))
     try:
@@ -301,13 +301,13 @@ def _not_downloaded(cache: Any, robot_name: str, why: str) -> str:
     )
 
 
-def _host_down(cache: Any) -> str | None:
-    """Why a download from ``cache.base_url`` would fail at once, or None: its host does
+def _host_down(base_url: str) -> str | None:
+    """Why a download from ``base_url`` would fail at once, or None: its host does
     not resolve (not asked behind a proxy, which resolves it itself, nor for a URL without
     a host). The loader tries three times with 1 + 2 + 4 s of sleep: offline, a benchmark
     asking for the four robots waited 28 s for four failures; this asks the resolver
     (a lookup of milliseconds) and says so at once."""
-    base = str(cache.base_url)
+    base = str(base_url)
     host = urllib.parse.urlsplit(base).hostname
     if not host or urllib.request.getproxies():
         return None

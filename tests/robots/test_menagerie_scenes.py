@@ -2,8 +2,9 @@
 one-line errors when the loader, the download or the local tree is missing.
 
 The robots come from the local tree (``MENAGERIE_ROOT``, see ``conftest.py``); the
-error cases point the loader at empty temporary folders and a ``file://`` URL, so
-nothing here reaches the network.
+error cases point the loader at empty temporary folders and a ``file://`` URL, or at an
+https host with the resolver and the download replaced, so nothing here reaches the
+network.
 """
 
 from __future__ import annotations

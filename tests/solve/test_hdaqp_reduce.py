@@ -165,20 +165,38 @@ def test_stacked_levels_and_a_last_one_in_one_constrained_solve(
     assert short == {}
 
 
-def test_held_dofs_that_leave_a_level_short_skip_the_stacked_qrs(
+#: (rows and nonzero columns of level 1, of level 2, the held dof, the QRs tried): two
+#: chains of 6 dofs (a dual arm, 0-5 and 6-11), a posture of 12 rows below.
+SHORT_CASES = [
+    # Level 1: 4 rows on dofs 0-3, dof 2 held: 3 free columns, short.
+    ((4, range(4)), (4, range(6, 12)), 2, []),
+    # Both levels (3 rows each) on dofs 0-3: 4 columns for 6 stacked rows, short.
+    ((3, range(3)), (3, range(4)), 11, []),
+    # Dof 8 held: level 2 keeps 5 columns for 4 rows; the constrained QR answers.
+    ((4, range(4)), (4, range(6, 12)), 8, ["constrained"]),
+]
+
+
+@pytest.mark.parametrize(("first", "second", "held_dof", "expected"), SHORT_CASES)
+def test_held_dofs_that_leave_a_stack_short_skip_the_stacked_qrs(
     monkeypatch: pytest.MonkeyPatch,
+    first: tuple[int, range],
+    second: tuple[int, range],
+    held_dof: int,
+    expected: list[str],
 ) -> None:
-    """Two chains of 6 dofs (a dual arm): level 1 of 6 rows on the first, level 2 of 6 on
-    the second, a posture on all 12. With dof 2 of the first chain held, level 1 has 6
-    rows on 5 free columns: the stacked blocks cannot have full row rank, so neither the
-    constrained nor the stacked QR is tried (either would only fail to prove it) and the
-    recursion answers, the projector's own answer on the free dofs (1e-12). With no dof of
-    level 1's held, the constrained QR is tried and answers."""
+    """With dofs held, a stack with fewer free columns than rows (in a level, or in all
+    of them together) cannot have full row rank: neither the constrained nor the stacked
+    QR is tried (either would only fail to prove it) and the recursion answers, the
+    projector's own answer on the free dofs (1e-12). A stack that is not short takes the
+    constrained QR, which answers."""
     rng = np.random.default_rng(5)
     nv = 12
-    a1, a2 = np.zeros((6, nv)), np.zeros((6, nv))
-    a1[:, :6], a2[:, 6:] = rng.standard_normal((6, 6)), rng.standard_normal((6, 6))
-    blocks = [(a1, rng.standard_normal(6)), (a2, rng.standard_normal(6))]
+    blocks = []
+    for m, cols in (first, second):
+        a = np.zeros((m, nv))
+        a[:, list(cols)] = rng.standard_normal((m, len(cols)))
+        blocks.append((a, rng.standard_normal(m)))
     blocks.append((np.eye(nv), rng.standard_normal(nv)))
     tried: list[str] = []
     real_c, real_s = closed_form.constrained_step, closed_form.full_row_rank_step
@@ -193,16 +211,14 @@ def test_held_dofs_that_leave_a_level_short_skip_the_stacked_qrs(
 
     monkeypatch.setattr(closed_form, "constrained_step", constrained)
     monkeypatch.setattr(closed_form, "full_row_rank_step", stacked)
-    for held_dof, expected in ((2, []), (8, ["constrained"])):
-        tried.clear()
-        free = np.array([i for i in range(nv) if i != held_dof])
-        fixed, value = np.array([held_dof]), np.array([0.05])
-        dq, _ = blocks_optimum(blocks, last_basis=False, held=(free, fixed, value))
-        assert tried == expected, held_dof
-        on_free = [(a[:, free], b - a[:, fixed] @ value) for a, b in blocks]
-        ref = task_priority(on_free)[0]
-        assert dq is not None
-        np.testing.assert_allclose(dq, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    free = np.array([i for i in range(nv) if i != held_dof])
+    fixed, value = np.array([held_dof]), np.array([0.05])
+    dq, _ = blocks_optimum(blocks, last_basis=False, held=(free, fixed, value))
+    assert tried == expected
+    on_free = [(a[:, free], b - a[:, fixed] @ value) for a, b in blocks]
+    ref = task_priority(on_free)[0]
+    assert dq is not None
+    np.testing.assert_allclose(dq, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
 # The reduced problem: the same rows on z. ---------------------------------------------------

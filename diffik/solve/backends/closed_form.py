@@ -199,7 +199,7 @@ def blocks_optimum(
         rows, stack = _fitting([a.shape[0] for a, _ in blocks], nv)
         # With dofs held, a level may keep fewer free columns than it has rows: then the
         # stacked blocks cannot have full row rank and their QR could only fail to prove it.
-        short = held is not None and rows and _short([block(k)[0] for k in range(stack)], rows)
+        short = held is not None and rows > 0 and _short([block(k)[0] for k in range(stack)])
         if stack < count and rows and not last_basis and not short:
             # The leading blocks stacked, the next using up their freedom (the later ones
             # cannot move dq then): one constrained least squares (constrained_optimum).
@@ -228,16 +228,21 @@ def blocks_optimum(
     return state
 
 
-def _short(arrays: Sequence[np.ndarray], rank: int) -> bool:
-    """Whether fewer than ``rank`` columns of the stacked ``arrays`` have a nonzero entry
-    (their rank is then below ``rank``: no factorization can prove it full). On the
-    polish's held dofs (Menagerie's aloha: a gripper's six rows on the five arm joints
-    left free) this caught every constrained and stacked QR that failed, and no other,
-    in the robot benchmark's runs (the functional ``solve_ik``: 178 of 178 failures)."""
-    nonzero = np.logical_or.reduce(arrays[0] != 0.0, axis=0)
-    for a in arrays[1:]:
-        nonzero |= np.logical_or.reduce(a != 0.0, axis=0)
-    return int(np.count_nonzero(nonzero)) < rank
+def _short(arrays: Sequence[np.ndarray]) -> bool:
+    """Whether a block, or the stack of all, has fewer columns with a nonzero entry than
+    rows: then the stack's rank is below its row count and no factorization can prove it
+    full. On the polish's held dofs (Menagerie's aloha: a gripper's six rows on the five
+    arm joints left free) this caught every constrained and stacked QR that failed, and no
+    other, on run 0 of each of the four robots (the functional ``solve_ik``: 178 of 178
+    failures, all on aloha)."""
+    union = None
+    for a in arrays:
+        nonzero = np.logical_or.reduce(a != 0.0, axis=0)
+        if int(np.count_nonzero(nonzero)) < a.shape[0]:
+            return True
+        union = nonzero if union is None else union | nonzero
+    rows = sum(a.shape[0] for a in arrays)
+    return union is not None and int(np.count_nonzero(union)) < rows
 
 
 #: The memo key of :func:`constrained_optimum`'s path (:func:`blocks_optimum`).
