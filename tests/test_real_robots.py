@@ -39,6 +39,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import mink
 import mujoco
@@ -47,6 +48,7 @@ import pytest
 import scipy.optimize
 
 import diffik
+import diffik.solve.backends.hdaqp as hdaqp
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
 from tests.helpers.hqp_helpers import lexicographically_better
@@ -322,14 +324,27 @@ LEVEL_TIE = 1e-13
 
 
 @pytest.mark.parametrize("name", ROBOTS)
-def test_the_kept_solver_is_the_reference_cascades_with_limits(name: str) -> None:
+def test_the_kept_solver_is_the_reference_cascades_with_limits(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """hdaqp through a kept ``IKSolver`` (its guesses and warm DAQP models, the way a loop
     uses it) over the closed loops of :func:`goals`: at every step where quadprog's and
     pyqpmad's cascades agree (REF_AGREE), their step (EXACT_TOL) or a better one. Found by
     this check on the robot benchmark's runs, before the fixes: unitree_h1's posture
     7.6e-10 above its optimum (the step 5.9e-8 off) where DAQP had it as its objective,
     aloha's steps 3.0e-9 and 3.8e-10 off where DAQP's answer beat the polish by a tie or by
-    an excess over a limit (tests/solve/test_hdaqp_exact.py keeps those steps)."""
+    an excess over a limit (tests/solve/test_hdaqp_exact.py keeps those steps). On aloha
+    the steps where a limit held a gripper are solved arm by arm
+    (:mod:`diffik.solve.backends.separable`; measured: 51 of 52 tried), on the others never."""
+    grouped: list[bool] = []
+    separable = hdaqp._separable
+
+    def counted(*args: Any) -> np.ndarray | None:
+        out = separable(*args)
+        grouped.append(out is not None)
+        return out
+
+    monkeypatch.setattr(hdaqp, "_separable", counted)
     model, stack = robot(name)
     ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits, fallback=False)
     compared, worst = 0, 0.0
@@ -356,6 +371,9 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(name: str) -> Non
             configuration.integrate_inplace(result.v, DT)
     print(f"\n{name}: {compared} of {GOALS * STEPS} steps compared, worst gap {worst:.3g}")
     assert compared >= GOALS * STEPS // 4  # measured: 33 (unitree_g1) to 120 (aloha)
+    assert sum(grouped) >= (40 if name == "aloha" else 0)
+    if name != "aloha":
+        assert not any(grouped)
 
 
 #: Hand goals this far from the stand pose [m]: beyond reach, so the hands pull on the

@@ -33,6 +33,14 @@ Measured in one process (``solve_hdaqp`` alone, 240-step loops toward random han
 goals): unitree_g1 220 against 448 us, unitree_h1 331 against 422 us; level-1 drift 1e-17.
 ``reduce=False`` solves the whole hierarchy at once.
 
+**A hierarchy that falls apart into joint groups** (a dual arm: each gripper's rows on its
+own arm's joints, the posture one joint a row, the box the only hard rows) is solved group
+by group where the reduction fails (:mod:`.separable`): each arm's box-constrained least
+squares, exact and certified, one 6-variable DAQP call where the joints held change, no
+polish. A kept hierarchy whose last step held a joint goes there first (the reduction's
+attempts would fail). Menagerie's aloha, ``IKSolver`` against mink's weighted step: 2.04
+before, 1.14 after; the functional ``solve_ik`` 3.37 before, 2.74 after.
+
 **Exit flag 3.** DAQP 0.11's hierarchical mode returns ``DAQP_EXIT_CONSTRAINED_POINT``
 when a level's inner solve fails (it then returns the point of the levels before it).
 Two causes were found, both fixed here:
@@ -138,6 +146,8 @@ from .closed_form import blocks_optimum
 from .elimination import (
     ACTIVE_TOL,
     MET_TOL,
+    equality_prefix,
+    guess,
     leading_optimum,
     next_guess,
     remember,
@@ -145,6 +155,7 @@ from .elimination import (
 )
 from .hdaqp_layout import Layout, fill
 from .hdaqp_reduce import GUESS, last_level_qp, one_direction_step, reduced
+from .separable import separable_step
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
@@ -268,9 +279,21 @@ def solve_hdaqp(
             "use the cascade (any qpsolvers name) or closed-form for damping > 0"
         )
     if reduce and exact:
-        dq_red = _solve_reduced(hierarchy, settings, reuse)
-        if dq_red is not None:
-            return dq_red
+        # A hierarchy that falls apart into joint groups (a dual arm) is solved group by
+        # group where a limit held the last step; where none did, the closed form's step
+        # (the reduction's first try) is cheaper.
+        held = guess(hierarchy, equality_prefix(hierarchy), GUESS) < len(hierarchy.levels)
+        dq = _separable(hierarchy, settings) if held else None
+        if dq is None:
+            dq = _solve_reduced(hierarchy, settings, reuse)
+            if dq is not None:
+                return dq
+            if not held:
+                dq = _separable(hierarchy, settings)
+        if dq is not None:
+            if hierarchy.workspace is not None:
+                remember(hierarchy, next_guess(hierarchy, dq, 0), GUESS)
+            return dq
     dq = _solve_whole(hierarchy, settings, reuse, exact)
     if reduce and exact and hierarchy.workspace is not None:
         # The next step eliminates the levels met at this answer (the hard rows' excess
@@ -459,6 +482,26 @@ def _solve_qp(
     except (TypeError, ValueError, RuntimeError):
         return None
     return np.array(x, dtype=float)
+
+
+def _separable(hierarchy: Hierarchy, settings: dict[str, Any]) -> np.ndarray | None:
+    """:func:`~.separable.separable_step` with DAQP's box QP (:func:`_box_qp`)."""
+    plain = {k: v for k, v in settings.items() if k != "rho_soft"}
+    return separable_step(hierarchy, lambda *qp: _box_qp(qp, plain), POLISH_FEASIBLE_TOL)
+
+
+def _box_qp(qp: tuple[np.ndarray, ...], plain: dict[str, Any]) -> np.ndarray | None:
+    """DAQP's minimizer of ``1/2 y^T H y + f^T y`` on ``lo <= y <= hi`` (its simple
+    bounds; a plain QP, no soft level: ``plain``, the settings without ``rho_soft``), or
+    None when it does not succeed: the box QP of :func:`~.separable.separable_step`."""
+    hess, f, lo, hi = qp
+    try:
+        x, _, flag, _ = daqp.solve(
+            hess, f, np.zeros((0, f.size)), hi, lo, np.zeros(f.size, dtype=np.int32), **plain
+        )
+    except (TypeError, ValueError, RuntimeError):
+        return None
+    return np.array(x, dtype=float) if int(flag) in SUCCESS else None
 
 
 def _attempt(hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool) -> np.ndarray | None:

@@ -1,0 +1,357 @@
+r"""Hierarchies that fall apart into independent joint groups, solved group by group.
+
+A dual arm's grippers act on disjoint joints: the left gripper's rows have entries only in
+the left arm's columns, the right's only in the right's, and a posture's rows (one joint
+each) in one column each. When **every hard row is a box bound** (no general row couples
+two joints) and no level has inequality rows, the columns fall into *groups*: the
+connected components of "two columns share a row". Each level's squared residual is then
+a sum over the groups and the box a product of the groups' boxes, so the lexicographic
+optimum is the groups' optima side by side (each level's set of optima is the product of
+the groups' sets; the minimum-norm tie-break is a sum too).
+
+A group is **decided by its first level** when the first level with rows on it has full
+column rank there (a 6-dof arm under a 6-d gripper task, one joint under its posture
+row): that level's box-constrained least squares
+
+.. math::  \min_{lb \le y \le ub} |X y - r|^2, \qquad X = A_k[\text{rows}, \text{group}]
+
+has one optimum, and the levels after it cannot move it. It is solved exactly: with the
+joints held at their bounds where the group's last step held them (none: the plain least
+squares; :data:`HELD` keeps them in a kept hierarchy's workspace), the others by least
+squares on their columns (:func:`~diffik.hqp.linalg.level_step`, its rank proved or cut
+as the closed form cuts it), and the answer **certified** by the KKT conditions: every free
+joint inside its box, the gradient ``X^T (X y - r)`` on each held joint pointing out of
+it. A certified point is the unique optimum, to round-off, with no ``rho_soft`` bias and
+so no polish. Where it is not, the backend's box QP (hdaqp: DAQP's simple bounds) picks
+the bounds that hold, and a held joint whose gradient points into the box (to
+:data:`KKT_TOL`; DAQP holds a joint within its tolerance of a bound where the optimum may
+be just inside) is let go. A column no row touches keeps the minimum norm, ``0`` clipped
+to its box; a one-column group (a finger under its posture row) is its least squares
+clipped.
+
+:func:`separable_step` returns None (the backend's general path decides) when the
+hierarchy is one group, has general hard rows or inequality rows, an unbounded joint, a
+group whose first level leaves it freedom (a 7-dof arm under a 6-d task), or a group no
+certificate is found for. The groups depend only on where the rows are nonzero; a kept
+hierarchy keeps them per pattern in its workspace (:data:`GROUPS`).
+
+Measured on Menagerie's aloha (two 6-dof arms and their fingers, grippers at levels 1 and
+2, posture at 3, the velocity limit holding a gripper back on about half of the robot
+benchmark's steps): those steps took DAQP's whole hierarchy and its polish (about 340 us
+here); by groups, a quarter of that where the held joints are the last step's, and one
+6-variable DAQP call more where they change (66 of 180 steps of run 0). ``IKSolver`` on
+aloha against mink's weighted step, in one process: 2.04 before, 1.14 after
+(``diffik bench --scenario robot-aloha``, median over 5 runs). The step is nearer the
+reference cascades than before: within 1.8e-13 of quadprog's over 3 benchmark runs (every
+third step; before 3.9e-13).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+from ...hqp.box_limits import NO_BOUND
+from ...hqp.linalg import QR_MIN_RANK, RCOND, level_step
+from .elimination import ACTIVE_TOL
+
+if TYPE_CHECKING:
+    from ...hqp.problem import Hierarchy, Level
+
+__all__ = ["GROUPS", "HELD", "KKT_TOL", "BoxQP", "Held", "Plan", "plan", "separable_step"]
+
+#: ``box_qp(H, f, lb, ub)``: the minimizer of ``1/2 y^T H y + f^T y`` on ``lb <= y <= ub``
+#: (``H`` positive definite), or None when the solver does not succeed.
+BoxQP = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
+
+#: The workspace key of the groups by row pattern (:func:`plan`).
+GROUPS = "separable_groups"
+
+#: A held joint's gradient ``X^T (X y - r)`` may point into the box by at most this,
+#: relative to ``|X|_F max(1, |r|_inf)`` (a few hundred times round-off of the gradient),
+#: else it is let go. At 1e-12 a joint held 1e-10 above its free optimum passed, the step
+#: 1.2e-10 off (tests/solve/test_separable.py, a group of condition 50).
+KKT_TOL = 1e-14
+
+
+class Plan(NamedTuple):
+    """How a hierarchy falls apart (:func:`plan`).
+
+    Attributes:
+        groups: the groups of several columns: ``(columns, k, block)``, ``k`` the level
+            that decides the group and ``block`` the ``(rows, columns)`` index arrays of
+            its rows there (``numpy.ix_``).
+        singles: the one-column groups, by deciding level: ``(columns, k, block, rows)``,
+            one block of all their rows of level ``k`` (each row on one of the columns).
+        untouched: the columns no row touches.
+    """
+
+    groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]
+    singles: list[tuple[np.ndarray, int, tuple[np.ndarray, ...], np.ndarray]]
+    untouched: np.ndarray
+
+
+def plan(hierarchy: Hierarchy) -> Plan | None:
+    """The column groups of ``hierarchy`` (module notes) with the level that decides each;
+    None when there is only one group or a group's first level has fewer rows than the
+    group has columns. Kept per row pattern in a kept hierarchy's workspace."""
+    patterns = [lv.A != 0.0 for lv in hierarchy.levels]
+    space = hierarchy.workspace
+    if space is None:
+        return _plan(patterns, hierarchy.nv)
+    key = (tuple(p.shape[0] for p in patterns), b"".join(p.tobytes() for p in patterns))
+    kept: dict[tuple[Any, ...], Plan | None] = space.setdefault(GROUPS, {})
+    if key not in kept:
+        kept[key] = _plan(patterns, hierarchy.nv)
+    return kept[key]
+
+
+def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
+    stacked = np.concatenate(patterns) if patterns else np.zeros((0, nv), dtype=bool)
+    # Which columns reach which (sharing a row, then the closure by squaring), each
+    # group labelled by its smallest column.
+    weights = stacked.astype(np.float64)
+    reach = (weights.T @ weights + np.eye(nv)) > 0.0
+    while True:
+        wider = (reach.astype(np.float64) @ reach) > 0.0
+        if np.array_equal(wider, reach):
+            break
+        reach = wider
+    labels = reach.argmax(1)
+    label_list = labels.tolist()
+    roots = sorted(set(label_list))
+    if len(roots) < 2:
+        return None
+    rows_label = np.where(stacked, labels, nv).min(1, initial=nv).tolist()
+    first: dict[int, tuple[int, list[int]]] = {}  # group root -> (deciding level, its rows)
+    start = 0
+    for k, pattern in enumerate(patterns):
+        for i in range(pattern.shape[0]):
+            root = rows_label[start + i]
+            if root < nv:
+                entry = first.setdefault(root, (k, []))
+                if entry[0] == k:
+                    entry[1].append(i)
+        start += pattern.shape[0]
+    groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]] = []
+    singles: dict[int, tuple[list[int], list[int]]] = {}
+    untouched: list[int] = []
+    for root in roots:
+        cols = [j for j, label in enumerate(label_list) if label == root]
+        if root not in first:
+            untouched.extend(cols)
+            continue
+        k, rows = first[root]
+        if len(rows) < len(cols):
+            return None  # the first level leaves this group freedom
+        if len(cols) == 1:
+            got = singles.setdefault(k, ([], []))
+            got[0].append(root)
+            got[1].extend(rows)
+        else:
+            at = np.array(cols, dtype=np.intp)
+            groups.append((at, k, np.ix_(np.array(rows, dtype=np.intp), at)))
+    single_blocks: list[tuple[np.ndarray, int, tuple[np.ndarray, ...], np.ndarray]] = []
+    for k, (cols_k, rows_k) in sorted(singles.items()):
+        c, r = np.array(cols_k, dtype=np.intp), np.array(rows_k, dtype=np.intp)
+        single_blocks.append((c, k, np.ix_(r, c), r))
+    return Plan(groups, single_blocks, np.array(untouched, dtype=np.intp))
+
+
+def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarray | None:
+    """The lexicographic optimum of a hierarchy that falls apart into groups each decided
+    by its first level (module notes), or None (the caller's general path).
+
+    Args:
+        hierarchy: the problem; only its box may bound it (no general hard row) and its
+            levels have equality rows only.
+        box_qp: the backend's solver of a group's box-constrained least squares where
+            the unconstrained one leaves the box (it only picks the bounds that hold).
+        tol: how far [rad] a free joint may be outside its box (the backend's own
+            feasibility tolerance).
+    """
+    box, general = hierarchy.box, hierarchy.general
+    if box is None or general is None or general.size:
+        return None
+    levels = hierarchy.levels
+    if not levels or any(lv.C.shape[0] for lv in levels):
+        return None
+    lb, ub = box
+    if not (float(np.maximum.reduce(ub)) < NO_BOUND and float(np.minimum.reduce(lb)) > -NO_BOUND):
+        return None  # an unbounded dof (a free base): never apart from the rest anyway
+    found = plan(hierarchy)
+    if found is None:
+        return None
+    dq = np.empty(hierarchy.nv)
+    for cols, k, block, rows in found.singles:  # one column each: x^T r / x^T x, clipped
+        lv = levels[k]
+        x = lv.A[block]
+        den = np.add.reduce(x * x, 0)
+        cut = RCOND * max(math.sqrt(float(np.maximum.reduce(den))), _norm(lv))
+        if not float(np.minimum.reduce(den)) > cut * cut:
+            return None
+        dq[cols] = np.minimum(np.maximum((lv.b[rows] @ x) / den, lb[cols]), ub[cols])
+    cols = found.untouched
+    if cols.size:  # no row: the minimum norm
+        dq[cols] = np.minimum(np.maximum(0.0, lb[cols]), ub[cols])
+    space = hierarchy.workspace
+    kept = space.get(HELD) if space is not None else None
+    if kept is None or kept[0] is not found:  # the joints held at the last step, by group
+        kept = (found, [Held.of([], [], g[0].size) for g in found.groups])
+        if space is not None:
+            space[HELD] = kept
+    starts = kept[1]
+    for j, (cols, k, block) in enumerate(found.groups):
+        lv = levels[k]
+        got = _decided(
+            lv.A[block], lv.b[block[0][:, 0]], lb[cols], ub[cols], _norm(lv), box_qp, tol, starts[j]
+        )
+        if got is None:
+            return None
+        dq[cols] = got[0]
+        starts[j] = got[1]
+    return dq
+
+
+class Held(NamedTuple):
+    """The joints of a group held at their upper and lower bounds and the free ones
+    (indices in the group), as lists and as index arrays (built once per set: a kept
+    hierarchy starts the next step from it)."""
+
+    up: list[int]
+    down: list[int]
+    free: list[int]
+    up_at: np.ndarray
+    down_at: np.ndarray
+    held_at: np.ndarray
+    free_at: np.ndarray
+
+    @classmethod
+    def of(cls, up: list[int], down: list[int], n: int) -> Held:
+        """The set with ``up`` and ``down`` held in a group of ``n`` joints."""
+        free = [i for i in range(n) if i not in up and i not in down]
+        at = [np.array(v, dtype=np.intp) for v in (up, down, up + down, free)]
+        return cls(up, down, free, *at)
+
+
+#: The workspace key of the joints each group held at the last step (:class:`Held`, with
+#: the plan they belong to): the next step starts from them.
+HELD = "separable_held"
+
+
+def _norm(lv: Level) -> float:
+    """``|A|_F`` of a level: the scale of its rank cut."""
+    return math.sqrt(float(np.vdot(lv.A, lv.A)))
+
+
+def _decided(
+    x: np.ndarray,
+    r: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    norm_a: float,
+    box_qp: BoxQP,
+    tol: float,
+    start: Held,
+) -> tuple[np.ndarray, Held] | None:
+    """``argmin |x y - r|`` on ``lo <= y <= hi`` for ``x`` of full column rank (cut as the
+    closed form cuts the level of norm ``norm_a``), certified, and the joints it holds;
+    None where ``x`` is not of full column rank, the box QP fails, or no answer is
+    certified.
+
+    First the joints held at the last step (``start``; none: the plain least squares),
+    certified (:func:`_certified`); where that fails the box QP picks the bounds that hold,
+    and a held joint whose gradient points into the box (DAQP holds a joint within its
+    tolerance of a bound, where the optimum may be just inside) is let go, up to
+    :data:`RELEASE_ROUNDS` times."""
+    los, his = lo.tolist(), hi.tolist()
+    scale = KKT_TOL * math.sqrt(float(np.vdot(x, x))) * max(1.0, float(np.abs(r).max()))
+    got = _certified(x, r, lo, hi, los, his, start, norm_a, scale, tol)
+    if isinstance(got, np.ndarray):
+        return got, start
+    z = box_qp(x.T @ x, -(r @ x), lo, hi)
+    if z is None:
+        return None
+    up, down = [], []
+    for i, v in enumerate(z.tolist()):
+        if v >= his[i] - ACTIVE_TOL:
+            up.append(i)
+        elif v <= los[i] + ACTIVE_TOL:
+            down.append(i)
+    n = x.shape[1]
+    for _ in range(RELEASE_ROUNDS):
+        sets = Held.of(up, down, n)
+        got = _certified(x, r, lo, hi, los, his, sets, norm_a, scale, tol)
+        if isinstance(got, np.ndarray):
+            return got, sets
+        if got is None:
+            return None
+        up = [i for i in up if i not in got]
+        down = [i for i in down if i not in got]
+    return None
+
+
+#: How many times :func:`_decided` lets go of held joints before it gives up (the
+#: backend's general path then decides).
+RELEASE_ROUNDS = 3
+
+
+def _certified(
+    x: np.ndarray,
+    r: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    los: list[float],
+    his: list[float],
+    sets: Held,
+    norm_a: float,
+    scale: float,
+    tol: float,
+) -> np.ndarray | list[int] | None:
+    """The optimum with the joints ``sets.up`` at their upper bounds and ``sets.down`` at
+    their lower ones, the others solved by least squares on their columns: returned when
+    it is certified (every free joint within ``tol`` of its box, the gradient ``x^T (x y -
+    r)`` on each held joint pointing out of the box to ``scale``); else the held joints
+    whose gradient points into it (to let go), or None (a free joint outside its box, or a
+    least squares without full column rank)."""
+    if not sets.held_at.size:
+        y = _least_squares(x, r, norm_a)
+        return y if y is not None and _inside(y.tolist(), los, his, tol) else None
+    y = np.empty(x.shape[1])
+    y[sets.up_at] = hi[sets.up_at]
+    y[sets.down_at] = lo[sets.down_at]
+    free = sets.free
+    if free:
+        held_at = sets.held_at
+        y_free = _least_squares(x[:, sets.free_at], r - x[:, held_at] @ y[held_at], norm_a)
+        if y_free is None or not _inside(
+            y_free.tolist(), [los[i] for i in free], [his[i] for i in free], tol
+        ):
+            return None
+        y[sets.free_at] = y_free
+    grad = ((x @ y - r) @ x).tolist()
+    # At an upper bound the gradient must not be positive (lowering the joint would gain),
+    # at a lower bound not negative; a pinned joint (lb = ub) may have either.
+    wrong = [i for i in sets.up if grad[i] > scale and his[i] - los[i] > 2.0 * ACTIVE_TOL]
+    wrong += [i for i in sets.down if grad[i] < -scale]
+    return wrong or y
+
+
+def _inside(y: list[float], lo: list[float], hi: list[float], tol: float) -> bool:
+    """Whether every ``y_i`` is within ``tol`` of ``[lo_i, hi_i]``."""
+    return all(lo_i - tol <= v <= hi_i + tol for v, lo_i, hi_i in zip(y, lo, hi, strict=True))
+
+
+def _least_squares(x: np.ndarray, r: np.ndarray, norm_a: float) -> np.ndarray | None:
+    """The least-squares solution of ``x y = r`` when ``x`` has full column rank above
+    the closed form's cut (:func:`~diffik.hqp.linalg.level_step`), else None. Below
+    :data:`~diffik.hqp.linalg.QR_MIN_RANK` columns straight through the SVD: an arm's
+    gripper rows are of condition 100 to 1000, where the normal equations' proof fails
+    (measured on Menagerie's aloha: every arm's least squares, 12 against 22 us)."""
+    y, null, _ = level_step(x, r, norm_a, qr=x.shape[1] >= QR_MIN_RANK)
+    if y is None or null is None or null.shape[1]:
+        return None
+    return y

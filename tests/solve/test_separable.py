@@ -1,0 +1,338 @@
+"""Hierarchies that fall apart into joint groups, solved group by group
+(diffik.solve.backends.separable, hdaqp's path for them).
+
+References independent of the path: quadprog's dual active set on each group's deciding
+level (its box-constrained least squares), quadprog's cascade of the whole hierarchy
+(which does not group), and hdaqp's whole-hierarchy solve (``reduce=False``). The random
+problems are dual arms: two groups of ``ARM`` joints, each under a gripper level of
+``ARM`` rows (a random Jacobian of condition at most ``COND``), then a posture on every
+joint, under a box that holds the grippers back on some problems and not on others.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+import quadprog
+
+import diffik
+import diffik.solve.backends.hdaqp as hdaqp
+from diffik.hqp.problem import Hierarchy, Level
+from diffik.hqp.results import level_residuals
+from diffik.solve.backends.separable import HELD, plan, separable_step
+from diffik.solve.registry import SOLVERS
+from tests.helpers.hqp_helpers import box_hierarchy, boxed
+
+TABLE = SOLVERS["hdaqp"].settings
+#: Joints per arm and fingers per arm of the random dual arms.
+ARM, FINGERS = 6, 2
+#: The step against quadprog's box-constrained least squares, per group [rad]: the groups'
+#: Jacobians are of condition at most COND, so both are good to about COND^2 times
+#: round-off of the step (quadprog solves the normal equations; measured 4e-16).
+COND = 50.0
+BOX_TOL = 1e-12
+#: Against quadprog's cascade: its own tolerance on these problems (measured 3e-15).
+QUADPROG_TOL = 1e-10
+
+
+def _jacobian(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A random (n, n) matrix of condition at most :data:`COND`."""
+    u, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    v, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    return (u * np.geomspace(1.0, 1.0 / COND, n)) @ v.T
+
+
+def dual_arm(
+    rng: np.random.Generator, width: float = 0.05, workspace: dict[str, Any] | None = None
+) -> Hierarchy:
+    """A random dual arm (module notes): joints ``[left arm, left fingers, right arm,
+    right fingers]``, each gripper's target the image of a joint motion of up to 0.3, the
+    box ``|dq| <= width`` (a tenth of the joints ten times wider)."""
+    side = ARM + FINGERS
+    nv = 2 * side
+    levels = []
+    for arm in (0, 1):
+        a = np.zeros((ARM, nv))
+        x = _jacobian(rng, ARM)
+        a[:, arm * side : arm * side + ARM] = x
+        levels.append((a, x @ rng.uniform(-0.3, 0.3, ARM)))  # the gripper's joint motion
+    levels.append((np.diag(rng.uniform(0.1, 1.0, nv)), rng.standard_normal(nv) * 0.1))
+    ub = np.full(nv, width) * np.where(rng.random(nv) < 0.1, 10.0, 1.0)
+    return box_hierarchy(levels, -ub, ub, workspace)
+
+
+def _box_ls(x: np.ndarray, r: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``argmin |x y - r|`` on ``lo <= y <= hi`` by quadprog's dual active set (scipy's
+    BVLS stopped 2e-4 above the optimum on one of these problems, tol 1e-15)."""
+    n = lo.size
+    eye = np.eye(n)
+    return np.asarray(
+        quadprog.solve_qp(x.T @ x, x.T @ r, np.hstack([eye, -eye]), np.concatenate([lo, -hi]))[0]
+    )
+
+
+#: hdaqp's box QP (DAQP), kept before any test replaces it.
+_BOX_QP = hdaqp._box_qp
+
+
+def _daqp_box_qp(*qp: np.ndarray) -> np.ndarray | None:
+    return _BOX_QP(qp, {k: v for k, v in TABLE.items() if k != "rho_soft"})
+
+
+def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None:
+    """60 random dual arms, half under a narrow box (0.05) and half under a wide one
+    (0.5): the path takes every one (4 fingers and 2 arms as groups), each arm's answer is
+    quadprog's of its gripper level in its box (BOX_TOL; measured 4e-14) and the whole
+    step quadprog's cascade's (QUADPROG_TOL; measured 1.3e-14), as hdaqp's. Both
+    kinds of arm are met: held by a bound, and free inside the box."""
+    rng = np.random.default_rng(11)
+    held = free = 0
+    for i in range(60):
+        h = dual_arm(rng, width=0.05 if i % 2 else 0.5)
+        found = plan(h)
+        assert found is not None
+        assert [g[0].tolist() for g in found.groups] == [list(range(6)), list(range(8, 14))]
+        assert sorted(found.singles[0][0].tolist()) == [6, 7, 14, 15]
+        dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        assert dq is not None
+        lb, ub = h.box  # type: ignore[misc]
+        for arm, cols in enumerate((slice(0, 6), slice(8, 14))):
+            lv = h.levels[arm]
+            ref = _box_ls(lv.A[:, cols], lv.b, lb[cols], ub[cols])
+            assert np.max(np.abs(dq[cols] - ref)) <= BOX_TOL
+            if np.any(np.abs(np.abs(dq[cols]) - ub[cols]) <= 1e-15):
+                held += 1
+            else:
+                free += 1
+        quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+        assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
+        ours = diffik.solve_hierarchy(h, "hdaqp", fallback=False).dq  # or the closed form's
+        assert np.max(np.abs(ours - quad)) <= QUADPROG_TOL
+    assert held >= 20 and free >= 20  # of 120 arms (measured: 60 and 60)
+
+
+def test_the_groups_are_nearer_quadprog_than_the_whole_daqp_solve() -> None:
+    """hdaqp's whole solve (``reduce=False``: DAQP and its polish, no grouping) is within
+    its tabled tolerance of quadprog's cascade on the same problems; the grouped step is
+    within QUADPROG_TOL (measured: both 1.8e-15)."""
+    rng = np.random.default_rng(12)
+    tolerance = SOLVERS["hdaqp"].tolerance
+    for _ in range(20):
+        h = dual_arm(rng)
+        quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+        grouped = hdaqp.solve_hdaqp(h, **TABLE)
+        whole = hdaqp.solve_hdaqp(h, reduce=False, **TABLE)
+        assert np.max(np.abs(grouped - quad)) <= QUADPROG_TOL
+        assert np.max(np.abs(whole - quad)) <= tolerance
+
+
+def test_a_kept_hierarchy_starts_from_the_joints_held_last_time(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The second solve of the same problem through a kept workspace holds the joints of
+    the first without a box QP, and answers the same bit for bit; a one-off hierarchy
+    calls the QP each time."""
+    calls = []
+    box_qp = hdaqp._box_qp
+
+    def counted(*args: Any) -> np.ndarray | None:
+        calls.append(1)
+        return box_qp(*args)
+
+    monkeypatch.setattr(hdaqp, "_box_qp", counted)
+    rng = np.random.default_rng(13)
+    space: dict[str, Any] = {}
+    h = dual_arm(rng, width=0.02, workspace=space)
+    first = hdaqp.solve_hdaqp(h, **TABLE)
+    assert len(calls) >= 1 and HELD in space
+    before = len(calls)
+    again = hdaqp.solve_hdaqp(h, **TABLE)
+    assert len(calls) == before
+    assert np.array_equal(first, again)
+    one_off = dual_arm(np.random.default_rng(13), width=0.02)
+    hdaqp.solve_hdaqp(one_off, **TABLE)
+    assert len(calls) > before
+
+
+def _wrong_box_qp(kind: str) -> Any:
+    """A box QP that holds the wrong joints: every joint at its lower bound (``"low"``),
+    or DAQP's answer with the free joint nearest a bound held there too (``"extra"``, as
+    DAQP may hold a joint within its tolerance of a bound)."""
+
+    def solve(hess: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        if kind == "low":
+            return lo.copy()
+        z = _daqp_box_qp(hess, f, lo, hi)
+        assert z is not None
+        gap = np.minimum(hi - z, z - lo)
+        free = gap > 1e-9
+        if free.any():
+            i = int(np.flatnonzero(free)[np.argmin(gap[free])])
+            z[i] = hi[i] if hi[i] - z[i] < z[i] - lo[i] else lo[i]
+        return z
+
+    return solve
+
+
+@pytest.mark.parametrize(("kind", "least"), [("low", 0), ("extra", 10)])
+def test_a_wrong_box_qp_answer_is_never_returned(
+    monkeypatch: pytest.MonkeyPatch, kind: str, least: int
+) -> None:
+    """The certificate: with a box QP that holds the wrong joints, hdaqp's step is still
+    quadprog's cascade's: the grouped step corrected (the joints let go of: to
+    QUADPROG_TOL) or refused, and then the general path's (to hdaqp's tabled tolerance). A
+    joint held too many is let go on most problems (``least`` of 40 grouped steps;
+    measured: extra 17, low 0)."""
+    grouped = []
+    step = hdaqp.separable_step
+
+    def counted(*args: Any) -> np.ndarray | None:
+        out = step(*args)
+        grouped.append(out is not None)
+        return out
+
+    monkeypatch.setattr(hdaqp, "separable_step", counted)
+    monkeypatch.setattr(hdaqp, "_box_qp", lambda qp, plain: _wrong_box_qp(kind)(*qp))
+    rng = np.random.default_rng(14)
+    for _ in range(40):
+        h = dual_arm(rng)
+        ours = diffik.solve_hierarchy(h, "hdaqp", fallback=False).dq
+        quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+        tol = QUADPROG_TOL if grouped[-1] else SOLVERS["hdaqp"].tolerance
+        assert np.max(np.abs(ours - quad)) <= tol
+    assert sum(grouped) >= least
+
+
+def test_a_joint_held_within_the_qps_tolerance_but_free_at_the_optimum_is_let_go() -> None:
+    """An arm whose optimum holds joint 0 at its upper bound and leaves joint 1 free 1e-10
+    below its own (built from the KKT conditions: the residual's gradient zero on the free
+    joints, pointing out of the box on joint 0): a box QP that holds joint 1 too (as DAQP
+    may, within its ACTIVE_TOL) is corrected, joint 1 let go, and the step is that optimum
+    (and BVLS's)."""
+    n = ARM
+    x = _jacobian(np.random.default_rng(15), n)
+    hi = np.full(n, 0.05)
+    lo = -hi
+    best = np.full(n, 0.01)
+    best[0], best[1] = hi[0], hi[1] - 1e-10
+    grad = np.zeros(n)
+    grad[0] = -0.3  # x^T (x y - r) at the optimum: pulls joint 0 beyond its bound
+    r = x @ best - np.linalg.solve(x.T, grad)
+    ref = _box_ls(x, r, lo, hi)
+    assert np.max(np.abs(ref - best)) <= BOX_TOL  # the optimum is the one built
+    nv = 2 * n
+    a1 = np.zeros((n, nv))
+    a1[:, :n] = x
+    a2 = np.zeros((n, nv))
+    a2[:, n:] = _jacobian(np.random.default_rng(16), n)
+    h = box_hierarchy(
+        [(a1, r), (a2, np.zeros(n))], np.concatenate([lo, lo]), np.concatenate([hi, hi])
+    )
+    held_1 = []
+
+    def holds_joint_1(*qp: np.ndarray) -> np.ndarray | None:
+        z = _daqp_box_qp(*qp)
+        if z is not None and z.size == n and z[1] > qp[3][1] - 1e-9:
+            z[1] = qp[3][1]
+            held_1.append(1)
+        return z
+
+    dq = separable_step(h, holds_joint_1, hdaqp.POLISH_FEASIBLE_TOL)
+    assert held_1  # the QP's answer did hold joint 1
+    assert dq is not None
+    assert np.max(np.abs(dq[:n] - best)) <= BOX_TOL
+    assert dq[0] == hi[0] and dq[1] < hi[1] - 5e-11
+
+
+def _coupled(h: Hierarchy) -> Hierarchy:
+    """The dual arm with one row of level 2 reaching into the left arm."""
+    a = h.levels[1].A.copy()
+    a[0, 0] = 0.3
+    levels = [h.levels[0], Level(a, h.levels[1].b, h.levels[1].C, h.levels[1].d, ())]
+    return boxed(levels + h.levels[2:], *h.box)  # type: ignore[misc]
+
+
+def _short(h: Hierarchy) -> Hierarchy:
+    """The dual arm with a 3-row (position) task for the left gripper: the arm keeps
+    freedom after it."""
+    lv = h.levels[0]
+    levels = [Level(lv.A[:3], lv.b[:3], lv.C, lv.d, ()), *h.levels[1:]]
+    return boxed(levels, *h.box)  # type: ignore[misc]
+
+
+def _general(h: Hierarchy) -> Hierarchy:
+    """The dual arm with one general hard row (a collision pair between the arms)."""
+    row = np.zeros((1, h.nv))
+    row[0, 0], row[0, 8] = 1.0, -1.0
+    g = np.vstack([h.G, row])
+    out = boxed(h.levels, *h.box)  # type: ignore[misc]
+    out.G, out.h = g, np.concatenate([h.h, [0.01]])
+    out.general = np.array([g.shape[0] - 1])
+    return out
+
+
+def _soft_inequality(h: Hierarchy) -> Hierarchy:
+    """The dual arm with a soft inequality row on level 2."""
+    lv = h.levels[1]
+    c = np.zeros((1, h.nv))
+    c[0, 8] = 1.0
+    levels = [h.levels[0], Level(lv.A, lv.b, c, np.array([0.0]), ()), h.levels[2]]
+    return boxed(levels, *h.box)  # type: ignore[misc]
+
+
+def _unbounded(h: Hierarchy) -> Hierarchy:
+    """The dual arm with one finger unbounded (a free joint)."""
+    lb, ub = (v.copy() for v in h.box)  # type: ignore[union-attr]
+    lb[6], ub[6] = -1e30, 1e30
+    return boxed(h.levels, lb, ub)
+
+
+@pytest.mark.parametrize("change", [_coupled, _short, _general, _soft_inequality, _unbounded])
+def test_what_does_not_fall_apart_goes_the_general_way(change: Any) -> None:
+    """Coupled groups, a group its first level leaves free, a general hard row, a soft
+    inequality row, an unbounded joint: no grouped step (None), and hdaqp's answer is
+    still quadprog's cascade's, to hdaqp's tabled tolerance (its general path: measured
+    up to 6.6e-8 on these; the soft inequality row: see the next test)."""
+    rng = np.random.default_rng(17)
+    for _ in range(5):
+        h = change(dual_arm(rng))
+        assert separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL) is None
+        if change is _soft_inequality:
+            continue
+        ours = diffik.solve_hierarchy(h, "hdaqp", fallback=False).dq
+        quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+        assert np.max(np.abs(ours - quad)) <= SOLVERS["hdaqp"].tolerance
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known defect of hdaqp's general path (found by this file, not the grouped "
+    "path): a soft inequality row on level 2 under an active box, level 2 left 8.8e-7 "
+    "above its optimum (0.239046370 against the cascades' 0.239045486) for a better level 3",
+)
+def test_a_soft_inequality_row_under_the_box_keeps_its_priority() -> None:
+    """The dual arm with a soft inequality row on level 2 (joint 8 <= 0): hdaqp's level
+    residuals are quadprog's, pyqpmad's and daqp's cascades' (which agree to 1e-12) to
+    1e-9, level by level."""
+    rng = np.random.default_rng(17)
+    for _ in range(5):
+        h = _soft_inequality(dual_arm(rng))
+        ours = level_residuals(h, diffik.solve_hierarchy(h, "hdaqp", fallback=False).dq)
+        for solver in ("quadprog", "pyqpmad", "daqp"):
+            ref = level_residuals(h, diffik.solve_hierarchy(h, solver, fallback=False).dq)
+            assert np.max(np.abs(np.subtract(ours, ref))) <= 1e-9, (solver, ours, ref)
+
+
+def test_a_joint_no_row_touches_keeps_the_minimum_norm() -> None:
+    """A joint no level's rows reach is ``0`` clipped to its box (a box that excludes
+    ``0``, as range recovery pins one: its nearer bound)."""
+    rng = np.random.default_rng(18)
+    h = dual_arm(rng)
+    levels = [h.levels[0], h.levels[1]]  # no posture: the fingers untouched
+    lb, ub = (v.copy() for v in h.box)  # type: ignore[union-attr]
+    lb[7], ub[7] = 0.01, 0.02
+    dq = separable_step(boxed(levels, lb, ub), _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+    assert dq is not None
+    assert dq[6] == 0.0 and dq[7] == 0.01 and dq[14] == 0.0 and dq[15] == 0.0
