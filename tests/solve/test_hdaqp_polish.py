@@ -6,7 +6,10 @@ rows and each level's inequality rows within ``ACTIVE_TOL``, the violated ones t
 held dofs as a first level of unit rows instead of eliminated columns, the recursion by the
 SVD projector (:func:`diffik.hqp.projector.task_priority`), the primal active-set steps
 (the first row that blocks joins), then the lexicographic comparison with DAQP's point.
-The polish must give the same answer to 1e-12, and None exactly where the reference does.
+The polish must give the same answer to 1e-12, and None exactly where the reference does;
+on the random hierarchies it may instead let a held row go that a level not met gains by
+(the reference never does), and then its step must be lexicographically better than the
+reference's and no worse than pyqpmad's cascade's.
 
 Start points: DAQP's own answers (``exact=False``, the table's settings, and DAQP's
 ``rho_soft`` 1e-6, whose bias the polish removes) on random hierarchies with a box,
@@ -22,11 +25,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+import diffik
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.solve.registry import SOLVERS
-from tests.helpers.hqp_helpers import box_hierarchy, boxed
+from tests.helpers.hqp_helpers import box_hierarchy, boxed, lexicographically_better
 from tests.solve.test_hdaqp_exact import _load
 
 TABLE = SOLVERS["hdaqp"].settings
@@ -124,14 +128,32 @@ def _reference(h: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
     return p
 
 
-def _check(h: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
-    """The polish and the reference agree: both None, or the same step to SAME."""
+def _check(h: Hierarchy, dq: np.ndarray, released: list[int] | None = None) -> np.ndarray | None:
+    """The polish and the reference agree: both None, or the same step to SAME. With
+    ``released`` (a list, counting them): or the polish let a held row go (the reference
+    never does) and its step is lexicographically better than the reference's (or DAQP's
+    where the reference gives None) and no worse than pyqpmad's cascade's."""
     ours, ref = hdaqp.polish(h, dq), _reference(h, dq)
+    scale = max(1.0, float(np.abs(dq).max()))
+    if released is not None and ours is not None:
+        base = dq if ref is None else ref
+        if ref is None or float(np.abs(ours - ref).max()) > SAME * scale:
+            assert lexicographically_better(h, ours, base, LEVEL_TIE, hdaqp.POLISH_FEASIBLE_TOL)
+            cascade = diffik.solve_hierarchy(h, "pyqpmad", fallback=False).dq
+            assert not lexicographically_better(h, cascade, ours, CASCADE_TIE, CASCADE_EXCESS)
+            released.append(1)
+            return ours
     assert (ours is None) == (ref is None), (ours, ref)
     if ours is not None and ref is not None:
-        scale = max(1.0, float(np.abs(ref).max()))
-        assert float(np.abs(ours - ref).max()) <= SAME * scale
+        assert float(np.abs(ours - ref).max()) <= SAME * max(1.0, float(np.abs(ref).max()))
     return ours
+
+
+#: Residual norms closer than this are equal when the polish is compared with the
+#: reference; with pyqpmad's cascade, closer than its tolerance on these (its level 1 is
+#: met to 1e-9 where the polish meets it exactly), and its excess over the hard rows
+#: (measured 6e-16) allowed to that.
+LEVEL_TIE, CASCADE_TIE, CASCADE_EXCESS = 1e-12, 1e-8, 1e-9
 
 
 def _random(seed: int, box: bool, general: int, ineq: int) -> Hierarchy:
@@ -184,23 +206,26 @@ CASES = [(box, general, ineq) for box in (True, False) for general in (0, 3) for
 @pytest.mark.parametrize(("box", "general", "ineq"), CASES)
 def test_polish_is_its_contract_on_random_hierarchies(box: bool, general: int, ineq: int) -> None:
     """From DAQP's answers (the table's rho_soft and DAQP's 1e-6) on 12 random hierarchies
-    per shape: the same step or the same None as the reference; and the polish is used (a
+    per shape: the same step or the same None as the reference, or a better one after a
+    release (:func:`_check`); and the polish is used (a
     step returned) on most of them, with hard rows active and level 2's inequality rows
     active or violated (so held as equalities)."""
     if not box and not general:
         general = 1  # no hard row at all: nothing can be active
     returned, active, held_ineq = 0, 0, 0
+    released: list[int] = []
     for seed in range(12):
         h = _random(100 * seed + 10 * general + ineq + box, box, general, ineq)
         for rho in (TABLE["rho_soft"], 1e-6):
             dq = _daqp(h, rho_soft=rho)
-            out = _check(h, dq)
+            out = _check(h, dq, released)
             returned += out is not None
             active += bool(np.any(_active(h.G @ dq, h.h)))
             held_ineq += bool(np.any(_active(h.levels[1].C @ dq, h.levels[1].d)))
     assert returned >= 18  # of 24
     assert active >= 6
     assert held_ineq >= (12 if ineq else 0)  # level 2's inequality rows held (16 to 22)
+    assert len(released) <= 4  # measured: 2 (a box, level 2's inequality rows), else 0
 
 
 @pytest.mark.parametrize("name", ["h1_bench_leak.npz", "g1_bench_flag3.npz"])

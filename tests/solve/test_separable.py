@@ -23,7 +23,7 @@ from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
 from diffik.solve.backends.separable import HELD, plan, separable_step
 from diffik.solve.registry import SOLVERS
-from tests.helpers.hqp_helpers import box_hierarchy, boxed
+from tests.helpers.hqp_helpers import box_hierarchy, boxed, lexicographically_better
 
 TABLE = SOLVERS["hdaqp"].settings
 #: Joints per arm and fingers per arm of the random dual arms.
@@ -294,7 +294,7 @@ def test_what_does_not_fall_apart_goes_the_general_way(change: Any) -> None:
     """Coupled groups, a group its first level leaves free, a general hard row, a soft
     inequality row, an unbounded joint: no grouped step (None), and hdaqp's answer is
     still quadprog's cascade's, to hdaqp's tabled tolerance (its general path: measured
-    up to 6.6e-8 on these; the soft inequality row: see the next test)."""
+    up to 6.6e-8 on these; the soft inequality row: the next test)."""
     rng = np.random.default_rng(17)
     for _ in range(5):
         h = change(dual_arm(rng))
@@ -306,23 +306,25 @@ def test_what_does_not_fall_apart_goes_the_general_way(change: Any) -> None:
         assert np.max(np.abs(ours - quad)) <= SOLVERS["hdaqp"].tolerance
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known defect of hdaqp's general path (found by this file, not the grouped "
-    "path): a soft inequality row on level 2 under an active box, level 2 left 8.8e-7 "
-    "above its optimum (0.239046370 against the cascades' 0.239045486) for a better level 3",
-)
 def test_a_soft_inequality_row_under_the_box_keeps_its_priority() -> None:
-    """The dual arm with a soft inequality row on level 2 (joint 8 <= 0): hdaqp's level
-    residuals are quadprog's, pyqpmad's and daqp's cascades' (which agree to 1e-12) to
-    1e-9, level by level."""
+    """The dual arm with a soft inequality row on level 2 (joint 8 <= 0), which the
+    grouping leaves to the general path: hdaqp's step is quadprog's, pyqpmad's and daqp's
+    cascades' level by level (to 1e-9) or lexicographically better within the hard rows.
+    Found by this file: the polish let go only of rows the first level not met gains by;
+    here level 1 (the left gripper, held back by its own arm's bounds) is indifferent to
+    joint 8, which DAQP held at its bound, and level 2 was left 8.8e-7 above its optimum
+    (0.239046370 against the cascades' 0.239045486). Where the cascades are worse, by
+    6.7e-9 on level 3, their regularization of level 2's free directions is why."""
     rng = np.random.default_rng(17)
     for _ in range(5):
         h = _soft_inequality(dual_arm(rng))
-        ours = level_residuals(h, diffik.solve_hierarchy(h, "hdaqp", fallback=False).dq)
+        dq = diffik.solve_hierarchy(h, "hdaqp", fallback=False).dq
+        ours = level_residuals(h, dq)
         for solver in ("quadprog", "pyqpmad", "daqp"):
-            ref = level_residuals(h, diffik.solve_hierarchy(h, solver, fallback=False).dq)
-            assert np.max(np.abs(np.subtract(ours, ref))) <= 1e-9, (solver, ours, ref)
+            ref_dq = diffik.solve_hierarchy(h, solver, fallback=False).dq
+            ref = level_residuals(h, ref_dq)
+            if np.max(np.abs(np.subtract(ours, ref))) > 1e-9:
+                assert lexicographically_better(h, dq, ref_dq, 1e-13, 1e-11), (solver, ours, ref)
 
 
 def test_a_joint_no_row_touches_keeps_the_minimum_norm() -> None:

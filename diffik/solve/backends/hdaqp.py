@@ -948,36 +948,67 @@ def _release(
     done: set[tuple[str, int]],
 ) -> tuple[str, int] | None:
     """The held row to let go at the polished point ``p``, or None: the one whose multiplier
-    at the first level not met at ``p`` has the wrongest sign (below ``-RELEASE_TOL`` of
-    that level's gradient), not let go before (``done``).
+    at a level not met at ``p`` has the wrongest sign (below ``-RELEASE_TOL`` of that
+    level's gradient), not let go before (``done``).
 
-    That level ``k`` minimizes ``|A_k x - b_k|^2`` among the optima of the levels above
-    (met: ``A_j x = b_j``, equalities) within the held rows, so at ``p``: ``A_k^T r_k +
-    A_<k^T mu + N lambda = 0``, ``N`` the held rows' outward normals: ``+-e_i`` for the
-    box ``(held, at_lb, at_ub)``, the general
-    rows ``general = (G, on)``. ``mu`` and the general rows' ``lambda`` come from the free
-    dofs' components (least squares; None where they are not well determined), the box's
-    from the held dofs'. A negative ``lambda``: level ``k`` gains by leaving that row along
-    a direction that keeps the levels above met. Only the first level not met is looked
-    at: testing every lower one too (their levels above as equalities ``A_j x = A_j p``)
-    found nothing more on unitree_h1's and unitree_g1's loops toward hand goals 0.8 m away
-    and cost 12 to 17 % of aloha's and the iiwa's polished steps (the first level alone: 4
-    to 8 %). A level with inequality rows is not looked at."""
+    A level ``k`` minimizes ``|A_k x - b_k|^2`` (with its violated inequality rows,
+    ``|C_V x - d_V|^2``) among the optima of the levels above within the held rows: those
+    keep their images, ``A_j x = A_j p`` (each level's objective is strictly convex in its
+    image, so all of its optima share it), so at ``p``: ``g_k + A_<k^T mu + N lambda = 0``,
+    ``g_k`` the level's gradient and ``N`` the held rows' outward normals: ``+-e_i`` for
+    the box ``(held, at_lb, at_ub)``, the general rows ``general = (G, on)``. A negative
+    ``lambda``: level ``k`` gains by leaving that row along a direction that keeps the
+    levels above as they are.
+
+    The first level not met is tested in full (:func:`_wrong_sign`: ``mu`` and the general
+    rows' ``lambda`` from the free dofs' components by least squares, the box's from the
+    held dofs'). Testing every lower one so too found nothing more on unitree_h1's and
+    unitree_g1's loops toward hand goals 0.8 m away and cost 12 to 17 % of aloha's and the
+    iiwa's polished steps; a lower level is tested only on the held dofs no level above
+    touches, where ``lambda`` is its own gradient (:func:`_untouched_wrong_sign`, a few
+    microseconds). That one is needed where the levels act on different joints: a dual arm
+    whose first gripper is held back by its own arm's bounds is indifferent to a joint of
+    the other arm that DAQP's bias held for the second gripper
+    (``tests/solve/test_separable.py``: level 2 left 8.8e-7 above its optimum). A level
+    with an inequality row at its bound (within :data:`ACTIVE_TOL`: a constraint of its
+    own there) ends the search."""
     on_g = None if general is None or not general[1].any() else general[1]
     if box is None and on_g is None:
         return None  # nothing held
     rows_g = None if on_g is None else on_g.nonzero()[0]
     g_rows = None if rows_g is None or general is None else general[0].take(rows_g, axis=0)
     above: list[np.ndarray] = []
+    first = True
     for lv in hierarchy.levels:
-        if lv.C.shape[0]:
-            return None
         r = lv.A @ p
         r -= lv.b
-        if float(r @ r) > MET_TOL * MET_TOL * max(1.0, float(lv.b @ lv.b)):
-            return _wrong_sign(lv.A.T @ r, above, g_rows, rows_g, box, done)
-        above.append(lv.A)
-    return None  # every level met: nothing to gain
+        value = float(r @ r)
+        scale = float(lv.b @ lv.b)
+        rows = [lv.A]
+        grad = None
+        if lv.C.shape[0]:
+            v = lv.C @ p - lv.d
+            if bool((np.abs(v) <= ACTIVE_TOL * np.maximum(1.0, np.abs(lv.d))).any()):
+                return None
+            out = v > 0.0
+            if out.any():
+                c_out, v_out = lv.C[out], v[out]
+                value += float(v_out @ v_out)
+                scale += float(lv.d[out] @ lv.d[out])
+                grad = lv.A.T @ r + c_out.T @ v_out
+                rows.append(c_out)
+        if value > MET_TOL * MET_TOL * max(1.0, scale):
+            if grad is None:
+                grad = lv.A.T @ r
+            if first:
+                pick = _wrong_sign(grad, above, g_rows, rows_g, box, done)
+                first = False
+            else:
+                pick = _untouched_wrong_sign(grad, above, g_rows, box, done)
+            if pick is not None:
+                return pick
+        above.extend(rows)
+    return None  # no level gains by letting a row go
 
 
 def _wrong_sign(
@@ -1033,6 +1064,35 @@ def _wrong_sign(
         for j in np.flatnonzero(lam_b < best).tolist():  # usually none
             if float(lam_b[j]) < best and ("b", j) not in done:
                 best, pick = float(lam_b[j]), ("b", j)
+    return pick
+
+
+def _untouched_wrong_sign(
+    grad: np.ndarray,
+    above: list[np.ndarray],
+    g_rows: np.ndarray | None,
+    box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    done: set[tuple[str, int]],
+) -> tuple[str, int] | None:
+    """:func:`_release`'s test of a level below the first not met: the held dofs whose
+    columns no level above and no held general row touches, whose multiplier is then the
+    level's own gradient there (``mu`` cannot reach them), the wrongest below
+    ``-RELEASE_TOL`` of the gradient (the same rule as :func:`_wrong_sign`'s)."""
+    if box is None:
+        return None
+    top = float(np.abs(grad).max())
+    if not top > 0.0:
+        return None
+    held, at_lb, at_ub = box
+    normals = above if g_rows is None else [*above, g_rows]
+    free_of_above = held & ~(at_lb & at_ub)
+    if normals:
+        free_of_above &= ~np.logical_or.reduce(np.concatenate(normals) != 0.0, axis=0)
+    lam_b = np.where(at_lb, grad, -grad)
+    best, pick = -RELEASE_TOL * top, None
+    for j in np.flatnonzero(free_of_above & (lam_b < best)).tolist():  # usually none
+        if float(lam_b[j]) < best and ("b", j) not in done:
+            best, pick = float(lam_b[j]), ("b", j)
     return pick
 
 
