@@ -39,7 +39,6 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
 import mink
 import mujoco
@@ -51,7 +50,7 @@ import diffik
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
-from tests.helpers.hqp_helpers import lexicographically_better
+from tests.helpers.hqp_helpers import count_answers, lexicographically_better
 
 DT = 0.01
 #: Goals per robot and steps per goal.
@@ -336,15 +335,7 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
     an excess over a limit (tests/solve/test_hdaqp_exact.py keeps those steps). On aloha
     the steps where a limit held a gripper are solved arm by arm
     (:mod:`diffik.solve.backends.separable`; measured: 51 of 52 tried), on the others never."""
-    grouped: list[bool] = []
-    separable = hdaqp._separable
-
-    def counted(*args: Any) -> np.ndarray | None:
-        out = separable(*args)
-        grouped.append(out is not None)
-        return out
-
-    monkeypatch.setattr(hdaqp, "_separable", counted)
+    grouped = count_answers(monkeypatch, hdaqp, "_separable")
     model, stack = robot(name)
     ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits, fallback=False)
     compared, worst = 0, 0.0

@@ -128,3 +128,18 @@ def lexicographically_better(
         if abs(a - b) > tie:
             return a < b
     return False
+
+
+def count_answers(monkeypatch: Any, module: Any, name: str) -> list[bool]:
+    """Record each call of ``module.name`` (through ``monkeypatch``, pytest's fixture):
+    True where it answered (not None)."""
+    calls: list[bool] = []
+    real = getattr(module, name)
+
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        out = real(*args, **kwargs)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr(module, name, counted)
+    return calls

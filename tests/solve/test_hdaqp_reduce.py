@@ -41,7 +41,7 @@ from diffik.solve.backends.elimination import far_outside, next_guess, solve_eli
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.backends.hdaqp_reduce import GUESS, reduced
 from diffik.solve.registry import SOLVERS
-from tests.helpers.hqp_helpers import box_hierarchy
+from tests.helpers.hqp_helpers import box_hierarchy, count_answers
 from tests.solve.test_hdaqp_exact import _load
 from tests.test_robust_limits import lexicographic_reference, planar3_box, seed_levels
 
@@ -362,16 +362,7 @@ def test_a_kept_solver_guesses_from_the_last_step(monkeypatch: pytest.MonkeyPatc
 
 def _count_one_direction(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
     """Record each call of hdaqp's one-direction step (True: it found the answer)."""
-    calls: list[bool] = []
-    real = hdaqp.one_direction_step
-
-    def counted(*args: Any) -> np.ndarray | None:
-        out = real(*args)
-        calls.append(out is not None)
-        return out
-
-    monkeypatch.setattr(hdaqp, "one_direction_step", counted)
-    return calls
+    return count_answers(monkeypatch, hdaqp, "one_direction_step")
 
 
 def _one_direction_problem(

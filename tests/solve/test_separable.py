@@ -23,7 +23,12 @@ from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
 from diffik.solve.backends.separable import HELD, plan, separable_step
 from diffik.solve.registry import SOLVERS
-from tests.helpers.hqp_helpers import box_hierarchy, boxed, lexicographically_better
+from tests.helpers.hqp_helpers import (
+    box_hierarchy,
+    boxed,
+    count_answers,
+    lexicographically_better,
+)
 
 TABLE = SOLVERS["hdaqp"].settings
 #: Joints per arm and fingers per arm of the random dual arms.
@@ -185,15 +190,7 @@ def test_a_wrong_box_qp_answer_is_never_returned(
     QUADPROG_TOL) or refused, and then the general path's (to hdaqp's tabled tolerance). A
     joint held too many is let go on most problems (``least`` of 40 grouped steps;
     measured: extra 17, low 0)."""
-    grouped = []
-    step = hdaqp.separable_step
-
-    def counted(*args: Any) -> np.ndarray | None:
-        out = step(*args)
-        grouped.append(out is not None)
-        return out
-
-    monkeypatch.setattr(hdaqp, "separable_step", counted)
+    grouped = count_answers(monkeypatch, hdaqp, "separable_step")
     monkeypatch.setattr(hdaqp, "_box_qp", lambda qp, plain: _wrong_box_qp(kind)(*qp))
     rng = np.random.default_rng(14)
     for _ in range(40):
