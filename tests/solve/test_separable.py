@@ -191,7 +191,7 @@ def test_a_wrong_box_qp_answer_is_never_returned(
     joint held too many is let go on most problems (``least`` of 40 grouped steps;
     measured: extra 17, low 0)."""
     grouped = count_answers(monkeypatch, hdaqp, "separable_step")
-    monkeypatch.setattr(hdaqp, "_box_qp", lambda qp, plain: _wrong_box_qp(kind)(*qp))
+    monkeypatch.setattr(hdaqp, "_box_qp", lambda qp, settings: _wrong_box_qp(kind)(*qp))
     rng = np.random.default_rng(14)
     for _ in range(40):
         h = dual_arm(rng)

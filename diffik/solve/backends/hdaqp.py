@@ -486,15 +486,15 @@ def _solve_qp(
 
 def _separable(hierarchy: Hierarchy, settings: dict[str, Any]) -> np.ndarray | None:
     """:func:`~.separable.separable_step` with DAQP's box QP (:func:`_box_qp`)."""
-    plain = {k: v for k, v in settings.items() if k != "rho_soft"}
-    return separable_step(hierarchy, lambda *qp: _box_qp(qp, plain), POLISH_FEASIBLE_TOL)
+    return separable_step(hierarchy, lambda *qp: _box_qp(qp, settings), POLISH_FEASIBLE_TOL)
 
 
-def _box_qp(qp: tuple[np.ndarray, ...], plain: dict[str, Any]) -> np.ndarray | None:
+def _box_qp(qp: tuple[np.ndarray, ...], settings: dict[str, Any]) -> np.ndarray | None:
     """DAQP's minimizer of ``1/2 y^T H y + f^T y`` on ``lo <= y <= hi`` (its simple
-    bounds; a plain QP, no soft level: ``plain``, the settings without ``rho_soft``), or
-    None when it does not succeed: the box QP of :func:`~.separable.separable_step`."""
+    bounds; a plain QP, no soft level: ``settings`` without ``rho_soft``), or None when it
+    does not succeed: the box QP of :func:`~.separable.separable_step`."""
     hess, f, lo, hi = qp
+    plain = {k: v for k, v in settings.items() if k != "rho_soft"}
     try:
         x, _, flag, _ = daqp.solve(
             hess, f, np.zeros((0, f.size)), hi, lo, np.zeros(f.size, dtype=np.int32), **plain
@@ -979,7 +979,11 @@ def _release(
     g_rows = None if rows_g is None or general is None else general[0].take(rows_g, axis=0)
     above: list[np.ndarray] = []
     first = True
+    untouched: np.ndarray | None = None  # after the first level not met: see the notes
     for lv in hierarchy.levels:
+        if untouched is not None:
+            if not untouched.any():
+                return None  # every held dof is reached by a level above: nothing to test
         r = lv.A @ p
         r -= lv.b
         value = float(r @ r)
@@ -1003,11 +1007,29 @@ def _release(
             if first:
                 pick = _wrong_sign(grad, above, g_rows, rows_g, box, done)
                 first = False
+                if pick is None:
+                    if box is None:
+                        return None
+                    # The held dofs no level so far and no held general row reaches (this
+                    # level's rows first: on a single arm they reach every joint).
+                    untouched = box[0] & ~np.logical_or.reduce(lv.A != 0.0, axis=0)
+                    if not untouched.any():
+                        return None
+                    untouched &= ~(box[1] & box[2])
+                    for block in (
+                        [*above, *rows[1:]] if g_rows is None else [*above, *rows[1:], g_rows]
+                    ):
+                        untouched &= ~np.logical_or.reduce(block != 0.0, axis=0)
+                    continue
             else:
-                pick = _untouched_wrong_sign(grad, above, g_rows, box, done)
+                assert untouched is not None and box is not None
+                pick = _untouched_wrong_sign(grad, untouched, box, done)
             if pick is not None:
                 return pick
         above.extend(rows)
+        if untouched is not None:
+            for block in rows:
+                untouched &= ~np.logical_or.reduce(block != 0.0, axis=0)
     return None  # no level gains by letting a row go
 
 
@@ -1069,28 +1091,20 @@ def _wrong_sign(
 
 def _untouched_wrong_sign(
     grad: np.ndarray,
-    above: list[np.ndarray],
-    g_rows: np.ndarray | None,
-    box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    untouched: np.ndarray,
+    box: tuple[np.ndarray, np.ndarray, np.ndarray],
     done: set[tuple[str, int]],
 ) -> tuple[str, int] | None:
-    """:func:`_release`'s test of a level below the first not met: the held dofs whose
-    columns no level above and no held general row touches, whose multiplier is then the
-    level's own gradient there (``mu`` cannot reach them), the wrongest below
+    """:func:`_release`'s test of a level below the first not met: on the held dofs
+    ``untouched`` that no level above and no held general row reaches, the multiplier is
+    the level's own gradient there (``mu`` cannot reach them); the wrongest below
     ``-RELEASE_TOL`` of the gradient (the same rule as :func:`_wrong_sign`'s)."""
-    if box is None:
-        return None
     top = float(np.abs(grad).max())
     if not top > 0.0:
         return None
-    held, at_lb, at_ub = box
-    normals = above if g_rows is None else [*above, g_rows]
-    free_of_above = held & ~(at_lb & at_ub)
-    if normals:
-        free_of_above &= ~np.logical_or.reduce(np.concatenate(normals) != 0.0, axis=0)
-    lam_b = np.where(at_lb, grad, -grad)
+    lam_b = np.where(box[1], grad, -grad)
     best, pick = -RELEASE_TOL * top, None
-    for j in np.flatnonzero(free_of_above & (lam_b < best)).tolist():  # usually none
+    for j in np.flatnonzero(untouched & (lam_b < best)).tolist():  # usually none
         if float(lam_b[j]) < best and ("b", j) not in done:
             best, pick = float(lam_b[j]), ("b", j)
     return pick

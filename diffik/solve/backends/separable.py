@@ -97,16 +97,51 @@ class Plan(NamedTuple):
 def plan(hierarchy: Hierarchy) -> Plan | None:
     """The column groups of ``hierarchy`` (module notes) with the level that decides each;
     None when there is only one group or a group's first level has fewer rows than the
-    group has columns. Kept per row pattern in a kept hierarchy's workspace."""
-    patterns = [lv.A != 0.0 for lv in hierarchy.levels]
+    group has columns. Kept per row pattern in a kept hierarchy's workspace, with a row
+    that reaches every column where one made the last answer None (an arm's orientation
+    row, a CoM row): while it still does, nothing else is read (one count, not the
+    pattern's key: on arm7 the grouping's test of every held step cost 15 % of hdaqp's
+    step)."""
+    levels = hierarchy.levels
     space = hierarchy.workspace
-    if space is None:
-        return _plan(patterns, hierarchy.nv)
+    kept: dict[Any, Any] | None = None
+    if space is not None:
+        kept = space.setdefault(GROUPS, {})
+        witness = kept.get(WHOLE_ROW)
+        if witness is not None:
+            k, i = witness
+            if (
+                k < len(levels)
+                and i < levels[k].A.shape[0]
+                and np.count_nonzero(levels[k].A[i]) == hierarchy.nv
+            ):
+                return None
+    patterns = [lv.A != 0.0 for lv in levels]
+    whole = _whole_row(patterns)  # one group at once, without the closure
+    if kept is None:
+        return None if whole is not None else _plan(patterns, hierarchy.nv)
+    kept[WHOLE_ROW] = whole
+    if whole is not None:
+        return None
     key = (tuple(p.shape[0] for p in patterns), b"".join(p.tobytes() for p in patterns))
-    kept: dict[tuple[Any, ...], Plan | None] = space.setdefault(GROUPS, {})
     if key not in kept:
         kept[key] = _plan(patterns, hierarchy.nv)
-    return kept[key]
+    found: Plan | None = kept[key]
+    return found
+
+
+#: The key (in :data:`GROUPS`' record) of the row that reached every column.
+WHOLE_ROW = "whole_row"
+
+
+def _whole_row(patterns: list[np.ndarray]) -> tuple[int, int] | None:
+    """``(level, row)`` of a row with no zero entry, or None."""
+    for k, pattern in enumerate(patterns):
+        if pattern.size:
+            full = np.flatnonzero(np.logical_and.reduce(pattern, axis=1))
+            if full.size:
+                return k, int(full[0])
+    return None
 
 
 def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
@@ -179,12 +214,12 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
     levels = hierarchy.levels
     if not levels or any(lv.C.shape[0] for lv in levels):
         return None
-    lb, ub = box
-    if not (float(np.maximum.reduce(ub)) < NO_BOUND and float(np.minimum.reduce(lb)) > -NO_BOUND):
-        return None  # an unbounded dof (a free base): never apart from the rest anyway
     found = plan(hierarchy)
     if found is None:
         return None
+    lb, ub = box
+    if not (float(np.maximum.reduce(ub)) < NO_BOUND and float(np.minimum.reduce(lb)) > -NO_BOUND):
+        return None  # an unbounded dof (a free base, which is seldom apart from the rest)
     dq = np.empty(hierarchy.nv)
     for cols, k, block, rows in found.singles:  # one column each: x^T r / x^T x, clipped
         lv = levels[k]
