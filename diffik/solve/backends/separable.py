@@ -211,15 +211,17 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
     box, general = hierarchy.box, hierarchy.general
     if box is None or general is None or general.size:
         return None
+    lb, ub = box
+    if not (float(np.maximum.reduce(ub)) < NO_BOUND and float(np.minimum.reduce(lb)) > -NO_BOUND):
+        # An unbounded dof (a free base: never apart from the rest, and its pattern's key
+        # is what would cost; on unitree_g1 that key made hdaqp's step 10 % slower).
+        return None
     levels = hierarchy.levels
     if not levels or any(lv.C.shape[0] for lv in levels):
         return None
     found = plan(hierarchy)
     if found is None:
         return None
-    lb, ub = box
-    if not (float(np.maximum.reduce(ub)) < NO_BOUND and float(np.minimum.reduce(lb)) > -NO_BOUND):
-        return None  # an unbounded dof (a free base, which is seldom apart from the rest)
     dq = np.empty(hierarchy.nv)
     for cols, k, block, rows in found.singles:  # one column each: x^T r / x^T x, clipped
         lv = levels[k]
