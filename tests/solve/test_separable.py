@@ -310,8 +310,10 @@ def test_a_soft_inequality_row_under_the_box_keeps_its_priority() -> None:
     Found by this file: the polish let go only of rows the first level not met gains by;
     here level 1 (the left gripper, held back by its own arm's bounds) is indifferent to
     joint 8, which DAQP held at its bound, and level 2 was left 8.8e-7 above its optimum
-    (0.239046370 against the cascades' 0.239045486). Where the cascades are worse, by
-    6.7e-9 on level 3, their regularization of level 2's free directions is why."""
+    (0.239046370 against the cascades' 0.239045486). Where the cascades are worse (one
+    problem, by 6.7e-9 on level 3, all three alike: their formulation, not their solvers;
+    not their regularization either, the same from 1e-9 to 1e-13), hdaqp's step is the
+    better one within the hard rows."""
     rng = np.random.default_rng(17)
     for _ in range(5):
         h = _soft_inequality(dual_arm(rng))
