@@ -37,13 +37,13 @@ hierarchy keeps them per pattern in its workspace (:data:`GROUPS`).
 
 Measured on Menagerie's aloha (two 6-dof arms and their fingers, grippers at levels 1 and
 2, posture at 3, the velocity limit holding a gripper back on about half of the robot
-benchmark's steps): those steps took DAQP's whole hierarchy and its polish (about 340 us
-here); by groups, a quarter of that where the held joints are the last step's, and one
-6-variable DAQP call more where they change (66 of 180 steps of run 0). ``IKSolver`` on
-aloha against mink's weighted step, in one process: 2.04 before, 1.14 after
-(``diffik bench --scenario robot-aloha``, median over 5 runs). The step is nearer the
-reference cascades than before: within 1.8e-13 of quadprog's over 3 benchmark runs (every
-third step; before 3.9e-13).
+benchmark's steps): those steps took DAQP's whole hierarchy and its polish, about 420 us on
+a captured state here; by groups 120 to 140 us where the held joints are the last step's,
+about 100 more where they change (159 of 540 steps of runs 0 to 2). ``IKSolver`` on aloha
+against mink's weighted step: 2.04 before, 1.14 after in one process (``diffik bench
+--scenario robot-aloha``, median over 5 runs), 1.19 in the checked-in sweep. The gap to the
+reference cascades stays 3.9e-13 over the benchmark's runs; on random dual arms the step is
+within 1.3e-14 of quadprog's cascade (``tests/solve/test_separable.py``).
 """
 
 from __future__ import annotations
