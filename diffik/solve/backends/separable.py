@@ -87,11 +87,14 @@ class Plan(NamedTuple):
         singles: the one-column groups, by deciding level: ``(columns, k, block, rows)``,
             one block of all their rows of level ``k`` (each row on one of the columns).
         untouched: the columns no row touches.
+        outside: per level, its row count and the flat indices of its entries outside
+            the groups' blocks (zero while the plan holds).
     """
 
     groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]
     singles: list[tuple[np.ndarray, int, tuple[np.ndarray, ...], np.ndarray]]
     untouched: np.ndarray
+    outside: list[tuple[int, np.ndarray]]
 
 
 def plan(hierarchy: Hierarchy) -> Plan | None:
@@ -116,22 +119,40 @@ def plan(hierarchy: Hierarchy) -> Plan | None:
                 and np.count_nonzero(levels[k].A[i]) == hierarchy.nv
             ):
                 return None
+        last = kept.get(LAST)
+        if last is not None and _still(last, levels):
+            return last
     patterns = [lv.A != 0.0 for lv in levels]
     whole = _whole_row(patterns)  # one group at once, without the closure
     if kept is None:
         return None if whole is not None else _plan(patterns, hierarchy.nv)
     kept[WHOLE_ROW] = whole
+    kept[LAST] = None
     if whole is not None:
         return None
     key = (tuple(p.shape[0] for p in patterns), b"".join(p.tobytes() for p in patterns))
     if key not in kept:
         kept[key] = _plan(patterns, hierarchy.nv)
     found: Plan | None = kept[key]
+    kept[LAST] = found
     return found
 
 
-#: The key (in :data:`GROUPS`' record) of the row that reached every column.
-WHOLE_ROW = "whole_row"
+def _still(found: Plan, levels: list[Level]) -> bool:
+    """Whether ``found`` still holds for ``levels``: the same row counts, and every entry
+    outside its groups' blocks still zero (entries inside may come and go). A few counts,
+    not the pattern's key (aloha: 4 against 12 us)."""
+    if len(levels) != len(found.outside):
+        return False
+    for lv, (rows, outside) in zip(levels, found.outside, strict=True):
+        if lv.A.shape[0] != rows or np.count_nonzero(lv.A.take(outside)):
+            return False
+    return True
+
+
+#: The keys (in :data:`GROUPS`' record) of the row that reached every column and of the
+#: last plan found.
+WHOLE_ROW, LAST = "whole_row", "last"
 
 
 def _whole_row(patterns: list[np.ndarray]) -> tuple[int, int] | None:
@@ -193,7 +214,16 @@ def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
     for k, (cols_k, rows_k) in sorted(singles.items()):
         c, r = np.array(cols_k, dtype=np.intp), np.array(rows_k, dtype=np.intp)
         single_blocks.append((c, k, np.ix_(r, c), r))
-    return Plan(groups, single_blocks, np.array(untouched, dtype=np.intp))
+    # An entry may be nonzero only where its row's group is its column's.
+    row_labels = np.array(rows_label)
+    outside = []
+    start = 0
+    for pattern in patterns:
+        m = pattern.shape[0]
+        inside = row_labels[start : start + m, None] == labels[None, :]
+        outside.append((m, np.flatnonzero(~inside)))
+        start += m
+    return Plan(groups, single_blocks, np.array(untouched, dtype=np.intp), outside)
 
 
 def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarray | None:
