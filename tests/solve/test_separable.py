@@ -161,6 +161,28 @@ def test_a_kept_hierarchy_starts_from_the_joints_held_last_time(
     assert len(calls) > before
 
 
+def test_a_kept_plan_is_dropped_when_a_row_reaches_into_another_group() -> None:
+    """A kept hierarchy's arrays change in place from step to step (an IKSolver's
+    buffers): when a row of the second gripper gains an entry on the first arm's joint,
+    the kept plan no longer holds, the groups are found again (one group now: no grouped
+    step) and hdaqp's answer is still quadprog's cascade's; when the entry goes back to
+    zero, the grouped step again."""
+    rng = np.random.default_rng(19)
+    space: dict[str, Any] = {}
+    h = dual_arm(rng, workspace=space)
+    assert separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL) is not None
+    h.levels[1].A[0, 0] = 0.3  # in place, as the builder writes its rows
+    assert separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL) is None
+    ours = hdaqp.solve_hdaqp(h, **TABLE)
+    quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+    assert np.max(np.abs(ours - quad)) <= SOLVERS["hdaqp"].tolerance
+    h.levels[1].A[0, 0] = 0.0
+    dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+    assert dq is not None
+    quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+    assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
+
+
 def _wrong_box_qp(kind: str) -> Any:
     """A box QP that holds the wrong joints: every joint at its lower bound (``"low"``),
     or DAQP's answer with the free joint nearest a bound held there too (``"extra"``, as

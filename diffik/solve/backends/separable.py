@@ -41,7 +41,7 @@ benchmark's steps): those steps took DAQP's whole hierarchy and its polish, abou
 a captured state here; by groups 120 to 140 us where the held joints are the last step's,
 about 100 more where they change (159 of 540 steps of runs 0 to 2). ``IKSolver`` on aloha
 against mink's weighted step: 2.04 before, 1.14 after in one process (``diffik bench
---scenario robot-aloha``, median over 5 runs), 1.19 in the checked-in sweep. The gap to the
+--scenario robot-aloha``, median over 5 runs), 1.13 in the checked-in sweep. The gap to the
 reference cascades stays 3.9e-13 over the benchmark's runs; on random dual arms the step is
 within 1.3e-14 of quadprog's cascade (``tests/solve/test_separable.py``).
 """
