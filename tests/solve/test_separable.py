@@ -21,7 +21,7 @@ import diffik
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
-from diffik.solve.backends.separable import HELD, plan, separable_step
+from diffik.solve.backends.separable import GROUPS, HELD, MAX_PLANS, plan, separable_step
 from diffik.solve.registry import SOLVERS
 from tests.helpers.hqp_helpers import (
     box_hierarchy,
@@ -181,6 +181,24 @@ def test_a_kept_plan_is_dropped_when_a_row_reaches_into_another_group() -> None:
     assert dq is not None
     quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
     assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
+
+
+def test_a_kept_workspace_keeps_a_bounded_number_of_plans() -> None:
+    """Many row patterns through one kept workspace (posture entries zeroed in turn, as a
+    zero weight would): at most MAX_PLANS of them are kept, and every grouped step is
+    still quadprog's cascade's."""
+    rng = np.random.default_rng(20)
+    space: dict[str, Any] = {}
+    h = dual_arm(rng, workspace=space)
+    posture = h.levels[2].A.copy()
+    for i, j in [(i, j) for i in range(6) for j in range(8, 12)]:  # 24 patterns
+        h.levels[2].A[:] = posture
+        h.levels[2].A[i, i] = h.levels[2].A[j, j] = 0.0
+        dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        assert dq is not None
+        quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+        assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
+        assert len(space[GROUPS]) <= MAX_PLANS + 3
 
 
 def _wrong_box_qp(kind: str) -> Any:

@@ -61,7 +61,17 @@ from .elimination import ACTIVE_TOL
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
 
-__all__ = ["GROUPS", "HELD", "KKT_TOL", "BoxQP", "Held", "Plan", "plan", "separable_step"]
+__all__ = [
+    "GROUPS",
+    "HELD",
+    "KKT_TOL",
+    "MAX_PLANS",
+    "BoxQP",
+    "Held",
+    "Plan",
+    "plan",
+    "separable_step",
+]
 
 #: ``box_qp(H, f, lb, ub)``: the minimizer of ``1/2 y^T H y + f^T y`` on ``lb <= y <= ub``
 #: (``H`` positive definite), or None when the solver does not succeed.
@@ -100,11 +110,14 @@ class Plan(NamedTuple):
 def plan(hierarchy: Hierarchy) -> Plan | None:
     """The column groups of ``hierarchy`` (module notes) with the level that decides each;
     None when there is only one group or a group's first level has fewer rows than the
-    group has columns. Kept per row pattern in a kept hierarchy's workspace, with a row
-    that reaches every column where one made the last answer None (an arm's orientation
-    row, a CoM row): while it still does, nothing else is read (one count, not the
-    pattern's key: on arm7 the grouping's test of every held step cost 15 % of hdaqp's
-    step)."""
+    group has columns.
+
+    A kept hierarchy's workspace keeps them per row pattern (at most :data:`MAX_PLANS`),
+    and two shortcuts: a row that reaches every column where one made the last answer
+    None (an arm's orientation row, a CoM row), and the last plan found, which holds while
+    its entries outside the groups' blocks stay zero (:func:`_still`). While either holds
+    nothing else is read: a count per row or level, not the pattern's key (on arm7 the
+    key at every held step cost 15 % of hdaqp's step; on aloha 15.6 against 4.5 us)."""
     levels = hierarchy.levels
     space = hierarchy.workspace
     kept: dict[Any, Any] | None = None
@@ -132,6 +145,8 @@ def plan(hierarchy: Hierarchy) -> Plan | None:
         return None
     key = (tuple(p.shape[0] for p in patterns), b"".join(p.tobytes() for p in patterns))
     if key not in kept:
+        if len(kept) > MAX_PLANS + 2:  # the patterns and the two shortcuts
+            kept.clear()
         kept[key] = _plan(patterns, hierarchy.nv)
     found: Plan | None = kept[key]
     kept[LAST] = found
@@ -153,6 +168,8 @@ def _still(found: Plan, levels: list[Level]) -> bool:
 #: The keys (in :data:`GROUPS`' record) of the row that reached every column and of the
 #: last plan found.
 WHOLE_ROW, LAST = "whole_row", "last"
+#: Most row patterns whose plans a workspace keeps (then they are dropped and found again).
+MAX_PLANS = 16
 
 
 def _whole_row(patterns: list[np.ndarray]) -> tuple[int, int] | None:
