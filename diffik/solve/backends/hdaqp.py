@@ -260,8 +260,9 @@ def solve_hdaqp(
         exact: polish DAQP's answer (:func:`polish`, module notes); ``False``: DAQP's
             answer as is (and no reduction).
         reduce: eliminate the leading equality levels whose optima meet the hard rows
-            before calling DAQP (:func:`_solve_reduced`); ``False``: always the whole
-            hierarchy in one call.
+            before calling DAQP (:func:`_solve_reduced`), and solve a hierarchy that
+            falls apart into joint groups group by group (:mod:`.separable`); ``False``:
+            always the whole hierarchy in one call.
         settings: DAQP settings (``primal_tol``, ``iter_limit``, ...), passed untouched.
 
     Returns:
