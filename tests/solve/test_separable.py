@@ -118,7 +118,7 @@ def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None
     assert held >= 20 and free >= 20  # of 120 arms (measured: 60 and 60)
 
 
-def test_the_groups_are_nearer_quadprog_than_the_whole_daqp_solve() -> None:
+def test_the_groups_and_the_whole_daqp_solve_agree_with_quadprog() -> None:
     """hdaqp's whole solve (``reduce=False``: DAQP and its polish, no grouping) is within
     its tabled tolerance of quadprog's cascade on the same problems; the grouped step is
     within QUADPROG_TOL (measured: both 1.8e-15)."""
@@ -364,6 +364,24 @@ def test_a_soft_inequality_row_under_the_box_keeps_its_priority() -> None:
             ref = level_residuals(h, ref_dq)
             if np.max(np.abs(np.subtract(ours, ref))) > 1e-9:
                 assert lexicographically_better(h, dq, ref_dq, 1e-13, 1e-11), (solver, ours, ref)
+
+
+def test_a_pinned_joint_is_held_whatever_its_gradient() -> None:
+    """A joint pinned by its box (``lb = ub``, as range recovery pins one far outside its
+    range), at either end of an arm, above or below zero: held there whatever the sign of
+    its gradient, the others their optimum; the step is quadprog's cascade's and keeps the
+    grouped path."""
+    rng = np.random.default_rng(21)
+    for i, value in [(0, 0.02), (3, -0.02), (9, 0.02), (12, -0.02)] * 3:
+        h = dual_arm(rng)
+        lb, ub = (v.copy() for v in h.box)  # type: ignore[union-attr]
+        lb[i] = ub[i] = value
+        pinned = boxed(h.levels, lb, ub)
+        dq = separable_step(pinned, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        assert dq is not None
+        assert dq[i] == value
+        quad = diffik.solve_hierarchy(pinned, "quadprog", fallback=False).dq
+        assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
 
 
 def test_a_joint_no_row_touches_keeps_the_minimum_norm() -> None:

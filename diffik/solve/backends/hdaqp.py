@@ -1084,9 +1084,7 @@ def _wrong_sign(
         # or pinned (lb = ub: an equality, its multiplier of either sign).
         lam_b = np.where(at_lb, full, np.where(held, -full, 0.0))
         lam_b[at_lb & at_ub] = 0.0
-        for j in np.flatnonzero(lam_b < best).tolist():  # usually none
-            if float(lam_b[j]) < best and ("b", j) not in done:
-                best, pick = float(lam_b[j]), ("b", j)
+        pick = _wrongest_bound(lam_b, best, pick, done)
     return pick
 
 
@@ -1103,9 +1101,16 @@ def _untouched_wrong_sign(
     top = float(np.abs(grad).max())
     if not top > 0.0:
         return None
-    lam_b = np.where(box[1], grad, -grad)
-    best, pick = -RELEASE_TOL * top, None
-    for j in np.flatnonzero(untouched & (lam_b < best)).tolist():  # usually none
+    lam_b = np.where(untouched, np.where(box[1], grad, -grad), 0.0)
+    return _wrongest_bound(lam_b, -RELEASE_TOL * top, None, done)
+
+
+def _wrongest_bound(
+    lam_b: np.ndarray, best: float, pick: tuple[str, int] | None, done: set[tuple[str, int]]
+) -> tuple[str, int] | None:
+    """The box bound of the most negative multiplier in ``lam_b`` below ``best`` not let go
+    before (``done``), else ``pick`` (the wrongest general row, or None)."""
+    for j in np.flatnonzero(lam_b < best).tolist():  # usually none
         if float(lam_b[j]) < best and ("b", j) not in done:
             best, pick = float(lam_b[j]), ("b", j)
     return pick

@@ -94,15 +94,15 @@ class Plan(NamedTuple):
         groups: the groups of several columns: ``(columns, k, block)``, ``k`` the level
             that decides the group and ``block`` the ``(rows, columns)`` index arrays of
             its rows there (``numpy.ix_``).
-        singles: the one-column groups, by deciding level: ``(columns, k, block, rows)``,
-            one block of all their rows of level ``k`` (each row on one of the columns).
+        singles: the one-column groups, by deciding level: ``(columns, k, block)``, one
+            block of all their rows of level ``k`` (each row on one of the columns).
         untouched: the columns no row touches.
         outside: per level, its row count and the flat indices of its entries outside
             the groups' blocks (zero while the plan holds).
     """
 
     groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]
-    singles: list[tuple[np.ndarray, int, tuple[np.ndarray, ...], np.ndarray]]
+    singles: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]
     untouched: np.ndarray
     outside: list[tuple[int, np.ndarray]]
 
@@ -227,10 +227,10 @@ def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
         else:
             at = np.array(cols, dtype=np.intp)
             groups.append((at, k, np.ix_(np.array(rows, dtype=np.intp), at)))
-    single_blocks: list[tuple[np.ndarray, int, tuple[np.ndarray, ...], np.ndarray]] = []
+    single_blocks: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]] = []
     for k, (cols_k, rows_k) in sorted(singles.items()):
-        c, r = np.array(cols_k, dtype=np.intp), np.array(rows_k, dtype=np.intp)
-        single_blocks.append((c, k, np.ix_(r, c), r))
+        c = np.array(cols_k, dtype=np.intp)
+        single_blocks.append((c, k, np.ix_(np.array(rows_k, dtype=np.intp), c)))
     # An entry may be nonzero only where its row's group is its column's.
     row_labels = np.array(rows_label)
     outside = []
@@ -270,14 +270,14 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
     if found is None:
         return None
     dq = np.empty(hierarchy.nv)
-    for cols, k, block, rows in found.singles:  # one column each: x^T r / x^T x, clipped
+    for cols, k, block in found.singles:  # one column each: x^T r / x^T x, clipped
         lv = levels[k]
         x = lv.A[block]
         den = np.add.reduce(x * x, 0)
         cut = RCOND * max(math.sqrt(float(np.maximum.reduce(den))), _norm(lv))
         if not float(np.minimum.reduce(den)) > cut * cut:
             return None
-        dq[cols] = np.minimum(np.maximum((lv.b[rows] @ x) / den, lb[cols]), ub[cols])
+        dq[cols] = np.minimum(np.maximum((lv.b[block[0][:, 0]] @ x) / den, lb[cols]), ub[cols])
     cols = found.untouched
     if cols.size:  # no row: the minimum norm
         dq[cols] = np.minimum(np.maximum(0.0, lb[cols]), ub[cols])
@@ -352,10 +352,12 @@ def _decided(
     tolerance of a bound, where the optimum may be just inside) is let go, up to
     :data:`RELEASE_ROUNDS` times."""
     los, his = lo.tolist(), hi.tolist()
-    scale = KKT_TOL * math.sqrt(float(np.vdot(x, x))) * max(1.0, float(np.abs(r).max()))
+    scale = _kkt_scale(x, r) if start.held_at.size else 0.0  # read only with joints held
     got = _certified(x, r, lo, hi, los, his, start, norm_a, scale, tol)
     if isinstance(got, np.ndarray):
         return got, start
+    if not start.held_at.size:
+        scale = _kkt_scale(x, r)
     z = box_qp(x.T @ x, -(r @ x), lo, hi)
     if z is None:
         return None
@@ -376,6 +378,12 @@ def _decided(
         up = [i for i in up if i not in got]
         down = [i for i in down if i not in got]
     return None
+
+
+def _kkt_scale(x: np.ndarray, r: np.ndarray) -> float:
+    """The certificate's tolerance on a held joint's gradient: :data:`KKT_TOL` times
+    ``|x|_F max(1, |r|_inf)``."""
+    return KKT_TOL * math.sqrt(float(np.vdot(x, x))) * max(1.0, float(np.abs(r).max()))
 
 
 #: How many times :func:`_decided` lets go of held joints before it gives up (the
@@ -420,7 +428,7 @@ def _certified(
     # At an upper bound the gradient must not be positive (lowering the joint would gain),
     # at a lower bound not negative; a pinned joint (lb = ub) may have either.
     wrong = [i for i in sets.up if grad[i] > scale and his[i] - los[i] > 2.0 * ACTIVE_TOL]
-    wrong += [i for i in sets.down if grad[i] < -scale]
+    wrong += [i for i in sets.down if grad[i] < -scale and his[i] - los[i] > 2.0 * ACTIVE_TOL]
     return wrong or y
 
 
