@@ -48,6 +48,7 @@ import scipy.optimize
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
+import diffik.solve.backends.separable as separable
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
 from tests.helpers.hqp_helpers import count_answers, lexicographically_better
@@ -365,6 +366,33 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
     assert sum(grouped) >= (40 if name == "aloha" else 0)
     if name != "aloha":
         assert not any(grouped)
+
+
+def test_the_functional_call_keeps_the_dual_arms_groups(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``diffik.solve_ik`` on aloha, the call a mink user swaps in, over the first goal's
+    loop: its builder (reused from call to call) keeps the joint groups of each row
+    pattern (:mod:`diffik.solve.backends.separable`), so they are found at a few calls
+    only (measured: at 1 of 40; before, at each of the 13 grouped calls), and each step is
+    bit for bit the step of the same problem built anew (``diffik.build_hierarchy``,
+    nothing kept): the answer does not depend on the calls before it."""
+    found = count_answers(monkeypatch, separable, "_plan")
+    grouped = count_answers(monkeypatch, hdaqp, "_separable")
+    model, stack = robot("aloha")
+    configuration = diffik.home_configuration(model)
+    stack.hold(configuration)
+    for goal, (position, rotation) in goals("aloha")[0].items():
+        stack.set_goal(goal, position=position, orientation=rotation)
+    in_calls = 0
+    for _ in range(STEPS):
+        before = len(found)
+        v = diffik.solve_ik(configuration, stack.levels, DT, limits=stack.limits)
+        in_calls += len(found) - before
+        h = diffik.build_hierarchy(configuration, stack.levels, DT, stack.limits)
+        assert np.array_equal(v, diffik.solve_hierarchy(h).dq / DT)  # solve_ik: v = dq / dt
+        configuration.integrate_inplace(v, DT)
+    print(f"\naloha functional: groups found at {in_calls} of {STEPS} calls")
+    assert sum(grouped) >= 10  # each grouped step counted twice (measured: 26, 13 steps)
+    assert in_calls <= 2
 
 
 #: Hand goals this far from the stand pose [m]: beyond reach, so the hands pull on the

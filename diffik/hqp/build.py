@@ -258,6 +258,7 @@ class HierarchyBuilder:
                 hierarchy.scratch = np.empty((2, nv))
         if self.keep:
             hierarchy.workspace = {}
+        hierarchy.plans = {}  # a functional call's builder (reused_builder) keeps it too
         self._hierarchy = hierarchy
         self._planned_for = configuration.model
         return hierarchy

@@ -67,6 +67,10 @@ class Hierarchy:
             solve starts cold. Given by the :class:`~diffik.hqp.build.HierarchyBuilder` an
             :class:`diffik.IKSolver` keeps, shared by the copies made of the hierarchy
             (``dataclasses.replace``, the chatter guard's damped copy).
+        plans: what a backend finds from where the rows are nonzero alone (the joint
+            groups of :mod:`diffik.solve.backends.separable`), kept by pattern: the same
+            answer with it as without, so every builder's hierarchy keeps one, a one-off
+            (functional) call's too; ``None``: found again at every solve.
     """
 
     levels: list[Level]
@@ -79,6 +83,7 @@ class Hierarchy:
     general: np.ndarray | None = None
     scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
     workspace: dict[str, Any] | None = field(default=None, repr=False, compare=False)
+    plans: dict[Any, Any] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_arrays(

@@ -98,7 +98,7 @@ def boxed(
 ) -> Hierarchy:
     """``levels`` under the box ``lb <= dq <= ub`` (its rows in ``G``, no general row);
     ``workspace``: a kept one (the guesses go from call to call, as an IKSolver's), None
-    for a one-off hierarchy."""
+    for a one-off hierarchy. Either way it keeps its ``plans``, as a built one does."""
     nv = lb.size
     eye = np.eye(nv)
     return Hierarchy(
@@ -111,6 +111,7 @@ def boxed(
         (lb, ub),
         np.zeros(0, dtype=int),
         workspace=workspace,
+        plans={},
     )
 
 

@@ -11,6 +11,7 @@ joint, under a box that holds the grippers back on some problems and not on othe
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -19,9 +20,10 @@ import quadprog
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
+import diffik.solve.backends.separable as separable
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
-from diffik.solve.backends.separable import GROUPS, HELD, MAX_PLANS, plan, separable_step
+from diffik.solve.backends.separable import HELD, MAX_PLANS, plan, separable_step
 from diffik.solve.registry import SOLVERS
 from tests.helpers.hqp_helpers import (
     box_hierarchy,
@@ -198,7 +200,35 @@ def test_a_kept_workspace_keeps_a_bounded_number_of_plans() -> None:
         assert dq is not None
         quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
         assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
-        assert len(space[GROUPS]) <= MAX_PLANS + 3
+        assert h.plans is not None and len(h.plans) <= MAX_PLANS + 3
+
+
+def test_a_one_off_hierarchy_keeps_the_plan_of_its_exact_pattern(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A functional call's hierarchy (no workspace; its builder keeps ``plans`` from call
+    to call) finds the groups of a row pattern once, and each answer is bit for bit that
+    of the same hierarchy finding them again (``plans=None``). Also after a finger's
+    posture entry goes to zero in place: the last plan would still fit (entries inside a
+    group may come and go), but a one-off hierarchy takes only its exact pattern's, so
+    its answer does not depend on the calls before it."""
+    found = count_answers(monkeypatch, separable, "_plan")
+    grouped = count_answers(monkeypatch, hdaqp, "_separable")
+    h = dual_arm(np.random.default_rng(21), width=0.02)
+    assert h.workspace is None and h.plans == {}
+    again = dataclasses.replace(h, plans=None)  # the same arrays, no plans kept
+    first = hdaqp.solve_hdaqp(h, **TABLE)
+    assert found == [True] and grouped[-1]
+    assert np.array_equal(hdaqp.solve_hdaqp(h, **TABLE), first)
+    assert len(found) == 1  # the kept plan
+    assert np.array_equal(hdaqp.solve_hdaqp(again, **TABLE), first)
+    assert len(found) == 2
+    h.levels[2].A[ARM, ARM] = 0.0  # the left arm's first finger: no row on it now
+    dq = hdaqp.solve_hdaqp(h, **TABLE)
+    assert len(found) == 3 and grouped[-1]  # its own pattern's plan, found
+    assert np.array_equal(hdaqp.solve_hdaqp(again, **TABLE), dq)
+    quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+    assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
 
 
 def _wrong_box_qp(kind: str) -> Any:

@@ -39,7 +39,8 @@ by group where the reduction fails (:mod:`.separable`): each arm's box-constrain
 squares, exact and certified, one 6-variable DAQP call where the joints held change, no
 polish. A kept hierarchy whose last step held a joint goes there first (the reduction's
 attempts would fail). Menagerie's aloha, ``IKSolver`` against mink's weighted step: 2.04
-before, 1.14 after; the functional ``solve_ik`` 3.37 before, 2.74 after.
+before, 1.14 after; the functional ``solve_ik`` 3.37 before, 2.74 after, and 2.25 once
+its builder kept the groups of each row pattern (the hierarchy's ``plans``).
 
 **Exit flag 3.** DAQP 0.11's hierarchical mode returns ``DAQP_EXIT_CONSTRAINED_POINT``
 when a level's inner solve fails (it then returns the point of the levels before it).

@@ -33,7 +33,7 @@ clipped.
 hierarchy is one group, has general hard rows or inequality rows, an unbounded joint, a
 group whose first level leaves it freedom (a 7-dof arm under a 6-d task), or a group no
 certificate is found for. The groups depend only on where the rows are nonzero; a kept
-hierarchy keeps them per pattern in its workspace (:data:`GROUPS`).
+hierarchy keeps them per pattern (its ``plans``, :func:`plan`).
 
 Measured on Menagerie's aloha (two 6-dof arms and their fingers, grippers at levels 1 and
 2, posture at 3, the velocity limit holding a gripper back on about half of the robot
@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -62,7 +62,6 @@ if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
 
 __all__ = [
-    "GROUPS",
     "HELD",
     "KKT_TOL",
     "MAX_PLANS",
@@ -77,8 +76,6 @@ __all__ = [
 #: (``H`` positive definite), or None when the solver does not succeed.
 BoxQP = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
 
-#: The workspace key of the groups by row pattern (:func:`plan`).
-GROUPS = "separable_groups"
 
 #: A held joint's gradient ``X^T (X y - r)`` may point into the box by at most this,
 #: relative to ``|X|_F max(1, |r|_inf)`` (a few hundred times round-off of the gradient),
@@ -112,17 +109,20 @@ def plan(hierarchy: Hierarchy) -> Plan | None:
     None when there is only one group or a group's first level has fewer rows than the
     group has columns.
 
-    A kept hierarchy's workspace keeps them per row pattern (at most :data:`MAX_PLANS`),
-    and two shortcuts: a row that reaches every column where one made the last answer
-    None (an arm's orientation row, a CoM row), and the last plan found, which holds while
-    its entries outside the groups' blocks stay zero (:func:`_still`). While either holds
-    nothing else is read: a count per row or level, not the pattern's key (on arm7 the
-    key at every held step cost 15 % of hdaqp's step; on aloha 15.6 against 4.5 us)."""
+    A built hierarchy's ``plans`` (:class:`~diffik.hqp.problem.Hierarchy`) keeps them per
+    row pattern (at most :data:`MAX_PLANS`) with a shortcut: a row that reaches every
+    column where one made the last answer None (an arm's orientation row, a CoM row). A
+    kept hierarchy (an ``IKSolver``'s) has one more: the last plan found, which holds
+    while its entries outside the groups' blocks stay zero (:func:`_still`). While either
+    holds nothing else is read: a count per row or level, not the pattern's key (on arm7
+    the key at every held step cost 15 % of hdaqp's step; on aloha 15.6 against 4.5 us).
+    A one-off hierarchy (a functional call) takes the plan of its exact pattern only, so
+    its answer does not depend on the calls before it; the plan is the same as found
+    again (aloha's functional ``solve_ik``: the key about 15 us, finding the plan 70 to
+    90)."""
     levels = hierarchy.levels
-    space = hierarchy.workspace
-    kept: dict[Any, Any] | None = None
-    if space is not None:
-        kept = space.setdefault(GROUPS, {})
+    kept = hierarchy.plans
+    if kept is not None:
         witness = kept.get(WHOLE_ROW)
         if witness is not None:
             k, i = witness
@@ -132,7 +132,7 @@ def plan(hierarchy: Hierarchy) -> Plan | None:
                 and np.count_nonzero(levels[k].A[i]) == hierarchy.nv
             ):
                 return None
-        last = kept.get(LAST)
+        last = kept.get(LAST) if hierarchy.workspace is not None else None
         if last is not None and _still(last, levels):
             return last
     patterns = [lv.A != 0.0 for lv in levels]
@@ -165,10 +165,10 @@ def _still(found: Plan, levels: list[Level]) -> bool:
     return True
 
 
-#: The keys (in :data:`GROUPS`' record) of the row that reached every column and of the
+#: The keys (in a hierarchy's ``plans``) of the row that reached every column and of the
 #: last plan found.
 WHOLE_ROW, LAST = "whole_row", "last"
-#: Most row patterns whose plans a workspace keeps (then they are dropped and found again).
+#: Most row patterns whose plans a hierarchy keeps (then they are dropped and found again).
 MAX_PLANS = 16
 
 
