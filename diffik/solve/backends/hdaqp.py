@@ -37,10 +37,13 @@ goals): unitree_g1 220 against 448 us, unitree_h1 331 against 422 us; level-1 dr
 own arm's joints, the posture one joint a row, the box the only hard rows) is solved group
 by group where the reduction fails (:mod:`.separable`): each arm's box-constrained least
 squares, exact and certified, one 6-variable DAQP call where the joints held change, no
-polish. A kept hierarchy whose last step held a joint goes there first (the reduction's
-attempts would fail). Menagerie's aloha, ``IKSolver`` against mink's weighted step: 2.04
-before, 1.14 after; the functional ``solve_ik`` 3.37 before, 2.74 after, and 2.25 once
-its builder kept the groups of each row pattern (the hierarchy's ``plans``).
+polish; a 7-dof arm under its gripper is decided by the gripper and the posture (the
+segment of optima the gripper leaves). A kept hierarchy whose last step left a level above
+the last unmet goes there first (the reduction's attempts would fail); one whose last step
+met them all takes the reduction first (a posture holding joints: the last level's QP).
+Menagerie's aloha, ``IKSolver`` against mink's weighted step: 2.04 before, 1.14 after;
+the functional ``solve_ik`` 3.37 before, 2.74 after, and 2.25 once its builder kept the
+groups of each row pattern (the hierarchy's ``plans``).
 
 **Exit flag 3.** DAQP 0.11's hierarchical mode returns ``DAQP_EXIT_CONSTRAINED_POINT``
 when a level's inner solve fails (it then returns the point of the levels before it).
@@ -282,9 +285,10 @@ def solve_hdaqp(
         )
     if reduce and exact:
         # A hierarchy that falls apart into joint groups (a dual arm) is solved group by
-        # group where a limit held the last step; where none did, the closed form's step
-        # (the reduction's first try) is cheaper.
-        held = guess(hierarchy, equality_prefix(hierarchy), GUESS) < len(hierarchy.levels)
+        # group where a limit held a level above the last at the last step (a gripper);
+        # where none did, the reduction (the closed form's step, or the last level's QP
+        # on the optima above it) is cheaper.
+        held = guess(hierarchy, equality_prefix(hierarchy), GUESS) < len(hierarchy.levels) - 1
         dq = _separable(hierarchy, settings) if held else None
         if dq is None:
             dq = _solve_reduced(hierarchy, settings, reuse)

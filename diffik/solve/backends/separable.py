@@ -29,11 +29,22 @@ be just inside) is let go. A column no row touches keeps the minimum norm, ``0``
 to its box; a one-column group (a finger under its posture row) is its least squares
 clipped.
 
+A group is **decided by two levels** when its first level has rank one below its columns
+(a 7-dof arm under a 6-d gripper task) and a later level has rows on it (the posture):
+the first level's optima in the box are then the segment ``y* + t u`` in it (``u`` the
+direction the first level leaves; its value depends on ``X y`` alone, so every optimum
+has the same ``X y``), ``y*`` one of them found and certified as above (the free joints'
+least squares of minimum norm), and the next level, a convex parabola in ``t``, picks
+``t`` on the interval the box leaves (:func:`_segment`). One optimum, exact: the step is
+the KKT point of the two levels (``tests/solve/test_separable_segments.py``, an
+independent check of the conditions; measured within 1.7e-15 of it).
+
 :func:`separable_step` returns None (the backend's general path decides) when the
 hierarchy is one group, has general hard rows or inequality rows, an unbounded joint, a
-group whose first level leaves it freedom (a 7-dof arm under a 6-d task), or a group no
-certificate is found for. The groups depend only on where the rows are nonzero; a kept
-hierarchy keeps them per pattern (its ``plans``, :func:`plan`).
+group its first two levels leave freedom (a 7-dof arm under a 3-d position task, a
+gripper of rank 5), or a group no certificate is found for. The groups depend only on
+where the rows are nonzero; a built hierarchy keeps them per pattern (its ``plans``,
+:func:`plan`).
 
 Measured on Menagerie's aloha (two 6-dof arms and their fingers, grippers at levels 1 and
 2, posture at 3, the velocity limit holding a gripper back on about half of the robot
@@ -43,7 +54,11 @@ about 100 more where they change (159 of 540 steps of runs 0 to 2). ``IKSolver``
 against mink's weighted step: 2.04 before, 1.14 after in one process (``diffik bench
 --scenario robot-aloha``, median over 5 runs), 1.13 in the checked-in sweep. The gap to the
 reference cascades stays 3.9e-13 over the benchmark's runs; on random dual arms the step is
-within 1.3e-14 of quadprog's cascade (``tests/solve/test_separable.py``).
+within 1.3e-14 of quadprog's cascade (``tests/solve/test_separable.py``). On random dual
+arms of 7-dof arms (``tests/solve/test_separable_segments.py``'s, a kept hierarchy over
+120 steps of a slowly moving target, 5 seeds), hdaqp's step where the box holds a gripper
+back: 200 us median against 495 before (p99 385 against 870 to 1300); where the grippers
+are met and the posture holds joints, the reduction goes first (167 against 182 us).
 """
 
 from __future__ import annotations
@@ -55,7 +70,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from ...hqp.box_limits import NO_BOUND
-from ...hqp.linalg import QR_MIN_RANK, RCOND, level_step
+from ...hqp.linalg import QR_MIN_RANK, RCOND, level_step, svd
 from .elimination import ACTIVE_TOL
 
 if TYPE_CHECKING:
@@ -96,18 +111,24 @@ class Plan(NamedTuple):
         untouched: the columns no row touches.
         outside: per level, its row count and the flat indices of its entries outside
             the groups' blocks (zero while the plan holds).
+        segments: the groups whose first level has one row fewer than they have
+            columns (a 7-dof arm under its 6-d gripper): ``(columns, k, block, k2,
+            block2)``, ``k2`` the next level with rows on them and ``block2`` its block
+            (:func:`_segment`).
     """
 
     groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]
     singles: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]
     untouched: np.ndarray
     outside: list[tuple[int, np.ndarray]]
+    segments: list[tuple[np.ndarray, int, tuple[np.ndarray, ...], int, tuple[np.ndarray, ...]]]
 
 
 def plan(hierarchy: Hierarchy) -> Plan | None:
-    """The column groups of ``hierarchy`` (module notes) with the level that decides each;
-    None when there is only one group or a group's first level has fewer rows than the
-    group has columns.
+    """The column groups of ``hierarchy`` (module notes) with the level that decides each
+    (two for a segment); None when there is only one group, or a group's first level has
+    more than one row fewer than the group has columns, or one fewer and no later level
+    has rows on it.
 
     A built hierarchy's ``plans`` (:class:`~diffik.hqp.problem.Hierarchy`) keeps them per
     row pattern (at most :data:`MAX_PLANS`) with a shortcut: a row that reaches every
@@ -199,17 +220,22 @@ def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
     if len(roots) < 2:
         return None
     rows_label = np.where(stacked, labels, nv).min(1, initial=nv).tolist()
-    first: dict[int, tuple[int, list[int]]] = {}  # group root -> (deciding level, its rows)
+    # group root -> its first two levels with rows on it, each with those rows
+    first: dict[int, list[tuple[int, list[int]]]] = {}
     start = 0
     for k, pattern in enumerate(patterns):
         for i in range(pattern.shape[0]):
             root = rows_label[start + i]
             if root < nv:
-                entry = first.setdefault(root, (k, []))
-                if entry[0] == k:
-                    entry[1].append(i)
+                entry = first.setdefault(root, [])
+                if not entry or (entry[-1][0] != k and len(entry) < 2):
+                    entry.append((k, []))
+                if entry[-1][0] == k:
+                    entry[-1][1].append(i)
         start += pattern.shape[0]
     groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]] = []
+    segments: list[tuple[np.ndarray, int, tuple[np.ndarray, ...], int, tuple[np.ndarray, ...]]]
+    segments = []
     singles: dict[int, tuple[list[int], list[int]]] = {}
     untouched: list[int] = []
     for root in roots:
@@ -217,9 +243,22 @@ def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
         if root not in first:
             untouched.extend(cols)
             continue
-        k, rows = first[root]
+        k, rows = first[root][0]
         if len(rows) < len(cols):
-            return None  # the first level leaves this group freedom
+            if len(rows) + 1 < len(cols) or len(first[root]) < 2:
+                return None  # the first two levels leave this group freedom
+            at = np.array(cols, dtype=np.intp)
+            k2, rows2 = first[root][1]
+            segments.append(
+                (
+                    at,
+                    k,
+                    np.ix_(np.array(rows, dtype=np.intp), at),
+                    k2,
+                    np.ix_(np.array(rows2, dtype=np.intp), at),
+                )
+            )
+            continue
         if len(cols) == 1:
             got = singles.setdefault(k, ([], []))
             got[0].append(root)
@@ -240,7 +279,7 @@ def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
         inside = row_labels[start : start + m, None] == labels[None, :]
         outside.append((m, np.flatnonzero(~inside)))
         start += m
-    return Plan(groups, single_blocks, np.array(untouched, dtype=np.intp), outside)
+    return Plan(groups, single_blocks, np.array(untouched, dtype=np.intp), outside, segments)
 
 
 def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarray | None:
@@ -284,7 +323,8 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
     space = hierarchy.workspace
     kept = space.get(HELD) if space is not None else None
     if kept is None or kept[0] is not found:  # the joints held at the last step, by group
-        kept = (found, [Held.of([], [], g[0].size) for g in found.groups])
+        sizes = [g[0].size for g in found.groups] + [g[0].size for g in found.segments]
+        kept = (found, [Held.of([], [], n) for n in sizes])
         if space is not None:
             space[HELD] = kept
     starts = kept[1]
@@ -292,6 +332,21 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
         lv = levels[k]
         got = _decided(
             lv.A[block], lv.b[block[0][:, 0]], lb[cols], ub[cols], _norm(lv), box_qp, tol, starts[j]
+        )
+        if got is None:
+            return None
+        dq[cols] = got[0]
+        starts[j] = got[1]
+    for j, (cols, k, block, k2, block2) in enumerate(found.segments, len(found.groups)):
+        lv, lv2 = levels[k], levels[k2]
+        got = _segment(
+            (lv.A[block], lv.b[block[0][:, 0]], _norm(lv)),
+            (lv2.A[block2], lv2.b[block2[0][:, 0]], _norm(lv2)),
+            lb[cols],
+            ub[cols],
+            box_qp,
+            tol,
+            starts[j],
         )
         if got is None:
             return None
@@ -340,6 +395,7 @@ def _decided(
     box_qp: BoxQP,
     tol: float,
     start: Held,
+    guess: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> tuple[np.ndarray, Held] | None:
     """``argmin |x y - r|`` on ``lo <= y <= hi`` for ``x`` of full column rank (cut as the
     closed form cuts the level of norm ``norm_a``), certified, and the joints it holds;
@@ -350,15 +406,21 @@ def _decided(
     certified (:func:`_certified`); where that fails the box QP picks the bounds that hold,
     and a held joint whose gradient points into the box (DAQP holds a joint within its
     tolerance of a bound, where the optimum may be just inside) is let go, up to
-    :data:`RELEASE_ROUNDS` times."""
+    :data:`RELEASE_ROUNDS` times.
+
+    ``guess``: for an ``x`` of rank one below its columns (:func:`_segment`), the box QP
+    whose bounds are taken (``(H, f)``, positive definite), and the least squares of the
+    free joints is the minimum-norm one: the point found is one of the optima."""
+    full = guess is None
     los, his = lo.tolist(), hi.tolist()
     scale = _kkt_scale(x, r) if start.held_at.size else 0.0  # read only with joints held
-    got = _certified(x, r, lo, hi, los, his, start, norm_a, scale, tol)
+    got = _certified(x, r, lo, hi, los, his, start, norm_a, scale, tol, full)
     if isinstance(got, np.ndarray):
         return got, start
     if not start.held_at.size:
         scale = _kkt_scale(x, r)
-    z = box_qp(x.T @ x, -(r @ x), lo, hi)
+    hess, f = guess() if guess is not None else (x.T @ x, -(r @ x))
+    z = box_qp(hess, f, lo, hi)
     if z is None:
         return None
     up, down = [], []
@@ -370,7 +432,7 @@ def _decided(
     n = x.shape[1]
     for _ in range(RELEASE_ROUNDS):
         sets = Held.of(up, down, n)
-        got = _certified(x, r, lo, hi, los, his, sets, norm_a, scale, tol)
+        got = _certified(x, r, lo, hi, los, his, sets, norm_a, scale, tol, full)
         if isinstance(got, np.ndarray):
             return got, sets
         if got is None:
@@ -378,6 +440,83 @@ def _decided(
         up = [i for i in up if i not in got]
         down = [i for i in down if i not in got]
     return None
+
+
+def _segment(
+    first: tuple[np.ndarray, np.ndarray, float],
+    second: tuple[np.ndarray, np.ndarray, float],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    box_qp: BoxQP,
+    tol: float,
+    start: Held,
+) -> tuple[np.ndarray, Held] | None:
+    """The lexicographic optimum of a group whose first level ``first = (x1, r1, |A|_F)``
+    has rank one below its ``n`` columns (a 7-dof arm under its 6-d gripper), decided by
+    the next level ``second = (x2, r2, |A|_F)`` along the direction the first leaves, and
+    the joints held for the next step; None where the ranks are not so (cut as the closed
+    form cuts them) or no point is certified.
+
+    The first level's optima in the box are ``S1 = {y in box: x1 y = x1 y*}`` for any one
+    of them ``y*`` (its value depends on ``x1 y`` alone, strictly convex there), and with
+    ``x1`` of rank ``n - 1`` that is the segment ``y* + t u`` in the box, ``u`` the unit
+    vector of ``x1``'s null space (the last right singular vector). ``y*`` is found and
+    certified as :func:`_decided` finds a group's optimum (the joints held at the last
+    step first; else the box QP of the first level and ``(u^T y)^2``, weighted by
+    :data:`SEGMENT_WEIGHT`, picks the bounds; the free joints' least squares of minimum
+    norm), then the second level,
+    a convex parabola in ``t`` (``|x2 u|`` above its cut), picks ``t`` on the interval the
+    box leaves: one optimum, which the levels after cannot move."""
+    x1, r1, norm1 = first
+    x2, r2, norm2 = second
+    n = x1.shape[1]
+    _, s, vt = svd(x1)
+    sv = s.tolist()
+    if len(sv) != n - 1 or not sv[-1] > RCOND * max(sv[0], norm1):
+        return None  # not rank n - 1 (more rows than n - 1 go to _decided)
+    u = vt[n - 1]
+    col = x2 @ u
+    curv = float(col @ col)
+    top = math.sqrt(curv)
+    if not top > RCOND * max(top, norm2):
+        return None  # the second level does not decide t either
+
+    def guess() -> tuple[np.ndarray, np.ndarray]:
+        # The first level plus (u^T y)^2 weighted by SEGMENT_WEIGHT s_min^2: definite,
+        # of condition SEGMENT_WEIGHT^-1 cond(x1)^2; its optimum is the point of S1
+        # nearest x1's row space when the box lets it be (a guess: certified after).
+        return x1.T @ x1 + (SEGMENT_WEIGHT * sv[-1] ** 2) * np.outer(u, u), -(r1 @ x1)
+
+    got = _decided(x1, r1, lo, hi, norm1, box_qp, tol, start, guess)
+    if got is None:
+        return None
+    y = got[0]
+    # t such that lo <= y + t u <= hi (the slack of a joint y* holds is 0: it may not
+    # move out); then the second level's parabola clipped to it.
+    t_lo, t_hi = -math.inf, math.inf
+    for v, d, lo_i, hi_i in zip(y.tolist(), u.tolist(), lo.tolist(), hi.tolist(), strict=True):
+        if d > 0.0:
+            t_hi = min(t_hi, max(hi_i - v, 0.0) / d)
+            t_lo = max(t_lo, -max(v - lo_i, 0.0) / d)
+        elif d < 0.0:
+            t_hi = min(t_hi, max(v - lo_i, 0.0) / -d)
+            t_lo = max(t_lo, -max(hi_i - v, 0.0) / -d)
+    t = -float(col @ (x2 @ y - r2)) / curv
+    t = min(max(t, t_lo), t_hi)
+    if t:
+        y = y + t * u
+    ys = y.tolist()
+    his, los = hi.tolist(), lo.tolist()
+    up = [i for i in range(n) if ys[i] >= his[i] - ACTIVE_TOL]
+    down = [i for i in range(n) if ys[i] <= los[i] + ACTIVE_TOL and i not in up]
+    return y, (got[1] if (up, down) == (got[1].up, got[1].down) else Held.of(up, down, n))
+
+
+#: The weight of ``(u^T y)^2`` in the box QP that picks :func:`_segment`'s bounds,
+#: relative to the first level's smallest singular value squared: small, so that the
+#: QP's answer is near the first level's optima (it only picks the bounds: the point is
+#: certified, never returned), large enough for a well-conditioned Hessian.
+SEGMENT_WEIGHT = 1e-3
 
 
 def _kkt_scale(x: np.ndarray, r: np.ndarray) -> float:
@@ -402,15 +541,17 @@ def _certified(
     norm_a: float,
     scale: float,
     tol: float,
+    full: bool = True,
 ) -> np.ndarray | list[int] | None:
     """The optimum with the joints ``sets.up`` at their upper bounds and ``sets.down`` at
     their lower ones, the others solved by least squares on their columns: returned when
     it is certified (every free joint within ``tol`` of its box, the gradient ``x^T (x y -
     r)`` on each held joint pointing out of the box to ``scale``); else the held joints
     whose gradient points into it (to let go), or None (a free joint outside its box, or a
-    least squares without full column rank)."""
+    least squares without full column rank; ``full=False``: its minimum-norm solution,
+    any rank)."""
     if not sets.held_at.size:
-        y = _least_squares(x, r, norm_a)
+        y = _least_squares(x, r, norm_a, full)
         return y if y is not None and _inside(y.tolist(), los, his, tol) else None
     y = np.empty(x.shape[1])
     y[sets.up_at] = hi[sets.up_at]
@@ -418,7 +559,7 @@ def _certified(
     free = sets.free
     if free:
         held_at = sets.held_at
-        y_free = _least_squares(x[:, sets.free_at], r - x[:, held_at] @ y[held_at], norm_a)
+        y_free = _least_squares(x[:, sets.free_at], r - x[:, held_at] @ y[held_at], norm_a, full)
         if y_free is None or not _inside(
             y_free.tolist(), [los[i] for i in free], [his[i] for i in free], tol
         ):
@@ -437,13 +578,16 @@ def _inside(y: list[float], lo: list[float], hi: list[float], tol: float) -> boo
     return all(lo_i - tol <= v <= hi_i + tol for v, lo_i, hi_i in zip(y, lo, hi, strict=True))
 
 
-def _least_squares(x: np.ndarray, r: np.ndarray, norm_a: float) -> np.ndarray | None:
+def _least_squares(
+    x: np.ndarray, r: np.ndarray, norm_a: float, full: bool = True
+) -> np.ndarray | None:
     """The least-squares solution of ``x y = r`` when ``x`` has full column rank above
-    the closed form's cut (:func:`~diffik.hqp.linalg.level_step`), else None. Below
+    the closed form's cut (:func:`~diffik.hqp.linalg.level_step`), else None (``full=False``:
+    the minimum-norm one, rank cut as the closed form's; None without rank). Below
     :data:`~diffik.hqp.linalg.QR_MIN_RANK` columns straight through the SVD: an arm's
     gripper rows are of condition 100 to 1000, where the normal equations' proof fails
     (measured on Menagerie's aloha: every arm's least squares, 12 against 22 us)."""
     y, null, _ = level_step(x, r, norm_a, qr=x.shape[1] >= QR_MIN_RANK)
-    if y is None or null is None or null.shape[1]:
+    if y is None or null is None or (full and null.shape[1]):
         return None
     return y
