@@ -13,6 +13,7 @@ from typing import Any
 
 import mink
 import numpy as np
+import scipy.linalg
 
 import diffik
 from diffik.hqp.problem import Hierarchy, Level
@@ -144,3 +145,72 @@ def count_answers(monkeypatch: Any, module: Any, name: str) -> list[bool]:
 
     monkeypatch.setattr(module, name, counted)
     return calls
+
+
+#: kkt_reference's tolerance on the gradients and multipliers, relative to ``|x| max(1,
+#: |r|)``: round-off of the gradients (measured 6e-16 on random arms).
+KKT_REF_TOL = 1e-12
+#: kkt_reference: joints within this of a bound [rad] count as held.
+KKT_AT_BOUND = 1e-12
+
+
+def kkt_reference(
+    x1: np.ndarray,
+    r1: np.ndarray,
+    x2: np.ndarray,
+    r2: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    y: np.ndarray,
+) -> tuple[np.ndarray, str]:
+    """The optimum of two levels ``(x1, r1)``, ``(x2, r2)`` on one group of joints under
+    the box ``lo <= y <= hi``, at the bounds the step ``y`` holds, and what the KKT
+    conditions say of it: ``"ok"``, or the first condition that fails.
+
+    Independent of the backends: at the joints ``y`` holds (within :data:`KKT_AT_BOUND`)
+    the levels' equality-constrained optimum by numpy's minimum-norm least squares (level
+    1 on the free joints) and scipy's null space (level 2 on what level 1 leaves); then
+    level 1's gradient on each held joint must point out of the box, and level 2 must be
+    stationary on level 1's optima, ``x2^T (x2 y - r2) + x1^T mu + lambda = 0`` (the rows
+    of the joints level 1 pins dropped), with ``lambda`` of the right sign on the other
+    held joints; all to :data:`KKT_REF_TOL` of ``|x| max(1, |r|)``. For a convex problem
+    that proves the step the two levels' lexicographic optimum
+    (``tests/solve/test_separable_segments.py``)."""
+    n = y.size
+    up = np.abs(y - hi) <= KKT_AT_BOUND
+    down = ~up & (np.abs(y - lo) <= KKT_AT_BOUND)
+    held = up | down
+    free = ~held
+    ref = np.where(up, hi, np.where(down, lo, 0.0))
+    rhs1 = r1 - x1[:, held] @ ref[held]
+    y1 = np.linalg.lstsq(x1[:, free], rhs1, rcond=1e-12)[0]
+    null = scipy.linalg.null_space(x1[:, free], rcond=1e-12)
+    if null.shape[1]:
+        rhs2 = r2 - x2[:, held] @ ref[held] - x2[:, free] @ y1
+        y1 = y1 + null @ np.linalg.lstsq(x2[:, free] @ null, rhs2, rcond=1e-12)[0]
+    ref[free] = y1
+    if np.any(ref > hi + KKT_AT_BOUND) or np.any(ref < lo - KKT_AT_BOUND):
+        return ref, "a free joint outside the box"
+    g1 = x1.T @ (x1 @ ref - r1)
+    tol1 = KKT_REF_TOL * np.linalg.norm(x1) * max(1.0, float(np.abs(r1).max()))
+    if np.any(g1[up] > tol1) or np.any(g1[down] < -tol1):
+        return ref, "level 1 gains by letting a held joint go"
+    # The joints level 1 pins (its multiplier strictly of the right sign) are fixed on its
+    # optima: their rows of level 2's stationarity are dropped (a free multiplier).
+    pinned = held & (np.abs(g1) > tol1)
+    rows = ~pinned
+    if not rows.any():
+        return ref, "ok"  # level 1 pins every joint: its optima are this one point
+    other = held & ~pinned
+    g2 = x2.T @ (x2 @ ref - r2)
+    lhs = np.hstack([x1.T, np.eye(n)[:, other]])[rows]
+    sol, *_ = np.linalg.lstsq(lhs, -g2[rows], rcond=1e-12)
+    tol2 = KKT_REF_TOL * np.linalg.norm(x2) * max(1.0, float(np.abs(r2).max()))
+    if np.max(np.abs(lhs @ sol + g2[rows])) > tol2 * max(1.0, float(np.abs(sol).max())):
+        return ref, "level 2 not stationary on level 1's optima"
+    lam = np.zeros(n)
+    lam[other] = sol[x1.shape[0] :]
+    # y_j <= hi_j active: lambda_j >= 0; lo_j <= y_j active: lambda_j <= 0.
+    if np.any(lam[up & other] < -tol2) or np.any(lam[down & other] > tol2):
+        return ref, "level 2 gains by letting a held joint go"
+    return ref, "ok"

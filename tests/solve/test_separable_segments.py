@@ -3,13 +3,14 @@
 A 7-dof arm under its 6-d gripper keeps one direction ``u`` after its first level: the
 first level's optima in the box are the segment ``y* + t u`` in it, and the next level with
 rows on the arm (the posture) picks ``t``. The reference is independent of that path: the
-**KKT conditions**, checked here with numpy's least squares and scipy's null space. At
-the step's own bounds (the joints it holds), the levels' equality-constrained optimum is
-computed anew (level 1 by minimum-norm least squares on the free joints, level 2 on its
-null space) and must be the step; then the first level's gradient on each held joint
-must point out of the box, and the second level's stationarity on the first level's
-optima (``x2^T (x2 y - r2) + x1^T mu + lambda = 0``, ``lambda`` on the held joints the
-first level does not pin) must hold with multipliers of the right signs. For a convex
+**KKT conditions** (``tests.helpers.hqp_helpers.kkt_reference``, with numpy's least
+squares and scipy's null space). At the step's own bounds (the joints it holds), the
+levels' equality-constrained optimum is computed anew (level 1 by minimum-norm least
+squares on the free joints, level 2 on its null space) and must be the step; then the
+first level's gradient on each held joint must point out of the box, and the second
+level's stationarity on the first level's optima (``x2^T (x2 y - r2) + x1^T mu + lambda
+= 0``, ``lambda`` on the held joints the first level does not pin) must hold with
+multipliers of the right signs. For a convex
 problem that proves the step the lexicographic optimum, where the cascades are not
 reliable: a first level not met leaves a slab of optima to round-off (its width about
 ``sqrt(2 eps |r|) / s_min``, here up to 1e-7), in which a cascade trades at the second
@@ -23,14 +24,19 @@ from typing import Any
 
 import numpy as np
 import pytest
-import scipy.linalg
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.solve.backends.separable import HELD, plan, separable_step
 from diffik.solve.registry import SOLVERS
-from tests.helpers.hqp_helpers import box_hierarchy, boxed, count_answers
+from tests.helpers.hqp_helpers import (
+    KKT_AT_BOUND,
+    box_hierarchy,
+    boxed,
+    count_answers,
+    kkt_reference,
+)
 
 TABLE = SOLVERS["hdaqp"].settings
 #: Joints per arm, gripper rows per arm, fingers per arm.
@@ -41,11 +47,8 @@ COND = 50.0
 #: The step against the reference at its own bounds [rad]: both solve the same linear
 #: systems, of condition up to COND (measured 2e-16).
 REF_TOL = 1e-12
-#: The KKT multipliers' tolerance, relative to ``|x| max(1, |r|)``: round-off of the
-#: gradients (measured 6e-16).
-KKT_TOL = 1e-12
-#: Joints within this of a bound [rad] count as held.
-AT_BOUND = 1e-12
+#: Joints within this of a bound [rad] count as held (kkt_reference's).
+AT_BOUND = KKT_AT_BOUND
 
 
 def _jacobian(rng: np.random.Generator) -> np.ndarray:
@@ -80,57 +83,6 @@ def dual_arm_7(
 
 def _box_qp(*qp: np.ndarray) -> np.ndarray | None:
     return hdaqp._box_qp(qp, TABLE)
-
-
-def kkt_reference(
-    x1: np.ndarray,
-    r1: np.ndarray,
-    x2: np.ndarray,
-    r2: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    y: np.ndarray,
-) -> tuple[np.ndarray, str]:
-    """The levels' optimum at the bounds ``y`` holds, and what the KKT conditions say of
-    it: ``"ok"``, or the first condition that fails (module notes)."""
-    n = y.size
-    up = np.abs(y - hi) <= AT_BOUND
-    down = ~up & (np.abs(y - lo) <= AT_BOUND)
-    held = up | down
-    free = ~held
-    ref = np.where(up, hi, np.where(down, lo, 0.0))
-    rhs1 = r1 - x1[:, held] @ ref[held]
-    y1 = np.linalg.lstsq(x1[:, free], rhs1, rcond=1e-12)[0]
-    null = scipy.linalg.null_space(x1[:, free], rcond=1e-12)
-    if null.shape[1]:
-        rhs2 = r2 - x2[:, held] @ ref[held] - x2[:, free] @ y1
-        y1 = y1 + null @ np.linalg.lstsq(x2[:, free] @ null, rhs2, rcond=1e-12)[0]
-    ref[free] = y1
-    if np.any(ref > hi + AT_BOUND) or np.any(ref < lo - AT_BOUND):
-        return ref, "a free joint outside the box"
-    g1 = x1.T @ (x1 @ ref - r1)
-    tol1 = KKT_TOL * np.linalg.norm(x1) * max(1.0, float(np.abs(r1).max()))
-    if np.any(g1[up] > tol1) or np.any(g1[down] < -tol1):
-        return ref, "level 1 gains by letting a held joint go"
-    # The joints level 1 pins (its multiplier strictly of the right sign) are fixed on its
-    # optima: their rows of level 2's stationarity are dropped (a free multiplier).
-    pinned = held & (np.abs(g1) > tol1)
-    rows = ~pinned
-    if not rows.any():
-        return ref, "ok"  # level 1 pins every joint: its optima are this one point
-    other = held & ~pinned
-    g2 = x2.T @ (x2 @ ref - r2)
-    lhs = np.hstack([x1.T, np.eye(n)[:, other]])[rows]
-    sol, *_ = np.linalg.lstsq(lhs, -g2[rows], rcond=1e-12)
-    tol2 = KKT_TOL * np.linalg.norm(x2) * max(1.0, float(np.abs(r2).max()))
-    if np.max(np.abs(lhs @ sol + g2[rows])) > tol2 * max(1.0, float(np.abs(sol).max())):
-        return ref, "level 2 not stationary on level 1's optima"
-    lam = np.zeros(n)
-    lam[other] = sol[x1.shape[0] :]
-    # y_j <= hi_j active: lambda_j >= 0; lo_j <= y_j active: lambda_j <= 0.
-    if np.any(lam[up & other] < -tol2) or np.any(lam[down & other] > tol2):
-        return ref, "level 2 gains by letting a held joint go"
-    return ref, "ok"
 
 
 def _arms(h: Hierarchy) -> list[tuple[slice, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
@@ -225,6 +177,51 @@ def test_a_kept_hierarchy_whose_grippers_were_met_takes_the_reduction_first(
         assert ref is not None and np.max(np.abs(dq - ref)) <= REF_TOL
         assert h.box is not None
         assert np.any(np.abs(np.abs(dq) - h.box[1]) <= AT_BOUND)  # a joint held, either way
+
+
+def test_a_joint_the_free_direction_does_not_move_does_not_bound_it() -> None:
+    """An arm whose gripper's free direction ``u`` does not move joint 3 (exactly zero
+    there; the SVD gives round-off, as on two iiwa 14 at their home pose, where this
+    was found: ``tests/test_dual_7dof.py``), joint 3 held at its bound by the gripper,
+    the posture pulling along ``+u`` or ``-u``: the step is the KKT point (before, the
+    round-off entry bounded ``t`` at 0 on one side, the posture 1.0228 where 1.0156 is
+    reachable on the robot)."""
+    rng = np.random.default_rng(35)
+    nv = 2 * SIDE
+    u = rng.standard_normal(ARM)
+    u[3] = 0.0
+    u /= np.linalg.norm(u)
+    for sign in (1.0, -1.0):
+        # Joint 3 on a row of its own, the other six under five rows orthogonal to u; the
+        # rows mixed (the same null space, u's entry 3 no longer an exact zero).
+        x = np.zeros((GRIPPER, ARM))
+        others = [0, 1, 2, 4, 5, 6]
+        block = rng.standard_normal((GRIPPER - 1, ARM - 1))
+        x[:-1, others] = block - np.outer(block @ u[others], u[others])
+        x[-1, 3] = 1.0
+        x = np.linalg.qr(rng.standard_normal((GRIPPER, GRIPPER)))[0] @ x
+        left = np.zeros((GRIPPER, nv))
+        left[:, :ARM] = x
+        q = rng.uniform(-0.005, 0.005, ARM)
+        q[3] = 0.2  # far beyond joint 3's bound: held there, the others met
+        right = dual_arm_7(rng, 0.05).levels[1]
+        posture = np.zeros(nv)
+        posture[:ARM] = sign * 0.04 * u  # along the free direction, within the box
+        h = box_hierarchy(
+            [(left, x @ q), (right.A, right.b), (np.eye(nv), posture)],
+            np.full(nv, -0.05),
+            np.full(nv, 0.05),
+        )
+        dq = separable_step(h, _box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        assert dq is not None
+        assert dq[3] == 0.05
+        cols = slice(0, ARM)
+        lb, ub = h.box  # type: ignore[misc]
+        ref, verdict = kkt_reference(
+            x, x @ q, np.eye(ARM), posture[:ARM], lb[cols], ub[cols], dq[cols]
+        )
+        assert verdict == "ok", (sign, verdict)
+        assert np.max(np.abs(dq[cols] - ref)) <= REF_TOL
 
 
 def _rank_deficient(h: Hierarchy) -> Hierarchy:

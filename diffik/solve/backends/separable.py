@@ -475,6 +475,9 @@ def _segment(
     if len(sv) != n - 1 or not sv[-1] > RCOND * max(sv[0], norm1):
         return None  # not rank n - 1 (more rows than n - 1 go to _decided)
     u = vt[n - 1]
+    # An entry of round-off size is a joint the direction does not move (an iiwa's elbow
+    # at its home pose: 1.4e-17): zeroed, it neither bounds t nor moves.
+    u = np.where(np.abs(u) > SEGMENT_ROUND, u, 0.0)
     col = x2 @ u
     curv = float(col @ col)
     top = math.sqrt(curv)
@@ -512,6 +515,10 @@ def _segment(
     return y, (got[1] if (up, down) == (got[1].up, got[1].down) else Held.of(up, down, n))
 
 
+#: Entries of :func:`_segment`'s unit direction at most this are round-off (the null
+#: vector is good to about ``eps cond(x1)``, 1e-13 at condition 1000): zeroed, the step
+#: moves by at most this times ``|t|`` less on such a joint.
+SEGMENT_ROUND = 1e-12
 #: The weight of ``(u^T y)^2`` in the box QP that picks :func:`_segment`'s bounds,
 #: relative to the first level's smallest singular value squared: small, so that the
 #: QP's answer is near the first level's optima (it only picks the bounds: the point is

@@ -1,0 +1,129 @@
+"""A 7-dof dual arm from Menagerie: two kuka_iiwa_14 side by side (``MjSpec.attach``).
+
+Menagerie has no dual arm of 7-dof arms; two copies of its iiwa 14, 0.8 m apart, make one
+(``left/`` and ``right/``, 14 joints), with the standard dual stack
+(``diffik.make_stack(model, "dual", ...)``: level 1 the left flange's pose, level 2 the
+right's, level 3 posture; ``ConfigurationLimit``, 3 rad/s ``VelocityLimit``,
+``diffik.StepCollisionAvoidanceLimit`` between the arms). Each arm keeps one direction
+after its flange's 6-d task, so hdaqp solves it as a segment
+(:mod:`diffik.solve.backends.separable`) where the velocity limit holds a flange back.
+
+Closed loops toward :data:`GOALS` random reachable goals (forward kinematics of the home
+pose with every joint moved by up to :data:`SPREAD` rad, far enough that the velocity
+limit holds the flanges back for the first steps), :data:`STEPS` steps each of a kept
+``diffik.IKSolver`` (hdaqp, ``fallback=False``). Asserted at every step without a
+collision row (every step here: the arms stay apart): each arm's step is the KKT point
+of its two levels (``tests.helpers.hqp_helpers.kkt_reference``, independent of the
+backends), whatever path hdaqp took; the grouped path took the steps where a flange was
+held back.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import mink
+import mujoco
+import numpy as np
+import pytest
+
+import diffik
+import diffik.solve.backends.hdaqp as hdaqp
+from tests.conftest import menagerie_skip_reason
+from tests.helpers.hqp_helpers import count_answers, kkt_reference
+
+DT = 0.01
+GOALS, STEPS = 3, 40
+#: Largest change of every joint from the home pose for a goal [rad], and how far inside
+#: its range a moved joint stays [rad].
+SPREAD, MARGIN = 0.6, 0.05
+SEED = 5
+#: The step against the KKT reference at its own bounds [rad] (measured 1.1e-15).
+REF_TOL = 1e-12
+
+
+@functools.cache
+def _dual_iiwa() -> tuple[mujoco.MjModel, np.ndarray]:
+    import mujoco_menagerie as mm
+
+    spec = mujoco.MjSpec()
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # the iiwa's own
+    homes = []
+    for name, y in (("left", 0.4), ("right", -0.4)):
+        arm = mm.get("kuka_iiwa_14").spec()
+        homes.append(np.array(arm.keys[0].qpos))
+        spec.attach(arm, prefix=f"{name}/", frame=spec.worldbody.add_frame(pos=[0.0, y, 0.0]))
+    for key in list(spec.keys):
+        spec.delete(key)
+    return spec.compile(), np.concatenate(homes)
+
+
+def dual_iiwa() -> tuple[mujoco.MjModel, np.ndarray, diffik.Stack]:
+    """The model, its home pose (both arms' ``home`` keyframe) and its dual stack."""
+    reason = menagerie_skip_reason("kuka_iiwa_14")
+    if reason is not None:
+        pytest.skip(reason)
+    model, home = _dual_iiwa()
+    stack = diffik.make_stack(model, "dual", frame="left/attachment_site,right/attachment_site")
+    return model, home, stack
+
+
+def _goals(
+    model: mujoco.MjModel, home: np.ndarray, stack: diffik.Stack
+) -> list[dict[str, tuple[np.ndarray, np.ndarray]]]:
+    rng = np.random.default_rng(SEED)
+    lo, hi = model.jnt_range[:, 0] + MARGIN, model.jnt_range[:, 1] - MARGIN
+    out = []
+    for _ in range(GOALS):
+        q = np.clip(home + rng.uniform(-SPREAD, SPREAD, model.nq), lo, hi)
+        configuration = mink.Configuration(model, q)
+        poses = {}
+        for goal, task in stack.goals.items():
+            pose = configuration.get_transform_frame_to_world(goal, task.frame_type)
+            poses[goal] = (pose.translation().copy(), pose.rotation().as_matrix().copy())
+        out.append(poses)
+    return out
+
+
+def test_every_step_of_a_7dof_dual_arm_is_each_arms_kkt_point(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The closed loops of the module notes: at every step each arm's step is the KKT
+    point of its flange and posture levels (REF_TOL; every condition met), no collision
+    row; the grouped path answered at least 40 of the 120 steps (measured: 66, the steps
+    where a flange was held back). Found by this test: a joint the free direction does not
+    move (an entry of round-off size, 1.4e-17) bounded the segment at ``t = 0``, the
+    posture 1.0228 where 1.0156 is reachable (``SEGMENT_ROUND``)."""
+    grouped = count_answers(monkeypatch, hdaqp, "_separable")
+    model, home, stack = dual_iiwa()
+    names = [model.joint(j).name for j in range(model.njnt)]
+    arms = [
+        np.array([model.jnt_dofadr[j] for j, n in enumerate(names) if n.startswith(side)])
+        for side in ("left/", "right/")
+    ]
+    ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits, fallback=False)
+    worst, checked = 0.0, 0
+    for poses in _goals(model, home, stack):
+        configuration = mink.Configuration(model, home)
+        stack.hold(configuration)  # the posture's target: the home pose
+        for goal, (position, rotation) in poses.items():
+            stack.set_goal(goal, position=position, orientation=rotation)
+        for _ in range(STEPS):
+            result = ik.solve(configuration)
+            h = ik.hierarchy
+            assert h is not None and h.box is not None and h.general is not None
+            assert not h.general.size  # the arms stay apart: no collision row
+            lb, ub = h.box
+            for k, cols in enumerate(arms):
+                x1, r1 = h.levels[k].A[:, cols], h.levels[k].b
+                posture = h.levels[2]
+                x2, r2 = posture.A[np.ix_(cols, cols)], posture.b[cols]
+                ref, verdict = kkt_reference(x1, r1, x2, r2, lb[cols], ub[cols], result.dq[cols])
+                assert verdict == "ok", verdict
+                gap = float(np.max(np.abs(result.dq[cols] - ref)))
+                assert gap <= REF_TOL
+                worst = max(worst, gap)
+            checked += 1
+            configuration.integrate_inplace(result.v, DT)
+    print(f"\ndual iiwa: {checked} steps, {sum(grouped)} grouped, worst gap {worst:.2g}")
+    assert sum(grouped) >= 40
