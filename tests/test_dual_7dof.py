@@ -1,16 +1,18 @@
 """A 7-dof dual arm from Menagerie: two kuka_iiwa_14 side by side (``MjSpec.attach``).
 
 Menagerie has no dual arm of 7-dof arms; two copies of its iiwa 14, 0.8 m apart, make one
-(``left/`` and ``right/``, 14 joints), with the standard dual stack
+(``left/`` and ``right/``, 14 joints; ``benchmarks/dual_iiwa.py`` builds it and times it
+against mink), with the standard dual stack
 (``diffik.make_stack(model, "dual", ...)``: level 1 the left flange's pose, level 2 the
 right's, level 3 posture; ``ConfigurationLimit``, 3 rad/s ``VelocityLimit``,
 ``diffik.StepCollisionAvoidanceLimit`` between the arms). Each arm keeps one direction
 after its flange's 6-d task, so hdaqp solves it as a segment
 (:mod:`diffik.solve.backends.separable`) where the velocity limit holds a flange back.
 
-Closed loops toward :data:`GOALS` random reachable goals (forward kinematics of the home
-pose with every joint moved by up to :data:`SPREAD` rad, far enough that the velocity
-limit holds the flanges back for the first steps), :data:`STEPS` steps each of a kept
+Closed loops toward the random reachable goals of ``benchmarks/dual_iiwa.py`` (the model
+and the goals are its; forward kinematics of the home pose with every joint moved by up
+to 0.6 rad, far enough that the velocity limit holds the flanges back for the first
+steps), 40 steps each of a kept
 ``diffik.IKSolver`` (hdaqp, ``fallback=False``). Asserted at every step without a
 collision row (every step here: the arms stay apart): each arm's step is the KKT point
 of its two levels (``tests.helpers.hqp_helpers.kkt_reference``, independent of the
@@ -29,33 +31,12 @@ import pytest
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
+from benchmarks.dual_iiwa import DT, FRAMES, STEPS, dual_iiwa_model, goals
 from tests.conftest import menagerie_skip_reason
 from tests.helpers.hqp_helpers import count_answers, kkt_reference
 
-DT = 0.01
-GOALS, STEPS = 3, 40
-#: Largest change of every joint from the home pose for a goal [rad], and how far inside
-#: its range a moved joint stays [rad].
-SPREAD, MARGIN = 0.6, 0.05
-SEED = 5
-#: The step against the KKT reference at its own bounds [rad] (measured 1.1e-15).
+#: The step against the KKT reference at its own bounds [rad] (measured 5.6e-16).
 REF_TOL = 1e-12
-
-
-@functools.cache
-def _dual_iiwa() -> tuple[mujoco.MjModel, np.ndarray]:
-    import mujoco_menagerie as mm
-
-    spec = mujoco.MjSpec()
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # the iiwa's own
-    homes = []
-    for name, y in (("left", 0.4), ("right", -0.4)):
-        arm = mm.get("kuka_iiwa_14").spec()
-        homes.append(np.array(arm.keys[0].qpos))
-        spec.attach(arm, prefix=f"{name}/", frame=spec.worldbody.add_frame(pos=[0.0, y, 0.0]))
-    for key in list(spec.keys):
-        spec.delete(key)
-    return spec.compile(), np.concatenate(homes)
 
 
 def dual_iiwa() -> tuple[mujoco.MjModel, np.ndarray, diffik.Stack]:
@@ -63,26 +44,13 @@ def dual_iiwa() -> tuple[mujoco.MjModel, np.ndarray, diffik.Stack]:
     reason = menagerie_skip_reason("kuka_iiwa_14")
     if reason is not None:
         pytest.skip(reason)
-    model, home = _dual_iiwa()
-    stack = diffik.make_stack(model, "dual", frame="left/attachment_site,right/attachment_site")
-    return model, home, stack
+    model, home = _model()
+    return model, home, diffik.make_stack(model, "dual", frame=FRAMES)
 
 
-def _goals(
-    model: mujoco.MjModel, home: np.ndarray, stack: diffik.Stack
-) -> list[dict[str, tuple[np.ndarray, np.ndarray]]]:
-    rng = np.random.default_rng(SEED)
-    lo, hi = model.jnt_range[:, 0] + MARGIN, model.jnt_range[:, 1] - MARGIN
-    out = []
-    for _ in range(GOALS):
-        q = np.clip(home + rng.uniform(-SPREAD, SPREAD, model.nq), lo, hi)
-        configuration = mink.Configuration(model, q)
-        poses = {}
-        for goal, task in stack.goals.items():
-            pose = configuration.get_transform_frame_to_world(goal, task.frame_type)
-            poses[goal] = (pose.translation().copy(), pose.rotation().as_matrix().copy())
-        out.append(poses)
-    return out
+@functools.cache
+def _model() -> tuple[mujoco.MjModel, np.ndarray]:
+    return dual_iiwa_model()
 
 
 def test_every_step_of_a_7dof_dual_arm_is_each_arms_kkt_point(
@@ -103,7 +71,7 @@ def test_every_step_of_a_7dof_dual_arm_is_each_arms_kkt_point(
     ]
     ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits, fallback=False)
     worst, checked = 0.0, 0
-    for poses in _goals(model, home, stack):
+    for poses in goals(model, home, stack):
         configuration = mink.Configuration(model, home)
         stack.hold(configuration)  # the posture's target: the home pose
         for goal, (position, rotation) in poses.items():

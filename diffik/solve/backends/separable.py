@@ -59,9 +59,10 @@ arms of 7-dof arms (``tests/solve/test_separable_segments.py``'s, a kept hierarc
 120 steps of a slowly moving target, 5 seeds), hdaqp's step where the box holds a gripper
 back: 200 us median against 495 before (p99 385 against 870 to 1300); where the grippers
 are met and the posture holds joints, the reduction goes first (167 against 182 us). Two
-Menagerie iiwa 14 side by side (``tests/test_dual_7dof.py``, five interleaved loops of 120
-steps): ``IKSolver`` 1.9 to 1.5 x mink's weighted step, its p99 about 9 % up (the goal
-switches, where the reduction fails first and the groups need two box QPs).
+Menagerie iiwa 14 side by side (``python benchmarks/dual_iiwa.py --without-segments``, five
+interleaved loops of 120 steps): ``IKSolver`` 1.90 to 1.48 x mink's weighted step, its p99
+0.91 to 1.04 ms (the goal switches, where the reduction fails first and the groups need
+two box QPs).
 """
 
 from __future__ import annotations
