@@ -72,12 +72,7 @@ def goals(
     out = []
     for _ in range(GOALS):
         q = np.clip(home + rng.uniform(-SPREAD, SPREAD, model.nq), lo, hi)
-        configuration = mink.Configuration(model, q)
-        poses = {}
-        for goal, task in stack.goals.items():
-            pose = configuration.get_transform_frame_to_world(goal, task.frame_type)
-            poses[goal] = (pose.translation().copy(), pose.rotation().as_matrix().copy())
-        out.append(poses)
+        out.append(stack.goal_poses(mink.Configuration(model, q)))
     return out
 
 

@@ -145,11 +145,7 @@ def goals(name: str) -> list[dict[str, tuple[np.ndarray, np.ndarray]]]:
         configuration = mink.Configuration(model, q)
         if not _apart(model, stack, configuration.data):
             continue
-        poses = {}
-        for goal, task in stack.goals.items():
-            pose = configuration.get_transform_frame_to_world(goal, task.frame_type)
-            poses[goal] = (pose.translation().copy(), pose.rotation().as_matrix().copy())
-        out.append(poses)
+        out.append(stack.goal_poses(configuration))
     return out
 
 

@@ -132,6 +132,17 @@ class Stack:
         task.set_target(mink.SE3.from_rotation_and_translation(rot, np.array(p, dtype=float)))
         return task
 
+    def goal_poses(self, configuration: mink.Configuration) -> dict[str, tuple[Any, Any]]:
+        """Every goal frame's pose at ``configuration``, by name: ``(position (3,) [m],
+        rotation (3, 3))``, copies. Goals that a loop can reach: the poses of a
+        configuration with moved joints, handed back to :meth:`set_goal`."""
+        self._check(configuration)
+        out = {}
+        for name, task in self.goals.items():
+            pose = configuration.get_transform_frame_to_world(task.frame_name, task.frame_type)
+            out[name] = (pose.translation().copy(), pose.rotation().as_matrix().copy())
+        return out
+
     def errors(self, configuration: mink.Configuration) -> dict[str, tuple[float, float | None]]:
         """Distance of every goal and held task from its target, by name.
 

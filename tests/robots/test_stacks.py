@@ -210,6 +210,32 @@ def test_hold_makes_every_level_residual_zero(name: str) -> None:
     assert np.abs(result.v).max() < 1e-9
 
 
+@pytest.mark.parametrize("name", ["kuka_iiwa_14", "aloha", "arm7"])
+def test_goal_poses_are_the_goal_frames_poses_and_reachable_targets(name: str) -> None:
+    """``goal_poses`` at a configuration with moved joints: each goal frame's position and
+    rotation there (MuJoCo's own), copies; set as goals they are met at that
+    configuration (errors 0) and not at home."""
+    model = robot(name)
+    stack = diffik.make_stack(model)
+    home = diffik.home_configuration(model)
+    moved = mink.Configuration(model, home.q + 0.2)
+    poses = stack.goal_poses(moved)
+    assert sorted(poses) == sorted(stack.goals)
+    for goal, (position, rotation) in poses.items():
+        frame = moved.data.site(goal)
+        np.testing.assert_array_equal(position, frame.xpos)
+        np.testing.assert_allclose(rotation, frame.xmat.reshape(3, 3), rtol=0, atol=1e-15)
+        position[0] += 1.0  # a copy: the configuration's data is not touched
+        assert frame.xpos[0] != position[0]
+    stack.hold(home)
+    for goal, (position, rotation) in stack.goal_poses(moved).items():
+        stack.set_goal(goal, position=position, orientation=rotation)
+    for goal in stack.goals:
+        position_error, angle = stack.errors(moved)[goal]
+        assert position_error < 1e-12 and angle is not None and angle < 1e-12
+        assert stack.errors(home)[goal][0] > 1e-3
+
+
 def test_home_configuration_uses_the_named_keyframe() -> None:
     g1 = robot("unitree_g1")
     stand = mujoco.mj_name2id(g1, mujoco.mjtObj.mjOBJ_KEY, "stand")
