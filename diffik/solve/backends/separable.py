@@ -288,7 +288,8 @@ def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
 
 def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarray | None:
     """The lexicographic optimum of a hierarchy that falls apart into groups each decided
-    by its first level (module notes), or None (the caller's general path).
+    by its first level, or by its first two (a segment; module notes), or None (the
+    caller's general path).
 
     Args:
         hierarchy: the problem; only its box may bound it (no general hard row) and its
@@ -468,9 +469,9 @@ def _segment(
     certified as :func:`_decided` finds a group's optimum (the joints held at the last
     step first; else the box QP of the first level and ``(u^T y)^2``, weighted by
     :data:`SEGMENT_WEIGHT`, picks the bounds; the free joints' least squares of minimum
-    norm), then the second level,
-    a convex parabola in ``t`` (``|x2 u|`` above its cut), picks ``t`` on the interval the
-    box leaves: one optimum, which the levels after cannot move."""
+    norm), then the second level, a convex parabola in ``t`` (``|x2 u|`` above its cut),
+    picks ``t`` on the interval the box leaves: one optimum, which the levels after cannot
+    move."""
     x1, r1, norm1 = first
     x2, r2, norm2 = second
     n = x1.shape[1]
