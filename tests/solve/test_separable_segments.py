@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import quadprog
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
@@ -222,6 +223,51 @@ def test_a_joint_the_free_direction_does_not_move_does_not_bound_it() -> None:
         )
         assert verdict == "ok", (sign, verdict)
         assert np.max(np.abs(dq[cols] - ref)) <= REF_TOL
+
+
+def test_a_7dof_arm_beside_a_6dof_one_each_by_its_own_way() -> None:
+    """A left 7-dof arm (a segment) and a right 6-dof arm (its gripper decides it), held
+    back and free, through a kept workspace twice (the joints each held, kept in one
+    record for both kinds, start the second solve): the left arm is the KKT point of its
+    two levels, the right one quadprog's box-constrained least squares of its gripper."""
+    rng = np.random.default_rng(36)
+    for width in (0.02, 0.05, 0.5):
+        h7 = dual_arm_7(rng, width)
+        right = slice(SIDE, SIDE + ARM - 1)  # the right arm's first 6 joints
+        a2 = np.zeros_like(h7.levels[1].A)
+        a2[:, right] = _jacobian(rng)[:, : ARM - 1]
+        b2 = a2[:, right] @ rng.uniform(-0.3, 0.3, ARM - 1)
+        lb, ub = h7.box  # type: ignore[misc]
+        lb, ub = lb.copy(), ub.copy()
+        lb[SIDE + ARM - 1] = ub[SIDE + ARM - 1] = 0.0  # its 7th joint pinned: no row on it
+        space: dict[str, Any] = {}
+        h = box_hierarchy(
+            [(h7.levels[0].A, h7.levels[0].b), (a2, b2), (h7.levels[2].A, h7.levels[2].b)],
+            lb,
+            ub,
+            space,
+        )
+        found = plan(h)
+        assert found is not None
+        assert [g[0].tolist() for g in found.groups] == [list(range(SIDE, SIDE + ARM - 1))]
+        assert [s[0].tolist() for s in found.segments] == [list(range(ARM))]
+        for _ in range(2):
+            dq = separable_step(h, _box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+            assert dq is not None
+            cols = slice(0, ARM)
+            x1, x2 = h.levels[0].A[:, cols], h.levels[2].A[cols, cols]
+            ref, verdict = kkt_reference(
+                x1, h.levels[0].b, x2, h.levels[2].b[cols], lb[cols], ub[cols], dq[cols]
+            )
+            assert verdict == "ok" and np.max(np.abs(dq[cols] - ref)) <= REF_TOL
+            x = a2[:, right]
+            n = ARM - 1
+            eye = np.eye(n)
+            box_ls = quadprog.solve_qp(
+                x.T @ x, x.T @ b2, np.hstack([eye, -eye]), np.concatenate([lb[right], -ub[right]])
+            )[0]
+            assert np.max(np.abs(dq[right] - box_ls)) <= 1e-12
+            assert dq[SIDE + ARM - 1] == 0.0
 
 
 def _rank_deficient(h: Hierarchy) -> Hierarchy:
