@@ -163,7 +163,7 @@ def test_a_kept_hierarchy_whose_grippers_were_met_takes_the_reduction_first(
 ) -> None:
     """Grippers met, the posture holding joints at the last step: the next solve takes the
     reduction (the last level's QP on the grippers' optima, cheaper there: 167 against
-    251 us measured, module notes of diffik.solve.backends.separable), not the groups, and
+    251 us with the groups first, diffik.solve.backends.separable's notes), not the groups, and
     answers the groups' step (REF_TOL); a held-back gripper goes to the groups first."""
     grouped = count_answers(monkeypatch, hdaqp, "_separable")
     for near, width in ((True, 0.05), (False, 0.02)):

@@ -987,9 +987,8 @@ def _release(
     first = True
     untouched: np.ndarray | None = None  # after the first level not met: see the notes
     for lv in hierarchy.levels:
-        if untouched is not None:
-            if not untouched.any():
-                return None  # every held dof is reached by a level above: nothing to test
+        if untouched is not None and not untouched.any():
+            return None  # every held dof is reached by a level above: nothing to test
         r = lv.A @ p
         r -= lv.b
         value = float(r @ r)

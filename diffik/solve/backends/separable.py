@@ -58,7 +58,8 @@ within 1.3e-14 of quadprog's cascade (``tests/solve/test_separable.py``). On ran
 arms of 7-dof arms (``tests/solve/test_separable_segments.py``'s, a kept hierarchy over
 120 steps of a slowly moving target, 5 seeds), hdaqp's step where the box holds a gripper
 back: 200 us median against 495 before (p99 385 against 870 to 1300); where the grippers
-are met and the posture holds joints, the reduction goes first (167 against 182 us). Two
+are met and the posture holds joints, the reduction goes first (167 us, against 251 with
+the groups first and 182 before). Two
 Menagerie iiwa 14 side by side (``python benchmarks/dual_iiwa.py --without-segments``, five
 interleaved loops of 120 steps): ``IKSolver`` 1.90 to 1.48 x mink's weighted step, its p99
 0.91 to 1.04 ms (the goal switches, where the reduction fails first and the groups need
@@ -502,7 +503,8 @@ def _segment(
     # t such that lo <= y + t u <= hi (the slack of a joint y* holds is 0: it may not
     # move out); then the second level's parabola clipped to it.
     t_lo, t_hi = -math.inf, math.inf
-    for v, d, lo_i, hi_i in zip(y.tolist(), u.tolist(), lo.tolist(), hi.tolist(), strict=True):
+    los, his = lo.tolist(), hi.tolist()
+    for v, d, lo_i, hi_i in zip(y.tolist(), u.tolist(), los, his, strict=True):
         if d > 0.0:
             t_hi = min(t_hi, max(hi_i - v, 0.0) / d)
             t_lo = max(t_lo, -max(v - lo_i, 0.0) / d)
@@ -514,7 +516,6 @@ def _segment(
     if t:
         y = y + t * u
     ys = y.tolist()
-    his, los = hi.tolist(), lo.tolist()
     up = [i for i in range(n) if ys[i] >= his[i] - ACTIVE_TOL]
     down = [i for i in range(n) if ys[i] <= los[i] + ACTIVE_TOL and i not in up]
     return y, (got[1] if (up, down) == (got[1].up, got[1].down) else Held.of(up, down, n))
