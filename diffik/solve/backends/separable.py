@@ -315,11 +315,21 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
     if found is None:
         return None
     dq = np.empty(hierarchy.nv)
+    # |A_k|_F of each level read, once: the posture's is read by every segment and by the
+    # fingers (three times a step on a 7-dof dual arm).
+    norms: dict[int, float] = {}
+
+    def norm(k: int) -> float:
+        got = norms.get(k)
+        if got is None:
+            got = norms[k] = _norm(levels[k])
+        return got
+
     for cols, k, block in found.singles:  # one column each: x^T r / x^T x, clipped
         lv = levels[k]
         x = lv.A[block]
         den = np.add.reduce(x * x, 0)
-        cut = RCOND * max(math.sqrt(float(np.maximum.reduce(den))), _norm(lv))
+        cut = RCOND * max(math.sqrt(float(np.maximum.reduce(den))), norm(k))
         if not float(np.minimum.reduce(den)) > cut * cut:
             return None
         dq[cols] = np.minimum(np.maximum((lv.b[block[0][:, 0]] @ x) / den, lb[cols]), ub[cols])
@@ -337,7 +347,7 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
     for j, (cols, k, block) in enumerate(found.groups):
         lv = levels[k]
         got = _decided(
-            lv.A[block], lv.b[block[0][:, 0]], lb[cols], ub[cols], _norm(lv), box_qp, tol, starts[j]
+            lv.A[block], lv.b[block[0][:, 0]], lb[cols], ub[cols], norm(k), box_qp, tol, starts[j]
         )
         if got is None:
             return None
@@ -346,8 +356,8 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
     for j, (cols, k, block, k2, block2) in enumerate(found.segments, len(found.groups)):
         lv, lv2 = levels[k], levels[k2]
         got = _segment(
-            (lv.A[block], lv.b[block[0][:, 0]], _norm(lv)),
-            (lv2.A[block2], lv2.b[block2[0][:, 0]], _norm(lv2)),
+            (lv.A[block], lv.b[block[0][:, 0]], norm(k)),
+            (lv2.A[block2], lv2.b[block2[0][:, 0]], norm(k2)),
             lb[cols],
             ub[cols],
             box_qp,
@@ -402,6 +412,7 @@ def _decided(
     tol: float,
     start: Held,
     guess: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None,
+    plain: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Held] | None:
     """``argmin |x y - r|`` on ``lo <= y <= hi`` for ``x`` of full column rank (cut as the
     closed form cuts the level of norm ``norm_a``), certified, and the joints it holds;
@@ -416,11 +427,12 @@ def _decided(
 
     ``guess``: for an ``x`` of rank one below its columns (:func:`_segment`), the box QP
     whose bounds are taken (``(H, f)``, positive definite), and the least squares of the
-    free joints is the minimum-norm one: the point found is one of the optima."""
+    free joints is the minimum-norm one: the point found is one of the optima; ``plain``
+    its minimum-norm least squares of all joints, from the caller's SVD of ``x``."""
     full = guess is None
     los, his = lo.tolist(), hi.tolist()
     scale = _kkt_scale(x, r) if start.held_at.size else 0.0  # read only with joints held
-    got = _certified(x, r, lo, hi, los, his, start, norm_a, scale, tol, full)
+    got = _certified(x, r, lo, hi, los, his, start, norm_a, scale, tol, full, plain)
     if isinstance(got, np.ndarray):
         return got, start
     if not start.held_at.size:
@@ -438,7 +450,7 @@ def _decided(
     n = x.shape[1]
     for _ in range(RELEASE_ROUNDS):
         sets = Held.of(up, down, n)
-        got = _certified(x, r, lo, hi, los, his, sets, norm_a, scale, tol, full)
+        got = _certified(x, r, lo, hi, los, his, sets, norm_a, scale, tol, full, plain)
         if isinstance(got, np.ndarray):
             return got, sets
         if got is None:
@@ -476,7 +488,7 @@ def _segment(
     x1, r1, norm1 = first
     x2, r2, norm2 = second
     n = x1.shape[1]
-    _, s, vt = svd(x1)
+    u1, s, vt = svd(x1)
     sv = s.tolist()
     if len(sv) != n - 1 or not sv[-1] > RCOND * max(sv[0], norm1):
         return None  # not rank n - 1 (more rows than n - 1 go to _decided)
@@ -496,7 +508,14 @@ def _segment(
         # nearest x1's row space when the box lets it be (a guess: certified after).
         return x1.T @ x1 + (SEGMENT_WEIGHT * sv[-1] ** 2) * np.outer(u, u), -(r1 @ x1)
 
-    got = _decided(x1, r1, lo, hi, norm1, box_qp, tol, start, guess)
+    # The minimum-norm least squares of all joints from this SVD, as level_step's SVD path
+    # computes it (the same numbers): where no joint is held it is not factored again.
+    plain = None
+    if not start.held_at.size:
+        plain = r1 @ u1
+        plain /= s
+        plain = plain @ vt[: n - 1]
+    got = _decided(x1, r1, lo, hi, norm1, box_qp, tol, start, guess, plain)
     if got is None:
         return None
     y = got[0]
@@ -555,6 +574,7 @@ def _certified(
     scale: float,
     tol: float,
     full: bool = True,
+    plain: np.ndarray | None = None,
 ) -> np.ndarray | list[int] | None:
     """The optimum with the joints ``sets.up`` at their upper bounds and ``sets.down`` at
     their lower ones, the others solved by least squares on their columns: returned when
@@ -562,9 +582,9 @@ def _certified(
     r)`` on each held joint pointing out of the box to ``scale``); else the held joints
     whose gradient points into it (to let go), or None (a free joint outside its box, or a
     least squares without full column rank; ``full=False``: its minimum-norm solution,
-    any rank)."""
+    any rank). ``plain``: the least squares of all joints, where the caller has it."""
     if not sets.held_at.size:
-        y = _least_squares(x, r, norm_a, full)
+        y = _least_squares(x, r, norm_a, full) if plain is None else plain
         return y if y is not None and _inside(y.tolist(), los, his, tol) else None
     y = np.empty(x.shape[1])
     y[sets.up_at] = hi[sets.up_at]
