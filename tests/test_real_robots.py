@@ -39,6 +39,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import mink
 import mujoco
@@ -331,8 +332,20 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
     aloha's steps 3.0e-9 and 3.8e-10 off where DAQP's answer beat the polish by a tie or by
     an excess over a limit (tests/solve/test_hdaqp_exact.py keeps those steps). On aloha
     the steps where a limit held a gripper are solved arm by arm
-    (:mod:`diffik.solve.backends.separable`; measured: 51 of 52 tried), on the others never."""
+    (:mod:`diffik.solve.backends.separable`; measured: 51 of 52 tried), on the others never.
+    On unitree_g1 the steps with the feet, CoM and palms met and a limit holding the
+    posture are one QP on ``dq`` (:mod:`diffik.solve.backends.stacked`; measured: 84 of
+    120), on the others never (H1's 21 rows above leave 4 of 25 directions: too few)."""
     grouped = count_answers(monkeypatch, hdaqp, "_separable")
+    stacked: list[bool] = []
+    real_stacked = hdaqp._stacked
+
+    def counted_stacked(*args: Any) -> Any:
+        out = real_stacked(*args)
+        stacked.append(isinstance(out, tuple))
+        return out
+
+    monkeypatch.setattr(hdaqp, "_stacked", counted_stacked)
     model, stack = robot(name)
     ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits, fallback=False)
     compared, worst = 0, 0.0
@@ -362,6 +375,9 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
     assert sum(grouped) >= (40 if name == "aloha" else 0)
     if name != "aloha":
         assert not any(grouped)
+    assert sum(stacked) >= (60 if name == "unitree_g1" else 0)
+    if name != "unitree_g1":
+        assert not any(stacked)
 
 
 def test_the_functional_call_keeps_the_dual_arms_groups(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -70,6 +70,18 @@ active-set solvers. Its price is one SVD per level, 2 us at these sizes.
   optimum misses a row no lower level can move, is dropped for one level fewer, then for
   the whole cascade. Exact, hence not with damping (a damped level is damped relative to
   the step of the levels above, not eliminated).
+- *The last level after all the others, for DAQP* (``"daqp"``, settings DAQP takes):
+  where every level above the last is eliminated, the last level's QP is posed on ``dq``
+  with their rows as DAQP's equality rows (:mod:`~diffik.solve.backends.stacked`, the
+  same QP as the null-space form's: the answer the same to round-off and exact on its
+  active set, 1e-15 against 2e-8 for the null-space QP at the table's ``primal_tol`` on
+  a captured unitree_g1 step), without the null space, the rows on ``z`` or their Gram;
+  infeasible exactly where the null-space attempt would be, and then one level fewer.
+  Only for DAQP, an active-set solver that meets equality rows exactly; the other
+  solvers keep the null-space form (the ADMM and interior-point ones meet equality rows
+  only to their tolerance: the equality form's errors in the table above).
+  unitree_g1, ``cascade`` with ``daqp`` against mink's weighted step: 1.07 -> 0.85 (3
+  runs interleaved, one process).
 - *A level with one direction left* (and no inequality rows): its QP is in one variable,
   its feasible set an interval, its optimum the unconstrained one clipped to it
   (:func:`_along`, :func:`~diffik.solve.backends.cascade_rows.direction_bounds`, the same
@@ -88,7 +100,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import scipy.linalg.lapack as lapack
@@ -99,7 +111,7 @@ from ...hqp.conflicts import check_feasible
 from ...hqp.linalg import RCOND, gram_conditioned, svd
 from ...hqp.results import worst_violation
 from ..registry import POSITIVE_DEFINITE, register
-from .cascade_qp import DAQP_SETTINGS, solve_qp
+from .cascade_qp import DAQP_SETTINGS, daqp_call, solve_qp
 from .cascade_rows import (
     FEASIBLE_TOL,
     PIN_TOL,
@@ -112,6 +124,7 @@ from .cascade_rows import (
     start_rows,
 )
 from .elimination import next_guess, remember, solve_eliminated
+from .stacked import INFEASIBLE, stacked_qp
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
@@ -218,9 +231,37 @@ def _solve_eliminated(
         dq = _eliminated(hierarchy, solver, depth, x0, basis, regularization, relax, settings)
         return None if dq is None else (dq, None)
 
+    def direct() -> tuple[np.ndarray, float | None] | Literal[False] | None:
+        return _stacked(hierarchy, settings)
+
+    fast = solver == "daqp" and settings.keys() <= DAQP_SETTINGS
     return solve_eliminated(
-        hierarchy, GUESS, attempt, lambda dq: worst_violation(hierarchy, dq), FEASIBLE_TOL
+        hierarchy,
+        GUESS,
+        attempt,
+        lambda dq: worst_violation(hierarchy, dq),
+        FEASIBLE_TOL,
+        direct=direct if fast else None,
     )
+
+
+def _stacked(
+    hierarchy: Hierarchy, settings: dict[str, Any]
+) -> tuple[np.ndarray, float | None] | Literal[False] | None:
+    """DAQP's step of :func:`~.stacked.stacked_qp` (the last level on the optima of the
+    levels above it, those as DAQP's equality rows; module notes); None when DAQP proves
+    it infeasible (the levels' optima miss the hard rows), False where it does not apply
+    or DAQP fails otherwise (then the null-space cascade from the same levels)."""
+    qp = stacked_qp(hierarchy)
+    if qp is None:
+        return False
+    try:
+        x, flag = daqp_call(*qp, settings)
+    except (TypeError, ValueError, RuntimeError):
+        return False
+    if x is None:
+        return None if flag == INFEASIBLE else False
+    return x, None
 
 
 def _eliminated(

@@ -108,17 +108,35 @@ def _daqp(
     if g is None or h is None:
         g, h = np.zeros((0, q.shape[0])), np.zeros(0)
     try:
-        x, _, flag, _ = daqp.solve(p, q, g, h, lb, **settings)
+        x, flag = daqp_call(p, q, g, h, lb, None, settings)
     except Exception as exc:  # as solve_qp's: DAQP raises TypeError, ValueError
         first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
         raise SolverFailure(
             "daqp", level, f"{type(exc).__name__}: {first}", _problem(p, q, g, h, lb)
         ) from exc
-    if flag <= 0 or not math.isfinite(np.add.reduce(x)):
+    if x is None:
         raise SolverFailure(
             "daqp", level, f"no solution found (DAQP exit flag {flag})", _problem(p, q, g, h, lb)
         )
     return x
+
+
+def daqp_call(
+    p: np.ndarray,
+    q: np.ndarray,
+    a: np.ndarray,
+    upper: np.ndarray,
+    lower: np.ndarray | None,
+    sense: np.ndarray | None,
+    settings: dict[str, Any],
+) -> tuple[np.ndarray | None, int]:
+    """``daqp.solve(p, q, a, upper, lower, sense, **settings)``: ``(x, exit flag)``, ``x``
+    None where the flag is no success (qpsolvers' rule: ``flag > 0``) or ``x`` is not
+    finite. DAQP's own exceptions pass through."""
+    x, _, flag, _ = daqp.solve(p, q, a, upper, lower, sense, **settings)
+    if flag <= 0 or not math.isfinite(np.add.reduce(x)):
+        return None, int(flag)
+    return x, int(flag)
 
 
 def _problem(

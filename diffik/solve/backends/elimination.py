@@ -13,7 +13,10 @@ cascade's elimination (:mod:`diffik.solve.backends.cascade`) do. How many levels
 try: as many as were met at the last step's answer (:func:`next_guess`, kept in the
 hierarchy's ``workspace`` under each backend's own key, :func:`guess`, :func:`remember`),
 else every leading equality level (:func:`equality_prefix`); a guess whose ``x_j`` is
-outside the box by more than the box is wide is not tried (:func:`far_outside`).
+outside the box by more than the box is wide is not tried (:func:`far_outside`). A guess
+of every level but the last may be solved without ``x_j`` and ``Z_j`` at all, as one QP
+on ``dq`` with those levels as equality rows (:mod:`~diffik.solve.backends.stacked`, the
+``direct`` of :func:`solve_eliminated`).
 
 The recursion itself (:func:`leading_optimum`, :func:`level_state`) is the closed form's,
 re-exported here.
@@ -23,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -143,6 +146,11 @@ def remember(hierarchy: Hierarchy, value: int, key: str) -> None:
         space[key] = value
 
 
+#: A backend's solve of the last level on the optima of all the levels above it, without
+#: their factorization: ``(dq, its largest hard-row excess or None)``; None when those
+#: optima miss the hard rows; False where it does not apply (see :func:`solve_eliminated`).
+Direct = Callable[[], "tuple[np.ndarray, float | None] | Literal[False] | None"]
+
 #: A backend's solve of the levels after the first ``depth``, given their optima
 #: ``x0 + basis z``: ``(dq, its largest hard-row excess or None)``, or None when those
 #: optima miss the hard rows (see :func:`solve_eliminated`).
@@ -159,6 +167,7 @@ def solve_eliminated(
     tol: float,
     memo: dict[Any, int] | None = None,
     retry_one_off: bool = True,
+    direct: Direct | None = None,
 ) -> np.ndarray | None:
     """The step with the guessed leading levels eliminated, or None (then the backend
     solves the whole hierarchy): the one driver of hdaqp's reduction and the cascade's
@@ -173,6 +182,11 @@ def solve_eliminated(
     with one level fewer (not for a one-off hierarchy unless ``retry_one_off``). The levels
     met at the answer are remembered for the next step (:func:`next_guess`). ``memo``:
     :func:`leading_optimum`'s.
+
+    ``direct``: where every level but the last is to be eliminated, the backend's solve
+    of that attempt without the factorization (:mod:`~.stacked`'s one QP on ``dq``), tried
+    first: its ``(dq, excess)``; None, the levels' optima miss the hard rows (then one
+    level fewer, as for a failed attempt); False, it does not apply (then the attempt).
     """
     levels = hierarchy.levels
     p = len(levels)
@@ -184,15 +198,19 @@ def solve_eliminated(
     if top is not None and worst(top) <= tol:  # then it is the constrained optimum too
         remember(hierarchy, p, key)
         return top
-    x0, basis = leading_optimum(levels[:depth], memo=memo)
-    if want == p and top is None:  # not proved in one solve: the recursion's last level
-        top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
-        if top is None:
-            top = np.zeros(hierarchy.nv)
-        if worst(top) <= tol:
-            remember(hierarchy, p, key)
-            return top
-    found = None if _skip(hierarchy, x0, basis) else attempt(depth, x0, basis)
+    found: tuple[np.ndarray, float | None] | Literal[False] | None = False
+    if direct is not None and depth == p - 1 and not (want == p and top is None):
+        found = direct()
+    if found is False:
+        x0, basis = leading_optimum(levels[:depth], memo=memo)
+        if want == p and top is None:  # not proved in one solve: the recursion's last level
+            top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
+            if top is None:
+                top = np.zeros(hierarchy.nv)
+            if worst(top) <= tol:
+                remember(hierarchy, p, key)
+                return top
+        found = None if _skip(hierarchy, x0, basis) else attempt(depth, x0, basis)
     if found is None and depth > 1 and (retry_one_off or hierarchy.workspace is not None):
         # The guessed levels' optima miss the hard rows now: once more with one level
         # fewer eliminated (a humanoid's hands blocked by the limits, the feet and CoM
@@ -200,7 +218,7 @@ def solve_eliminated(
         depth -= 1
         x0, basis = leading_optimum(levels[:depth], memo=memo)
         found = None if _skip(hierarchy, x0, basis) else attempt(depth, x0, basis)
-    if found is None:
+    if not isinstance(found, tuple):
         return None
     dq, excess = found
     if hierarchy.workspace is not None:

@@ -33,6 +33,16 @@ Measured in one process (``solve_hdaqp`` alone, 240-step loops toward random han
 goals): unitree_g1 220 against 448 us, unitree_h1 331 against 422 us; level-1 drift 1e-17.
 ``reduce=False`` solves the whole hierarchy at once.
 
+**Every level but the last eliminated, in one QP on dq** (:mod:`.stacked`). Where the
+levels above the last leave at least as many directions as they have rows, their rows
+(proved of full row rank) are DAQP's equality rows and the last level its objective, the
+box its simple bounds: no factorization of the levels above, no rows on ``z``
+(:func:`_stacked`, tried before the factored elimination of the same levels). Measured
+in one process, ``IKSolver`` against mink's weighted step on Menagerie's unitree_g1 (feet
+and CoM, palms: 21 of 43 directions): 0.92 -> 0.84 (3 runs interleaved); unitree_h1's 21
+rows leave 4 of 25 directions, where the factored way is cheaper (1.04 x with it), so it
+is not taken there.
+
 **A hierarchy that falls apart into joint groups** (a dual arm: each gripper's rows on its
 own arm's joints, the posture one joint a row, the box the only hard rows) is solved group
 by group where the reduction fails (:mod:`.separable`): each arm's box-constrained least
@@ -136,7 +146,7 @@ is accepted only through the cascade and the closed form (here it is refused).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Literal
 
 import daqp
 import numpy as np
@@ -160,6 +170,7 @@ from .elimination import (
 from .hdaqp_layout import Layout, fill
 from .hdaqp_reduce import GUESS, last_level_qp, one_direction_step, reduced
 from .separable import separable_step
+from .stacked import INFEASIBLE, stacked_qp
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
@@ -384,6 +395,7 @@ def _solve_reduced(
         POLISH_FEASIBLE_TOL,
         memo=_memo(hierarchy),
         retry_one_off=False,
+        direct=lambda: _stacked(hierarchy, settings, reuse),
     )
 
 
@@ -433,7 +445,7 @@ def _eliminated(
         last = depth == len(hierarchy.levels) - 1
         qp = last_level_qp(hierarchy, x0, basis) if last else None
         if qp is not None:
-            z = _solve_qp(hierarchy, qp, settings, reuse)
+            z = _solve_qp(hierarchy, qp, settings, reuse)[0]
         else:
             z = _attempt(reduced(hierarchy, depth, x0, basis), settings, reuse)
         if z is None:
@@ -449,45 +461,67 @@ QP_MODELS = "hdaqp_qp"
 
 def _solve_qp(
     hierarchy: Hierarchy,
-    qp: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    qp: tuple[np.ndarray, ...],
     settings: dict[str, Any],
     reuse: bool,
-) -> np.ndarray | None:
-    """DAQP's optimum of the plain QP of :func:`~.hdaqp_reduce.last_level_qp`, or None
-    when it does not succeed. A kept hierarchy reuses one ``daqp.Model`` per shape."""
-    hess, f, a, bu, bl = qp
+) -> tuple[np.ndarray | None, int]:
+    """DAQP's optimum of a plain QP ``(H, f, A, bupper, blower[, sense])`` (that of
+    :func:`~.hdaqp_reduce.last_level_qp`, all rows inequalities, or of
+    :func:`~.stacked.stacked_qp`, with equality rows), or None when it does not succeed;
+    and DAQP's exit flag. A kept hierarchy reuses one ``daqp.Model`` per shape."""
+    hess, f, a, bu, bl = qp[:5]
+    sense = qp[5] if len(qp) > 5 else None
     plain = {k: v for k, v in settings.items() if k != "rho_soft"} if settings else settings
     space = hierarchy.workspace
     try:
         if reuse and space is not None and plain.keys() <= _MODEL_SETTINGS:
-            models: dict[tuple[int, int], Any] = space.setdefault(QP_MODELS, {})
-            key = a.shape
+            models: dict[tuple[int, int, bool], Any] = space.setdefault(QP_MODELS, {})
+            key = (a.shape[0], a.shape[1], sense is not None)
             model = models.get(key)
-            if model is None:  # (a warm update needs no senses: all rows inequalities)
+            if model is None:
                 model = daqp.Model()
-                setup = model.setup(hess, f, a, bu, bl, np.zeros(bu.size, dtype=np.int32))
+                start = np.zeros(bu.size, dtype=np.int32) if sense is None else sense
+                setup = model.setup(hess, f, a, bu, bl, start)
                 flag = int(setup[0] if isinstance(setup, tuple) else setup)
                 if flag < 0:
-                    return None
+                    return None, flag
                 if plain:
                     current = model.settings
                     current.update(plain)
                     model.settings = current
                 models[key] = model
-            else:
+            else:  # warm: DAQP keeps its working set, the equality rows' senses with it
                 model.update(H=hess, f=f, A=a, bupper=bu, blower=bl)
             x, _, flag, _ = model.solve()
             if int(flag) not in SUCCESS:
                 del models[key]  # a failed workspace is rebuilt (module notes)
-                return None
+                return None, int(flag)
         else:
-            sense = np.zeros(bu.size, dtype=np.int32)
-            x, _, flag, _ = daqp.solve(hess, f, a, bu, bl, sense, **plain)
+            start = np.zeros(bu.size, dtype=np.int32) if sense is None else sense
+            x, _, flag, _ = daqp.solve(hess, f, a, bu, bl, start, **plain)
             if int(flag) not in SUCCESS:
-                return None
+                return None, int(flag)
     except (TypeError, ValueError, RuntimeError):
-        return None
-    return np.array(x, dtype=float)
+        return None, 0
+    return np.array(x, dtype=float), int(flag)
+
+
+def _stacked(
+    hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool
+) -> tuple[np.ndarray, float | None] | Literal[False] | None:
+    """The step of :func:`~.stacked.stacked_qp` (every level but the last eliminated, as
+    equality rows in one QP on ``dq``) and its hard-row excess; None when DAQP proves the
+    levels' optima miss the hard rows; False where it does not apply, or DAQP does not
+    succeed otherwise, or its answer uses more slack than :data:`POLISH_FEASIBLE_TOL`
+    (then the factored way, :func:`_eliminated`, is taken)."""
+    qp = stacked_qp(hierarchy)
+    if qp is None:
+        return False
+    dq, flag = _solve_qp(hierarchy, qp, settings, reuse)
+    if dq is None:
+        return None if flag == INFEASIBLE else False
+    worst = _worst(hierarchy, dq)
+    return (dq, worst) if worst <= POLISH_FEASIBLE_TOL else False
 
 
 def _separable(hierarchy: Hierarchy, settings: dict[str, Any]) -> np.ndarray | None:
