@@ -310,8 +310,14 @@ def gram_conditioned(gram: np.ndarray, cond: float) -> bool:
     """Whether the symmetric ``gram`` (n, n) is positive definite with condition number at
     most ``cond``, by LAPACK: its Cholesky factor ``L`` exists (dpotrf) and the estimate
     of ``cond_1(L)^2`` (dtrcon), that of ``cond_2(gram) = cond_2(L)^2``, is within ``cond``."""
+    return gram_factor(gram, cond) is not None
+
+
+def gram_factor(gram: np.ndarray, cond: float) -> np.ndarray | None:
+    """The lower Cholesky factor of ``gram`` (its upper triangle not cleared: solve with
+    ``dpotrs(..., lower=1)``) where :func:`gram_conditioned` holds, else None."""
     low, info = lapack.dpotrf(gram, lower=1, clean=0)
     if info != 0:
-        return False
+        return None
     rc, info = lapack.dtrcon(low, norm="1", uplo="L")
-    return info == 0 and float(rc) * float(rc) * cond >= 1.0
+    return low if info == 0 and float(rc) * float(rc) * cond >= 1.0 else None

@@ -16,6 +16,7 @@ import pytest
 
 import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
+import diffik.solve.backends.stacked as stacked
 from diffik.hqp.box_limits import NO_BOUND
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
@@ -69,11 +70,13 @@ def _hierarchy(
 
 def _problem(seed: int, nv: int = 24, rows: tuple[int, ...] = (6, 5), width: float = 0.3):
     """Random levels ``rows`` (full row rank together) and a posture-like last level of
-    ``nv`` rows, under a box ``width`` wide around a point of the levels' optima, so that
-    they meet it and several bounds hold the last level; dofs 0-2 unbounded (a base)."""
+    ``nv`` rows, under a box ``width`` wide around the levels' minimum-norm optimum, so
+    that they meet it and several bounds hold the last level; dofs 0-2 unbounded (a base)."""
     rng = np.random.default_rng(seed)
     above = [_level(rng.standard_normal((m, nv)), np.zeros(m)) for m in rows]
-    inside = rng.uniform(-1.0, 1.0, nv)
+    s_mat = np.vstack([lv.A for lv in above])
+    # Their minimum-norm optimum (in the row space of S), of entries about 1.
+    inside = s_mat.T @ rng.uniform(-1.0, 1.0, s_mat.shape[0]) / np.sqrt(s_mat.shape[0])
     for lv in above:
         lv.b[...] = lv.A @ inside  # a point of every level's optima
     last = _level(np.diag(rng.uniform(0.5, 2.0, nv)), rng.uniform(-3.0, 3.0, nv))
@@ -109,7 +112,7 @@ def test_the_stacked_qp_is_the_last_level_with_the_levels_above_as_equalities() 
     general = (rng.standard_normal((2, 24)), np.array([0.5, 0.7]))
     h = _hierarchy(levels, lb, ub, general)
     qp = stacked_qp(h)
-    assert qp is not None
+    assert isinstance(qp, tuple)
     hess, f, a, upper, lower, sense = qp
     s_mat = np.vstack([levels[0].A, levels[1].A])
     s_vec = np.concatenate([levels[0].b, levels[1].b])
@@ -124,8 +127,9 @@ def test_the_stacked_qp_is_the_last_level_with_the_levels_above_as_equalities() 
     )
     assert upper[0] == NO_BOUND and lower[0] == -NO_BOUND  # the unbounded base dofs
     lb[0], ub[0] = -np.inf, np.inf  # infinite bounds: DAQP's 1e30
-    _, _, _, upper, lower, _ = stacked_qp(_hierarchy(levels, lb, ub, general)) or qp
-    assert upper[0] == NO_BOUND and lower[0] == -NO_BOUND
+    again = stacked_qp(_hierarchy(levels, lb, ub, general))
+    assert isinstance(again, tuple)
+    assert again[3][0] == NO_BOUND and again[4][0] == -NO_BOUND
     np.testing.assert_array_equal(sense, [0] * (24 + 2) + [EQUALITY] * 11)
 
 
@@ -151,13 +155,13 @@ def _refusals() -> list[tuple[str, Any]]:
 
 @pytest.mark.parametrize(("why", "levels"), _refusals(), ids=[w for w, _ in _refusals()])
 def test_the_stacked_qp_refuses_what_it_cannot_prove(why: str, levels: list[Level]) -> None:
-    """None (the factored way then) for each case the module notes exclude; the same
+    """False (the factored way then) for each case the module notes exclude; the same
     levels with a full-rank stack and a definite last level are taken (the control)."""
     nv = 10
-    assert stacked_qp(_hierarchy(levels, -np.ones(nv), np.ones(nv))) is None, why
+    assert stacked_qp(_hierarchy(levels, -np.ones(nv), np.ones(nv))) is False, why
     rng = np.random.default_rng(3)
     control = [_level(rng.standard_normal((3, nv)), np.zeros(3)), _level(np.eye(nv), np.ones(nv))]
-    assert stacked_qp(_hierarchy(control, -np.ones(nv), np.ones(nv))) is not None
+    assert isinstance(stacked_qp(_hierarchy(control, -np.ones(nv), np.ones(nv))), tuple)
 
 
 # The steps: exact, against references independent of it. -------------------------------
@@ -216,13 +220,18 @@ def test_general_rows_are_held_as_rows(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_optima_that_miss_the_box_go_one_level_fewer(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The second level's optima outside the box (its target far off): DAQP proves the
-    stacked QP infeasible (flag -1) and the attempt is not made again the factored way: the
-    answer is then one level fewer's (or the whole hierarchy's, where level 1's optimum is
-    far outside the box): level 1 met, the whole hierarchy's step (hdaqp without the
+    """The second level's optima just outside the box (a row of it off the base's dofs
+    asking 5 % more than the box allows it, its other rows as they were), where the
+    far-outside guess does not catch it (switched off here): DAQP proves the stacked QP
+    infeasible (flag -1), and the attempt is not made again the factored way: the answer
+    is one level fewer's, level 1 met, the whole hierarchy's step (hdaqp without the
     reduction) to 1e-9."""
     levels, lb, ub = _problem(6)
-    levels[1].b[...] += 5.0  # far beyond what the box allows
+    row = levels[1].A[0]
+    row[:3] = 0.0  # the unbounded base cannot help this row
+    reach = float(np.sum(np.maximum(row * lb, row * ub)))  # its largest value in the box
+    levels[1].b[0] = reach + 0.05 * abs(reach)
+    monkeypatch.setattr(stacked, "far_outside", lambda *args: False)
     answers = _answers(monkeypatch, hdaqp)
     attempts: list[int] = []
     real = hdaqp._eliminated
@@ -234,15 +243,35 @@ def test_optima_that_miss_the_box_go_one_level_fewer(monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(hdaqp, "_eliminated", counted)
     h = _hierarchy(levels, lb, ub, workspace={})  # kept: a failed guess is tried with one fewer
     qp = stacked_qp(h)
-    assert qp is not None
+    assert isinstance(qp, tuple)  # not far outside: the QP is posed
     assert hdaqp._solve_qp(h, qp, TABLE, False) == (None, INFEASIBLE)
     dq = hdaqp.solve_hdaqp(h, **TABLE)
     assert answers == [None]
-    assert 2 not in attempts  # not again the factored way; one level fewer, or the whole
+    assert 2 not in attempts  # not again the factored way
     assert level_residuals(h, dq)[0] <= 1e-12
     whole = hdaqp.solve_hdaqp(_hierarchy(levels, lb, ub), reduce=False, **TABLE)
     np.testing.assert_allclose(dq, whole, atol=1e-9)
     assert np.all(dq >= lb - 1e-11) and np.all(dq <= ub + 1e-11)
+
+
+def test_optima_far_outside_the_box_are_not_posed(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same with the target moved three box widths: the levels' minimum-norm optimum
+    is far outside the box (elimination.far_outside), so the QP is not posed (None: the
+    guess fails without DAQP's 20 to 30 iterations to prove it); the answer is the whole
+    hierarchy's (1e-9)."""
+    levels, lb, ub = _problem(6)
+    push = np.zeros(24)
+    push[10] = 3.0 * (ub[10] - lb[10]) + (ub[10] - lb[10])
+    shift = np.vstack([levels[0].A, levels[1].A]) @ push
+    levels[0].b[...] += shift[:6]
+    levels[1].b[...] += shift[6:]
+    h = _hierarchy(levels, lb, ub, workspace={})
+    assert stacked_qp(h) is None
+    answers = _answers(monkeypatch, hdaqp)
+    dq = hdaqp.solve_hdaqp(h, **TABLE)
+    assert answers == [None]
+    whole = hdaqp.solve_hdaqp(_hierarchy(levels, lb, ub), reduce=False, **TABLE)
+    np.testing.assert_allclose(dq, whole, atol=1e-9)
 
 
 def test_a_kept_hierarchy_warms_one_daqp_model(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -250,11 +250,12 @@ def _stacked(
 ) -> tuple[np.ndarray, float | None] | Literal[False] | None:
     """DAQP's step of :func:`~.stacked.stacked_qp` (the last level on the optima of the
     levels above it, those as DAQP's equality rows; module notes); None when DAQP proves
-    it infeasible (the levels' optima miss the hard rows), False where it does not apply
+    it infeasible (the levels' optima miss the hard rows) or their minimum-norm optimum is
+    far outside the box, False where it does not apply
     or DAQP fails otherwise (then the null-space cascade from the same levels)."""
     qp = stacked_qp(hierarchy)
-    if qp is None:
-        return False
+    if qp is None or qp is False:
+        return qp
     try:
         x, flag = daqp_call(*qp, settings)
     except (TypeError, ValueError, RuntimeError):

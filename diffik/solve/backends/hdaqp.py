@@ -511,12 +511,13 @@ def _stacked(
 ) -> tuple[np.ndarray, float | None] | Literal[False] | None:
     """The step of :func:`~.stacked.stacked_qp` (every level but the last eliminated, as
     equality rows in one QP on ``dq``) and its hard-row excess; None when DAQP proves the
-    levels' optima miss the hard rows; False where it does not apply, or DAQP does not
+    levels' optima miss the hard rows (or their minimum-norm optimum is far outside the
+    box); False where it does not apply, or DAQP does not
     succeed otherwise, or its answer uses more slack than :data:`POLISH_FEASIBLE_TOL`
     (then the factored way, :func:`_eliminated`, is taken)."""
     qp = stacked_qp(hierarchy)
-    if qp is None:
-        return False
+    if qp is None or qp is False:
+        return qp
     dq, flag = _solve_qp(hierarchy, qp, settings, reuse)
     if dq is None:
         return None if flag == INFEASIBLE else False

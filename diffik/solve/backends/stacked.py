@@ -35,20 +35,32 @@ captured step, whole, took 170 against 333 us here, the answers 8e-16 apart.
 Both proofs are LAPACK's (:func:`~diffik.hqp.linalg.gram_conditioned`): ``S S^T`` of
 condition at most :data:`STACK_COND` (``S``'s at most 1e4), the Hessian at most
 :data:`~diffik.solve.backends.hdaqp_reduce.QP_COND`. Where either fails, or the shapes do
-not fit (``S`` taller than ``nv``, or leaving fewer than two directions: the closed form's
-and the one-direction paths are cheaper), :func:`stacked_qp` answers None and the
-factored way is taken.
+not fit (more rows in ``S`` than directions it leaves: there the factored way is cheaper,
+measured on Menagerie's unitree_h1, 21 rows on 25 dofs: ``IKSolver`` 1.04 x slower with
+it), :func:`stacked_qp` answers False and the factored way is taken.
+
+**A guess that fails.** At a new hand goal the levels' optima often miss the box, and
+DAQP takes 20 to 30 iterations to prove the QP infeasible (on unitree_g1 about 320 us,
+where the factored attempt's guess takes 190 to see it coming). The same guess is made
+here: the levels' minimum-norm optimum ``S^T (S S^T)^-1 s``, from the Cholesky factor
+the proof made, far outside the box (:func:`~.elimination.far_outside`) answers None,
+as a failed attempt. unitree_g1, 5 runs interleaved, ``IKSolver`` against mink: median
+0.84 -> 0.80, mean 0.98 -> 0.94, p99 2.22 -> 1.73 x mink's p99 (without the stacked
+QP: 0.94, 1.07, 2.12).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
+import scipy.linalg.lapack as lapack
 
 from ...hqp.box_limits import NO_BOUND
-from ...hqp.linalg import gram_conditioned
+from ...hqp.linalg import gram_conditioned, gram_factor
 from ...hqp.problem import Hierarchy
+from .elimination import far_outside
 from .hdaqp_reduce import QP_COND
 
 __all__ = ["EQUALITY", "INFEASIBLE", "STACK_COND", "StackedQP", "stacked_qp"]
@@ -65,31 +77,39 @@ INFEASIBLE = -1
 StackedQP = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
-def stacked_qp(hierarchy: Hierarchy) -> StackedQP | None:
-    """The QP of the module notes for ``hierarchy``, or None where it does not apply: a
+def stacked_qp(hierarchy: Hierarchy) -> StackedQP | Literal[False] | None:
+    """The QP of the module notes for ``hierarchy``; False where it does not apply (a
     level with inequality rows, a single level, ``S`` not of full row rank to
-    :data:`STACK_COND`, the Hessian not definite to ``QP_COND``, or fewer than two
-    directions left by ``S``."""
+    :data:`STACK_COND`, the Hessian not definite to ``QP_COND``, more rows in ``S`` than
+    directions it leaves); None where the levels' minimum-norm optimum is far outside the
+    box (:func:`~.elimination.far_outside`: their optima are taken to miss the hard rows,
+    a guess whose failure DAQP would take 20 to 30 iterations to prove)."""
     levels = hierarchy.levels
     nv = hierarchy.nv
     if len(levels) < 2 or any(lv.C.shape[0] for lv in levels):
-        return None
+        return False
     above, last = levels[:-1], levels[-1]
     s_mat = above[0].A if len(above) == 1 else np.concatenate([lv.A for lv in above])
     m = s_mat.shape[0]
     if not 0 < m or 2 * m > nv or not last.A.shape[0]:
-        return None
-    if not gram_conditioned(s_mat @ s_mat.T, STACK_COND):
-        return None
+        return False
+    low = gram_factor(s_mat @ s_mat.T, STACK_COND)
+    if low is None:
+        return False
     s_vec = above[0].b if len(above) == 1 else np.concatenate([lv.b for lv in above])
+    # Their minimum-norm optimum S^T (S S^T)^-1 s, for the elimination's guess: far outside
+    # the box, their optima are taken to miss it, as the factored attempt takes them.
+    w, info = lapack.dpotrs(low, s_vec, lower=1)
+    if info == 0 and far_outside(hierarchy, w @ s_mat):
+        return None
     a_p = last.A
     alpha = float(np.vdot(a_p, a_p)) / float(np.vdot(s_mat, s_mat))
     if not (alpha > 0.0 and math.isfinite(alpha)):
-        return None
+        return False
     hess = a_p.T @ a_p
     hess += alpha * (s_mat.T @ s_mat)
     if not gram_conditioned(hess, QP_COND):
-        return None
+        return False
     f = last.b @ a_p
     f += alpha * (s_vec @ s_mat)
     np.negative(f, out=f)
