@@ -290,4 +290,4 @@ def test_a_kept_hierarchy_warms_one_daqp_model(monkeypatch: pytest.MonkeyPatch) 
         np.testing.assert_allclose(dq, cold, atol=1e-12)
     assert answers.count("step") == 8
     models = space[hdaqp.QP_MODELS]
-    assert list(models) == [(11, 24, True)]
+    assert list(models) == [(11, 24, 11)]  # by shape and equality rows

@@ -468,15 +468,17 @@ def _solve_qp(
     """DAQP's optimum of a plain QP ``(H, f, A, bupper, blower[, sense])`` (that of
     :func:`~.hdaqp_reduce.last_level_qp`, all rows inequalities, or of
     :func:`~.stacked.stacked_qp`, with equality rows), or None when it does not succeed;
-    and DAQP's exit flag. A kept hierarchy reuses one ``daqp.Model`` per shape."""
+    and DAQP's exit flag. A kept hierarchy reuses one ``daqp.Model`` per shape and number
+    of equality rows."""
     hess, f, a, bu, bl = qp[:5]
     sense = qp[5] if len(qp) > 5 else None
     plain = {k: v for k, v in settings.items() if k != "rho_soft"} if settings else settings
     space = hierarchy.workspace
     try:
         if reuse and space is not None and plain.keys() <= _MODEL_SETTINGS:
-            models: dict[tuple[int, int, bool], Any] = space.setdefault(QP_MODELS, {})
-            key = (a.shape[0], a.shape[1], sense is not None)
+            models: dict[tuple[int, int, int], Any] = space.setdefault(QP_MODELS, {})
+            # By shape and equality rows: a model keeps the senses it was set up with.
+            key = (a.shape[0], a.shape[1], 0 if sense is None else int(np.count_nonzero(sense)))
             model = models.get(key)
             if model is None:
                 model = daqp.Model()
