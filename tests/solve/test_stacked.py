@@ -172,20 +172,20 @@ def test_the_stacked_step_is_the_null_space_optimum(
     seed: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Random problems (nv 24, levels of 6 and 5 rows met inside a narrow box, the base's
-    three dofs unbounded, several bounds holding the last level): hdaqp answers by the
-    stacked QP (counted); the levels above are met to 1e-12 and the box to 1e-11
-    (hdaqp's polish tolerance); the step equals quadprog's on the null space to 1e-8
-    (quadprog's accuracy on these problems, as in test_hdaqp_reduce) and hdaqp's factored
-    way to 1e-11 (measured 4e-15: both DAQP on a condition-proved QP, S to 1e4 and the
-    Hessian to 1e8). The daqp cascade takes the same QP at its table's primal_tol 1e-8:
-    within 1e-7 of it, inside the box to 1e-8."""
+    three dofs unbounded, 10 to 13 bounds holding the last level): hdaqp answers by the
+    stacked QP (counted); the levels above are met to 1e-12 and the box to 1e-11 (hdaqp's
+    polish tolerance); the step equals quadprog's on the null space to 1e-8 (quadprog's
+    accuracy on these problems, as in test_hdaqp_reduce; measured 2.6e-14) and hdaqp's
+    factored way to 1e-11 (measured 4.4e-15: both DAQP on a condition-proved QP, S to 1e4
+    and the Hessian to 1e8). The daqp cascade takes the same QP at its table's primal_tol
+    1e-8: within 1e-7 of it (measured: equal), inside the box to 1e-8."""
     levels, lb, ub = _problem(seed)
     answers = _answers(monkeypatch, hdaqp)
     h = _hierarchy(levels, lb, ub)
     dq = hdaqp.solve_hdaqp(h, **TABLE)
     assert answers == ["step"]
     held = int(np.sum((dq <= lb + 1e-9) | (dq >= ub - 1e-9)))
-    assert held >= 2  # the bounds are active: the closed form's step is not the answer
+    assert held >= 5  # the bounds are active: the closed form's step is not the answer
     r = level_residuals(h, dq)
     assert r[0] <= 1e-12 and r[1] <= 1e-12
     assert np.all(dq >= lb - 1e-11) and np.all(dq <= ub + 1e-11)

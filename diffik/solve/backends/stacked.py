@@ -89,10 +89,10 @@ def stacked_qp(hierarchy: Hierarchy) -> StackedQP | Literal[False] | None:
     if len(levels) < 2 or any(lv.C.shape[0] for lv in levels):
         return False
     above, last = levels[:-1], levels[-1]
-    s_mat = above[0].A if len(above) == 1 else np.concatenate([lv.A for lv in above])
-    m = s_mat.shape[0]
+    m = sum(lv.A.shape[0] for lv in above)
     if not 0 < m or 2 * m > nv or not last.A.shape[0]:
         return False
+    s_mat = above[0].A if len(above) == 1 else np.concatenate([lv.A for lv in above])
     low = gram_factor(s_mat @ s_mat.T, STACK_COND)
     if low is None:
         return False
