@@ -291,3 +291,21 @@ def test_a_kept_hierarchy_warms_one_daqp_model(monkeypatch: pytest.MonkeyPatch) 
     assert answers.count("step") == 8
     models = space[hdaqp.QP_MODELS]
     assert list(models) == [(11, 24, 11)]  # by shape and equality rows
+
+
+def test_only_daqp_cascades_take_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The other solvers keep the null-space form (module notes of the cascade): quadprog's
+    cascade never asks for the stacked QP, nor does DAQP's with a setting qpsolvers takes
+    and DAQP does not (then qpsolvers' own call); quadprog's answer is the stacked one to
+    1e-8 (its table's tolerance; measured 2e-15)."""
+    levels, lb, ub = _problem(9)
+    seen = _answers(monkeypatch, cascade)
+    ours = cascade.solve_cascade(_hierarchy(levels, lb, ub), "daqp", **CASCADE)
+    assert seen == ["step"]
+    other = cascade.solve_cascade(
+        _hierarchy(levels, lb, ub), "quadprog", **SOLVERS["quadprog"].settings
+    )
+    assert seen == ["step"]  # not asked again
+    np.testing.assert_allclose(other, ours, atol=1e-8)
+    cascade.solve_cascade(_hierarchy(levels, lb, ub), "daqp", verbose=False, **CASCADE)
+    assert seen == ["step"]

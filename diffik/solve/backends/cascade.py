@@ -251,8 +251,8 @@ def _stacked(
     """DAQP's step of :func:`~.stacked.stacked_qp` (the last level on the optima of the
     levels above it, those as DAQP's equality rows; module notes); None when DAQP proves
     it infeasible (the levels' optima miss the hard rows) or their minimum-norm optimum is
-    far outside the box, False where it does not apply
-    or DAQP fails otherwise (then the null-space cascade from the same levels)."""
+    far outside the box; False where it does not apply or DAQP fails otherwise (then the
+    null-space cascade from the same levels)."""
     qp = stacked_qp(hierarchy)
     if qp is None or qp is False:
         return qp

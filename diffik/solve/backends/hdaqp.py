@@ -514,9 +514,9 @@ def _stacked(
     """The step of :func:`~.stacked.stacked_qp` (every level but the last eliminated, as
     equality rows in one QP on ``dq``) and its hard-row excess; None when DAQP proves the
     levels' optima miss the hard rows (or their minimum-norm optimum is far outside the
-    box); False where it does not apply, or DAQP does not
-    succeed otherwise, or its answer uses more slack than :data:`POLISH_FEASIBLE_TOL`
-    (then the factored way, :func:`_eliminated`, is taken)."""
+    box); False where it does not apply, or DAQP does not succeed otherwise, or its answer
+    uses more slack than :data:`POLISH_FEASIBLE_TOL` (then the factored way,
+    :func:`_eliminated`, is taken)."""
     qp = stacked_qp(hierarchy)
     if qp is None or qp is False:
         return qp

@@ -29,8 +29,9 @@ Why: the elimination's way to the same QP factors ``S`` (a pivoted QR, its null 
 ``Z`` formed), writes the last level and the hard rows on ``z`` (``A_p Z``, ``Z``'s
 bounded rows) and factors the last level's Gram on ``z``; here one Gram of ``S`` and one
 of the QP are factored (each to prove its condition) and DAQP does the rest in C. On
-Menagerie's unitree_g1 (feet and CoM, palms, posture: ``S`` 21 x 43) the solve of a
-captured step, whole, took 170 against 333 us here, the answers 8e-16 apart.
+Menagerie's unitree_g1 (feet and CoM, palms, posture: ``S`` 21 x 43), 170 captured steps
+solved both ways, interleaved: hdaqp's whole solve 0.88 x the factored way's (median),
+the answers 8e-16 apart; in the loop, ``IKSolver`` 0.92 -> 0.84 x mink's weighted step.
 
 Both proofs are LAPACK's (:func:`~diffik.hqp.linalg.gram_conditioned`): ``S S^T`` of
 condition at most :data:`STACK_COND` (``S``'s at most 1e4), the Hessian at most
