@@ -309,3 +309,31 @@ def test_only_daqp_cascades_take_it(monkeypatch: pytest.MonkeyPatch) -> None:
     np.testing.assert_allclose(other, ours, atol=1e-8)
     cascade.solve_cascade(_hierarchy(levels, lb, ub), "daqp", verbose=False, **CASCADE)
     assert seen == ["step"]
+
+
+def test_hard_rows_without_a_box_are_rows(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only general hard rows (no box: a collision-only limit set): every dof gets DAQP's
+    infinite simple bounds and the rows keep no lower side; the stacked step meets them
+    (1e-11), holds at least one, and is hdaqp's factored step (1e-11)."""
+    levels, lb, ub = _problem(10)
+    boxed = _hierarchy(levels, lb, ub)
+    g, h = boxed.G[3:9], boxed.h[3:9]  # six of the box's rows, as general rows
+    plain = Hierarchy(levels, g, h, ("rows",), (slice(0, 6),), 24, workspace=None, plans={})
+    qp = stacked_qp(plain)
+    assert isinstance(qp, tuple)
+    _, _, a, upper, lower, sense = qp
+    np.testing.assert_array_equal(upper[:24], NO_BOUND)
+    np.testing.assert_array_equal(lower[:24], -NO_BOUND)
+    np.testing.assert_array_equal(a[:6], g)
+    np.testing.assert_array_equal(lower[24:30], -NO_BOUND)
+    np.testing.assert_array_equal(sense, [0] * 30 + [EQUALITY] * 11)
+    answers = _answers(monkeypatch, hdaqp)
+    dq = hdaqp.solve_hdaqp(plain, **TABLE)
+    assert answers == ["step"]
+    assert np.all(g @ dq <= h + 1e-11)
+    assert np.any(g @ dq >= h - 1e-9)  # a row holds the step
+    monkeypatch.setattr(hdaqp, "_stacked", lambda *args: False)
+    factored = hdaqp.solve_hdaqp(
+        Hierarchy(levels, g, h, ("rows",), (slice(0, 6),), 24, plans={}), **TABLE
+    )
+    np.testing.assert_allclose(dq, factored, atol=1e-11)
