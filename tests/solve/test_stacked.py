@@ -274,10 +274,12 @@ def test_optima_far_outside_the_box_are_not_posed(monkeypatch: pytest.MonkeyPatc
     np.testing.assert_allclose(dq, whole, atol=1e-9)
 
 
-def test_a_kept_hierarchy_warms_one_daqp_model(monkeypatch: pytest.MonkeyPatch) -> None:
-    """An IKSolver-like kept hierarchy solved four times with moving targets: one
-    ``daqp.Model`` kept for the stacked shape (with its equality senses), updated in
-    place; each answer equals a one-off hierarchy's cold solve to 1e-12."""
+def test_a_kept_hierarchy_solves_it_cold(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An IKSolver-like kept hierarchy solved four times with moving targets: the stacked
+    QP each time, cold (no ``daqp.Model`` kept for it: a warm model's updated factors met
+    the levels above to 1.3e-15 on unitree_g1's loop, cold ones to 3.8e-17), the levels
+    above met to round-off (1e-13: ``|A_k| |dq|`` is about 20 here) and each answer a
+    one-off hierarchy's, bit for bit."""
     levels, lb, ub = _problem(7)
     space: dict[str, Any] = {}
     h = _hierarchy(levels, lb, ub, workspace=space)
@@ -286,11 +288,12 @@ def test_a_kept_hierarchy_warms_one_daqp_model(monkeypatch: pytest.MonkeyPatch) 
     for _ in range(4):
         levels[2].b[...] = rng.uniform(-3.0, 3.0, 24)
         dq = hdaqp.solve_hdaqp(h, **TABLE)
+        r = level_residuals(h, dq)
+        assert r[0] <= 1e-13 and r[1] <= 1e-13
         cold = hdaqp.solve_hdaqp(_hierarchy(levels, lb, ub), **TABLE)
-        np.testing.assert_allclose(dq, cold, atol=1e-12)
+        np.testing.assert_array_equal(dq, cold)
     assert answers.count("step") == 8
-    models = space[hdaqp.QP_MODELS]
-    assert list(models) == [(11, 24, 11)]  # by shape and equality rows
+    assert not space.get(hdaqp.QP_MODELS)
 
 
 def test_only_daqp_cascades_take_it(monkeypatch: pytest.MonkeyPatch) -> None:

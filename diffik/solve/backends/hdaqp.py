@@ -395,7 +395,7 @@ def _solve_reduced(
         POLISH_FEASIBLE_TOL,
         memo=_memo(hierarchy),
         retry_one_off=False,
-        direct=lambda: _stacked(hierarchy, settings, reuse),
+        direct=lambda: _stacked(hierarchy, settings),
     )
 
 
@@ -468,22 +468,20 @@ def _solve_qp(
     """DAQP's optimum of a plain QP ``(H, f, A, bupper, blower[, sense])`` (that of
     :func:`~.hdaqp_reduce.last_level_qp`, all rows inequalities, or of
     :func:`~.stacked.stacked_qp`, with equality rows), or None when it does not succeed;
-    and DAQP's exit flag. A kept hierarchy reuses one ``daqp.Model`` per shape and number
-    of equality rows."""
+    and DAQP's exit flag. A kept hierarchy reuses one ``daqp.Model`` per shape for the
+    first kind (``reuse``); a QP with equality rows is always solved cold."""
     hess, f, a, bu, bl = qp[:5]
     sense = qp[5] if len(qp) > 5 else None
     plain = {k: v for k, v in settings.items() if k != "rho_soft"} if settings else settings
     space = hierarchy.workspace
     try:
-        if reuse and space is not None and plain.keys() <= _MODEL_SETTINGS:
-            models: dict[tuple[int, int, int], Any] = space.setdefault(QP_MODELS, {})
-            # By shape and equality rows: a model keeps the senses it was set up with.
-            key = (a.shape[0], a.shape[1], 0 if sense is None else int(np.count_nonzero(sense)))
+        if reuse and sense is None and space is not None and plain.keys() <= _MODEL_SETTINGS:
+            models: dict[tuple[int, ...], Any] = space.setdefault(QP_MODELS, {})
+            key = a.shape
             model = models.get(key)
-            if model is None:
+            if model is None:  # (a warm update needs no senses: all rows inequalities)
                 model = daqp.Model()
-                start = np.zeros(bu.size, dtype=np.int32) if sense is None else sense
-                setup = model.setup(hess, f, a, bu, bl, start)
+                setup = model.setup(hess, f, a, bu, bl, np.zeros(bu.size, dtype=np.int32))
                 flag = int(setup[0] if isinstance(setup, tuple) else setup)
                 if flag < 0:
                     return None, flag
@@ -492,7 +490,7 @@ def _solve_qp(
                     current.update(plain)
                     model.settings = current
                 models[key] = model
-            else:  # warm: DAQP keeps its working set, the equality rows' senses with it
+            else:
                 model.update(H=hess, f=f, A=a, bupper=bu, blower=bl)
             x, _, flag, _ = model.solve()
             if int(flag) not in SUCCESS:
@@ -509,7 +507,7 @@ def _solve_qp(
 
 
 def _stacked(
-    hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool
+    hierarchy: Hierarchy, settings: dict[str, Any]
 ) -> tuple[np.ndarray, float | None] | Literal[False] | None:
     """The step of :func:`~.stacked.stacked_qp` (every level but the last eliminated, as
     equality rows in one QP on ``dq``) and its hard-row excess; None when DAQP proves the
@@ -520,7 +518,10 @@ def _stacked(
     qp = stacked_qp(hierarchy)
     if qp is None or qp is False:
         return qp
-    dq, flag = _solve_qp(hierarchy, qp, settings, reuse)
+    # Cold, never through a kept model: its Hessian changes every step, so a warm model
+    # factors it again anyway (the same time here), and its updated factors met the
+    # levels above less closely (unitree_g1's loop: to 1.3e-15, cold to 3.8e-17).
+    dq, flag = _solve_qp(hierarchy, qp, settings, False)
     if dq is None:
         return None if flag == INFEASIBLE else False
     worst = _worst(hierarchy, dq)
