@@ -20,6 +20,7 @@ import diffik.solve.backends.stacked as stacked
 from diffik.hqp.box_limits import NO_BOUND
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
+from diffik.solve.backends.cascade_qp import daqp_call
 from diffik.solve.backends.stacked import EQUALITY, INFEASIBLE, stacked_qp
 from diffik.solve.registry import SOLVERS
 from tests.solve.test_hdaqp_reduce import _null_space_qp
@@ -86,17 +87,18 @@ def _problem(seed: int, nv: int = 24, rows: tuple[int, ...] = (6, 5), width: flo
     return [*above, last], lb, ub
 
 
-def _answers(monkeypatch: pytest.MonkeyPatch, module: Any) -> list[Any]:
-    """What ``module._stacked`` answers, call by call."""
+def _answers(monkeypatch: pytest.MonkeyPatch, module: Any, name: str = "_stacked") -> list[Any]:
+    """What ``module.<name>`` (hdaqp's ``_stacked``, the cascade's ``stacked_step``)
+    answers, call by call: None, False or "step"."""
     seen: list[Any] = []
-    real = module._stacked
+    real = getattr(module, name)
 
     def counted(*args: Any) -> Any:
         out = real(*args)
         seen.append(out if out is None or out is False else "step")
         return out
 
-    monkeypatch.setattr(module, "_stacked", counted)
+    monkeypatch.setattr(module, name, counted)
     return seen
 
 
@@ -193,7 +195,7 @@ def test_the_stacked_step_is_the_null_space_optimum(
     monkeypatch.setattr(hdaqp, "_stacked", lambda *args: False)
     factored = hdaqp.solve_hdaqp(_hierarchy(levels, lb, ub), **TABLE)
     np.testing.assert_allclose(dq, factored, atol=1e-11)
-    seen = _answers(monkeypatch, cascade)
+    seen = _answers(monkeypatch, cascade, "stacked_step")
     step = cascade.solve_cascade(_hierarchy(levels, lb, ub), "daqp", **CASCADE)
     assert seen == ["step"]
     np.testing.assert_allclose(step, dq, atol=1e-7)
@@ -244,7 +246,9 @@ def test_optima_that_miss_the_box_go_one_level_fewer(monkeypatch: pytest.MonkeyP
     h = _hierarchy(levels, lb, ub, workspace={})  # kept: a failed guess is tried with one fewer
     qp = stacked_qp(h)
     assert isinstance(qp, tuple)  # not far outside: the QP is posed
-    assert hdaqp._solve_qp(h, qp, TABLE, False) == (None, INFEASIBLE)
+    plain = {k: v for k, v in TABLE.items() if k != "rho_soft"}
+    assert daqp_call(*qp, plain) == (None, INFEASIBLE)
+    assert stacked.stacked_step(h, plain) is None
     dq = hdaqp.solve_hdaqp(h, **TABLE)
     assert answers == [None]
     assert 2 not in attempts  # not again the factored way
@@ -302,7 +306,7 @@ def test_only_daqp_cascades_take_it(monkeypatch: pytest.MonkeyPatch) -> None:
     and DAQP does not (then qpsolvers' own call); quadprog's answer is the stacked one to
     1e-8 (its table's tolerance; measured 2e-15)."""
     levels, lb, ub = _problem(9)
-    seen = _answers(monkeypatch, cascade)
+    seen = _answers(monkeypatch, cascade, "stacked_step")
     ours = cascade.solve_cascade(_hierarchy(levels, lb, ub), "daqp", **CASCADE)
     assert seen == ["step"]
     other = cascade.solve_cascade(

@@ -111,7 +111,7 @@ from ...hqp.conflicts import check_feasible
 from ...hqp.linalg import RCOND, gram_conditioned, svd
 from ...hqp.results import worst_violation
 from ..registry import POSITIVE_DEFINITE, register
-from .cascade_qp import DAQP_SETTINGS, daqp_call, solve_qp
+from .cascade_qp import DAQP_SETTINGS, solve_qp
 from .cascade_rows import (
     FEASIBLE_TOL,
     PIN_TOL,
@@ -124,7 +124,7 @@ from .cascade_rows import (
     start_rows,
 )
 from .elimination import next_guess, remember, solve_eliminated
-from .stacked import INFEASIBLE, stacked_qp
+from .stacked import stacked_step
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
@@ -232,7 +232,10 @@ def _solve_eliminated(
         return None if dq is None else (dq, None)
 
     def direct() -> tuple[np.ndarray, float | None] | Literal[False] | None:
-        return _stacked(hierarchy, settings)
+        # DAQP's step of the last level on the optima of the levels above it, those as
+        # its equality rows (module notes; :mod:`~.stacked`), else the null-space cascade.
+        dq = stacked_step(hierarchy, settings)
+        return dq if dq is None or dq is False else (dq, None)
 
     fast = solver == "daqp" and settings.keys() <= DAQP_SETTINGS
     return solve_eliminated(
@@ -243,26 +246,6 @@ def _solve_eliminated(
         FEASIBLE_TOL,
         direct=direct if fast else None,
     )
-
-
-def _stacked(
-    hierarchy: Hierarchy, settings: dict[str, Any]
-) -> tuple[np.ndarray, float | None] | Literal[False] | None:
-    """DAQP's step of :func:`~.stacked.stacked_qp` (the last level on the optima of the
-    levels above it, those as DAQP's equality rows; module notes); None when DAQP proves
-    it infeasible (the levels' optima miss the hard rows) or their minimum-norm optimum is
-    far outside the box; False where it does not apply or DAQP fails otherwise (then the
-    null-space cascade from the same levels)."""
-    qp = stacked_qp(hierarchy)
-    if qp is None or qp is False:
-        return qp
-    try:
-        x, flag = daqp_call(*qp, settings)
-    except (TypeError, ValueError, RuntimeError):
-        return False
-    if x is None:
-        return None if flag == INFEASIBLE else False
-    return x, None
 
 
 def _eliminated(

@@ -170,7 +170,7 @@ from .elimination import (
 from .hdaqp_layout import Layout, fill
 from .hdaqp_reduce import GUESS, last_level_qp, one_direction_step, reduced
 from .separable import separable_step
-from .stacked import INFEASIBLE, stacked_qp
+from .stacked import stacked_step
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
 SUCCESS = (1, 2)
@@ -445,7 +445,7 @@ def _eliminated(
         last = depth == len(hierarchy.levels) - 1
         qp = last_level_qp(hierarchy, x0, basis) if last else None
         if qp is not None:
-            z = _solve_qp(hierarchy, qp, settings, reuse)[0]
+            z = _solve_qp(hierarchy, qp, settings, reuse)
         else:
             z = _attempt(reduced(hierarchy, depth, x0, basis), settings, reuse)
         if z is None:
@@ -461,22 +461,18 @@ QP_MODELS = "hdaqp_qp"
 
 def _solve_qp(
     hierarchy: Hierarchy,
-    qp: tuple[np.ndarray, ...],
+    qp: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     settings: dict[str, Any],
     reuse: bool,
-) -> tuple[np.ndarray | None, int]:
-    """DAQP's optimum of a plain QP ``(H, f, A, bupper, blower[, sense])`` (that of
-    :func:`~.hdaqp_reduce.last_level_qp`, all rows inequalities, or of
-    :func:`~.stacked.stacked_qp`, with equality rows), or None when it does not succeed;
-    and DAQP's exit flag. A kept hierarchy reuses one ``daqp.Model`` per shape for the
-    first kind (``reuse``); a QP with equality rows is always solved cold."""
-    hess, f, a, bu, bl = qp[:5]
-    sense = qp[5] if len(qp) > 5 else None
-    plain = {k: v for k, v in settings.items() if k != "rho_soft"} if settings else settings
+) -> np.ndarray | None:
+    """DAQP's optimum of the plain QP of :func:`~.hdaqp_reduce.last_level_qp`, or None
+    when it does not succeed. A kept hierarchy reuses one ``daqp.Model`` per shape."""
+    hess, f, a, bu, bl = qp
+    plain = _plain(settings)
     space = hierarchy.workspace
     try:
-        if reuse and sense is None and space is not None and plain.keys() <= _MODEL_SETTINGS:
-            models: dict[tuple[int, ...], Any] = space.setdefault(QP_MODELS, {})
+        if reuse and space is not None and plain.keys() <= _MODEL_SETTINGS:
+            models: dict[tuple[int, int], Any] = space.setdefault(QP_MODELS, {})
             key = a.shape
             model = models.get(key)
             if model is None:  # (a warm update needs no senses: all rows inequalities)
@@ -484,7 +480,7 @@ def _solve_qp(
                 setup = model.setup(hess, f, a, bu, bl, np.zeros(bu.size, dtype=np.int32))
                 flag = int(setup[0] if isinstance(setup, tuple) else setup)
                 if flag < 0:
-                    return None, flag
+                    return None
                 if plain:
                     current = model.settings
                     current.update(plain)
@@ -495,35 +491,32 @@ def _solve_qp(
             x, _, flag, _ = model.solve()
             if int(flag) not in SUCCESS:
                 del models[key]  # a failed workspace is rebuilt (module notes)
-                return None, int(flag)
+                return None
         else:
-            start = np.zeros(bu.size, dtype=np.int32) if sense is None else sense
-            x, _, flag, _ = daqp.solve(hess, f, a, bu, bl, start, **plain)
+            sense = np.zeros(bu.size, dtype=np.int32)
+            x, _, flag, _ = daqp.solve(hess, f, a, bu, bl, sense, **plain)
             if int(flag) not in SUCCESS:
-                return None, int(flag)
+                return None
     except (TypeError, ValueError, RuntimeError):
-        return None, 0
-    return np.array(x, dtype=float), int(flag)
+        return None
+    return np.array(x, dtype=float)
+
+
+def _plain(settings: dict[str, Any]) -> dict[str, Any]:
+    """``settings`` for a plain QP (no soft level): without ``rho_soft``."""
+    return {k: v for k, v in settings.items() if k != "rho_soft"} if settings else settings
 
 
 def _stacked(
     hierarchy: Hierarchy, settings: dict[str, Any]
 ) -> tuple[np.ndarray, float | None] | Literal[False] | None:
-    """The step of :func:`~.stacked.stacked_qp` (every level but the last eliminated, as
-    equality rows in one QP on ``dq``) and its hard-row excess; None when DAQP proves the
-    levels' optima miss the hard rows (or their minimum-norm optimum is far outside the
-    box); False where it does not apply, or DAQP does not succeed otherwise, or its answer
-    uses more slack than :data:`POLISH_FEASIBLE_TOL` (then the factored way,
-    :func:`_eliminated`, is taken)."""
-    qp = stacked_qp(hierarchy)
-    if qp is None or qp is False:
-        return qp
-    # Cold, never through a kept model: its Hessian changes every step, so a warm model
-    # factors it again anyway (the same time here), and its updated factors met the
-    # levels above less closely (unitree_g1's loop: to 1.3e-15, cold to 3.8e-17).
-    dq, flag = _solve_qp(hierarchy, qp, settings, False)
-    if dq is None:
-        return None if flag == INFEASIBLE else False
+    """The step of :func:`~.stacked.stacked_step` (every level but the last eliminated, as
+    equality rows in one QP on ``dq``) and its hard-row excess; None and False as there;
+    False also where the answer uses more slack than :data:`POLISH_FEASIBLE_TOL` (then
+    the factored way, :func:`_eliminated`, is taken)."""
+    dq = stacked_step(hierarchy, _plain(settings))
+    if dq is None or dq is False:
+        return dq
     worst = _worst(hierarchy, dq)
     return (dq, worst) if worst <= POLISH_FEASIBLE_TOL else False
 
@@ -538,7 +531,7 @@ def _box_qp(qp: tuple[np.ndarray, ...], settings: dict[str, Any]) -> np.ndarray 
     bounds; a plain QP, no soft level: ``settings`` without ``rho_soft``), or None when it
     does not succeed: the box QP of :func:`~.separable.separable_step`."""
     hess, f, lo, hi = qp
-    plain = {k: v for k, v in settings.items() if k != "rho_soft"}
+    plain = _plain(settings)
     try:
         x, _, flag, _ = daqp.solve(
             hess, f, np.zeros((0, f.size)), hi, lo, np.zeros(f.size, dtype=np.int32), **plain

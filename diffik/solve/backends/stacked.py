@@ -53,7 +53,7 @@ QP: 0.94, 1.07, 2.12).
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import scipy.linalg.lapack as lapack
@@ -61,10 +61,11 @@ import scipy.linalg.lapack as lapack
 from ...hqp.box_limits import NO_BOUND
 from ...hqp.linalg import gram_conditioned, gram_factor
 from ...hqp.problem import Hierarchy
+from .cascade_qp import daqp_call
 from .elimination import far_outside
 from .hdaqp_reduce import QP_COND
 
-__all__ = ["EQUALITY", "INFEASIBLE", "STACK_COND", "StackedQP", "stacked_qp"]
+__all__ = ["EQUALITY", "INFEASIBLE", "STACK_COND", "StackedQP", "stacked_qp", "stacked_step"]
 
 #: Largest condition number of ``S S^T`` (the stacked levels' Gram) for :func:`stacked_qp`.
 STACK_COND = 1e8
@@ -136,3 +137,25 @@ def stacked_qp(hierarchy: Hierarchy) -> StackedQP | Literal[False] | None:
     sense = np.zeros(upper.size, dtype=np.int32)
     sense[upper.size - m :] = EQUALITY
     return hess, f, a, upper, lower, sense
+
+
+def stacked_step(
+    hierarchy: Hierarchy, settings: dict[str, Any]
+) -> np.ndarray | Literal[False] | None:
+    """DAQP's optimum of :func:`stacked_qp`, one cold ``daqp.solve`` with ``settings``;
+    None where DAQP proves it infeasible (:data:`INFEASIBLE`) or :func:`stacked_qp` is
+    None; False where it does not apply or DAQP fails otherwise (then the backend's
+    factored way). Cold, never through a kept ``daqp.Model``: the Hessian changes every
+    step, so a warm model factors it again anyway (the same time on unitree_g1's loop),
+    and its updated factors met the levels above less closely (1.3e-15 there, cold
+    3.8e-17)."""
+    qp = stacked_qp(hierarchy)
+    if qp is None or qp is False:
+        return qp
+    try:
+        x, flag = daqp_call(*qp, settings)
+    except (TypeError, ValueError, RuntimeError):
+        return False
+    if x is None:
+        return None if flag == INFEASIBLE else False
+    return x
