@@ -48,6 +48,7 @@ import pytest
 import scipy.optimize
 
 import diffik
+import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
 import diffik.solve.backends.separable as separable
 from diffik.solve.registry import tight_solvers
@@ -320,9 +321,14 @@ REF_AGREE, EXACT_TOL, EXCESS_TOL = 1e-10, 1e-10, 1e-13
 LEVEL_TIE = 1e-13
 
 
-@pytest.mark.parametrize("name", ROBOTS)
+#: The kept solvers checked against the reference cascades: hdaqp on every robot, and the
+#: daqp cascade where it takes the arm-by-arm path too (aloha).
+KEPT = [(name, "hdaqp") for name in ROBOTS] + [("aloha", "daqp")]
+
+
+@pytest.mark.parametrize(("name", "solver"), KEPT)
 def test_the_kept_solver_is_the_reference_cascades_with_limits(
-    name: str, monkeypatch: pytest.MonkeyPatch
+    name: str, solver: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """hdaqp through a kept ``IKSolver`` (its guesses and warm DAQP models, the way a loop
     uses it) over the closed loops of :func:`goals`: at every step where quadprog's and
@@ -336,7 +342,10 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
     On unitree_g1 the steps with the feet, CoM and palms met and a limit holding the
     posture are one QP on ``dq`` (:mod:`diffik.solve.backends.stacked`; measured: 84 of
     120), on the others never (H1's 21 rows above leave 4 of 25 directions: too few)."""
-    grouped = count_answers(monkeypatch, hdaqp, "_separable")
+    if solver == "daqp":  # the cascade's groups: its own call of separable_step
+        grouped = count_answers(monkeypatch, cascade, "separable_step")
+    else:
+        grouped = count_answers(monkeypatch, hdaqp, "_separable")
     stacked: list[bool] = []
     real_stacked = hdaqp._stacked
 
@@ -347,7 +356,7 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
 
     monkeypatch.setattr(hdaqp, "_stacked", counted_stacked)
     model, stack = robot(name)
-    ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits, fallback=False)
+    ik = diffik.IKSolver(model, stack.levels, DT, solver, stack.limits, fallback=False)
     compared, worst = 0, 0.0
     for poses in goals(name):
         configuration = diffik.home_configuration(model)
@@ -370,7 +379,10 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
                 else:
                     worst = max(worst, gap)
             configuration.integrate_inplace(result.v, DT)
-    print(f"\n{name}: {compared} of {GOALS * STEPS} steps compared, worst gap {worst:.3g}")
+    print(
+        f"\n{name} {solver}: {compared} of {GOALS * STEPS} steps compared, worst gap {worst:.3g},"
+        f" {sum(grouped)} grouped"
+    )
     assert compared >= GOALS * STEPS // 4  # measured: 33 (unitree_g1) to 120 (aloha)
     assert sum(grouped) >= (40 if name == "aloha" else 0)
     if name != "aloha":

@@ -1,5 +1,5 @@
 """Hierarchies that fall apart into joint groups, solved group by group
-(diffik.solve.backends.separable, hdaqp's path for them).
+(diffik.solve.backends.separable, hdaqp's and the daqp cascade's path for them).
 
 References independent of the path: quadprog's dual active set on each group's deciding
 level (its box-constrained least squares), quadprog's cascade of the whole hierarchy
@@ -19,6 +19,7 @@ import pytest
 import quadprog
 
 import diffik
+import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
 import diffik.solve.backends.separable as separable
 from diffik.hqp.problem import Hierarchy, Level
@@ -118,6 +119,24 @@ def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None
         ours = diffik.solve_hierarchy(h, "hdaqp", fallback=False).dq  # or the closed form's
         assert np.max(np.abs(ours - quad)) <= QUADPROG_TOL
     assert held >= 20 and free >= 20  # of 120 arms (measured: 60 and 60)
+
+
+def test_the_daqp_cascade_solves_the_groups_as_quadprog_solves_them(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The daqp cascade (qpsolvers' name "daqp", DAQP called directly) takes the same path
+    with DAQP's box QP (:func:`~diffik.solve.backends.cascade_qp.daqp_box`): on 40 random
+    dual arms, half of them held back by a narrow box, its step is quadprog's cascade's
+    (QUADPROG_TOL; measured 1.9e-14), by groups on every held-back problem (where the
+    reduction fails: one-off problems try it first)."""
+    grouped = count_answers(monkeypatch, cascade, "separable_step")
+    rng = np.random.default_rng(13)
+    for i in range(40):
+        h = dual_arm(rng, width=0.05 if i % 2 else 0.5)
+        quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+        ours = cascade.solve_cascade(h, "daqp", **SOLVERS["daqp"].settings)
+        assert np.max(np.abs(ours - quad)) <= QUADPROG_TOL
+    assert sum(grouped) >= 20  # measured: 20
 
 
 def test_the_groups_and_the_whole_daqp_solve_agree_with_quadprog() -> None:

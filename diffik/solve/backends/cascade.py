@@ -82,6 +82,17 @@ active-set solvers. Its price is one SVD per level, 2 us at these sizes.
   only to their tolerance: the equality form's errors in the table above).
   unitree_g1, ``cascade`` with ``daqp`` against mink's weighted step: 1.07 -> 0.85 (3
   runs interleaved, one process).
+- *A hierarchy that falls apart into joint groups, for DAQP* (a dual arm: only the box
+  bounds it, and each gripper acts on its own arm): solved group by group as hdaqp solves
+  it (:mod:`~diffik.solve.backends.separable`: each arm's box-constrained least squares,
+  certified by its KKT conditions, DAQP's box QP only where the last step's held joints
+  are not certified), tried first where a limit held a level above the last at the last
+  step, else after the elimination fails (:func:`~.separable.grouped_first`). Exact: the
+  step within 1.9e-14 of quadprog's cascade on random dual arms, 7.1e-14 of the
+  reference cascades on aloha's closed loops (``tests/test_real_robots.py``). Menagerie's
+  aloha, ``cascade`` with ``daqp`` against mink's weighted step: 1.47 -> 1.13 and 1.61 ->
+  1.17 (twice 3 runs interleaved, one process): its grippers are held back on about half the steps, which
+  went level by level through three QPs.
 - *A level with one direction left* (and no inequality rows): its QP is in one variable,
   its feasible set an interval, its optimum the unconstrained one clipped to it
   (:func:`_along`, :func:`~diffik.solve.backends.cascade_rows.direction_bounds`, the same
@@ -111,7 +122,7 @@ from ...hqp.conflicts import check_feasible
 from ...hqp.linalg import RCOND, gram_conditioned, svd
 from ...hqp.results import worst_violation
 from ..registry import POSITIVE_DEFINITE, register
-from .cascade_qp import DAQP_SETTINGS, solve_qp
+from .cascade_qp import DAQP_SETTINGS, daqp_box, solve_qp
 from .cascade_rows import (
     FEASIBLE_TOL,
     PIN_TOL,
@@ -124,6 +135,7 @@ from .cascade_rows import (
     start_rows,
 )
 from .elimination import next_guess, remember, solve_eliminated
+from .separable import grouped_first, separable_step
 from .stacked import stacked_step
 
 if TYPE_CHECKING:
@@ -203,7 +215,16 @@ def solve_cascade(
         return _cascade(
             hierarchy, solver, 0, None, None, damping * damping, regularization, relax, settings
         )
-    dq = _solve_eliminated(hierarchy, solver, regularization, relax, settings)
+    if solver == "daqp" and settings.keys() <= DAQP_SETTINGS:
+        # DAQP called directly (cascade_qp): a dual arm's groups, the stacked last level.
+        dq = grouped_first(
+            hierarchy,
+            GUESS,
+            lambda: separable_step(hierarchy, lambda *qp: daqp_box(qp, settings), FEASIBLE_TOL),
+            lambda: _solve_eliminated(hierarchy, solver, regularization, relax, settings, True),
+        )
+    else:
+        dq = _solve_eliminated(hierarchy, solver, regularization, relax, settings, False)
     if dq is None:
         dq = _cascade(hierarchy, solver, 0, None, None, 0.0, regularization, relax, settings)
         if hierarchy.workspace is not None:  # how many to eliminate at the next step
@@ -219,11 +240,18 @@ GUESS = "cascade_prefix"
 
 
 def _solve_eliminated(
-    hierarchy: Hierarchy, solver: str, regularization: float, relax: float, settings: dict[str, Any]
+    hierarchy: Hierarchy,
+    solver: str,
+    regularization: float,
+    relax: float,
+    settings: dict[str, Any],
+    stacked: bool,
 ) -> np.ndarray | None:
     """The step with the first ``j`` equality levels solved in closed form (module notes;
     by :func:`~.elimination.solve_eliminated`), or None: nothing to eliminate, or their
-    optima miss the hard rows (then the caller solves the whole cascade)."""
+    optima miss the hard rows (then the caller solves the whole cascade). ``stacked``:
+    every level but the last eliminated is tried as :mod:`~.stacked`'s one QP first (DAQP
+    called directly)."""
 
     def attempt(
         depth: int, x0: np.ndarray | None, basis: np.ndarray | None
@@ -237,14 +265,13 @@ def _solve_eliminated(
         dq = stacked_step(hierarchy, settings)
         return dq if dq is None or dq is False else (dq, None)
 
-    fast = solver == "daqp" and settings.keys() <= DAQP_SETTINGS
     return solve_eliminated(
         hierarchy,
         GUESS,
         attempt,
         lambda dq: worst_violation(hierarchy, dq),
         FEASIBLE_TOL,
-        direct=direct if fast else None,
+        direct=direct if stacked else None,
     )
 
 

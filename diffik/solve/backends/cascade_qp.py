@@ -139,6 +139,20 @@ def daqp_call(
     return x, int(flag)
 
 
+def daqp_box(qp: tuple[np.ndarray, ...], settings: dict[str, Any]) -> np.ndarray | None:
+    """DAQP's minimizer of ``1/2 y^T hess y + f^T y`` on ``lower <= y <= upper`` (its
+    simple bounds, no rows; ``qp = (hess, f, lower, upper)``), or None where DAQP does not
+    succeed or refuses the call: the box QP of
+    :func:`~diffik.solve.backends.separable.separable_step`, hdaqp's and the daqp
+    cascade's."""
+    hess, f, lower, upper = qp
+    try:
+        x, _ = daqp_call(hess, f, np.zeros((0, f.size)), upper, lower, None, settings)
+    except (TypeError, ValueError, RuntimeError):
+        return None
+    return x
+
+
 def _problem(
     p: np.ndarray, q: np.ndarray, g: np.ndarray, h: np.ndarray, lb: np.ndarray | None
 ) -> qpsolvers.Problem:

@@ -156,12 +156,11 @@ from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
 from ..registry import register
+from .cascade_qp import daqp_box
 from .closed_form import blocks_optimum
 from .elimination import (
     ACTIVE_TOL,
     MET_TOL,
-    equality_prefix,
-    guess,
     leading_optimum,
     next_guess,
     remember,
@@ -169,7 +168,7 @@ from .elimination import (
 )
 from .hdaqp_layout import Layout, fill
 from .hdaqp_reduce import GUESS, last_level_qp, one_direction_step, reduced
-from .separable import separable_step
+from .separable import grouped_first, separable_step
 from .stacked import stacked_step
 
 #: DAQP exit flags that mean success (1: optimal, 2: optimal soft/hierarchical).
@@ -295,21 +294,13 @@ def solve_hdaqp(
             "use the cascade (any qpsolvers name) or closed-form for damping > 0"
         )
     if reduce and exact:
-        # A hierarchy that falls apart into joint groups (a dual arm) is solved group by
-        # group where a limit held a level above the last at the last step (a gripper);
-        # where none did, the reduction (the closed form's step, or the last level's QP
-        # on the optima above it) is cheaper.
-        held = guess(hierarchy, equality_prefix(hierarchy), GUESS) < len(hierarchy.levels) - 1
-        dq = _separable(hierarchy, settings) if held else None
-        if dq is None:
-            dq = _solve_reduced(hierarchy, settings, reuse)
-            if dq is not None:
-                return dq
-            if not held:
-                dq = _separable(hierarchy, settings)
+        dq = grouped_first(
+            hierarchy,
+            GUESS,
+            lambda: _separable(hierarchy, settings),
+            lambda: _solve_reduced(hierarchy, settings, reuse),
+        )
         if dq is not None:
-            if hierarchy.workspace is not None:
-                remember(hierarchy, next_guess(hierarchy, dq, 0), GUESS)
             return dq
     dq = _solve_whole(hierarchy, settings, reuse, exact)
     if reduce and exact and hierarchy.workspace is not None:
@@ -527,18 +518,9 @@ def _separable(hierarchy: Hierarchy, settings: dict[str, Any]) -> np.ndarray | N
 
 
 def _box_qp(qp: tuple[np.ndarray, ...], settings: dict[str, Any]) -> np.ndarray | None:
-    """DAQP's minimizer of ``1/2 y^T H y + f^T y`` on ``lo <= y <= hi`` (its simple
-    bounds; a plain QP, no soft level: ``settings`` without ``rho_soft``), or None when it
-    does not succeed: the box QP of :func:`~.separable.separable_step`."""
-    hess, f, lo, hi = qp
-    plain = _plain(settings)
-    try:
-        x, _, flag, _ = daqp.solve(
-            hess, f, np.zeros((0, f.size)), hi, lo, np.zeros(f.size, dtype=np.int32), **plain
-        )
-    except (TypeError, ValueError, RuntimeError):
-        return None
-    return np.array(x, dtype=float) if int(flag) in SUCCESS else None
+    """:func:`~.cascade_qp.daqp_box` (a plain QP, no soft level: ``settings`` without
+    ``rho_soft``): the box QP of :func:`~.separable.separable_step`."""
+    return daqp_box(qp, _plain(settings))
 
 
 def _attempt(hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool) -> np.ndarray | None:

@@ -44,7 +44,9 @@ hierarchy is one group, has general hard rows or inequality rows, an unbounded j
 group its first two levels leave freedom (a 7-dof arm under a 3-d position task, a
 gripper of rank 5), or a group no certificate is found for. The groups depend only on
 where the rows are nonzero; a built hierarchy keeps them per pattern (its ``plans``,
-:func:`plan`).
+:func:`plan`). Two backends use it, each with its own box QP (DAQP's simple bounds,
+:func:`~diffik.solve.backends.cascade_qp.daqp_box`): hdaqp and the daqp cascade, both
+through :func:`grouped_first` (when the groups go before the reduction, when after).
 
 Measured on Menagerie's aloha (two 6-dof arms and their fingers, grippers at levels 1 and
 2, posture at 3, the velocity limit holding a gripper back on about half of the robot
@@ -76,7 +78,7 @@ import numpy as np
 
 from ...hqp.box_limits import NO_BOUND
 from ...hqp.linalg import QR_MIN_RANK, RCOND, level_step, svd
-from .elimination import ACTIVE_TOL
+from .elimination import ACTIVE_TOL, equality_prefix, guess, next_guess, remember
 
 if TYPE_CHECKING:
     from ...hqp.problem import Hierarchy, Level
@@ -88,6 +90,7 @@ __all__ = [
     "BoxQP",
     "Held",
     "Plan",
+    "grouped_first",
     "plan",
     "separable_step",
 ]
@@ -368,6 +371,34 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
             return None
         dq[cols] = got[0]
         starts[j] = got[1]
+    return dq
+
+
+def grouped_first(
+    hierarchy: Hierarchy,
+    key: str,
+    grouped: Callable[[], np.ndarray | None],
+    reduced: Callable[[], np.ndarray | None],
+) -> np.ndarray | None:
+    """The step of a backend's two fast ways, or None (then its whole solve): ``grouped``
+    (its :func:`separable_step`) and ``reduced`` (its
+    :func:`~.elimination.solve_eliminated`, which remembers its own guess under ``key``).
+
+    The groups go first where a limit held a level above the last at the last step (the
+    guess under ``key`` is below ``p - 1``: a dual arm's gripper held back), where the
+    reduction would fail; where none did the reduction goes first (the closed form's step,
+    or the last level's QP on the optima above it: cheaper than the groups' certificates),
+    and the groups follow where it fails. After a grouped step the levels met at it are
+    remembered under ``key`` (:func:`~.elimination.next_guess`)."""
+    held = guess(hierarchy, equality_prefix(hierarchy), key) < len(hierarchy.levels) - 1
+    dq = grouped() if held else None
+    if dq is None:
+        dq = reduced()
+        if dq is not None or held:
+            return dq
+        dq = grouped()
+    if dq is not None and hierarchy.workspace is not None:
+        remember(hierarchy, next_guess(hierarchy, dq, 0), key)
     return dq
 
 
