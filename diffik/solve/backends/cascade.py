@@ -91,8 +91,8 @@ active-set solvers. Its price is one SVD per level, 2 us at these sizes.
   step within 1.9e-14 of quadprog's cascade on random dual arms, 7.1e-14 of the
   reference cascades on aloha's closed loops (``tests/test_real_robots.py``). Menagerie's
   aloha, ``cascade`` with ``daqp`` against mink's weighted step: 1.47 -> 1.13 and 1.61 ->
-  1.17 (twice 3 runs interleaved, one process): its grippers are held back on about half the steps, which
-  went level by level through three QPs.
+  1.17 (twice 3 runs interleaved, one process): its grippers are held back on about half
+  the steps, which went level by level through three QPs.
 - *A level with one direction left* (and no inequality rows): its QP is in one variable,
   its feasible set an interval, its optimum the unconstrained one clipped to it
   (:func:`_along`, :func:`~diffik.solve.backends.cascade_rows.direction_bounds`, the same
