@@ -12,12 +12,11 @@ after its flange's 6-d task, so hdaqp solves it as a segment
 Closed loops toward the random reachable goals of ``benchmarks/dual_iiwa.py`` (the model
 and the goals are its; forward kinematics of the home pose with every joint moved by up
 to 0.6 rad, far enough that the velocity limit holds the flanges back for the first
-steps), 40 steps each of a kept
-``diffik.IKSolver`` (hdaqp, ``fallback=False``). Asserted at every step without a
-collision row (every step here: the arms stay apart): each arm's step is the KKT point
-of its two levels (``tests.helpers.hqp_helpers.kkt_reference``, independent of the
-backends), whatever path hdaqp took; the grouped path took the steps where a flange was
-held back.
+steps), 40 steps each of a kept ``diffik.IKSolver`` (hdaqp, and the daqp cascade;
+``fallback=False``). Asserted at every step without a collision row (every step here: the
+arms stay apart): each arm's step is the KKT point of its two levels
+(``tests.helpers.hqp_helpers.kkt_reference``, independent of the backends), whatever path
+the backend took; the grouped path took the steps where a flange was held back.
 """
 
 from __future__ import annotations
@@ -30,6 +29,7 @@ import numpy as np
 import pytest
 
 import diffik
+import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
 from benchmarks.dual_iiwa import DT, FRAMES, STEPS, dual_iiwa_model, goals
 from tests.conftest import menagerie_skip_reason
@@ -53,23 +53,29 @@ def _model() -> tuple[mujoco.MjModel, np.ndarray]:
     return dual_iiwa_model()
 
 
+@pytest.mark.parametrize("solver", ["hdaqp", "daqp"])
 def test_every_step_of_a_7dof_dual_arm_is_each_arms_kkt_point(
-    monkeypatch: pytest.MonkeyPatch,
+    solver: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The closed loops of the module notes: at every step each arm's step is the KKT
     point of its flange and posture levels (REF_TOL; every condition met), no collision
     row; the grouped path answered at least 40 of the 120 steps (measured: 66, the steps
-    where a flange was held back). Found by this test: a joint the free direction does not
-    move (an entry of round-off size, 1.4e-17) bounded the segment at ``t = 0``, the
-    posture 1.0228 where 1.0156 is reachable (``SEGMENT_ROUND``)."""
-    grouped = count_answers(monkeypatch, hdaqp, "_separable")
+    where a flange was held back), for hdaqp and for the daqp cascade, which takes the
+    same path (its own box QP; measured: 66, worst gap 6.3e-16). Found by this test: a
+    joint the free direction does not move (an entry of round-off size, 1.4e-17) bounded
+    the segment at ``t = 0``, the posture 1.0228 where 1.0156 is reachable
+    (``SEGMENT_ROUND``)."""
+    if solver == "daqp":
+        grouped = count_answers(monkeypatch, cascade, "separable_step")
+    else:
+        grouped = count_answers(monkeypatch, hdaqp, "_separable")
     model, home, stack = dual_iiwa()
     names = [model.joint(j).name for j in range(model.njnt)]
     arms = [
         np.array([model.jnt_dofadr[j] for j, n in enumerate(names) if n.startswith(side)])
         for side in ("left/", "right/")
     ]
-    ik = diffik.IKSolver(model, stack.levels, DT, "hdaqp", stack.limits, fallback=False)
+    ik = diffik.IKSolver(model, stack.levels, DT, solver, stack.limits, fallback=False)
     worst, checked = 0.0, 0
     for poses in goals(model, home, stack):
         configuration = mink.Configuration(model, home)
@@ -93,5 +99,5 @@ def test_every_step_of_a_7dof_dual_arm_is_each_arms_kkt_point(
                 worst = max(worst, gap)
             checked += 1
             configuration.integrate_inplace(result.v, DT)
-    print(f"\ndual iiwa: {checked} steps, {sum(grouped)} grouped, worst gap {worst:.2g}")
+    print(f"\ndual iiwa {solver}: {checked} steps, {sum(grouped)} grouped, worst gap {worst:.2g}")
     assert sum(grouped) >= 40
