@@ -128,7 +128,7 @@ def test_the_daqp_cascade_solves_the_groups_as_quadprog_solves_them(
     with DAQP's box QP (:func:`~diffik.solve.backends.cascade_qp.daqp_box`): on 40 random
     dual arms, half of them held back by a narrow box, its step is quadprog's cascade's
     (QUADPROG_TOL; measured 1.9e-14), by groups on every held-back problem (where the
-    reduction fails: one-off problems try it first)."""
+    reduction fails: one-off problems try it first); ``eliminate=False`` does not group."""
     grouped = count_answers(monkeypatch, cascade, "separable_step")
     rng = np.random.default_rng(13)
     for i in range(40):
@@ -137,6 +137,10 @@ def test_the_daqp_cascade_solves_the_groups_as_quadprog_solves_them(
         ours = cascade.solve_cascade(h, "daqp", **SOLVERS["daqp"].settings)
         assert np.max(np.abs(ours - quad)) <= QUADPROG_TOL
     assert sum(grouped) >= 20  # measured: 20
+    calls = len(grouped)  # eliminate=False: one QP per level, no groups
+    plain = cascade.solve_cascade(h, "daqp", eliminate=False, **SOLVERS["daqp"].settings)
+    assert len(grouped) == calls
+    assert np.max(np.abs(plain - quad)) <= SOLVERS["daqp"].tolerance
 
 
 def test_the_groups_and_the_whole_daqp_solve_agree_with_quadprog() -> None:

@@ -54,7 +54,7 @@ inconsistent"), its ``eps |dq|^2`` biases every level, and its QPs do not shrink
 the null-space form is exact by construction, smaller, and faster with the
 active-set solvers. Its price is one SVD per level, 2 us at these sizes.
 
-**What needs no QP** (undamped; ``eliminate=False`` turns the first off).
+**What needs no QP** (undamped; ``eliminate=False`` turns the first three off).
 
 - *The levels the limits leave optimal.* The optima of the leading equality levels
   ``1..j`` are ``x_j + Z_j z`` (the closed form's recursion,
@@ -91,7 +91,7 @@ active-set solvers. Its price is one SVD per level, 2 us at these sizes.
   step within 1.9e-14 of quadprog's cascade on random dual arms, 7.1e-14 of the
   reference cascades on aloha's closed loops (``tests/test_real_robots.py``). Menagerie's
   aloha, ``cascade`` with ``daqp`` against mink's weighted step: 1.47 -> 1.13 and 1.61 ->
-  1.17 (twice 3 runs interleaved, one process): its grippers are held back on about half
+  1.17 (twice 3 runs interleaved, one process): its grippers are held back on about 60 % of
   the steps, which went level by level through three QPs.
 - *A level with one direction left* (and no inequality rows): its QP is in one variable,
   its feasible set an interval, its optimum the unconstrained one clipped to it
@@ -183,7 +183,8 @@ def solve_cascade(
             :func:`diffik.solve.backends.cascade_rows.locked_rows`); 0 by default, quadprog's table
             entry sets 1e-10.
         eliminate: undamped, solve the leading equality levels whose optima meet the hard
-            rows in closed form first (:func:`_solve_eliminated`, module notes); ``False``:
+            rows in closed form first (:func:`_solve_eliminated`, module notes), and with
+            DAQP a hierarchy that falls apart into joint groups group by group; ``False``:
             one QP per level from the first.
         settings: passed to the solver untouched.
 
