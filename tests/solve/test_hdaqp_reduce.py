@@ -24,6 +24,7 @@ import scipy.linalg
 
 import diffik
 import diffik.solve.backends.closed_form as closed_form
+import diffik.solve.backends.elimination as elimination
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.hqp.box_limits import NO_BOUND
 from diffik.hqp.problem import Hierarchy, Level
@@ -545,3 +546,39 @@ def test_a_guess_far_outside_the_box_is_not_attempted() -> None:
     assert solve(0.15, 0.0) == [2, 1]
     assert solve(0.05, 4.0) == [1]
     assert solve(4.0, 0.0, nv=3) == [2]  # one direction left at depth 2
+
+
+def test_the_retry_with_one_level_fewer_reuses_the_recursions_state(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Where the recursion solved the guessed levels level by level (a stack it cannot
+    prove: level 2 repeats level 1's row), the retry with one level fewer takes level 1's
+    state from that recursion (``leading_optimum``'s ``states``): one call, not two, and the
+    attempt gets bit for bit what a fresh ``leading_optimum`` of level 1 gives. Where the
+    stack is proved there is no such state and none is listed."""
+    calls = count_answers(monkeypatch, elimination, "leading_optimum")
+    seen: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    def attempt(depth: int, x0: Any, basis: Any) -> None:
+        seen.append((depth, x0.copy(), basis.copy()))
+        return None
+
+    eye = np.eye(4)
+    levels = [
+        (eye[:1], np.array([0.15])),  # 0.05 outside the box: attempted, not far
+        (eye[:2], np.array([0.0, 0.05])),
+        (eye, np.zeros(4)),
+    ]
+    lb, ub = np.full(4, -0.1), np.full(4, 0.1)
+    h = box_hierarchy(levels, lb, ub)
+    worst = lambda dq: float(np.maximum(dq - ub, lb - dq).max())  # noqa: E731
+    assert solve_eliminated(h, GUESS, attempt, worst, 1e-11) is None
+    assert [depth for depth, _, _ in seen] == [2, 1]
+    assert len(calls) == 1
+    ref_x, ref_basis = leading_optimum(h.levels[:1])
+    assert ref_x is not None and ref_basis is not None
+    np.testing.assert_array_equal(seen[1][1], ref_x)
+    np.testing.assert_array_equal(seen[1][2], ref_basis)
+    states: list[Any] = []
+    leading_optimum(_random_levels(np.random.default_rng(8), 30, [6, 9]), states=states)
+    assert states == []  # the two levels in one proved block: no state of level 1 alone

@@ -127,6 +127,7 @@ def leading_optimum(
     damping: float = 0.0,
     last_basis: bool = True,
     memo: Memo | None = None,
+    states: list[State | None] | None = None,
 ) -> State:
     r"""``(dq, Z)`` after the equality rows of ``levels``: the recursion of the module notes.
 
@@ -154,8 +155,16 @@ def leading_optimum(
     4e5 once it moves), the next :data:`QR_RETRY` calls go straight to the level-by-level
     SVD: the same answer (the SVD is what decides), without the QR's cost (17 and 15 us
     there).
+
+    ``states`` (a list, filled here): the state after each level the recursion solved on
+    its own, ``states[j]`` that of the first ``j + 1`` levels (None for the levels of the
+    stacked block; none after the freedom is used up). The state of ``levels[:1]`` is
+    ``leading_optimum(levels[:1])``'s, the same numbers: a caller that then needs fewer
+    levels need not solve them again (:func:`~.elimination.solve_eliminated`).
     """
-    return blocks_optimum([(lv.A, lv.b) for lv in levels], damping, last_basis, memo=memo)
+    return blocks_optimum(
+        [(lv.A, lv.b) for lv in levels], damping, last_basis, memo=memo, states=states
+    )
 
 
 Block = tuple[np.ndarray, np.ndarray]
@@ -168,6 +177,7 @@ def blocks_optimum(
     last_basis: bool = True,
     held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     memo: Memo | None = None,
+    states: list[State | None] | None = None,
 ) -> State:
     """:func:`leading_optimum` of equality blocks ``(A, b)``, highest priority first (no
     :class:`~diffik.hqp.problem.Level` needed: what the hdaqp polish solves each round).
@@ -176,7 +186,7 @@ def blocks_optimum(
     are solved on the ``free`` dofs' columns, the held dofs' part moved to the right-hand
     sides (``a[:, free]``, ``b - a[:, fixed] value``), and ``dq`` and ``Z`` are over the
     free dofs. Once no freedom is left the later blocks cannot move ``dq``: they are not
-    looked at (nor, with ``held``, their columns taken). ``memo``: as
+    looked at (nor, with ``held``, their columns taken). ``memo`` and ``states``: as
     :func:`leading_optimum`'s."""
     count = len(blocks)
     taken: list[Block | None] = [None] * count
@@ -225,6 +235,9 @@ def blocks_optimum(
         state, proved = _block_state(a, b, state, lam2, last_basis or k < last, qr)
         if qr and proved is False and memo is not None:
             memo[key] = QR_RETRY
+        if states is not None:
+            states.extend([None] * (k - len(states)))  # the stacked block's levels
+            states.append(state)
     return state
 
 

@@ -201,8 +201,9 @@ def solve_eliminated(
     found: tuple[np.ndarray, float | None] | Literal[False] | None = False
     if direct is not None and depth == p - 1 and not (want == p and top is None):
         found = direct()
+    states: list[State | None] = []  # the levels' states on the way (leading_optimum)
     if found is False:
-        x0, basis = leading_optimum(levels[:depth], memo=memo)
+        x0, basis = leading_optimum(levels[:depth], memo=memo, states=states)
         if want == p and top is None:  # not proved in one solve: the recursion's last level
             top, _ = level_state(levels[-1], (x0, basis), basis_after=False)
             if top is None:
@@ -216,7 +217,10 @@ def solve_eliminated(
         # fewer eliminated (a humanoid's hands blocked by the limits, the feet and CoM
         # still met) before the whole hierarchy.
         depth -= 1
-        x0, basis = leading_optimum(levels[:depth], memo=memo)
+        # Found on the way to the guess, where the recursion solved those levels level by
+        # level (unitree_h1's feet and CoM at a goal switch: 90 to 150 us not spent again).
+        kept = states[depth - 1] if len(states) >= depth else None
+        x0, basis = kept if kept is not None else leading_optimum(levels[:depth], memo=memo)
         found = None if _skip(hierarchy, x0, basis) else attempt(depth, x0, basis)
     if not isinstance(found, tuple):
         return None
