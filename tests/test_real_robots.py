@@ -344,19 +344,22 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
     On unitree_g1 the steps with the feet, CoM and palms met and a limit holding the
     posture are one QP on ``dq`` (:mod:`diffik.solve.backends.stacked`; measured: 84 of
     120), on the others never (H1's 21 rows above leave 4 of 25 directions: too few)."""
-    if solver == "daqp":  # the cascade's groups: its own call of separable_step
-        grouped = count_answers(monkeypatch, cascade, "separable_step")
-    else:
-        grouped = count_answers(monkeypatch, hdaqp, "_separable")
+    # Each backend's own calls: the cascade's of separable_step and stacked_step (a step:
+    # an array), hdaqp's wrappers of them (a step: a tuple with its excess).
+    module, group_fn, stack_fn = {
+        "daqp": (cascade, "separable_step", "stacked_step"),
+        "hdaqp": (hdaqp, "_separable", "_stacked"),
+    }[solver]
+    grouped = count_answers(monkeypatch, module, group_fn)
     stacked: list[bool] = []
-    real_stacked = hdaqp._stacked
+    real_stacked = getattr(module, stack_fn)
 
     def counted_stacked(*args: Any) -> Any:
         out = real_stacked(*args)
-        stacked.append(isinstance(out, tuple))
+        stacked.append(out is not None and out is not False)
         return out
 
-    monkeypatch.setattr(hdaqp, "_stacked", counted_stacked)
+    monkeypatch.setattr(module, stack_fn, counted_stacked)
     model, stack = robot(name)
     ik = diffik.IKSolver(model, stack.levels, DT, solver, stack.limits, fallback=False)
     compared, worst = 0, 0.0
@@ -383,7 +386,7 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
             configuration.integrate_inplace(result.v, DT)
     print(
         f"\n{name} {solver}: {compared} of {GOALS * STEPS} steps compared, worst gap {worst:.3g},"
-        f" {sum(grouped)} grouped"
+        f" {sum(grouped)} grouped, {sum(stacked)} stacked"
     )
     assert compared >= GOALS * STEPS // 4  # measured: 33 (unitree_g1) to 120 (aloha)
     assert sum(grouped) >= (40 if name == "aloha" else 0)
