@@ -93,7 +93,7 @@ def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None
     """60 random dual arms, half under a narrow box (0.05) and half under a wide one
     (0.5): the path takes every one (4 fingers and 2 arms as groups), each arm's answer is
     quadprog's of its gripper level in its box (BOX_TOL; measured 4e-14) and the whole
-    step quadprog's cascade's (QUADPROG_TOL; measured 1.3e-14), as hdaqp's. Both
+    step quadprog's cascade's (QUADPROG_TOL; measured 2.2e-14), as hdaqp's. Both
     kinds of arm are met: held by a bound, and free inside the box."""
     rng = np.random.default_rng(11)
     held = free = 0
@@ -103,6 +103,14 @@ def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None
         assert found is not None
         assert [g[0].tolist() for g in found.groups] == [list(range(6)), list(range(8, 14))]
         assert sorted(found.singles[0][0].tolist()) == [6, 7, 14, 15]
+        stacked = found.stacked  # both arms as one block-diagonal least squares
+        assert stacked is not None
+        assert stacked.columns.tolist() == [*range(6), *range(8, 14)]
+        assert stacked.shape == (12, 12)
+        assert [(k, rows, cols) for k, _, rows, cols in stacked.parts] == [
+            (0, slice(0, 6), slice(0, 6)),
+            (1, slice(6, 12), slice(6, 12)),
+        ]
         dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
         assert dq is not None
         lb, ub = h.box  # type: ignore[misc]
@@ -324,7 +332,8 @@ def test_a_joint_held_within_the_qps_tolerance_but_free_at_the_optimum_is_let_go
 
     def holds_joint_1(*qp: np.ndarray) -> np.ndarray | None:
         z = _daqp_box_qp(*qp)
-        if z is not None and z.size == n and z[1] > qp[3][1] - 1e-9:
+        # the two arms' stacked box QP (left arm's columns first)
+        if z is not None and z.size == 2 * n and z[1] > qp[3][1] - 1e-9:
             z[1] = qp[3][1]
             held_1.append(1)
         return z

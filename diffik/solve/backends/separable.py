@@ -1,4 +1,4 @@
-r"""Hierarchies that fall apart into independent joint groups, solved group by group.
+r"""Hierarchies that fall apart into independent joint groups, solved as groups.
 
 A dual arm's grippers act on disjoint joints: the left gripper's rows have entries only in
 the left arm's columns, the right's only in the right's, and a posture's rows (one joint
@@ -28,6 +28,18 @@ the bounds that hold, and a held joint whose gradient points into the box (to
 be just inside) is let go. A column no row touches keeps the minimum norm, ``0`` clipped
 to its box; a one-column group (a finger under its posture row) is its least squares
 clipped.
+
+The groups decided by their first level are **solved together** (:class:`Stacked`): their
+blocks side by side in one block-diagonal ``X``, each group's rows of its own level, so
+one least squares, one certificate and at most one box QP a step, not one each per group
+(the answer is theirs: the problems do not touch). Its rank is cut at the largest of the
+deciding levels' norms, at least each group's own cut: a group whose smallest singular
+value lies between its own cut and that one is left to the general path, never solved
+with a rank it does not have. On aloha (the grippers at levels 1 and 2) in one
+process, interleaved (4 runs): ``IKSolver`` 1.14 -> 0.96 x mink's weighted step, the daqp
+cascade 1.10 -> 0.98; the gap to the reference cascades on aloha's closed loops 7.1e-14
+-> 9.5e-14 (``tests/test_real_robots.py``), on random dual arms 1.3e-14 -> 2.2e-14 of
+quadprog's cascade.
 
 A group is **decided by two levels** when its first level has rank one below its columns
 (a 7-dof arm under a 6-d gripper task) and a later level has rows on it (the posture):
@@ -90,6 +102,7 @@ __all__ = [
     "BoxQP",
     "Held",
     "Plan",
+    "Stacked",
     "grouped_first",
     "plan",
     "separable_step",
@@ -123,6 +136,8 @@ class Plan(NamedTuple):
             columns (a 7-dof arm under its 6-d gripper): ``(columns, k, block, k2,
             block2)``, ``k2`` the next level with rows on them and ``block2`` its block
             (:func:`_segment`).
+        stacked: the ``groups`` side by side, solved as one (:class:`Stacked`), or None
+            without groups.
     """
 
     groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]
@@ -130,6 +145,44 @@ class Plan(NamedTuple):
     untouched: np.ndarray
     outside: list[tuple[int, np.ndarray]]
     segments: list[tuple[np.ndarray, int, tuple[np.ndarray, ...], int, tuple[np.ndarray, ...]]]
+    stacked: Stacked | None
+
+
+class Stacked(NamedTuple):
+    """Every group decided by its first level, as one block-diagonal least squares.
+
+    The groups' columns are disjoint and so are their rows (each group's rows of its own
+    deciding level), so ``X = diag(X_1, ..., X_g)`` and ``r = (r_1, ..., r_g)`` give the
+    groups' problems side by side: ``|X y - r|^2`` is the sum of theirs, the box is the
+    product of theirs, the KKT conditions are joint by joint, and ``X`` has full column
+    rank exactly where each ``X_i`` has (its singular values are theirs together). One
+    least squares, one certificate and at most one box QP a step in place of one each per
+    group; for one group ``X`` is that group's block.
+
+    Attributes:
+        columns: the groups' columns, one after the other (``y``'s order).
+        shape: ``X``'s ``(rows, columns)``.
+        parts: per group ``(k, block, rows, cols)``: its level, the ``numpy.ix_`` block
+            of its rows there, and the slices of ``X`` it fills.
+    """
+
+    columns: np.ndarray
+    shape: tuple[int, int]
+    parts: list[tuple[int, tuple[np.ndarray, ...], slice, slice]]
+
+    @classmethod
+    def of(cls, groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]) -> Stacked | None:
+        """The stacked block of ``groups`` (None without any)."""
+        if not groups:
+            return None
+        parts = []
+        m = n = 0
+        for cols, k, block in groups:
+            rows = block[0].shape[0]
+            parts.append((k, block, slice(m, m + rows), slice(n, n + cols.size)))
+            m, n = m + rows, n + cols.size
+        columns = np.concatenate([g[0] for g in groups])
+        return cls(columns, (m, n), parts)
 
 
 def plan(hierarchy: Hierarchy) -> Plan | None:
@@ -287,7 +340,8 @@ def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
         inside = row_labels[start : start + m, None] == labels[None, :]
         outside.append((m, np.flatnonzero(~inside)))
         start += m
-    return Plan(groups, single_blocks, np.array(untouched, dtype=np.intp), outside, segments)
+    untouched_at = np.array(untouched, dtype=np.intp)
+    return Plan(groups, single_blocks, untouched_at, outside, segments, Stacked.of(groups))
 
 
 def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarray | None:
@@ -341,22 +395,30 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
         dq[cols] = np.minimum(np.maximum(0.0, lb[cols]), ub[cols])
     space = hierarchy.workspace
     kept = space.get(HELD) if space is not None else None
+    stacked = found.stacked
     if kept is None or kept[0] is not found:  # the joints held at the last step, by group
-        sizes = [g[0].size for g in found.groups] + [g[0].size for g in found.segments]
+        sizes = [] if stacked is None else [stacked.shape[1]]
+        sizes += [g[0].size for g in found.segments]
         kept = (found, [Held.of([], [], n) for n in sizes])
         if space is not None:
             space[HELD] = kept
     starts = kept[1]
-    for j, (cols, k, block) in enumerate(found.groups):
-        lv = levels[k]
-        got = _decided(
-            lv.A[block], lv.b[block[0][:, 0]], lb[cols], ub[cols], norm(k), box_qp, tol, starts[j]
-        )
+    if stacked is not None:
+        x = np.zeros(stacked.shape)
+        r = np.empty(stacked.shape[0])
+        top = 0.0  # the deciding levels' largest norm: a cut at least each group's own
+        for k, block, rows, at in stacked.parts:
+            lv = levels[k]
+            x[rows, at] = lv.A[block]
+            r[rows] = lv.b[block[0][:, 0]]
+            top = max(top, norm(k))
+        cols = stacked.columns
+        got = _decided(x, r, lb[cols], ub[cols], top, box_qp, tol, starts[0])
         if got is None:
             return None
         dq[cols] = got[0]
-        starts[j] = got[1]
-    for j, (cols, k, block, k2, block2) in enumerate(found.segments, len(found.groups)):
+        starts[0] = got[1]
+    for j, (cols, k, block, k2, block2) in enumerate(found.segments, stacked is not None):
         lv, lv2 = levels[k], levels[k2]
         got = _segment(
             (lv.A[block], lv.b[block[0][:, 0]], norm(k)),
