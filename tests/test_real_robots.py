@@ -340,7 +340,7 @@ def test_the_kept_solver_is_the_reference_cascades_with_limits(
     the steps where a limit held a gripper are solved arm by arm
     (:mod:`diffik.solve.backends.separable`; measured: 51 of 52 tried), on the others never;
     the daqp cascade takes the same path there (:data:`KEPT`; measured: 51 steps, the
-    worst gap 9.5e-14, where its level-by-level QPs were 5.9e-11 off in the benchmark).
+    worst gap 2.0e-14, where its level-by-level QPs were 5.9e-11 off in the benchmark).
     On unitree_g1 the steps with the feet, CoM and palms met and a limit holding the
     posture are one QP on ``dq`` (:mod:`diffik.solve.backends.stacked`; measured: 84 of
     120), on the others never (H1's 21 rows above leave 4 of 25 directions: too few)."""

@@ -17,6 +17,7 @@ from diffik.hqp.linalg import (
     constrained_step,
     full_row_rank_step,
     level_step,
+    tall_step,
 )
 
 
@@ -138,6 +139,40 @@ def test_a_level_small_beside_its_rows_is_not_proved() -> None:
     res = rng.standard_normal(19)
     assert _tall_gram_step(x, res, None) is not None  # alone: well conditioned
     assert _tall_gram_step(x, res, 1.0) is None  # beside |A| = 1: below the cut's margin
+
+
+@pytest.mark.parametrize(
+    ("m", "n", "cond"), [(12, 12, 2e3), (12, 7, 1e3), (6, 1, 1.0), (40, 9, 1e5)]
+)
+def test_a_tall_full_rank_level_is_solved_on_its_qr(m: int, n: int, cond: float) -> None:
+    """tall_step (dgels and the triangle's condition estimate): proved, and the SVD's step
+    to cond times round-off of its size (both backward stable; 1e-15 cond). aloha's two
+    arms as one block: 12 x 1 to 12 x 12, condition up to 2e3."""
+    rng = np.random.default_rng(m + n)
+    x = _with_singular_values(rng, m, np.geomspace(1.0, 1.0 / cond, n))
+    res = rng.standard_normal(m)
+    y = tall_step(x, res, 1.0)
+    y_svd, null = _svd_step(x, res, 1.0, 0.0, True)
+    assert y is not None and y_svd is not None and null is not None and null.shape == (n, 0)
+    np.testing.assert_allclose(y, y_svd, rtol=0, atol=1e-15 * cond * np.abs(y_svd).max())
+
+
+def test_tall_step_declines_what_it_cannot_prove() -> None:
+    """None (the SVD decides) for a wide level, a rank-deficient one (a column repeated),
+    one with a singular value 1e2 times the cut (inside the FULL_RANK_MARGIN of 1e3),
+    and one of round-off size beside a level norm of 1 (the cut is relative to it)."""
+    rng = np.random.default_rng(8)
+    res = rng.standard_normal(12)
+    assert tall_step(rng.standard_normal((5, 12)), res[:5], 1.0) is None
+    x = rng.standard_normal((12, 6))
+    x[:, 5] = x[:, 4]
+    assert tall_step(x, res, 1.0) is None
+    s = np.ones(6)
+    s[-1] = 1e2 * RCOND
+    assert tall_step(_with_singular_values(rng, 12, s), res, 1.0) is None
+    small = _with_singular_values(rng, 12, np.ones(6)) * 1e-12
+    assert tall_step(small, res, 0.0) is not None  # alone: well conditioned
+    assert tall_step(small, res, 1.0) is None
 
 
 @pytest.mark.parametrize(("m", "n", "cond", "estimates"), [(50, 48, 1.0, 0), (40, 20, 10.0, 2)])

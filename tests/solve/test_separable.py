@@ -93,7 +93,7 @@ def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None
     """60 random dual arms, half under a narrow box (0.05) and half under a wide one
     (0.5): the path takes every one (4 fingers and 2 arms as groups), each arm's answer is
     quadprog's of its gripper level in its box (BOX_TOL; measured 4e-14) and the whole
-    step quadprog's cascade's (QUADPROG_TOL; measured 2.2e-14), as hdaqp's. Both
+    step quadprog's cascade's (QUADPROG_TOL; measured 1.3e-14), as hdaqp's. Both
     kinds of arm are met: held by a bound, and free inside the box."""
     rng = np.random.default_rng(11)
     held = free = 0
@@ -135,7 +135,7 @@ def test_the_daqp_cascade_solves_the_groups_as_quadprog_solves_them(
     """The daqp cascade (qpsolvers' name "daqp", DAQP called directly) takes the same path
     with DAQP's box QP (:func:`~diffik.solve.backends.cascade_qp.daqp_box`): on 40 random
     dual arms, half of them held back by a narrow box, its step is quadprog's cascade's
-    (QUADPROG_TOL; measured 1.9e-14), by groups on every held-back problem (where the
+    (QUADPROG_TOL; measured 2.0e-14), by groups on every held-back problem (where the
     reduction fails: one-off problems try it first); ``eliminate=False`` does not group."""
     grouped = count_answers(monkeypatch, cascade, "separable_step")
     rng = np.random.default_rng(13)

@@ -83,16 +83,17 @@ active-set solvers. Its price is one SVD per level, 2 us at these sizes.
   unitree_g1, ``cascade`` with ``daqp`` against mink's weighted step: 1.07 -> 0.85 (3
   runs interleaved, one process).
 - *A hierarchy that falls apart into joint groups, for DAQP* (a dual arm: only the box
-  bounds it, and each gripper acts on its own arm): solved group by group as hdaqp solves
-  it (:mod:`~diffik.solve.backends.separable`: each arm's box-constrained least squares,
-  certified by its KKT conditions, DAQP's box QP only where the last step's held joints
-  are not certified), tried first where a limit held a level above the last at the last
-  step, else after the elimination fails (:func:`~.separable.grouped_first`). Exact: the
-  step within 1.9e-14 of quadprog's cascade on random dual arms, 7.1e-14 of the
+  bounds it, and each gripper acts on its own arm): solved by groups as hdaqp solves
+  it (:mod:`~diffik.solve.backends.separable`: the arms' box-constrained least squares
+  side by side as one, certified by its KKT conditions, DAQP's box QP only where the last
+  step's held joints are not certified), tried first where a limit held a level above the
+  last at the last step, else after the elimination fails (:func:`~.separable.grouped_first`).
+  Exact: the step within 2.0e-14 of quadprog's cascade on random dual arms, 2.0e-14 of the
   reference cascades on aloha's closed loops (``tests/test_real_robots.py``). Menagerie's
   aloha, ``cascade`` with ``daqp`` against mink's weighted step: 1.47 -> 1.13 and 1.61 ->
   1.17 (twice 3 runs interleaved, one process): its grippers are held back on about 60 % of
-  the steps, which went level by level through three QPs.
+  the steps, which went level by level through three QPs; both arms as one least squares,
+  1.15 -> 1.02 to 1.04 (``diffik bench --scenario robot-aloha``, three sweeps each).
 - *A level with one direction left* (and no inequality rows): its QP is in one variable,
   its feasible set an interval, its optimum the unconstrained one clipped to it
   (:func:`_along`, :func:`~diffik.solve.backends.cascade_rows.direction_bounds`, the same

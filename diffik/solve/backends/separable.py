@@ -18,8 +18,9 @@ row): that level's box-constrained least squares
 has one optimum, and the levels after it cannot move it. It is solved exactly: with the
 joints held at their bounds where the group's last step held them (none: the plain least
 squares; :data:`HELD` keeps them in a kept hierarchy's workspace), the others by least
-squares on their columns (:func:`~diffik.hqp.linalg.level_step`, its rank proved or cut
-as the closed form cuts it), and the answer **certified** by the KKT conditions: every free
+squares on their columns (:func:`~diffik.hqp.linalg.tall_step` or
+:func:`~diffik.hqp.linalg.level_step`, its rank proved or cut as the closed form cuts
+it), and the answer **certified** by the KKT conditions: every free
 joint inside its box, the gradient ``X^T (X y - r)`` on each held joint pointing out of
 it. A certified point is the unique optimum, to round-off, with no ``rho_soft`` bias and
 so no polish. Where it is not, the backend's box QP (hdaqp: DAQP's simple bounds) picks
@@ -35,11 +36,15 @@ one least squares, one certificate and at most one box QP a step, not one each p
 (the answer is theirs: the problems do not touch). Its rank is cut at the largest of the
 deciding levels' norms, at least each group's own cut: a group whose smallest singular
 value lies between its own cut and that one is left to the general path, never solved
-with a rank it does not have. On aloha (the grippers at levels 1 and 2) in one
-process, interleaved (4 runs): ``IKSolver`` 1.14 -> 0.96 x mink's weighted step, the daqp
-cascade 1.10 -> 0.98; the gap to the reference cascades on aloha's closed loops 7.1e-14
--> 9.5e-14 (``tests/test_real_robots.py``), on random dual arms 1.3e-14 -> 2.2e-14 of
-quadprog's cascade.
+with a rank it does not have. The block's least squares is solved on its QR where the
+triangle proves its rank (:func:`~diffik.hqp.linalg.tall_step`: on aloha every time, 11
+against 21 us for the SVD at 12 columns). On aloha (the grippers at levels 1 and 2),
+``diffik bench --scenario robot-aloha`` (three sweeps of each, one process each):
+``IKSolver`` 1.14 to 1.17 x mink's weighted step arm by arm, 1.05 to 1.10 as one block
+through the SVD, 1.02 on its QR; the daqp cascade 1.15 to 1.16, 1.05 to 1.08, 1.02 to
+1.04. The gap to the reference cascades on aloha's closed loops 7.1e-14 -> 2.0e-14
+(``tests/test_real_robots.py``), on random dual arms 1.3e-14 of quadprog's cascade, as
+before.
 
 A group is **decided by two levels** when its first level has rank one below its columns
 (a 7-dof arm under a 6-d gripper task) and a later level has rows on it (the posture):
@@ -89,7 +94,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from ...hqp.box_limits import NO_BOUND
-from ...hqp.linalg import QR_MIN_RANK, RCOND, level_step, svd
+from ...hqp.linalg import QR_MIN_RANK, RCOND, level_step, svd, tall_step
 from .elimination import ACTIVE_TOL, equality_prefix, guess, next_guess, remember
 
 if TYPE_CHECKING:
@@ -708,11 +713,16 @@ def _least_squares(
     x: np.ndarray, r: np.ndarray, norm_a: float, full: bool = True
 ) -> np.ndarray | None:
     """The least-squares solution of ``x y = r`` when ``x`` has full column rank above
-    the closed form's cut (:func:`~diffik.hqp.linalg.level_step`), else None (``full=False``:
-    the minimum-norm one, rank cut as the closed form's; None without rank). Below
+    the closed form's cut, else None (``full=False``: the minimum-norm one, rank cut as the
+    closed form's; None without rank). A tall ``x`` proved of full column rank by its QR
+    (:func:`~diffik.hqp.linalg.tall_step`) is solved on it; the others as the closed form
+    solves a level (:func:`~diffik.hqp.linalg.level_step`; below
     :data:`~diffik.hqp.linalg.QR_MIN_RANK` columns straight through the SVD: an arm's
-    gripper rows are of condition 100 to 1000, where the normal equations' proof fails
-    (measured on Menagerie's aloha: every arm's least squares, 12 against 22 us)."""
+    gripper rows are of condition 100 to 1000, where the normal equations' proof fails)."""
+    if full:  # a tall block proved of full column rank: its QR (most certificates)
+        y = tall_step(x, r, norm_a)
+        if y is not None:
+            return y
     y, null, _ = level_step(x, r, norm_a, qr=x.shape[1] >= QR_MIN_RANK)
     if y is None or null is None or (full and null.shape[1]):
         return None
