@@ -103,13 +103,14 @@ def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None
         assert found is not None
         assert [g[0].tolist() for g in found.groups] == [list(range(6)), list(range(8, 14))]
         assert sorted(found.singles[0][0].tolist()) == [6, 7, 14, 15]
-        stacked = found.stacked  # both arms as one block-diagonal least squares
+        stacked = found.stacked  # both arms and the fingers as one block-diagonal problem
         assert stacked is not None
-        assert stacked.columns.tolist() == [*range(6), *range(8, 14)]
-        assert stacked.shape == (12, 12)
+        assert stacked.columns.tolist() == [*range(6), *range(8, 14), 6, 7, 14, 15]
+        assert stacked.shape == (16, 16)
         assert [(k, rows, cols) for k, _, rows, cols in stacked.parts] == [
             (0, slice(0, 6), slice(0, 6)),
             (1, slice(6, 12), slice(6, 12)),
+            (2, slice(12, 16), slice(12, 16)),
         ]
         dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
         assert dq is not None

@@ -27,24 +27,27 @@ so no polish. Where it is not, the backend's box QP (hdaqp: DAQP's simple bounds
 the bounds that hold, and a held joint whose gradient points into the box (to
 :data:`KKT_TOL`; DAQP holds a joint within its tolerance of a bound where the optimum may
 be just inside) is let go. A column no row touches keeps the minimum norm, ``0`` clipped
-to its box; a one-column group (a finger under its posture row) is its least squares
-clipped.
+to its box; a one-column group (a finger under its posture row) is decided the same way
+(its least squares clipped, certified).
 
-The groups decided by their first level are **solved together** (:class:`Stacked`): their
-blocks side by side in one block-diagonal ``X``, each group's rows of its own level, so
-one least squares, one certificate and at most one box QP a step, not one each per group
-(the answer is theirs: the problems do not touch). Its rank is cut at the largest of the
-deciding levels' norms, at least each group's own cut: a group whose smallest singular
-value lies between its own cut and that one is left to the general path, never solved
-with a rank it does not have. The block's least squares is solved on its QR where the
-triangle proves its rank (:func:`~diffik.hqp.linalg.tall_step`: on aloha every time, 11
-against 21 us for the SVD at 12 columns). On aloha (the grippers at levels 1 and 2),
-``diffik bench --scenario robot-aloha`` (three sweeps of each, one process each):
-``IKSolver`` 1.14 to 1.17 x mink's weighted step arm by arm, 1.05 to 1.10 as one block
-through the SVD, 1.02 on its QR; the daqp cascade 1.15 to 1.16, 1.05 to 1.08, 1.02 to
-1.04. The gap to the reference cascades on aloha's closed loops 7.1e-14 -> 2.0e-14
-(``tests/test_real_robots.py``), on random dual arms 1.3e-14 of quadprog's cascade, as
-before.
+The groups decided by their first level, one-column ones included, are **solved
+together** (:class:`Stacked`): their blocks side by side in one block-diagonal ``X``, each
+group's rows of its own level, so one least squares, one certificate and at most one box
+QP a step, not one each per group (the answer is theirs: the problems do not touch).
+Its rank is cut at the largest of the deciding levels' norms, at least each group's own
+cut: a group whose smallest singular value lies between its own cut and that one is left
+to the general path, never solved with a rank it does not have. The block's least
+squares is solved on its QR where the triangle proves its rank
+(:func:`~diffik.hqp.linalg.tall_step`: on aloha every time, 11 against 21 us for the SVD
+at 12 columns). On aloha (the grippers at levels 1 and 2, the
+fingers under the posture at 3), ``diffik bench --scenario robot-aloha`` (three sweeps of
+each, one process each): ``IKSolver`` 1.14 to 1.17 x mink's weighted step arm by arm,
+1.05 to 1.10 the arms as one block through the SVD, 1.02 on its QR, 0.97 to 0.99 with
+the fingers in the block (they had their own clipped least squares: the same held joints
+and box QPs, 253 in 900 steps either way); the daqp cascade 1.15 to 1.16, 1.05 to 1.08,
+1.02 to 1.04, 0.97 to 1.01. The gap to the reference cascades on aloha's closed loops
+7.1e-14 -> 2.0e-14 (``tests/test_real_robots.py``), on random dual arms 1.3e-14 of
+quadprog's cascade, as before.
 
 A group is **decided by two levels** when its first level has rank one below its columns
 (a 7-dof arm under a 6-d gripper task) and a later level has rows on it (the posture):
@@ -141,8 +144,8 @@ class Plan(NamedTuple):
             columns (a 7-dof arm under its 6-d gripper): ``(columns, k, block, k2,
             block2)``, ``k2`` the next level with rows on them and ``block2`` its block
             (:func:`_segment`).
-        stacked: the ``groups`` side by side, solved as one (:class:`Stacked`), or None
-            without groups.
+        stacked: the ``groups`` and ``singles`` side by side, solved as one
+            (:class:`Stacked`), or None without either.
     """
 
     groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]
@@ -154,7 +157,8 @@ class Plan(NamedTuple):
 
 
 class Stacked(NamedTuple):
-    """Every group decided by its first level, as one block-diagonal least squares.
+    """Every group decided by its first level (one-column groups too), as one
+    block-diagonal least squares.
 
     The groups' columns are disjoint and so are their rows (each group's rows of its own
     deciding level), so ``X = diag(X_1, ..., X_g)`` and ``r = (r_1, ..., r_g)`` give the
@@ -167,8 +171,9 @@ class Stacked(NamedTuple):
     Attributes:
         columns: the groups' columns, one after the other (``y``'s order).
         shape: ``X``'s ``(rows, columns)``.
-        parts: per group ``(k, block, rows, cols)``: its level, the ``numpy.ix_`` block
-            of its rows there, and the slices of ``X`` it fills.
+        parts: per group (per level for the one-column groups, :attr:`Plan.singles`)
+            ``(k, block, rows, cols)``: its level, the ``numpy.ix_`` block of its rows
+            there, and the slices of ``X`` it fills.
     """
 
     columns: np.ndarray
@@ -346,7 +351,8 @@ def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
         outside.append((m, np.flatnonzero(~inside)))
         start += m
     untouched_at = np.array(untouched, dtype=np.intp)
-    return Plan(groups, single_blocks, untouched_at, outside, segments, Stacked.of(groups))
+    together = Stacked.of(groups + single_blocks)
+    return Plan(groups, single_blocks, untouched_at, outside, segments, together)
 
 
 def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarray | None:
@@ -387,14 +393,6 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
             got = norms[k] = _norm(levels[k])
         return got
 
-    for cols, k, block in found.singles:  # one column each: x^T r / x^T x, clipped
-        lv = levels[k]
-        x = lv.A[block]
-        den = np.add.reduce(x * x, 0)
-        cut = RCOND * max(math.sqrt(float(np.maximum.reduce(den))), norm(k))
-        if not float(np.minimum.reduce(den)) > cut * cut:
-            return None
-        dq[cols] = np.minimum(np.maximum((lv.b[block[0][:, 0]] @ x) / den, lb[cols]), ub[cols])
     cols = found.untouched
     if cols.size:  # no row: the minimum norm
         dq[cols] = np.minimum(np.maximum(0.0, lb[cols]), ub[cols])
