@@ -106,12 +106,16 @@ def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None
         stacked = found.stacked  # both arms and the fingers as one block-diagonal problem
         assert stacked is not None
         assert stacked.columns.tolist() == [*range(6), *range(8, 14), 6, 7, 14, 15]
-        assert stacked.shape == (16, 16)
-        assert [(k, rows, cols) for k, _, rows, cols in stacked.parts] == [
-            (0, slice(0, 6), slice(0, 6)),
-            (1, slice(6, 12), slice(6, 12)),
-            (2, slice(12, 16), slice(12, 16)),
-        ]
+        # the grippers' rows (levels 1 and 2: rows 0 to 11), the posture's on the fingers
+        assert stacked.rows.tolist() == [*range(12), *(12 + np.array([6, 7, 14, 15]))]
+        a_all = np.concatenate([lv.A for lv in h.levels])
+        x = a_all[stacked.block]  # block diagonal: the left arm, the right arm, the fingers
+        assert np.array_equal(x[:6, :6], h.levels[0].A[:, :6])
+        assert np.array_equal(x[6:12, 6:12], h.levels[1].A[:, 8:14])
+        assert np.count_nonzero(x[:6, 6:]) == np.count_nonzero(x[6:12, :6]) == 0
+        fingers = x[12:, 12:]  # each finger's posture row on its own column
+        assert np.array_equal(fingers, np.diag(np.diag(fingers)))
+        assert np.count_nonzero(x[12:, :12]) == np.count_nonzero(x[:12, 12:]) == 0
         dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
         assert dq is not None
         lb, ub = h.box  # type: ignore[misc]

@@ -34,7 +34,7 @@ The groups decided by their first level, one-column ones included, are **solved
 together** (:class:`Stacked`): their blocks side by side in one block-diagonal ``X``, each
 group's rows of its own level, so one least squares, one certificate and at most one box
 QP a step, not one each per group (the answer is theirs: the problems do not touch).
-Its rank is cut at the largest of the deciding levels' norms, at least each group's own
+Its rank is cut at the norm of all the levels' rows together, at least each group's own
 cut: a group whose smallest singular value lies between its own cut and that one is left
 to the general path, never solved with a rank it does not have. The block's least
 squares is solved on its QR where the triangle proves its rank
@@ -44,10 +44,12 @@ fingers under the posture at 3), ``diffik bench --scenario robot-aloha`` (three 
 each, one process each): ``IKSolver`` 1.14 to 1.17 x mink's weighted step arm by arm,
 1.05 to 1.10 the arms as one block through the SVD, 1.02 on its QR, 0.97 to 0.99 with
 the fingers in the block (they had their own clipped least squares: the same held joints
-and box QPs, 253 in 900 steps either way); the daqp cascade 1.15 to 1.16, 1.05 to 1.08,
-1.02 to 1.04, 0.97 to 1.01. The gap to the reference cascades on aloha's closed loops
-7.1e-14 -> 2.0e-14 (``tests/test_real_robots.py``), on random dual arms 1.3e-14 of
-quadprog's cascade, as before.
+and box QPs, 253 in 900 steps either way), 0.94 to 0.96 with ``X`` taken in one index of
+the levels' rows stacked (:attr:`Stacked.block`, not four calls a group); the daqp
+cascade 1.15 to 1.16, 1.05 to 1.08, 1.02 to 1.04, 0.97 to 1.01, 0.96 to 0.98. The gap
+to the reference cascades on aloha's closed loops 7.1e-14 -> 2.0e-14
+(``tests/test_real_robots.py``), on random dual arms 1.3e-14 of quadprog's cascade, as
+before.
 
 A group is **decided by two levels** when its first level has rank one below its columns
 (a 7-dof arm under a 6-d gripper task) and a later level has rows on it (the posture):
@@ -170,29 +172,28 @@ class Stacked(NamedTuple):
 
     Attributes:
         columns: the groups' columns, one after the other (``y``'s order).
-        shape: ``X``'s ``(rows, columns)``.
-        parts: per group (per level for the one-column groups, :attr:`Plan.singles`)
-            ``(k, block, rows, cols)``: its level, the ``numpy.ix_`` block of its rows
-            there, and the slices of ``X`` it fills.
+        rows: their rows (each group's of its deciding level) as indices into all the
+            levels' rows one after the other.
+        block: ``numpy.ix_(rows, columns)``: ``X`` out of the levels' rows stacked, in one
+            index; its entries off the groups' blocks are the zeros the plan holds to
+            (:func:`_still`).
     """
 
     columns: np.ndarray
-    shape: tuple[int, int]
-    parts: list[tuple[int, tuple[np.ndarray, ...], slice, slice]]
+    rows: np.ndarray
+    block: tuple[np.ndarray, ...]
 
     @classmethod
-    def of(cls, groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]]) -> Stacked | None:
-        """The stacked block of ``groups`` (None without any)."""
+    def of(
+        cls, groups: list[tuple[np.ndarray, int, tuple[np.ndarray, ...]]], starts: list[int]
+    ) -> Stacked | None:
+        """The stacked block of ``groups`` (None without any), level ``k``'s rows starting
+        at ``starts[k]``."""
         if not groups:
             return None
-        parts = []
-        m = n = 0
-        for cols, k, block in groups:
-            rows = block[0].shape[0]
-            parts.append((k, block, slice(m, m + rows), slice(n, n + cols.size)))
-            m, n = m + rows, n + cols.size
         columns = np.concatenate([g[0] for g in groups])
-        return cls(columns, (m, n), parts)
+        rows = np.concatenate([starts[k] + block[0][:, 0] for _, k, block in groups])
+        return cls(columns, rows, np.ix_(rows, columns))
 
 
 def plan(hierarchy: Hierarchy) -> Plan | None:
@@ -351,7 +352,8 @@ def _plan(patterns: list[np.ndarray], nv: int) -> Plan | None:
         outside.append((m, np.flatnonzero(~inside)))
         start += m
     untouched_at = np.array(untouched, dtype=np.intp)
-    together = Stacked.of(groups + single_blocks)
+    first_rows = np.cumsum([0] + [p.shape[0] for p in patterns]).tolist()
+    together = Stacked.of(groups + single_blocks, first_rows)
     return Plan(groups, single_blocks, untouched_at, outside, segments, together)
 
 
@@ -400,21 +402,19 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
     kept = space.get(HELD) if space is not None else None
     stacked = found.stacked
     if kept is None or kept[0] is not found:  # the joints held at the last step, by group
-        sizes = [] if stacked is None else [stacked.shape[1]]
+        sizes = [] if stacked is None else [stacked.columns.size]
         sizes += [g[0].size for g in found.segments]
         kept = (found, [Held.of([], [], n) for n in sizes])
         if space is not None:
             space[HELD] = kept
     starts = kept[1]
     if stacked is not None:
-        x = np.zeros(stacked.shape)
-        r = np.empty(stacked.shape[0])
-        top = 0.0  # the deciding levels' largest norm: a cut at least each group's own
-        for k, block, rows, at in stacked.parts:
-            lv = levels[k]
-            x[rows, at] = lv.A[block]
-            r[rows] = lv.b[block[0][:, 0]]
-            top = max(top, norm(k))
+        # One index into the levels' rows stacked, not one per group (four calls each).
+        a_all = np.concatenate([lv.A for lv in levels])
+        x = a_all[stacked.block]
+        r = np.concatenate([lv.b for lv in levels])[stacked.rows]
+        # |A|_F of every level together: a cut at least each group's own (module notes)
+        top = math.sqrt(float(np.vdot(a_all, a_all)))
         cols = stacked.columns
         got = _decided(x, r, lb[cols], ub[cols], top, box_qp, tol, starts[0])
         if got is None:
