@@ -44,14 +44,16 @@ rows leave 4 of 25 directions, where the factored way is cheaper (1.04 x with it
 is not taken there.
 
 **A hierarchy that falls apart into joint groups** (a dual arm: each gripper's rows on its
-own arm's joints, the posture one joint a row, the box the only hard rows) is solved group
-by group where the reduction fails (:mod:`.separable`): each arm's box-constrained least
-squares, exact and certified, one 6-variable DAQP call where the joints held change, no
-polish; a 7-dof arm under its gripper is decided by the gripper and the posture (the
-segment of optima the gripper leaves). A kept hierarchy whose last step left a level above
+own arm's joints, the posture one joint a row, the box the only hard rows) is solved by
+groups where the reduction fails (:mod:`.separable`): the arms' and the fingers'
+box-constrained least squares side by side as one block-diagonal problem, exact and
+certified, one DAQP box QP where the joints held change, no polish; a 7-dof arm under its
+gripper is decided by the gripper and the posture (the segment of optima the gripper
+leaves). A kept hierarchy whose last step left a level above
 the last unmet goes there first (the reduction's attempts would fail); one whose last step
 met them all takes the reduction first (a posture holding joints: the last level's QP).
-Menagerie's aloha, ``IKSolver`` against mink's weighted step: 2.04 before, 1.14 after;
+Menagerie's aloha, ``IKSolver`` against mink's weighted step: 2.04 before, 1.14 after
+(0.94 with one block for all the groups);
 the functional ``solve_ik`` 3.37 before, 2.74 after, and 2.25 once its builder kept the
 groups of each row pattern (the hierarchy's ``plans``).
 
