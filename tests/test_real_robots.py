@@ -420,7 +420,8 @@ def test_the_functional_call_keeps_the_dual_arms_groups(monkeypatch: pytest.Monk
         assert np.array_equal(v, diffik.solve_hierarchy(h).dq / DT)  # solve_ik: v = dq / dt
         configuration.integrate_inplace(v, DT)
     print(f"\naloha functional: groups found at {in_calls} of {STEPS} calls")
-    assert sum(grouped) >= 10  # each grouped step counted twice (measured: 26, 13 steps)
+    # each step counted twice (the call and the one built anew), the groups tried first
+    assert sum(grouped) >= 60  # measured: 80 of 80 (26 before they went first)
     assert in_calls <= 2
 
 

@@ -267,6 +267,36 @@ def test_a_one_off_hierarchy_keeps_the_plan_of_its_exact_pattern(
     assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
 
 
+def test_a_one_off_hierarchy_takes_the_groups_first(monkeypatch: pytest.MonkeyPatch) -> None:
+    """No workspace, no last step: hdaqp and the daqp cascade try the groups before the
+    reduction, which is never called where they answer (a dual arm held back by a narrow
+    box, where it would fail); the answer is quadprog's cascade's. A hierarchy whose row
+    reaches every column (the witness its plans keep) declines at once: no plan is looked
+    up, the reduction answers."""
+    rng = np.random.default_rng(31)
+    problems = [dual_arm(rng, width=0.02) for _ in range(10)]
+    # the references first: quadprog's cascade goes through the cascade module too
+    quads = [diffik.solve_hierarchy(h, "quadprog", fallback=False).dq for h in problems]
+    grouped = count_answers(monkeypatch, hdaqp, "_separable")
+    reduced = count_answers(monkeypatch, hdaqp, "_solve_reduced")
+    cascade_grouped = count_answers(monkeypatch, cascade, "separable_step")
+    cascade_reduced = count_answers(monkeypatch, cascade, "_solve_eliminated")
+    for h, quad in zip(problems, quads, strict=True):
+        assert h.workspace is None
+        assert np.max(np.abs(hdaqp.solve_hdaqp(h, **TABLE) - quad)) <= QUADPROG_TOL
+        ours = cascade.solve_cascade(h, "daqp", **SOLVERS["daqp"].settings)
+        assert np.max(np.abs(ours - quad)) <= QUADPROG_TOL
+    assert grouped == [True] * 10 and reduced == []
+    assert cascade_grouped == [True] * 10 and cascade_reduced == []
+    whole = dual_arm(rng, width=0.5)
+    whole.levels[0].A[0] = 0.1  # a gripper row on every joint: one group
+    hdaqp.solve_hdaqp(whole, **TABLE)  # found once: the witness is kept in its plans
+    assert whole.plans is not None and whole.plans[separable.WHOLE_ROW] == (0, 0)
+    looked_up = count_answers(monkeypatch, separable, "plan")
+    hdaqp.solve_hdaqp(whole, **TABLE)
+    assert grouped[-1] is False and looked_up == [] and reduced[-1] is True
+
+
 def _wrong_box_qp(kind: str) -> Any:
     """A box QP that holds the wrong joints: every joint at its lower bound (``"low"``),
     or DAQP's answer with the free joint nearest a bound held there too (``"extra"``, as

@@ -216,15 +216,8 @@ def plan(hierarchy: Hierarchy) -> Plan | None:
     levels = hierarchy.levels
     kept = hierarchy.plans
     if kept is not None:
-        witness = kept.get(WHOLE_ROW)
-        if witness is not None:
-            k, i = witness
-            if (
-                k < len(levels)
-                and i < levels[k].A.shape[0]
-                and np.count_nonzero(levels[k].A[i]) == hierarchy.nv
-            ):
-                return None
+        if _witnessed(hierarchy):
+            return None
         last = kept.get(LAST) if hierarchy.workspace is not None else None
         if last is not None and _still(last, levels):
             return last
@@ -244,6 +237,22 @@ def plan(hierarchy: Hierarchy) -> Plan | None:
     found: Plan | None = kept[key]
     kept[LAST] = found
     return found
+
+
+def _witnessed(hierarchy: Hierarchy) -> bool:
+    """Whether the row its ``plans`` keep as reaching every column (where the last pattern
+    looked at was one group) still does: then this hierarchy is one group too (one count)."""
+    kept = hierarchy.plans
+    witness = kept.get(WHOLE_ROW) if kept is not None else None
+    if witness is None:
+        return False
+    k, i = witness
+    levels = hierarchy.levels
+    return (
+        k < len(levels)
+        and i < levels[k].A.shape[0]
+        and np.count_nonzero(levels[k].A[i]) == hierarchy.nv
+    )
 
 
 def _still(found: Plan, levels: list[Level]) -> bool:
@@ -370,6 +379,8 @@ def separable_step(hierarchy: Hierarchy, box_qp: BoxQP, tol: float) -> np.ndarra
         tol: how far [rad] a free joint may be outside its box (the backend's own
             feasibility tolerance).
     """
+    if _witnessed(hierarchy):  # one group (an arm's orientation row): before any other test
+        return None
     box, general = hierarchy.box, hierarchy.general
     if box is None or general is None or general.size:
         return None
@@ -454,8 +465,21 @@ def grouped_first(
     reduction would fail; where none did the reduction goes first (the closed form's step,
     or the last level's QP on the optima above it: cheaper than the groups' certificates),
     and the groups follow where it fails. After a grouped step the levels met at it are
-    remembered under ``key`` (:func:`~.elimination.next_guess`)."""
-    held = guess(hierarchy, equality_prefix(hierarchy), key) < len(hierarchy.levels) - 1
+    remembered under ``key`` (:func:`~.elimination.next_guess`).
+
+    A one-off hierarchy (no ``workspace``: a functional call) has no last step; the groups
+    go first. Where a row reaches every column they decline in one count
+    (:func:`_witnessed`); where they apply, the reduction fails on every step a limit
+    holds a gripper back. The order depends on the problem alone, not on the calls
+    before it. Measured on aloha's functional ``solve_ik`` (``diffik bench --scenario
+    robot-aloha robot-kuka_iiwa_14``, two sweeps of each state in turn): 2.07 -> 1.49 to
+    1.53 x mink's weighted step (the reduction went first and failed on every held step,
+    and the groups then started with no joint held); the iiwa's, whose groups decline at
+    the witness, 0.78 to 0.80 before and after (four sweeps each)."""
+    held = (
+        hierarchy.workspace is None
+        or guess(hierarchy, equality_prefix(hierarchy), key) < len(hierarchy.levels) - 1
+    )
     dq = grouped() if held else None
     if dq is None:
         dq = reduced()
