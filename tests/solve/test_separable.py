@@ -134,6 +134,29 @@ def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None
     assert held >= 20 and free >= 20  # of 120 arms (measured: 60 and 60)
 
 
+def test_both_grippers_on_one_level_are_one_block() -> None:
+    """Both grippers at level 1 (12 rows), the posture at 2: the two arms are decided by
+    the same level, their rows its first twelve in the block, and on 40 random dual arms
+    (half held back by a narrow box) the grouped step is quadprog's cascade's
+    (QUADPROG_TOL; measured 6e-14)."""
+    rng = np.random.default_rng(5)
+    for i in range(40):
+        two = dual_arm(rng, width=0.05 if i % 2 else 0.5)
+        grippers = (
+            np.vstack([two.levels[0].A, two.levels[1].A]),
+            np.concatenate([two.levels[0].b, two.levels[1].b]),
+        )
+        h = box_hierarchy([grippers, (two.levels[2].A, two.levels[2].b)], *two.box)  # type: ignore[misc]
+        found = plan(h)
+        assert found is not None and found.stacked is not None
+        assert [g[1] for g in found.groups] == [0, 0]
+        assert found.stacked.rows.tolist() == [*range(12), *(12 + np.array([6, 7, 14, 15]))]
+        dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        assert dq is not None
+        quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
+        assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
+
+
 def test_the_daqp_cascade_solves_the_groups_as_quadprog_solves_them(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
