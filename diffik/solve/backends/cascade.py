@@ -185,7 +185,7 @@ def solve_cascade(
             entry sets 1e-10.
         eliminate: undamped, solve the leading equality levels whose optima meet the hard
             rows in closed form first (:func:`_solve_eliminated`, module notes), and with
-            DAQP a hierarchy that falls apart into joint groups group by group; ``False``:
+            DAQP a hierarchy that falls apart into joint groups as one block; ``False``:
             one QP per level from the first.
         settings: passed to the solver untouched.
 

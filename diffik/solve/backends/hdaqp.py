@@ -49,9 +49,10 @@ groups where the reduction fails (:mod:`.separable`): the arms' and the fingers'
 box-constrained least squares side by side as one block-diagonal problem, exact and
 certified, one DAQP box QP where the joints held change, no polish; a 7-dof arm under its
 gripper is decided by the gripper and the posture (the segment of optima the gripper
-leaves). A kept hierarchy whose last step left a level above
-the last unmet goes there first (the reduction's attempts would fail); one whose last step
-met them all takes the reduction first (a posture holding joints: the last level's QP).
+leaves). A kept hierarchy whose last step left a level above the last unmet goes there
+first (the reduction's attempts would fail), and so does a one-off hierarchy; one whose
+last step met them all takes the reduction first (a posture holding joints: the last
+level's QP).
 Menagerie's aloha, ``IKSolver`` against mink's weighted step: 2.04 before, 1.14 after
 (0.94 with one block for all the groups);
 the functional ``solve_ik`` 3.37 before, 2.74 after, and 2.25 once its builder kept the
@@ -277,7 +278,7 @@ def solve_hdaqp(
             answer as is (and no reduction).
         reduce: eliminate the leading equality levels whose optima meet the hard rows
             before calling DAQP (:func:`_solve_reduced`), and solve a hierarchy that
-            falls apart into joint groups group by group (:mod:`.separable`); ``False``:
+            falls apart into joint groups as one block (:mod:`.separable`); ``False``:
             always the whole hierarchy in one call.
         settings: DAQP settings (``primal_tol``, ``iter_limit``, ...), passed untouched.
 
