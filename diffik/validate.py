@@ -79,6 +79,8 @@ def check_dt(dt: Any) -> float:
     """``dt`` as a float, or :class:`InvalidInput` unless finite and positive [s]."""
     if type(dt) is float and 0.0 < dt < math.inf:
         return dt
+    if isinstance(dt, (bool, np.bool_, str, bytes)):  # float() would take True and "0.01"
+        raise InvalidInput(f"dt must be a positive finite number [s], got {dt!r}")
     try:
         value = float(dt)
     except (TypeError, ValueError):
