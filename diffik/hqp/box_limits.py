@@ -45,7 +45,7 @@ import mink
 import numpy as np
 
 from ..exceptions import InvalidInput
-from .limit_models import check_limit_model
+from .entry_models import check_entry_model
 from .rows import entry_name
 
 __all__ = [
@@ -177,9 +177,9 @@ def plan_of(limit: Any, nv: int, model: Any, where: tuple[int, int]) -> _BoxPlan
     memo = getattr(limit, PLAN_ATTR, None)
     if type(memo) is _PlanMemo and memo.model is model and memo.key == key:
         if memo.plan is None:  # not a box limit: its key does not say which model it has
-            check_limit_model(limit, model, where)
+            check_entry_model(limit, model, where)
         return memo.plan  # a box plan: checked against this model when it was made
-    check_limit_model(limit, model, where)
+    check_entry_model(limit, model, where)
     plan = _make_plan(limit, kind)
     try:
         setattr(limit, PLAN_ATTR, _PlanMemo(model, key, plan))

@@ -47,6 +47,7 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidInput, TargetNotSet
+from .entry_models import check_entry_model
 from .hard_rows import HardRows, LimitRows, check_limits
 from .problem import Hierarchy, Level
 from .range_recovery import recover_range
@@ -91,7 +92,8 @@ class HierarchyBuilder:
             hierarchy gets a backend ``workspace`` and a step-check buffer.
 
     Raises:
-        InvalidInput: bad levels, an entry of no kind, bad limits, a limit of another model.
+        InvalidInput: bad levels, an entry of no kind, bad limits, a limit or task built on
+            another model.
     """
 
     def __init__(
@@ -104,6 +106,9 @@ class HierarchyBuilder:
         self.model = model
         self.nv = int(model.nv)
         self.levels, self._kinds = classify_levels(levels)
+        for k, level in enumerate(self.levels):
+            for i, task in enumerate(level):
+                check_entry_model(task, model, (k, i))
         self.limits = joint_range_limits(model) if limits is None else check_limits(limits, model)
         self.hard = LimitRows(self.limits, model)
         self.keep = keep
@@ -184,6 +189,8 @@ class HierarchyBuilder:
         except (mink.exceptions.MinkError, TargetNotSet) as exc:
             assert where is not None  # the loop raised inside an entry
             raise task_error(where, self.levels[where[0]][where[1]], exc) from exc
+        except (TypeError, ValueError, IndexError):
+            return False  # planned again: the validated path names the task and the error
         for task, where, a, b in self._objectives:
             a_new, b_new = objective_rows(task, configuration, where)
             if a_new.shape != a.shape:

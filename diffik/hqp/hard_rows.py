@@ -27,7 +27,7 @@ import numpy as np
 from ..exceptions import InvalidInput
 from ..tasks.kinds import entry_kind
 from .box_limits import NO_BOUND, BoxBuffers, BoxStack, plan_of, stack_of
-from .limit_models import check_limit_model
+from .entry_models import check_entry_model
 from .rows import entry_name, inequality_rows, label
 
 
@@ -370,7 +370,7 @@ def check_limits(limits: Any, model: Any) -> list[Any]:
     for i, limit in enumerate(limits):
         if entry_kind(limit) != "inequality":  # InequalityTask, at the cost of a hasattr
             raise InvalidInput(f"{label((-1, i), limit)}: {limit!r} has no compute_qp_inequalities")
-        check_limit_model(limit, model, (-1, i))
+        check_entry_model(limit, model, (-1, i))
     return list(limits)
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from ..exceptions import DiffIKError, InvalidInput, TargetNotSet
 from ..tasks.kinds import Kind, entry_kind, has_feedforward, refusal
 from ..validate import check_rows
-from .limit_models import check_limit_model, model_name, model_text
+from .entry_models import check_entry_model, model_name, model_text
 
 
 def entry_name(entry: Any) -> str:
@@ -76,15 +76,25 @@ def evaluate_task(
     row weights and ``keep`` the indices of the rows of nonzero weight (None: all k).
     Each of ``compute_error``, ``compute_jacobian`` and ``compute_feedforward`` is called
     once; the task's own errors become :class:`InvalidInput` naming the entry
-    (:func:`task_error`).
+    (:func:`task_error`), and so does a ``TypeError``, ``ValueError`` or ``IndexError``
+    raised inside it (MuJoCo's, say, for a task of another model).
     """
-    nv = configuration.model.nv
+    model = configuration.model
+    nv = model.nv
     try:
         e = task.compute_error(configuration)
         jac = task.compute_jacobian(configuration)
         ff = task.compute_feedforward(configuration, dt) if has_feedforward(task) else None
     except (mink.exceptions.MinkError, TargetNotSet) as exc:
         raise task_error(where, task, exc) from exc
+    except DiffIKError:
+        raise
+    except (TypeError, ValueError, IndexError) as exc:
+        ours = model_text(model.nq, nv, model_name(model))
+        raise InvalidInput(
+            f"{label(where, task)}: the task failed ({type(exc).__name__}: {exc}) on the "
+            f"configuration's model ({ours}); was it built on another model?"
+        ) from exc
     if type(e) is not np.ndarray or type(jac) is not np.ndarray:
         e, jac = np.asarray(e, dtype=float), np.asarray(jac, dtype=float)
     k = e.shape[0] if e.ndim == 1 else -1
@@ -184,7 +194,7 @@ def inequality_rows(
     """
     model = configuration.model
     nv = model.nv
-    check_limit_model(entry, model, where)
+    check_entry_model(entry, model, where)
     try:
         con = entry.compute_qp_inequalities(configuration, dt)
     except (mink.exceptions.MinkError, TargetNotSet) as exc:

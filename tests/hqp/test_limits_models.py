@@ -361,6 +361,88 @@ def test_a_limit_built_on_another_model_names_the_limit_and_both_models() -> Non
                 call()
 
 
+def test_a_task_built_on_another_model_names_the_task_and_both_models() -> None:
+    """mink's PostureTask of another model failed inside MuJoCo (``TypeError: qpos1 should
+    be of size nq``); every task that records its model is checked when the builder is made."""
+    model_a, model_b = floating(), gripper()
+    cfg_b = mink.Configuration(model_b)
+    posture_a = mink.PostureTask(model_a, cost=1.0)
+    posture_a.set_target_from_configuration(mink.Configuration(model_a))
+    both = r"\(nq = 15, nv = 13\) than the configuration's \(nq = 5, nv = 5, 'gripper_arm'\)"
+    named = r"\(nq = 15, nv = 13, 'floating_mix'\) than the configuration's \(nq = 5, nv = 5"
+    cases = [
+        (posture_a, r"level 2, entry 1 \(PostureTask\) was built on another model " + both),
+        (mink.DampingTask(model_a, cost=1.0), r"level 2, entry 1 \(DampingTask\) .*" + both),
+        (
+            mink.DofFreezingTask(model_a, dof_indices=[6]),
+            r"level 2, entry 1 \(DofFreezingTask\) was built on another model \(nv = 13\)",
+        ),
+        (
+            diffik.JointTargetTask(diffik.load_scene("planar3"), np.zeros(3)),
+            r"level 2, entry 1 \(JointTargetTask\) was built on another model \(nq = 3, nv = 3, "
+            r"'planar3'\)",
+        ),
+        (  # the same sizes: accepted (only the sizes are compared)
+            diffik.JointTargetTask(
+                mujoco.MjModel.from_xml_string(GRIPPER_XML.replace("gripper_arm", "twin")),
+                np.zeros(5),
+            ),
+            None,
+        ),
+    ]
+    own = mink.PostureTask(model_b, cost=1.0)
+    own.set_target_from_configuration(cfg_b)
+    for foreign, message in cases:
+        levels = [[own], [foreign]]
+        calls = [
+            lambda lv=levels: diffik.solve_ik(cfg_b, lv, DT),
+            lambda lv=levels: diffik.build_hierarchy(cfg_b, lv, DT),
+            lambda lv=levels: diffik.IKSolver(model_b, lv, DT),
+        ]
+        for call in calls:
+            if message is None:
+                call()
+                continue
+            with pytest.raises(diffik.InvalidInput, match=message + "|" + named):
+                call()
+            with pytest.raises(diffik.InvalidInput, match="build the task on the model you solve"):
+                call()
+
+
+def test_a_task_that_fails_inside_mujoco_is_named_at_the_first_build_and_later() -> None:
+    """A task raising a TypeError (MuJoCo's, say) is an InvalidInput naming it, whether at
+    the first build or at a later step of a kept solver (planned again, then named)."""
+
+    class Fragile(mink.Task):
+        broken = False
+
+        def __init__(self) -> None:
+            super().__init__(cost=np.ones(2), gain=1.0)
+
+        def compute_error(self, configuration: Any) -> np.ndarray:
+            if self.broken:
+                raise TypeError("qpos1 should be of size nq")
+            return np.zeros(2)
+
+        def compute_jacobian(self, configuration: Any) -> np.ndarray:
+            return np.ones((2, configuration.model.nv))
+
+    model = gripper()
+    cfg = mink.Configuration(model)
+    message = (
+        r"level 1, entry 1 \(Fragile\): the task failed \(TypeError: qpos1 should be of size "
+        r"nq\) on the configuration's model \(nq = 5, nv = 5, 'gripper_arm'\); was it built"
+    )
+    task = Fragile()
+    solver = diffik.IKSolver(model, [[task]], DT)
+    assert np.array_equal(solver.solve_v(cfg), np.zeros(5))  # e = 0: no motion
+    task.broken = True
+    with pytest.raises(diffik.InvalidInput, match=message):
+        solver.solve_v(cfg)
+    with pytest.raises(diffik.InvalidInput, match=message):
+        diffik.solve_ik(cfg, [[task]], DT)
+
+
 def test_a_cached_limit_list_is_checked_against_each_new_model() -> None:
     model_a, model_b = floating(limited_ball=False), gripper()
     limits = [mink.ConfigurationLimit(model_a), mink.VelocityLimit(model_a, {"tilt": 1.0})]
