@@ -58,8 +58,13 @@ def is_numeric(value: object) -> bool:
     return True
 
 
-def check_rows(a: Any, b: Any, nv: int, what: str) -> tuple[np.ndarray, np.ndarray]:
-    """Validated ``(M, v)`` row block of shapes (m, nv), (m,); ``None`` gives m = 0."""
+def check_rows(
+    a: Any, b: Any, nv: int, what: str, bounds: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Validated ``(M, v)`` row block of shapes (m, nv), (m,); ``None`` gives m = 0.
+
+    ``bounds``: ``v`` bounds inequality rows, so ``+inf`` (a row that never binds) is
+    allowed; ``False`` (an equality level's ``b``): every value must be finite."""
     if a is None and b is None:
         return np.zeros((0, nv)), np.zeros(0)
     m = np.atleast_2d(np.asarray(a, dtype=float))
@@ -70,6 +75,8 @@ def check_rows(a: Any, b: Any, nv: int, what: str) -> tuple[np.ndarray, np.ndarr
         raise InvalidInput(f"{what}: the vector must have shape ({m.shape[0]},), got {v.shape}")
     if not np.all(np.isfinite(m)):
         raise InvalidInput(f"{what}: the matrix must be finite, got {m!r}")
+    if not bounds and not np.all(np.isfinite(v)):
+        raise InvalidInput(f"{what}: the vector must be finite, got {v!r}")
     if np.any(np.isnan(v)) or np.any(v == -np.inf):
         raise InvalidInput(f"{what}: the vector must be finite (or +inf for a bound), got {v!r}")
     return m, v

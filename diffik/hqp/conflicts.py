@@ -39,7 +39,8 @@ def check_feasible(g: np.ndarray, h: np.ndarray, names: Sequence[str]) -> None:
     """
     if not feasible(g, h):
         raise InfeasibleLimits(
-            f"the hard limits {', '.join(names)} contradict each other: no step satisfies G dq <= h"
+            f"the hard limits {', '.join(names) or '(unnamed rows of G)'} contradict each "
+            "other: no step satisfies G dq <= h"
         )
 
 

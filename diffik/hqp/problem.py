@@ -2,7 +2,8 @@
 
 What :func:`diffik.build_hierarchy` makes from tasks and limits, and what every
 backend solves; it can also be written directly from arrays
-(:meth:`Hierarchy.from_arrays`), without MuJoCo.
+(:meth:`Hierarchy.from_arrays`), without MuJoCo. :func:`check_hierarchy` checks one made
+by its constructor (:func:`diffik.solve_hierarchy` does, before it solves).
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ class Hierarchy:
                 raise InvalidInput(
                     f"level {k + 1}: expected (A, b) or (A, b, C, d), got {len(lv)} arrays"
                 )
-            a, b = check_rows(lv[0], lv[1], nv, f"level {k + 1} (A, b)")
+            a, b = check_rows(lv[0], lv[1], nv, f"level {k + 1} (A, b)", bounds=False)
             c_in, d_in = (lv[2], lv[3]) if len(lv) == 4 else (None, None)
             c, d = check_rows(c_in, d_in, nv, f"level {k + 1} (C, d)")
             out.append(Level(a, b, c, d, ("array",)))
@@ -119,3 +120,61 @@ class Hierarchy:
         names = ("array",) if g.shape[0] else ()
         slices = (slice(0, g.shape[0]),) if g.shape[0] else ()
         return cls(out, g, hh, names, slices, nv)
+
+
+def check_hierarchy(hierarchy: Any) -> None:
+    """InvalidInput unless ``hierarchy`` is a :class:`Hierarchy` whose arrays are what its
+    fields say: the checks of :meth:`Hierarchy.from_arrays` (numpy arrays of the stated
+    shapes, finite rows, equality right-hand sides finite, bounds finite or ``+inf``), on
+    one made by the constructor; and ``box`` two (nv,) arrays without NaN, ``general``
+    indices of rows of ``G``."""
+    if not isinstance(hierarchy, Hierarchy):
+        raise InvalidInput(
+            "expected a diffik.Hierarchy (diffik.build_hierarchy, Hierarchy.from_arrays), "
+            f"got {type(hierarchy).__name__}"
+        )
+    nv = hierarchy.nv
+    if isinstance(nv, bool) or not isinstance(nv, (int, np.integer)) or nv < 1:
+        raise InvalidInput(f"the hierarchy's nv must be a positive integer, got {nv!r}")
+    levels = hierarchy.levels
+    if not isinstance(levels, Sequence) or isinstance(levels, (str, bytes)):
+        raise InvalidInput(f"the hierarchy's levels must be a list of Level, got {levels!r}")
+    blocks = []
+    for k, lv in enumerate(levels):
+        if not isinstance(lv, Level):
+            raise InvalidInput(
+                f"level {k + 1} must be a diffik.Level, got {type(lv).__name__} "
+                "(Hierarchy.from_arrays takes (A, b) or (A, b, C, d) tuples)"
+            )
+        blocks += [(lv.A, lv.b, f"level {k + 1} (A, b)", False)]
+        blocks += [(lv.C, lv.d, f"level {k + 1} (C, d)", True)]
+    blocks.append((hierarchy.G, hierarchy.h, "hard rows (G, h)", True))
+    for m, v, what, bounds in blocks:
+        if type(m) is not np.ndarray or type(v) is not np.ndarray:
+            raise InvalidInput(
+                f"{what}: expected numpy arrays, got {type(m).__name__} and {type(v).__name__} "
+                "(Hierarchy.from_arrays converts)"
+            )
+        check_rows(m, v, nv, what, bounds)
+    if hierarchy.box is not None:
+        box = hierarchy.box
+        ok = isinstance(box, tuple) and len(box) == 2
+        if not ok or any(type(x) is not np.ndarray or x.shape != (nv,) for x in box):
+            raise InvalidInput(
+                f"the hierarchy's box must be two ({nv},) arrays (lb, ub), got {box!r}"
+            )
+        if np.any(np.isnan(box[0])) or np.any(np.isnan(box[1])):
+            raise InvalidInput(f"the hierarchy's box must not hold NaN, got {box!r}")
+    general = hierarchy.general
+    if general is not None:
+        rows = hierarchy.G.shape[0]
+        if (
+            type(general) is not np.ndarray
+            or general.ndim != 1
+            or general.dtype.kind not in "iu"
+            or (general.size and (general.min() < 0 or general.max() >= rows))
+        ):
+            raise InvalidInput(
+                f"the hierarchy's general must be indices of rows of G (0 to {rows - 1}), "
+                f"got {general!r}"
+            )

@@ -47,7 +47,7 @@ import numpy as np
 from ..exceptions import InfeasibleLimits, InvalidInput
 from ..hqp.build import HierarchyBuilder, reused_builder
 from ..hqp.conflicts import explain_infeasible
-from ..hqp.problem import Hierarchy, Level
+from ..hqp.problem import Hierarchy, Level, check_hierarchy
 from ..hqp.results import ACTIVE_TOL, HierarchySolution, IKResult, active_limits, level_residuals
 from ..validate import check_dt
 from .fallback import Fallback, Outcome, resolve, solve_with_fallback
@@ -165,6 +165,7 @@ def solve_hierarchy(
         InfeasibleLimits: the hard limits contradict each other (named in the message).
     """
     start = time.perf_counter()
+    check_hierarchy(hierarchy)  # made by hand, perhaps: its arrays are checked here
     _check_solve(hierarchy, solver, fallback)
     out = run_solve(hierarchy, solver, options, fallback)
     elapsed = time.perf_counter() - start

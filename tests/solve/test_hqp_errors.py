@@ -89,6 +89,81 @@ def test_non_finite_values(seed_problem: Any) -> None:
         diffik.Hierarchy.from_arrays([(np.eye(2), np.zeros(2)), (np.ones((1, 3)), np.zeros(1))])
 
 
+def _hand_made(**change: Any) -> diffik.Hierarchy:
+    """A valid 3-dof hierarchy made by the constructor (box x <= 1 on every dof), changed."""
+    eye = np.eye(3)
+    fields: dict[str, Any] = {
+        "levels": [diffik.Level(eye[:1], np.ones(1), np.zeros((0, 3)), np.zeros(0))],
+        "G": np.vstack([eye, -eye]),
+        "h": np.ones(6),
+        "limit_names": ("box",),
+        "limit_slices": (slice(0, 6),),
+        "nv": 3,
+        "box": (-np.ones(3), np.ones(3)),
+        "general": np.zeros(0, dtype=int),
+    }
+    fields.update(change)
+    return diffik.Hierarchy(**fields)
+
+
+def _level(a: Any, b: Any) -> diffik.Level:
+    return diffik.Level(a, b, np.zeros((0, 3)), np.zeros(0))
+
+
+@pytest.mark.parametrize(
+    ("hierarchy", "message"),
+    [
+        (_hand_made(levels=[_level(np.ones((2, 4)), np.ones(2))]),
+         r"level 1 \(A, b\): the matrix must have shape \(m, 3\), got \(2, 4\)"),
+        (_hand_made(levels=[_level(np.ones((2, 3)), np.ones(3))]),
+         r"level 1 \(A, b\): the vector must have shape \(2,\), got \(3,\)"),
+        (_hand_made(levels=[_level(np.array([[np.nan, 0.0, 0.0]]), np.ones(1))]),
+         r"level 1 \(A, b\): the matrix must be finite"),
+        (_hand_made(levels=[_level(np.eye(3)[:1], np.array([np.inf]))]),
+         r"level 1 \(A, b\): the vector must be finite, got array\(\[inf\]\)"),
+        (_hand_made(levels=[_level([[1.0, 0.0, 0.0]], [1.0])]),
+         r"level 1 \(A, b\): expected numpy arrays, got list and list"),
+        (_hand_made(levels=[(np.eye(3), np.ones(3))]),
+         r"level 1 must be a diffik.Level, got tuple \(Hierarchy.from_arrays takes"),
+        (_hand_made(levels="abc"), r"the hierarchy's levels must be a list of Level, got 'abc'"),
+        (_hand_made(G=np.ones((6, 2))),
+         r"hard rows \(G, h\): the matrix must have shape \(m, 3\), got \(6, 2\)"),
+        (_hand_made(h=np.full(6, np.nan)),
+         r"hard rows \(G, h\): the vector must be finite \(or \+inf for a bound\)"),
+        (_hand_made(nv=5), r"level 1 \(A, b\): the matrix must have shape \(m, 5\)"),
+        (_hand_made(nv=0), r"the hierarchy's nv must be a positive integer, got 0"),
+        (_hand_made(box=(np.ones(2), np.ones(2))),
+         r"the hierarchy's box must be two \(3,\) arrays \(lb, ub\)"),
+        (_hand_made(box=(np.full(3, np.nan), np.ones(3))),
+         r"the hierarchy's box must not hold NaN"),
+        (_hand_made(general=np.array([6])),
+         r"the hierarchy's general must be indices of rows of G \(0 to 5\), got array\(\[6\]\)"),
+    ],
+)  # fmt: skip
+def test_a_hand_made_hierarchy_is_checked_before_it_is_solved(
+    hierarchy: diffik.Hierarchy, message: str
+) -> None:
+    """solve_hierarchy checks a hierarchy made by the constructor (before: a 4-column
+    level on nv = 3 solved to a 4-vector, a NaN bound was ignored, a tuple level raised
+    AttributeError), for every solver."""
+    for solver in (None, "closed-form", "quadprog"):
+        with pytest.raises(diffik.InvalidInput, match=message):
+            diffik.solve_hierarchy(hierarchy, solver)
+    with pytest.raises(diffik.InvalidInput, match=r"expected a diffik\.Hierarchy"):
+        diffik.solve_hierarchy((np.eye(3), np.ones(3)))  # type: ignore[arg-type]
+    ok = diffik.solve_hierarchy(_hand_made())
+    np.testing.assert_array_equal(ok.dq, [1.0, 0.0, 0.0])
+
+
+def test_from_arrays_refuses_an_infinite_equality_target() -> None:
+    with pytest.raises(diffik.InvalidInput, match=r"level 1 \(A, b\): the vector must be finite"):
+        diffik.Hierarchy.from_arrays([(np.eye(2), np.array([np.inf, 0.0]))])
+    bounded = diffik.Hierarchy.from_arrays(  # +inf is still a bound that never binds
+        [(np.eye(2), np.zeros(2))], G=np.eye(2), h=np.array([np.inf, 1.0])
+    )
+    assert np.isinf(bounded.h[0])
+
+
 def test_task_without_target_is_an_input_error(seed_problem: Any) -> None:
     """mink's tasks and diffik's alike: a labelled TargetNotSet, which is an InvalidInput."""
     cfg, levels = seed_problem
