@@ -223,10 +223,44 @@ class Controller:
         """Set ``task``'s target from ``trajectory`` at the start of every step.
 
         The first Cartesian trajectory bound is the one the records report as target.
+
+        Raises:
+            InvalidInput: ``trajectory`` is neither kind; ``task`` is not one of the
+                controller's levels' (the binding would set a target nobody solves for);
+                a Cartesian trajectory on a task other than a :class:`~diffik.VelocityTask`
+                or ``mink.FrameTask``, a joint trajectory on one other than a
+                :class:`~diffik.JointTargetTask` (a ``JointTarget`` on a tip task would set
+                its position to the joint values), or joint targets or a mask of another
+                size than the task's model.
         """
+        if not any(task is t for level in self.levels for t in level):
+            raise InvalidInput(
+                f"cannot bind {task!r}: it is not in the controller's levels (bind one of "
+                "the tasks the controller was built with)"
+            )
         if isinstance(trajectory, Trajectory):
+            if not isinstance(task, (VelocityTask, mink.FrameTask)):
+                raise InvalidInput(
+                    f"a Cartesian trajectory ({type(trajectory).__name__}) sets the target of a "
+                    f"diffik.VelocityTask or a mink.FrameTask, got {task!r}"
+                )
             self._cartesian.append((task, trajectory))
         elif isinstance(trajectory, JointTrajectory):
+            if not isinstance(task, JointTargetTask):
+                raise InvalidInput(
+                    f"a joint trajectory ({type(trajectory).__name__}) sets the targets of a "
+                    f"diffik.JointTargetTask, got {task!r}"
+                )
+            q_des, mask = trajectory.sample(0.0)
+            nq, nv = task.model.nq, task.model.nv
+            if q_des.shape != (nq,) or (mask is not None and mask.shape != (nv,)):
+                got = f"q_des of shape {q_des.shape}" + (
+                    "" if mask is None else f" and a mask of shape {mask.shape}"
+                )
+                raise InvalidInput(
+                    f"{type(trajectory).__name__} gives {got}: expected q_des ({nq},) and a "
+                    f"mask ({nv},), the sizes of {task!r}'s model"
+                )
             self._joint.append((task, trajectory))
         else:
             raise InvalidInput(

@@ -130,6 +130,54 @@ def test_controller_refuses_bad_frames_and_bindings(model) -> None:
         Controller(model, [[tip], [joints]], solver="nope")
 
 
+def test_a_binding_that_would_set_the_wrong_target_is_refused(model) -> None:
+    """Before, a JointTarget bound to the tip set the tip's position to the joint values
+    and ran; a task outside the levels was bound and never solved for; a circle on the
+    joint task failed mid-run inside set_target."""
+    tip, joints = seed_levels(model)
+    controller = Controller(model, [[tip], [joints]])
+    with pytest.raises(
+        diffik.InvalidInput,
+        match=r"a joint trajectory \(JointTarget\) sets "
+        r"the targets of a diffik\.JointTargetTask, got VelocityTask\('tip'",
+    ):
+        controller.bind(tip, JointTarget(np.zeros(3)))
+    circle = diffik.CircleTrajectory([6.0, 0.0], 2.0, 4.0)
+    with pytest.raises(
+        diffik.InvalidInput,
+        match=r"a Cartesian trajectory \(CircleTrajectory\)"
+        r" sets the target of a diffik\.VelocityTask or a mink\.FrameTask, got "
+        r"JointTargetTask",
+    ):
+        controller.bind(joints, circle)
+    stranger = diffik.VelocityTask("tip")
+    with pytest.raises(
+        diffik.InvalidInput,
+        match=r"cannot bind VelocityTask\('tip'.*: it is not "
+        r"in the controller's levels",
+    ):
+        controller.bind(stranger, FixedTarget([3.0, 3.0]))
+    with pytest.raises(
+        diffik.InvalidInput,
+        match=r"JointTarget gives q_des of shape \(5,\): "
+        r"expected q_des \(3,\) and a mask \(3,\)",
+    ):
+        controller.bind(joints, JointTarget(np.zeros(5)))
+    waypoints = diffik.JointWaypoints([0.0, 1.0], np.zeros((2, 4)), mask=np.ones(4))
+    with pytest.raises(
+        diffik.InvalidInput,
+        match=r"q_des of shape \(4,\) and a mask of shape "
+        r"\(4,\): expected q_des \(3,\) and a mask \(3,\)",
+    ):
+        controller.bind(joints, waypoints)
+    assert controller._cartesian == [] and controller._joint == []  # nothing was bound
+    frame = mink.FrameTask("tip", "site", position_cost=1.0, orientation_cost=0.0)
+    mixed = Controller(model, [[frame], [joints]])
+    mixed.bind(frame, FixedTarget([3.0, 3.0]))  # a mink.FrameTask takes a Cartesian one
+    mixed.bind(joints, JointTarget(np.zeros(3), np.ones(3)))
+    assert [t for t, _ in mixed._cartesian] == [frame] and [t for t, _ in mixed._joint] == [joints]
+
+
 def test_servo_driver_reads_position_servos(model) -> None:
     driver = ServoDriver(model)
     assert driver.kinds == ["position"] * 3
