@@ -32,7 +32,8 @@ Example::
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import inspect
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import mink
@@ -314,19 +315,37 @@ def make_stack(
         kind: ``"arm"``, ``"dual"`` or ``"humanoid"``, or None to choose from the model.
         frame: the goal frame(s): the arm's end effector, the dual arm's two grippers, the
             humanoid's two hands (a sequence or ``"a,b"``); None: chosen from the model.
-        options: passed on (``vmax``, ``gain``, ...).
+        options: passed on: the keyword options of :func:`arm_stack`,
+            :func:`dual_arm_stack` or :func:`humanoid_stack` (``vmax``, ``gain``, ...).
 
     Raises:
-        InvalidInput: unknown ``kind``. StackMismatch: the stack does not fit the model.
+        InvalidInput: unknown ``kind``, an option that stack does not take.
+        StackMismatch: the stack does not fit the model.
     """
     check_model(model)
     kind = stack_kind(model) if kind is None else kind
+    builders: dict[str, Callable[..., Stack]] = {
+        "arm": arm_stack,
+        "dual": dual_arm_stack,
+        "humanoid": humanoid_stack,
+    }
+    build = builders.get(kind) if isinstance(kind, str) else None
+    if build is None:
+        raise InvalidInput(f"unknown stack kind {kind!r}: expected one of {', '.join(KINDS)}")
+    known = [
+        name
+        for name, p in inspect.signature(build).parameters.items()
+        if p.kind is inspect.Parameter.KEYWORD_ONLY
+    ]
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise InvalidInput(
+            f"the {kind} stack takes the options {', '.join(known)}; got {', '.join(unknown)}"
+        )
     if kind == "arm":
         if frame is not None and not isinstance(frame, str):
             raise StackMismatch(f"arm stack: expected one frame name, got {frame!r}")
         return arm_stack(model, frame, **options)
     if kind == "dual":
         return dual_arm_stack(model, frame, **options)
-    if kind == "humanoid":
-        return humanoid_stack(model, hands=frame, **options)
-    raise InvalidInput(f"unknown stack kind {kind!r}: expected one of {', '.join(KINDS)}")
+    return humanoid_stack(model, hands=frame, **options)

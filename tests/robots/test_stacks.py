@@ -305,6 +305,17 @@ def test_a_stack_that_does_not_fit_the_model_names_what_was_looked_for() -> None
         r"unknown stack kind 'biped': expected one of arm, dual, humanoid",
         diffik.InvalidInput,
     )
+    _mismatch(  # an option of another stack: named, not a raw TypeError
+        lambda: diffik.make_stack(aloha, "dual", orientation_cost=1.0),
+        r"the dual stack takes the options vmax, gain, collision, min_distance, "
+        r"detection_distance; got orientation_cost",
+        diffik.InvalidInput,
+    )
+    _mismatch(
+        lambda: diffik.make_stack(iiwa, bogus=1, collision=False),
+        r"the arm stack takes the options vmax, gain, orientation_cost; got bogus, collision",
+        diffik.InvalidInput,
+    )
     stack = diffik.arm_stack(iiwa)
     _mismatch(lambda: stack.set_goal("flange", [0, 0, 1]), r"unknown goal 'flange'")
     _mismatch(
