@@ -71,6 +71,10 @@ PLANAR7_LINKS = (2.0, 2.0, 2.0, 2.0, 1.5, 1.5, 1.0)
 PLANAR_RANGE = 3.5
 #: Default joint velocity limit of the generated planar arms [rad/s].
 PLANAR_VMAX = np.pi
+#: Most links of a generated planar arm: each link is a body nested in the one before, and
+#: MuJoCo's MJCF parser refuses nesting deeper than that (496 links load here, 497 fail
+#: with "Element nesting is too deep").
+MAX_PLANAR_LINKS = 400
 
 
 def planar_arm_xml(
@@ -108,6 +112,11 @@ def planar_arm_xml(
     if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
         raise InvalidInput(f"links must be positive and finite, got {links!r}")
     n = lengths.size
+    if n > MAX_PLANAR_LINKS:
+        raise InvalidInput(
+            f"a planar arm has at most {MAX_PLANAR_LINKS} links (MuJoCo's MJCF parser refuses "
+            f"bodies nested deeper), got {n}"
+        )
     if ranges is None:
         ranges = [(-PLANAR_RANGE, PLANAR_RANGE)] * n
     if len(ranges) != n:
@@ -234,6 +243,11 @@ def load_scene(name: str | Path) -> mujoco.MjModel:
     match = _PLANAR_NAME.match(text)
     if match and int(match.group(1)) >= 1:
         n = int(match.group(1))
+        if n > MAX_PLANAR_LINKS:  # before the list and the text of n links are made
+            raise InvalidInput(
+                f"scene {text!r}: a planar arm has at most {MAX_PLANAR_LINKS} links (MuJoCo's "
+                "MJCF parser refuses bodies nested deeper)"
+            )
         return mujoco.MjModel.from_xml_string(planar_arm_xml([12.0 / n] * n))
     return _load_menagerie(text)
 

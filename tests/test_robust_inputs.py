@@ -79,6 +79,12 @@ CASES: list[tuple[str, Call, type[Exception], str]] = [
      r"unknown scene 'planet3': expected one of arm7, planar3, planar7, 'planarN'"),
     ("load_scene", lambda w: diffik.load_scene("planar0"), diffik.UnknownScene,
      r"unknown scene 'planar0'"),
+    # Beyond MuJoCo's MJCF nesting limit (before: a raw XML parse error at planar1000, and
+    # planar100000 ran out of memory).
+    ("load_scene", lambda w: diffik.load_scene("planar100000"), E,
+     r"scene 'planar100000': a planar arm has at most 400 links \(MuJoCo's MJCF parser"),
+    ("planar_arm_xml", lambda w: diffik.planar_arm_xml([0.01] * 1000), E,
+     r"a planar arm has at most 400 links \(MuJoCo's MJCF parser refuses .*\), got 1000"),
     ("planar_arm_xml", lambda w: diffik.planar_arm_xml([1.0, -2.0]), E,
      r"links must be positive and finite, got \[1.0, -2.0\]"),
     ("planar_arm_xml", lambda w: diffik.planar_arm_xml([1.0, 1.0], vmax=0.0), E,

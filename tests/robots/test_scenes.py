@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 import diffik
-from diffik.scenes import PLANAR3_LINKS, PLANAR7_LINKS, SCENES_DIR, planar_arm_xml
+from diffik.scenes import (
+    MAX_PLANAR_LINKS,
+    PLANAR3_LINKS,
+    PLANAR7_LINKS,
+    SCENES_DIR,
+    planar_arm_xml,
+)
 
 
 def test_planar3_is_the_seed_arm() -> None:
@@ -43,6 +49,15 @@ def test_generated_planar_name_and_ranges() -> None:
     np.testing.assert_allclose(model.jnt_range, [[-1.0, 0.5], [-0.25, 2.0]])
     np.testing.assert_allclose(diffik.velocity_limit(model).limit, [1.0, 2.0])
     np.testing.assert_allclose(diffik.velocity_limit(model, scale=0.5).limit, [0.5, 1.0])
+
+
+def test_the_longest_planar_arm_loads_and_one_more_link_is_refused() -> None:
+    """MAX_PLANAR_LINKS is below MuJoCo's nesting limit (496 links load, 497 do not)."""
+    model = diffik.load_scene(f"planar{MAX_PLANAR_LINKS}")
+    assert model.nv == MAX_PLANAR_LINKS
+    np.testing.assert_allclose(diffik.planar_links(model).sum(), 12.0)
+    with pytest.raises(diffik.InvalidInput, match=f"at most {MAX_PLANAR_LINKS} links"):
+        diffik.load_scene(f"planar{MAX_PLANAR_LINKS + 1}")
 
 
 def test_load_scene_by_path() -> None:
