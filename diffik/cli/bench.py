@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from ..scenes import SCENES_DIR
-from .common import CLIError
+from .common import CLIError, output_dir
 
 #: The source checkout's top directory (where benchmarks/ lives).
 REPO = SCENES_DIR.parent
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         return _list(args.json)
     if args.workers < 1:
         raise CLIError(f"--workers: expected a positive integer, got {args.workers}")
-    out = args.out or (QUICK_OUT if args.quick else DEFAULT_OUT)
+    out = output_dir(args.out or (QUICK_OUT if args.quick else DEFAULT_OUT), "--out")
     notes = _notes(args.notes, out)
     if args.report_only:
         rows = store.read_rows(out / runner.CSV_NAME)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 
@@ -30,6 +32,23 @@ def parse_vector(text: str, name: str, length: int | None = None) -> np.ndarray:
     if length is not None and len(values) != length:
         raise CLIError(f"{name}: expected {length} numbers, got {len(values)} in {text!r}")
     return np.array(values)
+
+
+def output_dir(path: Path, name: str) -> Path:
+    """``path`` made now (with its parents), before any work, so that a bad ``--out`` is
+    a one-line error at once rather than a traceback after the run.
+
+    Raises:
+        CLIError: it cannot be made, or it is not a writable directory.
+    """
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise CLIError(f"{name}: cannot create the directory {str(path)!r} ({reason})") from None
+    if not os.access(path, os.W_OK):
+        raise CLIError(f"{name}: the directory {str(path)!r} is not writable")
+    return path
 
 
 class ArgumentParser(argparse.ArgumentParser):

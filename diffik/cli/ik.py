@@ -28,7 +28,7 @@ import numpy as np
 from ..exceptions import InvalidInput, RobotUnavailable, UnknownScene
 from ..scenes import load_scene, planar_links
 from ..seed.position_ik import SEED_SETTINGS, TIGHT_SETTINGS, PositionIKSettings, solve_position_ik
-from .common import CLIError, parse_vector
+from .common import CLIError, output_dir, parse_vector
 
 PRESETS = {"seed": SEED_SETTINGS, "tight": TIGHT_SETTINGS}
 
@@ -114,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
     mask = mask_vector(args.mask, n)
     start = None if args.start is None else parse_vector(args.start, "--start", n)
     settings = settings_from(args)
+    if args.out is not None:
+        output_dir(args.out, "--out")
     result = solve_position_ik(links, target, q_des, mask, start, settings)
     files: list[str] = []
     if args.out is not None:

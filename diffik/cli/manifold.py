@@ -27,7 +27,7 @@ import numpy as np
 from ..seed.continuation import trace_manifold
 from ..seed.manifold import sweep_manifold
 from ..seed.planar import planar_reach
-from .common import CLIError, parse_vector
+from .common import CLIError, output_dir, parse_vector
 from .ik import add_settings_arguments, planar_scene_links, settings_from
 
 METHODS = ("sweep", "continuation")
@@ -68,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
     start = None if args.start is None else parse_vector(args.start, "--start", n)
     if args.points < 2:
         raise CLIError(f"--points: expected an integer >= 2, got {args.points}")
+    if args.out is not None:
+        output_dir(args.out, "--out")
     if args.method == "sweep":
         if not 1 <= args.joint <= n:
             raise CLIError(f"--joint: expected a joint number in 1..{n}, got {args.joint}")

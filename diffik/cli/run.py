@@ -49,7 +49,7 @@ import mujoco
 import numpy as np
 
 from ..exceptions import import_extra
-from .common import CLIError, parse_vector
+from .common import CLIError, output_dir, parse_vector
 
 MODES = ("kinematic", "actuated")
 TRAJECTORIES = ("fixed", "circle", "line")
@@ -408,13 +408,15 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError("--viewer needs a display: neither DISPLAY nor WAYLAND_DISPLAY is set")
     if args.video is not None and args.video.suffix.lower() not in (".mp4", ".gif"):
         raise CLIError(f"--video: expected a .mp4 or .gif file, got {str(args.video)!r}")
-    # The extras of --out and --video, before the run rather than after it.
+    # The extras and folders of --out and --video, before the run rather than after it.
     if args.out is not None:
         import_extra("matplotlib", "viz", "--out's figures")
+        output_dir(args.out, "--out")
     if args.video is not None:
         import_extra("imageio", "viz", "--video")
         if args.video.suffix.lower() == ".mp4":
             import_extra("imageio_ffmpeg", "viz", "--video's mp4")
+        output_dir(args.video.parent, "--video")
     model = load_scene(args.scene)
     setup = build(model, args)
     controller, q0, joint_target, stack = (
@@ -480,7 +482,6 @@ def _write(
     if args.out is not None:
         from ..viz.run_figures import write_run_figures
 
-        args.out.mkdir(parents=True, exist_ok=True)
         files += [log.save(args.out / "log.npz"), log.save(args.out / "log.csv")]
         (args.out / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
         files.append(args.out / "summary.json")
@@ -492,7 +493,6 @@ def _write(
     if args.video is not None:
         from ..viz.video import write_video
 
-        args.video.parent.mkdir(parents=True, exist_ok=True)
         files.append(write_video(model, log, args.video, targets=targets))
     return files
 

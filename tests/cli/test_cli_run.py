@@ -260,3 +260,31 @@ def test_the_text_summary_of_a_humanoid_run(capsys) -> None:
         "held, worst drift  left_foot ",
     ):
         assert needle in out, needle
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--duration", "0.01", "--out"],
+        ["run", "--duration", "0.01", "--video"],
+        ["ik", "--out"],
+        ["manifold", "--out"],
+        ["bench", "--quick", "--out"],
+    ],
+)
+def test_an_output_folder_that_cannot_be_made_is_one_line_before_any_work(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, argv: list[str]
+) -> None:
+    """Before, ``--out`` under a file was a FileNotFoundError traceback after the run."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    target = blocker / ("run.gif" if argv[-1] == "--video" else "out")
+    status = main([*argv, str(target)])
+    err = capsys.readouterr().err.strip()
+    assert status == 2
+    folder = blocker if argv[-1] == "--video" else target
+    assert re.fullmatch(
+        rf"diffik {argv[0]}: error: {argv[-1]}: cannot create the directory "
+        rf"'{re.escape(str(folder))}' \(.+\)",
+        err,
+    ), err
