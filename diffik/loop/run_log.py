@@ -81,6 +81,14 @@ class RunLog:
             np.full(n, "", dtype="U16"), np.full(n, "", dtype="U32"), limits,
         )  # fmt: skip
 
+    @classmethod
+    def bytes_per_step(
+        cls, nq: int, nv: int, nu: int, nlevels: int, limits: tuple[str, ...]
+    ) -> int:
+        """The memory [bytes] one step of :meth:`empty`'s arrays takes."""
+        one = cls.empty(1, nq, nv, nu, nlevels, limits)
+        return sum(getattr(one, name).nbytes for name in cls.ARRAYS)
+
     @property
     def steps(self) -> int:
         """Number of control steps."""

@@ -16,6 +16,7 @@ a control step, saved to CSV or npz with the run's settings as JSON.
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 import mujoco
@@ -171,6 +172,42 @@ def check_in_range(
             )
 
 
+#: The largest share of the machine's memory a run's log may take (:func:`simulate`
+#: preallocates it: a duration of 1e9 s at dt = 0.01 asked numpy for 745 GiB).
+MAX_LOG_SHARE = 0.5
+
+
+def _empty_log(
+    n: int, duration: float, dt: float, nq: int, nv: int, nu: int, controller: Controller
+) -> RunLog:
+    """The preallocated log of ``n`` steps, or InvalidInput when it would not fit in
+    :data:`MAX_LOG_SHARE` of the machine's memory (or numpy cannot allocate it)."""
+    nlevels, names = len(controller.levels), controller.limit_names
+    need = n * RunLog.bytes_per_step(nq, nv, nu, nlevels, names)
+    total = _physical_memory()
+    message = (
+        f"duration / dt = {duration:g} / {dt:g} s = {n} control steps: their log would take "
+        f"{need / 2**30:.3g} GiB"
+    )
+    if total is not None and need > MAX_LOG_SHARE * total:
+        raise InvalidInput(
+            f"{message}, more than {MAX_LOG_SHARE:g} of this machine's {total / 2**30:.3g} GiB: "
+            "expected a shorter duration or a longer dt"
+        )
+    try:
+        return RunLog.empty(n, nq, nv, nu, nlevels, names)
+    except MemoryError:
+        raise InvalidInput(f"{message}, more than numpy could allocate") from None
+
+
+def _physical_memory() -> int | None:
+    """The machine's physical memory [bytes], or None where the platform does not say."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
 def simulate(
     controller: Controller,
     duration: float,
@@ -194,7 +231,8 @@ def simulate(
 
     Raises:
         InvalidInput: bad mode, duration, q0 (shape, finiteness, outside the joint ranges),
-            or ``dt`` not a multiple of the time step.
+            ``dt`` not a multiple of the time step, or a run whose log would not fit in
+            memory (:data:`MAX_LOG_SHARE`).
         UnsupportedActuator: actuated mode on actuators it cannot drive.
         SimulationUnstable: MuJoCo flagged a diverging simulation.
     """
@@ -222,7 +260,7 @@ def simulate(
     controller.reset()
     n = max(1, math.ceil(duration / dt - 1e-9))
     nu = model.nu if actuated else 0
-    log = RunLog.empty(n, model.nq, model.nv, nu, len(controller.levels), controller.limit_names)
+    log = _empty_log(n, duration, dt, model.nq, model.nv, nu, controller)
     index = {name: j for j, name in enumerate(controller.limit_names)}
     for k in range(n):
         t = k * dt

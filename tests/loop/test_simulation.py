@@ -254,3 +254,36 @@ def test_simulate_refuses_bad_arguments(model, kwargs, error, message) -> None:
     args = {"duration": 1.0, "mode": "kinematic", **kwargs}
     with pytest.raises(error, match=message):
         simulate(controller, **args)
+
+
+def test_a_run_whose_log_would_not_fit_in_memory_is_refused(model, monkeypatch) -> None:
+    """simulate preallocates its log: 1e9 s at dt = 1 ms asked numpy for hundreds of GiB
+    and raised a raw MemoryError (or was killed)."""
+    import diffik.loop.simulation as sim
+
+    tip, joints = seed_levels(model)
+    controller = Controller(model, [[tip], [joints]])
+    controller.bind(tip, FixedTarget([3.0, 3.0]))
+    per_step = RunLog.bytes_per_step(3, 3, 0, 2, controller.limit_names)
+    seven = RunLog.empty(7, 3, 3, 0, 2, controller.limit_names)
+    assert 7 * per_step == sum(getattr(seven, name).nbytes for name in RunLog.ARRAYS)
+    monkeypatch.setattr(sim, "_physical_memory", lambda: 2**30)  # a 1 GiB machine
+    steps = math.ceil(0.5 * 2**30 / per_step) + 1  # just over half of it
+    with pytest.raises(
+        diffik.InvalidInput,
+        match=rf"duration / dt = .* = {steps} control steps: their log would take 0\.5 GiB, "
+        r"more than 0\.5 of this machine's 1 GiB: expected a shorter duration or a longer dt",
+    ):
+        simulate(controller, (steps - 0.5) * controller.dt)
+    monkeypatch.setattr(sim, "_physical_memory", lambda: None)  # a platform that does not say
+    empty = RunLog.empty
+
+    def refuse(cls: type[RunLog], n: int, *args: Any) -> RunLog:
+        if n > 10**6:
+            raise MemoryError
+        return empty(n, *args)
+
+    monkeypatch.setattr(RunLog, "empty", classmethod(refuse))
+    with pytest.raises(diffik.InvalidInput, match=r"more than numpy could allocate"):
+        simulate(controller, 1e9)
+    assert simulate(controller, 0.01).steps == 10  # a run that fits is unchanged
