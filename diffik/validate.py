@@ -112,9 +112,13 @@ def check_flat_vector(value: Any, name: str, length: int) -> np.ndarray:
 
 
 def check_scalar(value: object, name: str, what: str, nonneg: bool = False) -> float:
-    """A finite number (non-negative when ``nonneg``) as a float, or InvalidInput saying
-    ``name must be <what>``."""
-    ok = isinstance(value, (int, float, np.floating)) and np.isfinite(value)
+    """A finite number (non-negative when ``nonneg``; not a bool) as a float, or
+    InvalidInput saying ``name must be <what>``."""
+    ok = (
+        isinstance(value, (int, float, np.floating, np.integer))
+        and not isinstance(value, bool)
+        and np.isfinite(value)
+    )
     if not ok or (nonneg and value < 0):  # type: ignore[operator]
         raise InvalidInput(f"{name} must be {what}, got {value!r}")
     return float(value)  # type: ignore[arg-type]

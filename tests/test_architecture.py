@@ -39,9 +39,9 @@ ORDER = (
     "diffik",
     "cli",
 )
-#: Module-level names that are mutable on purpose (not caches): the backend registry,
-#: filled once at import by each backend module's ``register`` call.
-REGISTRIES = {("diffik.solve.registry", "_BACKENDS")}
+#: Module-level names that are mutable on purpose (not caches): the backend registry and
+#: its option checks, filled once at import by each backend module's ``register`` call.
+REGISTRIES = {("diffik.solve.registry", "_BACKENDS"), ("diffik.solve.registry", "_OPTION_CHECKS")}
 #: Memoized functions kept on purpose: the robot benchmark's Menagerie models (a compile
 #: of a humanoid takes a large part of a second; the benchmark reads them, the library
 #: never calls it). Everything else keeps its state in the object that reuses it.

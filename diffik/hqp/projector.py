@@ -36,15 +36,14 @@ import numpy as np
 import scipy.linalg
 
 from ..exceptions import InvalidInput
-from ..validate import check_matrix
+from ..validate import check_matrix, check_scalar
 from .linalg import RCOND
 
 __all__ = ["RCOND", "gradient_projection", "nullspace_projector", "pinv", "task_priority"]
 
 
 def _check_damping(damping: float) -> None:
-    if not (np.isfinite(damping) and damping >= 0.0):
-        raise InvalidInput(f"damping must be finite and >= 0, got {damping!r}")
+    check_scalar(damping, "damping", "finite and >= 0", nonneg=True)
 
 
 def pinv(

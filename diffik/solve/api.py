@@ -51,7 +51,7 @@ from ..hqp.problem import Hierarchy, Level, check_hierarchy
 from ..hqp.results import ACTIVE_TOL, HierarchySolution, IKResult, active_limits, level_residuals
 from ..validate import check_dt
 from .fallback import Fallback, Outcome, resolve, solve_with_fallback
-from .registry import get_backend
+from .registry import check_options, get_backend
 
 __all__ = [
     "ACTIVE_TOL",
@@ -110,10 +110,15 @@ def build_hierarchy(
     return builder.build(configuration, dt)
 
 
-def _check_solve(hierarchy: Hierarchy, solver: str | None, fallback: Fallback) -> None:
+def _check_solve(
+    hierarchy: Hierarchy, solver: str | None, fallback: Fallback, options: dict[str, Any]
+) -> None:
     """The checks of a functional solve's arguments (:class:`diffik.IKSolver` makes them
-    once, at construction)."""
-    get_backend(resolve(solver, fallback)[0])  # UnknownSolver before anything else
+    once, at construction; :func:`~diffik.solve.registry.check_options` once per process
+    for the same options)."""
+    name = resolve(solver, fallback)[0]
+    get_backend(name)  # UnknownSolver before anything else
+    check_options(name, options)
     if not hierarchy.levels:
         raise InvalidInput("the hierarchy has no levels: expected at least one")
 
@@ -166,7 +171,7 @@ def solve_hierarchy(
     """
     start = time.perf_counter()
     check_hierarchy(hierarchy)  # made by hand, perhaps: its arrays are checked here
-    _check_solve(hierarchy, solver, fallback)
+    _check_solve(hierarchy, solver, fallback, options)
     out = run_solve(hierarchy, solver, options, fallback)
     elapsed = time.perf_counter() - start
     return HierarchySolution(
@@ -211,7 +216,7 @@ def solve_ik_result(
     """
     start = time.perf_counter()
     hierarchy = _build_reused(configuration, levels, dt, limits)
-    _check_solve(hierarchy, solver, fallback)
+    _check_solve(hierarchy, solver, fallback, options)
     return solve_built(hierarchy, dt, solver, options, fallback, start=start)
 
 
@@ -284,5 +289,5 @@ def solve_ik(
         ``configuration.integrate_inplace(v, dt)``.
     """
     hierarchy = _build_reused(configuration, levels, dt, limits)
-    _check_solve(hierarchy, solver, fallback)
+    _check_solve(hierarchy, solver, fallback, options)
     return run_solve(hierarchy, solver, options, fallback).dq / float(dt)

@@ -36,7 +36,7 @@ from ..hqp.results import IKResult
 from ..validate import check_dt
 from .api import run_solve, solve_built
 from .fallback import Fallback, backup_solvers, resolve
-from .registry import backend_of
+from .registry import check_options
 
 __all__ = ["IKSolver"]
 
@@ -60,7 +60,8 @@ class IKSolver:
 
     Raises:
         InvalidInput: bad levels, an entry that is no task, a limit without
-            ``compute_qp_inequalities``, a bad ``dt``.
+            ``compute_qp_inequalities``, a bad ``dt``, an option the solver does not take
+            (:func:`diffik.solve.registry.check_options`).
         UnknownSolver: ``solver`` is not available.
     """
 
@@ -87,7 +88,9 @@ class IKSolver:
         self.builder = HierarchyBuilder(model, levels, limits, keep=True)
         self.levels = self.builder.levels
         self.limits = self.builder.limits
-        backend_of(resolve(solver, fallback)[0])  # UnknownSolver now, not at the first step
+        # UnknownSolver and options it does not take now, not at the first step (or the
+        # first step whose limits make the backend call its QP solver).
+        check_options(resolve(solver, fallback)[0], options)
         self.solver = solver
         if fallback is not None:
             backup_solvers(fallback)  # a bad fallback argument fails now, not at the first step

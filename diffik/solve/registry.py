@@ -333,12 +333,40 @@ def backend_of(solver: str) -> str:
 _BACKENDS: dict[str, Callable[..., np.ndarray]] = {}
 
 
-def register(kind: str, impl: Callable[..., np.ndarray]) -> None:
-    """Make ``impl(hierarchy, solver, **settings) -> dq`` the backend ``kind``.
+#: Per backend kind, its check of a call's options (:func:`check_options`), filled by
+#: :func:`register` as :data:`_BACKENDS` is.
+_OPTION_CHECKS: dict[str, Callable[[str, dict[str, Any]], None]] = {}
+
+
+def register(
+    kind: str,
+    impl: Callable[..., np.ndarray],
+    check: Callable[[str, dict[str, Any]], None],
+) -> None:
+    """Make ``impl(hierarchy, solver, **settings) -> dq`` the backend ``kind``, and
+    ``check(solver, options)`` its check of a call's options (raises InvalidInput).
 
     Called once by each backend module (:mod:`diffik.solve.backends`).
     """
     _BACKENDS[kind] = _with_defaults(impl)
+    _OPTION_CHECKS[kind] = check
+
+
+def check_options(solver: str, options: Mapping[str, Any]) -> None:
+    """InvalidInput unless ``solver``'s backend takes ``options`` (its own keywords, and
+    the solver's settings tried on a one-variable QP): checked when the solve is set up
+    (once per :class:`diffik.IKSolver`; at each functional call that passes options), not
+    when a limit first makes the backend call its QP solver, perhaps thousands of steps
+    into a run. A setting that makes the solver fail (an iteration cap of 1) is no input
+    error: the fallback policy handles the failures.
+
+    Raises:
+        UnknownSolver: ``solver`` is not available. InvalidInput: an option it does not
+            take, or a value it refuses.
+    """
+    kind = backend_of(solver)
+    if options:
+        _OPTION_CHECKS[kind](solver, dict(options))
 
 
 def _with_defaults(impl: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:

@@ -122,7 +122,8 @@ from ...hqp.box_limits import NO_BOUND
 from ...hqp.conflicts import check_feasible
 from ...hqp.linalg import RCOND, gram_conditioned, svd
 from ...hqp.results import worst_violation
-from ..registry import POSITIVE_DEFINITE, register
+from ...validate import check_scalar
+from ..registry import POSITIVE_DEFINITE, register, spec
 from .cascade_qp import DAQP_SETTINGS, daqp_box, solve_qp
 from .cascade_rows import (
     FEASIBLE_TOL,
@@ -196,16 +197,21 @@ def solve_cascade(
         SolverFailure: the solver failed on a level (carries the level and problem).
         InfeasibleLimits: the hard rows alone are infeasible.
     """
+    plain = type(damping) is float and type(regularization) is float and type(relax) is float
     if not (
-        0.0 <= damping < math.inf and 0.0 <= regularization < math.inf and 0.0 <= relax < math.inf
+        plain
+        and 0.0 <= damping < math.inf
+        and 0.0 <= regularization < math.inf
+        and 0.0 <= relax < math.inf
     ):
-        for name, value in (
-            ("damping", damping),
-            ("regularization", regularization),
-            ("relax", relax),
-        ):
-            if not (math.isfinite(value) and value >= 0.0):
-                raise InvalidInput(f"{name} must be finite and >= 0, got {value!r}")
+        damping, regularization, relax = (
+            check_scalar(value, name, "finite and >= 0", nonneg=True)
+            for name, value in (
+                ("damping", damping),
+                ("regularization", regularization),
+                ("relax", relax),
+            )
+        )
     if solver == "daqp" and not settings.keys() <= DAQP_KEYS:
         # A level may need no DAQP call (closed form, one direction left): the settings
         # are checked here as DAQP would (solve_checked names them: InvalidInput).
@@ -667,4 +673,44 @@ def _along(
     return min(max(-grad / hess, lo), hi)
 
 
-register("cascade", solve_cascade)
+#: :func:`solve_cascade`'s own keywords; its other options are the QP solver's settings.
+OWN_OPTIONS = ("damping", "regularization", "relax", "eliminate")
+
+
+def check_options(solver: str, options: dict[str, Any]) -> None:
+    """The cascade's options (:func:`diffik.solve.registry.check_options`): its own
+    keywords (the numbers finite and >= 0, ``eliminate`` a boolean), and the solver's
+    settings by one QP of one variable through the cascade's own call
+    (:func:`~.cascade_qp.solve_qp`) with them over the tabled ones: a name or a value the
+    solver refuses (its TypeError or ValueError) is an input error, a failed solve is not."""
+    for name in OWN_OPTIONS[:3]:
+        if name in options:
+            check_scalar(options[name], name, "finite and >= 0", nonneg=True)
+    if "eliminate" in options and not isinstance(options["eliminate"], bool):
+        raise InvalidInput(f"eliminate must be True or False, got {options['eliminate']!r}")
+    settings = {k: v for k, v in options.items() if k not in OWN_OPTIONS}
+    if solver == "daqp" and not settings.keys() <= DAQP_KEYS:
+        raise InvalidInput(
+            f"solver 'daqp' does not take the options {sorted(settings.keys() - DAQP_KEYS)}: "
+            f"expected the cascade's own ({', '.join(OWN_OPTIONS)}) or DAQP's settings"
+        )
+    if not settings:
+        return
+    tabled = {k: v for k, v in spec(solver).settings.items() if k not in OWN_OPTIONS}
+    merged = {**tabled, **settings}
+    one = np.ones(1)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a dense matrix converted, a status warned
+            solve_qp(solver, None, np.eye(1), -2.0 * one, np.eye(1), one, merged)
+    except (SolverFailure, TypeError, ValueError) as exc:
+        cause = exc.__cause__ if isinstance(exc, SolverFailure) else exc
+        if isinstance(cause, (TypeError, ValueError)):  # a name or a value refused
+            raise InvalidInput(
+                f"solver {solver!r} does not take the options {sorted(settings)}: "
+                f"{type(cause).__name__}: {str(cause).strip().splitlines()[0][:200]}"
+            ) from None
+        # else the solver failed with them (an iteration cap): the fallback's to handle
+
+
+register("cascade", solve_cascade, check_options)

@@ -29,6 +29,7 @@ import numpy as np
 
 from ...exceptions import InvalidInput, LimitsNotSupported
 from ...hqp.linalg import RCOND, constrained_step, full_row_rank_step, level_step
+from ...validate import check_scalar
 from ..registry import available_solvers, register
 
 if TYPE_CHECKING:
@@ -67,8 +68,8 @@ def solve_closed_form(
         raise InvalidInput(
             f"the closed-form backend takes only 'damping', got {', '.join(sorted(options))}"
         )
-    if damping != 0.0 and not (math.isfinite(damping) and damping > 0.0):
-        raise InvalidInput(f"damping must be finite and >= 0, got {damping!r}")
+    if type(damping) is not float or damping != 0.0:
+        damping = check_scalar(damping, "damping", "finite and >= 0", nonneg=True)
     levels = hierarchy.levels
     last = -1  # the last level with rows: it needs no null space
     for k, lv in enumerate(levels):
@@ -374,4 +375,15 @@ def _block_state(
     return (dq, (null if basis is None else basis @ null)), proved
 
 
-register("closed-form", solve_closed_form)
+def check_options(solver: str, options: dict[str, Any]) -> None:
+    """The closed form's options (:func:`diffik.solve.registry.check_options`): only
+    ``damping``, finite and >= 0."""
+    del solver
+    extra = sorted(options.keys() - {"damping"})
+    if extra:
+        raise InvalidInput(f"the closed-form backend takes only 'damping', got {', '.join(extra)}")
+    if "damping" in options:
+        check_scalar(options["damping"], "damping", "finite and >= 0", nonneg=True)
+
+
+register("closed-form", solve_closed_form, check_options)

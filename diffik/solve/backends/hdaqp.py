@@ -158,8 +158,9 @@ import scipy.linalg.lapack as lapack
 from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
-from ..registry import register
-from .cascade_qp import daqp_box
+from ...validate import check_scalar
+from ..registry import SOLVERS, register
+from .cascade_qp import DAQP_SETTINGS, daqp_box, daqp_call
 from .closed_form import blocks_optimum
 from .elimination import (
     ACTIVE_TOL,
@@ -291,11 +292,8 @@ def solve_hdaqp(
             program decides; DAQP's hierarchical exit flag 3 covers both this and an
             iteration limit).
     """
-    if damping != 0.0:
-        raise InvalidInput(
-            f"the hdaqp backend cannot damp a level (damping={damping!r}): "
-            "use the cascade (any qpsolvers name) or closed-form for damping > 0"
-        )
+    if type(damping) is not float or damping != 0.0:
+        _refuse_damping(damping)
     if reduce and exact:
         dq = grouped_first(
             hierarchy,
@@ -1318,4 +1316,47 @@ def polish(
     return None if _compare(hierarchy, p, dq, () if values is None else values) > 0 else p
 
 
-register("hdaqp", solve_hdaqp)
+def _refuse_damping(damping: Any) -> None:
+    """InvalidInput for any ``damping`` but 0 (a bad value, or one this backend cannot
+    honour: module notes)."""
+    damping = check_scalar(damping, "damping", "finite and >= 0", nonneg=True)
+    if damping != 0.0:
+        raise InvalidInput(
+            f"the hdaqp backend cannot damp a level (damping={damping!r}): "
+            "use the cascade (any qpsolvers name) or closed-form for damping > 0"
+        )
+
+
+#: :func:`solve_hdaqp`'s own keywords; its other options are DAQP settings.
+OWN_OPTIONS = ("damping", "reuse", "exact", "reduce")
+
+
+def check_options(solver: str, options: dict[str, Any]) -> None:
+    """hdaqp's options (:func:`diffik.solve.registry.check_options`): its own keywords
+    (``damping`` 0, the switches booleans), and DAQP settings by name, then their values
+    by one DAQP call on a one-variable QP with them over the tabled ones."""
+    if "damping" in options:
+        _refuse_damping(options["damping"])
+    for name in OWN_OPTIONS[1:]:
+        if name in options and not isinstance(options[name], bool):
+            raise InvalidInput(f"{name} must be True or False, got {options[name]!r}")
+    settings = {k: v for k, v in options.items() if k not in OWN_OPTIONS}
+    unknown = sorted(settings.keys() - DAQP_SETTINGS)
+    if unknown:
+        raise InvalidInput(
+            f"solver {solver!r} does not take the options {unknown}: expected its own "
+            f"({', '.join(OWN_OPTIONS)}) or DAQP's settings ({', '.join(sorted(DAQP_SETTINGS))})"
+        )
+    if settings:  # a failed solve is the solver's (an iteration cap), not an input error
+        tabled = {k: v for k, v in SOLVERS[solver].settings.items() if k not in OWN_OPTIONS}
+        one = np.ones(1)
+        sense = np.zeros(1, dtype=np.int32)
+        try:
+            daqp_call(np.eye(1), -2.0 * one, np.eye(1), one, -one, sense, {**tabled, **settings})
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise InvalidInput(
+                f"solver {solver!r} does not take the options {sorted(settings)}: {exc}"
+            ) from None
+
+
+register("hdaqp", solve_hdaqp, check_options)
