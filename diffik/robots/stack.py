@@ -102,7 +102,10 @@ class Stack:
     def set_goal(self, name: str, position: Any = None, orientation: Any = None) -> mink.FrameTask:
         """Move goal ``name`` to ``position`` (3,) [m] and/or ``orientation`` (3, 3).
 
-        What is not given keeps the goal's current target (call :meth:`hold` first).
+        What is not given keeps the goal's current target (call :meth:`hold` first). A
+        position-only goal (orientation cost 0, a humanoid's hands) keeps the orientation
+        in its target but does not track it, so a pose from :meth:`goal_poses` can be
+        handed back whole.
 
         Raises:
             StackMismatch: no goal ``name``. InvalidInput: bad position or rotation, or
