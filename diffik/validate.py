@@ -67,8 +67,11 @@ def check_rows(
     allowed; ``False`` (an equality level's ``b``): every value must be finite."""
     if a is None and b is None:
         return np.zeros((0, nv)), np.zeros(0)
-    m = np.atleast_2d(np.asarray(a, dtype=float))
-    v = np.atleast_1d(np.asarray(b, dtype=float))
+    try:
+        m = np.atleast_2d(np.asarray(a, dtype=float))
+        v = np.atleast_1d(np.asarray(b, dtype=float))
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{what}: expected arrays of numbers, got {a!r} and {b!r}") from None
     if m.ndim != 2 or m.shape[1] != nv:
         raise InvalidInput(f"{what}: the matrix must have shape (m, {nv}), got {np.shape(a)}")
     if v.shape != (m.shape[0],):

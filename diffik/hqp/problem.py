@@ -99,19 +99,35 @@ class Hierarchy:
         Each level is ``(A, b)`` or ``(A, b, C, d)``; ``A`` may be ``None`` for a
         level of inequality rows only. ``nv`` is inferred when omitted.
         """
+        if not isinstance(levels, Sequence) or isinstance(levels, (str, bytes)):
+            raise InvalidInput(
+                f"levels must be a sequence of (A, b) or (A, b, C, d) tuples, got {levels!r}"
+            )
+        for k, lv in enumerate(levels):
+            if not isinstance(lv, (tuple, list)) or len(lv) not in (2, 4):
+                raise InvalidInput(f"level {k + 1}: expected (A, b) or (A, b, C, d), got {lv!r}")
+        if nv is not None and (
+            isinstance(nv, bool) or not isinstance(nv, (int, np.integer)) or nv < 1
+        ):
+            raise InvalidInput(f"nv must be a positive integer, got {nv!r}")
         if nv is None:
-            shapes = [np.shape(m)[1] for lv in levels for m in lv[::2] if m is not None]
-            if G is not None:
-                shapes.append(np.shape(G)[1])
+            shapes = []
+            found: list[tuple[str, Any]] = [
+                *((f"level {k + 1}", m) for k, lv in enumerate(levels) for m in lv[::2]),
+                ("G", G),
+            ]
+            for what, m in found:
+                try:
+                    shape = np.shape(m)
+                except ValueError:  # a ragged list
+                    raise InvalidInput(f"{what}: expected arrays of numbers, got {m!r}") from None
+                if len(shape) == 2:
+                    shapes.append(shape[1])
             if not shapes:
                 raise InvalidInput("cannot infer nv from an empty hierarchy: pass nv")
             nv = int(shapes[0])
         out = []
         for k, lv in enumerate(levels):
-            if len(lv) not in (2, 4):
-                raise InvalidInput(
-                    f"level {k + 1}: expected (A, b) or (A, b, C, d), got {len(lv)} arrays"
-                )
             a, b = check_rows(lv[0], lv[1], nv, f"level {k + 1} (A, b)", bounds=False)
             c_in, d_in = (lv[2], lv[3]) if len(lv) == 4 else (None, None)
             c, d = check_rows(c_in, d_in, nv, f"level {k + 1} (C, d)")

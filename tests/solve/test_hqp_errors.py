@@ -155,6 +155,28 @@ def test_a_hand_made_hierarchy_is_checked_before_it_is_solved(
     np.testing.assert_array_equal(ok.dq, [1.0, 0.0, 0.0])
 
 
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: diffik.Hierarchy.from_arrays([([[1, 0], [1]], [1, 2])]),
+         r"level 1: expected arrays of numbers, got \[\[1, 0\], \[1\]\]"),
+        (lambda: diffik.Hierarchy.from_arrays([([[1, 0], [1]], [1, 2])], nv=2),
+         r"level 1 \(A, b\): expected arrays of numbers"),
+        (lambda: diffik.Hierarchy.from_arrays([np.eye(2)]),  # type: ignore[list-item]
+         r"level 1: expected \(A, b\) or \(A, b, C, d\), got array"),
+        (lambda: diffik.Hierarchy.from_arrays(None),  # type: ignore[arg-type]
+         r"levels must be a sequence of \(A, b\) or \(A, b, C, d\) tuples, got None"),
+        (lambda: diffik.Hierarchy.from_arrays([(np.eye(2), np.ones(2))], nv="2"),  # type: ignore[arg-type]
+         r"nv must be a positive integer, got '2'"),
+    ],
+)  # fmt: skip
+def test_from_arrays_names_what_is_wrong(call: Any, message: str) -> None:
+    """Were a raw ValueError (a ragged list), IndexError (an array for a level), TypeError
+    (None) and a shape message about (m, 2) for nv = '2'."""
+    with pytest.raises(diffik.InvalidInput, match=message):
+        call()
+
+
 def test_from_arrays_refuses_an_infinite_equality_target() -> None:
     with pytest.raises(diffik.InvalidInput, match=r"level 1 \(A, b\): the vector must be finite"):
         diffik.Hierarchy.from_arrays([(np.eye(2), np.array([np.inf, 0.0]))])
