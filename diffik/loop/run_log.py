@@ -10,6 +10,7 @@ the controller's step times.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -152,13 +153,26 @@ class RunLog:
 
     @classmethod
     def load(cls, path: str | Path) -> RunLog:
-        """Read a log written by :meth:`save` (``.npz``)."""
+        """Read a log written by :meth:`save` (``.npz``).
+
+        Raises:
+            FileNotFoundError: no such file. InvalidInput: not an ``.npz`` path, or a file
+                that is not a log :meth:`save` wrote.
+        """
         path = Path(path)
         if path.suffix != ".npz":
             raise InvalidInput(f"RunLog.load reads .npz files, got {str(path)!r}")
-        with np.load(path) as npz:
-            meta = json.loads(str(npz["metadata"]))
-            arrays = {name: npz[name] for name in cls.ARRAYS}
+        try:
+            with np.load(path) as npz:
+                meta = json.loads(str(npz["metadata"]))
+                arrays = {name: npz[name] for name in cls.ARRAYS}
+        except FileNotFoundError:
+            raise
+        except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
+            raise InvalidInput(
+                f"{str(path)!r} is not a run log written by RunLog.save "
+                f"({type(exc).__name__}: {str(exc)[:120]})"
+            ) from None
         names = tuple(meta.pop("limit_names", ()))
         return cls(**arrays, limit_names=names, metadata=meta)
 
@@ -250,6 +264,11 @@ def summarize(
     """
     if log.steps == 0:
         raise InvalidInput("the log has no steps")
+    if log.q.shape[1] != model.nq or log.v.shape[1] != model.nv:
+        raise InvalidInput(
+            f"the log was recorded on a model with nq = {log.q.shape[1]}, nv = {log.v.shape[1]}: "
+            f"expected the model given (nq = {model.nq}, nv = {model.nv})"
+        )
     for name, value in (("tol", tol), ("vtol", vtol), ("hold", hold)):
         if not (np.isfinite(value) and value > 0):
             raise InvalidInput(f"{name} must be positive and finite, got {value!r}")

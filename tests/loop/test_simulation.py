@@ -91,6 +91,16 @@ def test_without_the_velocity_limit_the_arm_ends_pinned_at_its_limits(model) -> 
     assert not summarize(log, model).converged
 
 
+def test_summarize_refuses_a_model_other_than_the_logs(kinematic) -> None:
+    """Was an IndexError deep in the velocity check."""
+    with pytest.raises(
+        diffik.InvalidInput,
+        match=r"the log was recorded on a model with nq = 3, nv = 3: expected the model given "
+        r"\(nq = 7, nv = 7\)",
+    ):
+        summarize(kinematic, diffik.load_scene("arm7"))
+
+
 @pytest.mark.parametrize("option", ["tol", "vtol", "hold"])
 def test_summarize_rejects_non_positive_tolerances(kinematic, model, option) -> None:
     with pytest.raises(diffik.InvalidInput, match=f"{option} must be positive and finite"):
@@ -223,6 +233,15 @@ def test_log_saves_and_loads(kinematic, tmp_path: Path) -> None:
     assert rows[0]["backend"] == "hdaqp" and rows[5]["active_1"] in ("0", "1")
     with pytest.raises(diffik.InvalidInput, match=r"must end in \.npz or \.csv, got '.*\.txt'"):
         kinematic.save(tmp_path / "run.txt")
+    junk = tmp_path / "junk.npz"
+    junk.write_text("not a log")  # was numpy's ValueError about pickled data
+    with pytest.raises(diffik.InvalidInput, match=r"junk\.npz' is not a run log written by "):
+        RunLog.load(junk)
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))  # an npz, not a log: was a KeyError
+    with pytest.raises(diffik.InvalidInput, match=r"other\.npz' is not a run log .*KeyError"):
+        RunLog.load(tmp_path / "other.npz")
+    with pytest.raises(FileNotFoundError):
+        RunLog.load(tmp_path / "missing.npz")
 
 
 def test_summary_time_to_converge_on_a_synthetic_decay(model) -> None:
