@@ -1,0 +1,102 @@
+"""Level 1 against an independent exact reference on real-robot steps where the reference
+cascades are biased (``tests/data/h1_cascade_bias.npz``).
+
+The steps: Menagerie's unitree_h1, the humanoid stack (feet + CoM / wrists / posture, the
+limits as a box) in a loop whose goals, goal costs, gains and posture costs were changed
+at random (seed 1 of a fuzz run, 150 steps): the 8 steps where quadprog's cascade left
+level 1 more than 1e-9 above its optimum. The box is active at all of them; level 1 (the
+feet and CoM held) is met exactly within it at 6 (its optimum 4e-18 to 3e-17) and
+blocked by 2.2e-7 and 8.9e-7 at the other 2.
+
+- The reference: scipy's bounded-variable least squares (``lsq_linear``, ``bvls``, an
+  exact active-set method independent of every diffik backend) gives level 1's optimal
+  residual in the box.
+- hdaqp meets it to 2e-17 on all 8 (tolerance 1e-15: ``|b_1|`` is about 5e-5 here).
+- The cascades at their default ``regularization`` (1e-9: ``mu |N^T z|^2`` on the
+  directions the level leaves free, to keep each QP definite) do not: quadprog's and
+  pyqpmad's leave level 1 4.4e-7 to 1.5e-6 above the optimum, met or not, and the lower
+  levels then use that slack (the step differs from hdaqp's by up to 0.06 rad). With the
+  box active the regularized directions are not mere ties: the bias is of the order of
+  ``sqrt(mu) |N^T z|``. At ``regularization=1e-13`` quadprog's
+  excess falls to 1.5e-9 at most; pyqpmad then fails. Recorded, not fixed
+  (benchmarks/results/notes.md): :func:`test_the_default_cascades_are_biased_here` is
+  an expected failure, strict, so a fix shows.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+import diffik
+from diffik.hqp.problem import Hierarchy, Level
+
+DATA = Path(__file__).resolve().parent.parent / "data" / "h1_cascade_bias.npz"
+#: hdaqp's level-1 residual against BVLS's (absolute; measured at most 1.8e-17).
+EXACT = 1e-15
+
+
+def _steps() -> list[Hierarchy]:
+    z = np.load(DATA)
+    out = []
+    for n in range(int(z["count"])):
+        lb, ub = z[f"s{n}_lb"], z[f"s{n}_ub"]
+        nv = lb.size
+        empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+        levels = [
+            Level(z[f"s{n}_A{k}"], z[f"s{n}_b{k}"], empty_c, empty_d)
+            for k in range(int(z["nlevels"]))
+        ]
+        eye = np.eye(nv)
+        g, h = np.vstack([eye, -eye]), np.concatenate([ub, -lb])
+        rows = (slice(0, 2 * nv),)
+        out.append(Hierarchy(levels, g, h, ("box",), rows, nv, (lb, ub), np.zeros(0, int)))
+    return out
+
+
+STEPS = _steps()
+
+
+def _level1_optimum(hierarchy: Hierarchy) -> float:
+    assert hierarchy.box is not None
+    lv = hierarchy.levels[0]
+    ref = scipy.optimize.lsq_linear(
+        lv.A, lv.b, bounds=hierarchy.box, method="bvls", tol=1e-15, max_iter=10000
+    )
+    assert ref.status in (1, 2, 3), ref.message
+    return float(np.linalg.norm(lv.A @ ref.x - lv.b))
+
+
+def _level1(hierarchy: Hierarchy, solver: str) -> float:
+    dq = diffik.solve_hierarchy(hierarchy, solver, fallback=False).dq
+    lv = hierarchy.levels[0]
+    return float(np.linalg.norm(lv.A @ dq - lv.b))
+
+
+def test_the_captured_steps_meet_level_1_or_nearly() -> None:
+    assert len(STEPS) == 8
+    optima = sorted(_level1_optimum(h) for h in STEPS)
+    assert optima[5] < 1e-16 and 1e-7 < optima[6] < optima[7] < 1e-6, optima
+    for hierarchy in STEPS:
+        assert hierarchy.box is not None
+        assert np.all(hierarchy.box[0] <= hierarchy.box[1])
+
+
+@pytest.mark.parametrize("index", range(len(STEPS)))
+def test_hdaqp_meets_level_1_as_bounded_least_squares_does(index: int) -> None:
+    hierarchy = STEPS[index]
+    optimum = _level1_optimum(hierarchy)
+    assert abs(_level1(hierarchy, "hdaqp") - optimum) <= EXACT
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known: the cascades' regularization (1e-9) biases level 1 by up to 1.5e-6 here",
+)
+@pytest.mark.parametrize("solver", ["quadprog", "pyqpmad"])
+def test_the_default_cascades_are_biased_here(solver: str) -> None:
+    worst = max(_level1(h, solver) - _level1_optimum(h) for h in STEPS)
+    assert worst <= 1e-9, f"{solver}: level 1 above its optimum by {worst:.2e}"
