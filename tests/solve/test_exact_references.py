@@ -1,5 +1,8 @@
-"""Level 1 against an independent exact reference on real-robot steps where the reference
-cascades are biased (``tests/data/h1_cascade_bias.npz``).
+"""hdaqp against exact references independent of every diffik backend, on real-robot
+steps a fuzz of the stacks captured (random goals, goal costs, gains, posture costs).
+
+**unitree_h1** (``tests/data/h1_cascade_bias.npz``): level 1 against bounded least
+squares, where the reference cascades are biased.
 
 The steps: Menagerie's unitree_h1, the humanoid stack (feet + CoM / wrists / posture, the
 limits as a box) in a loop whose goals, goal costs, gains and posture costs were changed
@@ -21,6 +24,16 @@ blocked by 2.2e-7 and 8.9e-7 at the other 2.
   excess falls to 1.5e-9 at most; pyqpmad then fails. Recorded, not fixed
   (benchmarks/results/notes.md): :func:`test_the_default_cascades_are_biased_here` is
   an expected failure, strict, so a fix shows.
+
+**kuka_iiwa_14** (``tests/data/iiwa_fuzz_active.npz``): the arm stack (pose / posture,
+the limits as a box), 12 steps of a fuzz run (seed 1, 200 steps, the goal moved and its
+gain changed at random) where the answer holds 2 to 6 joints at a bound and level 1 is
+blocked (its optimum 0.02 to 0.18). On 7 dofs both levels have an exact reference:
+:func:`tests.test_robust_limits.lexicographic_reference` enumerates every face of the box
+(3^7 of them). hdaqp meets level 1 to 1.4e-17 and level 2 to 4.1e-15 (tolerances 1e-15
+and 1e-13). The cascades, for the record (not asserted): quadprog's level 2 up to
+2.9e-10 *below* the optimum (it exceeds the box by up to 1e-10 on a face that pays
+for it), pyqpmad's up to 1.5e-11 above, the daqp cascade's up to 1.5e-9 above.
 """
 
 from __future__ import annotations
@@ -33,14 +46,16 @@ import scipy.optimize
 
 import diffik
 from diffik.hqp.problem import Hierarchy, Level
+from tests.test_robust_limits import lexicographic_reference
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "h1_cascade_bias.npz"
+IIWA = DATA.parent / "iiwa_fuzz_active.npz"
 #: hdaqp's level-1 residual against BVLS's (absolute; measured at most 1.8e-17).
 EXACT = 1e-15
 
 
-def _steps() -> list[Hierarchy]:
-    z = np.load(DATA)
+def _steps(path: Path = DATA) -> list[Hierarchy]:
+    z = np.load(path)
     out = []
     for n in range(int(z["count"])):
         lb, ub = z[f"s{n}_lb"], z[f"s{n}_ub"]
@@ -100,3 +115,23 @@ def test_hdaqp_meets_level_1_as_bounded_least_squares_does(index: int) -> None:
 def test_the_default_cascades_are_biased_here(solver: str) -> None:
     worst = max(_level1(h, solver) - _level1_optimum(h) for h in STEPS)
     assert worst <= 1e-9, f"{solver}: level 1 above its optimum by {worst:.2e}"
+
+
+IIWA_STEPS = _steps(IIWA)
+#: hdaqp against the face enumeration: level 1 (measured 1.4e-17) and level 2 (4.1e-15).
+IIWA_LEVEL1, IIWA_LEVEL2 = 1e-15, 1e-13
+
+
+@pytest.mark.parametrize("index", range(len(IIWA_STEPS)))
+def test_hdaqp_meets_both_levels_as_the_face_enumeration_does(index: int) -> None:
+    hierarchy = IIWA_STEPS[index]
+    assert hierarchy.box is not None
+    lb, ub = hierarchy.box
+    (a1, b1), (a2, b2) = ((lv.A, lv.b) for lv in hierarchy.levels)
+    r1, r2 = lexicographic_reference(a1, b1, a2, b2, lb, ub)
+    dq = diffik.solve_hierarchy(hierarchy, "hdaqp", fallback=False).dq
+    held = int(np.count_nonzero((dq >= ub - 1e-12) | (dq <= lb + 1e-12)))
+    assert 2 <= held <= 6 and r1 > 1e-2  # bounds held, level 1 blocked: not the closed form
+    assert np.all(dq <= ub) and np.all(dq >= lb)
+    assert abs(np.linalg.norm(a1 @ dq - b1) - r1) <= IIWA_LEVEL1
+    assert abs(np.linalg.norm(a2 @ dq - b2) - r2) <= IIWA_LEVEL2
