@@ -52,6 +52,16 @@ def task_error(where: Where, entry: Any, exc: Exception) -> InvalidInput:
     return (cls or InvalidInput)(f"{label(where, entry)}: {exc}")
 
 
+def _failed(where: Where, entry: Any, call: str, exc: Exception, model: Any) -> InvalidInput:
+    """A ``TypeError``, ``ValueError`` or ``IndexError`` raised inside an entry's ``call``
+    (MuJoCo's, say, for an entry built on another model), labelled."""
+    ours = model_text(model.nq, model.nv, model_name(model))
+    return InvalidInput(
+        f"{label(where, entry)}: {call} failed ({type(exc).__name__}: {exc}) on the "
+        f"configuration's model ({ours}); was it built on another model?"
+    )
+
+
 def task_cost(task: Any, k: int, where: Where) -> np.ndarray:
     """The task's row weights as a (k,) array: its ``cost``, a scalar broadcast to k rows."""
     cost = task.cost
@@ -90,11 +100,7 @@ def evaluate_task(
     except DiffIKError:
         raise
     except (TypeError, ValueError, IndexError) as exc:
-        ours = model_text(model.nq, nv, model_name(model))
-        raise InvalidInput(
-            f"{label(where, task)}: the task failed ({type(exc).__name__}: {exc}) on the "
-            f"configuration's model ({ours}); was it built on another model?"
-        ) from exc
+        raise _failed(where, task, "compute_error or compute_jacobian", exc, model) from exc
     if type(e) is not np.ndarray or type(jac) is not np.ndarray:
         e, jac = np.asarray(e, dtype=float), np.asarray(jac, dtype=float)
     k = e.shape[0] if e.ndim == 1 else -1
@@ -202,11 +208,7 @@ def inequality_rows(
     except DiffIKError:
         raise
     except (TypeError, ValueError, IndexError) as exc:
-        ours = model_text(model.nq, nv, model_name(model))
-        raise InvalidInput(
-            f"{label(where, entry)}: compute_qp_inequalities failed ({type(exc).__name__}: "
-            f"{exc}) on the configuration's model ({ours}); was the limit built on another model?"
-        ) from exc
+        raise _failed(where, entry, "compute_qp_inequalities", exc, model) from exc
     if con.G is None and con.h is None:
         return np.zeros((0, nv)), np.zeros(0)
     g, h = check_rows(con.G, con.h, nv, label(where, entry))

@@ -430,8 +430,9 @@ def test_a_task_that_fails_inside_mujoco_is_named_at_the_first_build_and_later()
     model = gripper()
     cfg = mink.Configuration(model)
     message = (
-        r"level 1, entry 1 \(Fragile\): the task failed \(TypeError: qpos1 should be of size "
-        r"nq\) on the configuration's model \(nq = 5, nv = 5, 'gripper_arm'\); was it built"
+        r"level 1, entry 1 \(Fragile\): compute_error or compute_jacobian failed \(TypeError: "
+        r"qpos1 should be of size nq\) on the configuration's model \(nq = 5, nv = 5, "
+        r"'gripper_arm'\); was it built on another model\?"
     )
     task = Fragile()
     solver = diffik.IKSolver(model, [[task]], DT)
