@@ -142,7 +142,23 @@ class _StackMemo:
 
 
 def _bytes(value: Any) -> bytes | None:
+    if type(value) is np.ndarray:  # the common case, checked at every build: no asarray
+        return value.tobytes()
     return None if value is None else np.asarray(value).tobytes()
+
+
+def limit_values(limit: Any) -> tuple[Any, ...]:
+    """The values of a box limit a user may change between steps, as mink reads them at
+    every call: a ConfigurationLimit's gain and bounds, a VelocityLimit's velocities
+    (``()`` for any other limit). The rest of what its plan is made from (:func:`_key`:
+    indices, projection, model) is fixed when the limit is made. Compared at every build
+    (:meth:`~diffik.hqp.hard_rows.LimitRows.stale`)."""
+    kind = type(limit)
+    if kind is mink.ConfigurationLimit:
+        return (float(limit.gain), _bytes(limit.upper), _bytes(limit.lower))
+    if kind is mink.VelocityLimit:
+        return (_bytes(limit.limit),)
+    return ()
 
 
 def _key(limit: Any, kind: type) -> tuple[Any, ...]:
@@ -151,16 +167,9 @@ def _key(limit: Any, kind: type) -> tuple[Any, ...]:
     shape = getattr(proj, "shape", None)
     head = (kind, _bytes(getattr(limit, "indices", None)), shape, _bytes(proj))
     if kind is mink.ConfigurationLimit:
-        return (
-            *head,
-            limit.model,
-            float(limit.gain),
-            len(limit._ball_qposadr),
-            _bytes(limit.upper),
-            _bytes(limit.lower),
-        )
+        return (*head, limit.model, len(limit._ball_qposadr), *limit_values(limit))
     if kind is mink.VelocityLimit:
-        return (*head, _bytes(limit.limit))
+        return (*head, *limit_values(limit))
     return (kind,)
 
 

@@ -110,7 +110,6 @@ class HierarchyBuilder:
             for i, task in enumerate(level):
                 check_entry_model(task, model, (k, i))
         self.limits = joint_range_limits(model) if limits is None else check_limits(limits, model)
-        self.hard = LimitRows(self.limits, model)
         self.keep = keep
         # Per equality task: (task, where, e shape, J shape, kept rows, has feed-forward,
         # its A rows, its b rows, its fast rows or None), the rows being views into
@@ -122,6 +121,13 @@ class HierarchyBuilder:
         self._rows = np.zeros(0)
         self._hierarchy: Hierarchy | None = None
         self._planned_for: mujoco.MjModel | None = None
+        self._lay_out_limits()
+
+    def _lay_out_limits(self) -> None:
+        """The hard rows' layout from the limits' current values, and a plan to be made
+        anew at the next build (its hierarchy holds the old layout's buffers)."""
+        self.hard = LimitRows(self.limits, self.model)
+        self._hierarchy = None
         box = self.hard.box
         if box is not None:
             self._pair = (box.lb, box.ub)
@@ -145,6 +151,8 @@ class HierarchyBuilder:
         qpos = configuration.data.qpos
         if not math.isfinite(float(np.add.reduce(qpos))):
             raise InvalidInput(f"the configuration q must be finite, got {qpos.tolist()}")
+        if self.hard.stale():  # a limit's bounds changed since the layout: lay it out anew
+            self._lay_out_limits()
         hierarchy = self._hierarchy
         if hierarchy is None or self._planned_for is not model or not self._fill(configuration, dt):
             hierarchy = self._plan(configuration, dt)

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..exceptions import InvalidInput
 from ..tasks.kinds import entry_kind
-from .box_limits import NO_BOUND, BoxBuffers, BoxStack, plan_of, stack_of
+from .box_limits import NO_BOUND, BoxBuffers, BoxStack, limit_values, plan_of, stack_of
 from .entry_models import check_entry_model
 from .rows import entry_name, inequality_rows, label
 
@@ -137,6 +137,18 @@ class LimitRows:
         #: :meth:`fill`'s box bounds, kept (made at its first call).
         self._own: BoxBuffers | None = None
         self._plan: _MixedPlan | None = None
+        #: The box limits' values the layout was made from (:meth:`stale`).
+        self._values = [(lim, limit_values(lim)) for lim in self.limits if limit_values(lim)]
+
+    def stale(self) -> bool:
+        """Whether a box limit's values (:func:`~diffik.hqp.box_limits.limit_values`: a
+        ConfigurationLimit's gain or bounds, a VelocityLimit's velocities) changed since
+        these rows were laid out: then they are to be made anew (mink reads them at every
+        call, so a limit changed between steps takes effect at the next)."""
+        for limit, values in self._values:
+            if limit_values(limit) != values:
+                return True
+        return False
 
     def rows(self, configuration: mink.Configuration, dt: float, check: bool = True) -> HardRows:
         """The hard rows at ``configuration`` for the time step ``dt`` [s].

@@ -53,7 +53,10 @@ class IKSolver:
             (default): ``"hdaqp"`` with the backup solvers where it fails, as for
             :func:`diffik.solve_ik` (the policy of :mod:`diffik.solve.fallback`).
         limits: hard limits; default ``[mink.ConfigurationLimit(model)]`` as in
-            :func:`diffik.solve_ik`, ``[]`` for none.
+            :func:`diffik.solve_ik`, ``[]`` for none. As in mink, their values are read
+            at every step: a ConfigurationLimit's bounds or gain, or a VelocityLimit's
+            velocities, changed between steps take effect at the next (the box is laid
+            out anew).
         fallback: ``None`` (default): the policy; ``True`` or solver names: take the
             safe answer of :mod:`diffik.solve.fallback` when the solver fails; ``False``: raise.
         options: backend options and solver settings, as for :func:`diffik.solve_ik`.

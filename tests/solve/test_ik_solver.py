@@ -293,3 +293,42 @@ def test_the_rotation_log_is_recomputed_when_pose_or_target_change() -> None:
             fresh.set_target(orientation=rotation)
             np.testing.assert_array_equal(task.compute_error(cfg), fresh.compute_error(cfg))
             np.testing.assert_array_equal(task.compute_jacobian(cfg), fresh.compute_jacobian(cfg))
+
+
+def _limit_changes(model: mujoco.MjModel) -> list[tuple[str, Any]]:
+    """Each way a user changes a box limit between steps, as a function of the limits."""
+
+    def slower(limits: list[Any]) -> None:  # mink keeps VelocityLimit.limit read-only
+        limits[1].limit = limits[1].limit * 0.1
+
+    def narrower(limits: list[Any]) -> None:  # ConfigurationLimit.upper is writeable
+        limits[0].upper[1] = 0.45
+
+    def softer(limits: list[Any]) -> None:
+        limits[0].gain = 0.05
+
+    return [("velocity", slower), ("bound in place", narrower), ("gain", softer)]
+
+
+@pytest.mark.parametrize("change", range(3))
+def test_a_limit_changed_between_steps_takes_effect_at_the_next(
+    planar3: mujoco.MjModel, change: int
+) -> None:
+    """mink reads a limit's values at every call. Before, the box laid out when the
+    IKSolver (or the functional call's reused builder) was made kept the old bounds: a
+    VelocityLimit slowed to a tenth still let the joints move at full speed."""
+    name, edit = _limit_changes(planar3)[change]
+    levels = seed_levels(planar3)
+    limits = [mink.ConfigurationLimit(planar3, gain=0.5), diffik.velocity_limit(planar3)]
+    cfg = mink.Configuration(planar3)
+    cfg.update(np.array([0.4, 0.42, -3.45]))
+    solver = IKSolver(planar3, levels, DT, limits=limits)
+    before = solver.solve_v(cfg)
+    functional = diffik.solve_ik(cfg, levels, DT, limits=limits)
+    np.testing.assert_allclose(functional, before, atol=1e-9)
+    edit(limits)
+    fresh = diffik.solve_hierarchy(diffik.build_hierarchy(cfg, levels, DT, limits)).dq / DT
+    assert np.abs(fresh - before).max() > 1e-3, name  # the change matters here
+    assert_same_hierarchy(solver.build(cfg, DT), diffik.build_hierarchy(cfg, levels, DT, limits))
+    np.testing.assert_allclose(solver.solve_v(cfg), fresh, atol=1e-9, err_msg=name)
+    np.testing.assert_allclose(diffik.solve_ik(cfg, levels, DT, limits=limits), fresh, atol=1e-9)
