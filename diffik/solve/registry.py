@@ -31,6 +31,7 @@ Adding a backend:
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -39,7 +40,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import qpsolvers
 
-from ..exceptions import UnknownSolver
+from ..exceptions import InvalidInput, UnknownSolver
+from ..validate import check_scalar
 
 if TYPE_CHECKING:
     from ..hqp.problem import Hierarchy
@@ -350,6 +352,35 @@ def register(
     """
     _BACKENDS[kind] = _with_defaults(impl)
     _OPTION_CHECKS[kind] = check
+
+
+def own_keywords(impl: Callable[..., np.ndarray]) -> frozenset[str]:
+    """A backend's own keywords, read off its signature (``damping``, ...): its other
+    options are its QP solver's settings."""
+    return frozenset(
+        name
+        for name, parameter in inspect.signature(impl).parameters.items()
+        if parameter.kind is inspect.Parameter.POSITIONAL_OR_KEYWORD
+        and name not in ("hierarchy", "solver")
+    )
+
+
+def solver_settings(impl: Callable[..., np.ndarray], options: Mapping[str, Any]) -> dict[str, Any]:
+    """``options`` less ``impl``'s own keywords, which are checked by their defaults'
+    types: a bool default takes True or False, a float one a finite number >= 0.
+
+    Raises:
+        InvalidInput: a bad value of an own keyword.
+    """
+    parameters = inspect.signature(impl).parameters
+    own = own_keywords(impl)
+    for name in own & options.keys():
+        default, value = parameters[name].default, options[name]
+        if isinstance(default, bool) and not isinstance(value, bool):
+            raise InvalidInput(f"{name} must be True or False, got {value!r}")
+        if isinstance(default, float):
+            check_scalar(value, name, "finite and >= 0", nonneg=True)
+    return {k: v for k, v in options.items() if k not in own}
 
 
 def check_options(solver: str, options: Mapping[str, Any]) -> None:

@@ -31,7 +31,7 @@ def planar3() -> tuple[Any, mink.Configuration, list[list[Any]], list[Any]]:
 
 BAD = [
     ("hdaqp", {"primal_tl": 1e-9}, r"solver 'hdaqp' does not take the options \['primal_tl'\]: "
-     r"expected its own \(damping, reuse, exact, reduce\) or DAQP's settings \(.*primal_tol"),
+     r"expected its own \(damping, exact, reduce, reuse\) or DAQP's settings \(.*primal_tol"),
     ("hdaqp", {"primal_tol": "1e-9"}, r"solver 'hdaqp' does not take the options "
      r"\['primal_tol'\]: must be real number, not str"),
     ("hdaqp", {"reuse": "yes"}, r"reuse must be True or False, got 'yes'"),
@@ -109,3 +109,16 @@ def test_an_unknown_solver_is_named_before_its_options() -> None:
         check_options("gurobi", {"bogus": 1})
     with pytest.raises(diffik.UnknownSolver, match=r"unknown solver 'gurobi'"):
         check_options("gurobi", {})
+
+
+def test_a_backends_own_keywords_are_read_off_its_signature() -> None:
+    from diffik.solve.backends.cascade import solve_cascade
+    from diffik.solve.backends.hdaqp import solve_hdaqp
+    from diffik.solve.registry import own_keywords, solver_settings
+
+    assert own_keywords(solve_hdaqp) == {"damping", "reuse", "exact", "reduce"}
+    assert own_keywords(solve_cascade) == {"damping", "regularization", "relax", "eliminate"}
+    options = {"relax": 1e-9, "eliminate": False, "eps_abs": 1e-8}
+    assert solver_settings(solve_cascade, options) == {"eps_abs": 1e-8}
+    with pytest.raises(diffik.InvalidInput, match=r"relax must be finite and >= 0, got nan"):
+        solver_settings(solve_cascade, {"relax": float("nan")})

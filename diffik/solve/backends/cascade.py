@@ -123,7 +123,7 @@ from ...hqp.conflicts import check_feasible
 from ...hqp.linalg import RCOND, gram_conditioned, svd
 from ...hqp.results import worst_violation
 from ...validate import check_scalar
-from ..registry import POSITIVE_DEFINITE, register, spec
+from ..registry import POSITIVE_DEFINITE, own_keywords, register, solver_settings, spec
 from .cascade_qp import DAQP_SETTINGS, daqp_box, solve_qp
 from .cascade_rows import (
     FEASIBLE_TOL,
@@ -673,31 +673,22 @@ def _along(
     return min(max(-grad / hess, lo), hi)
 
 
-#: :func:`solve_cascade`'s own keywords; its other options are the QP solver's settings.
-OWN_OPTIONS = ("damping", "regularization", "relax", "eliminate")
-
-
 def check_options(solver: str, options: dict[str, Any]) -> None:
     """The cascade's options (:func:`diffik.solve.registry.check_options`): its own
     keywords (the numbers finite and >= 0, ``eliminate`` a boolean), and the solver's
     settings by one QP of one variable through the cascade's own call
     (:func:`~.cascade_qp.solve_qp`) with them over the tabled ones: a name or a value the
     solver refuses (its TypeError or ValueError) is an input error, a failed solve is not."""
-    for name in OWN_OPTIONS[:3]:
-        if name in options:
-            check_scalar(options[name], name, "finite and >= 0", nonneg=True)
-    if "eliminate" in options and not isinstance(options["eliminate"], bool):
-        raise InvalidInput(f"eliminate must be True or False, got {options['eliminate']!r}")
-    settings = {k: v for k, v in options.items() if k not in OWN_OPTIONS}
+    settings = solver_settings(solve_cascade, options)
     if solver == "daqp" and not settings.keys() <= DAQP_KEYS:
         raise InvalidInput(
             f"solver 'daqp' does not take the options {sorted(settings.keys() - DAQP_KEYS)}: "
-            f"expected the cascade's own ({', '.join(OWN_OPTIONS)}) or DAQP's settings"
+            f"expected the cascade's own ({', '.join(sorted(own_keywords(solve_cascade)))}) "
+            "or DAQP's settings"
         )
     if not settings:
         return
-    tabled = {k: v for k, v in spec(solver).settings.items() if k not in OWN_OPTIONS}
-    merged = {**tabled, **settings}
+    merged = {**solver_settings(solve_cascade, spec(solver).settings), **settings}
     one = np.ones(1)
     try:
         with warnings.catch_warnings():

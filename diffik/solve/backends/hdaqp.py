@@ -159,7 +159,7 @@ from ...exceptions import InvalidInput, SolverFailure
 from ...hqp.conflicts import check_feasible
 from ...hqp.problem import Hierarchy, Level
 from ...validate import check_scalar
-from ..registry import SOLVERS, register
+from ..registry import SOLVERS, own_keywords, register, solver_settings
 from .cascade_qp import DAQP_SETTINGS, daqp_box, daqp_call
 from .closed_form import blocks_optimum
 from .elimination import (
@@ -1327,28 +1327,22 @@ def _refuse_damping(damping: Any) -> None:
         )
 
 
-#: :func:`solve_hdaqp`'s own keywords; its other options are DAQP settings.
-OWN_OPTIONS = ("damping", "reuse", "exact", "reduce")
-
-
 def check_options(solver: str, options: dict[str, Any]) -> None:
     """hdaqp's options (:func:`diffik.solve.registry.check_options`): its own keywords
     (``damping`` 0, the switches booleans), and DAQP settings by name, then their values
     by one DAQP call on a one-variable QP with them over the tabled ones."""
     if "damping" in options:
         _refuse_damping(options["damping"])
-    for name in OWN_OPTIONS[1:]:
-        if name in options and not isinstance(options[name], bool):
-            raise InvalidInput(f"{name} must be True or False, got {options[name]!r}")
-    settings = {k: v for k, v in options.items() if k not in OWN_OPTIONS}
+    settings = solver_settings(solve_hdaqp, options)
     unknown = sorted(settings.keys() - DAQP_SETTINGS)
     if unknown:
+        own = ", ".join(sorted(own_keywords(solve_hdaqp)))
         raise InvalidInput(
             f"solver {solver!r} does not take the options {unknown}: expected its own "
-            f"({', '.join(OWN_OPTIONS)}) or DAQP's settings ({', '.join(sorted(DAQP_SETTINGS))})"
+            f"({own}) or DAQP's settings ({', '.join(sorted(DAQP_SETTINGS))})"
         )
     if settings:  # a failed solve is the solver's (an iteration cap), not an input error
-        tabled = {k: v for k, v in SOLVERS[solver].settings.items() if k not in OWN_OPTIONS}
+        tabled = solver_settings(solve_hdaqp, SOLVERS[solver].settings)
         one = np.ones(1)
         sense = np.zeros(1, dtype=np.int32)
         try:
