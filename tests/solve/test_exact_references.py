@@ -34,6 +34,21 @@ blocked (its optimum 0.02 to 0.18). On 7 dofs both levels have an exact referenc
 and 1e-13). The cascades, for the record (not asserted): quadprog's level 2 up to
 2.9e-10 *below* the optimum (it exceeds the box by up to 1e-10 on a face that pays
 for it), pyqpmad's up to 1.5e-11 above, the daqp cascade's up to 1.5e-9 above.
+
+**Level 2 of the humanoids** (``tests/data/humanoid_fuzz_level2.npz``): two steps where
+a kept ``IKSolver`` (warm) and a cold hdaqp solve of the same hierarchy disagreed, with
+level 1 met exactly at both (its optimum 4e-19 and 9e-18), so level 2 is the equality
+constrained QP ``min |A_2 x - b_2|`` on ``A_1 x = b_1`` in the box: quadprog itself on it
+(``1e-10 I`` added to be definite: the reference moves by 1e-14 and 1e-8 between 1e-9
+and 1e-11) is the reference.
+
+- unitree_g1 (a fuzz run, seed 2, step 117): cold hdaqp's level 2 was 1.1e-7 above it,
+  one wrist dof held at the wrong bound, 0.06 rad away: its multiplier was wrong by 2e-5
+  of the level's gradient, below :data:`~diffik.solve.backends.hdaqp.RELEASE_TOL` (then
+  1e-4, now 1e-6; round-off leaves about 1e-8). Now met to 3e-17.
+- unitree_h1 (seed 3, step 23): cold hdaqp's level 2 is 1.5 % above it (0.03664 against
+  0.03610), dof 23 held where the optimum holds dof 19; no tolerance of the polish
+  changes that. A known defect, a strict expected failure (below).
 """
 
 from __future__ import annotations
@@ -42,6 +57,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import quadprog
 import scipy.optimize
 
 import diffik
@@ -135,3 +151,47 @@ def test_hdaqp_meets_both_levels_as_the_face_enumeration_does(index: int) -> Non
     assert np.all(dq <= ub) and np.all(dq >= lb)
     assert abs(np.linalg.norm(a1 @ dq - b1) - r1) <= IIWA_LEVEL1
     assert abs(np.linalg.norm(a2 @ dq - b2) - r2) <= IIWA_LEVEL2
+
+
+LEVEL2 = DATA.parent / "humanoid_fuzz_level2.npz"
+
+
+def _level2_case(n: int) -> tuple[Hierarchy, float]:
+    """Case ``n`` of ``LEVEL2`` and its level-2 optimum (level 1 met exactly there)."""
+    z = np.load(LEVEL2)
+    lb, ub = z[f"s{n}_lb"], z[f"s{n}_ub"]
+    nv = lb.size
+    a = [z[f"s{n}_A{k}"] for k in range(int(z[f"s{n}_nlevels"]))]
+    b = [z[f"s{n}_b{k}"] for k in range(len(a))]
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    levels = [Level(ak, bk, empty_c, empty_d) for ak, bk in zip(a, b, strict=True)]
+    eye = np.eye(nv)
+    g, h = np.vstack([eye, -eye]), np.concatenate([ub, -lb])
+    hierarchy = Hierarchy(
+        levels, g, h, ("box",), (slice(0, 2 * nv),), nv, (lb, ub), np.zeros(0, int)
+    )
+    assert _level1_optimum(hierarchy) < 1e-16  # met: level 1's optima are A_1 x = b_1
+    bounded = np.concatenate([np.ones(a[0].shape[0], bool), lb > -1e20, ub < 1e20])
+    rows = np.vstack([a[0], eye, -eye])[bounded]
+    rhs = np.concatenate([b[0], lb, -ub])[bounded]
+    x = quadprog.solve_qp(
+        a[1].T @ a[1] + 1e-10 * eye, a[1].T @ b[1], rows.T, rhs, meq=a[0].shape[0]
+    )[0]
+    return hierarchy, float(np.linalg.norm(a[1] @ x - b[1]))
+
+
+def _level2_gap(n: int) -> float:
+    hierarchy, optimum = _level2_case(n)
+    dq = diffik.solve_hierarchy(hierarchy, "hdaqp", fallback=False).dq
+    lv = hierarchy.levels[1]
+    assert float(np.linalg.norm(hierarchy.levels[0].A @ dq - hierarchy.levels[0].b)) < 1e-15
+    return float(np.linalg.norm(lv.A @ dq - lv.b)) - optimum
+
+
+def test_hdaqp_releases_a_wrist_held_at_the_wrong_bound_on_unitree_g1() -> None:
+    assert abs(_level2_gap(0)) <= 1e-9 * max(1.0, _level2_case(0)[1])
+
+
+@pytest.mark.xfail(strict=True, reason="known: cold hdaqp's level 2 1.5 % above its optimum")
+def test_hdaqp_meets_level_2_on_the_unitree_h1_step() -> None:
+    assert abs(_level2_gap(1)) <= 1e-7

@@ -952,8 +952,11 @@ def _solve_held(
 #: (``tests/data/h1_feet_release.npz``) DAQP's working set held two dofs whose multipliers
 #: for the feet and CoM were -0.21 and -0.24 of it: the polish left the feet and CoM at
 #: 4.9e-6 where 2.9e-6 is their optimum (BVLS agrees to 1e-19), a leak of level 1 for the
-#: hands.
-RELEASE_TOL = 1e-4
+#: hands. At 1e-4 (until the fourteenth session of issue 11) a unitree_g1 step of a fuzz run
+#: kept a wrist at the wrong bound, its multiplier for the palms wrong by 2e-5 of the
+#: gradient: the palms 1.1e-7 above their optimum and the wrist 0.06 rad from it
+#: (``tests/solve/test_exact_references.py``); 1e-6 is still 100 times the round-off.
+RELEASE_TOL = 1e-6
 #: Smallest reciprocal condition (LAPACK's estimate, 1-norm) of the free dofs' system that
 #: :func:`_release` reads multipliers from: at 1e-10 their error, about ``eps / rcond`` of
 #: the gradient, is far below RELEASE_TOL (unitree_h1's feet and CoM: condition up to 3e5).
