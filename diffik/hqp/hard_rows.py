@@ -137,16 +137,31 @@ class LimitRows:
         #: :meth:`fill`'s box bounds, kept (made at its first call).
         self._own: BoxBuffers | None = None
         self._plan: _MixedPlan | None = None
-        #: The box limits' values the layout was made from (:meth:`stale`).
-        self._values = [(lim, limit_values(lim)) for lim in self.limits if limit_values(lim)]
+        #: What the box limits' layout was made from (:meth:`stale`): a ConfigurationLimit's
+        #: gain and bounds (its arrays are writeable: their bytes), a VelocityLimit's array
+        #: of velocities itself (mink keeps it read-only: a change replaces it).
+        self._configured = [
+            (lim, limit_values(lim)) for lim in self.limits if type(lim) is mink.ConfigurationLimit
+        ]
+        self._velocities = [
+            (lim, lim.limit) for lim in self.limits if type(lim) is mink.VelocityLimit
+        ]
 
     def stale(self) -> bool:
         """Whether a box limit's values (:func:`~diffik.hqp.box_limits.limit_values`: a
         ConfigurationLimit's gain or bounds, a VelocityLimit's velocities) changed since
         these rows were laid out: then they are to be made anew (mink reads them at every
-        call, so a limit changed between steps takes effect at the next)."""
-        for limit, values in self._values:
-            if limit_values(limit) != values:
+        call, so a limit changed between steps takes effect at the next). Checked at every
+        build, so as cheaply as that allows."""
+        for velocity, array in self._velocities:
+            if velocity.limit is not array:
+                return True
+        for position, (gain, upper, lower) in self._configured:
+            if (
+                position.gain != gain
+                or position.upper.tobytes() != upper
+                or position.lower.tobytes() != lower
+            ):
                 return True
         return False
 
