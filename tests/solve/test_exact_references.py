@@ -46,9 +46,16 @@ and 1e-11) is the reference.
   one wrist dof held at the wrong bound, 0.06 rad away: its multiplier was wrong by 2e-5
   of the level's gradient, below :data:`~diffik.solve.backends.hdaqp.RELEASE_TOL` (then
   1e-4, now 1e-6; round-off leaves about 1e-8). Now met to 3e-17.
-- unitree_h1 (seed 3, step 23): cold hdaqp's level 2 is 1.5 % above it (0.03664 against
-  0.03610), dof 23 held where the optimum holds dof 19; no tolerance of the polish
-  changes that. A known defect, a strict expected failure (below).
+- unitree_h1 (seed 3, step 23): cold hdaqp's level 2 was 1.5 % above it (0.03664 against
+  0.03610), dofs 16 and 23 held where the optimum lets them go: the polish had let them go
+  once for level 1, they blocked again, and a row was never let go twice. Now a row is
+  let go at most once per level: level 2 meets the reference to its spread (about 1e-8).
+- unitree_h1 (seed 4, step 76): cold hdaqp's level 2 is 51 % above it (7.17e-4 against
+  4.73e-4). The polish's multipliers are not determined there: the level-1 rows on the
+  free dofs are rank-deficient (reciprocal condition 1.6e-18, below
+  :data:`~diffik.solve.backends.hdaqp.RELEASE_RCOND`), so no row is let go. A kept
+  ``IKSolver`` meets the optimum. A known defect, a strict expected failure (below): the
+  release test needs a form that does not rely on unique multipliers.
 """
 
 from __future__ import annotations
@@ -192,6 +199,10 @@ def test_hdaqp_releases_a_wrist_held_at_the_wrong_bound_on_unitree_g1() -> None:
     assert abs(_level2_gap(0)) <= 1e-9 * max(1.0, _level2_case(0)[1])
 
 
-@pytest.mark.xfail(strict=True, reason="known: cold hdaqp's level 2 1.5 % above its optimum")
-def test_hdaqp_meets_level_2_on_the_unitree_h1_step() -> None:
-    assert abs(_level2_gap(1)) <= 1e-7
+def test_hdaqp_lets_go_again_for_level_2_a_bound_let_go_for_level_1_on_unitree_h1() -> None:
+    assert abs(_level2_gap(1)) <= 1e-7  # the reference's own spread (module notes)
+
+
+@pytest.mark.xfail(strict=True, reason="known: the polish's multipliers are not determined")
+def test_hdaqp_meets_level_2_where_the_multipliers_are_not_unique_on_unitree_h1() -> None:
+    assert abs(_level2_gap(2)) <= 1e-7

@@ -297,8 +297,10 @@ def test_the_row_let_go_is_the_wrong_signed_one() -> None:
     p = np.array([0.1, -0.1, -0.1])
     held = np.ones(3, dtype=bool)
     at_lb, at_ub = np.array([False, True, True]), np.array([True, False, False])
-    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, set()) == ("b", 2)
-    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {("b", 2)}) is None
+    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, set()) == (0, "b", 2)
+    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {(0, "b", 2)}) is None
+    # Let go for another level before: still let go for this one.
+    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {(1, "b", 2)}) == (0, "b", 2)
     pinned = np.array([False, True, True]), np.array([True, False, True])  # dof 2: lb = ub
     assert hdaqp._release(h, p, (held, *pinned), None, set()) is None
     good = np.array([0.1, -0.1, 0.05])  # the optimum: every multiplier of the right sign

@@ -968,11 +968,15 @@ def _release(
     p: np.ndarray,
     box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
     general: tuple[np.ndarray, np.ndarray] | None,
-    done: set[tuple[str, int]],
-) -> tuple[str, int] | None:
-    """The held row to let go at the polished point ``p``, or None: the one whose multiplier
-    at a level not met at ``p`` has the wrongest sign (below ``-RELEASE_TOL`` of that
-    level's gradient), not let go before (``done``).
+    done: set[tuple[int, str, int]],
+) -> tuple[int, str, int] | None:
+    """The held row to let go at the polished point ``p``, as ``(level, kind, index)``, or
+    None: the one whose multiplier at a level not met at ``p`` has the wrongest sign (below
+    ``-RELEASE_TOL`` of that level's gradient), not let go before for that level (``done``:
+    a row let go for level 1 that blocked again may be let go for level 2, where level 1
+    is met; on a unitree_h1 step of a fuzz run the feet and CoM had had dofs 16 and 23
+    let go, the wrists then needed them let go again, and level 2 stayed 1.5 % above its
+    optimum).
 
     A level ``k`` minimizes ``|A_k x - b_k|^2`` (with its violated inequality rows,
     ``|C_V x - d_V|^2``) among the optima of the levels above within the held rows: those
@@ -1003,9 +1007,10 @@ def _release(
     above: list[np.ndarray] = []
     first = True
     untouched: np.ndarray | None = None  # after the first level not met: see the notes
-    for lv in hierarchy.levels:
+    for k, lv in enumerate(hierarchy.levels):
         if untouched is not None and not untouched.any():
             return None  # every held dof is reached by a level above: nothing to test
+        done_k = {(kind, j) for level, kind, j in done if level == k}
         r = lv.A @ p
         r -= lv.b
         value = float(r @ r)
@@ -1027,7 +1032,7 @@ def _release(
             if grad is None:
                 grad = lv.A.T @ r
             if first:
-                pick = _wrong_sign(grad, above, g_rows, rows_g, box, done)
+                pick = _wrong_sign(grad, above, g_rows, rows_g, box, done_k)
                 first = False
                 if pick is None:
                     if box is None:
@@ -1045,9 +1050,9 @@ def _release(
                     continue
             else:
                 assert untouched is not None and box is not None
-                pick = _untouched_wrong_sign(grad, untouched, box, done)
+                pick = _untouched_wrong_sign(grad, untouched, box, done_k)
             if pick is not None:
-                return pick
+                return (k, *pick)
         above.extend(rows)
         if untouched is not None:
             for block in rows:
@@ -1241,7 +1246,7 @@ def polish(
     p = dq
     space = hierarchy.workspace
     memo = None if space is None else space.setdefault(POLISH_MEMO, {})
-    released: set[tuple[str, int]] = set()  # rows let go once (never again: no cycling)
+    released: set[tuple[int, str, int]] = set()  # let go once per level (no cycling)
     for _ in range(POLISH_ROUNDS):
         if box is not None:
             x = _solve_held(blocks, held if any_held else None, at_lb, lb, ub, memo)
@@ -1270,7 +1275,7 @@ def polish(
             # The first level not met gains by letting this row go: a primal active-set
             # step from the feasible p without it (the rows that block join again).
             released.add(row)
-            kind, j = row
+            _, kind, j = row
             if kind == "g" and g is not None:
                 on_g[j] = False
                 blocks[0] = _held_rows(g, hg, on_g)
