@@ -1,0 +1,114 @@
+"""A differential fuzz of the standard stacks: a kept IKSolver, a cold solve, the functional call.
+
+At every step of a closed loop on a Menagerie robot's standard stack, with changes a user
+makes between steps drawn at random (seeded): a goal moved, a goal's orientation cost
+switched, the posture's target or cost, a ``VelocityLimit``'s velocities, a
+``ConfigurationLimit``'s gain. Each step is solved three ways on the same configuration:
+
+- a kept ``diffik.IKSolver`` (warm: DAQP's workspace, the levels met last, the held joints);
+- ``diffik.solve_hierarchy`` of a fresh ``diffik.build_hierarchy`` (cold);
+- ``diffik.solve_ik`` (the functional call: its answer must be the cold one bit for bit).
+
+A step is printed where the warm and cold steps differ by more than ``--tol`` [rad], with
+each one's level residuals, so the lexicographically better one shows. This is how the
+fourteenth session of issue 11 found the stale limit box (``0e2fdbf``) and hdaqp's polish
+misses (``2a0188d``, ``5629cab``; the one left is a strict expected failure in
+``tests/solve/test_exact_references.py``); ``tests/test_real_robots.py`` keeps a short
+version of it as a test. Usage::
+
+    MENAGERIE_ROOT=../shared/menagerie python benchmarks/fuzz_stacks.py unitree_h1 --seed 4
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import mink
+import numpy as np
+
+import diffik
+from diffik.hqp.results import level_residuals
+
+DT = 0.01
+
+
+def _change(stack: diffik.Stack, limits: list[Any], full_speed: Any, rng: Any) -> str | None:
+    """One random change between steps other than a goal move (or none), named."""
+    goals = list(stack.goals)
+    task = stack.goals[goals[rng.integers(len(goals))]]
+    velocity = [lim for lim in limits if type(lim) is mink.VelocityLimit]
+    position = [lim for lim in limits if type(lim) is mink.ConfigurationLimit]
+    r = rng.random()
+    if r < 0.03 and velocity:
+        velocity[0].limit = full_speed * float(rng.choice([0.1, 0.5, 1.0]))
+        return "velocity"
+    if r < 0.06 and position:
+        position[0].gain = float(rng.choice([0.3, 0.95]))
+        return "gain"
+    if r < 0.09:
+        cost = np.array(task.cost)
+        cost[3:] = 0.0 if cost[3] else 0.5
+        task.cost[:] = cost
+        return "orientation cost"
+    if r < 0.12:
+        target = np.array(stack.posture.target_q)
+        target[rng.integers(target.size)] += 0.1
+        stack.posture.set_target(target)
+        return "posture target"
+    if r < 0.14:
+        stack.posture.cost[:] = float(rng.choice([1e-3, 1e-2, 1.0]))
+        return "posture cost"
+    return None
+
+
+def fuzz(robot: str, seed: int, steps: int, solver: str | None, tol: float) -> int:
+    """Run the loop; print the disagreeing steps; return their count."""
+    model = diffik.load_scene(robot)
+    stack = diffik.make_stack(model, gain=0.3)
+    configuration = diffik.home_configuration(model)
+    stack.hold(configuration)
+    poses = stack.goal_poses(configuration)
+    limits = list(stack.limits)
+    velocity = [lim for lim in limits if type(lim) is mink.VelocityLimit]
+    full_speed = velocity[0].limit.copy() if velocity else None
+    ik = diffik.IKSolver(model, stack.levels, DT, solver, limits)
+    rng = np.random.default_rng(seed)
+    disagreements = 0
+    for k in range(steps):
+        event = _change(stack, limits, full_speed, rng)
+        if rng.random() < 0.06:  # a goal moved
+            name = list(stack.goals)[rng.integers(len(stack.goals))]
+            stack.set_goal(name, position=poses[name][0] + rng.normal(0.0, 0.08, 3))
+            event = "goal"
+        warm = ik.solve(configuration).dq
+        hierarchy = diffik.build_hierarchy(configuration, stack.levels, DT, limits)
+        cold = diffik.solve_hierarchy(hierarchy, solver).dq
+        functional = diffik.solve_ik(configuration, stack.levels, DT, solver, limits)
+        if not np.array_equal(functional, cold / DT):
+            print(f"step {k}: the functional call differs from the cold solve")
+        gap = float(np.abs(warm - cold).max())
+        if gap > tol:
+            disagreements += 1
+            print(f"step {k} ({event or 'no change'}): warm and cold differ by {gap:.2e} rad")
+            for name, dq in (("warm", warm), ("cold", cold)):
+                residuals = ", ".join(f"{r:.10e}" for r in level_residuals(hierarchy, dq))
+                print(f"  {name:5s} level residuals {residuals}")
+        configuration.integrate_inplace(warm / DT, DT)
+    print(f"{robot}, seed {seed}: {disagreements} of {steps} steps disagree beyond {tol:g} rad")
+    return disagreements
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("robot", help="a Menagerie robot: unitree_g1, unitree_h1, aloha, ...")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=150)
+    parser.add_argument("--solver", default=None, help="default: hdaqp with its backups")
+    parser.add_argument("--tol", type=float, default=1e-7, help="[rad]")
+    args = parser.parse_args()
+    fuzz(args.robot, args.seed, args.steps, args.solver, args.tol)
+
+
+if __name__ == "__main__":
+    main()
