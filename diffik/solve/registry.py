@@ -357,9 +357,13 @@ def register(
 def own_keywords(impl: Callable[..., np.ndarray]) -> frozenset[str]:
     """A backend's own keywords, read off its signature (``damping``, ...): its other
     options are its QP solver's settings."""
+    return _own(inspect.signature(impl).parameters)
+
+
+def _own(parameters: Mapping[str, inspect.Parameter]) -> frozenset[str]:
     return frozenset(
         name
-        for name, parameter in inspect.signature(impl).parameters.items()
+        for name, parameter in parameters.items()
         if parameter.kind is inspect.Parameter.POSITIONAL_OR_KEYWORD
         and name not in ("hierarchy", "solver")
     )
@@ -373,7 +377,7 @@ def solver_settings(impl: Callable[..., np.ndarray], options: Mapping[str, Any])
         InvalidInput: a bad value of an own keyword.
     """
     parameters = inspect.signature(impl).parameters
-    own = own_keywords(impl)
+    own = _own(parameters)
     for name in own & options.keys():
         default, value = parameters[name].default, options[name]
         if isinstance(default, bool) and not isinstance(value, bool):

@@ -65,9 +65,7 @@ def solve_closed_form(
         LimitsNotSupported: a level has inequality rows, or the step violates a hard limit.
     """
     if options:
-        raise InvalidInput(
-            f"the closed-form backend takes only 'damping', got {', '.join(sorted(options))}"
-        )
+        check_options(solver, options)  # raises: it takes no option but damping
     if type(damping) is not float or damping != 0.0:
         damping = check_scalar(damping, "damping", "finite and >= 0", nonneg=True)
     levels = hierarchy.levels

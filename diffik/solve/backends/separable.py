@@ -204,7 +204,9 @@ def plan(hierarchy: Hierarchy) -> Plan | None:
 
     A built hierarchy's ``plans`` (:class:`~diffik.hqp.problem.Hierarchy`) keeps them per
     row pattern (at most :data:`MAX_PLANS`) with a shortcut: a row that reaches every
-    column where one made the last answer None (an arm's orientation row, a CoM row). A
+    column where one made the last answer None (an arm's orientation row, a CoM row),
+    tested by the caller first (:func:`_witnessed`, :func:`separable_step`'s first test;
+    here it would be the same answer found the long way). A
     kept hierarchy (an ``IKSolver``'s) has one more: the last plan found, which holds
     while its entries outside the groups' blocks stay zero (:func:`_still`). While either
     holds nothing else is read: a count per row or level, not the pattern's key (on arm7
@@ -216,8 +218,6 @@ def plan(hierarchy: Hierarchy) -> Plan | None:
     levels = hierarchy.levels
     kept = hierarchy.plans
     if kept is not None:
-        if _witnessed(hierarchy):
-            return None
         last = kept.get(LAST) if hierarchy.workspace is not None else None
         if last is not None and _still(last, levels):
             return last
