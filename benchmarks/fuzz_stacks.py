@@ -12,7 +12,7 @@ switched, the posture's target or cost, a ``VelocityLimit``'s velocities, a
 A step is printed where the warm and cold steps differ by more than ``--tol`` [rad], with
 each one's level residuals, so the lexicographically better one shows. This is how the
 fourteenth session of issue 11 found the stale limit box (``0e2fdbf``) and hdaqp's polish
-misses (``2a0188d``, ``5629cab``; the one left is a strict expected failure in
+misses (``2a0188d``, ``5629cab``, and the fifteenth's multipliers that are not unique:
 ``tests/solve/test_exact_references.py``); ``tests/test_real_robots.py`` keeps a short
 version of it as a test. Usage::
 

@@ -50,12 +50,13 @@ and 1e-11) is the reference.
   0.03610), dofs 16 and 23 held where the optimum lets them go: the polish had let them go
   once for level 1, they blocked again, and a row was never let go twice. Now a row is
   let go at most once per level: level 2 meets the reference to its spread (about 1e-8).
-- unitree_h1 (seed 4, step 76): cold hdaqp's level 2 is 51 % above it (7.17e-4 against
-  4.73e-4). The polish's multipliers are not determined there: the level-1 rows on the
-  free dofs are rank-deficient (reciprocal condition 1.6e-18, below
-  :data:`~diffik.solve.backends.hdaqp.RELEASE_RCOND`), so no row is let go. A kept
-  ``IKSolver`` meets the optimum. A known defect, a strict expected failure (below): the
-  release test needs a form that does not rely on unique multipliers.
+- unitree_h1 (seed 4, step 76): cold hdaqp's level 2 was 51 % above it (7.17e-4 against
+  4.73e-4): with both hip yaws held, a combination of the feet and CoM rows is zero on
+  every free dof (reciprocal condition 1.6e-18), so the multipliers are not unique and no
+  row was let go. Now the multipliers are taken along their free direction where the
+  smallest is largest (``hdaqp._maximin``) and a row is let go only if that one is still
+  of the wrong sign: level 2 meets the reference to 1.2e-10 (the reference's spread is
+  about 1e-8).
 """
 
 from __future__ import annotations
@@ -203,6 +204,5 @@ def test_hdaqp_lets_go_again_for_level_2_a_bound_let_go_for_level_1_on_unitree_h
     assert abs(_level2_gap(1)) <= 1e-7  # the reference's own spread (module notes)
 
 
-@pytest.mark.xfail(strict=True, reason="known: the polish's multipliers are not determined")
 def test_hdaqp_meets_level_2_where_the_multipliers_are_not_unique_on_unitree_h1() -> None:
     assert abs(_level2_gap(2)) <= 1e-7

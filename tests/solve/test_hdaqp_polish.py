@@ -309,3 +309,66 @@ def test_the_row_let_go_is_the_wrong_signed_one() -> None:
     # The polish from the wrongly held point reaches the optimum (dof 2 let go).
     out = hdaqp.polish(h, p)
     assert out is not None and np.allclose(out, good, atol=1e-15)
+
+
+def test_a_row_is_let_go_where_the_multipliers_are_not_unique() -> None:
+    """Level 1 ``x_0 = x_1`` acts on held dofs only (dofs 0 and 1 at their upper bound 1),
+    so its multiplier ``mu`` is not determined by the free dof 2: the box multipliers of
+    level 2 (``min |x - (0, 0, 0.5)|^2``, gradient (1, 1, 0)) are ``-(1 + mu)`` and
+    ``-(1 - mu)``, both -1 at best: no choice of ``mu`` makes both nonnegative, so a row
+    is let go (the first), then the other (its multiplier then determined: -2), and the
+    polish reaches the optimum (0, 0, 0.5). Before the SVD path (issue 11, fifteenth
+    session) no row was let go where the QR did not prove the rank."""
+    lb, ub = -np.ones(3), np.ones(3)
+    c = np.array([0.0, 0.0, 0.5])
+    h = box_hierarchy([(np.array([[1.0, -1.0, 0.0]]), np.zeros(1)), (np.eye(3), c)], lb, ub)
+    p = np.array([1.0, 1.0, 0.5])
+    held = np.array([True, True, False])
+    box = (held, np.zeros(3, dtype=bool), held.copy())
+    assert hdaqp._release(h, p, box, None, set()) == (1, "b", 0)
+    assert hdaqp._release(h, p, box, None, {(1, "b", 0)}) == (1, "b", 1)
+    # Toward c = (0, 3, 0.5) (gradient (1, -2, 0)) they are -(1 + mu) and 2 + mu, both
+    # nonnegative for mu in [-2, -1]: no row is let go.
+    right = box_hierarchy(
+        [(np.array([[1.0, -1.0, 0.0]]), np.zeros(1)), (np.eye(3), np.array([0.0, 3.0, 0.5]))],
+        lb,
+        ub,
+    )
+    assert hdaqp._release(right, p, box, None, set()) is None
+    out = hdaqp.polish(h, p)
+    assert out is not None and np.allclose(out, c, atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_maximin_is_the_linear_program_s_optimum(seed: int) -> None:
+    """:func:`hdaqp._maximin` against scipy's HiGHS: ``max t`` with ``a + b w >= t``
+    (``w`` and ``t`` free), on random entries, some flat (``b = 0``), some seeds with
+    slopes of one sign only (then the sloped entries are unbounded: +inf, and the optimum
+    is the smallest flat entry)."""
+    scipy_optimize = pytest.importorskip("scipy.optimize")
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 10))
+    a, b = rng.normal(size=n), rng.normal(size=n)
+    b[rng.random(n) < 0.3] = 0.0
+    if seed % 4 == 0:
+        b = np.abs(b)
+    lam = hdaqp._maximin(a, b)
+    sloped = b != 0.0
+    if not ((b > 0).any() and (b < 0).any()):
+        assert np.all(np.isinf(lam[sloped])) and np.array_equal(lam[~sloped], a[~sloped])
+        flat = a[~sloped]
+        if flat.size:
+            assert float(lam.min()) == float(flat.min())
+        return
+    lp = scipy_optimize.linprog(
+        [0.0, -1.0],
+        A_ub=np.column_stack([-b, np.ones(n)]),
+        b_ub=a,
+        bounds=[(None, None), (None, None)],
+        method="highs",
+    )
+    assert lp.status == 0
+    assert abs(float(lam.min()) - float(-lp.fun)) <= 1e-12 * max(1.0, abs(lp.fun))
+    # One w gives every entry: a + b w with w = (lam - a) / b on the sloped entries.
+    w = (lam[sloped] - a[sloped]) / b[sloped]
+    np.testing.assert_allclose(w, w[0], rtol=1e-9, atol=1e-12)

@@ -958,8 +958,10 @@ def _solve_held(
 #: (``tests/solve/test_exact_references.py``); 1e-6 is still 100 times the round-off.
 RELEASE_TOL = 1e-6
 #: Smallest reciprocal condition (LAPACK's estimate, 1-norm) of the free dofs' system that
-#: :func:`_release` reads multipliers from: at 1e-10 their error, about ``eps / rcond`` of
-#: the gradient, is far below RELEASE_TOL (unitree_h1's feet and CoM: condition up to 3e5).
+#: :func:`_release` reads unique multipliers from by QR: at 1e-10 their error, about
+#: ``eps / rcond`` of the gradient, is far below RELEASE_TOL (unitree_h1's feet and CoM:
+#: condition up to 3e5). Below it the SVD decides, singular values under this fraction of
+#: the largest taken as zero (:func:`_multipliers`).
 RELEASE_RCOND = 1e-10
 
 
@@ -983,9 +985,10 @@ def _release(
     keep their images, ``A_j x = A_j p`` (each level's objective is strictly convex in its
     image, so all of its optima share it), so at ``p``: ``g_k + A_<k^T mu + N lambda = 0``,
     ``g_k`` the level's gradient and ``N`` the held rows' outward normals: ``+-e_i`` for
-    the box ``(held, at_lb, at_ub)``, the general rows ``general = (G, on)``. A negative
-    ``lambda``: level ``k`` gains by leaving that row along a direction that keeps the
-    levels above as they are.
+    the box ``(held, at_lb, at_ub)``, the general rows ``general = (G, on)``. A
+    ``lambda`` negative for every choice of the multipliers (they need not be unique:
+    :func:`_wrong_sign`): level ``k`` gains by leaving that row along a direction that
+    keeps the levels above as they are.
 
     The first level not met is tested in full (:func:`_wrong_sign`: ``mu`` and the general
     rows' ``lambda`` from the free dofs' components by least squares, the box's from the
@@ -1068,50 +1071,111 @@ def _wrong_sign(
     box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
     done: set[tuple[str, int]],
 ) -> tuple[str, int] | None:
-    """:func:`_release`'s test of one level of gradient ``grad`` (its ``A_k^T r_k``)."""
+    """:func:`_release`'s test of one level of gradient ``grad`` (its ``A_k^T r_k``).
+
+    The multipliers ``y`` of the rows above and the held general rows solve
+    ``m_F y = -grad_F`` on the free dofs (:func:`_multipliers`). Where they are not unique
+    (one free direction ``z``: the rows above, restricted to the free dofs, one short of
+    full rank), the sign-constrained multipliers are affine in ``w`` along it and the ``w``
+    taken is the one that makes the smallest of them largest (:func:`_maximin`): a row
+    is let go only if no choice of the multipliers makes every one of them nonnegative."""
     top = float(np.abs(grad).max())
     if not top > 0.0:
         return None
     full, lam_g = grad, np.zeros(0)
     normals = above if g_rows is None else [*above, g_rows]
+    free_dir: tuple[np.ndarray, np.ndarray] | None = None  # (m z, z): y + w z also solves
     if normals:
-        # The free dofs' components: m_F y = -grad_F in least squares, on the QR of m_F,
-        # whose triangle proves it of full column rank, its reciprocal condition at least
-        # RELEASE_RCOND (the multipliers' signs are all that is needed).
         m = np.concatenate(normals).T  # (nv, columns): the free and the general multipliers
         fm, fg = (m, grad) if box is None else (m[~box[0]], grad[~box[0]])
-        cols = fm.shape[1]
-        if fm.shape[0] < cols:
-            return None  # more multipliers than free components: not unique
-        qr, tau, _, info = lapack.dgeqrf(fm)
-        if info != 0:
-            return None
-        tri = qr[:cols, :cols]
-        rc, info = lapack.dtrcon(tri, norm="1")
-        if info != 0 or not float(rc) >= RELEASE_RCOND:
-            return None  # the multipliers are not well determined: no row is let go on them
-        qtb, _, info = lapack.dormqr("L", "T", qr, tau, -fg[:, None], 1, overwrite_c=1)
-        if info != 0:
-            return None
-        y, info = lapack.dtrtrs(tri, qtb[:cols, 0])
-        if info != 0:
-            return None
+        solved = _multipliers(fm, fg)
+        if solved is None:
+            return None  # more than one free direction: not tested (none seen)
+        y, z = solved
         full = grad + m @ y
+        if z is not None:
+            free_dir = (m @ z, z)
         if rows_g is not None:
-            lam_g = y[cols - rows_g.size :]
+            lam_g = y[y.size - rows_g.size :]
+    lam_b = np.zeros(0)
+    if box is not None:
+        held, at_lb, at_ub = box
+        # The box's multipliers: full at a lower bound, -full at an upper one, 0 if free
+        # or pinned (lb = ub: an equality, its multiplier of either sign).
+        sign = np.where(at_lb, 1.0, np.where(held, -1.0, 0.0))
+        sign[at_lb & at_ub] = 0.0
+        lam_b = sign * full
+    if free_dir is not None:
+        mz, z = free_dir
+        slopes = z[z.size - lam_g.size :], (sign * mz if box is not None else lam_b)
+        most = _maximin(np.concatenate([lam_g, lam_b]), np.concatenate(slopes))
+        lam_g, lam_b = most[: lam_g.size], most[lam_g.size :]
     best, pick = -RELEASE_TOL * top, None
     if rows_g is not None:
         for j, lam in zip(rows_g.tolist(), lam_g.tolist(), strict=True):
             if lam < best and ("g", j) not in done:
                 best, pick = lam, ("g", j)
     if box is not None:
-        held, at_lb, at_ub = box
-        # The box's multipliers: full at a lower bound, -full at an upper one, 0 if free
-        # or pinned (lb = ub: an equality, its multiplier of either sign).
-        lam_b = np.where(at_lb, full, np.where(held, -full, 0.0))
-        lam_b[at_lb & at_ub] = 0.0
         pick = _wrongest_bound(lam_b, best, pick, done)
     return pick
+
+
+def _multipliers(fm: np.ndarray, fg: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """A solution ``y`` of ``fm y = -fg`` (least squares) and the free direction ``z`` of
+    the solutions (unit, ``fm z = 0``; None: ``y`` is unique), or None when more than one
+    direction is free.
+
+    First the QR of ``fm``, whose triangle proves it of full column rank, its reciprocal
+    condition at least :data:`RELEASE_RCOND` (the multipliers' signs are all that is
+    needed). Else the SVD, singular values below ``RELEASE_RCOND`` of the largest taken as
+    zero: ``y`` the minimum-norm solution. On unitree_h1 with both hip yaws held, a
+    combination of the feet and CoM rows is zero on every free dof (the smallest singular
+    value 1e-16 of 0.15): 1 to 20 % of the polish's tests in a fuzz run of the stack."""
+    cols = fm.shape[1]
+    if fm.shape[0] >= cols:
+        qr, tau, _, info = lapack.dgeqrf(fm)
+        if info == 0:
+            tri = qr[:cols, :cols]
+            rc, info = lapack.dtrcon(tri, norm="1")
+            if info == 0 and float(rc) >= RELEASE_RCOND:
+                qtb, _, info = lapack.dormqr("L", "T", qr, tau, -fg[:, None], 1, overwrite_c=1)
+                if info == 0:
+                    y, info = lapack.dtrtrs(tri, qtb[:cols, 0])
+                    if info == 0:
+                        return y, None
+    try:
+        u, s, vt = np.linalg.svd(fm, full_matrices=True)
+    except np.linalg.LinAlgError:
+        return None
+    rank = int(np.count_nonzero(s > RELEASE_RCOND * s[0])) if s.size else 0
+    if cols - rank != 1:
+        return None
+    y = vt[:rank].T @ ((u[:, :rank].T @ -fg) / s[:rank])
+    return y, vt[rank]
+
+
+def _maximin(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a + b w`` at the ``w`` that maximizes its smallest entry (a one-dimensional linear
+    program), entries that can be made as large as wished (``w`` unbounded that way) +inf.
+
+    The smallest entry is concave, piecewise linear in ``w``; its maximum is the smallest
+    over the pairs of a rising and a falling entry of where they cross (and no more than
+    the flat entries, slope within 1e-8 of the largest slope: a held row the free direction
+    does not reach). Tested against scipy's ``linprog`` (``tests/solve/test_hdaqp_polish.py``)."""
+    scale = float(np.abs(b).max()) if b.size else 0.0
+    flat = np.abs(b) <= 1e-8 * scale
+    lam = np.where(flat, a, np.inf)
+    rise, fall = b > 0.0, b < 0.0
+    rise &= ~flat
+    fall &= ~flat
+    if rise.any() and fall.any():
+        ar, br = a[rise][:, None], b[rise][:, None]
+        af, bf = a[fall][None, :], b[fall][None, :]
+        cross = (br * af - bf * ar) / (br - bf)  # the value where each pair crosses
+        i, k = np.unravel_index(int(cross.argmin()), cross.shape)
+        w = float((af[0, k] - ar[i, 0]) / (br[i, 0] - bf[0, k]))
+        lam[~flat] = (a + b * w)[~flat]
+    return lam
 
 
 def _untouched_wrong_sign(
