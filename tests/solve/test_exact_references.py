@@ -57,6 +57,13 @@ and 1e-11) is the reference.
   smallest is largest (``hdaqp._maximin``) and a row is let go only if that one is still
   of the wrong sign: level 2 meets the reference to 1.2e-10 (the reference's spread is
   about 1e-8).
+- unitree_g1 (seed 6, step 54): cold hdaqp's level 2 was 3.8e-8 above it (2.84367e-4
+  against 2.84329e-4), two wrist dofs held at the upper end of their 0.06 rad box where
+  the optimum holds them at the lower: their multipliers were -3.7e-7 of the gradient,
+  real (the multipliers' error there is about 1e-14 of it) but above ``RELEASE_TOL``
+  (then 1e-6). Now a row is let go when its multiplier is wrong by more than 1e-11 of
+  the gradient and ten times the multipliers' estimated error: level 2 meets the
+  reference to 1.5e-16 (the reference moves by 2e-16 between 1e-9 and 1e-11).
 """
 
 from __future__ import annotations
@@ -206,3 +213,9 @@ def test_hdaqp_lets_go_again_for_level_2_a_bound_let_go_for_level_1_on_unitree_h
 
 def test_hdaqp_meets_level_2_where_the_multipliers_are_not_unique_on_unitree_h1() -> None:
     assert abs(_level2_gap(2)) <= 1e-7
+
+
+def test_hdaqp_lets_go_a_row_of_a_small_wrong_multiplier_on_unitree_g1() -> None:
+    _, optimum = _level2_case(3)
+    assert 2e-4 < optimum < 4e-4
+    assert abs(_level2_gap(3)) <= 1e-9 * optimum  # measured 1.5e-16 (module notes)

@@ -372,3 +372,19 @@ def test_maximin_is_the_linear_program_s_optimum(seed: int) -> None:
     # One w gives every entry: a + b w with w = (lam - a) / b on the sloped entries.
     w = (lam[sloped] - a[sloped]) / b[sloped]
     np.testing.assert_allclose(w, w[0], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize(("below", "let_go"), [(1e-9, True), (1e-13, False)])
+def test_a_small_wrong_multiplier_is_let_go_above_round_off(below: float, let_go: bool) -> None:
+    """min |x - b|^2 in |x| <= 0.1, b = (1, -1, 0.1 - below): dof 2 held at its upper
+    bound has the multiplier ``-below`` (the gradient's largest entry 0.9). Let go at
+    1.1e-9 of the gradient (a unitree_g1 step kept two such rows at -3.7e-7, the palms
+    3.8e-8 above their optimum: tests/solve/test_exact_references.py), kept at 1.1e-13,
+    below :data:`hdaqp.RELEASE_TOL` (1e-11: no level above, so the multipliers are the
+    gradient itself, their error round-off)."""
+    b = np.array([1.0, -1.0, 0.1 - below])
+    h = box_hierarchy([(np.eye(3), b)], np.full(3, -0.1), np.full(3, 0.1))
+    p = np.array([0.1, -0.1, 0.1])
+    held = np.ones(3, dtype=bool)
+    box = (held, np.array([False, True, False]), np.array([True, False, True]))
+    assert hdaqp._release(h, p, box, None, set()) == ((0, "b", 2) if let_go else None)

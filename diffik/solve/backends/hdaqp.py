@@ -946,22 +946,33 @@ def _solve_held(
 
 
 #: A held row is let go by :func:`polish` when its multiplier at the first level not met has
-#: the wrong sign by more than this, relative to the largest entry of that level's gradient
-#: (round-off leaves about 1e-8 of it there: the gradient on the free dofs after the solve).
-#: On Menagerie's unitree_h1 toward hand goals 0.8 m away
+#: the wrong sign by more than this, relative to the largest entry of that level's gradient,
+#: or by more than :data:`RELEASE_NOISE` times the multipliers' own error if that is larger
+#: (:func:`_wrong_sign`). History: on Menagerie's unitree_h1 toward hand goals 0.8 m away
 #: (``tests/data/h1_feet_release.npz``) DAQP's working set held two dofs whose multipliers
 #: for the feet and CoM were -0.21 and -0.24 of it: the polish left the feet and CoM at
 #: 4.9e-6 where 2.9e-6 is their optimum (BVLS agrees to 1e-19), a leak of level 1 for the
 #: hands. At 1e-4 (until the fourteenth session of issue 11) a unitree_g1 step of a fuzz run
 #: kept a wrist at the wrong bound, its multiplier for the palms wrong by 2e-5 of the
 #: gradient: the palms 1.1e-7 above their optimum and the wrist 0.06 rad from it
-#: (``tests/solve/test_exact_references.py``); 1e-6 is still 100 times the round-off.
-RELEASE_TOL = 1e-6
+#: (``tests/solve/test_exact_references.py``). At 1e-6 (until the fifteenth) another
+#: unitree_g1 step held two wrist dofs at the upper end of a 0.06 rad box whose multipliers
+#: for the palms were -3.7e-7 of it: the palms 3.8e-8 above their optimum
+#: (``tests/data/humanoid_fuzz_level2.npz``). A row let go wrongly costs one round of the
+#: polish, not the answer (the row blocks again and is not let go twice for that level).
+RELEASE_TOL = 1e-11
+#: The multipliers' error is estimated as ``(rho + eps) / rcond`` of the gradient, ``rho``
+#: the least-squares residual of the free dofs' components (relative: 1e-15 to 6e-11 in
+#: fuzz runs of unitree_h1 and unitree_g1) and ``rcond`` the reciprocal condition of
+#: their system; a row is let go only if its multiplier is below this many times that.
+RELEASE_NOISE = 10.0
+#: Double precision's unit round-off (``np.finfo(float).eps``).
+EPS = float(np.finfo(float).eps)
 #: Smallest reciprocal condition (LAPACK's estimate, 1-norm) of the free dofs' system that
-#: :func:`_release` reads unique multipliers from by QR: at 1e-10 their error, about
-#: ``eps / rcond`` of the gradient, is far below RELEASE_TOL (unitree_h1's feet and CoM:
-#: condition up to 3e5). Below it the SVD decides, singular values under this fraction of
-#: the largest taken as zero (:func:`_multipliers`).
+#: :func:`_release` reads unique multipliers from by QR (unitree_h1's feet and CoM:
+#: condition up to 3e5; at 1e-10 the multipliers' error is still below 1e-5 of the
+#: gradient). Below it the SVD decides, singular values under this fraction of the largest
+#: taken as zero (:func:`_multipliers`).
 RELEASE_RCOND = 1e-10
 
 
@@ -1078,21 +1089,26 @@ def _wrong_sign(
     (one free direction ``z``: the rows above, restricted to the free dofs, one short of
     full rank), the sign-constrained multipliers are affine in ``w`` along it and the ``w``
     taken is the one that makes the smallest of them largest (:func:`_maximin`): a row
-    is let go only if no choice of the multipliers makes every one of them nonnegative."""
+    is let go only if no choice of the multipliers makes every one of them nonnegative.
+    Wrong means below ``-RELEASE_TOL`` of the gradient and below :data:`RELEASE_NOISE`
+    times the multipliers' estimated error."""
     top = float(np.abs(grad).max())
     if not top > 0.0:
         return None
     full, lam_g = grad, np.zeros(0)
     normals = above if g_rows is None else [*above, g_rows]
     free_dir: tuple[np.ndarray, np.ndarray] | None = None  # (m z, z): y + w z also solves
+    noise = EPS  # the multipliers' error, relative to top
     if normals:
         m = np.concatenate(normals).T  # (nv, columns): the free and the general multipliers
         fm, fg = (m, grad) if box is None else (m[~box[0]], grad[~box[0]])
         solved = _multipliers(fm, fg)
         if solved is None:
             return None  # more than one free direction: not tested (none seen)
-        y, z = solved
+        y, z, rcond = solved
         full = grad + m @ y
+        rho = float(np.abs(full if box is None else full[~box[0]]).max(initial=0.0)) / top
+        noise = (rho + EPS) / rcond
         if z is not None:
             free_dir = (m @ z, z)
         if rows_g is not None:
@@ -1110,7 +1126,7 @@ def _wrong_sign(
         slopes = z[z.size - lam_g.size :], (sign * mz if box is not None else lam_b)
         most = _maximin(np.concatenate([lam_g, lam_b]), np.concatenate(slopes))
         lam_g, lam_b = most[: lam_g.size], most[lam_g.size :]
-    best, pick = -RELEASE_TOL * top, None
+    best, pick = -max(RELEASE_TOL, RELEASE_NOISE * noise) * top, None
     if rows_g is not None:
         for j, lam in zip(rows_g.tolist(), lam_g.tolist(), strict=True):
             if lam < best and ("g", j) not in done:
@@ -1120,10 +1136,12 @@ def _wrong_sign(
     return pick
 
 
-def _multipliers(fm: np.ndarray, fg: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | None:
-    """A solution ``y`` of ``fm y = -fg`` (least squares) and the free direction ``z`` of
-    the solutions (unit, ``fm z = 0``; None: ``y`` is unique), or None when more than one
-    direction is free.
+def _multipliers(
+    fm: np.ndarray, fg: np.ndarray
+) -> tuple[np.ndarray, np.ndarray | None, float] | None:
+    """A solution ``y`` of ``fm y = -fg`` (least squares), the free direction ``z`` of
+    the solutions (unit, ``fm z = 0``; None: ``y`` is unique) and the reciprocal condition
+    of ``fm`` on the rest, or None when more than one direction is free.
 
     First the QR of ``fm``, whose triangle proves it of full column rank, its reciprocal
     condition at least :data:`RELEASE_RCOND` (the multipliers' signs are all that is
@@ -1142,7 +1160,7 @@ def _multipliers(fm: np.ndarray, fg: np.ndarray) -> tuple[np.ndarray, np.ndarray
                 if info == 0:
                     y, info = lapack.dtrtrs(tri, qtb[:cols, 0])
                     if info == 0:
-                        return y, None
+                        return y, None, float(rc)
     try:
         u, s, vt = np.linalg.svd(fm, full_matrices=True)
     except np.linalg.LinAlgError:
@@ -1151,7 +1169,7 @@ def _multipliers(fm: np.ndarray, fg: np.ndarray) -> tuple[np.ndarray, np.ndarray
     if cols - rank != 1:
         return None
     y = vt[:rank].T @ ((u[:, :rank].T @ -fg) / s[:rank])
-    return y, vt[rank]
+    return y, vt[rank], float(s[rank - 1] / s[0]) if rank else 1.0
 
 
 def _maximin(a: np.ndarray, b: np.ndarray) -> np.ndarray:
