@@ -64,6 +64,13 @@ and 1e-11) is the reference.
   (then 1e-6). Now a row is let go when its multiplier is wrong by more than 1e-11 of
   the gradient and ten times the multipliers' estimated error: level 2 meets the
   reference to 1.5e-16 (the reference moves by 2e-16 between 1e-9 and 1e-11).
+- unitree_h1 (seed 2, step 56): cold hdaqp left level 1 at 8.7e-11 (met to
+  ``MET_TOL``, 1e-10) for a level 2 5e-7 better than its optimum: DAQP's answer had a
+  hip yaw 1.2e-10 inside its bound, within ``ACTIVE_TOL`` (1e-9), so the polish held it
+  at the bound, where level 1 cannot be met, and its test of the multipliers took level
+  1 as met. Now a level above ``BIAS_FLOOR`` (1e-12) is tested too (and, no row let go
+  for it, counts as met for the levels below): the hip yaw is let go, level 1 is met to
+  5e-18 and level 2 meets the reference to 6e-11 (its spread, about 1e-10 at that size).
 """
 
 from __future__ import annotations
@@ -219,3 +226,9 @@ def test_hdaqp_lets_go_a_row_of_a_small_wrong_multiplier_on_unitree_g1() -> None
     _, optimum = _level2_case(3)
     assert 2e-4 < optimum < 4e-4
     assert abs(_level2_gap(3)) <= 1e-9 * optimum  # measured 1.5e-16 (module notes)
+
+
+def test_hdaqp_meets_level_1_where_a_bound_held_within_the_active_tolerance_blocks_it() -> None:
+    _, optimum = _level2_case(4)
+    assert 0.03 < optimum < 0.04
+    assert abs(_level2_gap(4)) <= 1e-9  # measured 5.7e-11; _level2_gap: level 1 below 1e-15

@@ -1012,7 +1012,15 @@ def _release(
     the other arm that DAQP's bias held for the second gripper
     (``tests/solve/test_separable.py``: level 2 left 8.8e-7 above its optimum). A level
     with an inequality row at its bound (within :data:`ACTIVE_TOL`: a constraint of its
-    own there) ends the search."""
+    own there) ends the search.
+
+    A level counts as met when its residual norm is at most :data:`BIAS_FLOOR` (times
+    ``max(1, |b|)``), not :data:`MET_TOL`: a level met only to ``MET_TOL`` is tested as
+    the first not met, and if no row is let go for it, counts as met for the levels below
+    (its image is then its optimum's). On a fuzzed unitree_h1 step DAQP left a hip yaw
+    1.2e-10 inside its bound, the polish held it at the bound (within ``ACTIVE_TOL``),
+    where the feet and CoM cannot be met, and took them as met at 8.7e-11: a leak for the
+    wrists (``tests/solve/test_exact_references.py``)."""
     on_g = None if general is None or not general[1].any() else general[1]
     if box is None and on_g is None:
         return None  # nothing held
@@ -1042,13 +1050,13 @@ def _release(
                 scale += float(lv.d[out] @ lv.d[out])
                 grad = lv.A.T @ r + c_out.T @ v_out
                 rows.append(c_out)
-        if value > MET_TOL * MET_TOL * max(1.0, scale):
+        if value > BIAS_FLOOR * BIAS_FLOOR * max(1.0, scale):
             if grad is None:
                 grad = lv.A.T @ r
             if first:
                 pick = _wrong_sign(grad, above, g_rows, rows_g, box, done_k)
-                first = False
-                if pick is None:
+                if pick is None and value > MET_TOL * MET_TOL * max(1.0, scale):
+                    first = False
                     if box is None:
                         return None
                     # The held dofs no level so far and no held general row reaches (this
