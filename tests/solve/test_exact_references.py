@@ -71,6 +71,23 @@ and 1e-11) is the reference.
   1 as met. Now a level above ``BIAS_FLOOR`` (1e-12) is tested too (and, no row let go
   for it, counts as met for the levels below): the hip yaw is let go, level 1 is met to
   5e-18 and level 2 meets the reference to 6e-11 (its spread, about 1e-10 at that size).
+
+**Level 2 below a blocked level 1 on unitree_h1** (``tests/data/h1_fuzz_blocked.npz``):
+two fuzzed steps (seed 8 step 94, seed 10 step 49) whose feet and CoM are held back by
+the box (1.1e-7 and 8.9e-7 above zero, BVLS's optimum to 1e-17). Level 2's reference is
+quadprog on the freedom level 1's optima leave, ``x = x_1 + N w`` (``x_1`` BVLS's point,
+``N`` the null space of ``A_1``, full row rank here) within the box (1e-14 looser: at
+BVLS's vertex quadprog calls the tight box inconsistent); it moves by 3e-14 between
+regularizations 1e-9 and 1e-13.
+
+- Seed 8: cold hdaqp's level 2 was 4.3 % above it (0.04939 against 0.04734): a knee held
+  at its bound on a multiplier for the feet and CoM of 3e-8 of their gradient, which
+  is itself 4e-12 (the residual along their weakest direction), so that multiplier is
+  round-off (the gradient's error is about ``eps |A| (|A| |x| + |b|)``, 1e-4 of it);
+  taken as positive, the knee was kept held for the wrists. Now the multipliers' error
+  counts the gradient's own, and a level not met keeps only the rows it needs.
+- Seed 10: the kept ``IKSolver``'s level 2 was 19 % above it (0.03207 against 0.02695);
+  the cold solve met it. Both meet it now.
 """
 
 from __future__ import annotations
@@ -232,3 +249,37 @@ def test_hdaqp_meets_level_1_where_a_bound_held_within_the_active_tolerance_bloc
     _, optimum = _level2_case(4)
     assert 0.03 < optimum < 0.04
     assert abs(_level2_gap(4)) <= 1e-9  # measured 5.7e-11; _level2_gap: level 1 below 1e-15
+
+
+BLOCKED = DATA.parent / "h1_fuzz_blocked.npz"
+BLOCKED_STEPS = _steps(BLOCKED)
+
+
+def _level2_below_blocked(hierarchy: Hierarchy) -> float:
+    """Level 2's optimum on level 1's optima (module notes)."""
+    assert hierarchy.box is not None
+    lb, ub = hierarchy.box
+    (a1, b1), (a2, b2) = ((lv.A, lv.b) for lv in hierarchy.levels[:2])
+    ref = scipy.optimize.lsq_linear(a1, b1, bounds=(lb, ub), method="bvls", tol=1e-15)
+    x1 = ref.x
+    _, s, vt = np.linalg.svd(a1)
+    assert s[-1] > 1e-6 * s[0]  # full row rank: A_1 x = A_1 x_1 is the optima's image
+    null = vt[a1.shape[0] :].T
+    m = a2 @ null
+    g = np.vstack([null, -null])
+    h = np.concatenate([lb - x1, x1 - ub]) - 1e-14
+    w = quadprog.solve_qp(m.T @ m + 1e-11 * np.eye(m.shape[1]), m.T @ (b2 - a2 @ x1), g.T, h)[0]
+    return float(np.linalg.norm(a2 @ (x1 + null @ w) - b2))
+
+
+@pytest.mark.parametrize("index", range(len(BLOCKED_STEPS)))
+def test_hdaqp_meets_level_2_below_a_level_1_the_box_holds_back(index: int) -> None:
+    hierarchy = BLOCKED_STEPS[index]
+    optimum1 = _level1_optimum(hierarchy)
+    assert 1e-7 < optimum1 < 1e-6  # held back
+    assert abs(_level1(hierarchy, "hdaqp") - optimum1) <= EXACT
+    dq = diffik.solve_hierarchy(hierarchy, "hdaqp", fallback=False).dq
+    lv = hierarchy.levels[1]
+    optimum2 = _level2_below_blocked(hierarchy)
+    # measured 3e-14 and 1.7e-10 (seed 10: the reference's box 1e-14 looser buys that)
+    assert abs(float(np.linalg.norm(lv.A @ dq - lv.b)) - optimum2) <= 1e-9

@@ -948,7 +948,7 @@ def _solve_held(
 #: A held row is let go by :func:`polish` when its multiplier at the first level not met has
 #: the wrong sign by more than this, relative to the largest entry of that level's gradient,
 #: or by more than :data:`RELEASE_NOISE` times the multipliers' own error if that is larger
-#: (:func:`_wrong_sign`). History: on Menagerie's unitree_h1 toward hand goals 0.8 m away
+#: (:func:`_signed`). History: on Menagerie's unitree_h1 toward hand goals 0.8 m away
 #: (``tests/data/h1_feet_release.npz``) DAQP's working set held two dofs whose multipliers
 #: for the feet and CoM were -0.21 and -0.24 of it: the polish left the feet and CoM at
 #: 4.9e-6 where 2.9e-6 is their optimum (BVLS agrees to 1e-19), a leak of level 1 for the
@@ -984,61 +984,58 @@ def _release(
     done: set[tuple[int, str, int]],
 ) -> tuple[int, str, int] | None:
     """The held row to let go at the polished point ``p``, as ``(level, kind, index)``, or
-    None: the one whose multiplier at a level not met at ``p`` has the wrongest sign (below
-    ``-RELEASE_TOL`` of that level's gradient), not let go before for that level (``done``:
-    a row let go for level 1 that blocked again may be let go for level 2, where level 1
-    is met; on a unitree_h1 step of a fuzz run the feet and CoM had had dofs 16 and 23
-    let go, the wrists then needed them let go again, and level 2 stayed 1.5 % above its
-    optimum).
+    None: at the first level not met at ``p`` that gains by letting one go, the one whose
+    multiplier has the wrongest sign (:func:`_signed`, :func:`_wrongest`), not let go before
+    for that level (``done``: a row let go for level 1 that blocked again may be let go for
+    level 2, where level 1 is met; on a unitree_h1 step of a fuzz run the feet and CoM had
+    had dofs 16 and 23 let go, the wrists then needed them let go again, and level 2 stayed
+    1.5 % above its optimum).
 
     A level ``k`` minimizes ``|A_k x - b_k|^2`` (with its violated inequality rows,
     ``|C_V x - d_V|^2``) among the optima of the levels above within the held rows: those
     keep their images, ``A_j x = A_j p`` (each level's objective is strictly convex in its
-    image, so all of its optima share it), so at ``p``: ``g_k + A_<k^T mu + N lambda = 0``,
-    ``g_k`` the level's gradient and ``N`` the held rows' outward normals: ``+-e_i`` for
-    the box ``(held, at_lb, at_ub)``, the general rows ``general = (G, on)``. A
-    ``lambda`` negative for every choice of the multipliers (they need not be unique:
-    :func:`_wrong_sign`): level ``k`` gains by leaving that row along a direction that
-    keeps the levels above as they are.
+    image, so all of its optima share it), and the held rows a level above needs (a
+    positive multiplier there: complementarity holds for every optimum) stay held. So at
+    ``p``: ``g_k + A_<k^T mu + N_kept nu + N lambda = 0``, ``g_k`` the level's gradient,
+    ``N`` the outward normals of the other held rows: ``+-e_i`` for the box ``(held,
+    at_lb, at_ub)``, the general rows ``general = (G, on)``. A ``lambda`` negative for
+    every choice of the multipliers (they need not be unique): level ``k`` gains by
+    leaving that row along a direction that keeps the levels above as they are.
 
-    The first level not met is tested in full (:func:`_wrong_sign`: ``mu`` and the general
-    rows' ``lambda`` from the free dofs' components by least squares, the box's from the
-    held dofs'). Testing every lower one so too found nothing more on unitree_h1's and
-    unitree_g1's loops toward hand goals 0.8 m away and cost 12 to 17 % of aloha's and the
-    iiwa's polished steps; a lower level is tested only on the held dofs no level above
-    touches, where ``lambda`` is its own gradient (:func:`_untouched_wrong_sign`, a few
-    microseconds). That one is needed where the levels act on different joints: a dual arm
-    whose first gripper is held back by its own arm's bounds is indifferent to a joint of
-    the other arm that DAQP's bias held for the second gripper
-    (``tests/solve/test_separable.py``: level 2 left 8.8e-7 above its optimum). A level
-    with an inequality row at its bound (within :data:`ACTIVE_TOL`: a constraint of its
-    own there) ends the search.
+    Every level not met is tested so, in order, each one's rows of a positive multiplier
+    kept for the levels below; the search ends when every held row is kept (on an arm
+    whose pose is held back by the box, usually at level 1: the posture below cannot let
+    any go). The levels below a level not met need it: a dual arm whose first gripper is
+    held back by its own arm's bounds is indifferent to a joint of the other arm that
+    DAQP's bias held for the second gripper (``tests/solve/test_separable.py``: level 2
+    left 8.8e-7 above its optimum); on fuzzed unitree_h1 steps whose feet and CoM were held
+    back (1e-7 to 9e-7) the wrists were 4 % above their optimum (a cold solve) and 19 %
+    (a kept solver), rows held that the feet and CoM are indifferent to but not untouched
+    by (``tests/data/h1_fuzz_blocked.npz``). A level with an inequality row at its bound
+    (within :data:`ACTIVE_TOL`: a constraint of its own there) ends the search.
 
     A level counts as met when its residual norm is at most :data:`BIAS_FLOOR` (times
-    ``max(1, |b|)``), not :data:`MET_TOL`: a level met only to ``MET_TOL`` is tested as
-    the first not met, and if no row is let go for it, counts as met for the levels below
-    (its image is then its optimum's). On a fuzzed unitree_h1 step DAQP left a hip yaw
-    1.2e-10 inside its bound, the polish held it at the bound (within ``ACTIVE_TOL``),
-    where the feet and CoM cannot be met, and took them as met at 8.7e-11: a leak for the
-    wrists (``tests/solve/test_exact_references.py``)."""
+    ``max(1, |b|)``), not :data:`MET_TOL`: a level met only to ``MET_TOL`` is tested too,
+    and if no row is let go for it, counts as met for the levels below (its image is then
+    its optimum's). On a fuzzed unitree_h1 step DAQP left a hip yaw 1.2e-10 inside its
+    bound, the polish held it at the bound (within ``ACTIVE_TOL``), where the feet and
+    CoM cannot be met, and took them as met at 8.7e-11: a leak for the wrists
+    (``tests/solve/test_exact_references.py``)."""
     on_g = None if general is None or not general[1].any() else general[1]
     if box is None and on_g is None:
         return None  # nothing held
     rows_g = None if on_g is None else on_g.nonzero()[0]
     g_rows = None if rows_g is None or general is None else general[0].take(rows_g, axis=0)
     above: list[np.ndarray] = []
-    first = True
-    untouched: np.ndarray | None = None  # after the first level not met: see the notes
+    size = math.sqrt(float(p @ p))
     for k, lv in enumerate(hierarchy.levels):
-        if untouched is not None and not untouched.any():
-            return None  # every held dof is reached by a level above: nothing to test
-        done_k = {(kind, j) for level, kind, j in done if level == k}
         r = lv.A @ p
         r -= lv.b
         value = float(r @ r)
         scale = float(lv.b @ lv.b)
         rows = [lv.A]
         grad = None
+        norm2 = float(np.vdot(lv.A, lv.A))  # |A_k|_F^2, with the violated inequality rows
         if lv.C.shape[0]:
             v = lv.C @ p - lv.d
             if bool((np.abs(v) <= ACTIVE_TOL * np.maximum(1.0, np.abs(lv.d))).any()):
@@ -1050,113 +1047,153 @@ def _release(
                 scale += float(lv.d[out] @ lv.d[out])
                 grad = lv.A.T @ r + c_out.T @ v_out
                 rows.append(c_out)
+                norm2 += float(np.vdot(c_out, c_out))
         if value > BIAS_FLOOR * BIAS_FLOOR * max(1.0, scale):
             if grad is None:
                 grad = lv.A.T @ r
-            if first:
-                pick = _wrong_sign(grad, above, g_rows, rows_g, box, done_k)
-                if pick is None and value > MET_TOL * MET_TOL * max(1.0, scale):
-                    first = False
-                    if box is None:
-                        return None
-                    # The held dofs no level so far and no held general row reaches (this
-                    # level's rows first: on a single arm they reach every joint).
-                    untouched = box[0] & ~np.logical_or.reduce(lv.A != 0.0, axis=0)
-                    if not untouched.any():
-                        return None
-                    untouched &= ~(box[1] & box[2])
-                    for block in (
-                        [*above, *rows[1:]] if g_rows is None else [*above, *rows[1:], g_rows]
-                    ):
-                        untouched &= ~np.logical_or.reduce(block != 0.0, axis=0)
-                    continue
-            else:
-                assert untouched is not None and box is not None
-                pick = _untouched_wrong_sign(grad, untouched, box, done_k)
+            # The gradient's round-off: r's, |A| |p| + |b| eps, times |A|.
+            err = EPS * math.sqrt(norm2) * (math.sqrt(norm2) * size + math.sqrt(scale))
+            signed = _signed(grad, err, above, g_rows, box)
+            if signed is None:
+                return None  # the multipliers not determined: no row is let go on them
+            lam_g, lam_b, limit = signed
+            done_k = {(kind, j) for level, kind, j in done if level == k}
+            pick = _wrongest(lam_g, rows_g, lam_b, limit, done_k)
             if pick is not None:
                 return (k, *pick)
+            if value > MET_TOL * MET_TOL * max(1.0, scale):
+                # Not met: the rows it needs (a positive multiplier) stay held below.
+                if box is not None:
+                    keep = lam_b > limit
+                    if keep.any():
+                        box = (box[0], box[1] | keep, box[2] | keep)  # as if pinned
+                if g_rows is not None and rows_g is not None:
+                    keep_g = lam_g > limit
+                    if keep_g.any():
+                        above.append(g_rows[keep_g])  # a free multiplier below
+                        g_rows, rows_g = g_rows[~keep_g], rows_g[~keep_g]
+                        if not rows_g.size:
+                            g_rows = rows_g = None
+                if g_rows is None and (box is None or not (box[0] & ~(box[1] & box[2])).any()):
+                    return None  # every held row is kept: none to let go below
         above.extend(rows)
-        if untouched is not None:
-            for block in rows:
-                untouched &= ~np.logical_or.reduce(block != 0.0, axis=0)
     return None  # no level gains by letting a row go
 
 
-def _wrong_sign(
+def _signed(
     grad: np.ndarray,
+    err: float,
     above: list[np.ndarray],
     g_rows: np.ndarray | None,
-    rows_g: np.ndarray | None,
     box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
-    done: set[tuple[str, int]],
-) -> tuple[str, int] | None:
-    """:func:`_release`'s test of one level of gradient ``grad`` (its ``A_k^T r_k``).
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The sign-constrained multipliers of one level of gradient ``grad`` (its
+    ``A_k^T r_k``, computed to about ``err``) at the polished point: the held general rows'
+    (``g_rows``) and the box's (nv; 0 where free or pinned, ``lb = ub`` or kept by a level
+    above: a multiplier of either sign), and ``limit``: how far from 0 they are not told
+    apart from it, the larger of ``RELEASE_TOL`` of the gradient's largest entry and
+    :data:`RELEASE_NOISE` times their estimated error. None when they are not determined
+    (more than one free direction that moves them; none seen).
 
-    The multipliers ``y`` of the rows above and the held general rows solve
-    ``m_F y = -grad_F`` on the free dofs (:func:`_multipliers`). Where they are not unique
-    (one free direction ``z``: the rows above, restricted to the free dofs, one short of
-    full rank), the sign-constrained multipliers are affine in ``w`` along it and the ``w``
-    taken is the one that makes the smallest of them largest (:func:`_maximin`): a row
-    is let go only if no choice of the multipliers makes every one of them nonnegative.
-    Wrong means below ``-RELEASE_TOL`` of the gradient and below :data:`RELEASE_NOISE`
-    times the multipliers' estimated error."""
-    top = float(np.abs(grad).max())
+    The multipliers ``y`` of the rows ``above`` (the levels above, the kept general rows)
+    and the held general rows solve ``m_F y = -grad_F`` on the free dofs
+    (:func:`_multipliers`); the box's are then ``grad + m y`` on the held dofs, signed.
+    Their error, relative to the gradient: ``(rho + eps + err / |grad|) / rcond``, ``rho``
+    the least-squares residual. The gradient's own error counts where the gradient is
+    small: a unitree_h1 step's feet and CoM held back at 1.1e-7 along their weakest
+    direction had a gradient of 4e-12 whose error is 1e-4 of it, and a knee's multiplier
+    of 3e-8 of it, round-off, kept the knee held for the wrists (4 % above their optimum:
+    ``tests/data/h1_fuzz_blocked.npz``).
+
+    Where ``y`` is not unique (the rows above, restricted to the free dofs, short of full
+    rank), the directions that move no signed multiplier do not matter (they move only
+    those of the rows above or of pinned rows); along the one that does, the signed
+    multipliers are affine in ``w`` and the ``w`` taken is the one that makes the smallest
+    of them largest (:func:`_maximin`): a row is let go only if no choice of the
+    multipliers makes every one of them nonnegative. On unitree_h1 with both hip yaws
+    held, a combination of the feet and CoM rows is zero on every free dof (1 to 20 % of
+    the polish's tests in a fuzz run of the stack); on a dual arm, the first gripper's
+    rows with most of its arm held."""
+    nv, ng = grad.size, 0 if g_rows is None else g_rows.shape[0]
+    top = float(np.abs(grad).max()) if nv else 0.0
     if not top > 0.0:
-        return None
+        return np.zeros(ng), np.zeros(nv), 0.0  # at its own optimum: every multiplier 0
     full, lam_g = grad, np.zeros(0)
     normals = above if g_rows is None else [*above, g_rows]
-    free_dir: tuple[np.ndarray, np.ndarray] | None = None  # (m z, z): y + w z also solves
-    noise = EPS  # the multipliers' error, relative to top
+    noise = EPS + err / top  # the multipliers' error, relative to top
+    sign = np.zeros(nv)
+    if box is not None:
+        held, at_lb, at_ub = box
+        # Full at a lower bound, -full at an upper one, 0 if free or pinned.
+        sign = np.where(at_lb, 1.0, np.where(held, -1.0, 0.0))
+        sign[at_lb & at_ub] = 0.0
+    slope = None  # the signed multipliers' change along the free direction that matters
     if normals:
         m = np.concatenate(normals).T  # (nv, columns): the free and the general multipliers
         fm, fg = (m, grad) if box is None else (m[~box[0]], grad[~box[0]])
         solved = _multipliers(fm, fg)
         if solved is None:
-            return None  # more than one free direction: not tested (none seen)
+            return None
         y, z, rcond = solved
         full = grad + m @ y
         rho = float(np.abs(full if box is None else full[~box[0]]).max(initial=0.0)) / top
-        noise = (rho + EPS) / rcond
-        if z is not None:
-            free_dir = (m @ z, z)
-        if rows_g is not None:
-            lam_g = y[y.size - rows_g.size :]
-    lam_b = np.zeros(0)
-    if box is not None:
-        held, at_lb, at_ub = box
-        # The box's multipliers: full at a lower bound, -full at an upper one, 0 if free
-        # or pinned (lb = ub: an equality, its multiplier of either sign).
-        sign = np.where(at_lb, 1.0, np.where(held, -1.0, 0.0))
-        sign[at_lb & at_ub] = 0.0
-        lam_b = sign * full
-    if free_dir is not None:
-        mz, z = free_dir
-        slopes = z[z.size - lam_g.size :], (sign * mz if box is not None else lam_b)
-        most = _maximin(np.concatenate([lam_g, lam_b]), np.concatenate(slopes))
-        lam_g, lam_b = most[: lam_g.size], most[lam_g.size :]
-    best, pick = -max(RELEASE_TOL, RELEASE_NOISE * noise) * top, None
+        noise = (rho + noise) / rcond
+        lam_g = y[y.size - ng :]
+        if z.shape[1]:
+            # The free directions move the signed multipliers by b = B w. Those that move
+            # none (they change only the rows above's or a pinned row's multipliers, of
+            # either sign) do not matter; one that does is taken (along it, the most
+            # positive choice); more than one: not determined.
+            big = _FLAT * float(np.abs(m).max())
+            b_all = np.vstack([z[z.shape[0] - ng :], sign[:, None] * (m @ z)])
+            if float(np.abs(b_all).max()) > big:
+                _, sv, wt = np.linalg.svd(b_all, full_matrices=False)
+                if sv.size > 1 and sv[1] > big:
+                    return None
+                slope = b_all @ wt[0]
+    lam_b = sign * full
+    if slope is not None:
+        most = _maximin(np.concatenate([lam_g, lam_b]), slope)
+        lam_g, lam_b = most[:ng], most[ng:]
+        lam_b[sign == 0.0] = 0.0
+    return lam_g, lam_b, max(RELEASE_TOL, RELEASE_NOISE * noise) * top
+
+
+#: A free direction of the multipliers moves a signed one when by more than this times the
+#: largest entry of their system (the directions are unit; round-off moves them by 1e-16).
+_FLAT = 1e-8
+
+
+def _wrongest(
+    lam_g: np.ndarray,
+    rows_g: np.ndarray | None,
+    lam_b: np.ndarray,
+    limit: float,
+    done: set[tuple[str, int]],
+) -> tuple[str, int] | None:
+    """The held row of the most negative multiplier below ``-limit`` not let go before
+    (``done``): ``("g", j)`` a general row (``rows_g[i]`` for ``lam_g[i]``), ``("b", j)``
+    box dof ``j``; None if there is none (usually)."""
+    best, pick = -limit, None
     if rows_g is not None:
         for j, lam in zip(rows_g.tolist(), lam_g.tolist(), strict=True):
             if lam < best and ("g", j) not in done:
                 best, pick = lam, ("g", j)
-    if box is not None:
-        pick = _wrongest_bound(lam_b, best, pick, done)
+    for j in np.flatnonzero(lam_b < best).tolist():
+        if float(lam_b[j]) < best and ("b", j) not in done:
+            best, pick = float(lam_b[j]), ("b", j)
     return pick
 
 
-def _multipliers(
-    fm: np.ndarray, fg: np.ndarray
-) -> tuple[np.ndarray, np.ndarray | None, float] | None:
-    """A solution ``y`` of ``fm y = -fg`` (least squares), the free direction ``z`` of
-    the solutions (unit, ``fm z = 0``; None: ``y`` is unique) and the reciprocal condition
-    of ``fm`` on the rest, or None when more than one direction is free.
+def _multipliers(fm: np.ndarray, fg: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A solution ``y`` of ``fm y = -fg`` (least squares), the free directions ``Z`` of
+    the solutions (orthonormal columns, ``fm Z = 0``; none: ``y`` is unique) and the
+    reciprocal condition of ``fm`` on the rest, or None if LAPACK fails.
 
     First the QR of ``fm``, whose triangle proves it of full column rank, its reciprocal
     condition at least :data:`RELEASE_RCOND` (the multipliers' signs are all that is
     needed). Else the SVD, singular values below ``RELEASE_RCOND`` of the largest taken as
-    zero: ``y`` the minimum-norm solution. On unitree_h1 with both hip yaws held, a
-    combination of the feet and CoM rows is zero on every free dof (the smallest singular
-    value 1e-16 of 0.15): 1 to 20 % of the polish's tests in a fuzz run of the stack."""
+    zero: ``y`` the minimum-norm solution."""
     cols = fm.shape[1]
     if fm.shape[0] >= cols:
         qr, tau, _, info = lapack.dgeqrf(fm)
@@ -1168,16 +1205,14 @@ def _multipliers(
                 if info == 0:
                     y, info = lapack.dtrtrs(tri, qtb[:cols, 0])
                     if info == 0:
-                        return y, None, float(rc)
+                        return y, np.zeros((cols, 0)), float(rc)
     try:
         u, s, vt = np.linalg.svd(fm, full_matrices=True)
     except np.linalg.LinAlgError:
         return None
     rank = int(np.count_nonzero(s > RELEASE_RCOND * s[0])) if s.size else 0
-    if cols - rank != 1:
-        return None
     y = vt[:rank].T @ ((u[:, :rank].T @ -fg) / s[:rank])
-    return y, vt[rank], float(s[rank - 1] / s[0]) if rank else 1.0
+    return y, vt[rank:].T, float(s[rank - 1] / s[0]) if rank else 1.0
 
 
 def _maximin(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -1202,34 +1237,6 @@ def _maximin(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         w = float((af[0, k] - ar[i, 0]) / (br[i, 0] - bf[0, k]))
         lam[~flat] = (a + b * w)[~flat]
     return lam
-
-
-def _untouched_wrong_sign(
-    grad: np.ndarray,
-    untouched: np.ndarray,
-    box: tuple[np.ndarray, np.ndarray, np.ndarray],
-    done: set[tuple[str, int]],
-) -> tuple[str, int] | None:
-    """:func:`_release`'s test of a level below the first not met: on the held dofs
-    ``untouched`` that no level above and no held general row reaches, the multiplier is
-    the level's own gradient there (``mu`` cannot reach them); the wrongest below
-    ``-RELEASE_TOL`` of the gradient (the same rule as :func:`_wrong_sign`'s)."""
-    top = float(np.abs(grad).max())
-    if not top > 0.0:
-        return None
-    lam_b = np.where(untouched, np.where(box[1], grad, -grad), 0.0)
-    return _wrongest_bound(lam_b, -RELEASE_TOL * top, None, done)
-
-
-def _wrongest_bound(
-    lam_b: np.ndarray, best: float, pick: tuple[str, int] | None, done: set[tuple[str, int]]
-) -> tuple[str, int] | None:
-    """The box bound of the most negative multiplier in ``lam_b`` below ``best`` not let go
-    before (``done``), else ``pick`` (the wrongest general row, or None)."""
-    for j in np.flatnonzero(lam_b < best).tolist():  # usually none
-        if float(lam_b[j]) < best and ("b", j) not in done:
-            best, pick = float(lam_b[j]), ("b", j)
-    return pick
 
 
 #: The workspace key of the polish's record of which QRs did not prove the rank (apart
