@@ -33,33 +33,49 @@ from diffik.hqp.results import level_residuals
 DT = 0.01
 
 
-def _change(stack: diffik.Stack, limits: list[Any], full_speed: Any, rng: Any) -> str | None:
-    """One random change between steps other than a goal move (or none), named."""
+def change(
+    stack: diffik.Stack,
+    limits: list[Any],
+    full_speed: np.ndarray | None,
+    poses: dict[str, tuple[np.ndarray, np.ndarray]],
+    rng: np.random.Generator,
+    rate: float = 1.0,
+) -> str | None:
+    """At most one random change of what a user sets between steps, then perhaps a goal
+    moved (by 8 cm, normal): its name, or None. ``rate`` scales every chance (1: 3 % each
+    for a ``VelocityLimit``'s velocities (``full_speed`` times 0.1, 0.5 or 1), a
+    ``ConfigurationLimit``'s gain, a goal's orientation cost switched off or on, the
+    posture's target (a joint by 0.1), 2 % the posture's cost, 6 % a goal moved)."""
     goals = list(stack.goals)
     task = stack.goals[goals[rng.integers(len(goals))]]
     velocity = [lim for lim in limits if type(lim) is mink.VelocityLimit]
     position = [lim for lim in limits if type(lim) is mink.ConfigurationLimit]
     r = rng.random()
-    if r < 0.03 and velocity:
+    event = None
+    if r < 0.03 * rate and velocity and full_speed is not None:
         velocity[0].limit = full_speed * float(rng.choice([0.1, 0.5, 1.0]))
-        return "velocity"
-    if r < 0.06 and position:
+        event = "velocity"
+    elif r < 0.06 * rate and position:
         position[0].gain = float(rng.choice([0.3, 0.95]))
-        return "gain"
-    if r < 0.09:
+        event = "gain"
+    elif r < 0.09 * rate:
         cost = np.array(task.cost)
         cost[3:] = 0.0 if cost[3] else 0.5
         task.cost[:] = cost
-        return "orientation cost"
-    if r < 0.12:
+        event = "orientation cost"
+    elif r < 0.12 * rate:
         target = np.array(stack.posture.target_q)
         target[rng.integers(target.size)] += 0.1
         stack.posture.set_target(target)
-        return "posture target"
-    if r < 0.14:
+        event = "posture target"
+    elif r < 0.14 * rate:
         stack.posture.cost[:] = float(rng.choice([1e-3, 1e-2, 1.0]))
-        return "posture cost"
-    return None
+        event = "posture cost"
+    if rng.random() < 0.06 * rate:
+        name = goals[rng.integers(len(goals))]
+        stack.set_goal(name, position=poses[name][0] + rng.normal(0.0, 0.08, 3))
+        event = "goal"
+    return event
 
 
 def fuzz(robot: str, seed: int, steps: int, solver: str | None, tol: float) -> int:
@@ -76,11 +92,7 @@ def fuzz(robot: str, seed: int, steps: int, solver: str | None, tol: float) -> i
     rng = np.random.default_rng(seed)
     disagreements = 0
     for k in range(steps):
-        event = _change(stack, limits, full_speed, rng)
-        if rng.random() < 0.06:  # a goal moved
-            name = list(stack.goals)[rng.integers(len(stack.goals))]
-            stack.set_goal(name, position=poses[name][0] + rng.normal(0.0, 0.08, 3))
-            event = "goal"
+        event = change(stack, limits, full_speed, poses, rng)
         warm = ik.solve(configuration).dq
         hierarchy = diffik.build_hierarchy(configuration, stack.levels, DT, limits)
         cold = diffik.solve_hierarchy(hierarchy, solver).dq

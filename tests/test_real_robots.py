@@ -51,6 +51,7 @@ import diffik
 import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
 import diffik.solve.backends.separable as separable
+from benchmarks.fuzz_stacks import change
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
 from tests.helpers.hqp_helpers import count_answers, lexicographically_better
@@ -463,21 +464,25 @@ def test_the_feet_keep_their_optimum_toward_unreachable_hands(name: str) -> None
     )
 
 
-@pytest.mark.parametrize("name", ["kuka_iiwa_14", "aloha"])
+@pytest.mark.parametrize("name", ROBOTS)
 def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> None:
     """What a user changes between steps (a goal, a goal's orientation cost, the posture's
     target and cost, a VelocityLimit's velocities, a ConfigurationLimit's gain), at
-    random (seeded): the functional ``solve_ik`` is bit for bit a fresh build's solve
-    (its answer depends only on its arguments) and a kept ``IKSolver`` within 1e-9 rad of
-    it (measured 1.4e-16 and 1.3e-15). A differential fuzz found the box of a changed
-    limit kept stale by both (2.1 rad/s on arm7)."""
+    random (seeded, :func:`benchmarks.fuzz_stacks.change` at three times its rate): the
+    functional ``solve_ik`` is bit for bit a fresh build's solve (its answer depends only
+    on its arguments) and a kept ``IKSolver`` within 1e-9 rad of it (measured 8e-17 on
+    kuka_iiwa_14 to 6.9e-11 on unitree_h1). This differential fuzz found the box of a changed limit
+    kept stale by both (2.1 rad/s on arm7), and on the humanoids the polish's misses that
+    ``tests/solve/test_exact_references.py`` keeps (a wrist 0.06 rad from its optimum)
+    and a unitree_g1 step where cold DAQP stopped at flag 3 at every ``rho_soft`` and the
+    default solver fell back to the daqp cascade, 0.029 rad from the optimum
+    (``tests/solve/test_hdaqp_flags.py``)."""
     model, _ = robot(name)
     stack = diffik.make_stack(model, gain=0.3)  # its own: the tasks and limits are changed
     configuration = diffik.home_configuration(model)
     stack.hold(configuration)
     limits = list(stack.limits)
     velocity = next(lim for lim in limits if type(lim) is mink.VelocityLimit)
-    position = next(lim for lim in limits if type(lim) is mink.ConfigurationLimit)
     full_speed = velocity.limit.copy()
     ik = diffik.IKSolver(model, stack.levels, DT, limits=limits)
     poses = stack.goal_poses(configuration)
@@ -485,27 +490,9 @@ def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> No
     kinds: set[str] = set()
     worst = 0.0
     for _ in range(80):
-        r = rng.random()
-        goal = list(stack.goals)[rng.integers(len(stack.goals))]
-        if r < 0.08:
-            stack.set_goal(goal, position=poses[goal][0] + rng.normal(0.0, 0.08, 3))
-            kinds.add("goal")
-        elif r < 0.14:
-            velocity.limit = full_speed * float(rng.choice([0.1, 0.5, 1.0]))
-            kinds.add("velocity")
-        elif r < 0.2:
-            position.gain = float(rng.choice([0.3, 0.95]))
-            kinds.add("gain")
-        elif r < 0.26:
-            cost = np.array(stack.goals[goal].cost)
-            cost[3:] = 0.0 if cost[3] else 0.5
-            stack.goals[goal].cost[:] = cost
-            kinds.add("orientation cost")
-        elif r < 0.32:
-            target = np.array(stack.posture.target_q)
-            target[rng.integers(target.size)] += 0.1
-            stack.posture.set_target(target)
-            kinds.add("posture")
+        event = change(stack, limits, full_speed, poses, rng, rate=3.0)
+        if event is not None:
+            kinds.add(event)
         v = ik.solve_v(configuration)
         functional = diffik.solve_ik(configuration, stack.levels, DT, limits=limits)
         hierarchy = diffik.build_hierarchy(configuration, stack.levels, DT, limits)
@@ -513,5 +500,5 @@ def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> No
         np.testing.assert_array_equal(functional, fresh)
         worst = max(worst, float(np.abs(v - fresh).max()) * DT)
         configuration.integrate_inplace(v, DT)
-    assert kinds == {"goal", "velocity", "gain", "orientation cost", "posture"}
+    assert kinds >= {"goal", "velocity", "gain", "orientation cost", "posture target"}, kinds
     assert worst <= 1e-9, worst

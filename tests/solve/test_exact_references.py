@@ -71,6 +71,12 @@ and 1e-11) is the reference.
   1 as met. Now a level above ``BIAS_FLOOR`` (1e-12) is tested too (and, no row let go
   for it, counts as met for the levels below): the hip yaw is let go, level 1 is met to
   5e-18 and level 2 meets the reference to 6e-11 (its spread, about 1e-10 at that size).
+- unitree_h1 (seed 3, step 62): the same leak, smaller: level 1 at 2.7e-13, which the
+  first fix (a level met below 1e-12) still took as met. Now a level is met within its
+  round-off (1e-14 of ``|A_1| |x| + |b_1|``): level 1 is met to 1.5e-17, level 2 is
+  quadprog's and pyqpmad's cascades' to 2e-14 and the reference's to 8e-11 (the
+  reference trades level 1 here: 8e-14 at 1e-10, 7e-13 at 1e-12, its level 2 moving by
+  1e-9).
 
 **Level 2 below a blocked level 1 on unitree_h1** (``tests/data/h1_fuzz_blocked.npz``):
 two fuzzed steps (seed 8 step 94, seed 10 step 49) whose feet and CoM are held back by
@@ -245,10 +251,14 @@ def test_hdaqp_lets_go_a_row_of_a_small_wrong_multiplier_on_unitree_g1() -> None
     assert abs(_level2_gap(3)) <= 1e-9 * optimum  # measured 1.5e-16 (module notes)
 
 
-def test_hdaqp_meets_level_1_where_a_bound_held_within_the_active_tolerance_blocks_it() -> None:
-    _, optimum = _level2_case(4)
-    assert 0.03 < optimum < 0.04
-    assert abs(_level2_gap(4)) <= 1e-9  # measured 5.7e-11; _level2_gap: level 1 below 1e-15
+@pytest.mark.parametrize("case", [4, 5])
+def test_hdaqp_meets_level_1_where_a_bound_held_within_the_active_tolerance_blocks_it(
+    case: int,
+) -> None:
+    _, optimum = _level2_case(case)
+    assert 1e-3 < optimum < 0.04
+    # measured 5.7e-11 and 8.4e-11; _level2_gap asserts level 1 below 1e-15
+    assert abs(_level2_gap(case)) <= 1e-9
 
 
 BLOCKED = DATA.parent / "h1_fuzz_blocked.npz"

@@ -98,12 +98,16 @@ def test_g1_bench_flag3_step_is_solved() -> None:
 
 
 def test_the_g1_bench_step_fails_without_the_retry(monkeypatch: pytest.MonkeyPatch) -> None:
-    """With the rho_soft retries made no-ops the whole hierarchy's flag 3 is named, never a
-    silent answer; the default solver then answers through its backup, and says so. A
-    kept hierarchy's reduction never meets the flag here: the feet and CoM eliminated,
-    DAQP solves the rest (diffik.solve.backends.hdaqp_reduce)."""
+    """With the rho_soft retries made no-ops, the polish of DAQP's point, proved optimal,
+    answers (``hdaqp._rescue``); with that off too, the whole hierarchy's flag 3 is named,
+    never a silent answer; the default solver then answers through its backup, and says
+    so. A kept hierarchy's reduction never meets the flag here: the feet and CoM
+    eliminated, DAQP solves the rest (diffik.solve.backends.hdaqp_reduce)."""
     h = _load("g1_bench_flag3.npz")
     monkeypatch.setattr(hdaqp, "RETRY_RHO_SOFTS", ())
+    rescued = hdaqp.solve_hdaqp(h, reuse=False, reduce=False, **SOLVERS["hdaqp"].settings)
+    _check_against_quadprog(h, rescued)
+    monkeypatch.setattr(hdaqp, "_rescue", lambda *args: None)
     with pytest.raises(diffik.SolverFailure, match=r"DAQP exit flag 3 \(DAQP_EXIT_CONSTRAINED"):
         hdaqp.solve_hdaqp(h, reuse=False, reduce=False, **SOLVERS["hdaqp"].settings)
     sol = diffik.solve_hierarchy(h, reduce=False)

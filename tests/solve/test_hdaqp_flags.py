@@ -180,3 +180,39 @@ def test_flag_3_with_box_bounds_is_retried_with_a_smaller_rho_soft() -> None:
     # The caller's rho_soft 1e-6 stops at flag 3 too, then the retry at 1e-7 solves it.
     again = diffik.solve_hierarchy(h, "hdaqp", rho_soft=1e-6)
     np.testing.assert_allclose(again.dq, sol.dq, atol=1e-9)
+
+
+def _g1_flag3() -> Hierarchy:
+    z = np.load(Path(__file__).resolve().parent.parent / "data" / "g1_flag3.npz")
+    nv = int(z["nv"])
+    empty = np.zeros((0, nv))
+    levels = [Level(z[f"A{k}"], z[f"b{k}"], empty, np.zeros(0), ()) for k in range(3)]
+    rows = slice(0, z["G"].shape[0])
+    box = (z["lb"], z["ub"])
+    return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, np.zeros(0, dtype=int))
+
+
+def test_a_flag_3_at_every_rho_soft_is_rescued_by_the_proved_polish() -> None:
+    """``tests/data/g1_flag3.npz``: a unitree_g1 step of a fuzz of the humanoid stack
+    (tests/test_real_robots.py, the limits a box) where DAQP stops at flag 3 at every
+    ``rho_soft`` it is tried at, cold. The default solver fell back to the daqp cascade
+    (the palms 5.9e-10 above their optimum, the step 0.029 rad from it); now hdaqp's
+    polish of DAQP's point, proved optimal by its multipliers, answers (``_rescue``):
+    the feet and CoM met, the palms as quadprog's and pyqpmad's cascades (their level 2
+    within 2e-15 of each other), the limits held. Not where the caller set ``iter_limit``
+    (then the flag stands)."""
+    h = _g1_flag3()
+    table = SOLVERS["hdaqp"].settings
+    for rho in (table["rho_soft"], *hdaqp.RETRY_RHO_SOFTS, 1e-9, 1e-10):
+        assert cold_flag(h, **{**table, "rho_soft": rho}) == hdaqp.CONSTRAINED_POINT, rho
+    sol = diffik.solve_hierarchy(h)
+    assert sol.fallback is None and sol.backend == "hdaqp"
+    assert float((h.G @ sol.dq - h.h).max()) <= 1e-12
+    assert sol.level_residuals[0] <= 1e-15
+    for solver in ("quadprog", "pyqpmad"):
+        ref = diffik.solve_hierarchy(h, solver)
+        assert abs(sol.level_residuals[1] - ref.level_residuals[1]) <= 1e-13, solver
+    daqp_cascade = diffik.solve_hierarchy(h, "daqp")
+    assert daqp_cascade.level_residuals[1] - sol.level_residuals[1] > 1e-10  # its bias
+    with pytest.raises(SolverFailure, match="exit flag 3"):
+        diffik.solve_hierarchy(h, "hdaqp", iter_limit=1000)

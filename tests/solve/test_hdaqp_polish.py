@@ -297,15 +297,15 @@ def test_the_row_let_go_is_the_wrong_signed_one() -> None:
     p = np.array([0.1, -0.1, -0.1])
     held = np.ones(3, dtype=bool)
     at_lb, at_ub = np.array([False, True, True]), np.array([True, False, False])
-    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, set()) == (0, "b", 2)
-    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {(0, "b", 2)}) is None
+    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, set())[0] == (0, "b", 2)
+    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {(0, "b", 2)})[0] is None
     # Let go for another level before: still let go for this one.
-    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {(1, "b", 2)}) == (0, "b", 2)
+    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {(1, "b", 2)})[0] == (0, "b", 2)
     pinned = np.array([False, True, True]), np.array([True, False, True])  # dof 2: lb = ub
-    assert hdaqp._release(h, p, (held, *pinned), None, set()) is None
+    assert hdaqp._release(h, p, (held, *pinned), None, set())[0] is None
     good = np.array([0.1, -0.1, 0.05])  # the optimum: every multiplier of the right sign
     held2 = np.array([True, True, False])
-    assert hdaqp._release(h, good, (held2, at_lb & held2, at_ub & held2), None, set()) is None
+    assert hdaqp._release(h, good, (held2, at_lb & held2, at_ub & held2), None, set())[0] is None
     # The polish from the wrongly held point reaches the optimum (dof 2 let go).
     out = hdaqp.polish(h, p)
     assert out is not None and np.allclose(out, good, atol=1e-15)
@@ -325,8 +325,8 @@ def test_a_row_is_let_go_where_the_multipliers_are_not_unique() -> None:
     p = np.array([1.0, 1.0, 0.5])
     held = np.array([True, True, False])
     box = (held, np.zeros(3, dtype=bool), held.copy())
-    assert hdaqp._release(h, p, box, None, set()) == (1, "b", 0)
-    assert hdaqp._release(h, p, box, None, {(1, "b", 0)}) == (1, "b", 1)
+    assert hdaqp._release(h, p, box, None, set())[0] == (1, "b", 0)
+    assert hdaqp._release(h, p, box, None, {(1, "b", 0)})[0] == (1, "b", 1)
     # Toward c = (0, 3, 0.5) (gradient (1, -2, 0)) they are -(1 + mu) and 2 + mu, both
     # nonnegative for mu in [-2, -1]: no row is let go.
     right = box_hierarchy(
@@ -334,7 +334,7 @@ def test_a_row_is_let_go_where_the_multipliers_are_not_unique() -> None:
         lb,
         ub,
     )
-    assert hdaqp._release(right, p, box, None, set()) is None
+    assert hdaqp._release(right, p, box, None, set())[0] is None
     out = hdaqp.polish(h, p)
     assert out is not None and np.allclose(out, c, atol=1e-15)
 
@@ -387,4 +387,4 @@ def test_a_small_wrong_multiplier_is_let_go_above_round_off(below: float, let_go
     p = np.array([0.1, -0.1, 0.1])
     held = np.ones(3, dtype=bool)
     box = (held, np.array([False, True, False]), np.array([True, False, True]))
-    assert hdaqp._release(h, p, box, None, set()) == ((0, "b", 2) if let_go else None)
+    assert hdaqp._release(h, p, box, None, set())[0] == ((0, "b", 2) if let_go else None)

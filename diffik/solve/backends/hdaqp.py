@@ -84,8 +84,10 @@ Two causes were found, both fixed here:
   ``tests/data/g1_bench_flag3.npz`` (the robot benchmark's unitree_g1, where the
   earlier retry at 1e-8 left 55 of 900 steps failed), 1e-7 solves it; DAQP's 1e-6 stops
   on ``tests/data/g1_box_rho.npz``, 1e-8 solves it. A cold solve that stops at flag 3
-  gets one more try with ``rho_soft =`` :data:`RETRY_RHO_SOFT`; then the flag is named
-  and the default solver falls back to the cascade (:mod:`diffik.solve.fallback`).
+  gets more tries (:data:`RETRY_RHO_SOFTS`); then DAQP's point, if within the limits, is
+  polished and kept if the polish proves it optimal (:func:`_rescue`: a unitree_g1 step
+  stopped at every ``rho_soft`` from 1e-10 to 1e-5); else the flag is named and the
+  default solver falls back to the cascade (:mod:`diffik.solve.fallback`).
 
 **Exactness (strict priorities).** DAQP meets a soft level only up to a bias of about
 ``rho_soft`` times the gradients of what comes after it, and it picks its working set
@@ -138,8 +140,9 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
   of the four robots: 39 to 321 polishes each); interleaved A/B in one process, arm7-poses
   and aloha within the noise.
 
-A flag 3 is not rescued from DAQP's constrained point: from a poor point (planar3 at
-``iter_limit=1``) a polish that held its working set stayed 3e-4 above level 1's optimum.
+A flag 3 is rescued from DAQP's constrained point only where the polish proves its
+answer optimal (:func:`_rescue`): from a poor point (planar3 at ``iter_limit=1``) a
+polish that held its working set once stayed 3e-4 above level 1's optimum.
 
 Damping: a damped level would have to be damped relative to the higher
 levels' step, which a single lexicographic call cannot express; ``damping > 0``
@@ -560,6 +563,7 @@ def _solve_whole(
         else:
             x, flag = _solve_cold(lay, settings)
         retried = flag == CONSTRAINED_POINT
+        stopped = [np.array(x[: hierarchy.nv], dtype=float)] if retried else []
         for rho in RETRY_RHO_SOFTS if retried else ():
             if flag != CONSTRAINED_POINT:
                 break
@@ -567,14 +571,46 @@ def _solve_whole(
                 continue
             # A level's inner solve failed: again, the soft levels weighted apart.
             x, flag = _solve_cold(lay, {**settings, "rho_soft": rho})
+            if flag == CONSTRAINED_POINT:
+                stopped.append(np.array(x[: hierarchy.nv], dtype=float))
     except (TypeError, ValueError, RuntimeError) as exc:
         raise SolverFailure("hdaqp", None, f"{type(exc).__name__}: {exc}", lift(hierarchy)) from exc
+    if flag == CONSTRAINED_POINT and exact and "iter_limit" not in settings:
+        rescued = _rescue(hierarchy, lay, stopped, settings, reuse)
+        if rescued is not None:
+            return rescued
     if flag not in SUCCESS:
         if hierarchy.G.shape[0]:
             check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
         raise SolverFailure("hdaqp", None, flag_message(flag, warm, retried), lift(hierarchy))
     dq = np.array(x[: hierarchy.nv], dtype=float)  # a copy: the workspace is reused
     return _refine(hierarchy, lay, dq, settings, reuse) if exact else dq
+
+
+def _rescue(
+    hierarchy: Hierarchy,
+    lay: Layout,
+    stopped: list[np.ndarray],
+    settings: dict[str, Any],
+    reuse: bool,
+) -> np.ndarray | None:
+    """The answer from the points where DAQP stopped at flag 3 (``stopped``, in the order
+    of its tries), or None: the polish of the first within the hard rows that it proves
+    the lexicographic optimum (:func:`polish`, ``proved_only``), its last level then
+    solved on the optima above (:func:`_polished_last`). Not where the caller limited
+    DAQP's iterations (``iter_limit``: that flag is the answer asked for).
+
+    On a fuzzed unitree_g1 step (``tests/data/g1_flag3.npz``) DAQP stopped at flag 3 at
+    every ``rho_soft`` from 1e-10 to 1e-5, and the default solver fell back to quadprog's
+    cascade, whose regularization left the palms 5.9e-10 above their optimum and the step
+    0.029 rad from it; DAQP's point at 1e-8 is within the limits and its polish is the
+    optimum a kept ``IKSolver`` reaches (equal to 10 digits at every level)."""
+    for dq in stopped:
+        if _worst(hierarchy, dq) <= POLISH_FEASIBLE_TOL:
+            better = polish(hierarchy, dq, proved_only=True)
+            if better is not None:
+                return _polished_last(hierarchy, lay, better, settings, reuse)
+    return None
 
 
 #: A level above the last whose residual norm is still between :data:`BIAS_FLOOR` and this
@@ -982,9 +1018,12 @@ def _release(
     box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
     general: tuple[np.ndarray, np.ndarray] | None,
     done: set[tuple[int, str, int]],
-) -> tuple[int, str, int] | None:
+) -> tuple[tuple[int, str, int] | None, bool]:
     """The held row to let go at the polished point ``p``, as ``(level, kind, index)``, or
-    None: at the first level not met at ``p`` that gains by letting one go, the one whose
+    None, and whether ``p`` is then proved the lexicographic optimum (every level tested,
+    every multiplier of the right sign; not where one was not determined, a row of the
+    wrong sign was let go before, or a level's inequality row is at its bound). The row:
+    at the first level not met at ``p`` that gains by letting one go, the one whose
     multiplier has the wrongest sign (:func:`_signed`, :func:`_wrongest`), not let go before
     for that level (``done``: a row let go for level 1 that blocked again may be let go for
     level 2, where level 1 is met; on a unitree_h1 step of a fuzz run the feet and CoM had
@@ -1014,16 +1053,18 @@ def _release(
     by (``tests/data/h1_fuzz_blocked.npz``). A level with an inequality row at its bound
     (within :data:`ACTIVE_TOL`: a constraint of its own there) ends the search.
 
-    A level counts as met when its residual norm is at most :data:`BIAS_FLOOR` (times
-    ``max(1, |b|)``), not :data:`MET_TOL`: a level met only to ``MET_TOL`` is tested too,
-    and if no row is let go for it, counts as met for the levels below (its image is then
-    its optimum's). On a fuzzed unitree_h1 step DAQP left a hip yaw 1.2e-10 inside its
-    bound, the polish held it at the bound (within ``ACTIVE_TOL``), where the feet and
-    CoM cannot be met, and took them as met at 8.7e-11: a leak for the wrists
-    (``tests/solve/test_exact_references.py``)."""
+    A level counts as met (not tested) when its residual norm is within its round-off,
+    :data:`CANDIDATE_GAIN` times ``|A_k|_F |p| + |b_k|`` (as :func:`_compare` reads
+    residuals), not :data:`MET_TOL`: a level met only to ``MET_TOL`` is tested as any
+    other. On a fuzzed unitree_h1 step DAQP left a hip yaw 1.2e-10 inside its bound,
+    the polish held it at the bound (within ``ACTIVE_TOL``), where the feet and CoM
+    cannot be met, and took them as met at 8.7e-11: a leak for the wrists
+    (``tests/solve/test_exact_references.py``); on another, at 2.7e-13 (against
+    :data:`BIAS_FLOOR`, 1e-12, the first fix), where 6.5e-18 is theirs."""
     on_g = None if general is None or not general[1].any() else general[1]
     if box is None and on_g is None:
-        return None  # nothing held
+        return None, True  # nothing held
+    certain = True
     rows_g = None if on_g is None else on_g.nonzero()[0]
     g_rows = None if rows_g is None or general is None else general[0].take(rows_g, axis=0)
     above: list[np.ndarray] = []
@@ -1039,7 +1080,7 @@ def _release(
         if lv.C.shape[0]:
             v = lv.C @ p - lv.d
             if bool((np.abs(v) <= ACTIVE_TOL * np.maximum(1.0, np.abs(lv.d))).any()):
-                return None
+                return None, False
             out = v > 0.0
             if out.any():
                 c_out, v_out = lv.C[out], v[out]
@@ -1048,36 +1089,38 @@ def _release(
                 grad = lv.A.T @ r + c_out.T @ v_out
                 rows.append(c_out)
                 norm2 += float(np.vdot(c_out, c_out))
-        if value > BIAS_FLOOR * BIAS_FLOOR * max(1.0, scale):
+        # The residual's round-off scale, |A| |p| + |b| (with the violated inequality rows).
+        round_off = math.sqrt(norm2) * size + math.sqrt(scale)
+        if value > (CANDIDATE_GAIN * round_off) ** 2:
             if grad is None:
                 grad = lv.A.T @ r
-            # The gradient's round-off: r's, |A| |p| + |b| eps, times |A|.
-            err = EPS * math.sqrt(norm2) * (math.sqrt(norm2) * size + math.sqrt(scale))
+            err = EPS * math.sqrt(norm2) * round_off  # the gradient's round-off: |A| times r's
             signed = _signed(grad, err, above, g_rows, box)
             if signed is None:
-                return None  # the multipliers not determined: no row is let go on them
+                return None, False  # the multipliers not determined: none let go on them
             lam_g, lam_b, limit = signed
             done_k = {(kind, j) for level, kind, j in done if level == k}
             pick = _wrongest(lam_g, rows_g, lam_b, limit, done_k)
             if pick is not None:
-                return (k, *pick)
-            if value > MET_TOL * MET_TOL * max(1.0, scale):
-                # Not met: the rows it needs (a positive multiplier) stay held below.
-                if box is not None:
-                    keep = lam_b > limit
-                    if keep.any():
-                        box = (box[0], box[1] | keep, box[2] | keep)  # as if pinned
-                if g_rows is not None and rows_g is not None:
-                    keep_g = lam_g > limit
-                    if keep_g.any():
-                        above.append(g_rows[keep_g])  # a free multiplier below
-                        g_rows, rows_g = g_rows[~keep_g], rows_g[~keep_g]
-                        if not rows_g.size:
-                            g_rows = rows_g = None
-                if g_rows is None and (box is None or not (box[0] & ~(box[1] & box[2])).any()):
-                    return None  # every held row is kept: none to let go below
+                return (k, *pick), False
+            if bool((lam_b < -limit).any()) or bool((lam_g < -limit).any()):
+                certain = False  # a row of the wrong sign let go before for this level
+            # The rows it needs (a positive multiplier) stay held below.
+            if box is not None:
+                keep = lam_b > limit
+                if keep.any():
+                    box = (box[0], box[1] | keep, box[2] | keep)  # as if pinned
+            if g_rows is not None and rows_g is not None:
+                keep_g = lam_g > limit
+                if keep_g.any():
+                    above.append(g_rows[keep_g])  # a free multiplier below
+                    g_rows, rows_g = g_rows[~keep_g], rows_g[~keep_g]
+                    if not rows_g.size:
+                        g_rows = rows_g = None
+            if g_rows is None and (box is None or not (box[0] & ~(box[1] & box[2])).any()):
+                return None, certain  # every held row is kept: none to let go below
         above.extend(rows)
-    return None  # no level gains by letting a row go
+    return None, certain  # no level gains by letting a row go
 
 
 def _signed(
@@ -1255,6 +1298,7 @@ def polish(
     dq: np.ndarray,
     values: list[float] | None = None,
     incumbent: bool = True,
+    proved_only: bool = False,
 ) -> np.ndarray | None:
     """The exact lexicographic optimum from DAQP's answer ``dq`` on, or None.
 
@@ -1298,6 +1342,9 @@ def polish(
             a velocity limit), so no comparison is made; the first round's point is kept
             if it meets every hard row (then it is the exact optimum on DAQP's own working
             set), else None.
+        proved_only: return the step only if the last test of its multipliers proved it
+            the lexicographic optimum (:func:`_release`): the rescue of a DAQP solve that
+            stopped at flag 3 (:func:`_solve_whole`), whose point is no answer of its own.
 
     Returns:
         (nv,) the polished step if it satisfies every hard row to
@@ -1344,6 +1391,7 @@ def polish(
     space = hierarchy.workspace
     memo = None if space is None else space.setdefault(POLISH_MEMO, {})
     released: set[tuple[int, str, int]] = set()  # let go once per level (no cycling)
+    proved = False  # the last test of the multipliers proved p the optimum
     for _ in range(POLISH_ROUNDS):
         if box is not None:
             x = _solve_held(blocks, held if any_held else None, at_lb, lb, ub, memo)
@@ -1360,7 +1408,7 @@ def polish(
             if g is None and box is None and not np.isfinite(x).all():
                 return None
             p = x  # the whole step: the usual case, DAQP's working set was right
-            row = _release(
+            row, proved = _release(
                 hierarchy,
                 p,
                 (held, at_lb, at_ub) if box is not None and any_held else None,
@@ -1416,6 +1464,8 @@ def polish(
             return None
         if box is not None and float(np.maximum(lb - p, p - ub).max()) > tol:
             return None
+    if proved_only and not proved:
+        return None
     if not incumbent:
         return p
     return None if _compare(hierarchy, p, dq, () if values is None else values) > 0 else p
