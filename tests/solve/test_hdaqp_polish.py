@@ -20,6 +20,7 @@ general rows and inequality rows in the levels, and on the captured Menagerie st
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,7 @@ from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.solve.registry import SOLVERS
 from tests.helpers.hqp_helpers import box_hierarchy, boxed, lexicographically_better
+from tests.solve.test_exact_references import _steps
 from tests.solve.test_hdaqp_exact import _load
 
 TABLE = SOLVERS["hdaqp"].settings
@@ -132,14 +134,20 @@ def _check(h: Hierarchy, dq: np.ndarray, released: list[int] | None = None) -> n
     """The polish and the reference agree: both None, or the same step to SAME. With
     ``released`` (a list, counting them): or the polish let a held row go (the reference
     never does) and its step is lexicographically better than the reference's (or DAQP's
-    where the reference gives None) and no worse than pyqpmad's cascade's."""
+    where the reference gives None), or nearer pyqpmad's cascade (a step its multipliers
+    proved optimal is kept without comparing: on one of these DAQP's answer was 5e-15
+    better at level 1, a tie, and 5.7e-9 better at level 2, 4.5e-9 from the cascades,
+    where the polish's is 1.4e-10 from pyqpmad's and 5.9e-10 from quadprog's), and no
+    worse than pyqpmad's cascade's."""
     ours, ref = hdaqp.polish(h, dq), _reference(h, dq)
     scale = max(1.0, float(np.abs(dq).max()))
     if released is not None and ours is not None:
         base = dq if ref is None else ref
         if ref is None or float(np.abs(ours - ref).max()) > SAME * scale:
-            assert lexicographically_better(h, ours, base, LEVEL_TIE, hdaqp.POLISH_FEASIBLE_TOL)
             cascade = diffik.solve_hierarchy(h, "pyqpmad", fallback=False).dq
+            nearer = float(np.abs(ours - cascade).max()) < float(np.abs(base - cascade).max())
+            better = lexicographically_better(h, ours, base, LEVEL_TIE, hdaqp.POLISH_FEASIBLE_TOL)
+            assert better or nearer
             assert not lexicographically_better(h, cascade, ours, CASCADE_TIE, CASCADE_EXCESS)
             released.append(1)
             return ours
@@ -388,3 +396,21 @@ def test_a_small_wrong_multiplier_is_let_go_above_round_off(below: float, let_go
     held = np.ones(3, dtype=bool)
     box = (held, np.array([False, True, False]), np.array([True, False, True]))
     assert hdaqp._release(h, p, box, None, set())[0] == ((0, "b", 2) if let_go else None)
+
+
+def test_a_proved_polish_is_kept_over_a_tie_that_buys_a_lower_level() -> None:
+    """``tests/data/h1_flat_tie.npz``: a fuzzed unitree_h1 step (no bound active) and a
+    kept ``IKSolver``'s DAQP answer for it, 2.1e-9 rad from the optimum: the wrists (level
+    2) at their optimum to 1.4e-17, a tie (a residual is flat to first order at its
+    optimum), the posture 3.2e-9 lower. The comparison alone kept DAQP's answer; the
+    polish's point, proved optimal by its multipliers (none held: the closed form), is
+    kept: the SVD projector's step (:func:`task_priority`, independent of the polish's
+    QR recursion) to 1e-12."""
+    path = Path(__file__).resolve().parent.parent / "data" / "h1_flat_tie.npz"
+    (h,) = _steps(path)
+    daqp_answer = np.load(path)["s0_daqp"]
+    exact, _ = task_priority([(lv.A, lv.b) for lv in h.levels])
+    assert 1e-9 < float(np.abs(daqp_answer - exact).max()) < 1e-8
+    out = hdaqp.polish(h, daqp_answer)
+    assert out is not None
+    assert float(np.abs(out - exact).max()) <= 1e-12  # measured 5.6e-14

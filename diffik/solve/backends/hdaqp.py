@@ -1063,7 +1063,9 @@ def _release(
     :data:`BIAS_FLOOR`, 1e-12, the first fix), where 6.5e-18 is theirs."""
     on_g = None if general is None or not general[1].any() else general[1]
     if box is None and on_g is None:
-        return None, True  # nothing held
+        # Nothing held: proved, unless a level's inequality rows were held (the polish
+        # holds those within ACTIVE_TOL of active; not tested here).
+        return None, not any(lv.C.shape[0] for lv in hierarchy.levels)
     certain = True
     rows_g = None if on_g is None else on_g.nonzero()[0]
     g_rows = None if rows_g is None or general is None else general[0].take(rows_g, axis=0)
@@ -1313,9 +1315,14 @@ def polish(
     A primal active-set step then moves toward that point as far as the hard rows allow;
     the row that blocks joins the active set and the levels are solved again, at most
     :data:`POLISH_ROUNDS` times. At a point within the limits, a held row whose
-    multiplier at the first level not met has the wrong sign is let go (:func:`_release`,
-    each row once) and the steps go on from there; a working set DAQP got wrong for a
-    lower level is kept (then the answer is still no worse than DAQP's).
+    multiplier at a level not met has the wrong sign is let go (:func:`_release`, each
+    row once per level) and the steps go on from there. Where every multiplier then has
+    the right sign the point is proved the lexicographic optimum and kept; else it is
+    kept only if it is no worse than DAQP's answer. The proof decides where a comparison
+    cannot: the residual of a level at its optimum is flat to first order, so a step off
+    it by ``d`` changes it by ``|A d|^2``; on a fuzzed unitree_h1 step a kept
+    ``IKSolver``'s DAQP answer, 2e-9 rad from the optimum, tied the wrists to 1e-17 and
+    bought 3e-9 of posture, and was kept over the optimum (which the cascades give).
 
     **Cost.** Each round is one pass of the closed form's recursion on ``(A, b)`` blocks
     (:func:`~diffik.solve.backends.closed_form.blocks_optimum`: no ``Level`` or
@@ -1348,9 +1355,9 @@ def polish(
 
     Returns:
         (nv,) the polished step if it satisfies every hard row to
-        :data:`POLISH_FEASIBLE_TOL` and is lexicographically no worse than ``dq`` (the
-        first level whose residual norm differs by more than its tie (:func:`tie`) must be
-        the better), else None (keep ``dq``).
+        :data:`POLISH_FEASIBLE_TOL` and is proved optimal or lexicographically no worse
+        than ``dq`` (the first level whose residual norm differs by more than its tie
+        (:func:`tie`) must be the better), else None (keep ``dq``).
     """
     box = hierarchy.box
     g: np.ndarray | None = hierarchy.G  # the general rows (None: none)
@@ -1466,7 +1473,7 @@ def polish(
             return None
     if proved_only and not proved:
         return None
-    if not incumbent:
+    if not incumbent or proved:
         return p
     return None if _compare(hierarchy, p, dq, () if values is None else values) > 0 else p
 
