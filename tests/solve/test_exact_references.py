@@ -77,6 +77,13 @@ and 1e-11) is the reference.
   quadprog's and pyqpmad's cascades' to 2e-14 and the reference's to 8e-11 (the
   reference trades level 1 here: 8e-14 at 1e-10, 7e-13 at 1e-12, its level 2 moving by
   1e-9).
+- unitree_h1 (seed 2, step 141): cold hdaqp's level 2 was 1.2e-6 above it (0.0211410
+  against 0.0211397): the feet and CoM are of condition 1e7 on the free dofs, so the
+  multipliers' error estimate is large (7.6e-4 of the gradient), and a wrist held with a
+  multiplier of -6.4e-3 was within ten times it. Now a row is let go below minus the
+  estimate (kept for the levels below only above ten times it): level 2 meets quadprog's
+  and pyqpmad's cascades to 2e-14 and the reference to 3e-10 (the reference, through
+  that ill-conditioned level 1, is the looser one here).
 
 **Level 2 below a blocked level 1 on unitree_h1** (``tests/data/h1_fuzz_blocked.npz``):
 two fuzzed steps (seed 8 step 94, seed 10 step 49) whose feet and CoM are held back by
@@ -249,6 +256,12 @@ def test_hdaqp_lets_go_a_row_of_a_small_wrong_multiplier_on_unitree_g1() -> None
     _, optimum = _level2_case(3)
     assert 2e-4 < optimum < 4e-4
     assert abs(_level2_gap(3)) <= 1e-9 * optimum  # measured 1.5e-16 (module notes)
+
+
+def test_hdaqp_lets_go_a_row_whose_multiplier_is_within_ten_times_its_error() -> None:
+    _, optimum = _level2_case(6)
+    assert 0.02 < optimum < 0.03
+    assert abs(_level2_gap(6)) <= 1e-9  # measured 3.1e-10 (module notes)
 
 
 @pytest.mark.parametrize("case", [4, 5])

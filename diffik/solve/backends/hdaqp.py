@@ -981,10 +981,10 @@ def _solve_held(
     return x
 
 
-#: A held row is let go by :func:`polish` when its multiplier at the first level not met has
-#: the wrong sign by more than this, relative to the largest entry of that level's gradient,
-#: or by more than :data:`RELEASE_NOISE` times the multipliers' own error if that is larger
-#: (:func:`_signed`). History: on Menagerie's unitree_h1 toward hand goals 0.8 m away
+#: A held row is let go by :func:`polish` when its multiplier at a level not met has the
+#: wrong sign by more than this, relative to the largest entry of that level's gradient,
+#: or by more than the multipliers' estimated error if that is larger (:func:`_signed`).
+#: History: on Menagerie's unitree_h1 toward hand goals 0.8 m away
 #: (``tests/data/h1_feet_release.npz``) DAQP's working set held two dofs whose multipliers
 #: for the feet and CoM were -0.21 and -0.24 of it: the polish left the feet and CoM at
 #: 4.9e-6 where 2.9e-6 is their optimum (BVLS agrees to 1e-19), a leak of level 1 for the
@@ -995,12 +995,19 @@ def _solve_held(
 #: unitree_g1 step held two wrist dofs at the upper end of a 0.06 rad box whose multipliers
 #: for the palms were -3.7e-7 of it: the palms 3.8e-8 above their optimum
 #: (``tests/data/humanoid_fuzz_level2.npz``). A row let go wrongly costs one round of the
-#: polish, not the answer (the row blocks again and is not let go twice for that level).
+#: polish, not the answer (the step toward the optimum without it is no worse; the row
+#: blocks again and is not let go twice for that level).
 RELEASE_TOL = 1e-11
-#: The multipliers' error is estimated as ``(rho + eps) / rcond`` of the gradient, ``rho``
-#: the least-squares residual of the free dofs' components (relative: 1e-15 to 6e-11 in
-#: fuzz runs of unitree_h1 and unitree_g1) and ``rcond`` the reciprocal condition of
-#: their system; a row is let go only if its multiplier is below this many times that.
+#: The multipliers' error is estimated as ``(rho + eps + err / |g|) / rcond`` of the
+#: gradient ``g`` (:func:`_signed`): ``rho`` the least-squares residual of the free dofs'
+#: components (relative: 1e-15 to 7e-11 in fuzz runs of unitree_h1 and unitree_g1),
+#: ``err`` the gradient's own round-off, ``rcond`` the reciprocal condition of their
+#: system. A row is let go when its multiplier is below minus that (a wrong one costs a
+#: round), but kept held for the levels below (:func:`_release`) only when it is above
+#: this many times that: a row kept wrongly would be a miss. On a fuzzed unitree_h1 step
+#: (the feet and CoM of condition 1e7 on the free dofs, rho 7e-11) a wrist's multiplier
+#: for the wrists of -6.4e-3 was within ten times the estimate (7.6e-3): held, the wrists
+#: were 6e-5 above their optimum (``tests/data/humanoid_fuzz_level2.npz``).
 RELEASE_NOISE = 10.0
 #: Double precision's unit round-off (``np.finfo(float).eps``).
 EPS = float(np.finfo(float).eps)
@@ -1101,19 +1108,22 @@ def _release(
             if signed is None:
                 return None, False  # the multipliers not determined: none let go on them
             lam_g, lam_b, limit = signed
-            done_k = {(kind, j) for level, kind, j in done if level == k}
-            pick = _wrongest(lam_g, rows_g, lam_b, limit, done_k)
-            if pick is not None:
-                return (k, *pick), False
-            if bool((lam_b < -limit).any()) or bool((lam_g < -limit).any()):
-                certain = False  # a row of the wrong sign let go before for this level
+            low = float(lam_b.min(initial=0.0))
+            if lam_g.size:
+                low = min(low, float(lam_g.min()))
+            if low < -limit:  # a row of the wrong sign (usually none)
+                done_k = {(kind, j) for level, kind, j in done if level == k}
+                pick = _wrongest(lam_g, rows_g, lam_b, limit, done_k)
+                if pick is not None:
+                    return (k, *pick), False
+                certain = False  # that row was let go before for this level
             # The rows it needs (a positive multiplier) stay held below.
             if box is not None:
-                keep = lam_b > limit
+                keep = lam_b > RELEASE_NOISE * limit
                 if keep.any():
                     box = (box[0], box[1] | keep, box[2] | keep)  # as if pinned
             if g_rows is not None and rows_g is not None:
-                keep_g = lam_g > limit
+                keep_g = lam_g > RELEASE_NOISE * limit
                 if keep_g.any():
                     above.append(g_rows[keep_g])  # a free multiplier below
                     g_rows, rows_g = g_rows[~keep_g], rows_g[~keep_g]
@@ -1137,7 +1147,7 @@ def _signed(
     (``g_rows``) and the box's (nv; 0 where free or pinned, ``lb = ub`` or kept by a level
     above: a multiplier of either sign), and ``limit``: how far from 0 they are not told
     apart from it, the larger of ``RELEASE_TOL`` of the gradient's largest entry and
-    :data:`RELEASE_NOISE` times their estimated error. None when they are not determined
+    their estimated error (:data:`RELEASE_NOISE`). None when they are not determined
     (more than one free direction that moves them; none seen).
 
     The multipliers ``y`` of the rows ``above`` (the levels above, the kept general rows)
@@ -1201,7 +1211,7 @@ def _signed(
         most = _maximin(np.concatenate([lam_g, lam_b]), slope)
         lam_g, lam_b = most[:ng], most[ng:]
         lam_b[sign == 0.0] = 0.0
-    return lam_g, lam_b, max(RELEASE_TOL, RELEASE_NOISE * noise) * top
+    return lam_g, lam_b, max(RELEASE_TOL, noise) * top
 
 
 #: A free direction of the multipliers moves a signed one when by more than this times the
@@ -1218,7 +1228,7 @@ def _wrongest(
 ) -> tuple[str, int] | None:
     """The held row of the most negative multiplier below ``-limit`` not let go before
     (``done``): ``("g", j)`` a general row (``rows_g[i]`` for ``lam_g[i]``), ``("b", j)``
-    box dof ``j``; None if there is none (usually)."""
+    box dof ``j``; None if there is none."""
     best, pick = -limit, None
     if rows_g is not None:
         for j, lam in zip(rows_g.tolist(), lam_g.tolist(), strict=True):
