@@ -12,9 +12,12 @@ switched, the posture's target or cost, a ``VelocityLimit``'s velocities, a
 A step is printed where the warm and cold steps differ by more than ``--tol`` [rad], with
 each one's level residuals, so the lexicographically better one shows. This is how the
 fourteenth session of issue 11 found the stale limit box (``0e2fdbf``) and hdaqp's polish
-misses (``2a0188d``, ``5629cab``, and the fifteenth's multipliers that are not unique:
-``tests/solve/test_exact_references.py``); ``tests/test_real_robots.py`` keeps a short
-version of it as a test. Usage::
+misses (``2a0188d``, ``5629cab``), and the fifteenth the rest: multipliers not unique,
+small or noisy; levels met only to ``MET_TOL``; levels below a level held back; a DAQP
+answer kept on a tie; a flag 3 at every ``rho_soft`` (each a test against an independent
+reference: ``tests/solve/test_exact_references.py``, ``test_hdaqp_polish.py``,
+``test_hdaqp_flags.py``). ``tests/test_real_robots.py`` keeps a short version of it as a
+test (:func:`change` at three times its rate, 80 steps on each robot). Usage::
 
     MENAGERIE_ROOT=../shared/menagerie python benchmarks/fuzz_stacks.py unitree_h1 --seed 4
 """

@@ -108,11 +108,13 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
   (H1 9.9e-11, aloha 4.6e-11, G1 5.0e-11, iiwa 1.2e-17), 0 failed steps; the ALOHA LookAtTask
   levels of ``tests/tasks/test_mink_tasks.py`` now within the tolerance 1e-7. ``exact=False``
   returns DAQP's answer as is.
-- the polish lets go of a held row only where the first level not met gains by it
-  (:func:`_release`), so a working set that the bias made wrong for a lower level stays:
+- the polish lets go of a held row where a level not met gains by it (:func:`_release`:
+  every level in turn, the rows a level above needs kept held; until the fifteenth
+  session of issue 11 only the first level not met, and the dofs no level above
+  touches, were tested), and proves its answer optimal where every multiplier has the
+  right sign. Before rows were let go, a working set that the bias made wrong stayed:
   on a unitree_h1 step of the functional ``solve_ik`` (``tests/data/h1_bias_set.npz``)
-  the feet and CoM were left at 4.7e-8 before rows were let go. A level above the last
-  left nearly met but not met
+  the feet and CoM were left at 4.7e-8. A level above the last left nearly met but not met
   (between :data:`BIAS_FLOOR` and :data:`BIAS_SUSPECT`) is therefore solved again, cold,
   at the smaller ``rho_soft`` values of :data:`BIAS_RETRY_RHOS` (the first where DAQP
   succeeds), and the better refined answer kept (there: 1.8e-17, as quadprog's
