@@ -41,6 +41,17 @@ def _g1_step() -> Hierarchy:
     return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv)
 
 
+def _box_step(name: str) -> Hierarchy:
+    """A captured G1 step of tests/data with its limits as a box (DAQP's simple bounds)."""
+    z = np.load(DATA.parent / name)
+    nv = int(z["nv"])
+    empty = np.zeros((0, nv))
+    levels = [Level(z[f"A{k}"], z[f"b{k}"], empty, np.zeros(0), ()) for k in range(3)]
+    rows = slice(0, z["G"].shape[0])
+    box = (z["lb"], z["ub"])
+    return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, np.zeros(0, dtype=int))
+
+
 def test_default_sing_tol_stops_daqp_at_a_constrained_point() -> None:
     """The reproduction: DAQP 0.11 at its default sing_tol returns flag 3 here, cold."""
     h = _g1_step()
@@ -159,13 +170,7 @@ def test_flag_3_with_box_bounds_is_retried_with_a_smaller_rho_soft() -> None:
     """``tests/data/g1_box_rho.npz``: a later G1 step (same stack) with the limits as a box
     (DAQP's simple bounds): flag 3 at DAQP's default ``rho_soft`` 1e-6 whatever the
     ``sing_tol``; solved at the table's 1e-8 (and at 1e-7, the retry)."""
-    z = np.load(Path(__file__).resolve().parent.parent / "data" / "g1_box_rho.npz")
-    nv = int(z["nv"])
-    empty = np.zeros((0, nv))
-    levels = [Level(z[f"A{k}"], z[f"b{k}"], empty, np.zeros(0), ()) for k in range(3)]
-    rows = slice(0, z["G"].shape[0])
-    box = (z["lb"], z["ub"])
-    h = Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, np.zeros(0, dtype=int))
+    h = _box_step("g1_box_rho.npz")
     table = SOLVERS["hdaqp"].settings
     assert table["rho_soft"] == 1e-8
     assert cold_flag(h, **{**table, "rho_soft": 1e-6}) == hdaqp.CONSTRAINED_POINT
@@ -182,16 +187,6 @@ def test_flag_3_with_box_bounds_is_retried_with_a_smaller_rho_soft() -> None:
     np.testing.assert_allclose(again.dq, sol.dq, atol=1e-9)
 
 
-def _g1_flag3() -> Hierarchy:
-    z = np.load(Path(__file__).resolve().parent.parent / "data" / "g1_flag3.npz")
-    nv = int(z["nv"])
-    empty = np.zeros((0, nv))
-    levels = [Level(z[f"A{k}"], z[f"b{k}"], empty, np.zeros(0), ()) for k in range(3)]
-    rows = slice(0, z["G"].shape[0])
-    box = (z["lb"], z["ub"])
-    return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, np.zeros(0, dtype=int))
-
-
 def test_a_flag_3_at_every_rho_soft_is_rescued_by_the_proved_polish() -> None:
     """``tests/data/g1_flag3.npz``: a unitree_g1 step of a fuzz of the humanoid stack
     (tests/test_real_robots.py, the limits a box) where DAQP stops at flag 3 at every
@@ -201,7 +196,7 @@ def test_a_flag_3_at_every_rho_soft_is_rescued_by_the_proved_polish() -> None:
     the feet and CoM met, the palms as quadprog's and pyqpmad's cascades (their level 2
     within 2e-15 of each other), the limits held. Not where the caller set ``iter_limit``
     (then the flag stands)."""
-    h = _g1_flag3()
+    h = _box_step("g1_flag3.npz")
     table = SOLVERS["hdaqp"].settings
     for rho in (table["rho_soft"], *hdaqp.RETRY_RHO_SOFTS, 1e-9, 1e-10):
         assert cold_flag(h, **{**table, "rho_soft": rho}) == hdaqp.CONSTRAINED_POINT, rho
