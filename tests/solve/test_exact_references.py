@@ -84,6 +84,14 @@ and 1e-11) is the reference.
   estimate (kept for the levels below only above ten times it): level 2 meets quadprog's
   and pyqpmad's cascades to 2e-14 and the reference to 3e-10 (the reference, through
   that ill-conditioned level 1, is the looser one here).
+- unitree_h1 (seed 24, step 28, a fuzz with ``solver="hdaqp"``): cold hdaqp's level 2
+  was 1.8 % above the cascades' (0.034780 against 0.034173): the feet and CoM on the
+  free dofs are of reciprocal condition 1e-10, the multipliers' error estimate 2.7e3 of
+  the gradient, and a knee's multiplier of -4.5 (a hip's +4.5) was not trusted. Now a
+  row below -1e-3 of the gradient is let go whatever the estimate (a wrong one costs a
+  round; such multipliers prove nothing): level 2 meets quadprog's and pyqpmad's
+  cascades to 2e-12 (below theirs) and is 1.3e-7 below the equality-constrained
+  reference, which that conditioning defeats here (the test is one-sided against it).
 
 **Level 2 below a blocked level 1 on unitree_h1** (``tests/data/h1_fuzz_blocked.npz``):
 two fuzzed steps (seed 8 step 94, seed 10 step 49) whose feet and CoM are held back by
@@ -256,6 +264,17 @@ def test_hdaqp_lets_go_a_row_of_a_small_wrong_multiplier_on_unitree_g1() -> None
     _, optimum = _level2_case(3)
     assert 2e-4 < optimum < 4e-4
     assert abs(_level2_gap(3)) <= 1e-9 * optimum  # measured 1.5e-16 (module notes)
+
+
+def test_hdaqp_lets_go_a_row_far_below_zero_whatever_the_multipliers_error() -> None:
+    hierarchy, _ = _level2_case(7)
+    assert _level2_gap(7) <= 1e-9  # measured -1.3e-7: the reference is the worse (notes)
+    dq = diffik.solve_hierarchy(hierarchy, "hdaqp", fallback=False).dq
+    lv = hierarchy.levels[1]
+    ours = float(np.linalg.norm(lv.A @ dq - lv.b))
+    for solver in ("quadprog", "pyqpmad"):
+        ref = diffik.solve_hierarchy(hierarchy, solver, fallback=False).dq
+        assert abs(ours - float(np.linalg.norm(lv.A @ ref - lv.b))) <= 1e-9, solver
 
 
 def test_hdaqp_lets_go_a_row_whose_multiplier_is_within_ten_times_its_error() -> None:

@@ -1011,6 +1011,13 @@ RELEASE_TOL = 1e-11
 #: for the wrists of -6.4e-3 was within ten times the estimate (7.6e-3): held, the wrists
 #: were 6e-5 above their optimum (``tests/data/humanoid_fuzz_level2.npz``).
 RELEASE_NOISE = 10.0
+#: Where the multipliers' estimated error is above this fraction of the gradient, they
+#: prove nothing, but a row whose multiplier is below minus this fraction is still let go
+#: (:func:`_release`). On a fuzzed unitree_h1 step the feet and CoM on the free dofs were
+#: of reciprocal condition 1e-10: a knee's multiplier for the wrists was -4.5 of the
+#: gradient (a hip's +4.5), the estimate 2.7e3; not let go, the wrists were 1.8 % above
+#: their optimum.
+RELEASE_CAP = 1e-3
 #: Double precision's unit round-off (``np.finfo(float).eps``).
 EPS = float(np.finfo(float).eps)
 #: Smallest reciprocal condition (LAPACK's estimate, 1-norm) of the free dofs' system that
@@ -1110,12 +1117,19 @@ def _release(
             if signed is None:
                 return None, False  # the multipliers not determined: none let go on them
             lam_g, lam_b, limit = signed
+            limit_go = limit
+            top = float(np.abs(grad).max())
+            if limit > RELEASE_CAP * top:
+                # Multipliers this uncertain prove nothing, but a row far enough below 0
+                # is still let go (a wrong one costs a round).
+                certain = False
+                limit_go = max(RELEASE_CAP, RELEASE_TOL) * top
             low = float(lam_b.min(initial=0.0))
             if lam_g.size:
                 low = min(low, float(lam_g.min()))
-            if low < -limit:  # a row of the wrong sign (usually none)
+            if low < -limit_go:  # a row of the wrong sign (usually none)
                 done_k = {(kind, j) for level, kind, j in done if level == k}
-                pick = _wrongest(lam_g, rows_g, lam_b, limit, done_k)
+                pick = _wrongest(lam_g, rows_g, lam_b, limit_go, done_k)
                 if pick is not None:
                     return (k, *pick), False
                 certain = False  # that row was let go before for this level
@@ -1204,10 +1218,13 @@ def _signed(
             big = _FLAT * float(np.abs(m).max())
             b_all = np.vstack([z[z.shape[0] - ng :], sign[:, None] * (m @ z)])
             if float(np.abs(b_all).max()) > big:
-                _, sv, wt = np.linalg.svd(b_all, full_matrices=False)
-                if sv.size > 1 and sv[1] > big:
-                    return None
-                slope = b_all @ wt[0]
+                if b_all.shape[1] == 1:  # one free direction (usually)
+                    slope = b_all[:, 0]
+                else:
+                    _, sv, wt = np.linalg.svd(b_all, full_matrices=False)
+                    if sv[1] > big:
+                        return None
+                    slope = b_all @ wt[0]
     lam_b = sign * full
     if slope is not None:
         most = _maximin(np.concatenate([lam_g, lam_b]), slope)
@@ -1280,19 +1297,18 @@ def _maximin(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     over the pairs of a rising and a falling entry of where they cross (and no more than
     the flat entries, slope within 1e-8 of the largest slope: a held row the free direction
     does not reach). Tested against scipy's ``linprog`` (``tests/solve/test_hdaqp_polish.py``)."""
-    scale = float(np.abs(b).max()) if b.size else 0.0
-    flat = np.abs(b) <= 1e-8 * scale
-    lam = np.where(flat, a, np.inf)
-    rise, fall = b > 0.0, b < 0.0
-    rise &= ~flat
-    fall &= ~flat
-    if rise.any() and fall.any():
-        ar, br = a[rise][:, None], b[rise][:, None]
-        af, bf = a[fall][None, :], b[fall][None, :]
+    tol = 1e-8 * float(np.abs(b).max()) if b.size else 0.0
+    rise, fall = b > tol, b < -tol
+    sloped = rise | fall
+    lam = np.where(sloped, np.inf, a)
+    ir, jf = rise.nonzero()[0], fall.nonzero()[0]
+    if ir.size and jf.size:
+        ar, br = a[ir][:, None], b[ir][:, None]
+        af, bf = a[jf], b[jf]
         cross = (br * af - bf * ar) / (br - bf)  # the value where each pair crosses
-        i, k = np.unravel_index(int(cross.argmin()), cross.shape)
-        w = float((af[0, k] - ar[i, 0]) / (br[i, 0] - bf[0, k]))
-        lam[~flat] = (a + b * w)[~flat]
+        i, k = divmod(int(cross.argmin()), jf.size)
+        w = float((af[k] - ar[i, 0]) / (br[i, 0] - bf[k]))
+        lam[sloped] = a[sloped] + b[sloped] * w
     return lam
 
 
