@@ -414,3 +414,29 @@ def test_a_proved_polish_is_kept_over_a_tie_that_buys_a_lower_level() -> None:
     out = hdaqp.polish(h, daqp_answer)
     assert out is not None
     assert float(np.abs(out - exact).max()) <= 1e-12  # measured 5.6e-14
+
+
+def test_held_rows_of_one_direction_are_one_constraint() -> None:
+    """Two held general rows of the same outward direction (``x_0 <= 0.5`` and
+    ``2 x_0 <= 1``, as two dofs of equal null-space rows give in a reduced problem) are one
+    constraint: the later is left out of the multiplier test (:func:`_without_twins`; an
+    opposite row is not a twin), whose sum of multipliers the first one's then is. Toward
+    (0, 0.5) from (0.5, 0.5) that sum is -0.5 (the level gains by leaving): the first row
+    is let go, then the second, and the polish reaches the optimum."""
+    g = np.array([[1.0, 0.0], [2.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    rows, kept = hdaqp._without_twins(np.array([3, 5, 7, 9]), g)
+    assert rows.tolist() == [3, 7, 9] and np.array_equal(kept, g[[0, 2, 3]])
+    target = np.array([0.0, 0.5])
+    empty_c, empty_d = np.zeros((0, 2)), np.zeros(0)
+    levels = [Level(np.eye(2), target, empty_c, empty_d)]
+    h = Hierarchy(levels, g[:2], np.array([0.5, 1.0]), ("general",), (slice(0, 2),), 2)
+    p = np.array([0.5, 0.5])
+    on = np.array([True, True])
+    assert hdaqp._release(h, p, None, (g[:2], on), set())[0] == (0, "g", 0)
+    assert hdaqp._release(h, p, None, (g[:2], np.array([False, True])), {(0, "g", 0)})[0] == (
+        0,
+        "g",
+        1,
+    )
+    out = hdaqp.polish(h, p)
+    assert out is not None and np.allclose(out, target, atol=1e-15)

@@ -1085,6 +1085,8 @@ def _release(
     certain = True
     rows_g = None if on_g is None else on_g.nonzero()[0]
     g_rows = None if rows_g is None or general is None else general[0].take(rows_g, axis=0)
+    if g_rows is not None and rows_g is not None and rows_g.size > 1:
+        rows_g, g_rows = _without_twins(rows_g, g_rows)
     above: list[np.ndarray] = []
     size = math.sqrt(float(p @ p))
     for k, lv in enumerate(hierarchy.levels):
@@ -1149,6 +1151,24 @@ def _release(
                 return None, certain  # every held row is kept: none to let go below
         above.extend(rows)
     return None, certain  # no level gains by letting a row go
+
+
+def _without_twins(rows: np.ndarray, g_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The held general rows ``rows`` (``g_rows`` their normals) without the later ones of
+    each group of the same outward direction (cosine within 1e-14 of 1): held together
+    they are one constraint whose multiplier is their sum, which the first one's then
+    is; their split is not determined and would make every multiplier test take the SVD
+    (:func:`_multipliers`). On unitree_h1's reduced problems (the feet and CoM eliminated,
+    the bounds rows of the null-space basis) two dofs' rows are often equal: 8 of the 65
+    release tests of the robot benchmark, about 200 us each that way against 60."""
+    gram = g_rows @ g_rows.T
+    norms = np.sqrt(gram.diagonal())
+    near = gram > (1.0 - 1e-14) * np.outer(norms, norms)
+    np.fill_diagonal(near, False)
+    if not near.any():  # usually
+        return rows, g_rows
+    keep = [j for j in range(rows.size) if not near[:j, j].any()]
+    return rows[keep], g_rows[keep]
 
 
 def _signed(
