@@ -114,8 +114,8 @@ def _check_solve(
     hierarchy: Hierarchy, solver: str | None, fallback: Fallback, options: dict[str, Any]
 ) -> None:
     """The checks of a functional solve's arguments (:class:`diffik.IKSolver` makes them
-    once, at construction; :func:`~diffik.solve.registry.check_options` once per process
-    for the same options)."""
+    once, at construction; here at every call, the options too: the cascade's check of a
+    QP solver's settings solves a one-variable QP)."""
     name = resolve(solver, fallback)[0]
     get_backend(name)  # UnknownSolver before anything else
     check_options(name, options)

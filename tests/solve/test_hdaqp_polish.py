@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
@@ -353,7 +354,6 @@ def test_maximin_is_the_linear_program_s_optimum(seed: int) -> None:
     (``w`` and ``t`` free), on random entries, some flat (``b = 0``), some seeds with
     slopes of one sign only (then the sloped entries are unbounded: +inf, and the optimum
     is the smallest flat entry)."""
-    scipy_optimize = pytest.importorskip("scipy.optimize")
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 10))
     a, b = rng.normal(size=n), rng.normal(size=n)
@@ -368,7 +368,7 @@ def test_maximin_is_the_linear_program_s_optimum(seed: int) -> None:
         if flat.size:
             assert float(lam.min()) == float(flat.min())
         return
-    lp = scipy_optimize.linprog(
+    lp = scipy.optimize.linprog(
         [0.0, -1.0],
         A_ub=np.column_stack([-b, np.ones(n)]),
         b_ub=a,

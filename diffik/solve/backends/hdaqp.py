@@ -1118,9 +1118,8 @@ def _release(
             signed = _signed(grad, err, above, g_rows, box)
             if signed is None:
                 return None, False  # the multipliers not determined: none let go on them
-            lam_g, lam_b, limit = signed
+            lam_g, lam_b, limit, top = signed
             limit_go = limit
-            top = float(np.abs(grad).max())
             if limit > RELEASE_CAP * top:
                 # Multipliers this uncertain prove nothing, but a row far enough below 0
                 # is still let go (a wrong one costs a round).
@@ -1177,14 +1176,14 @@ def _signed(
     above: list[np.ndarray],
     g_rows: np.ndarray | None,
     box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
-) -> tuple[np.ndarray, np.ndarray, float] | None:
+) -> tuple[np.ndarray, np.ndarray, float, float] | None:
     """The sign-constrained multipliers of one level of gradient ``grad`` (its
     ``A_k^T r_k``, computed to about ``err``) at the polished point: the held general rows'
     (``g_rows``) and the box's (nv; 0 where free or pinned, ``lb = ub`` or kept by a level
     above: a multiplier of either sign), and ``limit``: how far from 0 they are not told
-    apart from it, the larger of ``RELEASE_TOL`` of the gradient's largest entry and
-    their estimated error (:data:`RELEASE_NOISE`). None when they are not determined
-    (more than one free direction that moves them; none seen).
+    apart from it, the larger of ``RELEASE_TOL`` of the gradient's largest entry ``top``
+    (returned fourth) and their estimated error (:data:`RELEASE_NOISE`). None when they
+    are not determined (more than one free direction that moves them; none seen).
 
     The multipliers ``y`` of the rows ``above`` (the levels above, the kept general rows)
     and the held general rows solve ``m_F y = -grad_F`` on the free dofs
@@ -1208,7 +1207,7 @@ def _signed(
     nv, ng = grad.size, 0 if g_rows is None else g_rows.shape[0]
     top = float(np.abs(grad).max()) if nv else 0.0
     if not top > 0.0:
-        return np.zeros(ng), np.zeros(nv), 0.0  # at its own optimum: every multiplier 0
+        return np.zeros(ng), np.zeros(nv), 0.0, 0.0  # at its own optimum: every multiplier 0
     full, lam_g = grad, np.zeros(0)
     normals = above if g_rows is None else [*above, g_rows]
     noise = EPS + err / top  # the multipliers' error, relative to top
@@ -1250,7 +1249,7 @@ def _signed(
         most = _maximin(np.concatenate([lam_g, lam_b]), slope)
         lam_g, lam_b = most[:ng], most[ng:]
         lam_b[sign == 0.0] = 0.0
-    return lam_g, lam_b, max(RELEASE_TOL, noise) * top
+    return lam_g, lam_b, max(RELEASE_TOL, noise) * top, top
 
 
 #: A free direction of the multipliers moves a signed one when by more than this times the
@@ -1472,7 +1471,7 @@ def polish(
             )
             if row is None:
                 break
-            # The first level not met gains by letting this row go: a primal active-set
+            # A level not met gains by letting this row go: a primal active-set
             # step from the feasible p without it (the rows that block join again).
             released.add(row)
             _, kind, j = row
