@@ -1077,7 +1077,9 @@ def _release(
     cannot be met, and took them as met at 8.7e-11: a leak for the wrists
     (``tests/solve/test_exact_references.py``); on another, at 2.7e-13 (against
     :data:`BIAS_FLOOR`, 1e-12, the first fix), where 6.5e-18 is theirs."""
-    on_g = None if general is None or not general[1].any() else general[1]
+    # np.count_nonzero and the ufuncs' reduce, not .any() and .max(): C calls, where the
+    # methods' Python wrappers cost a few us each on a test that runs at every polish.
+    on_g = None if general is None or not np.count_nonzero(general[1]) else general[1]
     if box is None and on_g is None:
         # Nothing held: proved, unless a level's inequality rows were held (the polish
         # holds those within ACTIVE_TOL of active; not tested here).
@@ -1125,9 +1127,9 @@ def _release(
                 # is still let go (a wrong one costs a round).
                 certain = False
                 limit_go = max(RELEASE_CAP, RELEASE_TOL) * top
-            low = float(lam_b.min(initial=0.0))
+            low = float(np.minimum.reduce(lam_b, initial=0.0))
             if lam_g.size:
-                low = min(low, float(lam_g.min()))
+                low = min(low, float(np.minimum.reduce(lam_g)))
             if low < -limit_go:  # a row of the wrong sign (usually none)
                 done_k = {(kind, j) for level, kind, j in done if level == k}
                 pick = _wrongest(lam_g, rows_g, lam_b, limit_go, done_k)
@@ -1137,16 +1139,18 @@ def _release(
             # The rows it needs (a positive multiplier) stay held below.
             if box is not None:
                 keep = lam_b > RELEASE_NOISE * limit
-                if keep.any():
+                if np.count_nonzero(keep):
                     box = (box[0], box[1] | keep, box[2] | keep)  # as if pinned
             if g_rows is not None and rows_g is not None:
                 keep_g = lam_g > RELEASE_NOISE * limit
-                if keep_g.any():
+                if np.count_nonzero(keep_g):
                     above.append(g_rows[keep_g])  # a free multiplier below
                     g_rows, rows_g = g_rows[~keep_g], rows_g[~keep_g]
                     if not rows_g.size:
                         g_rows = rows_g = None
-            if g_rows is None and (box is None or not (box[0] & ~(box[1] & box[2])).any()):
+            if g_rows is None and (
+                box is None or not np.count_nonzero(box[0] & ~(box[1] & box[2]))
+            ):
                 return None, certain  # every held row is kept: none to let go below
         above.extend(rows)
     return None, certain  # no level gains by letting a row go
@@ -1162,10 +1166,10 @@ def _without_twins(rows: np.ndarray, g_rows: np.ndarray) -> tuple[np.ndarray, np
     release tests of the robot benchmark, about 200 us each that way against 60."""
     gram = g_rows @ g_rows.T
     norms = np.sqrt(gram.diagonal())
-    near = gram > (1.0 - 1e-14) * np.outer(norms, norms)
-    np.fill_diagonal(near, False)
-    if not near.any():  # usually
+    near = gram > (1.0 - 1e-14) * np.multiply.outer(norms, norms)
+    if np.count_nonzero(near) == np.count_nonzero(near.diagonal()):  # usually
         return rows, g_rows
+    np.fill_diagonal(near, False)
     keep = [j for j in range(rows.size) if not near[:j, j].any()]
     return rows[keep], g_rows[keep]
 
@@ -1205,7 +1209,7 @@ def _signed(
     the polish's tests in a fuzz run of the stack); on a dual arm, the first gripper's
     rows with most of its arm held."""
     nv, ng = grad.size, 0 if g_rows is None else g_rows.shape[0]
-    top = float(np.abs(grad).max()) if nv else 0.0
+    top = float(np.maximum.reduce(np.abs(grad))) if nv else 0.0
     if not top > 0.0:
         return np.zeros(ng), np.zeros(nv), 0.0, 0.0  # at its own optimum: every multiplier 0
     full, lam_g = grad, np.zeros(0)
@@ -1226,7 +1230,8 @@ def _signed(
             return None
         y, z, rcond = solved
         full = grad + m @ y
-        rho = float(np.abs(full if box is None else full[~box[0]]).max(initial=0.0)) / top
+        rho = np.maximum.reduce(np.abs(full if box is None else full[~box[0]]), initial=0.0)
+        rho = float(rho) / top
         noise = (rho + noise) / rcond
         lam_g = y[y.size - ng :]
         if z.shape[1]:
@@ -1289,16 +1294,13 @@ def _multipliers(fm: np.ndarray, fg: np.ndarray) -> tuple[np.ndarray, np.ndarray
     zero: ``y`` the minimum-norm solution."""
     cols = fm.shape[1]
     if fm.shape[0] >= cols:
-        qr, tau, _, info = lapack.dgeqrf(fm)
+        # dgels: LAPACK's QR least squares (dgeqrf, dormqr, dtrtrs) in one call; info > 0
+        # where the triangle has an exact zero. R is the upper triangle of its first output.
+        qr, x, info = lapack.dgels(fm, -fg[:, None])
         if info == 0:
-            tri = qr[:cols, :cols]
-            rc, info = lapack.dtrcon(tri, norm="1")
+            rc, info = lapack.dtrcon(qr[:cols, :cols], norm="1")
             if info == 0 and float(rc) >= RELEASE_RCOND:
-                qtb, _, info = lapack.dormqr("L", "T", qr, tau, -fg[:, None], 1, overwrite_c=1)
-                if info == 0:
-                    y, info = lapack.dtrtrs(tri, qtb[:cols, 0])
-                    if info == 0:
-                        return y, np.zeros((cols, 0)), float(rc)
+                return x[:cols, 0], np.zeros((cols, 0)), float(rc)
     try:
         u, s, vt = np.linalg.svd(fm, full_matrices=True)
     except np.linalg.LinAlgError:
