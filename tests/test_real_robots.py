@@ -226,7 +226,7 @@ def mink_run(name: str) -> Run:
 
 #: Fixed, and kept as a record: hdaqp leaked level 1 on unitree_h1 by up to 1.6e-6 (DAQP's
 #: rho_soft 1e-6 biased the soft levels and with them its active bounds); rho_soft 1e-8 and
-#: the polish to the exact optimum of its active set (diffik.solve.backends.hdaqp.polish)
+#: the polish to the exact optimum of its active set (diffik.solve.backends.hdaqp_polish.polish)
 #: brought it to 5e-11 (tests/test_hdaqp_exact.py keeps the captured step).
 #: Known defects, found by these tests (strict: a fix makes them fail, remove the entry).
 KNOWN: dict[tuple[str, str], str] = {}

@@ -108,7 +108,7 @@ SOLVERS: dict[str, SolverSpec] = {
     # solver_accuracy.py measures 1.2e-14 free and 9.5e-16 with limits (the note's 1.5e-8
     # and 2.5e-12 were from before the reduction and the polish). With the last level solved
     # again on the optima above and the comparison favouring the exact candidate
-    # (diffik.solve.backends.hdaqp._compare), the step of the four robots' closed loops is
+    # (diffik.solve.backends.hdaqp_polish.compare), the step of the four robots' closed loops is
     # within 3e-14 of quadprog's and pyqpmad's cascades wherever they agree
     # (tests/test_real_robots.py; before, 5.5e-8 off on unitree_g1). The tolerance stays
     # 1e-7: it also sets the step check's allowed excess (fallback.violation_tolerance).

@@ -44,7 +44,7 @@ and 1e-11) is the reference.
 
 - unitree_g1 (a fuzz run, seed 2, step 117): cold hdaqp's level 2 was 1.1e-7 above it,
   one wrist dof held at the wrong bound, 0.06 rad away: its multiplier was wrong by 2e-5
-  of the level's gradient, below :data:`~diffik.solve.backends.hdaqp.RELEASE_TOL` (then
+  of the level's gradient, below :data:`~diffik.solve.backends.hdaqp_polish.RELEASE_TOL` (then
   1e-4, now 1e-6; round-off leaves about 1e-8). Now met to 3e-17.
 - unitree_h1 (seed 3, step 23): cold hdaqp's level 2 was 1.5 % above it (0.03664 against
   0.03610), dofs 16 and 23 held where the optimum lets them go: the polish had let them go
@@ -54,7 +54,7 @@ and 1e-11) is the reference.
   4.73e-4): with both hip yaws held, a combination of the feet and CoM rows is zero on
   every free dof (reciprocal condition 1.6e-18), so the multipliers are not unique and no
   row was let go. Now the multipliers are taken along their free direction where the
-  smallest is largest (``hdaqp._maximin``) and a row is let go only if that one is still
+  smallest is largest (``hdaqp_polish._maximin``) and a row is let go only if that one is still
   of the wrong sign: level 2 meets the reference to 1.2e-10 (the reference's spread is
   about 1e-8).
 - unitree_g1 (seed 6, step 54): cold hdaqp's level 2 was 3.8e-8 above it (2.84367e-4

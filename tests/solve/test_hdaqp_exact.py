@@ -39,6 +39,7 @@ import scipy.optimize
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
+import diffik.solve.backends.hdaqp_polish as hdaqp_polish
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
 from diffik.solve.backends.elimination import far_outside
@@ -181,11 +182,11 @@ def test_polish_refuses_a_start_outside_the_limits() -> None:
     """From a point far outside the box the polish returns None (keep what DAQP gave),
     never a step over the limits; from DAQP's biased answer it returns the exact one."""
     h = _load("h1_bench_leak.npz")
-    assert hdaqp.polish(h, np.full(h.nv, 10.0)) is None
+    assert hdaqp_polish.polish(h, np.full(h.nv, 10.0)) is None
     raw = diffik.solve_hierarchy(h, "hdaqp", rho_soft=1e-6, exact=False).dq
-    out = hdaqp.polish(h, raw)
+    out = hdaqp_polish.polish(h, raw)
     assert out is not None
-    assert float((h.G @ out - h.h).max()) <= hdaqp.POLISH_FEASIBLE_TOL
+    assert float((h.G @ out - h.h).max()) <= hdaqp_polish.POLISH_FEASIBLE_TOL
     assert level_residuals(h, out)[0] <= 1e-12 < level_residuals(h, raw)[0]
 
 
@@ -211,7 +212,7 @@ def test_a_working_set_biased_by_rho_soft_is_solved_again(
     ref = level_residuals(h, diffik.solve_hierarchy(h, "quadprog").dq)
     for releases in (True, False):
         if not releases:
-            monkeypatch.setattr(hdaqp, "RELEASE_TOL", math.inf)
+            monkeypatch.setattr(hdaqp_polish, "RELEASE_TOL", math.inf)
             once = hdaqp._refine_once(h, lay, raw, dict(settings))
             assert 1e-8 < level_residuals(h, once)[0] <= hdaqp.BIAS_SUSPECT
             first_retry = cold_flag(h, **{**settings, "rho_soft": hdaqp.BIAS_RETRY_RHOS[0]})
@@ -222,7 +223,7 @@ def test_a_working_set_biased_by_rho_soft_is_solved_again(
         assert got[0] < 1e-15 and ref[0] < 1e-15
         assert got[1] == pytest.approx(ref[1], abs=1e-10)
         assert got[2] == pytest.approx(ref[2], abs=1e-8)
-        assert hdaqp._worst(h, dq) <= hdaqp.POLISH_FEASIBLE_TOL
+        assert hdaqp_polish.hard_excess(h, dq) <= hdaqp_polish.POLISH_FEASIBLE_TOL
         assert _leakage(h) < 1e-15
 
 
@@ -239,23 +240,23 @@ def test_an_answer_over_the_limits_is_no_incumbent(monkeypatch: pytest.MonkeyPat
     limit (its feasibility tolerance), has the posture 1e-6 lower."""
     h = _load("g1_over_limits.npz")
     dq = np.load(DATA / "g1_over_limits.npz")["dq"]
-    worst = hdaqp._worst(h, dq)
-    assert hdaqp.POLISH_FEASIBLE_TOL < worst <= hdaqp.ACTIVE_TOL
-    out = hdaqp.polish(h, dq, incumbent=False)
+    worst = hdaqp_polish.hard_excess(h, dq)
+    assert hdaqp_polish.POLISH_FEASIBLE_TOL < worst <= hdaqp.ACTIVE_TOL
+    out = hdaqp_polish.polish(h, dq, incumbent=False)
     assert out is not None
-    compared = hdaqp.polish(h, dq)  # the excess's gain is a tie: the exact point is kept
+    compared = hdaqp_polish.polish(h, dq)  # the excess's gain is a tie: the exact point is kept
     assert compared is not None and np.array_equal(compared, out)
-    assert hdaqp._worst(h, out) <= hdaqp.POLISH_FEASIBLE_TOL
+    assert hdaqp_polish.hard_excess(h, out) <= hdaqp_polish.POLISH_FEASIBLE_TOL
     settings = dict(SOLVERS["hdaqp"].settings)
     again = hdaqp.solve_hdaqp(h, reduce=False, **settings)  # cold: the second solve's path
     assert float(np.abs(out - again).max()) <= 1e-12
     got = level_residuals(h, out)
     ref = diffik.solve_hierarchy(h, "pyqpmad").dq
-    assert hdaqp._worst(h, ref) <= hdaqp.POLISH_FEASIBLE_TOL
+    assert hdaqp_polish.hard_excess(h, ref) <= hdaqp_polish.POLISH_FEASIBLE_TOL
     assert got[0] == pytest.approx(level_residuals(h, ref)[0], abs=1e-12)
     assert got[1] == pytest.approx(level_residuals(h, ref)[1], abs=1e-9)
     over = diffik.solve_hierarchy(h, "quadprog").dq
-    assert 1e-11 < hdaqp._worst(h, over) <= 2e-10
+    assert 1e-11 < hdaqp_polish.hard_excess(h, over) <= 2e-10
     assert level_residuals(h, over)[1] < got[1] - 5e-7
 
     def no_daqp(*args: Any, **kwargs: Any) -> None:
@@ -280,7 +281,7 @@ def test_a_tie_is_round_off_not_a_trade() -> None:
     assert abs(best[0][0] - best[1][0]) <= 1e-15
     start = level_residuals(h, dq)
     assert start[0] - best[0][0] > 8e-12 and start[1] < best[0][1] - 2e-11  # the trade
-    out = hdaqp.polish(h, dq)
+    out = hdaqp_polish.polish(h, dq)
     assert out is not None
     got = level_residuals(h, out)
     assert got[0] == pytest.approx(best[0][0], abs=1e-15)
@@ -309,13 +310,13 @@ def test_a_soft_last_level_is_solved_exactly_on_the_optima_above(
     raw = hdaqp.solve_hdaqp(h, reduce=False, exact=False, **settings)
     daqp_only = level_residuals(h, raw)
     assert daqp_only[0] < 1e-12 and daqp_only[1] < 1e-12 and daqp_only[2] > 1e-4
-    polished = hdaqp.polish(h, raw)  # it lets go of the rows the posture does not need
+    polished = hdaqp_polish.polish(h, raw)  # it lets go of the rows the posture does not need
     assert polished is not None and level_residuals(h, polished)[2] < 1e-12
     refs = [level_residuals(h, diffik.solve_hierarchy(h, n).dq) for n in ("pyqpmad", "quadprog")]
     for releases in (True, False):
         if not releases:  # holding DAQP's working set, the polish leaves the posture
-            monkeypatch.setattr(hdaqp, "RELEASE_TOL", math.inf)
-            held = hdaqp.polish(h, raw)
+            monkeypatch.setattr(hdaqp_polish, "RELEASE_TOL", math.inf)
+            held = hdaqp_polish.polish(h, raw)
             assert held is not None and level_residuals(h, held)[2] > 1e-4
         for reduce in (True, False):
             got = level_residuals(h, hdaqp.solve_hdaqp(h, reduce=reduce, **settings))
@@ -356,8 +357,8 @@ def test_the_last_level_is_exact_when_a_free_base_moves_far(
         one_off = box_hierarchy([(a1, b1), (a2, b2)], lb, ub)
         raw = hdaqp.solve_hdaqp(one_off, reduce=False, exact=False, **settings)
         with monkeypatch.context() as holding:  # the polish holding DAQP's working set
-            holding.setattr(hdaqp, "RELEASE_TOL", math.inf)
-            polished = hdaqp.polish(one_off, raw)
+            holding.setattr(hdaqp_polish, "RELEASE_TOL", math.inf)
+            polished = hdaqp_polish.polish(one_off, raw)
         if polished is not None and level_residuals(one_off, polished)[1] > r2 + 1e-4:
             polish_off += 1
         for kept in (False, True):
@@ -368,7 +369,7 @@ def test_the_last_level_is_exact_when_a_free_base_moves_far(
                     got = level_residuals(h, dq)
                     assert got[0] == pytest.approx(r1, abs=1e-11)
                     assert got[1] == pytest.approx(r2, abs=1e-9)
-                    assert hdaqp._worst(h, dq) <= hdaqp.POLISH_FEASIBLE_TOL
+                    assert hdaqp_polish.hard_excess(h, dq) <= hdaqp_polish.POLISH_FEASIBLE_TOL
     assert polish_off >= 2  # the polish holding DAQP's working set would fail this test
 
 
@@ -432,15 +433,15 @@ def _polished_is_the_cascades(name: str, excess: bool) -> None:
     refs = [diffik.solve_hierarchy(h, s).dq for s in ("quadprog", "pyqpmad")]
     assert np.abs(refs[0] - refs[1]).max() <= 1e-15
     assert np.abs(dq - refs[0]).max() > 3e-10  # DAQP's answer: the trade
-    assert (hdaqp._worst(h, dq) > hdaqp.EXCESS_ROUND) is excess
+    assert (hdaqp_polish.hard_excess(h, dq) > hdaqp_polish.EXCESS_ROUND) is excess
     best = level_residuals(h, refs[0])
     for out in (
-        hdaqp.polish(h, dq),
+        hdaqp_polish.polish(h, dq),
         hdaqp._refine_once(h, hdaqp.fill(h), dq, dict(SOLVERS["hdaqp"].settings)),
     ):
         assert out is not None
         assert np.abs(out - refs[0]).max() <= 1e-13
-        assert hdaqp._worst(h, out) <= hdaqp.EXCESS_ROUND
+        assert hdaqp_polish.hard_excess(h, out) <= hdaqp_polish.EXCESS_ROUND
         assert np.allclose(level_residuals(h, out), best, rtol=0.0, atol=1e-15)
 
 
@@ -505,13 +506,13 @@ def test_the_polish_lets_go_of_a_row_the_feet_do_not_need(monkeypatch: pytest.Mo
     raw = hdaqp.solve_hdaqp(h, reduce=False, exact=False, **settings)
     assert level_residuals(h, raw)[0] > optimum + 2e-6
     with monkeypatch.context() as holding:
-        holding.setattr(hdaqp, "RELEASE_TOL", math.inf)
-        held = hdaqp.polish(h, raw)
+        holding.setattr(hdaqp_polish, "RELEASE_TOL", math.inf)
+        held = hdaqp_polish.polish(h, raw)
     assert held is not None and level_residuals(h, held)[0] > optimum + 1.5e-6
-    out = hdaqp.polish(h, raw)
+    out = hdaqp_polish.polish(h, raw)
     assert out is not None
     assert level_residuals(h, out)[0] == pytest.approx(optimum, abs=1e-17)
-    assert hdaqp._worst(h, out) <= hdaqp.EXCESS_ROUND
+    assert hdaqp_polish.hard_excess(h, out) <= hdaqp_polish.EXCESS_ROUND
     spaces: tuple[dict[str, Any] | None, ...] = (None, {})
     for workspace in spaces:
         dq = hdaqp.solve_hdaqp(dataclasses.replace(h, workspace=workspace), **settings)

@@ -1,4 +1,4 @@
-"""hdaqp's polish (diffik.solve.backends.hdaqp.polish) against its contract, written out.
+"""hdaqp's polish (diffik.solve.backends.hdaqp_polish.polish) against its contract, written out.
 
 :func:`_reference` below is the docstring of ``polish`` done the plain way, on an
 independent linear algebra: the working set read off the start point (box bounds, general
@@ -29,6 +29,7 @@ import scipy.optimize
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
+import diffik.solve.backends.hdaqp_polish as hdaqp_polish
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.projector import task_priority
 from diffik.solve.registry import SOLVERS
@@ -74,10 +75,10 @@ def _reference(h: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
 
     def infeasible(x: np.ndarray) -> bool:
         over = np.concatenate([g @ x - hg, lb - x, x - ub])
-        return bool(over.size) and float(over.max()) > hdaqp.POLISH_FEASIBLE_TOL
+        return bool(over.size) and float(over.max()) > hdaqp_polish.POLISH_FEASIBLE_TOL
 
     p = dq
-    for _ in range(hdaqp.POLISH_ROUNDS):
+    for _ in range(hdaqp_polish.POLISH_ROUNDS):
         held = at_lb | at_ub
         unit = np.eye(nv)[held]
         x, _ = task_priority(
@@ -119,12 +120,13 @@ def _reference(h: Hierarchy, dq: np.ndarray) -> np.ndarray | None:
 
     for lv in h.levels:
         new, before = _value(lv, p), _value(lv, dq)
-        eps, norm_a = hdaqp.tie(lv, size)
-        if -eps * hdaqp.CANDIDATE_GAIN / hdaqp.POLISH_TIE <= new - before <= eps:
+        eps, norm_a = hdaqp_polish.tie(lv, size)
+        if -eps * hdaqp_polish.CANDIDATE_GAIN / hdaqp_polish.POLISH_TIE <= new - before <= eps:
             continue
         better, worse = (dq, p) if new > before else (p, dq)
-        if over(better) > hdaqp.EXCESS_ROUND and (
-            over(worse) <= hdaqp.EXCESS_ROUND or abs(new - before) <= eps + norm_a * over(better)
+        if over(better) > hdaqp_polish.EXCESS_ROUND and (
+            over(worse) <= hdaqp_polish.EXCESS_ROUND
+            or abs(new - before) <= eps + norm_a * over(better)
         ):
             continue
         return None if new > before else p
@@ -140,14 +142,16 @@ def _check(h: Hierarchy, dq: np.ndarray, released: list[int] | None = None) -> n
     better at level 1, a tie, and 5.7e-9 better at level 2, 4.5e-9 from the cascades,
     where the polish's is 1.4e-10 from pyqpmad's and 5.9e-10 from quadprog's), and no
     worse than pyqpmad's cascade's."""
-    ours, ref = hdaqp.polish(h, dq), _reference(h, dq)
+    ours, ref = hdaqp_polish.polish(h, dq), _reference(h, dq)
     scale = max(1.0, float(np.abs(dq).max()))
     if released is not None and ours is not None:
         base = dq if ref is None else ref
         if ref is None or float(np.abs(ours - ref).max()) > SAME * scale:
             cascade = diffik.solve_hierarchy(h, "pyqpmad", fallback=False).dq
             nearer = float(np.abs(ours - cascade).max()) < float(np.abs(base - cascade).max())
-            better = lexicographically_better(h, ours, base, LEVEL_TIE, hdaqp.POLISH_FEASIBLE_TOL)
+            better = lexicographically_better(
+                h, ours, base, LEVEL_TIE, hdaqp_polish.POLISH_FEASIBLE_TOL
+            )
             assert better or nearer
             assert not lexicographically_better(h, cascade, ours, CASCADE_TIE, CASCADE_EXCESS)
             released.append(1)
@@ -253,13 +257,13 @@ def test_polish_takes_several_rounds_when_bounds_block(monkeypatch: pytest.Monke
     optimum (1, 1), held on both bounds, better than the start for level 1."""
     rounds: list[str] = []
     for name in ("_solve_held", "_optimum"):  # the box's round, the general rows' round
-        real = getattr(hdaqp, name)
+        real = getattr(hdaqp_polish, name)
 
         def counted(*args: Any, real: Any = real, name: str = name) -> Any:
             rounds.append(name)
             return real(*args)
 
-        monkeypatch.setattr(hdaqp, name, counted)
+        monkeypatch.setattr(hdaqp_polish, name, counted)
     nv = 2
     level = Level(np.eye(nv), np.array([2.0, 3.0]), np.zeros((0, nv)), np.zeros(0))
     h = boxed([level], -np.ones(nv), np.ones(nv))
@@ -306,17 +310,20 @@ def test_the_row_let_go_is_the_wrong_signed_one() -> None:
     p = np.array([0.1, -0.1, -0.1])
     held = np.ones(3, dtype=bool)
     at_lb, at_ub = np.array([False, True, True]), np.array([True, False, False])
-    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, set())[0] == (0, "b", 2)
-    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {(0, "b", 2)})[0] is None
+    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, set())[0] == (0, "b", 2)
+    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, {(0, "b", 2)})[0] is None
     # Let go for another level before: still let go for this one.
-    assert hdaqp._release(h, p, (held, at_lb, at_ub), None, {(1, "b", 2)})[0] == (0, "b", 2)
+    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, {(1, "b", 2)})[0] == (0, "b", 2)
     pinned = np.array([False, True, True]), np.array([True, False, True])  # dof 2: lb = ub
-    assert hdaqp._release(h, p, (held, *pinned), None, set())[0] is None
+    assert hdaqp_polish._release(h, p, (held, *pinned), None, set())[0] is None
     good = np.array([0.1, -0.1, 0.05])  # the optimum: every multiplier of the right sign
     held2 = np.array([True, True, False])
-    assert hdaqp._release(h, good, (held2, at_lb & held2, at_ub & held2), None, set())[0] is None
+    assert (
+        hdaqp_polish._release(h, good, (held2, at_lb & held2, at_ub & held2), None, set())[0]
+        is None
+    )
     # The polish from the wrongly held point reaches the optimum (dof 2 let go).
-    out = hdaqp.polish(h, p)
+    out = hdaqp_polish.polish(h, p)
     assert out is not None and np.allclose(out, good, atol=1e-15)
 
 
@@ -334,8 +341,8 @@ def test_a_row_is_let_go_where_the_multipliers_are_not_unique() -> None:
     p = np.array([1.0, 1.0, 0.5])
     held = np.array([True, True, False])
     box = (held, np.zeros(3, dtype=bool), held.copy())
-    assert hdaqp._release(h, p, box, None, set())[0] == (1, "b", 0)
-    assert hdaqp._release(h, p, box, None, {(1, "b", 0)})[0] == (1, "b", 1)
+    assert hdaqp_polish._release(h, p, box, None, set())[0] == (1, "b", 0)
+    assert hdaqp_polish._release(h, p, box, None, {(1, "b", 0)})[0] == (1, "b", 1)
     # Toward c = (0, 3, 0.5) (gradient (1, -2, 0)) they are -(1 + mu) and 2 + mu, both
     # nonnegative for mu in [-2, -1]: no row is let go.
     right = box_hierarchy(
@@ -343,14 +350,14 @@ def test_a_row_is_let_go_where_the_multipliers_are_not_unique() -> None:
         lb,
         ub,
     )
-    assert hdaqp._release(right, p, box, None, set())[0] is None
-    out = hdaqp.polish(h, p)
+    assert hdaqp_polish._release(right, p, box, None, set())[0] is None
+    out = hdaqp_polish.polish(h, p)
     assert out is not None and np.allclose(out, c, atol=1e-15)
 
 
 @pytest.mark.parametrize("seed", range(40))
 def test_maximin_is_the_linear_program_s_optimum(seed: int) -> None:
-    """:func:`hdaqp._maximin` against scipy's HiGHS: ``max t`` with ``a + b w >= t``
+    """:func:`hdaqp_polish._maximin` against scipy's HiGHS: ``max t`` with ``a + b w >= t``
     (``w`` and ``t`` free), on random entries, some flat (``b = 0``), some seeds with
     slopes of one sign only (then the sloped entries are unbounded: +inf, and the optimum
     is the smallest flat entry)."""
@@ -360,7 +367,7 @@ def test_maximin_is_the_linear_program_s_optimum(seed: int) -> None:
     b[rng.random(n) < 0.3] = 0.0
     if seed % 4 == 0:
         b = np.abs(b)
-    lam = hdaqp._maximin(a, b)
+    lam = hdaqp_polish._maximin(a, b)
     sloped = b != 0.0
     if not ((b > 0).any() and (b < 0).any()):
         assert np.all(np.isinf(lam[sloped])) and np.array_equal(lam[~sloped], a[~sloped])
@@ -388,14 +395,14 @@ def test_a_small_wrong_multiplier_is_let_go_above_round_off(below: float, let_go
     bound has the multiplier ``-below`` (the gradient's largest entry 0.9). Let go at
     1.1e-9 of the gradient (a unitree_g1 step kept two such rows at -3.7e-7, the palms
     3.8e-8 above their optimum: tests/solve/test_exact_references.py), kept at 1.1e-13,
-    below :data:`hdaqp.RELEASE_TOL` (1e-11: no level above, so the multipliers are the
+    below :data:`hdaqp_polish.RELEASE_TOL` (1e-11: no level above, so the multipliers are the
     gradient itself, their error round-off)."""
     b = np.array([1.0, -1.0, 0.1 - below])
     h = box_hierarchy([(np.eye(3), b)], np.full(3, -0.1), np.full(3, 0.1))
     p = np.array([0.1, -0.1, 0.1])
     held = np.ones(3, dtype=bool)
     box = (held, np.array([False, True, False]), np.array([True, False, True]))
-    assert hdaqp._release(h, p, box, None, set())[0] == ((0, "b", 2) if let_go else None)
+    assert hdaqp_polish._release(h, p, box, None, set())[0] == ((0, "b", 2) if let_go else None)
 
 
 def test_a_proved_polish_is_kept_over_a_tie_that_buys_a_lower_level() -> None:
@@ -411,7 +418,7 @@ def test_a_proved_polish_is_kept_over_a_tie_that_buys_a_lower_level() -> None:
     daqp_answer = np.load(path)["s0_daqp"]
     exact, _ = task_priority([(lv.A, lv.b) for lv in h.levels])
     assert 1e-9 < float(np.abs(daqp_answer - exact).max()) < 1e-8
-    out = hdaqp.polish(h, daqp_answer)
+    out = hdaqp_polish.polish(h, daqp_answer)
     assert out is not None
     assert float(np.abs(out - exact).max()) <= 1e-12  # measured 5.6e-14
 
@@ -424,7 +431,7 @@ def test_held_rows_of_one_direction_are_one_constraint() -> None:
     (0, 0.5) from (0.5, 0.5) that sum is -0.5 (the level gains by leaving): the first row
     is let go, then the second, and the polish reaches the optimum."""
     g = np.array([[1.0, 0.0], [2.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
-    rows, kept = hdaqp._without_twins(np.array([3, 5, 7, 9]), g)
+    rows, kept = hdaqp_polish._without_twins(np.array([3, 5, 7, 9]), g)
     assert rows.tolist() == [3, 7, 9] and np.array_equal(kept, g[[0, 2, 3]])
     target = np.array([0.0, 0.5])
     empty_c, empty_d = np.zeros((0, 2)), np.zeros(0)
@@ -432,11 +439,13 @@ def test_held_rows_of_one_direction_are_one_constraint() -> None:
     h = Hierarchy(levels, g[:2], np.array([0.5, 1.0]), ("general",), (slice(0, 2),), 2)
     p = np.array([0.5, 0.5])
     on = np.array([True, True])
-    assert hdaqp._release(h, p, None, (g[:2], on), set())[0] == (0, "g", 0)
-    assert hdaqp._release(h, p, None, (g[:2], np.array([False, True])), {(0, "g", 0)})[0] == (
+    assert hdaqp_polish._release(h, p, None, (g[:2], on), set())[0] == (0, "g", 0)
+    assert hdaqp_polish._release(h, p, None, (g[:2], np.array([False, True])), {(0, "g", 0)})[
+        0
+    ] == (
         0,
         "g",
         1,
     )
-    out = hdaqp.polish(h, p)
+    out = hdaqp_polish.polish(h, p)
     assert out is not None and np.allclose(out, target, atol=1e-15)

@@ -21,6 +21,7 @@ import quadprog
 import diffik
 import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
+import diffik.solve.backends.hdaqp_polish as hdaqp_polish
 import diffik.solve.backends.separable as separable
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.hqp.results import level_residuals
@@ -116,7 +117,7 @@ def test_random_dual_arms_are_solved_by_groups_as_quadprog_solves_them() -> None
         fingers = x[12:, 12:]  # each finger's posture row on its own column
         assert np.array_equal(fingers, np.diag(np.diag(fingers)))
         assert np.count_nonzero(x[12:, :12]) == np.count_nonzero(x[:12, 12:]) == 0
-        dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        dq = separable_step(h, _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
         assert dq is not None
         lb, ub = h.box  # type: ignore[misc]
         for arm, cols in enumerate((slice(0, 6), slice(8, 14))):
@@ -151,7 +152,7 @@ def test_both_grippers_on_one_level_are_one_block() -> None:
         assert found is not None and found.stacked is not None
         assert [g[1] for g in found.groups] == [0, 0]
         assert found.stacked.rows.tolist() == [*range(12), *(12 + np.array([6, 7, 14, 15]))]
-        dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        dq = separable_step(h, _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
         assert dq is not None
         quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
         assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
@@ -231,14 +232,14 @@ def test_a_kept_plan_is_dropped_when_a_row_reaches_into_another_group() -> None:
     rng = np.random.default_rng(19)
     space: dict[str, Any] = {}
     h = dual_arm(rng, workspace=space)
-    assert separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL) is not None
+    assert separable_step(h, _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL) is not None
     h.levels[1].A[0, 0] = 0.3  # in place, as the builder writes its rows
-    assert separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL) is None
+    assert separable_step(h, _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL) is None
     ours = hdaqp.solve_hdaqp(h, **TABLE)
     quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
     assert np.max(np.abs(ours - quad)) <= SOLVERS["hdaqp"].tolerance
     h.levels[1].A[0, 0] = 0.0
-    dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+    dq = separable_step(h, _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
     assert dq is not None
     quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
     assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
@@ -255,7 +256,7 @@ def test_a_kept_workspace_keeps_a_bounded_number_of_plans() -> None:
     for i, j in [(i, j) for i in range(6) for j in range(8, 12)]:  # 24 patterns
         h.levels[2].A[:] = posture
         h.levels[2].A[i, i] = h.levels[2].A[j, j] = 0.0
-        dq = separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        dq = separable_step(h, _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
         assert dq is not None
         quad = diffik.solve_hierarchy(h, "quadprog", fallback=False).dq
         assert np.max(np.abs(dq - quad)) <= QUADPROG_TOL
@@ -396,7 +397,7 @@ def test_a_joint_held_within_the_qps_tolerance_but_free_at_the_optimum_is_let_go
             held_1.append(1)
         return z
 
-    dq = separable_step(h, holds_joint_1, hdaqp.POLISH_FEASIBLE_TOL)
+    dq = separable_step(h, holds_joint_1, hdaqp_polish.POLISH_FEASIBLE_TOL)
     assert held_1  # the QP's answer did hold joint 1
     assert dq is not None
     assert np.max(np.abs(dq[:n] - best)) <= BOX_TOL
@@ -455,7 +456,7 @@ def test_what_does_not_fall_apart_goes_the_general_way(change: Any) -> None:
     rng = np.random.default_rng(17)
     for _ in range(5):
         h = change(dual_arm(rng))
-        assert separable_step(h, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL) is None
+        assert separable_step(h, _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL) is None
         if change is _soft_inequality:
             continue
         ours = diffik.solve_hierarchy(h, "hdaqp", fallback=False).dq
@@ -497,7 +498,7 @@ def test_a_pinned_joint_is_held_whatever_its_gradient() -> None:
         lb, ub = (v.copy() for v in h.box)  # type: ignore[union-attr]
         lb[i] = ub[i] = value
         pinned = boxed(h.levels, lb, ub)
-        dq = separable_step(pinned, _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        dq = separable_step(pinned, _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
         assert dq is not None
         assert dq[i] == value
         quad = diffik.solve_hierarchy(pinned, "quadprog", fallback=False).dq
@@ -512,6 +513,6 @@ def test_a_joint_no_row_touches_keeps_the_minimum_norm() -> None:
     levels = [h.levels[0], h.levels[1]]  # no posture: the fingers untouched
     lb, ub = (v.copy() for v in h.box)  # type: ignore[union-attr]
     lb[7], ub[7] = 0.01, 0.02
-    dq = separable_step(boxed(levels, lb, ub), _daqp_box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+    dq = separable_step(boxed(levels, lb, ub), _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
     assert dq is not None
     assert dq[6] == 0.0 and dq[7] == 0.01 and dq[14] == 0.0 and dq[15] == 0.0

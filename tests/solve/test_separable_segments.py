@@ -28,6 +28,7 @@ import quadprog
 
 import diffik
 import diffik.solve.backends.hdaqp as hdaqp
+import diffik.solve.backends.hdaqp_polish as hdaqp_polish
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.solve.backends.separable import HELD, plan, separable_step
 from diffik.solve.registry import SOLVERS
@@ -123,7 +124,7 @@ def test_random_7dof_dual_arms_are_their_kkt_points() -> None:
         assert found is not None and not found.groups
         assert [s[0].tolist() for s in found.segments] == [list(range(7)), list(range(9, 16))]
         assert [(s[1], s[3]) for s in found.segments] == [(0, 2), (1, 2)]
-        dq = separable_step(h, _box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        dq = separable_step(h, _box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
         assert dq is not None
         lb, ub = h.box  # type: ignore[misc]
         for cols, x1, r1, x2, r2 in _arms(h):
@@ -174,7 +175,7 @@ def test_a_kept_hierarchy_whose_grippers_were_met_takes_the_reduction_first(
         before = len(grouped)
         dq = hdaqp.solve_hdaqp(h, **TABLE)
         assert grouped[before:] == ([] if near else [True])
-        ref = separable_step(h, _box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        ref = separable_step(h, _box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
         assert ref is not None and np.max(np.abs(dq - ref)) <= REF_TOL
         assert h.box is not None
         assert np.any(np.abs(np.abs(dq) - h.box[1]) <= AT_BOUND)  # a joint held, either way
@@ -213,7 +214,7 @@ def test_a_joint_the_free_direction_does_not_move_does_not_bound_it() -> None:
             np.full(nv, -0.05),
             np.full(nv, 0.05),
         )
-        dq = separable_step(h, _box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+        dq = separable_step(h, _box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
         assert dq is not None
         assert dq[3] == 0.05
         cols = slice(0, ARM)
@@ -252,7 +253,7 @@ def test_a_7dof_arm_beside_a_6dof_one_each_by_its_own_way() -> None:
         assert [g[0].tolist() for g in found.groups] == [list(range(SIDE, SIDE + ARM - 1))]
         assert [s[0].tolist() for s in found.segments] == [list(range(ARM))]
         for _ in range(2):
-            dq = separable_step(h, _box_qp, hdaqp.POLISH_FEASIBLE_TOL)
+            dq = separable_step(h, _box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL)
             assert dq is not None
             cols = slice(0, ARM)
             x1, x2 = h.levels[0].A[:, cols], h.levels[2].A[cols, cols]
@@ -298,7 +299,7 @@ def test_what_two_levels_do_not_decide_goes_the_general_way(change: Any) -> None
     rng = np.random.default_rng(33)
     for width in (0.02, 0.5):
         h = change(dual_arm_7(rng, width))
-        assert separable_step(h, _box_qp, hdaqp.POLISH_FEASIBLE_TOL) is None
+        assert separable_step(h, _box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL) is None
         ours = diffik.solve_hierarchy(h, "hdaqp", fallback=False).dq
         ref = diffik.solve_hierarchy(h, "pyqpmad", fallback=False).dq
         assert np.max(np.abs(ours - ref)) <= SOLVERS["hdaqp"].tolerance

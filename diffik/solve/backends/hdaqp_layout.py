@@ -25,7 +25,7 @@ that level. Measured on one DAQP call (cold): planar50's seed step 247 -> 42 us 
 instead of 104 rows), planar3's 15.7 -> 9.0 us, as accurate (within 1e-9 of quadprog's
 cascade on planar3, 6e-7 on planar50 against 5e-7 before). Its price: DAQP meets soft
 levels up to a bias of about ``rho_soft |grad of the objective|`` (``rho_soft = 1e-6``,
-DAQP's default; the table's is 1e-8 and :func:`diffik.solve.backends.hdaqp.polish` removes
+DAQP's default; the table's is 1e-8 and :func:`diffik.solve.backends.hdaqp_polish.polish` removes
 the rest);
 with ``H = I`` that bias is the same with or without lower levels, with the objective
 form it follows the last level: a priority leakage of up to 3e-9 measured (the seed's
