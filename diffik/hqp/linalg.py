@@ -238,6 +238,23 @@ def _triangle_proves(tri: np.ndarray, x: np.ndarray, norm_a: float = 0.0) -> boo
     return top * float(rc) / math.sqrt(tri.shape[0]) > cut
 
 
+def full_column_rank_bound(x: np.ndarray) -> float:
+    """A lower bound on ``x``'s smallest singular value from the triangle of its QR, ``rc
+    max|R_ii| / sqrt(n)`` (as :func:`_triangle_proves` bounds it; dtrcon's ``rc``), 0.0
+    for a wide ``x`` or where LAPACK fails."""
+    m, n = x.shape
+    if not 0 < n <= m:
+        return 0.0
+    qr, _, _, info = lapack.dgeqrf(x)
+    if info != 0:
+        return 0.0
+    tri = qr[:n]
+    rc, info = lapack.dtrcon(tri, norm="1")
+    if info != 0:
+        return 0.0
+    return max(abs(v) for v in tri.diagonal().tolist()) * float(rc) / math.sqrt(n)
+
+
 def tall_step(x: np.ndarray, res: np.ndarray, norm_a: float) -> np.ndarray | None:
     """The least-squares solution of ``X y = res`` for ``X`` (m, n), ``m >= n``, where the
     triangle of its QR proves it of full column rank :data:`FULL_RANK_MARGIN` above the

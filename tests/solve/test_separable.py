@@ -12,11 +12,13 @@ joint, under a box that holds the grippers back on some problems and not on othe
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import quadprog
+import scipy.optimize
 
 import diffik
 import diffik.solve.backends.cascade as cascade
@@ -35,6 +37,7 @@ from tests.helpers.hqp_helpers import (
 )
 
 TABLE = SOLVERS["hdaqp"].settings
+DATA = Path(__file__).resolve().parents[1] / "data"
 #: Joints per arm and fingers per arm of the random dual arms.
 ARM, FINGERS = 6, 2
 #: The step against quadprog's box-constrained least squares, per group [rad]: the groups'
@@ -221,6 +224,117 @@ def test_a_kept_hierarchy_starts_from_the_joints_held_last_time(
     one_off = dual_arm(np.random.default_rng(13), width=0.02)
     hdaqp.solve_hdaqp(one_off, **TABLE)
     assert len(calls) > before
+
+
+def _held_as_in(h: Hierarchy, dq: np.ndarray) -> None:
+    """Seed ``h``'s workspace as a kept solver's whose last step was ``dq``: the stacked
+    block's joints at a bound of ``h``'s box held there."""
+    assert h.box is not None and h.workspace is not None
+    found = plan(h)
+    assert found is not None and found.stacked is not None and not found.segments
+    cols = found.stacked.columns
+    lb, ub = h.box[0][cols], h.box[1][cols]
+    up = [i for i in range(cols.size) if dq[cols[i]] >= ub[i] - 1e-9]
+    down = [i for i in range(cols.size) if dq[cols[i]] <= lb[i] + 1e-9 and i not in up]
+    h.workspace[HELD] = (found, [separable.Held.of(up, down, cols.size)])
+
+
+def test_a_held_joint_in_the_span_of_the_free_ones_leaves_the_group_undecided() -> None:
+    """Menagerie's aloha (``tests/data/aloha_straight_wrist.npz``, step 23 of
+    ``benchmarks/fuzz_stacks.py aloha --seed 51``): the right wrist straight, the forearm
+    roll's and the wrist rotate's columns of the right gripper's rows are equal (rank 5 of
+    6, smallest singular value 7.7e-18). The kept solver's last step held the forearm roll
+    at its upper bound (and three joints of the left arm); on the free joints, of full
+    rank, the certificate held and that point was the answer: one of a segment of the
+    gripper's optima, not the posture's choice among them (its residual 0.739 against
+    0.690; 0.059 rad from quadprog's and pyqpmad's cascades, which agree to 7e-17). The
+    held forearm roll's gradient is 0 (its column is the free wrist rotate's), so its
+    bound is not the same in every optimum: the certificate now asks the free columns and
+    those of the held joints of gradient 0 for full rank, the groups decline, and hdaqp's
+    general path answers the cascades' step (measured 2.2e-16 from quadprog's), as does
+    the daqp cascade, which takes the same groups."""
+    z = np.load(DATA / "aloha_straight_wrist.npz")
+    refs = [diffik.solve_hierarchy(_captured(z), s).dq for s in ("quadprog", "pyqpmad")]
+    assert np.abs(refs[0] - refs[1]).max() <= 1e-15
+    assert np.abs(z["dq"] - refs[0]).max() > 0.05  # the kept solver's answer then
+    h = _captured(z, {})
+    _held_as_in(h, z["dq"])
+    assert separable_step(h, _daqp_box_qp, hdaqp_polish.POLISH_FEASIBLE_TOL) is None
+    for solve in (
+        lambda h: hdaqp.solve_hdaqp(h, **TABLE),
+        lambda h: cascade.solve_cascade(h, "daqp", **SOLVERS["daqp"].settings),
+    ):
+        h = _captured(z, {})
+        _held_as_in(h, z["dq"])
+        assert np.abs(solve(h) - refs[0]).max() <= QUADPROG_TOL
+
+
+def _captured(z: Any, workspace: dict[str, Any] | None = None) -> Hierarchy:
+    """The box hierarchy of a captured step (``A{k}``, ``b{k}``, ``lb``, ``ub``)."""
+    levels = [(z[f"A{k}"], z[f"b{k}"]) for k in range(int(z["nlevels"]))]
+    return box_hierarchy(levels, z["lb"], z["ub"], workspace)
+
+
+def _segment_reference(h: Hierarchy, pair: tuple[int, int], arm: range) -> np.ndarray:
+    """The exact optimum of the right gripper (level 2) and then the posture on ``arm``'s
+    joints, where the gripper's columns of joints ``pair = (i, j)`` are equal: the gripper
+    depends on ``y_i + y_j`` alone, so its box-constrained least squares on the merged
+    column (scipy's BVLS) fixes the sum and the other joints, and the posture, diagonal,
+    picks the split on the segment the box leaves (a parabola, clipped). Independent of
+    every backend."""
+    assert h.box is not None
+    lb, ub = h.box
+    i, j = pair
+    others = [k for k in arm if k not in pair]
+    x, r = h.levels[1].A, h.levels[1].b
+    merged = np.column_stack([x[:, j], x[:, others]])
+    lo = np.concatenate([[lb[i] + lb[j]], lb[others]])
+    hi = np.concatenate([[ub[i] + ub[j]], ub[others]])
+    fit = scipy.optimize.lsq_linear(merged, r, bounds=(lo, hi), method="bvls", tol=1e-15)
+    total = float(fit.x[0])
+    w = np.diag(h.levels[2].A)
+    t = h.levels[2].b / w  # the posture's target of each joint
+    wi, wj = w[i] ** 2, w[j] ** 2
+    yi = (wi * t[i] + wj * (total - t[j])) / (wi + wj)
+    yi = min(max(yi, lb[i], total - ub[j]), ub[i], total - lb[j])
+    y = np.zeros(h.nv)
+    y[others] = fit.x[1:]
+    y[i], y[j] = yi, total - yi
+    return y[list(arm)]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_kept_group_whose_held_joint_loses_its_own_direction_is_not_certified(
+    seed: int,
+) -> None:
+    """A random dual arm solved twice through a kept workspace; between the solves a joint the
+    first held gets the column of a free joint of its arm at the right gripper (a wrist passing
+    through straight). The held joints' certificate proves the free columns' rank, which the
+    held joint does not change, and its gradient is then 0: the rank of the free columns and
+    that one's is now proved as well. The right arm's step is then the exact one
+    (:func:`_segment_reference`, to 1e-12: both solve systems of condition at most :data:`COND`;
+    measured 7.8e-16), the rest quadprog's cascade's (:data:`QUADPROG_TOL`; not on the right
+    arm, where its regularization trades 5e-17 of the gripper for 1e-8 of posture, 1.7e-8 rad on
+    seed 5). Before, the certified point was kept on seeds 3 and 4, its posture worse than the
+    optimum's."""
+    rng = np.random.default_rng(105 + seed)
+    h = dual_arm(rng, width=0.08, workspace={})
+    first = hdaqp.solve_hdaqp(h, **TABLE)
+    assert h.box is not None and h.workspace is not None and HELD in h.workspace
+    ub = h.box[1]
+    side = ARM + FINGERS
+    right = range(side, side + ARM)
+    held = [j for j in right if abs(abs(first[j]) - ub[j]) <= 1e-12]
+    free = [j for j in right if abs(first[j]) < ub[j] - 1e-6]
+    assert held and free  # the box holds the right gripper back, not every joint
+    gripper = h.levels[1].A
+    gripper[:, held[0]] = gripper[:, free[0]]
+    cascade_step = diffik.solve_hierarchy(dataclasses.replace(h, workspace=None), "quadprog").dq
+    exact = _segment_reference(h, (held[0], free[0]), right)
+    dq = hdaqp.solve_hdaqp(h, **TABLE)
+    assert np.abs(dq[list(right)] - exact).max() <= 1e-12
+    rest = [k for k in range(h.nv) if k not in right]
+    assert np.abs(dq[rest] - cascade_step[rest]).max() <= QUADPROG_TOL
 
 
 def test_a_kept_plan_is_dropped_when_a_row_reaches_into_another_group() -> None:

@@ -15,19 +15,24 @@ row): that level's box-constrained least squares
 
 .. math::  \min_{lb \le y \le ub} |X y - r|^2, \qquad X = A_k[\text{rows}, \text{group}]
 
-has one optimum, and the levels after it cannot move it. It is solved exactly: with the
-joints held at their bounds where the group's last step held them (none: the plain least
-squares; :data:`HELD` keeps them in a kept hierarchy's workspace), the others by least
-squares on their columns (:func:`~diffik.hqp.linalg.tall_step` or
-:func:`~diffik.hqp.linalg.level_step`, its rank proved or cut as the closed form cuts
-it), and the answer **certified** by the KKT conditions: every free
-joint inside its box, the gradient ``X^T (X y - r)`` on each held joint pointing out of
-it. A certified point is the unique optimum, to round-off, with no ``rho_soft`` bias and
-so no polish. Where it is not, the backend's box QP (hdaqp: DAQP's simple bounds) picks
-the bounds that hold, and a held joint whose gradient points into the box (to
-:data:`KKT_TOL`; DAQP holds a joint within its tolerance of a bound where the optimum may
-be just inside) is let go. A column no row touches keeps the minimum norm, ``0`` clipped
-to its box; a one-column group (a finger under its posture row) is decided the same way
+has one optimum, and the levels after it cannot move it. It is solved exactly: with the joints
+held at their bounds where the group's last step held them (none: the plain least squares;
+:data:`HELD` keeps them in a kept hierarchy's workspace), the others by least squares on their
+columns (:func:`~diffik.hqp.linalg.tall_step` or :func:`~diffik.hqp.linalg.level_step`, its rank
+proved or cut as the closed form cuts it), and the answer **certified** by the KKT conditions:
+every free joint inside its box, the gradient ``X^T (X y - r)`` on each held joint pointing out
+of it. A certified point is the unique optimum, to round-off, with no ``rho_soft`` bias and so
+no polish: every optimum has that gradient (it depends on ``X y`` alone), so a held joint whose
+gradient is not 0 is at its bound in each, and the optima differ only on the free joints, whose
+columns are of full rank. A held joint of gradient 0 (to :data:`KKT_TOL`) has no such proof, and
+where the free columns and its own are not of full rank the point is one of many (Menagerie's
+aloha with a wrist straight: a kept solver held the forearm roll, whose column is the free wrist
+rotate's, and answered a step 0.059 rad from the optimum the posture picks): then no point is
+certified. Where the last step's held joints give no certified point, the backend's box QP
+(hdaqp: DAQP's simple bounds) picks the bounds that hold, and a held joint whose gradient points
+into the box (to :data:`KKT_TOL`; DAQP holds a joint within its tolerance of a bound where the
+optimum may be just inside) is let go. A column no row touches keeps the minimum norm, ``0``
+clipped to its box; a one-column group (a finger under its posture row) is decided the same way
 (its least squares clipped, certified).
 
 The groups decided by their first level, one-column ones included, are **solved
@@ -99,7 +104,15 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from ...hqp.box_limits import NO_BOUND
-from ...hqp.linalg import QR_MIN_RANK, RCOND, level_step, svd, tall_step
+from ...hqp.linalg import (
+    FULL_RANK_MARGIN,
+    QR_MIN_RANK,
+    RCOND,
+    full_column_rank_bound,
+    level_step,
+    svd,
+    tall_step,
+)
 from .elimination import ACTIVE_TOL, equality_prefix, guess, next_guess, remember
 
 if TYPE_CHECKING:
@@ -723,7 +736,33 @@ def _certified(
     # at a lower bound not negative; a pinned joint (lb = ub) may have either.
     wrong = [i for i in sets.up if grad[i] > scale and his[i] - los[i] > 2.0 * ACTIVE_TOL]
     wrong += [i for i in sets.down if grad[i] < -scale and his[i] - los[i] > 2.0 * ACTIVE_TOL]
-    return wrong or y
+    if wrong:
+        return wrong
+    if full:
+        # Every optimum has this gradient (it depends on x y alone), so a held joint of a
+        # gradient not 0 is at this bound in each one: the optima differ only on the free
+        # joints and the held ones of gradient 0, and are one where those columns have full
+        # rank (the free ones' is proved). A held joint of gradient 0 has no such proof:
+        # aloha's forearm roll held beside the wrist rotate, the wrist straight (equal
+        # columns), y one of a segment of optima that the levels below decide.
+        idle = [
+            i
+            for i in [*sets.up, *sets.down]
+            if abs(grad[i]) <= scale and his[i] - los[i] > 2.0 * ACTIVE_TOL
+        ]
+        if idle and not _full_rank(x[:, [*free, *idle]], norm_a):
+            return None
+    return y
+
+
+def _full_rank(x: np.ndarray, norm_a: float) -> bool:
+    """Whether ``x`` has full column rank as :func:`_least_squares` decides it: its QR's
+    proof (:func:`~diffik.hqp.linalg.full_column_rank_bound`), else the closed form's cut."""
+    cut = FULL_RANK_MARGIN * RCOND * max(math.sqrt(float(np.vdot(x, x))), norm_a)
+    if full_column_rank_bound(x) > cut:
+        return True
+    _, null, _ = level_step(x, np.zeros(x.shape[0]), norm_a, qr=x.shape[1] >= QR_MIN_RANK)
+    return null is not None and not null.shape[1]
 
 
 def _inside(y: list[float], lo: list[float], hi: list[float], tol: float) -> bool:
