@@ -35,7 +35,7 @@ and 1e-13). The cascades, for the record (not asserted): quadprog's level 2 up t
 2.9e-10 *below* the optimum (it exceeds the box by up to 1e-10 on a face that pays
 for it), pyqpmad's up to 1.5e-11 above, the daqp cascade's up to 1.5e-9 above.
 
-**Level 2 of the humanoids** (``tests/data/humanoid_fuzz_level2.npz``): two steps where
+**Level 2 of the humanoids** (``tests/data/humanoid_fuzz_level2.npz``): steps where
 a kept ``IKSolver`` (warm) and a cold hdaqp solve of the same hierarchy disagreed, with
 level 1 met exactly at both (its optimum 4e-19 and 9e-18), so level 2 is the equality
 constrained QP ``min |A_2 x - b_2|`` on ``A_1 x = b_1`` in the box: quadprog itself on it
@@ -49,7 +49,9 @@ and 1e-11) is the reference.
 - unitree_h1 (seed 3, step 23): cold hdaqp's level 2 was 1.5 % above it (0.03664 against
   0.03610), dofs 16 and 23 held where the optimum lets them go: the polish had let them go
   once for level 1, they blocked again, and a row was never let go twice. Now a row is
-  let go at most once per level: level 2 meets the reference to its spread (about 1e-8).
+  let go at most once per level (until the sixteenth session, which lets a row go again
+  once its level has gained since, below): level 2 meets the reference to its spread
+  (about 1e-8).
 - unitree_h1 (seed 4, step 76): cold hdaqp's level 2 was 51 % above it (7.17e-4 against
   4.73e-4): with both hip yaws held, a combination of the feet and CoM rows is zero on
   every free dof (reciprocal condition 1.6e-18), so the multipliers are not unique and no
@@ -92,6 +94,21 @@ and 1e-11) is the reference.
   round; such multipliers prove nothing): level 2 meets quadprog's and pyqpmad's
   cascades to 2e-12 (below theirs) and is 1.3e-7 below the equality-constrained
   reference, which that conditioning defeats here (the test is one-sided against it).
+
+- unitree_h1 (seed 61, step 48, sixteenth session): cold hdaqp's level 2 was 0.15 %
+  above it (0.021433 against 0.021402): the polish let go of seven wrist and elbow dofs
+  for the wrists, one at a time, and one of them (dof 16) blocked again; a row was let
+  go at most once per level, so its multiplier of -0.014 of the gradient was left. Now
+  a row may go again once its level has gained by more than round-off since: level 2
+  meets the reference to 7.7e-13 and the cascades to 7e-18.
+- unitree_h1 (seed 60, step 27): cold hdaqp's level 2 was 3.3e-8 above the cascades'
+  (0.0494666524 against 0.0494666508): a wrist's multiplier of -7.5e-5 of the gradient
+  was within its estimated error, 4.4e-4 (the feet and CoM of reciprocal condition 2e-8
+  on the free dofs), and was not let go. Now a row of the wrong sign within its error is
+  let go all the same (a round if it is noise), never counted against the proof: level 2
+  meets both cascades to 1.6e-14. The equality-constrained reference is 6.2e-10 below
+  them there (it trades level 1 through its weakest direction): the test is one-sided
+  against it.
 
 **Level 2 below a blocked level 1 on unitree_h1** (``tests/data/h1_fuzz_blocked.npz``):
 two fuzzed steps (seed 8 step 94, seed 10 step 49) whose feet and CoM are held back by
@@ -291,6 +308,35 @@ def test_hdaqp_meets_level_1_where_a_bound_held_within_the_active_tolerance_bloc
     assert 1e-3 < optimum < 0.04
     # measured 5.7e-11 and 8.4e-11; _level2_gap asserts level 1 below 1e-15
     assert abs(_level2_gap(case)) <= 1e-9
+
+
+def _level2_against_the_cascades(n: int) -> float:
+    """The largest gap of hdaqp's level-2 residual to quadprog's and pyqpmad's cascades."""
+    hierarchy, _ = _level2_case(n)
+    lv = hierarchy.levels[1]
+    dq = diffik.solve_hierarchy(hierarchy, "hdaqp", fallback=False).dq
+    ours = float(np.linalg.norm(lv.A @ dq - lv.b))
+    gaps = []
+    for solver in ("quadprog", "pyqpmad"):
+        ref = diffik.solve_hierarchy(hierarchy, solver, fallback=False).dq
+        gaps.append(abs(ours - float(np.linalg.norm(lv.A @ ref - lv.b))))
+    return max(gaps)
+
+
+def test_hdaqp_lets_a_row_go_again_for_a_level_that_has_gained_since() -> None:
+    _, optimum = _level2_case(8)
+    assert 0.02 < optimum < 0.03
+    assert abs(_level2_gap(8)) <= 1e-9  # measured 7.7e-13 (module notes); 3.1e-5 before
+    assert _level2_against_the_cascades(8) <= 1e-12  # measured 7e-18
+
+
+def test_hdaqp_lets_go_a_row_of_the_wrong_sign_within_its_estimated_error() -> None:
+    _, optimum = _level2_case(9)
+    assert 0.04 < optimum < 0.06
+    # One-sided against the equality-constrained reference, which trades the feet and CoM
+    # through their weak direction here (6.2e-10 below hdaqp and both cascades; notes).
+    assert _level2_gap(9) <= 1e-9
+    assert _level2_against_the_cascades(9) <= 1e-12  # measured 1.6e-14; 1.6e-9 before
 
 
 BLOCKED = DATA.parent / "h1_fuzz_blocked.npz"

@@ -310,17 +310,21 @@ def test_the_row_let_go_is_the_wrong_signed_one() -> None:
     p = np.array([0.1, -0.1, -0.1])
     held = np.ones(3, dtype=bool)
     at_lb, at_ub = np.array([False, True, True]), np.array([True, False, False])
-    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, set())[0] == (0, "b", 2)
-    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, {(0, "b", 2)})[0] is None
+    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, {})[0] == (0, "b", 2)
+    here = float(np.linalg.norm(p - b))  # the level's residual norm at p
+    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, {(0, "b", 2): here})[0] is None
+    # Let go before at a larger residual (the level has gained since): let go again.
+    again = {(0, "b", 2): here + 1e-9}
+    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, again)[0] == (0, "b", 2)
     # Let go for another level before: still let go for this one.
-    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, {(1, "b", 2)})[0] == (0, "b", 2)
+    other = {(1, "b", 2): here}
+    assert hdaqp_polish._release(h, p, (held, at_lb, at_ub), None, other)[0] == (0, "b", 2)
     pinned = np.array([False, True, True]), np.array([True, False, True])  # dof 2: lb = ub
-    assert hdaqp_polish._release(h, p, (held, *pinned), None, set())[0] is None
+    assert hdaqp_polish._release(h, p, (held, *pinned), None, {})[0] is None
     good = np.array([0.1, -0.1, 0.05])  # the optimum: every multiplier of the right sign
     held2 = np.array([True, True, False])
     assert (
-        hdaqp_polish._release(h, good, (held2, at_lb & held2, at_ub & held2), None, set())[0]
-        is None
+        hdaqp_polish._release(h, good, (held2, at_lb & held2, at_ub & held2), None, {})[0] is None
     )
     # The polish from the wrongly held point reaches the optimum (dof 2 let go).
     out = hdaqp_polish.polish(h, p)
@@ -341,8 +345,9 @@ def test_a_row_is_let_go_where_the_multipliers_are_not_unique() -> None:
     p = np.array([1.0, 1.0, 0.5])
     held = np.array([True, True, False])
     box = (held, np.zeros(3, dtype=bool), held.copy())
-    assert hdaqp_polish._release(h, p, box, None, set())[0] == (1, "b", 0)
-    assert hdaqp_polish._release(h, p, box, None, {(1, "b", 0)})[0] == (1, "b", 1)
+    assert hdaqp_polish._release(h, p, box, None, {})[0] == (1, "b", 0)
+    here = float(np.linalg.norm(p - c))
+    assert hdaqp_polish._release(h, p, box, None, {(1, "b", 0): here})[0] == (1, "b", 1)
     # Toward c = (0, 3, 0.5) (gradient (1, -2, 0)) they are -(1 + mu) and 2 + mu, both
     # nonnegative for mu in [-2, -1]: no row is let go.
     right = box_hierarchy(
@@ -350,7 +355,7 @@ def test_a_row_is_let_go_where_the_multipliers_are_not_unique() -> None:
         lb,
         ub,
     )
-    assert hdaqp_polish._release(right, p, box, None, set())[0] is None
+    assert hdaqp_polish._release(right, p, box, None, {})[0] is None
     out = hdaqp_polish.polish(h, p)
     assert out is not None and np.allclose(out, c, atol=1e-15)
 
@@ -367,7 +372,7 @@ def test_maximin_is_the_linear_program_s_optimum(seed: int) -> None:
     b[rng.random(n) < 0.3] = 0.0
     if seed % 4 == 0:
         b = np.abs(b)
-    lam = hdaqp_polish._maximin(a, b)
+    lam = hdaqp_polish._maximin(a, b, 1e-8 * float(np.abs(b).max()))
     sloped = b != 0.0
     if not ((b > 0).any() and (b < 0).any()):
         assert np.all(np.isinf(lam[sloped])) and np.array_equal(lam[~sloped], a[~sloped])
@@ -402,7 +407,30 @@ def test_a_small_wrong_multiplier_is_let_go_above_round_off(below: float, let_go
     p = np.array([0.1, -0.1, 0.1])
     held = np.ones(3, dtype=bool)
     box = (held, np.array([False, True, False]), np.array([True, False, True]))
-    assert hdaqp_polish._release(h, p, box, None, set())[0] == ((0, "b", 2) if let_go else None)
+    assert hdaqp_polish._release(h, p, box, None, {})[0] == ((0, "b", 2) if let_go else None)
+
+
+def test_a_slope_of_round_off_does_not_move_a_multiplier() -> None:
+    """``tests/data/h1_flat_slope.npz``: the wrists' test of the multipliers at a kept
+    solver's polished point on a fuzzed unitree_h1 step (``benchmarks/fuzz_stacks.py
+    unitree_h1 --seed 65``, step 73). One free direction of the feet and CoM multipliers
+    moves the held dofs 8 and 20 by -4.9e-16 and -3.7e-8 (a CoM row's weight on an arm
+    dof): dof 8's is round-off, so its multiplier, -1.7e-3 of the gradient, is its own
+    (of the wrong sign, its error 1e-11: let go), and dof 20's can be made as large as
+    wished. Before, slopes within 1e-8 of the largest counted as sloped, dof 8 rose to
+    +inf with dof 20, no row was let go, and the wrists stayed 7e-6 above their optimum
+    (``fuzz_stacks`` then: warm 0.0257272 against cold 0.0257271)."""
+    z = np.load(Path(__file__).resolve().parent.parent / "data" / "h1_flat_slope.npz")
+    box = (z["held"], z["at_lb"], z["at_ub"])
+    signed = hdaqp_polish._signed(z["grad"], float(z["err"]), [z["above"]], None, box)
+    assert signed is not None
+    _, lam_b, limit, top = signed
+    assert -1e-2 * top < float(lam_b[8]) < -1e6 * limit
+    assert float(lam_b[20]) == np.inf
+    # The flat threshold is absolute: a slope of 1e-16 is flat beside one of 1e-8.
+    a, b = np.array([-1.0, -2.0]), np.array([-1e-16, -1e-8])
+    assert hdaqp_polish._maximin(a, b, 1e-12).tolist() == [-1.0, np.inf]
+    assert hdaqp_polish._maximin(a, b, 1e-20).tolist() == [np.inf, np.inf]
 
 
 def test_a_proved_polish_is_kept_over_a_tie_that_buys_a_lower_level() -> None:
@@ -439,13 +467,9 @@ def test_held_rows_of_one_direction_are_one_constraint() -> None:
     h = Hierarchy(levels, g[:2], np.array([0.5, 1.0]), ("general",), (slice(0, 2),), 2)
     p = np.array([0.5, 0.5])
     on = np.array([True, True])
-    assert hdaqp_polish._release(h, p, None, (g[:2], on), set())[0] == (0, "g", 0)
-    assert hdaqp_polish._release(h, p, None, (g[:2], np.array([False, True])), {(0, "g", 0)})[
-        0
-    ] == (
-        0,
-        "g",
-        1,
-    )
+    assert hdaqp_polish._release(h, p, None, (g[:2], on), {})[0] == (0, "g", 0)
+    first = {(0, "g", 0): float(np.linalg.norm(p - target))}
+    second = hdaqp_polish._release(h, p, None, (g[:2], np.array([False, True])), first)
+    assert second[0] == (0, "g", 1)
     out = hdaqp_polish.polish(h, p)
     assert out is not None and np.allclose(out, target, atol=1e-15)

@@ -251,7 +251,7 @@ def _release(
     p: np.ndarray,
     box: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
     general: tuple[np.ndarray, np.ndarray] | None,
-    done: set[tuple[int, str, int]],
+    done: dict[tuple[int, str, int], float],
 ) -> tuple[tuple[int, str, int] | None, bool]:
     """The held row to let go at the polished point ``p``, as ``(level, kind, index)``, or
     None, and whether ``p`` is then proved the lexicographic optimum (every level tested,
@@ -259,10 +259,16 @@ def _release(
     wrong sign was let go before, or a level's inequality row is at its bound). The row:
     at the first level not met at ``p`` that gains by letting one go, the one whose
     multiplier has the wrongest sign (:func:`_signed`, :func:`_wrongest`), not let go before
-    for that level (``done``: a row let go for level 1 that blocked again may be let go for
-    level 2, where level 1 is met; on a unitree_h1 step of a fuzz run the feet and CoM had
-    had dofs 16 and 23 let go, the wrists then needed them let go again, and level 2 stayed
-    1.5 % above its optimum).
+    for that level at a residual norm it has not since bettered by more than its round-off
+    (``done``: ``(level, kind, index)`` to that level's residual norm then). So the search
+    cannot cycle (each repeat needs a strict gain), and a row that blocks again after
+    other rows changed may go again: on a fuzzed unitree_h1 step (``benchmarks/
+    fuzz_stacks.py unitree_h1 --seed 61``, step 48) the polish let go of seven wrist and
+    elbow dofs for the wrists one at a time, one of them (dof 16) blocked again, and with
+    each row let go at most once per level the wrists stayed 0.15 % above their optimum.
+    A row let go for level 1 that blocked again may be let go for level 2, where level 1
+    is met (on another the feet and CoM had had dofs 16 and 23 let go, the wrists then
+    needed them let go again, and level 2 stayed 1.5 % above its optimum).
 
     A level ``k`` minimizes ``|A_k x - b_k|^2`` (with its violated inequality rows,
     ``|C_V x - d_V|^2``) among the optima of the levels above within the held rows: those
@@ -348,12 +354,29 @@ def _release(
             low = float(np.minimum.reduce(lam_b, initial=0.0))
             if lam_g.size:
                 low = min(low, float(np.minimum.reduce(lam_g)))
-            if low < -limit_go:  # a row of the wrong sign (usually none)
-                done_k = {(kind, j) for level, kind, j in done if level == k}
+            floor = RELEASE_TOL * top
+            if low < -floor:  # a row of the wrong sign (usually none)
+                norm = math.sqrt(value)
+                done_k = {
+                    (kind, j)
+                    for (level, kind, j), was in done.items()
+                    if level == k and not norm < was - CANDIDATE_GAIN * round_off
+                }
                 pick = _wrongest(lam_g, rows_g, lam_b, limit_go, done_k)
-                if pick is not None:
+                if pick is None and low >= -limit_go:
+                    # Of the wrong sign within its estimated error: let go all the same (a
+                    # round if it is noise: it blocks again, no gain, not again), never
+                    # counted against the proof. A fuzzed unitree_h1 step (seed 60, step
+                    # 27): a wrist's multiplier -7.5e-5 of the gradient against an
+                    # estimate of 4.4e-4 (the feet and CoM of reciprocal condition 2e-8
+                    # on the free dofs), held: the wrists 3.3e-8 above their optimum.
+                    pick = _wrongest(lam_g, rows_g, lam_b, floor, done_k)
+                    if pick is not None:
+                        return (k, *pick), False
+                elif pick is not None:
                     return (k, *pick), False
-                certain = False  # that row was let go before for this level
+                else:
+                    certain = False  # let go before for this level, no gain since
             # The rows it needs (a positive multiplier) stay held below.
             if box is not None:
                 keep = lam_b > RELEASE_NOISE * limit
@@ -440,6 +463,7 @@ def _signed(
         sign = np.where(at_lb, 1.0, np.where(held, -1.0, 0.0))
         sign[at_lb & at_ub] = 0.0
     slope = None  # the signed multipliers' change along the free direction that matters
+    big = 0.0  # the slopes' round-off: below it a signed multiplier does not move
     if normals:
         m = np.concatenate(normals).T  # (nv, columns): the free and the general multipliers
         fm, fg = (m, grad) if box is None else (m[~box[0]], grad[~box[0]])
@@ -469,7 +493,7 @@ def _signed(
                     slope = b_all @ wt[0]
     lam_b = sign * full
     if slope is not None:
-        most = _maximin(np.concatenate([lam_g, lam_b]), slope)
+        most = _maximin(np.concatenate([lam_g, lam_b]), slope, big)
         lam_g, lam_b = most[:ng], most[ng:]
         lam_b[sign == 0.0] = 0.0
     return lam_g, lam_b, max(RELEASE_TOL, noise) * top, top
@@ -528,16 +552,21 @@ def _multipliers(fm: np.ndarray, fg: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return y, vt[rank:].T, float(s[rank - 1] / s[0]) if rank else 1.0
 
 
-def _maximin(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _maximin(a: np.ndarray, b: np.ndarray, flat: float) -> np.ndarray:
     """``a + b w`` at the ``w`` that maximizes its smallest entry (a one-dimensional linear
     program), entries that can be made as large as wished (``w`` unbounded that way) +inf.
 
     The smallest entry is concave, piecewise linear in ``w``; its maximum is the smallest
     over the pairs of a rising and a falling entry of where they cross (and no more than
-    the flat entries, slope within 1e-8 of the largest slope: a held row the free direction
-    does not reach). Tested against scipy's ``linprog`` (``tests/solve/test_hdaqp_polish.py``)."""
-    tol = 1e-8 * float(np.abs(b).max()) if b.size else 0.0
-    rise, fall = b > tol, b < -tol
+    the flat entries, slope at most ``flat``: a held row the free direction does not
+    reach). ``flat`` is absolute (:func:`_signed`'s round-off of the slopes), not relative
+    to the largest slope: on a fuzzed unitree_h1 step (``benchmarks/fuzz_stacks.py
+    unitree_h1 --seed 65``, step 73, a kept solver) the largest slope was 3.7e-8 (a CoM
+    row's weight on an arm dof), a wrist's -4.9e-16 of round-off counted as sloped, its
+    multiplier -1.7e-3 of the gradient went to +inf with the other's, the wrist stayed
+    held and the wrists 7e-6 above their optimum. Tested against scipy's ``linprog``
+    (``tests/solve/test_hdaqp_polish.py``)."""
+    rise, fall = b > flat, b < -flat
     sloped = rise | fall
     lam = np.where(sloped, np.inf, a)
     ir, jf = rise.nonzero()[0], fall.nonzero()[0]
@@ -664,7 +693,9 @@ def polish(
     p = dq
     space = hierarchy.workspace
     memo = None if space is None else space.setdefault(POLISH_MEMO, {})
-    released: set[tuple[int, str, int]] = set()  # let go once per level (no cycling)
+    # Each row let go, with its level's residual norm then: let go again only after a
+    # gain (:func:`_release`; no cycling).
+    released: dict[tuple[int, str, int], float] = {}
     proved = False  # the last test of the multipliers proved p the optimum
     for _ in range(POLISH_ROUNDS):
         if box is not None:
@@ -693,7 +724,7 @@ def polish(
                 break
             # A level not met gains by letting this row go: a primal active-set
             # step from the feasible p without it (the rows that block join again).
-            released.add(row)
+            released[row] = math.sqrt(level_value(hierarchy.levels[row[0]], p))
             _, kind, j = row
             if kind == "g" and g is not None:
                 on_g[j] = False
