@@ -16,10 +16,19 @@ misses (``2a0188d``, ``5629cab``), and the fifteenth the rest: multipliers not u
 small or noisy; levels met only to ``MET_TOL``; levels below a level held back; a DAQP
 answer kept on a tie; a flag 3 at every ``rho_soft`` (each a test against an independent
 reference: ``tests/solve/test_exact_references.py``, ``test_hdaqp_polish.py``,
-``test_hdaqp_flags.py``). ``tests/test_real_robots.py`` keeps a short version of it as a
-test (:func:`change` at three times its rate, 80 steps on each robot). Usage::
+``test_hdaqp_flags.py``); the sixteenth, on new seeds, a grouped step certified where a
+held joint's column was a free one's (aloha), a row let go only once per level, a
+multiplier within its error kept, a slope of round-off taken as real (unitree_h1).
+``tests/test_real_robots.py`` keeps a short version of it as a test (:func:`change` at
+three times its rate, 80 steps on each robot).
+
+``--reference quadprog pyqpmad`` also solves each step with those cascades and prints
+the steps where the cold solve is lexicographically worse than both (a miss the kept and
+the cold solve share; :func:`fuzz`). Usage::
 
     MENAGERIE_ROOT=../shared/menagerie python benchmarks/fuzz_stacks.py unitree_h1 --seed 4
+    MENAGERIE_ROOT=../shared/menagerie python benchmarks/fuzz_stacks.py aloha --seed 3 \
+        --tol 1e-9 --reference quadprog pyqpmad
 """
 
 from __future__ import annotations
@@ -32,6 +41,7 @@ import numpy as np
 
 import diffik
 from diffik.hqp.results import level_residuals
+from diffik.solve.backends.hdaqp_polish import compare
 
 DT = 0.01
 
@@ -81,8 +91,25 @@ def change(
     return event
 
 
-def fuzz(robot: str, seed: int, steps: int, solver: str | None, tol: float) -> int:
-    """Run the loop; print the disagreeing steps; return their count."""
+def fuzz(
+    robot: str,
+    seed: int,
+    steps: int,
+    solver: str | None,
+    tol: float,
+    references: tuple[str, ...] = (),
+) -> int:
+    """Run the loop; print the disagreeing steps; return their count. ``references``: also
+    solve each step with those solvers (the reference cascades: quadprog, pyqpmad) and
+    print the steps where the cold solve is lexicographically worse than every one of
+    them by hdaqp's own rule (:func:`diffik.solve.backends.hdaqp_polish.compare`: the
+    first level where they differ by more than round-off decides, the reference better
+    by more than the tie) and more than ``tol`` from it: a miss that a kept and a cold
+    solve share (on unitree_h1 steps whose feet and CoM are of condition 1e5, a cold
+    step 7e-12 rad from both cascades reads 1e-13 worse at the wrists). The cascades'
+    regularization trades a little of a level for the next (aloha seed 3, step 116:
+    quadprog's level 2 6e-15 above hdaqp's and pyqpmad's, its posture 3e-8 below): a tie
+    loose enough to hide that (1e-9 of the residual) flagged it on most runs."""
     model = diffik.load_scene(robot)
     stack = diffik.make_stack(model, gain=0.3)
     configuration = diffik.home_configuration(model)
@@ -102,6 +129,23 @@ def fuzz(robot: str, seed: int, steps: int, solver: str | None, tol: float) -> i
         functional = diffik.solve_ik(configuration, stack.levels, DT, solver, limits)
         if not np.array_equal(functional, cold / DT):
             print(f"step {k}: the functional call differs from the cold solve")
+        if references:
+            beaten = []
+            for name in references:
+                try:
+                    ref = diffik.solve_hierarchy(hierarchy, name).dq
+                except diffik.SolverFailure as exc:
+                    print(f"step {k}: the reference {name} failed: {exc}")
+                    continue
+                far = float(np.abs(cold - ref).max()) > tol  # not round-off of one point
+                if far and compare(hierarchy, cold, ref) > 0:
+                    beaten.append((name, ref))
+            if beaten and len(beaten) == len(references):
+                disagreements += 1
+                print(f"step {k} ({event or 'no change'}): cold worse than every reference")
+                for name, dq in (("cold", cold), *beaten):
+                    residuals = ", ".join(f"{r:.12e}" for r in level_residuals(hierarchy, dq))
+                    print(f"  {name:8s} level residuals {residuals}")
         gap = float(np.abs(warm - cold).max())
         if gap > tol:
             disagreements += 1
@@ -121,8 +165,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=150)
     parser.add_argument("--solver", default=None, help="default: hdaqp with its backups")
     parser.add_argument("--tol", type=float, default=1e-7, help="[rad]")
+    parser.add_argument(
+        "--reference",
+        nargs="*",
+        default=(),
+        help="also against these solvers' cascades (quadprog pyqpmad): worse than all of them",
+    )
     args = parser.parse_args()
-    fuzz(args.robot, args.seed, args.steps, args.solver, args.tol)
+    fuzz(args.robot, args.seed, args.steps, args.solver, args.tol, tuple(args.reference))
 
 
 if __name__ == "__main__":
