@@ -715,7 +715,9 @@ def _certified(
     r)`` on each held joint pointing out of the box to ``scale``); else the held joints
     whose gradient points into it (to let go), or None (a free joint outside its box, or a
     least squares without full column rank; ``full=False``: its minimum-norm solution,
-    any rank). ``plain``: the least squares of all joints, where the caller has it."""
+    any rank; ``full``: a held joint of gradient 0 whose column and the free ones are
+    not of full rank, :func:`_full_rank`, so that the optimum is not unique). ``plain``:
+    the least squares of all joints, where the caller has it."""
     if not sets.held_at.size:
         y = _least_squares(x, r, norm_a, full) if plain is None else plain
         return y if y is not None and _inside(y.tolist(), los, his, tol) else None
