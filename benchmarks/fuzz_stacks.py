@@ -98,6 +98,7 @@ def fuzz(
     solver: str | None,
     tol: float,
     references: tuple[str, ...] = (),
+    rate: float = 1.0,
 ) -> int:
     """Run the loop; print the disagreeing steps; return their count. ``references``: also
     solve each step with those solvers (the reference cascades: quadprog, pyqpmad) and
@@ -122,7 +123,7 @@ def fuzz(
     rng = np.random.default_rng(seed)
     disagreements = 0
     for k in range(steps):
-        event = change(stack, limits, full_speed, poses, rng)
+        event = change(stack, limits, full_speed, poses, rng, rate)
         warm = ik.solve(configuration).dq
         hierarchy = diffik.build_hierarchy(configuration, stack.levels, DT, limits)
         cold = diffik.solve_hierarchy(hierarchy, solver).dq
@@ -171,8 +172,10 @@ def main() -> None:
         default=(),
         help="also against these solvers' cascades (quadprog pyqpmad): worse than all of them",
     )
+    parser.add_argument("--rate", type=float, default=1.0, help="scales every change's chance")
     args = parser.parse_args()
-    fuzz(args.robot, args.seed, args.steps, args.solver, args.tol, tuple(args.reference))
+    refs = tuple(args.reference)
+    fuzz(args.robot, args.seed, args.steps, args.solver, args.tol, refs, args.rate)
 
 
 if __name__ == "__main__":
