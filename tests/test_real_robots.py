@@ -52,6 +52,7 @@ import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
 import diffik.solve.backends.separable as separable
 from benchmarks.fuzz_stacks import change
+from diffik.solve.backends.hdaqp_polish import compare
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
 from tests.helpers.hqp_helpers import count_answers, lexicographically_better
@@ -476,7 +477,12 @@ def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> No
     ``tests/solve/test_exact_references.py`` keeps (a wrist 0.06 rad from its optimum)
     and a unitree_g1 step where cold DAQP stopped at flag 3 at every ``rho_soft`` and the
     default solver fell back to the daqp cascade, 0.029 rad from the optimum
-    (``tests/solve/test_hdaqp_flags.py``)."""
+    (``tests/solve/test_hdaqp_flags.py``). The fresh step is also never lexicographically
+    worse than both reference cascades (quadprog's and pyqpmad's; by hdaqp's own rule,
+    :func:`~diffik.solve.backends.hdaqp_polish.compare`, where more than 1e-9 rad from
+    them): a miss the kept and the fresh solve would share (``benchmarks/fuzz_stacks.py
+    --reference``: none in 260 runs). One cascade alone may beat it by its own
+    regularization's trades (quadprog's ``relax`` of the box by 1e-10 on the iiwa)."""
     model, _ = robot(name)
     stack = diffik.make_stack(model, gain=0.3)  # its own: the tasks and limits are changed
     configuration = diffik.home_configuration(model)
@@ -499,6 +505,12 @@ def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> No
         fresh = diffik.solve_hierarchy(hierarchy).dq / DT
         np.testing.assert_array_equal(functional, fresh)
         worst = max(worst, float(np.abs(v - fresh).max()) * DT)
+        beaten = 0  # references lexicographically better (hdaqp's rule) and 1e-9 rad away
+        for solver in ("quadprog", "pyqpmad"):
+            ref = diffik.solve_hierarchy(hierarchy, solver).dq
+            if float(np.abs(fresh * DT - ref).max()) > 1e-9:
+                beaten += compare(hierarchy, fresh * DT, ref) > 0
+        assert beaten < 2, event
         configuration.integrate_inplace(v, DT)
     assert kinds >= {"goal", "velocity", "gain", "orientation cost", "posture target"}, kinds
     assert worst <= 1e-9, worst
