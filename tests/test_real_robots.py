@@ -481,7 +481,7 @@ def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> No
     worse than both reference cascades (quadprog's and pyqpmad's; by hdaqp's own rule,
     :func:`~diffik.solve.backends.hdaqp_polish.compare`, where more than 1e-9 rad from
     them): a miss the kept and the fresh solve would share (``benchmarks/fuzz_stacks.py
-    --reference``: none in 260 runs). One cascade alone may beat it by its own
+    --reference``: none in 342 runs). One cascade alone may beat it by its own
     regularization's trades (quadprog's ``relax`` of the box by 1e-10 on the iiwa)."""
     model, _ = robot(name)
     stack = diffik.make_stack(model, gain=0.3)  # its own: the tasks and limits are changed
