@@ -216,7 +216,7 @@ def _solve_held(
 #: for the palms were -3.7e-7 of it: the palms 3.8e-8 above their optimum
 #: (``tests/data/humanoid_fuzz_level2.npz``). A row let go wrongly costs one round of the
 #: polish, not the answer (the step toward the optimum without it is no worse; the row
-#: blocks again and is not let go twice for that level).
+#: blocks again and is not let go again for that level until the level has gained).
 RELEASE_TOL = 1e-11
 #: The multipliers' error is estimated as ``(rho + eps + err / |g|) / rcond`` of the
 #: gradient ``g`` (:func:`_signed`): ``rho`` the least-squares residual of the free dofs'
@@ -608,17 +608,17 @@ def polish(
     solved by least squares in the null space of everything before it (the closed form,
     :func:`~diffik.solve.backends.closed_form.solve_closed_form`: the recursive projector,
     its rank cut-off, then the minimum norm).
-    A primal active-set step then moves toward that point as far as the hard rows allow;
-    the row that blocks joins the active set and the levels are solved again, at most
-    :data:`POLISH_ROUNDS` times. At a point within the limits, a held row whose
-    multiplier at a level not met has the wrong sign is let go (:func:`_release`, each
-    row once per level) and the steps go on from there. Where every multiplier then has
-    the right sign the point is proved the lexicographic optimum and kept; else it is
-    kept only if it is no worse than DAQP's answer. The proof decides where a comparison
-    cannot: the residual of a level at its optimum is flat to first order, so a step off
-    it by ``d`` changes it by ``|A d|^2``; on a fuzzed unitree_h1 step a kept
-    ``IKSolver``'s DAQP answer, 2e-9 rad from the optimum, tied the wrists to 1e-17 and
-    bought 3e-9 of posture, and was kept over the optimum (which the cascades give).
+    A primal active-set step then moves toward that point as far as the hard rows allow; the row
+    that blocks joins the active set and the levels are solved again, at most
+    :data:`POLISH_ROUNDS` times. At a point within the limits, a held row whose multiplier at a
+    level not met has the wrong sign is let go (:func:`_release`, a row again for a level only
+    after that level has gained) and the steps go on from there. Where every multiplier then has
+    the right sign the point is proved the lexicographic optimum and kept; else it is kept only
+    if it is no worse than DAQP's answer. The proof decides where a comparison cannot: the
+    residual of a level at its optimum is flat to first order, so a step off it by ``d`` changes
+    it by ``|A d|^2``; on a fuzzed unitree_h1 step a kept ``IKSolver``'s DAQP answer, 2e-9 rad
+    from the optimum, tied the wrists to 1e-17 and bought 3e-9 of posture, and was kept over the
+    optimum (which the cascades give).
 
     **Cost.** Each round is one pass of the closed form's recursion on ``(A, b)`` blocks
     (:func:`~diffik.solve.backends.closed_form.blocks_optimum`: no ``Level`` or
