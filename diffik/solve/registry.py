@@ -154,6 +154,11 @@ SOLVERS: dict[str, SolverSpec] = {
         True,
         "free 5.2e-13, limits 1.9e-9, arm 0/320; property 1.8e-7 (the reference's own error)",
     ),
+    # On fuzzed Menagerie steps (benchmarks/fuzz_stacks.py --reference, issue 11's
+    # sixteenth session) its cascade found no solution on 22 of 7,500 iiwa and G1
+    # steps, at level 2 or 3: degenerate vertices, which quadprog's relax opens (here that
+    # relax cost the posture 3e-7 at 1e-12 and 3e-5 at 1e-10; not given, so the two
+    # references keep their own biases).
     "pyqpmad": SolverSpec(
         {}, 1e-8, True, "free 3.4e-13, limits 1.9e-9, arm 0/320; property 1.4e-8, 0/600"
     ),
