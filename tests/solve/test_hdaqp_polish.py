@@ -433,6 +433,34 @@ def test_a_slope_of_round_off_does_not_move_a_multiplier() -> None:
     assert hdaqp_polish._maximin(a, b, 1e-20).tolist() == [np.inf, np.inf]
 
 
+def test_of_held_rows_of_one_direction_only_the_tightest_is_held() -> None:
+    """``tests/data/h1_twin_rows_held.npz``: a kept solver's reduced problem on a fuzzed
+    unitree_h1 step (``benchmarks/fuzz_stacks.py unitree_h1 --seed 501 --rate 3``, step
+    116: the wrists and the posture on the 10 directions the feet and CoM leave, their
+    bounds as general rows) and DAQP's answer for it. Two held bound rows are of one
+    direction with other offsets: as equalities together they cannot both be met, the
+    working set's closed form was 3e-10 over one, no row blocked the step toward it, and
+    the polish kept DAQP's answer, the wrists 1.1e-12 above their optimum. Now only the
+    tightest of such rows is held: the wrists meet quadprog's and pyqpmad's cascades (to
+    1e-14 of their residual; measured 3e-18), within the rows."""
+    z = np.load(Path(__file__).resolve().parent.parent / "data" / "h1_twin_rows_held.npz")
+    nv = int(z["nv"])
+    empty_c, empty_d = np.zeros((0, nv)), np.zeros(0)
+    levels = [Level(z[f"A{k}"], z[f"b{k}"], empty_c, empty_d) for k in range(int(z["nlevels"]))]
+    h = Hierarchy(levels, z["G"], z["h"], ("reduced",), (slice(0, z["G"].shape[0]),), nv)
+    wrists = h.levels[0]
+    refs = [
+        float(np.linalg.norm(wrists.A @ diffik.solve_hierarchy(h, s).dq - wrists.b))
+        for s in ("quadprog", "pyqpmad")
+    ]
+    daqp_answer = z["daqp"]
+    assert float(np.linalg.norm(wrists.A @ daqp_answer - wrists.b)) > min(refs) + 1e-12
+    out = hdaqp_polish.polish(h, daqp_answer)
+    assert out is not None
+    assert hdaqp_polish.hard_excess(h, out) <= hdaqp_polish.POLISH_FEASIBLE_TOL
+    assert abs(float(np.linalg.norm(wrists.A @ out - wrists.b)) - min(refs)) <= 1e-14
+
+
 def test_a_proved_polish_is_kept_over_a_tie_that_buys_a_lower_level() -> None:
     """``tests/data/h1_flat_tie.npz``: a fuzzed unitree_h1 step (no bound active) and a
     kept ``IKSolver``'s DAQP answer for it, 2.1e-9 rad from the optimum: the wrists (level

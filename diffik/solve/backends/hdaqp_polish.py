@@ -585,6 +585,32 @@ def _maximin(a: np.ndarray, b: np.ndarray, flat: float) -> np.ndarray:
 POLISH_MEMO = "hdaqp_polish_rank"
 
 
+def _tightest_of_each_direction(g: np.ndarray, hg: np.ndarray, on: np.ndarray) -> None:
+    """Of the rows ``on`` (in place) of one outward direction (cosine within 1e-14 of 1),
+    keep only the tightest (the smallest ``h_i / |g_i|``): the others are implied, and
+    held together as equalities with other offsets they cannot all be met. On unitree_h1's
+    reduced problems two dofs' bound rows are often equal (:func:`_without_twins`); where
+    DAQP's answer had both within :data:`ACTIVE_TOL` of active, the working set's closed
+    form met neither, 3e-10 over one, no row blocked the step toward it, and the polish
+    kept DAQP's answer, the wrists 1.1e-12 above their optimum (a kept solver:
+    ``benchmarks/fuzz_stacks.py unitree_h1 --seed 501 --rate 3``, step 116)."""
+    rows = on.nonzero()[0]
+    sub = g.take(rows, axis=0)
+    gram = sub @ sub.T
+    norms = np.sqrt(gram.diagonal())
+    near = gram > (1.0 - 1e-14) * np.multiply.outer(norms, norms)
+    if np.count_nonzero(near) == np.count_nonzero(near.diagonal()):  # usually
+        return
+    reach = hg.take(rows) / np.where(norms > 0.0, norms, 1.0)  # the offset along the row
+    for i in range(rows.size):
+        group = np.flatnonzero(near[i])
+        if group.size > 1 and on[rows[i]]:
+            best = group[int(reach[group].argmin())]
+            for j in group.tolist():
+                if j != best:
+                    on[rows[j]] = False
+
+
 def _held_rows(g: np.ndarray, hg: np.ndarray, on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The general rows ``on`` of ``g dq <= hg``, as the polish's first (equality) block."""
     rows = on.nonzero()[0]
@@ -673,6 +699,8 @@ def polish(
         g = None
     if g is not None:
         on_g = g @ dq >= hg - ACTIVE_TOL * np.maximum(1.0, np.abs(hg))
+        if np.count_nonzero(on_g) > 1:
+            _tightest_of_each_direction(g, hg, on_g)
         hard = _held_rows(g, hg, on_g)
     else:
         hard = (hierarchy.G[:0], hierarchy.h[:0])
