@@ -91,6 +91,24 @@ def change(
     return event
 
 
+def better_references(
+    hierarchy: diffik.Hierarchy, dq: np.ndarray, references: tuple[str, ...], tol: float
+) -> list[tuple[str, np.ndarray]]:
+    """Each reference solver (a cascade: quadprog, pyqpmad) whose step is lexicographically
+    better than ``dq`` by hdaqp's own rule (:func:`diffik.solve.backends.hdaqp_polish.compare`)
+    and more than ``tol`` [rad] from it (not round-off of one point), with that step.
+
+    Raises:
+        SolverFailure: a reference failed on this hierarchy.
+    """
+    out = []
+    for name in references:
+        ref = diffik.solve_hierarchy(hierarchy, name).dq
+        if float(np.abs(dq - ref).max()) > tol and compare(hierarchy, dq, ref) > 0:
+            out.append((name, ref))
+    return out
+
+
 def fuzz(
     robot: str,
     seed: int,
@@ -131,16 +149,11 @@ def fuzz(
         if not np.array_equal(functional, cold / DT):
             print(f"step {k}: the functional call differs from the cold solve")
         if references:
-            beaten = []
-            for name in references:
-                try:
-                    ref = diffik.solve_hierarchy(hierarchy, name).dq
-                except diffik.SolverFailure as exc:
-                    print(f"step {k}: the reference {name} failed: {exc}")
-                    continue
-                far = float(np.abs(cold - ref).max()) > tol  # not round-off of one point
-                if far and compare(hierarchy, cold, ref) > 0:
-                    beaten.append((name, ref))
+            try:
+                beaten = better_references(hierarchy, cold, references, tol)
+            except diffik.SolverFailure as exc:
+                print(f"step {k}: a reference failed: {exc}")
+                beaten = []
             if beaten and len(beaten) == len(references):
                 disagreements += 1
                 print(f"step {k} ({event or 'no change'}): cold worse than every reference")

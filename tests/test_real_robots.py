@@ -51,8 +51,7 @@ import diffik
 import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
 import diffik.solve.backends.separable as separable
-from benchmarks.fuzz_stacks import change
-from diffik.solve.backends.hdaqp_polish import compare
+from benchmarks.fuzz_stacks import better_references, change
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
 from tests.helpers.hqp_helpers import count_answers, lexicographically_better
@@ -505,12 +504,8 @@ def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> No
         fresh = diffik.solve_hierarchy(hierarchy).dq / DT
         np.testing.assert_array_equal(functional, fresh)
         worst = max(worst, float(np.abs(v - fresh).max()) * DT)
-        beaten = 0  # references lexicographically better (hdaqp's rule) and 1e-9 rad away
-        for solver in ("quadprog", "pyqpmad"):
-            ref = diffik.solve_hierarchy(hierarchy, solver).dq
-            if float(np.abs(fresh * DT - ref).max()) > 1e-9:
-                beaten += compare(hierarchy, fresh * DT, ref) > 0
-        assert beaten < 2, event
+        beaten = better_references(hierarchy, fresh * DT, ("quadprog", "pyqpmad"), 1e-9)
+        assert len(beaten) < 2, event
         configuration.integrate_inplace(v, DT)
     assert kinds >= {"goal", "velocity", "gain", "orientation cost", "posture target"}, kinds
     assert worst <= 1e-9, worst

@@ -230,27 +230,12 @@ def _triangle_proves(tri: np.ndarray, x: np.ndarray, norm_a: float = 0.0) -> boo
     max(|x|_F, norm_a)`` (at least the closed form's, ``RCOND max(sigma_1, norm_a)``):
     ``sigma_min >= rc max|R_ii| / sqrt(k)`` (dtrcon's ``rc``; ``|R|_1`` is at least the
     largest diagonal entry), as :func:`constrained_step` and :func:`tall_step` need it."""
-    cut = FULL_RANK_MARGIN * RCOND * max(math.sqrt(float(np.vdot(x, x))), norm_a)
-    return _triangle_bound(tri) > cut
-
-
-def _triangle_bound(tri: np.ndarray) -> float:
-    """``rc max|R_ii| / sqrt(k)``, a lower bound on the smallest singular value of the
-    upper triangle ``tri`` (k, k) (see :func:`_triangle_proves`); 0.0 where dtrcon fails."""
     rc, info = lapack.dtrcon(tri, norm="1")
     if info != 0:
-        return 0.0
-    return max(abs(v) for v in tri.diagonal().tolist()) * float(rc) / math.sqrt(tri.shape[0])
-
-
-def full_column_rank_bound(x: np.ndarray) -> float:
-    """A lower bound on ``x``'s smallest singular value from the triangle of its QR
-    (:func:`_triangle_bound`), 0.0 for a wide ``x`` or where LAPACK fails."""
-    m, n = x.shape
-    if not 0 < n <= m:
-        return 0.0
-    qr, _, _, info = lapack.dgeqrf(x)
-    return _triangle_bound(qr[:n]) if info == 0 else 0.0
+        return False
+    top = max(abs(v) for v in tri.diagonal().tolist())
+    cut = FULL_RANK_MARGIN * RCOND * max(math.sqrt(float(np.vdot(x, x))), norm_a)
+    return top * float(rc) / math.sqrt(tri.shape[0]) > cut
 
 
 def tall_step(x: np.ndarray, res: np.ndarray, norm_a: float) -> np.ndarray | None:

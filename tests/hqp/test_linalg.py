@@ -15,7 +15,6 @@ from diffik.hqp.linalg import (
     _svd_step,
     _tall_gram_step,
     constrained_step,
-    full_column_rank_bound,
     full_row_rank_step,
     level_step,
     tall_step,
@@ -156,29 +155,6 @@ def test_a_tall_full_rank_level_is_solved_on_its_qr(m: int, n: int, cond: float)
     y_svd, null = _svd_step(x, res, 1.0, 0.0, True)
     assert y is not None and y_svd is not None and null is not None and null.shape == (n, 0)
     np.testing.assert_allclose(y, y_svd, rtol=0, atol=1e-15 * cond * np.abs(y_svd).max())
-
-
-def test_the_qr_bound_on_the_smallest_singular_value_is_a_lower_bound() -> None:
-    """full_column_rank_bound (the separable path's proof that a group with held joints
-    has one optimum): on 2,000 random blocks of condition 1 to 1e16, some with a column
-    repeated, never above the SVD's smallest singular value (to its round-off, 1e-14 of
-    the largest), within a factor 300 of it on the well-conditioned ones (condition up to
-    1e3, 16 columns: the bound's sqrt(n) and dtrcon's 1-norm estimate; measured at most
-    109), 0 for a wide block."""
-    rng = np.random.default_rng(41)
-    for trial in range(2000):
-        n = int(rng.integers(1, 17))
-        m = n + int(rng.integers(0, 6))
-        cond = 10.0 ** rng.uniform(0, 16)
-        x = _with_singular_values(rng, m, np.geomspace(1.0, 1.0 / cond, n))
-        if trial % 5 == 0 and n > 1:
-            x[:, n - 1] = x[:, 0]
-        s = np.linalg.svd(x, compute_uv=False)
-        bound = full_column_rank_bound(x)
-        assert 0.0 <= bound <= s[-1] + 1e-14 * s[0]
-        if trial % 5 and cond <= 1e3:
-            assert bound >= s[-1] / 300.0
-    assert full_column_rank_bound(rng.standard_normal((4, 6))) == 0.0
 
 
 def test_tall_step_declines_what_it_cannot_prove() -> None:

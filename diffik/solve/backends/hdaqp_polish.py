@@ -362,20 +362,17 @@ def _release(
                     for (level, kind, j), was in done.items()
                     if level == k and not norm < was - CANDIDATE_GAIN * round_off
                 }
-                pick = _wrongest(lam_g, rows_g, lam_b, limit_go, done_k)
-                if pick is None and low >= -limit_go:
-                    # Of the wrong sign within its estimated error: let go all the same (a
-                    # round if it is noise: it blocks again, no gain, not again), never
-                    # counted against the proof. A fuzzed unitree_h1 step (seed 60, step
-                    # 27): a wrist's multiplier -7.5e-5 of the gradient against an
-                    # estimate of 4.4e-4 (the feet and CoM of reciprocal condition 2e-8
-                    # on the free dofs), held: the wrists 3.3e-8 above their optimum.
-                    pick = _wrongest(lam_g, rows_g, lam_b, floor, done_k)
-                    if pick is not None:
-                        return (k, *pick), False
-                elif pick is not None:
+                # Only of the wrong sign within its estimated error: let go all the same
+                # (a round if it is noise: it blocks again, no gain, not again), never
+                # counted against the proof. A fuzzed unitree_h1 step (seed 60, step 27):
+                # a wrist's multiplier -7.5e-5 of the gradient against an estimate of
+                # 4.4e-4 (the feet and CoM of reciprocal condition 2e-8 on the free
+                # dofs), held: the wrists 3.3e-8 above their optimum.
+                sure = low < -limit_go
+                pick = _wrongest(lam_g, rows_g, lam_b, limit_go if sure else floor, done_k)
+                if pick is not None:
                     return (k, *pick), False
-                else:
+                if sure:
                     certain = False  # let go before for this level, no gain since
             # The rows it needs (a positive multiplier) stay held below.
             if box is not None:
@@ -405,14 +402,24 @@ def _without_twins(rows: np.ndarray, g_rows: np.ndarray) -> tuple[np.ndarray, np
     (:func:`_multipliers`). On unitree_h1's reduced problems (the feet and CoM eliminated,
     the bounds rows of the null-space basis) two dofs' rows are often equal: 8 of the 65
     release tests of the robot benchmark, about 200 us each that way against 60."""
-    gram = g_rows @ g_rows.T
-    norms = np.sqrt(gram.diagonal())
-    near = gram > (1.0 - 1e-14) * np.multiply.outer(norms, norms)
-    if np.count_nonzero(near) == np.count_nonzero(near.diagonal()):  # usually
+    found = _same_direction(g_rows)
+    if found is None:  # usually
         return rows, g_rows
+    near, _ = found
     np.fill_diagonal(near, False)
     keep = [j for j in range(rows.size) if not near[:j, j].any()]
     return rows[keep], g_rows[keep]
+
+
+def _same_direction(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(near, norms)``: which of ``rows`` share an outward direction (cosine within
+    1e-14 of 1; each row with itself) and their norms; None where no two do (usually)."""
+    gram = rows @ rows.T
+    norms = np.sqrt(gram.diagonal())
+    near = gram > (1.0 - 1e-14) * np.multiply.outer(norms, norms)
+    if np.count_nonzero(near) == np.count_nonzero(near.diagonal()):
+        return None
+    return near, norms
 
 
 def _signed(
@@ -595,12 +602,10 @@ def _tightest_of_each_direction(g: np.ndarray, hg: np.ndarray, on: np.ndarray) -
     kept DAQP's answer, the wrists 1.1e-12 above their optimum (a kept solver:
     ``benchmarks/fuzz_stacks.py unitree_h1 --seed 501 --rate 3``, step 116)."""
     rows = on.nonzero()[0]
-    sub = g.take(rows, axis=0)
-    gram = sub @ sub.T
-    norms = np.sqrt(gram.diagonal())
-    near = gram > (1.0 - 1e-14) * np.multiply.outer(norms, norms)
-    if np.count_nonzero(near) == np.count_nonzero(near.diagonal()):  # usually
+    found = _same_direction(g.take(rows, axis=0))
+    if found is None:  # usually
         return
+    near, norms = found
     reach = hg.take(rows) / np.where(norms > 0.0, norms, 1.0)  # the offset along the row
     for i in range(rows.size):
         group = np.flatnonzero(near[i])

@@ -104,15 +104,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from ...hqp.box_limits import NO_BOUND
-from ...hqp.linalg import (
-    FULL_RANK_MARGIN,
-    QR_MIN_RANK,
-    RCOND,
-    full_column_rank_bound,
-    level_step,
-    svd,
-    tall_step,
-)
+from ...hqp.linalg import QR_MIN_RANK, RCOND, level_step, svd, tall_step
 from .elimination import ACTIVE_TOL, equality_prefix, guess, next_guess, remember
 
 if TYPE_CHECKING:
@@ -758,13 +750,9 @@ def _certified(
 
 
 def _full_rank(x: np.ndarray, norm_a: float) -> bool:
-    """Whether ``x`` has full column rank as :func:`_least_squares` decides it: its QR's
-    proof (:func:`~diffik.hqp.linalg.full_column_rank_bound`), else the closed form's cut."""
-    cut = FULL_RANK_MARGIN * RCOND * max(math.sqrt(float(np.vdot(x, x))), norm_a)
-    if full_column_rank_bound(x) > cut:
-        return True
-    _, null, _ = level_step(x, np.zeros(x.shape[0]), norm_a, qr=x.shape[1] >= QR_MIN_RANK)
-    return null is not None and not null.shape[1]
+    """Whether ``x`` has full column rank as :func:`_least_squares` decides it (its QR's
+    proof, else the closed form's cut)."""
+    return _least_squares(x, np.zeros(x.shape[0]), norm_a) is not None
 
 
 def _inside(y: list[float], lo: list[float], hi: list[float], tol: float) -> bool:
