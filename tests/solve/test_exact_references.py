@@ -23,7 +23,12 @@ blocked by 2.2e-7 and 8.9e-7 at the other 2.
   ``sqrt(mu) |N^T z|``. At ``regularization=1e-13`` quadprog's
   excess falls to 1.5e-9 at most; pyqpmad then fails. Recorded, not fixed
   (benchmarks/results/notes.md): :func:`test_the_default_cascades_are_biased_here` is
-  an expected failure, strict, so a fix shows.
+  an expected failure, strict, so a fix shows. They are the references, and stay
+  independent of hdaqp's code.
+- The daqp cascade (its regularization 1e-7) left level 1 0.85e-6 to 4.1e-6 above the
+  optimum, above its tolerance (1e-6); since the seventeenth session of issue 11 an
+  answer of it that leaves a level above the last nearly met is polished
+  (``cascade._debiased``, hdaqp's polish): 1.8e-17.
 
 **kuka_iiwa_14** (``tests/data/iiwa_fuzz_active.npz``): the arm stack (pose / posture,
 the limits as a box), 12 steps of a fuzz run (seed 1, 200 steps, the goal moved and its
@@ -131,6 +136,7 @@ regularizations 1e-9 and 1e-13.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -138,6 +144,7 @@ import quadprog
 import scipy.optimize
 
 import diffik
+import diffik.solve.backends.cascade as cascade
 from diffik.hqp.problem import Hierarchy, Level
 from tests.test_robust_limits import lexicographic_reference
 
@@ -198,6 +205,41 @@ def test_hdaqp_meets_level_1_as_bounded_least_squares_does(index: int) -> None:
     hierarchy = STEPS[index]
     optimum = _level1_optimum(hierarchy)
     assert abs(_level1(hierarchy, "hdaqp") - optimum) <= EXACT
+
+
+@pytest.mark.parametrize("index", range(len(STEPS)))
+def test_the_daqp_cascade_meets_level_1_as_bounded_least_squares_does(index: int) -> None:
+    """Its regularization (1e-7) left level 1 0.85e-6 to 4.1e-6 above the optimum here,
+    met or not; the cascade's answer is now polished where a level above the last is
+    nearly met (``cascade._debiased``): 1.8e-17 at most."""
+    hierarchy = STEPS[index]
+    assert abs(_level1(hierarchy, "daqp") - _level1_optimum(hierarchy)) <= EXACT
+
+
+def test_the_daqp_cascade_polishes_only_a_level_nearly_met(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The polish runs where the cascade leaves level 1 nearly met (the unitree_h1 steps)
+    and not where it is held back for real (the iiwa's, 0.02 to 0.18): there the answer is
+    the cascade's own, to the bit."""
+    calls: list[float] = []
+    real = cascade.polish
+
+    def counted(hierarchy: Hierarchy, dq: np.ndarray, *args: Any, **kw: Any) -> Any:
+        calls.append(float(np.linalg.norm(hierarchy.levels[0].A @ dq - hierarchy.levels[0].b)))
+        return real(hierarchy, dq, *args, **kw)
+
+    monkeypatch.setattr(cascade, "polish", counted)
+    for hierarchy in STEPS:
+        diffik.solve_hierarchy(hierarchy, "daqp", fallback=False)
+    assert len(calls) == len(STEPS) and max(calls) < cascade.NEARLY_MET
+    calls.clear()
+    monkeypatch.setattr(cascade, "NEARLY_MET", 0.0)  # polish nothing: the cascade's own
+    plain = [diffik.solve_hierarchy(h, "daqp", fallback=False).dq for h in IIWA_STEPS]
+    monkeypatch.setattr(cascade, "NEARLY_MET", 1e-4)
+    for hierarchy, own in zip(IIWA_STEPS, plain, strict=True):
+        assert np.array_equal(diffik.solve_hierarchy(hierarchy, "daqp", fallback=False).dq, own)
+    assert not calls
 
 
 @pytest.mark.xfail(

@@ -217,7 +217,7 @@ def test_a_working_set_biased_by_rho_soft_is_solved_again(
             assert 1e-8 < level_residuals(h, once)[0] <= hdaqp.BIAS_SUSPECT
             first_retry = cold_flag(h, **{**settings, "rho_soft": hdaqp.BIAS_RETRY_RHOS[0]})
             assert (first_retry == hdaqp.CONSTRAINED_POINT) is flag3_first
-            assert hdaqp._nearly_met(h, once)
+            assert hdaqp_polish.nearly_met(h, once, hdaqp.BIAS_SUSPECT)
         dq = hdaqp.solve_hdaqp(h, **settings)
         got = level_residuals(h, dq)
         assert got[0] < 1e-15 and ref[0] < 1e-15

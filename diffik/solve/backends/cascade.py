@@ -100,6 +100,41 @@ active-set solvers. Its price is one SVD per level, 2 us at these sizes.
   rows and floors as the QP would get): exact, no solver call. A 7-dof arm under a
   6-d pose task, planar3 under its tip, every step.
 
+**A level left nearly met, for DAQP: polished.** With the box active, the regularization
+``mu`` on the directions a level leaves free is no mere tie-break: it biases the level by
+about ``sqrt(mu) |N^T z|``, and DAQP's cascade needs ``mu`` = 1e-7 (the registry's notes).
+On Menagerie's unitree_h1 (``tests/data/h1_cascade_bias.npz``, fuzzed steps whose feet
+and CoM are met or held back by up to 8.9e-7) it left them 0.85e-6 to 4.1e-6 above their
+optimum, and the hands used that slack: a priority leak above its tolerance of 1e-6.
+Where the cascade leaves a level above the last between round-off and
+:data:`NEARLY_MET`, its answer goes through hdaqp's polish (:func:`_debiased`): exact,
+1.8e-17 there. ``benchmarks/fuzz_stacks.py ROBOT --solver daqp`` (150 steps a run, seeds
+1 to 16, 1 to 24 on unitree_g1), the kept solver against the cold one, before -> after:
+
+==========  =========================  ======================  =====================
+robot       steps apart > 1e-9 rad     level 1 apart at most   level 2 apart at most
+==========  =========================  ======================  =====================
+unitree_h1  123 -> 61 of 2400          3.3e-6 -> 2.6e-14       2.3e-2 -> 3.7e-10
+unitree_g1  664 of 3450 -> 572 of 3600 1.8e-8 -> 6.3e-14       3.0e-6 -> 6.4e-8
+aloha       7 of 2400 -> 0             5.6e-7 -> 0             5.8e-8 -> 0
+iiwa 14     15 of 2400 -> 0            1.6e-7 -> 0             (the last level)
+==========  =========================  ======================  =====================
+
+(unitree_h1's steps 0.06 rad apart at most before, 1.2e-5 after; one of unitree_g1's runs
+raised a ``SolverFailure`` before, see :func:`~.cascade_qp._daqp`'s retry, and its steps
+are apart by up to 0.06 rad after, 8.8e-3 before: its kept and cold paths are no longer
+biased alike.) What is left are the levels held back for real, at 1e-3 and above:
+G1's palms kept and cold 6.4e-8 apart at 1.03e-3, which the posture below turns into up
+to 0.06 rad, within the tolerance. Polishing every answer would remove it too, at a cost
+the speed targets do not allow (measured: arm7-seed's mean step 1.02 -> 1.43 x mink's,
+the iiwa's 0.79 -> 1.05). The benchmark's kept loops polish on 7 of G1's and of H1's 900
+steps, none of aloha's, 2 of the iiwa's, 3 of arm7-seed's 400 and 5 of planar3's: the
+same times within this machine's noise (four interleaved runs, the daqp cascade against
+mink: G1 0.83 and 0.80 before, 0.74 and 0.76 after; H1 0.71, 0.69 and 0.64, 0.69; aloha
+0.86, 0.82 and 0.84, 0.83; arm7-seed 0.68, 0.75 and 0.71, 0.71; the iiwa 0.65, 0.63 and
+0.62, 1.05, the last in a slow phase of the machine, mink's step 215 against 297 us in the
+run before; medians of steps).
+
 DAQP itself is called without qpsolvers' wrapper (:mod:`~diffik.solve.backends.cascade_qp`:
 the same call, the same answer), the box as its simple bounds. Measured in one process
 (``benchmarks/step_time.py --rounds 20 --block 30``, ``cascade-daqp ik / mink-daqp``,
@@ -137,6 +172,7 @@ from .cascade_rows import (
     start_rows,
 )
 from .elimination import next_guess, remember, solve_eliminated
+from .hdaqp_polish import POLISH_FEASIBLE_TOL, hard_excess, nearly_met, polish
 from .separable import grouped_first, separable_step
 from .stacked import stacked_step
 
@@ -235,6 +271,8 @@ def solve_cascade(
         dq = _solve_eliminated(hierarchy, solver, regularization, relax, settings, False)
     if dq is None:
         dq = _cascade(hierarchy, solver, 0, None, None, 0.0, regularization, relax, settings)
+        if solver == "daqp":
+            dq = _debiased(hierarchy, dq)
         if hierarchy.workspace is not None:  # how many to eliminate at the next step
             remember(hierarchy, next_guess(hierarchy, dq, 0), GUESS)
     return dq
@@ -308,11 +346,12 @@ def _eliminated(
         return None
     if solver == "daqp":  # DAQP's calls warn of nothing (cascade_qp calls it directly)
         try:
-            return _cascade(
+            dq = _cascade(
                 hierarchy, solver, depth, x0, basis, 0.0, regularization, relax, settings, True
             )
         except (SolverFailure, _Missed):
             return None
+        return _debiased(hierarchy, dq)
     # A solver's warnings about a QP of an attempt that fails (qpsolvers: "primal
     # infeasible") are no news: the whole cascade follows. Kept for an answer.
     with warnings.catch_warnings(record=True) as caught:
@@ -326,6 +365,46 @@ def _eliminated(
     for w in caught:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return dq
+
+
+#: A level above the last (a single level: that one) that the daqp cascade leaves with a
+#: residual norm between :data:`~.hdaqp_polish.BIAS_FLOOR` and this (both times ``max(1,
+#: |b|)``) is polished (:func:`_debiased`). The regularization's bias is about ``sqrt(mu)
+#: |N^T z|`` in absolute terms wherever the box is active: it shows most on a level met or
+#: held back by little (Menagerie's unitree_h1, ``tests/data/h1_cascade_bias.npz``: the
+#: feet and CoM 0.85e-6 to 4.1e-6 above their optimum, met or held back by up to 8.9e-7);
+#: a level held back for real (a gripper or an arm's pose against the velocity limit) is
+#: at 1e-3 to 1, where it is a part in 1e4 or less (unitree_g1's palms: 6.4e-8 at 1.03e-3;
+#: at 1e-4 the palms at 1.28e-4 kept a bias of 7.3e-7).
+NEARLY_MET = 1e-3
+
+
+def _debiased(hierarchy: Hierarchy, dq: np.ndarray) -> np.ndarray:
+    """The daqp cascade's answer ``dq``, polished where it leaves a level above the last
+    nearly met (:data:`NEARLY_MET`, :func:`~.hdaqp_polish.nearly_met`): hdaqp's polish
+    (:func:`~.hdaqp_polish.polish`: the cascade's active rows held, the levels solved on
+    them by the closed form, a held row let go where a level gains by it), kept where it
+    proves its point the lexicographic optimum or finds it no worse; else ``dq``. With the
+    box the only hard rows the polish starts from ``dq`` clipped to it: DAQP's answer may
+    pass a bound by its ``primal_tol`` (6e-9 on a fuzzed unitree_g1 step, the feet and CoM
+    left at 1.4e-8), and a point over the limits is no incumbent for the polish.
+
+    DAQP's only: the reference cascades (quadprog's, pyqpmad's) stay independent of
+    hdaqp's code, which the tests and ``benchmarks/fuzz_stacks.py`` hold to them, and the
+    loose solvers keep the tolerances the registry states. Measured (module notes): on
+    the captured unitree_h1 steps level 1 went from 4.1e-6 above its optimum to 1.8e-17;
+    polished on 7 of G1's and of H1's 900 benchmark steps, none of aloha's, 2 of the
+    iiwa's; a polish of every QP answer would take the lower levels' bias too, at a
+    cost the speed targets do not allow (arm7-seed's mean step 1.02 -> 1.43 x mink's)."""
+    if not nearly_met(hierarchy, dq, NEARLY_MET):
+        return dq
+    start = dq
+    box, general = hierarchy.box, hierarchy.general
+    if box is not None and general is not None and not general.size:
+        start = np.minimum(np.maximum(dq, box[0]), box[1])
+    feasible = hard_excess(hierarchy, start) <= POLISH_FEASIBLE_TOL
+    better = polish(hierarchy, start, incumbent=feasible)
+    return dq if better is None else better
 
 
 class _Missed(Exception):

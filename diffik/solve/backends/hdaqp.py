@@ -116,8 +116,9 @@ lower levels moved level 1 by up to 1.1e-6 (unitree_h1) and 3.5e-6 (aloha). The 
   has the right sign. Before rows were let go, a working set that the bias made wrong
   stayed: on a unitree_h1 step of the functional ``solve_ik``
   (``tests/data/h1_bias_set.npz``) the feet and CoM were left at 4.7e-8. A level above the
-  last left nearly met but not met (between :data:`BIAS_FLOOR` and :data:`BIAS_SUSPECT`) is
-  therefore solved again, cold, at the smaller ``rho_soft`` values of
+  last left nearly met but not met (between :data:`~.hdaqp_polish.BIAS_FLOOR` and
+  :data:`BIAS_SUSPECT`, :func:`~.hdaqp_polish.nearly_met`) is therefore solved again,
+  cold, at the smaller ``rho_soft`` values of
   :data:`BIAS_RETRY_RHOS` (the first where DAQP succeeds), and the better refined answer
   kept (there: 1.8e-17, as quadprog's cascade). Over 3 benchmark runs of each of the four
   robots it triggered on 17 of about 640 refinements (16 on aloha) and improved 4 (aloha's
@@ -174,7 +175,14 @@ from .elimination import (
     solve_eliminated,
 )
 from .hdaqp_layout import Layout, fill
-from .hdaqp_polish import POLISH_FEASIBLE_TOL, compare, hard_excess, level_value, polish
+from .hdaqp_polish import (
+    POLISH_FEASIBLE_TOL,
+    compare,
+    hard_excess,
+    level_value,
+    nearly_met,
+    polish,
+)
 from .hdaqp_reduce import GUESS, last_level_qp, one_direction_step, reduced
 from .separable import grouped_first, separable_step
 from .stacked import stacked_step
@@ -616,9 +624,10 @@ def _rescue(
     return None
 
 
-#: A level above the last whose residual norm is still between :data:`BIAS_FLOOR` and this
-#: (both times ``max(1, |b|)``) after the polish is suspected of carrying DAQP's
-#: ``rho_soft`` bias in its working set, which a polish holding it keeps (the one that lets
+#: A level above the last whose residual norm is still between
+#: :data:`~.hdaqp_polish.BIAS_FLOOR` and this (both times ``max(1, |b|)``) after the polish
+#: is suspected of carrying DAQP's ``rho_soft`` bias in its working set (the test:
+#: :func:`~.hdaqp_polish.nearly_met`), which a polish holding it keeps (the one that lets
 #: rows go, :func:`~.hdaqp_polish._release`, now meets these steps itself). Menagerie's
 #: unitree_h1 (``tests/data/h1_bias_set.npz``): at the table's 1e-8 DAQP held 9 dofs and
 #: left the feet and CoM at 7.9e-8, a polish holding that set at 4.7e-8; at 1e-9 to 1e-11
@@ -626,9 +635,6 @@ def _rescue(
 #: held back for real is far above this (a gripper blocked by the velocity limit: 1e-3 to
 #: 1).
 BIAS_SUSPECT = 1e-6
-#: ... and above this: a level met to round-off (1e-17 on the robots) is not suspected;
-#: one at 7e-11 (below :data:`MET_TOL`, a functional unitree_h1 step) is.
-BIAS_FLOOR = 1e-12
 #: The ``rho_soft`` values of the further solves of a suspected answer (:func:`_refine`),
 #: in order: on ``tests/data/h1_bias_flag3.npz`` DAQP stops at flag 3 at 1e-10 and 1e-9
 #: and succeeds at 1e-11 (then the polish meets the feet and CoM, 4e-17, where the
@@ -645,7 +651,7 @@ def _refine(
     kept if it is lexicographically better (:func:`compare`). ``reuse``: as
     :func:`solve_hdaqp`'s (for :func:`_exact_last`)."""
     best = _refine_once(hierarchy, lay, dq, settings, reuse)
-    if not _nearly_met(hierarchy, best):
+    if not nearly_met(hierarchy, best, BIAS_SUSPECT):
         return best
     for rho in BIAS_RETRY_RHOS:
         again = _polished_at(hierarchy, lay, settings, rho)
@@ -674,19 +680,6 @@ def _polished_at(
     if polished is not None:
         return polished
     return again if worst <= POLISH_FEASIBLE_TOL else None
-
-
-def _nearly_met(hierarchy: Hierarchy, dq: np.ndarray) -> bool:
-    """Whether a level above the last (a single level: that one) has a residual norm in
-    ``(BIAS_FLOOR, BIAS_SUSPECT]`` times ``max(1, |b|)`` (as :func:`_met_above_last`
-    scales)."""
-    levels = hierarchy.levels
-    for lv in levels[:-1] if len(levels) > 1 else levels:
-        value = level_value(lv, dq)
-        scale = max(1.0, float(lv.b @ lv.b) + float(lv.d @ lv.d))
-        if BIAS_FLOOR * BIAS_FLOOR * scale < value <= BIAS_SUSPECT * BIAS_SUSPECT * scale:
-            return True
-    return False
 
 
 def _refine_once(

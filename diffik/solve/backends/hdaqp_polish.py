@@ -15,7 +15,9 @@ module removes it, and decides between candidates:
   residual norms within their round-off (:func:`tie`) counted as equal, a gain bought by a
   hard-row excess (:func:`hard_excess`) counted as none.
 
-The backend (:mod:`.hdaqp`) decides when to polish; nothing here calls DAQP.
+The backends decide when to polish (:mod:`.hdaqp` every DAQP answer it refines, the daqp
+cascade one that leaves a level nearly met, :func:`~.cascade._debiased`); nothing here
+calls DAQP.
 """
 
 from __future__ import annotations
@@ -161,6 +163,28 @@ def level_value(lv: Level, dq: np.ndarray) -> float:
     return float(r @ r + s @ s)
 
 
+#: A level whose residual norm is at most this times ``max(1, |b|)`` is met to round-off
+#: for :func:`nearly_met` (1e-17 on the robots): not suspected of a bias; one at 7e-11
+#: (below ``MET_TOL``, a functional unitree_h1 step) is.
+BIAS_FLOOR = 1e-12
+
+
+def nearly_met(hierarchy: Hierarchy, dq: np.ndarray, suspect: float) -> bool:
+    """Whether a level above the last (a single level: that one) has a residual norm in
+    ``(BIAS_FLOOR, suspect]`` times ``max(1, |b|)`` at ``dq``: met but for a solver's bias,
+    or held back by little, where that bias shows most (a level held back for real, a
+    gripper blocked by the velocity limit, is at 1e-3 to 1). The test of hdaqp's retry at
+    smaller ``rho_soft`` (:func:`~.hdaqp._refine`) and of the daqp cascade's polish
+    (:func:`~.cascade._debiased`), each with its own ``suspect``."""
+    levels = hierarchy.levels
+    for lv in levels[:-1] if len(levels) > 1 else levels:
+        value = level_value(lv, dq)
+        scale = max(1.0, float(lv.b @ lv.b) + float(lv.d @ lv.d))
+        if BIAS_FLOOR * BIAS_FLOOR * scale < value <= suspect * suspect * scale:
+            return True
+    return False
+
+
 def _optimum(
     blocks: list[tuple[np.ndarray, np.ndarray]], nv: int, memo: dict[Any, int] | None = None
 ) -> np.ndarray:
@@ -300,7 +324,7 @@ def _release(
     the polish held it at the bound (within ``ACTIVE_TOL``), where the feet and CoM
     cannot be met, and took them as met at 8.7e-11: a leak for the wrists
     (``tests/solve/test_exact_references.py``); on another, at 2.7e-13 (against
-    :data:`~.hdaqp.BIAS_FLOOR`, 1e-12, the first fix), where 6.5e-18 is theirs."""
+    :data:`BIAS_FLOOR`, 1e-12, the first fix), where 6.5e-18 is theirs."""
     # np.count_nonzero and the ufuncs' reduce, not .any() and .max(): C calls, where the
     # methods' Python wrappers cost a few us each on a test that runs at every polish.
     on_g = None if general is None or not np.count_nonzero(general[1]) else general[1]
