@@ -104,11 +104,33 @@ def _daqp(
 ) -> np.ndarray:
     """qpsolvers' DAQP call without its wrapper (module notes): the same ``daqp.solve``
     (DAQP's defaults ``blower = -1e30``, ``sense = 0`` are qpsolvers' arrays). ``lb``:
-    ``g`` has no rows and ``lb <= x <= h`` are DAQP's simple bounds."""
+    ``g`` has no rows and ``lb <= x <= h`` are DAQP's simple bounds.
+
+    **A degenerate vertex called infeasible.** Where DAQP answers infeasible or cycling
+    (:data:`WRONG_AT_ZERO`) although ``x = 0`` meets every row (the cascade's level QPs,
+    whose locked rows leave ``z = 0`` feasible by construction) and the call's
+    ``primal_tol`` is below DAQP's own, it is called once more at
+    :data:`RETRY_TOL_FACTOR` times that tolerance. The table's 1e-8 (the registry: a
+    tighter one calls more such QPs infeasible) did so on unitree_g1's posture QP, 19
+    directions under 74 rows of which 24 active at ``z = 0``
+    (``tests/data/g1_daqp_degenerate_levels.npz``, two fuzzed steps with
+    ``solver="daqp"``): a named solver's ``SolverFailure`` in 1 of 24 fuzz runs of 150
+    steps, 3 of 24 once the cascade's nearly met levels were polished (other states),
+    none with the retry. The retry's answer is no worse than ``x = 0``, which meets every
+    row: on the second of those QPs DAQP at 1e-7 answered 4.2e-8 over its rows with an
+    objective 8.9e-9 above 0 (SciPy's SLSQP: the optimum is 0 to 1e-22), and 0 is taken.
+    A first call that succeeds is qpsolvers' answer bit for bit, as before."""
     if g is None or h is None:
         g, h = np.zeros((0, q.shape[0])), np.zeros(0)
     try:
         x, flag = daqp_call(p, q, g, h, lb, None, settings)
+        if x is None and flag in WRONG_AT_ZERO and _zero_feasible(h, lb):
+            tol = settings.get("primal_tol", DAQP_PRIMAL_TOL)
+            if tol < DAQP_PRIMAL_TOL:
+                looser = {**settings, "primal_tol": min(RETRY_TOL_FACTOR * tol, DAQP_PRIMAL_TOL)}
+                x, flag = daqp_call(p, q, g, h, lb, None, looser)
+                if x is not None and 0.5 * float(x @ p @ x) + float(q @ x) > 0.0:
+                    x = np.zeros(q.size)  # worse than x = 0, which meets every row
     except Exception as exc:  # as solve_qp's: DAQP raises TypeError, ValueError
         first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
         raise SolverFailure(
@@ -119,6 +141,23 @@ def _daqp(
             "daqp", level, f"no solution found (DAQP exit flag {flag})", _problem(p, q, g, h, lb)
         )
     return x
+
+
+#: DAQP's exit flags that ``x = 0`` feasible contradicts: -1 (infeasible) and -2
+#: (cycling, which DAQP reports on the same degenerate vertices).
+WRONG_AT_ZERO = frozenset({-1, -2})
+#: DAQP's own ``primal_tol``, the loosest a retry takes.
+DAQP_PRIMAL_TOL = float(daqp.Model().settings["primal_tol"])
+#: A retry's ``primal_tol``: this many times the call's (at most DAQP's own).
+RETRY_TOL_FACTOR = 10.0
+
+
+def _zero_feasible(h: np.ndarray, lb: np.ndarray | None) -> bool:
+    """Whether ``x = 0`` meets the rows ``g x <= h`` (every ``h >= 0``) and, with ``lb``
+    (then ``h`` is the upper bound), the box ``lb <= x <= h``."""
+    if h.size and not float(np.minimum.reduce(h)) >= 0.0:
+        return False
+    return lb is None or not lb.size or float(np.maximum.reduce(lb)) <= 0.0
 
 
 def daqp_call(
