@@ -509,3 +509,34 @@ def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> No
         configuration.integrate_inplace(v, DT)
     assert kinds >= {"goal", "velocity", "gain", "orientation cost", "posture target"}, kinds
     assert worst <= 1e-9, worst
+
+
+@pytest.mark.parametrize("name", ["unitree_h1", "unitree_g1"])
+def test_the_daqp_cascade_kept_and_fresh_meet_the_feet_alike(name: str) -> None:
+    """The same changes at random (seed 2, three times the rate), ``solver="daqp"``: a
+    kept ``IKSolver`` and a fresh build's solve meet level 1 (the feet and CoM) alike, to
+    1e-12, and neither raises. Before the seventeenth session of issue 11 the cascade's
+    regularization left unitree_h1's level 1 up to 3.3e-8 apart between the two here
+    (the cold solve's feet for its hands; now 8e-15: an answer leaving a level nearly met
+    is polished, ``cascade._debiased``), and unitree_g1's kept solver raised a
+    ``SolverFailure`` where DAQP called a feasible degenerate posture QP infeasible (now
+    tried again at a looser ``primal_tol``, ``cascade_qp._daqp``)."""
+    model, _ = robot(name)
+    stack = diffik.make_stack(model, gain=0.3)
+    configuration = diffik.home_configuration(model)
+    stack.hold(configuration)
+    limits = list(stack.limits)
+    velocity = next(lim for lim in limits if type(lim) is mink.VelocityLimit)
+    full_speed = velocity.limit.copy()
+    ik = diffik.IKSolver(model, stack.levels, DT, "daqp", limits=limits)
+    poses = stack.goal_poses(configuration)
+    rng = np.random.default_rng(2)
+    worst = 0.0
+    for _ in range(80):
+        change(stack, limits, full_speed, poses, rng, rate=3.0)
+        kept = ik.solve(configuration)
+        hierarchy = diffik.build_hierarchy(configuration, stack.levels, DT, limits)
+        fresh = diffik.solve_hierarchy(hierarchy, "daqp")
+        worst = max(worst, abs(kept.level_residuals[0] - fresh.level_residuals[0]))
+        configuration.integrate_inplace(kept.v, DT)
+    assert worst <= 1e-12, worst
