@@ -234,9 +234,10 @@ def test_the_daqp_cascade_polishes_only_a_level_nearly_met(
         diffik.solve_hierarchy(hierarchy, "daqp", fallback=False)
     assert len(calls) == len(STEPS) and max(calls) < cascade.NEARLY_MET
     calls.clear()
+    default = cascade.NEARLY_MET
     monkeypatch.setattr(cascade, "NEARLY_MET", 0.0)  # polish nothing: the cascade's own
     plain = [diffik.solve_hierarchy(h, "daqp", fallback=False).dq for h in IIWA_STEPS]
-    monkeypatch.setattr(cascade, "NEARLY_MET", 1e-4)
+    monkeypatch.setattr(cascade, "NEARLY_MET", default)
     for hierarchy, own in zip(IIWA_STEPS, plain, strict=True):
         assert np.array_equal(diffik.solve_hierarchy(hierarchy, "daqp", fallback=False).dq, own)
     assert not calls
