@@ -10,7 +10,8 @@ switched, the posture's target or cost, a ``VelocityLimit``'s velocities, a
 - ``diffik.solve_ik`` (the functional call: its answer must be the cold one bit for bit).
 
 A step is printed where the warm and cold steps differ by more than ``--tol`` [rad], with
-each one's level residuals, so the lexicographically better one shows. This is how the
+each one's level residuals, so the lexicographically better one shows; at the end, how far
+apart their level residuals came at most, level by level. This is how the
 fourteenth session of issue 11 found the stale limit box (``0e2fdbf``) and hdaqp's polish
 misses (``2a0188d``, ``5629cab``), and the fifteenth the rest: multipliers not unique,
 small or noisy; levels met only to ``MET_TOL``; levels below a level held back; a DAQP
@@ -118,7 +119,10 @@ def fuzz(
     references: tuple[str, ...] = (),
     rate: float = 1.0,
 ) -> int:
-    """Run the loop; print the disagreeing steps; return their count. ``references``: also
+    """Run the loop; print the disagreeing steps, then how far the warm and cold level
+    residuals were apart at most over the run (per level: a solver that trades a level
+    for the next shows there, ``--solver daqp`` before the seventeenth session of issue
+    11 by 3.3e-6 at unitree_h1's level 1); return their count. ``references``: also
     solve each step with those solvers (the reference cascades: quadprog, pyqpmad) and
     print the steps where the cold solve is lexicographically worse than every one of
     them by hdaqp's own rule (:func:`diffik.solve.backends.hdaqp_polish.compare`: the
@@ -140,6 +144,7 @@ def fuzz(
     ik = diffik.IKSolver(model, stack.levels, DT, solver, limits)
     rng = np.random.default_rng(seed)
     disagreements = 0
+    apart: list[float] = []  # per level, the largest |r_k(warm) - r_k(cold)| of the run
     for k in range(steps):
         event = change(stack, limits, full_speed, poses, rng, rate)
         warm = ik.solve(configuration).dq
@@ -160,6 +165,9 @@ def fuzz(
                 for name, dq in (("cold", cold), *beaten):
                     residuals = ", ".join(f"{r:.12e}" for r in level_residuals(hierarchy, dq))
                     print(f"  {name:8s} level residuals {residuals}")
+        warm_r, cold_r = level_residuals(hierarchy, warm), level_residuals(hierarchy, cold)
+        here = [abs(w - c) for w, c in zip(warm_r, cold_r, strict=True)]
+        apart = [max(a, b) for a, b in zip(apart, here, strict=True)] if apart else here
         gap = float(np.abs(warm - cold).max())
         if gap > tol:
             disagreements += 1
@@ -168,6 +176,8 @@ def fuzz(
                 residuals = ", ".join(f"{r:.10e}" for r in level_residuals(hierarchy, dq))
                 print(f"  {name:5s} level residuals {residuals}")
         configuration.integrate_inplace(warm / DT, DT)
+    worst = ", ".join(f"{a:.2e}" for a in apart)
+    print(f"{robot}, seed {seed}: warm and cold level residuals apart by at most {worst}")
     print(f"{robot}, seed {seed}: {disagreements} of {steps} steps disagree beyond {tol:g} rad")
     return disagreements
 
