@@ -111,14 +111,14 @@ Where the cascade leaves a level above the last between round-off and
 1.8e-17 there. ``benchmarks/fuzz_stacks.py ROBOT --solver daqp`` (150 steps a run, seeds
 1 to 16, 1 to 24 on unitree_g1), the kept solver against the cold one, before -> after:
 
-==========  =========================  ======================  =====================
-robot       steps apart > 1e-9 rad     level 1 apart at most   level 2 apart at most
-==========  =========================  ======================  =====================
-unitree_h1  123 -> 61 of 2400          3.3e-6 -> 2.6e-14       2.3e-2 -> 3.7e-10
-unitree_g1  664 of 3450 -> 572 of 3600 1.8e-8 -> 6.3e-14       3.0e-6 -> 6.4e-8
-aloha       7 of 2400 -> 0             5.6e-7 -> 0             5.8e-8 -> 0
-iiwa 14     15 of 2400 -> 0            1.6e-7 -> 0             (the last level)
-==========  =========================  ======================  =====================
+==========  ==========================  ======================  =====================
+robot       steps apart > 1e-9 rad      level 1 apart at most   level 2 apart at most
+==========  ==========================  ======================  =====================
+unitree_h1  123 -> 61 of 2400           3.3e-6 -> 2.6e-14       2.3e-2 -> 3.7e-10
+unitree_g1  664 of 3450 -> 572 of 3600  1.8e-8 -> 6.3e-14       3.0e-6 -> 6.4e-8
+aloha       7 of 2400 -> 0              5.6e-7 -> 0             5.8e-8 -> 0
+iiwa 14     15 of 2400 -> 0             1.6e-7 -> 0             (the last level)
+==========  ==========================  ======================  =====================
 
 (unitree_h1's steps 0.06 rad apart at most before, 1.2e-5 after; one of unitree_g1's runs
 raised a ``SolverFailure`` before, see :func:`~.cascade_qp._daqp`'s retry, and its steps
