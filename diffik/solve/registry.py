@@ -131,6 +131,10 @@ SOLVERS: dict[str, SolverSpec] = {
     # step (tests/test_real_robots.py) passed a joint 1.04e-6 rad beyond its range and
     # the 3 rad/s velocity limit by 9.4e-5 rad/s; at 1e-8: 9.6e-9 rad and 6e-7 rad/s, the
     # figures below unchanged (solver_accuracy.py: 0 failures, arm 0/320; property 0/600).
+    # An answer that leaves a level above the last nearly met is polished (cascade._debiased,
+    # issue 11's seventeenth session): the property test's level 1 within 6.3e-14 of the
+    # reference over seeds 0 to 599 (1.6e-7 before), the lower levels 1.4e-6 as before;
+    # unitree_h1's captured feet and CoM 1.8e-17 (4.1e-6 before).
     "daqp": SolverSpec(
         {"regularization": 1e-7, "primal_tol": 1e-8},
         1e-6,
