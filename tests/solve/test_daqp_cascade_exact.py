@@ -6,10 +6,11 @@ session):
 - ``tests/data/g1_daqp_degenerate_levels.npz``: two posture QPs of the cascade (19
   directions under 74 rows, 24 of them active at ``z = 0``, which meets every row) that
   DAQP at the table's ``primal_tol`` 1e-8 called infeasible (exit flag -1) and cycling
-  (-2): a named solver's ``SolverFailure`` mid-loop (1 of 24 fuzz runs, 3 of 24 once the
-  nearly met levels were polished). ``cascade_qp._daqp`` now calls DAQP once more at ten
-  times the tolerance where ``x = 0`` is feasible; with it the file's whole step (seed
-  1, step 88) is solved, its levels hdaqp's.
+  (-2), and a third (a fuzz at three times the rate) infeasible at 1e-7 too: a named
+  solver's ``SolverFailure`` mid-loop (1 of 24 fuzz runs, 3 of 24 once the nearly met
+  levels were polished). ``cascade_qp._daqp`` now calls DAQP again at ten times the
+  tolerance, up to its own 1e-6, where ``x = 0`` is feasible; with it the file's whole
+  step (seed 1, step 88) is solved, its levels hdaqp's.
 - ``tests/data/g1_daqp_over_box.npz`` (seed 13, step 30, a cold solve): DAQP's answer
   passed a bound by 6e-9 (within its ``primal_tol``) and left the feet and CoM at
   1.4e-8; the polish of a nearly met level (``cascade._debiased``) needs a point within
@@ -51,20 +52,24 @@ def _residuals(hierarchy: Hierarchy, dq: np.ndarray) -> list[float]:
     return [float(np.linalg.norm(lv.A @ dq - lv.b)) for lv in hierarchy.levels]
 
 
-@pytest.mark.parametrize(("case", "flag", "active"), [(0, -1, 24), (1, -2, 28)])
+@pytest.mark.parametrize(
+    ("case", "flags", "active"), [(0, (-1, 1), 24), (1, (-2, 1), 28), (2, (-1, -1, 1), 23)]
+)
 def test_a_degenerate_level_qp_is_solved_at_a_looser_tolerance(
-    case: int, flag: int, active: int
+    case: int, flags: tuple[int, ...], active: int
 ) -> None:
     p, q, g, h = _qp(case)
     assert float(h.min()) >= 0.0  # z = 0 meets every row, ``active`` of them to 1e-12
     assert int(np.count_nonzero(h < 1e-12)) == active
     sense = np.zeros(h.size, dtype=np.int32)
-    _, _, first, _ = daqp.solve(p, q, g, h, np.full(h.size, -1e30), sense, **TABLE)
-    assert first == flag  # what DAQP answers at the table's tolerance
+    for tol, flag in zip((1e-8, 1e-7, 1e-6), flags, strict=False):
+        _, _, got, _ = daqp.solve(p, q, g, h, np.full(h.size, -1e30), sense, primal_tol=tol)
+        assert got == flag  # what DAQP answers at the table's tolerance, then the retries'
     x = solve_qp("daqp", 2, p, q, g, h, TABLE)
-    assert float((g @ x - h).max()) <= 1e-7  # the retry's primal_tol
+    assert float((g @ x - h).max()) <= 1e-6  # the last retry's primal_tol
     # No worse than z = 0 (feasible, objective 0): the optimum is 0 to 1e-22 (SciPy's
-    # SLSQP); DAQP's retry answered 4.2e-10 and 4.2e-8 from it, 0 is taken where worse.
+    # SLSQP); DAQP's retries answered 4.2e-10, 4.2e-8 and 5.3e-12 from it
+    # with objectives above 0, so 0 is taken.
     assert 0.5 * x @ p @ x + q @ x <= 0.0
     assert float(np.abs(x).max()) <= 1e-9
 
@@ -72,8 +77,8 @@ def test_a_degenerate_level_qp_is_solved_at_a_looser_tolerance(
 def test_the_retry_only_where_zero_is_feasible_and_below_daqps_tolerance(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """One more call, at ten times the call's ``primal_tol`` (at most DAQP's 1e-6), only
-    where DAQP answered infeasible or cycling and ``x = 0`` meets every row and bound."""
+    """Calls again at ten times the last ``primal_tol``, up to DAQP's 1e-6, only while
+    DAQP answers infeasible or cycling and where ``x = 0`` meets every row and bound."""
     calls: list[dict[str, Any]] = []
     answers: list[tuple[Any, int]] = []
 
@@ -95,7 +100,12 @@ def test_the_retry_only_where_zero_is_feasible_and_below_daqps_tolerance(
         return list(calls)
 
     assert run(TABLE, [(None, -1), (np.zeros(2), 1)]) == [TABLE, {"primal_tol": 1e-7}]
-    assert run(TABLE, [(None, -2), (None, -2)]) == [TABLE, {"primal_tol": 1e-7}]
+    assert run(TABLE, [(None, -2), (None, -1), (None, -2)]) == [
+        TABLE,
+        {"primal_tol": 1e-7},
+        {"primal_tol": 1e-6},
+    ]
+    assert run(TABLE, [(None, -1), (None, -3)]) == [TABLE, {"primal_tol": 1e-7}]  # then: no
     assert run({"primal_tol": 3e-7}, [(None, -1), (None, -1)]) == [
         {"primal_tol": 3e-7},
         {"primal_tol": 1e-6},
@@ -108,7 +118,7 @@ def test_the_retry_only_where_zero_is_feasible_and_below_daqps_tolerance(
     assert run(TABLE, [(None, -1)], box=box) == [TABLE]
     box = (np.array([-0.5, -1.0]), np.array([1.0, 1.0]))
     assert run(TABLE, [(None, -1), (np.zeros(2), 1)], box=box) == [TABLE, {"primal_tol": 1e-7}]
-    answers[:] = [(None, -1), (None, -1)]
+    answers[:] = [(None, -1), (None, -1), (None, -1)]
     with pytest.raises(SolverFailure, match=r"level 2: no solution found \(DAQP exit flag -1\)"):
         solve_qp("daqp", 1, p, q, g, h, TABLE)
 

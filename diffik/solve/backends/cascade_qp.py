@@ -109,14 +109,16 @@ def _daqp(
     **A degenerate vertex called infeasible.** Where DAQP answers infeasible or cycling
     (:data:`WRONG_AT_ZERO`) although ``x = 0`` meets every row (the cascade's level QPs,
     whose locked rows leave ``z = 0`` feasible by construction) and the call's
-    ``primal_tol`` is below DAQP's own, it is called once more at
-    :data:`RETRY_TOL_FACTOR` times that tolerance. The table's 1e-8 (the registry: a
+    ``primal_tol`` is below DAQP's own, it is called again at :data:`RETRY_TOL_FACTOR`
+    times that tolerance, and again, up to DAQP's own. The table's 1e-8 (the registry: a
     tighter one calls more such QPs infeasible) did so on unitree_g1's posture QP, 19
     directions under 74 rows of which 24 active at ``z = 0``
     (``tests/data/g1_daqp_degenerate_levels.npz``, two fuzzed steps with
     ``solver="daqp"``): a named solver's ``SolverFailure`` in 1 of 24 fuzz runs of 150
     steps, 3 of 24 once the cascade's nearly met levels were polished (other states),
-    none with the retry. The retry's answer is no worse than ``x = 0``, which meets every
+    none with one retry at 1e-7; of 60 more at three times the changes' rate one failed
+    at 1e-7 too and was solved at 1e-6 (the third QP of the file: 23 rows active, 5e-12
+    over them). The retry's answer is no worse than ``x = 0``, which meets every
     row: on the second of those QPs DAQP at 1e-7 answered 4.2e-8 over its rows with an
     objective 8.9e-9 above 0 (SciPy's SLSQP: the optimum is 0 to 1e-22), and 0 is taken.
     A first call that succeeds is qpsolvers' answer bit for bit, as before."""
@@ -126,11 +128,11 @@ def _daqp(
         x, flag = daqp_call(p, q, g, h, lb, None, settings)
         if x is None and flag in WRONG_AT_ZERO and _zero_feasible(h, lb):
             tol = settings.get("primal_tol", DAQP_PRIMAL_TOL)
-            if tol < DAQP_PRIMAL_TOL:
-                looser = {**settings, "primal_tol": min(RETRY_TOL_FACTOR * tol, DAQP_PRIMAL_TOL)}
-                x, flag = daqp_call(p, q, g, h, lb, None, looser)
-                if x is not None and 0.5 * float(x @ p @ x) + float(q @ x) > 0.0:
-                    x = np.zeros(q.size)  # worse than x = 0, which meets every row
+            while x is None and flag in WRONG_AT_ZERO and tol < DAQP_PRIMAL_TOL:
+                tol = min(RETRY_TOL_FACTOR * tol, DAQP_PRIMAL_TOL)
+                x, flag = daqp_call(p, q, g, h, lb, None, {**settings, "primal_tol": tol})
+            if x is not None and 0.5 * float(x @ p @ x) + float(q @ x) > 0.0:
+                x = np.zeros(q.size)  # worse than x = 0, which meets every row
     except Exception as exc:  # as solve_qp's: DAQP raises TypeError, ValueError
         first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
         raise SolverFailure(
@@ -148,7 +150,7 @@ def _daqp(
 WRONG_AT_ZERO = frozenset({-1, -2})
 #: DAQP's own ``primal_tol``, the loosest a retry takes.
 DAQP_PRIMAL_TOL = float(daqp.Model().settings["primal_tol"])
-#: A retry's ``primal_tol``: this many times the call's (at most DAQP's own).
+#: Each retry's ``primal_tol``: this many times the last one's (at most DAQP's own).
 RETRY_TOL_FACTOR = 10.0
 
 
