@@ -38,6 +38,7 @@ import argparse
 from typing import Any
 
 import mink
+import mujoco
 import numpy as np
 
 import diffik
@@ -92,6 +93,30 @@ def change(
     return event
 
 
+Start = tuple[
+    diffik.Stack,
+    mink.Configuration,
+    list[Any],
+    "np.ndarray | None",
+    dict[str, tuple[np.ndarray, np.ndarray]],
+]
+
+
+def start(model: mujoco.MjModel) -> Start:
+    """The fuzz's start on ``model``: its standard stack (gain 0.3; its own, for
+    :func:`change` to change), the home configuration with every target held there, the
+    stack's limits (a list, for :func:`change`), the ``VelocityLimit``'s full speed (None
+    without one) and the goal poses at home: ``(stack, configuration, limits, full_speed,
+    poses)``."""
+    stack = diffik.make_stack(model, gain=0.3)
+    configuration = diffik.home_configuration(model)
+    stack.hold(configuration)
+    limits = list(stack.limits)
+    velocity = [lim for lim in limits if type(lim) is mink.VelocityLimit]
+    full_speed = velocity[0].limit.copy() if velocity else None
+    return stack, configuration, limits, full_speed, stack.goal_poses(configuration)
+
+
 def better_references(
     hierarchy: diffik.Hierarchy, dq: np.ndarray, references: tuple[str, ...], tol: float
 ) -> list[tuple[str, np.ndarray]]:
@@ -134,13 +159,7 @@ def fuzz(
     quadprog's level 2 6e-15 above hdaqp's and pyqpmad's, its posture 3e-8 below): a tie
     loose enough to hide that (1e-9 of the residual) flagged it on most runs."""
     model = diffik.load_scene(robot)
-    stack = diffik.make_stack(model, gain=0.3)
-    configuration = diffik.home_configuration(model)
-    stack.hold(configuration)
-    poses = stack.goal_poses(configuration)
-    limits = list(stack.limits)
-    velocity = [lim for lim in limits if type(lim) is mink.VelocityLimit]
-    full_speed = velocity[0].limit.copy() if velocity else None
+    stack, configuration, limits, full_speed, poses = start(model)
     ik = diffik.IKSolver(model, stack.levels, DT, solver, limits)
     rng = np.random.default_rng(seed)
     disagreements = 0
@@ -172,8 +191,8 @@ def fuzz(
         if gap > tol:
             disagreements += 1
             print(f"step {k} ({event or 'no change'}): warm and cold differ by {gap:.2e} rad")
-            for name, dq in (("warm", warm), ("cold", cold)):
-                residuals = ", ".join(f"{r:.10e}" for r in level_residuals(hierarchy, dq))
+            for name, values in (("warm", warm_r), ("cold", cold_r)):
+                residuals = ", ".join(f"{r:.10e}" for r in values)
                 print(f"  {name:5s} level residuals {residuals}")
         configuration.integrate_inplace(warm / DT, DT)
     worst = ", ".join(f"{a:.2e}" for a in apart)

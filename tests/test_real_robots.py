@@ -51,7 +51,7 @@ import diffik
 import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
 import diffik.solve.backends.separable as separable
-from benchmarks.fuzz_stacks import better_references, change
+from benchmarks.fuzz_stacks import better_references, change, start
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
 from tests.helpers.hqp_helpers import count_answers, lexicographically_better
@@ -483,14 +483,9 @@ def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> No
     --reference``: none in 342 runs). One cascade alone may beat it by its own
     regularization's trades (quadprog's ``relax`` of the box by 1e-10 on the iiwa)."""
     model, _ = robot(name)
-    stack = diffik.make_stack(model, gain=0.3)  # its own: the tasks and limits are changed
-    configuration = diffik.home_configuration(model)
-    stack.hold(configuration)
-    limits = list(stack.limits)
-    velocity = next(lim for lim in limits if type(lim) is mink.VelocityLimit)
-    full_speed = velocity.limit.copy()
+    # A stack of its own (the tasks and limits are changed), as benchmarks/fuzz_stacks.py's.
+    stack, configuration, limits, full_speed, poses = start(model)
     ik = diffik.IKSolver(model, stack.levels, DT, limits=limits)
-    poses = stack.goal_poses(configuration)
     rng = np.random.default_rng(2)
     kinds: set[str] = set()
     worst = 0.0
@@ -522,14 +517,8 @@ def test_the_daqp_cascade_kept_and_fresh_meet_the_feet_alike(name: str) -> None:
     ``SolverFailure`` where DAQP called a feasible degenerate posture QP infeasible (now
     tried again at a looser ``primal_tol``, ``cascade_qp._daqp``)."""
     model, _ = robot(name)
-    stack = diffik.make_stack(model, gain=0.3)
-    configuration = diffik.home_configuration(model)
-    stack.hold(configuration)
-    limits = list(stack.limits)
-    velocity = next(lim for lim in limits if type(lim) is mink.VelocityLimit)
-    full_speed = velocity.limit.copy()
+    stack, configuration, limits, full_speed, poses = start(model)
     ik = diffik.IKSolver(model, stack.levels, DT, "daqp", limits=limits)
-    poses = stack.goal_poses(configuration)
     rng = np.random.default_rng(2)
     worst = 0.0
     for _ in range(80):

@@ -41,8 +41,11 @@ INACCURATE_OK = frozenset({"osqp", "scs"})
 INACCURATE_FEAS = 1e-7
 #: The far box [rad]: far beyond any step of a time step, never active.
 FAR = 1e6
-#: The settings ``daqp.solve`` takes: with others the call goes through qpsolvers.
-DAQP_SETTINGS = frozenset(daqp.Model().settings)
+#: DAQP's own settings (read once from a ``daqp.Model``).
+_DAQP_DEFAULTS = daqp.Model().settings
+#: The settings ``daqp.solve`` and a ``daqp.Model`` take: with others the cascade's call goes
+#: through qpsolvers, and hdaqp's keeps no model.
+DAQP_SETTINGS = frozenset(_DAQP_DEFAULTS)
 
 
 def solve_qp(
@@ -149,7 +152,7 @@ def _daqp(
 #: (cycling, which DAQP reports on the same degenerate vertices).
 WRONG_AT_ZERO = frozenset({-1, -2})
 #: DAQP's own ``primal_tol``, the loosest a retry takes.
-DAQP_PRIMAL_TOL = float(daqp.Model().settings["primal_tol"])
+DAQP_PRIMAL_TOL = float(_DAQP_DEFAULTS["primal_tol"])
 #: Each retry's ``primal_tol``: this many times the last one's (at most DAQP's own).
 RETRY_TOL_FACTOR = 10.0
 

@@ -477,7 +477,7 @@ def _solve_qp(
     plain = _plain(settings)
     space = hierarchy.workspace
     try:
-        if reuse and space is not None and plain.keys() <= _MODEL_SETTINGS:
+        if reuse and space is not None and plain.keys() <= DAQP_SETTINGS:
             models: dict[tuple[int, int], Any] = space.setdefault(QP_MODELS, {})
             key = a.shape
             model = models.get(key)
@@ -543,7 +543,7 @@ def _attempt(hierarchy: Hierarchy, settings: dict[str, Any], reuse: bool) -> np.
     when DAQP does not succeed (infeasible: the eliminated levels' optima miss the hard
     rows), without the retries of the whole solve."""
     lay = fill(hierarchy)
-    warm = reuse and hierarchy.workspace is not None and settings.keys() <= _MODEL_SETTINGS
+    warm = reuse and hierarchy.workspace is not None and settings.keys() <= DAQP_SETTINGS
     try:
         x, flag = _solve_with_model(lay, settings) if warm else _solve_cold(lay, settings)
     except (TypeError, ValueError, RuntimeError):
@@ -562,7 +562,7 @@ def _solve_whole(
     lay = fill(hierarchy)
     # A one-off hierarchy (no workspace) keeps no model: one fresh daqp.solve (the same
     # numbers as a fresh daqp.Model, measured bit for bit, and 15-25 us cheaper).
-    warm = reuse and hierarchy.workspace is not None and settings.keys() <= _MODEL_SETTINGS
+    warm = reuse and hierarchy.workspace is not None and settings.keys() <= DAQP_SETTINGS
     try:
         if warm:
             x, flag = _solve_with_model(lay, settings)
@@ -732,10 +732,6 @@ def _solve_cold(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray, int]
         lay.H, lay.f, lay.a, lay.bu, lay.bl, lay.sense, break_points=lay.breaks, **settings
     )
     return x, int(flag)
-
-
-#: The settings a ``daqp.Model`` takes (others go to ``daqp.solve``, without reuse).
-_MODEL_SETTINGS = frozenset(daqp.Model().settings)
 
 
 def _solve_with_model(lay: Layout, settings: dict[str, Any]) -> tuple[np.ndarray, int]:
