@@ -134,7 +134,11 @@ SOLVERS: dict[str, SolverSpec] = {
     # An answer that leaves a level above the last nearly met is polished (cascade._debiased,
     # issue 11's seventeenth session): the property test's level 1 within 6.3e-14 of the
     # reference over seeds 0 to 599 (1.6e-7 before), the lower levels 1.4e-6 as before;
-    # unitree_h1's captured feet and CoM 1.8e-17 (4.1e-6 before).
+    # unitree_h1's captured feet and CoM 1.8e-17 (4.1e-6 before). No refine (the
+    # reference cascades' re-solves, cascade._refined; issue 11's eighteenth session):
+    # with refine 2 the property test's lower levels stay at 1.4e-6 (level 1 5.0e-14),
+    # and DAQP's calls a step went from 0.64 to 1.26 on arm7-seed and from 0.30 to 0.87
+    # on the iiwa's benchmark loops, where this cascade's speed target is 1.0 x mink.
     "daqp": SolverSpec(
         {"regularization": 1e-7, "primal_tol": 1e-8},
         1e-6,
@@ -152,8 +156,11 @@ SOLVERS: dict[str, SolverSpec] = {
     # range-recovery step of tests/test_robust_limits.py among them); the cascade fixes
     # pinned directions before level 1 (cascade_rows.pinned_start): 0 of 100
     # (tests/solve/test_cascade_pinned.py).
+    # With a row held, its regularization biased a level by about sqrt(mu) |N^T z|:
+    # unitree_h1's captured feet and CoM (tests/data/h1_cascade_bias.npz) 1.5e-6 above
+    # their optimum; refine 2 (cascade._refined, issue 11's eighteenth session): 5.4e-13.
     "quadprog": SolverSpec(
-        {"relax": 1e-10},
+        {"relax": 1e-10, "refine": 2},
         1e-8,
         True,
         "free 5.2e-13, limits 1.9e-9, arm 0/320; property 1.8e-7 (the reference's own error)",
@@ -163,8 +170,9 @@ SOLVERS: dict[str, SolverSpec] = {
     # steps, at level 2 or 3: degenerate vertices, which quadprog's relax opens (here that
     # relax cost the posture 3e-7 at 1e-12 and 3e-5 at 1e-10; not given, so the two
     # references keep their own biases).
+    # refine 2 as quadprog's (its bias the same, 1.5e-6 on unitree_h1's captured steps).
     "pyqpmad": SolverSpec(
-        {}, 1e-8, True, "free 3.4e-13, limits 1.9e-9, arm 0/320; property 1.4e-8, 0/600"
+        {"refine": 2}, 1e-8, True, "free 3.4e-13, limits 1.9e-9, arm 0/320; property 1.4e-8, 0/600"
     ),
     # At its defaults CVXOPT's interior point stops at 8.3e-6 with limits.
     "cvxopt": SolverSpec(

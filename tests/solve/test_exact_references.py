@@ -15,16 +15,20 @@ blocked by 2.2e-7 and 8.9e-7 at the other 2.
   exact active-set method independent of every diffik backend) gives level 1's optimal
   residual in the box.
 - hdaqp meets it to 2e-17 on all 8 (tolerance 1e-15: ``|b_1|`` is about 5e-5 here).
-- The cascades at their default ``regularization`` (1e-9: ``mu |N^T z|^2`` on the
-  directions the level leaves free, to keep each QP definite) do not: quadprog's and
-  pyqpmad's leave level 1 4.4e-7 to 1.5e-6 above the optimum, met or not, and the lower
-  levels then use that slack (the step differs from hdaqp's by up to 0.06 rad). With the
-  box active the regularized directions are not mere ties: the bias is of the order of
-  ``sqrt(mu) |N^T z|``. At ``regularization=1e-13`` quadprog's
-  excess falls to 1.5e-9 at most; pyqpmad then fails. Recorded, not fixed
-  (benchmarks/results/notes.md): :func:`test_the_default_cascades_are_biased_here` is
-  an expected failure, strict, so a fix shows. They are the references, and stay
-  independent of hdaqp's code.
+- The cascades with one QP per level and no re-solve (``refine=0``: their regularization
+  1e-9, ``mu |N^T z|^2`` on the directions the level leaves free, to keep each QP
+  definite) do not: quadprog's and pyqpmad's leave level 1 4.4e-7 to 1.5e-6 above the
+  optimum, met or not, and the lower levels then use that slack (the step differs from
+  hdaqp's by up to 0.06 rad). With the box active the regularized directions are not
+  mere ties: the bias is of the order of ``sqrt(mu) |N^T z|``. A smaller regularization
+  alone (1e-13) left quadprog 1.5e-9 above and made pyqpmad fail. Until issue 11's
+  eighteenth session this was a strict expected failure. Now the two references' table
+  entries set ``refine=2`` (``cascade._refined``): a level QP that holds a row and leaves
+  free directions is solved again at 1e-12 and 1e-15 of the scale, each time centred at
+  its last answer, which takes the bias out (quadprog 5.4e-13; pyqpmad 5.1e-13 but on one
+  step, 7.1e-9, where the second re-solve's exact level 1 makes its level-2 QP fail on a
+  degenerate vertex and the cascade keeps one). They stay independent of hdaqp's code:
+  the same solver, the same QP, only its regularization moved.
 - The daqp cascade (its regularization 1e-7) left level 1 0.85e-6 to 4.1e-6 above the
   optimum, above its tolerance (1e-6); since the seventeenth session of issue 11 an
   answer of it that leaves a level above the last nearly met is polished
@@ -243,14 +247,61 @@ def test_the_daqp_cascade_polishes_only_a_level_nearly_met(
     assert not calls
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: the cascades' regularization (1e-9) biases level 1 by up to 1.5e-6 here",
-)
-@pytest.mark.parametrize("solver", ["quadprog", "pyqpmad"])
-def test_the_default_cascades_are_biased_here(solver: str) -> None:
-    worst = max(_level1(h, solver) - _level1_optimum(h) for h in STEPS)
-    assert worst <= 1e-9, f"{solver}: level 1 above its optimum by {worst:.2e}"
+def _level1_with(hierarchy: Hierarchy, solver: str, **options: Any) -> float:
+    dq = diffik.solve_hierarchy(hierarchy, solver, fallback=False, **options).dq
+    lv = hierarchy.levels[0]
+    return float(np.linalg.norm(lv.A @ dq - lv.b))
+
+
+#: The reference cascades against bounded least squares on level 1, with their table's
+#: ``refine`` (2): quadprog measured 5.4e-13 at most; pyqpmad 5.1e-13 on 7 steps and
+#: 7.1e-9 on the one where two re-solves make its level-2 QP fail and one is kept.
+REFINED = {"quadprog": 1e-12, "pyqpmad": 1e-8}
+
+
+@pytest.mark.parametrize("solver", sorted(REFINED))
+def test_the_reference_cascades_meet_level_1_as_bounded_least_squares_does(solver: str) -> None:
+    """Their regularization (1e-9) left level 1 4.4e-7 to 1.5e-6 above its optimum here
+    (a strict expected failure until issue 11's eighteenth session); each level QP that
+    holds a row and leaves free directions is now solved twice more, at 1e-12 and
+    1e-15, centred at its last answer (``cascade._refined``)."""
+    worst = max(abs(_level1(h, solver) - _level1_optimum(h)) for h in STEPS)
+    assert worst <= REFINED[solver], f"{solver}: level 1 off its optimum by {worst:.2e}"
+
+
+@pytest.mark.parametrize("solver", sorted(REFINED))
+def test_without_refine_the_reference_cascades_are_biased_here(solver: str) -> None:
+    """The bias the re-solves take out (so the test above can fail): 4.4e-7 to 1.5e-6."""
+    gaps = [_level1_with(h, solver, refine=0) - _level1_optimum(h) for h in STEPS]
+    assert min(gaps) > 1e-7 and max(gaps) < 1e-5, gaps
+
+
+def test_a_refined_cascade_that_fails_is_solved_with_one_re_solve_fewer(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """pyqpmad on the second step: with two re-solves its level 1 is exact, and its level-2
+    QP then fails (a degenerate vertex, "no solution found"); the cascade is solved again
+    with one, and its level 1 is within 7.1e-9 of the optimum (1.4e-6 with none)."""
+    hierarchy = STEPS[1]
+    asked: list[int] = []
+    real = cascade._solve
+
+    def counted(h: Hierarchy, solver: str, terms: Any, *args: Any) -> Any:
+        asked.append(terms.refine)
+        return real(h, solver, terms, *args)
+
+    monkeypatch.setattr(cascade, "_solve", counted)
+    gap = _level1(hierarchy, "pyqpmad") - _level1_optimum(hierarchy)
+    assert asked == [2, 1] and 1e-10 < gap <= 1e-8, (asked, gap)
+    two = cascade._Terms(0.0, cascade.REGULARIZATION, 0.0, 2)
+    with pytest.raises(diffik.SolverFailure, match=r"pyqpmad.*no solution found"):
+        real(hierarchy, "pyqpmad", two, True, {})
+
+
+@pytest.mark.parametrize("refine", [-1, 4, 1.0, True, "2"])
+def test_refine_is_an_integer_from_0_to_3(refine: Any) -> None:
+    with pytest.raises(diffik.InvalidInput, match=r"refine must be an integer from 0 to 3"):
+        diffik.solve_hierarchy(STEPS[0], "quadprog", fallback=False, refine=refine)
 
 
 IIWA_STEPS = _steps(IIWA)

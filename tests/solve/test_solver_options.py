@@ -117,7 +117,13 @@ def test_a_backends_own_keywords_are_read_off_its_signature() -> None:
     from diffik.solve.registry import own_keywords, solver_settings
 
     assert own_keywords(solve_hdaqp) == {"damping", "reuse", "exact", "reduce"}
-    assert own_keywords(solve_cascade) == {"damping", "regularization", "relax", "eliminate"}
+    assert own_keywords(solve_cascade) == {
+        "damping",
+        "regularization",
+        "relax",
+        "eliminate",
+        "refine",
+    }
     options = {"relax": 1e-9, "eliminate": False, "eps_abs": 1e-8}
     assert solver_settings(solve_cascade, options) == {"eps_abs": 1e-8}
     with pytest.raises(diffik.InvalidInput, match=r"relax must be finite and >= 0, got nan"):

@@ -147,7 +147,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
 import scipy.linalg.lapack as lapack
@@ -207,6 +207,7 @@ def solve_cascade(
     regularization: float = REGULARIZATION,
     relax: float = 0.0,
     eliminate: bool = True,
+    refine: int = 0,
     **settings: Any,
 ) -> np.ndarray:
     """Solve ``hierarchy`` level by level with the qpsolvers solver ``solver``.
@@ -224,6 +225,12 @@ def solve_cascade(
             rows in closed form first (:func:`_solve_eliminated`, module notes), and with
             DAQP a hierarchy that falls apart into joint groups as one block; ``False``:
             one QP per level from the first.
+        refine: undamped, how many times a level QP whose answer holds a row at its
+            bound and leaves free directions is solved again, each time at a thousandth
+            of the last regularization and centred at the last answer (:func:`_refined`):
+            the regularization's bias taken out. 0 by default; the reference cascades'
+            table entries (quadprog, pyqpmad) set 2. A cascade that fails with it is solved
+            again with one re-solve fewer, down to none.
         settings: passed to the solver untouched.
 
     Returns:
@@ -248,6 +255,11 @@ def solve_cascade(
                 ("relax", relax),
             )
         )
+    if type(refine) is not int or not 0 <= refine <= MAX_REFINE:
+        raise InvalidInput(
+            f"refine must be an integer from 0 to {MAX_REFINE} (re-solves of a level QP), "
+            f"got {refine!r}"
+        )
     if solver == "daqp" and not settings.keys() <= DAQP_KEYS:
         # A level may need no DAQP call (closed form, one direction left): the settings
         # are checked here as DAQP would (solve_checked names them: InvalidInput).
@@ -255,22 +267,44 @@ def solve_cascade(
         raise SolverFailure(solver, None, f"unknown settings {bad}") from TypeError(
             f"daqp got an unexpected keyword argument {bad[0]!r}"
         )
-    if damping or not eliminate:
-        return _cascade(
-            hierarchy, solver, 0, None, None, damping * damping, regularization, relax, settings
-        )
+    terms = _Terms(damping * damping, regularization, relax, 0 if damping else refine)
+    while terms.refine:
+        try:
+            return _solve(hierarchy, solver, terms, eliminate, settings)
+        except SolverFailure:  # an exact level's answer on a degenerate vertex (pyqpmad's)
+            terms = terms._replace(refine=terms.refine - 1)
+    return _solve(hierarchy, solver, terms, eliminate, settings)
+
+
+class _Terms(NamedTuple):
+    """The cascade's own terms: ``lam2`` the squared damping, the ``regularization``
+    ``mu``, the locked rows' ``relax`` [rad] and the ``refine`` re-solves
+    (:func:`solve_cascade`)."""
+
+    lam2: float
+    regularization: float
+    relax: float
+    refine: int
+
+
+def _solve(
+    hierarchy: Hierarchy, solver: str, terms: _Terms, eliminate: bool, settings: dict[str, Any]
+) -> np.ndarray:
+    """:func:`solve_cascade` on checked arguments."""
+    if terms.lam2 or not eliminate:
+        return _cascade(hierarchy, solver, 0, None, None, terms, settings)
     if solver == "daqp" and settings.keys() <= DAQP_SETTINGS:
         # DAQP called directly (cascade_qp): a dual arm's groups, the stacked last level.
         dq = grouped_first(
             hierarchy,
             GUESS,
             lambda: separable_step(hierarchy, lambda *qp: daqp_box(qp, settings), FEASIBLE_TOL),
-            lambda: _solve_eliminated(hierarchy, solver, regularization, relax, settings, True),
+            lambda: _solve_eliminated(hierarchy, solver, terms, settings, True),
         )
     else:
-        dq = _solve_eliminated(hierarchy, solver, regularization, relax, settings, False)
+        dq = _solve_eliminated(hierarchy, solver, terms, settings, False)
     if dq is None:
-        dq = _cascade(hierarchy, solver, 0, None, None, 0.0, regularization, relax, settings)
+        dq = _cascade(hierarchy, solver, 0, None, None, terms, settings)
         if solver == "daqp":
             dq = _debiased(hierarchy, dq)
         if hierarchy.workspace is not None:  # how many to eliminate at the next step
@@ -288,8 +322,7 @@ GUESS = "cascade_prefix"
 def _solve_eliminated(
     hierarchy: Hierarchy,
     solver: str,
-    regularization: float,
-    relax: float,
+    terms: _Terms,
     settings: dict[str, Any],
     stacked: bool,
 ) -> np.ndarray | None:
@@ -302,7 +335,7 @@ def _solve_eliminated(
     def attempt(
         depth: int, x0: np.ndarray | None, basis: np.ndarray | None
     ) -> tuple[np.ndarray, float | None] | None:
-        dq = _eliminated(hierarchy, solver, depth, x0, basis, regularization, relax, settings)
+        dq = _eliminated(hierarchy, solver, depth, x0, basis, terms, settings)
         return None if dq is None else (dq, None)
 
     def direct() -> tuple[np.ndarray, float | None] | Literal[False] | None:
@@ -327,8 +360,7 @@ def _eliminated(
     depth: int,
     x0: np.ndarray | None,
     basis: np.ndarray | None,
-    regularization: float,
-    relax: float,
+    terms: _Terms,
     settings: dict[str, Any],
 ) -> np.ndarray | None:
     """The cascade of levels ``depth + 1..p`` on ``z`` in ``dq = x0 + basis z`` (the
@@ -346,9 +378,7 @@ def _eliminated(
         return None
     if solver == "daqp":  # DAQP's calls warn of nothing (cascade_qp calls it directly)
         try:
-            dq = _cascade(
-                hierarchy, solver, depth, x0, basis, 0.0, regularization, relax, settings, True
-            )
+            dq = _cascade(hierarchy, solver, depth, x0, basis, terms, settings, True)
         except (SolverFailure, _Missed):
             return None
         return _debiased(hierarchy, dq)
@@ -357,9 +387,7 @@ def _eliminated(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            dq = _cascade(
-                hierarchy, solver, depth, x0, basis, 0.0, regularization, relax, settings, True
-            )
+            dq = _cascade(hierarchy, solver, depth, x0, basis, terms, settings, True)
         except (SolverFailure, _Missed):
             return None
     for w in caught:
@@ -417,9 +445,7 @@ def _cascade(
     start: int,
     dq_start: np.ndarray | None,
     z_start: np.ndarray | None,
-    lam2: float,
-    regularization: float,
-    relax: float,
+    terms: _Terms,
     settings: dict[str, Any],
     strict: bool = False,
 ) -> np.ndarray:
@@ -436,6 +462,7 @@ def _cascade(
     simple bounds; the same rows for every other solver).
     """
     nv = hierarchy.nv
+    lam2, regularization, relax, refine = terms
     definite = solver in POSITIVE_DEFINITE
     dq = dq_start
     z_basis = z_start  # None: the identity (nothing locked yet)
@@ -538,6 +565,7 @@ def _cascade(
                 grad = y @ vt[:rank]
             np.negative(grad, out=grad)
             null = vt[rank:].T
+            on_z = (x, resid)  # the level's rows on z and their target, for _refined
         else:
             # Only inequality rows: nothing scales z but their norm. An absolute 1e-9
             # made DAQP's dual method fail on contradicting half-planes (|C|^2 ~ 100);
@@ -573,6 +601,9 @@ def _cascade(
             if k == 0 and hierarchy.G.shape[0]:
                 check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
             raise
+        if refine and m and null is not None and null.shape[1] and _holds(x, g, h, qp_box):
+            qp = (hess, grad, g, h, qp_box)
+            x = _refined(solver, k, qp, settings, x, mu, null, on_z, refine)
         step = x[:r] if z_basis is None else z_basis @ x[:r]
         dq = step if dq is None else dq + step
         if p:
@@ -605,6 +636,102 @@ def _cascade(
         x = solve_qp(solver, len(levels) - 1, hess, z_basis.T @ dq, g, h, settings)
         return dq + z_basis @ x
     return dq - z_basis @ (z_basis.T @ dq)
+
+
+#: Most re-solves ``refine`` may ask for (:func:`_refined`): each divides the
+#: regularization by :data:`REFINE_FACTOR`'s inverse, and past the third it is below
+#: double precision's ``1e-16 sigma_1^2`` on the free directions.
+MAX_REFINE = 3
+#: The regularization of each re-solve, relative to the last one's (:func:`_refined`).
+REFINE_FACTOR = 1e-3
+#: A re-solve is kept only if it lowers the level's objective (as a norm,
+#: :func:`_level_norm`) by more than this times the norm of its target.
+GAIN_TOL = 1e-13
+#: A row (or bound) within this of its bound, relative to ``1 + |h|``, is held
+#: (:func:`_holds`): only then can the regularization bias a level.
+HELD_TOL = 1e-9
+
+
+def _holds(
+    x: np.ndarray,
+    g: np.ndarray | None,
+    h: np.ndarray | None,
+    box: tuple[np.ndarray, np.ndarray] | None,
+) -> bool:
+    """Whether the QP answer ``x`` holds a row of ``g x <= h`` or a bound of ``box`` at its
+    bound (to :data:`HELD_TOL`)."""
+    if box is not None:
+        lb, ub = box
+        if np.any(x <= lb + HELD_TOL * (1.0 + np.abs(lb))):
+            return True
+        if np.any(x >= ub - HELD_TOL * (1.0 + np.abs(ub))):
+            return True
+    if g is None or not g.shape[0]:
+        return False
+    assert h is not None
+    return bool(np.any(g @ x >= h - HELD_TOL * (1.0 + np.abs(h))))
+
+
+def _refined(
+    solver: str,
+    level: int,
+    qp: tuple[Any, ...],
+    settings: dict[str, Any],
+    x: np.ndarray,
+    mu: float,
+    null: np.ndarray,
+    on_z: tuple[np.ndarray, np.ndarray],
+    times: int,
+) -> np.ndarray:
+    r"""The level QP ``qp = (hess, grad, g, h, box)`` solved again ``times`` times from its
+    answer ``x``: re-solve ``i`` replaces the regularization ``mu |N^T z|^2`` on the free
+    directions ``N`` (``null``, the first ``r`` variables) by ``mu_i |N^T (z - z_{i-1})|^2``,
+    ``mu_i = mu REFINE_FACTOR^i``, centred at the last answer ``z_{i-1}``.
+
+    Why: with a row held, ``mu`` is no mere tie-break; the level pays about ``sqrt(mu)
+    |N^T z|`` for a smaller ``|N^T z|``. Centred at an answer that near, the smaller weight
+    moves it the rest of the way, and its own bias is ``sqrt(mu_i) |N^T (z* - z_{i-1})|``.
+    Measured on the unitree_h1 steps of ``tests/data/h1_cascade_bias.npz`` (level 1 above
+    its optimum, quadprog's cascade at ``mu`` = 1e-9): 1.5e-6 as it was, 1.3e-8 after one
+    re-solve, 5.4e-13 after two; a plain proximal re-solve (``mu_i = mu``) took 8 for
+    5.0e-7. A re-solve the solver fails on (its Hessian's smallest eigenvalue ``mu_i
+    sigma_1^2``) keeps the answer before it, and so does one that does not lower the level's
+    own objective (:func:`_level_norm`, without the regularization) by more than
+    :data:`GAIN_TOL` of its target's norm: where there was no bias to take out, a re-solve
+    at a weight that small only adds the solver's noise on the free directions (quadprog's
+    level 2 on a step of ``tests/solve/test_hdaqp_flags.py`` moved by 5e-12 from hdaqp's,
+    with every re-solve kept)."""
+    hess, grad, g, h, box = qp
+    r = null.shape[0]
+    nn = null @ null.T
+    rows, target = on_z
+    need = GAIN_TOL * float(np.linalg.norm(target))
+    best = _level_norm(rows, target, x, r)
+    for i in range(1, times + 1):
+        mu_i = mu * REFINE_FACTOR**i
+        hess_i = hess.copy()
+        hess_i[:r, :r] -= (mu - mu_i) * nn
+        grad_i = grad.copy()
+        grad_i[:r] -= mu_i * (nn @ x[:r])
+        try:
+            x_i = solve_qp(solver, level, hess_i, grad_i, g, h, settings, box)
+        except SolverFailure:
+            break
+        norm_i = _level_norm(rows, target, x_i, r)
+        if not norm_i < best - need:  # no gain beyond the solver's noise: kept as it was
+            break
+        x, best = x_i, norm_i
+    return x
+
+
+def _level_norm(rows: np.ndarray, target: np.ndarray, x: np.ndarray, r: int) -> float:
+    """The level's own objective at the QP answer ``x`` as a norm, ``sqrt(|X z - t|^2 +
+    |s|^2)`` (``X`` its ``rows`` on ``z = x[:r]``, ``t`` their ``target``, ``s = x[r:]`` the
+    slacks of its inequality rows): computed from the residual, not from the QP's
+    objective, whose terms cancel to round-off of ``|t|^2`` where the level is met."""
+    res = rows @ x[:r] - target
+    slack = x[r:]
+    return math.sqrt(float(res @ res) + float(slack @ slack))
 
 
 #: An empty array for the locked rows not written out yet (read-only; never used as rows).
