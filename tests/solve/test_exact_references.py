@@ -298,6 +298,28 @@ def test_a_refined_cascade_that_fails_is_solved_with_one_re_solve_fewer(
         real(hierarchy, "pyqpmad", two, True, {})
 
 
+def test_a_failure_with_no_re_solve_kept_is_not_solved_again(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Only a failure below a kept re-solve is retried: a QP that fails first is raised at
+    once, the cascade asked once (not with 2, 1 and 0 re-solves)."""
+    asked: list[int] = []
+    real = cascade._solve
+
+    def counted(h: Hierarchy, solver: str, terms: Any, *args: Any) -> Any:
+        asked.append(terms.refine)
+        return real(h, solver, terms, *args)
+
+    def failing(solver: str, level: int | None, *args: Any) -> Any:
+        raise diffik.SolverFailure(solver, level, "no solution found (scripted)")
+
+    monkeypatch.setattr(cascade, "_solve", counted)
+    monkeypatch.setattr(cascade, "solve_qp", failing)
+    with pytest.raises(diffik.SolverFailure, match=r"scripted") as caught:
+        diffik.solve_hierarchy(STEPS[0], "quadprog", fallback=False)
+    assert asked == [2] and type(caught.value) is diffik.SolverFailure
+
+
 @pytest.mark.parametrize("refine", [-1, 4, 1.0, True, "2"])
 def test_refine_is_an_integer_from_0_to_3(refine: Any) -> None:
     with pytest.raises(diffik.InvalidInput, match=r"refine must be an integer from 0 to 3"):

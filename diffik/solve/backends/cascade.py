@@ -230,7 +230,8 @@ def solve_cascade(
             of the last regularization and centred at the last answer (:func:`_refined`):
             the regularization's bias taken out. 0 by default; the reference cascades'
             table entries (quadprog, pyqpmad) set 2. A cascade that fails with it is solved
-            again with one re-solve fewer, down to none.
+            again with one re-solve fewer, down to none, where a QP failed below a level
+            whose re-solve was kept.
         settings: passed to the solver untouched.
 
     Returns:
@@ -271,9 +272,14 @@ def solve_cascade(
     while terms.refine:
         try:
             return _solve(hierarchy, solver, terms, eliminate, settings)
-        except SolverFailure:  # an exact level's answer on a degenerate vertex (pyqpmad's)
+        except _AfterRefine:  # an exact level's answer on a degenerate vertex (pyqpmad's)
             terms = terms._replace(refine=terms.refine - 1)
     return _solve(hierarchy, solver, terms, eliminate, settings)
+
+
+class _AfterRefine(SolverFailure):
+    """A QP failed below a level whose re-solve was kept (:func:`_refined`): the cascade
+    is solved again with one re-solve fewer. Any other failure is raised as it is."""
 
 
 class _Terms(NamedTuple):
@@ -463,6 +469,7 @@ def _cascade(
     """
     nv = hierarchy.nv
     lam2, regularization, relax, refine = terms
+    refined = False  # a re-solve was kept at a level above (_AfterRefine)
     definite = solver in POSITIVE_DEFINITE
     dq = dq_start
     z_basis = z_start  # None: the identity (nothing locked yet)
@@ -597,13 +604,17 @@ def _cascade(
             h = np.concatenate([h, lv.d - lv.C @ here])
         try:
             x = solve_qp(solver, k, hess, grad, g, h, settings, qp_box)
-        except SolverFailure:
+        except SolverFailure as exc:
             if k == 0 and hierarchy.G.shape[0]:
                 check_feasible(hierarchy.G, hierarchy.h, hierarchy.limit_names)
+            if refined:
+                raise _AfterRefine(exc.solver, exc.level, exc.detail, exc.problem) from exc
             raise
         if refine and m and null is not None and null.shape[1] and _holds(x, g, h, qp_box):
             qp = (hess, grad, g, h, qp_box)
-            x = _refined(solver, k, qp, settings, x, mu, null, on_z, refine)
+            resolved = _refined(solver, k, qp, settings, x, mu, null, on_z, refine)
+            refined = refined or resolved is not x
+            x = resolved
         step = x[:r] if z_basis is None else z_basis @ x[:r]
         dq = step if dq is None else dq + step
         if p:
@@ -633,14 +644,19 @@ def _cascade(
     g, h = _rows(strict, g_lock, h_lock, lock_norms, z_basis, dq, relax)
     if g.shape[0]:
         hess = np.eye(r) * (1.0 + regularization)
-        x = solve_qp(solver, len(levels) - 1, hess, z_basis.T @ dq, g, h, settings)
+        try:
+            x = solve_qp(solver, len(levels) - 1, hess, z_basis.T @ dq, g, h, settings)
+        except SolverFailure as exc:
+            if refined:
+                raise _AfterRefine(exc.solver, exc.level, exc.detail, exc.problem) from exc
+            raise
         return dq + z_basis @ x
     return dq - z_basis @ (z_basis.T @ dq)
 
 
-#: Most re-solves ``refine`` may ask for (:func:`_refined`): each divides the
-#: regularization by :data:`REFINE_FACTOR`'s inverse, and past the third it is below
-#: double precision's ``1e-16 sigma_1^2`` on the free directions.
+#: Most re-solves ``refine`` may ask for (:func:`_refined`): each multiplies the
+#: regularization by :data:`REFINE_FACTOR`, and a fourth would put it below double
+#: precision's ``1e-16 sigma_1^2`` on the free directions (from the daqp table's 1e-7).
 MAX_REFINE = 3
 #: The regularization of each re-solve, relative to the last one's (:func:`_refined`).
 REFINE_FACTOR = 1e-3
@@ -684,9 +700,10 @@ def _refined(
     times: int,
 ) -> np.ndarray:
     r"""The level QP ``qp = (hess, grad, g, h, box)`` solved again ``times`` times from its
-    answer ``x``: re-solve ``i`` replaces the regularization ``mu |N^T z|^2`` on the free
-    directions ``N`` (``null``, the first ``r`` variables) by ``mu_i |N^T (z - z_{i-1})|^2``,
-    ``mu_i = mu REFINE_FACTOR^i``, centred at the last answer ``z_{i-1}``.
+    answer ``x`` (``x`` itself returned where no re-solve is kept): re-solve ``i`` replaces
+    the regularization ``mu |N^T z|^2`` on the free directions ``N`` (``null``, the first
+    ``r`` variables) by ``mu_i |N^T (z - z_{i-1})|^2``, ``mu_i = mu REFINE_FACTOR^i``,
+    centred at the last answer ``z_{i-1}``.
 
     Why: with a row held, ``mu`` is no mere tie-break; the level pays about ``sqrt(mu)
     |N^T z|`` for a smaller ``|N^T z|``. Centred at an answer that near, the smaller weight
