@@ -1,0 +1,103 @@
+"""The exact lexicographic reference of the property test (tests/helpers/lexicographic.py)
+is exact: it agrees with bounded least squares on level 1, with an interior-point solve of
+the equality-locked level 2, and its KKT test rejects a point that is not optimal."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import qpsolvers
+import scipy.optimize
+
+from tests.helpers.lexicographic import _proved, lexicographic_box
+from tests.solve.test_cascade_property import _problem
+
+#: Seed 169 of the property test: level 1 (5 rows, one repeated) is held back at a
+#: vanishing gradient with five joints at a bound, so its image is fixed only by its
+#: own optimality; every solver's level 2 differed from the lexicographic optimum there.
+DEGENERATE = 169
+
+
+def _box(seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    return _problem(seed)
+
+
+@pytest.mark.parametrize("seed", [3, 43, DEGENERATE, 452])
+def test_level_1_is_bounded_least_squares(seed: int) -> None:
+    levels, vel = _box(seed)
+    a1, b1 = levels[0]
+    best = scipy.optimize.lsq_linear(a1, b1, bounds=(-vel, vel), method="bvls", tol=1e-15)
+    ref = lexicographic_box(levels, -vel, vel)
+    assert ref[0] is not None
+    assert abs(ref[0] - float(np.linalg.norm(a1 @ best.x - b1))) <= 1e-15
+
+
+def test_level_2_is_the_equality_locked_optimum_of_an_interior_point_solver() -> None:
+    """Clarabel at 1e-13 on ``min |A2 dq - b2|`` over ``A1 dq = A1 dq1*`` and the box (the
+    equality form, not the reference's null-space solve): the same level 2 to 1e-12, while
+    the weighted reference (level 1 locked by a weight of 1e6) is 6.1e-11 off."""
+    levels, vel = _box(DEGENERATE)
+    nv = vel.size
+    (a1, b1), (a2, b2) = levels
+    x1 = scipy.optimize.lsq_linear(a1, b1, bounds=(-vel, vel), method="bvls", tol=1e-15).x
+    g, h = np.vstack([np.eye(nv), -np.eye(nv)]), np.concatenate([vel, vel])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # qpsolvers' conversion of dense matrices
+        x2 = qpsolvers.solve_qp(
+            a2.T @ a2,
+            -a2.T @ b2,
+            g,
+            h,
+            a1,
+            a1 @ x1,
+            solver="clarabel",
+            tol_gap_abs=1e-13,
+            tol_gap_rel=1e-13,
+            tol_feas=1e-13,
+            tol_ktratio=1e-13,
+        )
+    assert x2 is not None
+    ref = lexicographic_box(levels, -vel, vel)
+    assert ref[1] is not None
+    assert abs(ref[1] - float(np.linalg.norm(a2 @ x2 - b2))) <= 1e-12
+    weighted = scipy.optimize.lsq_linear(
+        np.vstack([1e6 * a1, a2]),
+        np.concatenate([1e6 * (a1 @ x1), b2]),
+        bounds=(-vel, vel),
+        method="bvls",
+        tol=1e-15,
+    ).x
+    assert abs(ref[1] - float(np.linalg.norm(a2 @ weighted - b2))) > 1e-11
+
+
+def test_the_kkt_test_rejects_a_point_off_the_optimum() -> None:
+    """Level 1 of a box problem (seed 0: seven of eight joints held, multipliers 2.7e-2 and
+    up): the optimum passes, the optimum moved along its free joint by 1e-6 does not, nor
+    does a joint held at the wrong bound."""
+    levels, vel = _box(0)
+    a1, b1 = levels[0]
+    lb, ub = -vel, vel
+    best = scipy.optimize.lsq_linear(a1, b1, bounds=(lb, ub), method="bvls", tol=1e-15).x
+    at_lb, at_ub = best <= lb + 1e-12, best >= ub - 1e-12
+    lock = np.zeros((0, vel.size))
+    assert _proved(a1, b1, lock, lb, ub, best, at_lb, at_ub)
+    free = np.flatnonzero(~(at_lb | at_ub))
+    assert free.size and at_lb.sum() + at_ub.sum() > 0  # a case with both kinds of joints
+    moved = best.copy()
+    moved[free[0]] += 1e-6
+    assert not _proved(a1, b1, lock, lb, ub, moved, at_lb, at_ub)
+    held = int(np.flatnonzero(at_lb | at_ub)[0])
+    flipped = best.copy()
+    flipped[held] = ub[held] if at_lb[held] else lb[held]
+    swap_lb, swap_ub = at_lb.copy(), at_ub.copy()
+    swap_lb[held], swap_ub[held] = at_ub[held], at_lb[held]
+    assert not _proved(a1, b1, lock, lb, ub, flipped, swap_lb, swap_ub)
+
+
+def test_every_level_of_the_three_level_seeds_is_proved() -> None:
+    """Seeds 0 to 99 of the property test: every level proved (no None)."""
+    for seed in range(100):
+        levels, vel = _box(seed)
+        assert None not in lexicographic_box(levels, -vel, vel), seed
