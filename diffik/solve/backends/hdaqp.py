@@ -155,6 +155,7 @@ is accepted only through the cascade and the closed form (here it is refused).
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import daqp
@@ -176,12 +177,15 @@ from .elimination import (
 )
 from .hdaqp_layout import Layout, fill
 from .hdaqp_polish import (
+    CANDIDATE_GAIN,
     POLISH_FEASIBLE_TOL,
+    POLISH_TIE,
     compare,
     hard_excess,
     level_value,
     nearly_met,
     polish,
+    tie,
 )
 from .hdaqp_reduce import GUESS, last_level_qp, one_direction_step, reduced
 from .separable import grouped_first, separable_step
@@ -364,15 +368,18 @@ def _exact_last(
     with two bounds it should hold free, the step 5.9e-8 from quadprog's and pyqpmad's
     cascades (which agree to 1e-17); 14 of 496 such H1 steps were off by more than
     1e-11. Solving it again costs nothing measurable (per step, both ways on the same
-    states: unitree_h1 and unitree_g1 within 1 %, the mean equal).
+    states: unitree_h1 and unitree_g1 within 1 %, the mean equal). A last level counts as
+    met, and is left as it is, only to its round-off (:func:`compare`'s gain), not to
+    ``MET_TOL``: on a random hierarchy of two met levels (``tests/solve/
+    test_cascade_property.py``, seed 922) DAQP left the second at 9.0e-11, 0 when solved.
     """
     levels = hierarchy.levels
     if len(levels) == 1:
         return dq
     last = levels[-1]
-    scale = max(1.0, float(last.b @ last.b) + float(last.d @ last.d))
-    if level_value(last, dq) <= MET_TOL * MET_TOL * scale:
-        return dq
+    eps, _ = tie(last, math.sqrt(float(dq @ dq)))
+    if level_value(last, dq) <= (eps * (CANDIDATE_GAIN / POLISH_TIE)) ** 2:
+        return dq  # met to its round-off (compare's gain), not merely to MET_TOL
     x0, basis = leading_optimum(levels[:-1], memo=_memo(hierarchy))
     found = _eliminated(hierarchy, len(levels) - 1, x0, basis, settings, reuse, feasible=True)
     if found is None or compare(hierarchy, found[0], dq) > 0:

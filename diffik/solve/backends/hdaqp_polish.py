@@ -479,11 +479,22 @@ def _signed(
     multipliers makes every one of them nonnegative. On unitree_h1 with both hip yaws
     held, a combination of the feet and CoM rows is zero on every free dof (1 to 20 % of
     the polish's tests in a fuzz run of the stack); on a dual arm, the first gripper's
-    rows with most of its arm held."""
+    rows with most of its arm held.
+
+    A gradient within its own estimated error ``err`` is zero: the level is at its own
+    optimum to round-off and needs no row, so every multiplier is 0 (none let go, the
+    proof stands). A level held back by an inconsistency of its own rows, with joints at
+    a bound it does not need, has such a gradient; before, its multipliers read as
+    undetermined, nothing was proved, and the comparison kept DAQP's answer, which bought
+    2.0e-7 of level 2 with 2.8e-8 of level 1's image at a tie of level 1 to 2.6e-15 (the
+    property test's seed 169, ``tests/solve/test_cascade_property.py``; the polish's
+    point is the exact reference's to 4e-15)."""
     nv, ng = grad.size, 0 if g_rows is None else g_rows.shape[0]
     top = float(np.maximum.reduce(np.abs(grad))) if nv else 0.0
-    if not top > 0.0:
-        return np.zeros(ng), np.zeros(nv), 0.0, 0.0  # at its own optimum: every multiplier 0
+    if not top > err:
+        # At its own optimum to round-off (the gradient within its own error): every
+        # multiplier 0, no row needed, none let go.
+        return np.zeros(ng), np.zeros(nv), 0.0, 0.0
     full, lam_g = grad, np.zeros(0)
     normals = above if g_rows is None else [*above, g_rows]
     noise = EPS + err / top  # the multipliers' error, relative to top
