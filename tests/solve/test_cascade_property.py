@@ -12,12 +12,12 @@ lock on its image off by up to the square root of that), and worse only by error
 Measured over seeds 0 to 2599 (worst relative error of a level below the first, issue
 11's nineteenth session, before -> after its fixes): hdaqp 2.0e-7 (better: its polish
 proved nothing where level 1's gradient was round-off) and 5.9e-9 (worse: a last level
-met to ``MET_TOL`` was left as DAQP met it) -> 6.0e-13; pyqpmad 3.3e-8 (better);
-quadprog 1.6e-6 (better: its ``relax`` lets it over the box by 5e-10); the daqp cascade
-3.3e-6 (better: its regularization 1e-7 moves level 1's image by 9e-8), and two
-failures. The weighted reference the test used
-before (the levels above locked by a weight of 1e6) is within 6.5e-9 of the exact one on
-seeds 0 to 599.
+met to ``MET_TOL`` was left as DAQP met it) -> 6.0e-13; pyqpmad 3.3e-8 (better: a
+re-solve that tied its level was dropped) -> 2.2e-13; quadprog 1.6e-6 (better: its
+``relax`` lets it over the box by 5e-10); the daqp cascade 3.3e-6 (better: its
+regularization 1e-7 moves level 1's image by 9e-8), and two failures. The weighted
+reference the test used before (the levels above locked by a weight of 1e6) is within
+6.5e-9 of the exact one on seeds 0 to 599.
 
 The seeds in ``@example`` are the ones that failed: the ``daqp`` cascade's "level 2: no
 solution found (no status)" (17, 178: a degenerate vertex with Hessian eigenvalues of
@@ -41,9 +41,9 @@ from diffik.solve.registry import tight_solvers, tolerance
 from tests.helpers.lexicographic import lexicographic_box
 
 #: Worst relative error of a level below the first against the exact reference, per
-#: solver (module notes: measured over 600 seeds, the bound about 100 times that for the
+#: solver (module notes: measured over 2600 seeds, the bound about 20 times that for the
 #: exact ones); a solver not named here is held to ten times its tolerance.
-LOWER = {"hdaqp": 1e-11, "pyqpmad": 1e-7, "quadprog": 1e-5, "daqp": 1e-5}
+LOWER = {"hdaqp": 1e-11, "pyqpmad": 1e-11, "quadprog": 1e-5, "daqp": 1e-5}
 SOLVERS = [s for s in tight_solvers() if s != "closed-form"]
 
 

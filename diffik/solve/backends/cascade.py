@@ -660,7 +660,7 @@ def _cascade(
 MAX_REFINE = 3
 #: The regularization of each re-solve, relative to the last one's (:func:`_refined`).
 REFINE_FACTOR = 1e-3
-#: A re-solve is kept only if it lowers the level's objective (as a norm,
+#: A re-solve is kept unless it raises the level's objective (as a norm,
 #: :func:`_level_norm`) by more than this times the norm of its target.
 GAIN_TOL = 1e-13
 #: A row (or bound) within this of its bound, relative to ``1 + |h|``, is held
@@ -712,12 +712,20 @@ def _refined(
     its optimum, quadprog's cascade at ``mu`` = 1e-9): 1.5e-6 as it was, 1.3e-8 after one
     re-solve, 5.4e-13 after two; a plain proximal re-solve (``mu_i = mu``) took 8 for
     5.0e-7. A re-solve the solver fails on (its Hessian's smallest eigenvalue ``mu_i
-    sigma_1^2``) keeps the answer before it, and so does one that does not lower the level's
-    own objective (:func:`_level_norm`, without the regularization) by more than
-    :data:`GAIN_TOL` of its target's norm: where there was no bias to take out, a re-solve
-    at a weight that small only adds the solver's noise on the free directions (quadprog's
-    level 2 on a step of ``tests/solve/test_hdaqp_flags.py`` moved by 5e-12 from hdaqp's,
-    with every re-solve kept)."""
+    sigma_1^2``) keeps the answer before it, and so does one that raises the level's own
+    objective (:func:`_level_norm`, without the regularization) by more than
+    :data:`GAIN_TOL` of its target's norm: there the smaller weight only added the
+    solver's noise. A tie is kept: where the level's gradient vanishes at its optimum (a
+    level held back by an inconsistency of its own rows, with joints at a bound that it
+    does not need), its objective is flat to second order, so a shift of its image
+    ``A_k dq`` by ``d`` costs it ``|d|^2``, which a norm cannot see; the regularization
+    leaves the image off by about ``mu``, and the levels below, locked to that image,
+    gain or lose by it. Measured on the property test's random hierarchies against its
+    exact reference (``tests/solve/test_cascade_property.py``, seeds 0 to 2599, issue
+    11's nineteenth session): pyqpmad's lower levels up to 3.3e-8 from the lexicographic
+    optimum with only gains kept (on seed 169 its level 1 image 8.8e-10 off), 2.2e-13
+    with ties kept; in 64 fuzz runs of the four Menagerie robots (``benchmarks/
+    fuzz_stacks.py --reference``, seeds 1 to 16) its cascade failed on 1 step, 4 before."""
     hess, grad, g, h, box = qp
     r = null.shape[0]
     nn = null @ null.T
@@ -735,7 +743,7 @@ def _refined(
         except SolverFailure:
             break
         norm_i = _level_norm(rows, target, x_i, r)
-        if not norm_i < best - need:  # no gain beyond the solver's noise: kept as it was
+        if not norm_i <= best + need:  # worse beyond the solver's noise: kept as it was
             break
         x, best = x_i, norm_i
     return x
