@@ -15,16 +15,17 @@ proved nothing where level 1's gradient was round-off) and 5.9e-9 (worse: a last
 met to ``MET_TOL`` was left as DAQP met it) -> 6.0e-13; pyqpmad 3.3e-8 (better: a
 re-solve that tied its level was dropped) -> 2.2e-13; quadprog 1.6e-6 (better: its
 ``relax`` lets it over the box by 5e-10); the daqp cascade 3.3e-6 (better: its
-regularization 1e-7 moves level 1's image by 9e-8), and two failures. The weighted
-reference the test used before (the levels above locked by a weight of 1e6) is within
-6.5e-9 of the exact one on seeds 0 to 599.
+regularization 1e-7 moves level 1's image by 9e-8), and two failures -> none (a level
+QP whose optimum ``z = 0`` DAQP called infeasible). The weighted reference the test used
+before (the levels above locked by a weight of 1e6) is within 6.5e-9 of the exact one on
+seeds 0 to 599.
 
 The seeds in ``@example`` are the ones that failed: the ``daqp`` cascade's "level 2: no
 solution found (no status)" (17, 178: a degenerate vertex with Hessian eigenvalues of
 1e-8, fixed by its regularization 1e-7), clarabel at its defaults 7.3e-5 off level 2
 (169; its tolerances and regularization at 1e-12 now; also hdaqp's and pyqpmad's leaks
 above, 2.0e-7 and 1.4e-8 better on level 2, level 1 met to 1e-15 at a zero gradient),
-hdaqp's last level met to 9e-11 (922).
+hdaqp's last level met to 9e-11 (922), the daqp cascade's failures (1962, 2306).
 """
 
 from __future__ import annotations
@@ -68,6 +69,8 @@ def _problem(seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray
 @example(seed=178)
 @example(seed=169)
 @example(seed=922)
+@example(seed=1962)
+@example(seed=2306)
 def test_tight_solvers_meet_the_lexicographic_optimum(solver: str, seed: int) -> None:
     levels, vel = _problem(seed)
     nv = vel.size

@@ -15,6 +15,11 @@ session):
   passed a bound by 6e-9 (within its ``primal_tol``) and left the feet and CoM at
   1.4e-8; the polish of a nearly met level (``cascade._debiased``) needs a point within
   the limits, so it starts from that answer clipped to the box.
+
+And from the property test's random hierarchies (``tests/solve/test_cascade_property.py``,
+issue 11's nineteenth session): two level-2 QPs (4 variables, 5 and 6 rows active at
+``z = 0``) that DAQP called infeasible at every ``primal_tol`` up to its own, where
+``z = 0`` is the optimum by its KKT conditions (``cascade_qp._zero_optimal``).
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ from diffik.exceptions import SolverFailure
 from diffik.hqp.problem import Hierarchy
 from diffik.solve.backends.cascade_qp import solve_qp
 from tests.helpers.hqp_helpers import box_hierarchy
+from tests.helpers.lexicographic import lexicographic_box
+from tests.solve.test_cascade_property import _problem
 
 DATA = Path(__file__).resolve().parent.parent / "data"
 DEGENERATE = np.load(DATA / "g1_daqp_degenerate_levels.npz")
@@ -87,8 +94,9 @@ def test_the_retry_only_where_zero_is_feasible_and_below_daqps_tolerance(
         return answers.pop(0)
 
     monkeypatch.setattr(cascade_qp, "daqp_call", scripted)
-    p, q = np.eye(2), np.zeros(2)
-    g, h = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([0.0, 1.0])  # x = 0 feasible
+    # x = 0 feasible, not optimal (q pulls x_2 up, no row holds it): a failure is raised.
+    p, q = np.eye(2), np.array([0.0, -1.0])
+    g, h = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([0.0, 1.0])
 
     def run(settings: dict[str, Any], script: list[tuple[Any, int]], **kw: Any) -> list[Any]:
         calls.clear()
@@ -121,6 +129,37 @@ def test_the_retry_only_where_zero_is_feasible_and_below_daqps_tolerance(
     answers[:] = [(None, -1), (None, -1), (None, -1)]
     with pytest.raises(SolverFailure, match=r"level 2: no solution found \(DAQP exit flag -1\)"):
         solve_qp("daqp", 1, p, q, g, h, TABLE)
+
+
+def test_zero_is_taken_where_every_retry_fails_only_if_its_kkt_conditions_hold() -> None:
+    """``x = 0`` optimal iff ``-q`` is in the cone of the rows active there (or ``q = 0``),
+    for general rows and for DAQP's simple bounds (``lb``, ``h`` the upper bound)."""
+    g = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    h = np.array([0.0, 0.0, 1.0])  # rows 0 and 1 active at 0, row 2 not
+    assert cascade_qp._zero_optimal(np.array([-1.0, -2.0]), g, h, None)
+    assert not cascade_qp._zero_optimal(np.array([1.0, -2.0]), g, h, None)  # x_1 < 0 gains
+    assert not cascade_qp._zero_optimal(np.array([-1.0, -1.0]), g[2:], h[2:], None)
+    assert cascade_qp._zero_optimal(np.zeros(2), g, h, None)
+    none = np.zeros((0, 2))
+    lb, ub = np.array([0.0, -1.0]), np.array([1.0, 0.0])  # dof 0 at lb, dof 1 at ub
+    assert cascade_qp._zero_optimal(np.array([1.0, -1.0]), none, ub, lb)
+    assert not cascade_qp._zero_optimal(np.array([-1.0, -1.0]), none, ub, lb)
+
+
+@pytest.mark.parametrize("seed", [1962, 2306])
+def test_a_level_qp_daqp_calls_infeasible_at_every_tolerance_is_solved_at_zero(
+    seed: int,
+) -> None:
+    """Two random hierarchies of the property test whose level-2 QP (4 variables, 5 and 6
+    rows active at ``z = 0``) DAQP calls infeasible up to its own ``primal_tol``: ``z = 0``
+    is its optimum, and the cascade's levels are the exact reference's to 1.1e-9 (the daqp
+    cascade's regularization moves level 1's image; tolerance 1e-5 as the property test's)."""
+    levels, vel = _problem(seed)
+    hierarchy = box_hierarchy(levels, -vel, vel)
+    got = diffik.solve_hierarchy(hierarchy, "daqp", fallback=False).level_residuals
+    want = lexicographic_box(levels, -vel, vel)
+    for a, b in zip(got, want, strict=True):
+        assert b is not None and abs(a - b) <= 1e-5 * max(1.0, b)
 
 
 def test_the_degenerate_step_is_solved_and_its_levels_are_hdaqps() -> None:

@@ -25,6 +25,7 @@ from typing import Any
 import daqp
 import numpy as np
 import qpsolvers
+import scipy.optimize
 import scipy.sparse as sp
 
 from ...exceptions import SolverFailure
@@ -124,6 +125,12 @@ def _daqp(
     over them). The retry's answer is no worse than ``x = 0``, which meets every
     row: on the second of those QPs DAQP at 1e-7 answered 4.2e-8 over its rows with an
     objective 8.9e-9 above 0 (SciPy's SLSQP: the optimum is 0 to 1e-22), and 0 is taken.
+    Where every retry fails, ``x = 0`` is still the answer if it is the optimum, proved
+    by its KKT conditions (:func:`_zero_optimal`): on two of the property test's random
+    hierarchies (``tests/solve/test_cascade_property.py``, seeds 1962 and 2306 of 0 to
+    2599) a level-2 QP in 4 variables with 5 and 6 rows active at ``z = 0`` was called
+    infeasible at every ``primal_tol`` up to 1e-6 (with ``h`` opened by 1e-10 too), where
+    ``-q`` is in the cone of those rows' normals (NNLS residual 0): ``z = 0`` is optimal.
     A first call that succeeds is qpsolvers' answer bit for bit, as before."""
     if g is None or h is None:
         g, h = np.zeros((0, q.shape[0])), np.zeros(0)
@@ -136,6 +143,8 @@ def _daqp(
                 x, flag = daqp_call(p, q, g, h, lb, None, {**settings, "primal_tol": tol})
             if x is not None and 0.5 * float(x @ p @ x) + float(q @ x) > 0.0:
                 x = np.zeros(q.size)  # worse than x = 0, which meets every row
+            elif x is None and flag in WRONG_AT_ZERO and _zero_optimal(q, g, h, lb):
+                x = np.zeros(q.size)
     except Exception as exc:  # as solve_qp's: DAQP raises TypeError, ValueError
         first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
         raise SolverFailure(
@@ -155,6 +164,30 @@ WRONG_AT_ZERO = frozenset({-1, -2})
 DAQP_PRIMAL_TOL = float(_DAQP_DEFAULTS["primal_tol"])
 #: Each retry's ``primal_tol``: this many times the last one's (at most DAQP's own).
 RETRY_TOL_FACTOR = 10.0
+
+
+#: A row within this of active at ``x = 0`` (``h_i`` or ``-lb_i`` at most this) is held
+#: there for :func:`_zero_optimal`; its KKT residual may be this times ``|q|``.
+ZERO_ACTIVE_TOL = 1e-12
+
+
+def _zero_optimal(q: np.ndarray, g: np.ndarray, h: np.ndarray, lb: np.ndarray | None) -> bool:
+    """Whether ``x = 0`` (feasible: :func:`_zero_feasible`) is the optimum of ``1/2 x^T P x
+    + q^T x`` over ``g x <= h`` (with ``lb``: ``lb <= x <= h``, ``g`` without rows): its
+    KKT conditions, ``-q = N^T lam`` with ``lam >= 0`` for the normals ``N`` of the rows
+    active there (``P x = 0`` at ``x = 0``), by non-negative least squares."""
+    scale = float(np.linalg.norm(q))
+    if not scale > 0.0:
+        return True  # q = 0: x = 0 is the unconstrained optimum
+    if lb is None:
+        normals = g[h <= ZERO_ACTIVE_TOL]
+    else:
+        eye = np.eye(q.size)
+        normals = np.vstack([eye[h <= ZERO_ACTIVE_TOL], -eye[lb >= -ZERO_ACTIVE_TOL]])
+    if not normals.shape[0]:
+        return False
+    _, residual = scipy.optimize.nnls(normals.T, -q)
+    return float(residual) <= ZERO_ACTIVE_TOL * scale
 
 
 def _zero_feasible(h: np.ndarray, lb: np.ndarray | None) -> bool:
