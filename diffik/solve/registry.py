@@ -84,11 +84,13 @@ TIGHT = 1e-6
 #: against an exhaustive active-set search; "arm": failures over 320 steps of planar
 #: arms (3, 6, 9 links) at their velocity limit with 2 or 3 levels, the degenerate
 #: vertices where all joints sit at a bound (tight = accurate and no failure there);
-#: "property": the worst relative level-residual error and failures over 600 random
+#: "property": the worst relative level-residual error and failures over 2600 random
 #: hierarchies of raw rows (nv 3 to 9, 2 or 3 levels, a rank-deficient level 30 % of the
-#: time, a velocity box) against a lexicographic reference (bounded least squares for
-#: level 1, the higher levels locked for the next; tests/solve/test_cascade_property.py; the
-#: reference is good to about 2e-7 on later levels).
+#: time, a velocity box; seeds 0 to 2599 of tests/solve/test_cascade_property.py) against
+#: an exact lexicographic reference (tests/helpers/lexicographic.py: bounded least
+#: squares, then each level solved on its active set and proved optimal by its KKT
+#: conditions; issue 11's nineteenth session; before it, a reference good to about 1e-6 on
+#: the levels below the first).
 #: ``regularization`` is the cascade's own
 #: option (weight on the directions a level leaves free, relative to sigma_1^2; it
 #: never biases a level's optimum without active inequalities, and biases it by about
@@ -116,7 +118,8 @@ SOLVERS: dict[str, SolverSpec] = {
         {"primal_tol": 1e-10, "sing_tol": 1e-13, "rho_soft": 1e-8},
         1e-7,
         True,
-        "free 1.2e-14, limits 9.5e-16, arm 0/320; robots: the cascades' step to 3e-14",
+        "free 1.2e-14, limits 9.5e-16, arm 0/320; property 6.0e-13, 0/2600; robots: the"
+        " cascades' step to 3e-14",
     ),
     "closed-form": SolverSpec({}, 1e-10, True, "the reference itself"),
     # DAQP accepts limit violations up to its primal_tol = 1e-6 (measured 1.3e-7 on a
@@ -130,20 +133,23 @@ SOLVERS: dict[str, SolverSpec] = {
     # primal_tol 1e-8 (with regularization 1e-7): at the default 1e-6 a unitree_g1 loop
     # step (tests/test_real_robots.py) passed a joint 1.04e-6 rad beyond its range and
     # the 3 rad/s velocity limit by 9.4e-5 rad/s; at 1e-8: 9.6e-9 rad and 6e-7 rad/s, the
-    # figures below unchanged (solver_accuracy.py: 0 failures, arm 0/320; property 0/600).
+    # figures below unchanged (solver_accuracy.py: 0 failures, arm 0/320; property 0/600;
+    # 2 of 2600, level-2 QPs DAQP called infeasible at z = 0, its optimum: solved there
+    # since the nineteenth session, cascade_qp._zero_optimal).
     # An answer that leaves a level above the last nearly met is polished (cascade._debiased,
     # issue 11's seventeenth session): the property test's level 1 within 6.3e-14 of the
     # reference over seeds 0 to 599 (1.6e-7 before), the lower levels 1.4e-6 as before;
     # unitree_h1's captured feet and CoM 1.8e-17 (4.1e-6 before). No refine (the
     # reference cascades' re-solves, cascade._refined; issue 11's eighteenth session):
-    # with refine 2 the property test's lower levels stay at 1.4e-6 (level 1 5.0e-14),
+    # with refine 2 the property test's lower levels stay at 1.4e-6 (level 1 5.0e-14;
+    # 2.7e-7 against the exact reference of the nineteenth session, seeds 0 to 599),
     # and DAQP's calls a step went from 0.64 to 1.26 on arm7-seed and from 0.30 to 0.87
     # on the iiwa's benchmark loops, where this cascade's speed target is 1.0 x mink.
     "daqp": SolverSpec(
         {"regularization": 1e-7, "primal_tol": 1e-8},
         1e-6,
         True,
-        "free 5.7e-13, limits 1.9e-7, arm 0/320, violations 1.3e-7; property 1.4e-6, 0/600",
+        "free 5.7e-13, limits 1.9e-7, arm 0/320, violations 1.3e-7; property 3.3e-6, 0/2600",
     ),
     # Goldfarb-Idnani fails on degenerate vertices unless they are opened by 1e-10 rad
     # (diffik.solve.backends.cascade_rows.locked_rows: 9 of 80 arm steps at the velocity
@@ -159,20 +165,27 @@ SOLVERS: dict[str, SolverSpec] = {
     # With a row held, its regularization biased a level by about sqrt(mu) |N^T z|:
     # unitree_h1's captured feet and CoM (tests/data/h1_cascade_bias.npz) 1.5e-6 above
     # their optimum; refine 2 (cascade._refined, issue 11's eighteenth session): 5.4e-13.
+    # Its relax lets the step over the box by up to 5e-10, which buys a lower level up to
+    # 1.6e-6 against the property test's exact reference (seed 1962; 2.2e-13 for pyqpmad).
     "quadprog": SolverSpec(
         {"relax": 1e-10, "refine": 2},
         1e-8,
         True,
-        "free 5.2e-13, limits 1.9e-9, arm 0/320; property 1.8e-7 (the reference's own error)",
+        "free 5.2e-13, limits 1.9e-9, arm 0/320; property 1.6e-6 (its relax), 0/2600",
     ),
     # On fuzzed Menagerie steps (benchmarks/fuzz_stacks.py --reference, issue 11's
     # sixteenth session) its cascade found no solution on 22 of 7,500 iiwa and G1
     # steps, at level 2 or 3: degenerate vertices, which quadprog's relax opens (here that
     # relax cost the posture 3e-7 at 1e-12 and 3e-5 at 1e-10; not given, so the two
     # references keep their own biases).
-    # refine 2 as quadprog's (its bias the same, 1.5e-6 on unitree_h1's captured steps).
+    # refine 2 as quadprog's (its bias the same, 1.5e-6 on unitree_h1's captured steps);
+    # with a re-solve that ties its level kept (nineteenth session) the property test's
+    # lower levels went from 3.3e-8 to 2.2e-13 of the exact reference.
     "pyqpmad": SolverSpec(
-        {"refine": 2}, 1e-8, True, "free 3.4e-13, limits 1.9e-9, arm 0/320; property 1.4e-8, 0/600"
+        {"refine": 2},
+        1e-8,
+        True,
+        "free 3.4e-13, limits 1.9e-9, arm 0/320; property 2.2e-13, 0/2600",
     ),
     # At its defaults CVXOPT's interior point stops at 8.3e-6 with limits.
     "cvxopt": SolverSpec(
