@@ -28,6 +28,8 @@ between the arms), with the stack's ``ConfigurationLimit`` and 3 rad/s ``Velocit
 
 - :func:`test_humanoid_feet_hold_where_minks_weighted_feet_slide`: hdaqp's worst feet/CoM
   drift on G1 and H1 next to mink's (the same goals), printed.
+- :func:`test_hdaqp_is_the_exact_lexicographic_optimum`: hdaqp's every level against an
+  exact reference proved by its KKT conditions, on fuzzed steps.
 
 Known defects these tests find are strict xfails (:data:`KNOWN`, empty now): a fix
 turns them into failures, and the entry is removed. Runtime about 10 s serial.
@@ -52,9 +54,11 @@ import diffik.solve.backends.cascade as cascade
 import diffik.solve.backends.hdaqp as hdaqp
 import diffik.solve.backends.separable as separable
 from benchmarks.fuzz_stacks import better_references, change, start
+from diffik.hqp.results import level_residuals
 from diffik.solve.registry import tight_solvers
 from tests.conftest import load_menagerie_model, menagerie_skip_reason
 from tests.helpers.hqp_helpers import count_answers, lexicographically_better
+from tests.helpers.lexicographic import lexicographic_box
 
 DT = 0.01
 #: Goals per robot and steps per goal.
@@ -504,6 +508,53 @@ def test_changes_between_steps_give_the_answer_of_a_fresh_build(name: str) -> No
         configuration.integrate_inplace(v, DT)
     assert kinds >= {"goal", "velocity", "gain", "orientation cost", "posture target"}, kinds
     assert worst <= 1e-9, worst
+
+
+#: Fuzzed steps of :func:`test_hdaqp_is_the_exact_lexicographic_optimum`, and the bound
+#: on every level's residual against the exact reference, relative to ``max(1, r)``.
+EXACT_STEPS, EXACT_LEVEL_TOL = 60, 1e-9
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_hdaqp_is_the_exact_lexicographic_optimum(name: str) -> None:
+    """hdaqp, kept and fresh, against an exact lexicographic reference at every level
+    (:func:`tests.helpers.lexicographic.lexicographic_box`: bounded least squares and a
+    primal active-set method, each level proved optimal by its KKT conditions; independent
+    of diffik's backends) on the steps of a fuzzed closed loop (:func:`benchmarks.
+    fuzz_stacks.change`, seed 3): within :data:`EXACT_LEVEL_TOL` on every level of every
+    step the reference proves, and it proves at least 90 % of them (a step with rows other
+    than the box, aloha's collision limit when it has some, is not its kind). Measured
+    (issue 11's nineteenth session, 150 steps each of seeds 1 to 3): hdaqp within 5e-13 on
+    unitree_g1, kuka_iiwa_14 and aloha, 3e-10 on unitree_h1 (a hand level under feet and
+    CoM held back by 4e-9, where the objective is flat); the reference cascades,
+    quadprog's and pyqpmad's, left unitree_h1's feet and CoM up to 4.6e-8 above their
+    optimum on a few steps, and the hands 2.5e-3 below theirs with it."""
+    model, _ = robot(name)
+    stack, configuration, limits, full_speed, poses = start(model)
+    ik = diffik.IKSolver(model, stack.levels, DT, limits=limits)
+    rng = np.random.default_rng(3)
+    proved, worst = 0, 0.0
+    for _ in range(EXACT_STEPS):
+        change(stack, limits, full_speed, poses, rng)
+        kept = ik.solve(configuration).dq
+        h = diffik.build_hierarchy(configuration, stack.levels, DT, limits)
+        fresh = diffik.solve_hierarchy(h).dq
+        configuration.integrate_inplace(kept / DT, DT)
+        general = h.general is not None and h.general.size
+        if h.box is None or general or any(lv.C.shape[0] for lv in h.levels):
+            continue
+        ref = lexicographic_box([(lv.A, lv.b) for lv in h.levels], *h.box)
+        if None in ref:
+            continue
+        proved += 1
+        for dq in (kept, fresh):
+            for k, (got, want) in enumerate(zip(level_residuals(h, dq), ref, strict=True)):
+                assert want is not None
+                gap = abs(got - want) / max(1.0, want)
+                assert gap <= EXACT_LEVEL_TOL, (name, k + 1, got, want)
+                worst = max(worst, gap)
+    print(f"\n{name}: {proved} of {EXACT_STEPS} steps proved, hdaqp's worst level gap {worst:.2g}")
+    assert proved >= 0.9 * EXACT_STEPS
 
 
 @pytest.mark.parametrize("name", ["unitree_h1", "unitree_g1"])

@@ -3,8 +3,8 @@
 Random hierarchies of raw rows (nv 3 to 9, 2 or 3 levels, a rank-deficient level 30 %
 of the time, a velocity box ``|dq_i| <= v_i dt``) are checked against an independent,
 exact lexicographic reference (:func:`tests.helpers.lexicographic.lexicographic_box`:
-SciPy's bounded least squares, then each level solved on the active set it suggests and
-proved optimal by its KKT conditions). Every level is held to it, the lower ones too,
+SciPy's bounded least squares and a primal active-set method, each level proved optimal
+by its KKT conditions). Every level is held to it, the lower ones too,
 within :data:`LOWER` of the solver: a lower level may be *better* than the reference only
 by a priority leak (level 1 given up below its round-off where its gradient vanishes, the
 lock on its image off by up to the square root of that), and worse only by error.

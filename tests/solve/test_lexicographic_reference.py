@@ -1,16 +1,23 @@
-"""The exact lexicographic reference of the property test (tests/helpers/lexicographic.py)
-is exact: it agrees with bounded least squares on level 1, with an interior-point solve of
-the equality-locked level 2, and its KKT test rejects a point that is not optimal."""
+"""The exact lexicographic reference of the property test and of the real-robot test
+(tests/helpers/lexicographic.py) is exact: it agrees with bounded least squares on level 1,
+with an interior-point solve of the equality-locked level 2, is no worse than any
+feasible step on two hard Menagerie steps (where its active-set method and its release of
+a bound held at a multiplier of round-off are needed), and its KKT test rejects a point
+that is not optimal."""
 
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 import qpsolvers
 import scipy.optimize
 
+import diffik
+from tests.helpers import lexicographic
+from tests.helpers.hqp_helpers import box_hierarchy
 from tests.helpers.lexicographic import _proved, lexicographic_box
 from tests.solve.test_cascade_property import _problem
 
@@ -101,3 +108,55 @@ def test_every_level_of_the_three_level_seeds_is_proved() -> None:
     for seed in range(100):
         levels, vel = _box(seed)
         assert None not in lexicographic_box(levels, -vel, vel), seed
+
+
+#: Two fuzzed Menagerie steps (``benchmarks/fuzz_stacks.py``, issue 11's nineteenth
+#: session): unitree_g1 seed 1 step 4, where the weighted BVLS's active set proves nothing
+#: at level 2; unitree_h1 seed 2 step 68, where the feet and CoM (held back by 3e-9) are
+#: proved at a hip bound whose multiplier is -7e-16 and are lower with that hip free.
+HARD = np.load(Path(__file__).resolve().parent.parent / "data" / "lexicographic_hard_steps.npz")
+
+
+def _hard(tag: str) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray, np.ndarray]:
+    levels = [
+        (HARD[f"{tag}_A{i}"], HARD[f"{tag}_b{i}"]) for i in range(int(HARD[f"{tag}_nlevels"]))
+    ]
+    return levels, HARD[f"{tag}_lb"], HARD[f"{tag}_ub"]
+
+
+def _feasible_values(tag: str, level: int) -> list[float]:
+    """Level ``level``'s residual at each tight cascade's step (feasible: clipped to the
+    box, within 1e-9 of it), an upper bound on its optimum when the levels above agree."""
+    levels, lb, ub = _hard(tag)
+    h = box_hierarchy(levels, lb, ub)
+    a, b = levels[level]
+    out = []
+    for solver in ("pyqpmad", "daqp"):
+        dq = np.clip(diffik.solve_hierarchy(h, solver, fallback=False).dq, lb, ub)
+        out.append(float(np.linalg.norm(a @ dq - b)))
+    return out
+
+
+def test_the_active_set_method_proves_what_the_weighted_guess_does_not(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    levels, lb, ub = _hard("g1")
+    ref = lexicographic_box(levels, lb, ub)
+    assert None not in ref
+    for k in (0, 1):  # level 3 below: the daqp cascade trades 5e-14 of level 2 for it
+        value = ref[k]
+        assert value is not None and value <= min(_feasible_values("g1", k)) + 1e-12
+    monkeypatch.setattr(lexicographic, "_active_set", lambda *args, **kwargs: None)
+    assert lexicographic_box(levels, lb, ub)[1:] == [None, None]
+
+
+def test_a_bound_held_at_a_multiplier_of_round_off_is_let_go(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    levels, lb, ub = _hard("h1")
+    best = min(_feasible_values("h1", 0))  # 3.14e-9 (the daqp cascade's step)
+    ref = lexicographic_box(levels, lb, ub)
+    assert ref[0] is not None and ref[0] <= best + 1e-15
+    monkeypatch.setattr(lexicographic, "_improved", lambda a, b, lock, lb, ub, x: x)
+    held = lexicographic_box(levels, lb, ub)[0]
+    assert held is not None and held > best + 1e-9  # 4.16e-9: proved, within the KKT test
