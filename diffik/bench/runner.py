@@ -3,8 +3,9 @@
 Scenarios are independent, so each one is a job (:class:`~diffik.bench.timing.Job`)
 run whole in one worker: all its methods in one process, their timings
 compared only with each other (each row records its worker). Scenarios of one
-``group`` (the scaling arms, the 2/3/4-level hierarchies) run in the same
-worker one after the other, so they can be compared too. Groups run
+``group`` (the scaling arms, the 2/3/4-level hierarchies, the robots) run in the
+same worker interleaved run by run (:func:`~diffik.bench.timing.run_group`), so they
+can be compared too. Groups run
 
 - in this process (``workers=1``, the default),
 - in ``workers`` processes (``concurrent.futures.ProcessPoolExecutor``, spawned), or

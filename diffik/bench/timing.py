@@ -2,16 +2,17 @@
 
 :func:`run_scenario` is the unit of work of the sweep (one worker, one
 scenario, every method of it), so every timing ratio it reports compares
-numbers measured in the same process. Each round ``r`` (= run ``r``) runs one
-block per method: a fresh episode of ``steps`` consecutive control steps. The
-method order is rotated by one between rounds, so no method always runs first
-(cold caches) or last. Before round 0 every method runs a short untimed
-warm-up block.
+numbers measured in the same process; :func:`run_group` measures a group of
+scenarios in one process, their rounds and passes interleaved. Each round ``r``
+(= run ``r``) runs one block per method: a fresh episode of ``steps``
+consecutive control steps. The method order is rotated by one between rounds,
+so no method always runs first (cold caches) or last. Before round 0 every
+method runs a short untimed warm-up block.
 
 Timed, per step: ``episode.begin_step(k)`` + ``method.step(episode)`` (wall
 time, ``time.perf_counter``). Untimed: the evaluation of the step on the
-scenario's rows, level 1 solved alone at the same state (leakage), the
-primary error, the integration.
+scenario's rows, level 1 solved alone at the same state (leakage), the primary
+error, the integration.
 
 **Timing passes.** After the rounds, every block is timed again
 ``Job.passes - 1`` times (:func:`retime_block`), the passes interleaved
@@ -334,63 +335,109 @@ def run_scenario(job: Job, progress: Callable[[int], None] | None = None) -> Job
         baseline's median step time of the same run and the ratio to it, plus
         the residual traces of run 0 when the scenario asks for them.
     """
-    catalogue = importlib.import_module(job.catalogue)
-    scenario: Scenario = catalogue.get_scenario(job.scenario)
-    methods: list[tuple[MethodKey, Method]] = [
-        (key, catalogue.make_method(*key)) for key in job.methods
-    ]
-    worker = worker_id()
-    blocks: dict[tuple[MethodKey, int], Block] = {}
-    answers: dict[tuple[MethodKey, int], list[np.ndarray]] = {}
-    with quiet_output():
-        for _, method in methods:
-            if job.warmup > 0:
-                run_block(scenario, method, 0, job.warmup, job.budget)
-        for run in range(job.runs):
-            for key, method in rotated(methods, run):
-                answers[key, run] = []
-                blocks[key, run] = run_block(
-                    scenario, method, run, job.steps, job.budget, answers[key, run]
-                )
-                if progress is not None:
-                    progress(1)
-        for index in range(1, job.passes):
-            for run in range(job.runs):
-                for key, method in rotated(methods, run + index):
-                    block = blocks[key, run]
-                    if block.failures == 0 and block.steps == job.steps:  # every step timed
-                        timed = retime_block(scenario, method, run, answers[key, run], job.budget)
-                        _fastest(block, timed, index)
-    baseline = job.methods[0]
-    rows: list[dict[str, Any]] = []
-    traces: list[dict[str, Any]] = []
-    for (key, run), block in blocks.items():
-        base = blocks[baseline, run]
-        base_median = float(np.median(base.times)) * 1e6 if base.times else math.nan
-        if (key[0], key[1], run) not in job.skip:
-            row = block_row(scenario, key, run, block)
-            row["baseline_median_us"] = base_median
-            row["ratio_to_baseline"] = row["t_median_us"] / base_median
-            row["worker"] = worker
-            row["session"] = job.session
-            rows.append(row)
-        if scenario.trace and run == 0:
-            traces.append(
-                {
-                    "scenario": scenario.name,
-                    "method": key[0],
-                    "solver": key[1],
-                    "residuals": [list(r) for r in block.residuals],
-                    "alone": block.alone,
-                    "errors": block.errors,
-                }
-            )
-    rows.sort(key=lambda r: (r["method"], r["solver"], r["run"]))
-    return JobResult(scenario.name, rows, traces, worker)
+    return run_group([job], progress)[0]
 
 
 def run_group(
     jobs: Sequence[Job], progress: Callable[[int], None] | None = None
 ) -> list[JobResult]:
-    """Run several scenarios one after the other in this process (a group shares a worker)."""
-    return [run_scenario(job, progress) for job in jobs]
+    """Measure several scenarios in this process (a group shares a worker), interleaved.
+
+    Each scenario's blocks are :func:`run_scenario`'s, but the group runs them run by
+    run: round ``r`` of every scenario (the scenarios' order rotated by one per round, as
+    the methods' within each), then each timing pass the same way. A target that
+    compares two scenarios (planar50 against planar3) then compares blocks measured
+    seconds apart, not minutes: run one after the other, the same code read 1.61, 2.17
+    and 2.90 in three sweeps on this shared machine, where one process alternating the
+    two read 1.89 and 1.90. One job's blocks come in the order they always did.
+    """
+    measuring = [_Measuring.of(job) for job in jobs]
+    runs = max((m.job.runs for m in measuring), default=0)
+    passes = max((m.job.passes for m in measuring), default=1)
+    with quiet_output():
+        for m in measuring:
+            m.warm_up()
+        for run in range(runs):
+            for m in rotated(measuring, run):
+                if run < m.job.runs:
+                    m.first_pass(run, progress)
+        for index in range(1, passes):
+            for run in range(runs):
+                for m in rotated(measuring, run + index):
+                    if run < m.job.runs and index < m.job.passes:
+                        m.timing_pass(run, index)
+    worker = worker_id()
+    return [m.result(worker) for m in measuring]
+
+
+@dataclass
+class _Measuring:
+    """One scenario of a group being measured: its methods, blocks and first answers."""
+
+    job: Job
+    scenario: Scenario
+    methods: list[tuple[MethodKey, Method]]
+    blocks: dict[tuple[MethodKey, int], Block]
+    answers: dict[tuple[MethodKey, int], list[np.ndarray]]
+
+    @classmethod
+    def of(cls, job: Job) -> _Measuring:
+        catalogue = importlib.import_module(job.catalogue)
+        methods = [(key, catalogue.make_method(*key)) for key in job.methods]
+        return cls(job, catalogue.get_scenario(job.scenario), methods, {}, {})
+
+    def warm_up(self) -> None:
+        """Every method's untimed warm-up block (run 0)."""
+        if self.job.warmup > 0:
+            for _, method in self.methods:
+                run_block(self.scenario, method, 0, self.job.warmup, self.job.budget)
+
+    def first_pass(self, run: int, progress: Callable[[int], None] | None) -> None:
+        """Round ``run``: one block per method, their order :func:`rotated` by ``run``."""
+        job = self.job
+        for key, method in rotated(self.methods, run):
+            self.answers[key, run] = []
+            self.blocks[key, run] = run_block(
+                self.scenario, method, run, job.steps, job.budget, self.answers[key, run]
+            )
+            if progress is not None:
+                progress(1)
+
+    def timing_pass(self, run: int, index: int) -> None:
+        """Timing pass ``index`` of run ``run``'s blocks whose every step was timed."""
+        job = self.job
+        for key, method in rotated(self.methods, run + index):
+            block = self.blocks[key, run]
+            if block.failures == 0 and block.steps == job.steps:
+                timed = retime_block(self.scenario, method, run, self.answers[key, run], job.budget)
+                _fastest(block, timed, index)
+
+    def result(self, worker: str) -> JobResult:
+        """The rows (ratios to the baseline's block of the same run) and run 0's traces."""
+        job, scenario = self.job, self.scenario
+        baseline = job.methods[0]
+        rows: list[dict[str, Any]] = []
+        traces: list[dict[str, Any]] = []
+        for (key, run), block in self.blocks.items():
+            base = self.blocks[baseline, run]
+            base_median = float(np.median(base.times)) * 1e6 if base.times else math.nan
+            if (key[0], key[1], run) not in job.skip:
+                row = block_row(scenario, key, run, block)
+                row["baseline_median_us"] = base_median
+                row["ratio_to_baseline"] = row["t_median_us"] / base_median
+                row["worker"] = worker
+                row["session"] = job.session
+                rows.append(row)
+            if scenario.trace and run == 0:
+                traces.append(
+                    {
+                        "scenario": scenario.name,
+                        "method": key[0],
+                        "solver": key[1],
+                        "residuals": [list(r) for r in block.residuals],
+                        "alone": block.alone,
+                        "errors": block.errors,
+                    }
+                )
+        rows.sort(key=lambda r: (r["method"], r["solver"], r["run"]))
+        return JobResult(scenario.name, rows, traces, worker)

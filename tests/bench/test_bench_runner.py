@@ -14,6 +14,7 @@ from diffik.bench.timing import (
     _fastest,
     retime_block,
     run_block,
+    run_group,
     run_scenario,
 )
 from tests.helpers import bench_fakes
@@ -79,6 +80,40 @@ def test_rows_carry_leakage_ratios_and_convergence() -> None:
         if name != "flaky"
     ]
     assert [(c[0], c[2]) for c in bench_fakes.CALLS[16:]] == replays
+
+
+def test_a_group_interleaves_its_scenarios_run_by_run() -> None:
+    """A group's scenarios are measured round by round and pass by pass, the scenarios'
+    order rotated as the methods' are: a ratio of two scenarios compares blocks measured
+    seconds apart. Each scenario's rows are those it has measured alone."""
+    methods = (("base", "numpy"), ("exact", "s1"))
+    jobs = [Job(CATALOGUE, name, methods, runs=2, steps=6, warmup=1) for name in ("line", "line2")]
+    bench_fakes.CALLS.clear()
+    results = run_group(jobs)
+    calls = [(c[3], c[0], c[2]) for c in bench_fakes.CALLS]
+    warm = [(s, m, 0) for s in ("line", "line2") for m in ("base", "exact")]
+    first = [
+        ("line", "base", 0), ("line", "exact", 0), ("line2", "base", 0), ("line2", "exact", 0),
+        ("line2", "exact", 1), ("line2", "base", 1), ("line", "exact", 1), ("line", "base", 1),
+    ]  # fmt: skip
+    # Passes 1 and 2: run r of pass i rotates the scenarios and the methods by r + i.
+    passes = [
+        (scenario, method, run)
+        for index in (1, 2)
+        for run in (0, 1)
+        for scenario in (["line", "line2"] if (run + index) % 2 == 0 else ["line2", "line"])
+        for method in (["base", "exact"] if (run + index) % 2 == 0 else ["exact", "base"])
+    ]
+    assert calls == warm + first + passes
+    assert [r.scenario for r in results] == ["line", "line2"]
+    alone = run_scenario(jobs[1])
+    for got, expected in zip(results[1].rows, alone.rows, strict=True):
+        assert (got["method"], got["run"]) == (expected["method"], expected["run"])
+        assert got["leakage"] == expected["leakage"]
+        assert got["res2_final"] == expected["res2_final"]
+        assert got["ratio_to_baseline"] == pytest.approx(
+            got["t_median_us"] / got["baseline_median_us"]
+        )
 
 
 def test_a_timing_pass_keeps_each_steps_fastest_time_and_drops_a_diverging_pass() -> None:

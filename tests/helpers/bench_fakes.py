@@ -9,6 +9,7 @@ steps). Every method logs its blocks in :data:`CALLS` so tests can see the order
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -21,8 +22,8 @@ B1 = np.array([1.0])
 G = np.array([[0.0, 0.0, 1.0]])
 H = np.array([0.5])
 WEIGHT = 0.1
-#: (method, solver, run) of every block started, in order.
-CALLS: list[tuple[str, str, int]] = []
+#: (method, solver, run, scenario) of every block started, in order.
+CALLS: list[tuple[str, str, int, str]] = []
 
 
 class LinearEpisode:
@@ -30,8 +31,8 @@ class LinearEpisode:
 
     nlevels = 2
 
-    def __init__(self, run: int):
-        self.run = run
+    def __init__(self, run: int, scenario: str = "line"):
+        self.run, self.scenario = run, scenario
         self.q = np.array([0.5, -0.5, 0.25 * run])
         self.k = -1
 
@@ -78,7 +79,7 @@ class FakeMethod:
         self.method, self.solver = method, solver
 
     def prepare(self, episode: Any) -> None:
-        CALLS.append((self.method, self.solver, episode.run))
+        CALLS.append((self.method, self.solver, episode.run, episode.scenario))
 
     def step(self, episode: Any) -> np.ndarray:
         if self.method == "flaky" and episode.k % 2 == 1:
@@ -94,7 +95,8 @@ class FakeMethod:
 
 def _scenario(name: str, steps: int = 6, group: str = "") -> Scenario:
     return Scenario(
-        name, f"fake {name}", "none", LinearEpisode, steps, 3, runs=2, quick_runs=2,
+        name, f"fake {name}", "none", functools.partial(LinearEpisode, scenario=name), steps, 3,
+        runs=2, quick_runs=2,
         nlinks=3, group=group,
     )  # fmt: skip
 
