@@ -24,10 +24,12 @@ import diffik
 import diffik.scenes
 import diffik.solve.backends.hdaqp as hdaqp
 from diffik.exceptions import SolverFailure
+from diffik.hqp.linalg import RCOND
 from diffik.hqp.problem import Hierarchy, Level
 from diffik.solve.backends.hdaqp_layout import fill
 from diffik.solve.registry import SOLVERS
 from tests.helpers.daqp_cold import cold_flag
+from tests.helpers.lexicographic import lexicographic_box
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "g1_stand_palms.npz"
 
@@ -42,11 +44,12 @@ def _g1_step() -> Hierarchy:
 
 
 def _box_step(name: str) -> Hierarchy:
-    """A captured G1 step of tests/data with its limits as a box (DAQP's simple bounds)."""
+    """A captured step of tests/data with its limits as a box (DAQP's simple bounds)."""
     z = np.load(DATA.parent / name)
     nv = int(z["nv"])
     empty = np.zeros((0, nv))
-    levels = [Level(z[f"A{k}"], z[f"b{k}"], empty, np.zeros(0), ()) for k in range(3)]
+    count = sum(1 for key in z.files if key.startswith("A"))
+    levels = [Level(z[f"A{k}"], z[f"b{k}"], empty, np.zeros(0), ()) for k in range(count)]
     rows = slice(0, z["G"].shape[0])
     box = (z["lb"], z["ub"])
     return Hierarchy(levels, z["G"], z["h"], ("limits",), (rows,), nv, box, np.zeros(0, dtype=int))
@@ -211,3 +214,42 @@ def test_a_flag_3_at_every_rho_soft_is_rescued_by_the_proved_polish() -> None:
     assert daqp_cascade.level_residuals[1] - sol.level_residuals[1] > 1e-10  # its bias
     with pytest.raises(SolverFailure, match="exit flag 3"):
         diffik.solve_hierarchy(h, "hdaqp", iter_limit=1000)
+
+
+def test_a_flag_3_no_polish_proves_is_rescued_by_the_best_polish_within_the_limits(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``tests/data/iiwa_flag3_singular.npz``: a kuka_iiwa_14 step of the differential
+    fuzz (``benchmarks/fuzz_stacks.py kuka_iiwa_14 --seed 45``, step 55: the position
+    task, the posture, the velocity box at 0.003 rad) with joints 1 and 3 aligned: their
+    columns of the position task are parallel to 3e-11 of its norm, below the closed
+    form's cut, so the posture decides along them. DAQP stops at flag 3 at every
+    ``rho_soft`` and no polish proves its point (joint 3's multiplier at its bound is
+    round-off). The default solver fell back to the daqp cascade, over the box by 8.4e-7
+    rad; a named ``solver="hdaqp"`` raised. Now the best polish no worse than DAQP's
+    points answers: both levels the exact reference's (tests/helpers/lexicographic.py,
+    whose rank cut is the closed form's) within 1e-12, the box held."""
+    h = _box_step("iiwa_flag3_singular.npz")
+    table = SOLVERS["hdaqp"].settings
+    for rho in (table["rho_soft"], *hdaqp.RETRY_RHO_SOFTS):
+        assert cold_flag(h, **{**table, "rho_soft": rho}) == hdaqp.CONSTRAINED_POINT, rho
+    a1 = h.levels[0].A
+    s_min = np.linalg.svd(a1[:, :3], compute_uv=False)[-1]
+    assert s_min < RCOND * np.linalg.norm(a1)  # rank 2 at the cut
+    assert h.box is not None
+    lb, ub = h.box
+    ref = lexicographic_box([(lv.A, lv.b) for lv in h.levels], lb, ub)
+    sol = diffik.solve_hierarchy(h, "hdaqp", fallback=False)
+    assert float(np.maximum(sol.dq - ub, lb - sol.dq).max()) <= 1e-12
+    for got, exact in zip(sol.level_residuals, ref, strict=True):
+        assert exact is not None and abs(got - exact) <= 1e-12
+    cascade = diffik.solve_hierarchy(h, "daqp", fallback=False)  # the old answer
+    assert float(np.maximum(cascade.dq - ub, lb - cascade.dq).max()) > 1e-7
+    assert cascade.level_residuals[1] - sol.level_residuals[1] > 1e-8
+    # Only the proved polish, as before: the flag stands.
+    proved = hdaqp.polish
+    monkeypatch.setattr(
+        hdaqp, "polish", lambda *a, **k: proved(*a, **k) if k.get("proved_only") else None
+    )
+    with pytest.raises(SolverFailure, match="exit flag 3"):
+        diffik.solve_hierarchy(h, "hdaqp", fallback=False)

@@ -614,21 +614,38 @@ def _rescue(
 ) -> np.ndarray | None:
     """The answer from the points where DAQP stopped at flag 3 (``stopped``, in the order
     of its tries), or None: the polish of the first within the hard rows that it proves
-    the lexicographic optimum (:func:`polish`, ``proved_only``), its last level then
-    solved on the optima above (:func:`_polished_last`). Not where the caller limited
-    DAQP's iterations (``iter_limit``: that flag is the answer asked for).
+    the lexicographic optimum (:func:`polish`, ``proved_only``); where it proves none, the
+    lexicographically best polish that is no worse than the point it started from (each
+    such point within the hard rows); its last level then solved on the optima above
+    (:func:`_polished_last`). Not where the caller limited DAQP's iterations
+    (``iter_limit``: that flag is the answer asked for).
 
     On a fuzzed unitree_g1 step (``tests/data/g1_flag3.npz``) DAQP stopped at flag 3 at
     every ``rho_soft`` from 1e-10 to 1e-5, and the default solver fell back to quadprog's
     cascade, whose regularization left the palms 5.9e-10 above their optimum and the step
     0.029 rad from it; DAQP's point at 1e-8 is within the limits and its polish is the
-    optimum a kept ``IKSolver`` reaches (equal to 10 digits at every level)."""
-    for dq in stopped:
-        if hard_excess(hierarchy, dq) <= POLISH_FEASIBLE_TOL:
-            better = polish(hierarchy, dq, proved_only=True)
-            if better is not None:
-                return _polished_last(hierarchy, lay, better, settings, reuse)
-    return None
+    optimum a kept ``IKSolver`` reaches (equal to 10 digits at every level).
+
+    On a fuzzed kuka_iiwa_14 step (``tests/data/iiwa_flag3_singular.npz``: joints 1 and 3
+    aligned, their columns of the position task parallel to 3e-11 of its norm, below the
+    closed form's cut, the velocity box at 0.003 rad) DAQP stopped at flag 3 at every
+    ``rho_soft`` and no polish was proved: the multiplier of joint 3 at its bound is 4e-13,
+    not told from 0 (the levels' rank at the cut decides it, not the multipliers). The
+    default solver fell back to the daqp cascade (1e-6 tolerance: 8.4e-7 rad over the
+    box, the posture 3.2e-8 above the exact reference), a named ``solver="hdaqp"``
+    raised; the polish of DAQP's points is the exact reference's point (both levels within
+    2e-13), and is taken."""
+    feasible = [dq for dq in stopped if hard_excess(hierarchy, dq) <= POLISH_FEASIBLE_TOL]
+    for dq in feasible:
+        better = polish(hierarchy, dq, proved_only=True)
+        if better is not None:
+            return _polished_last(hierarchy, lay, better, settings, reuse)
+    best = None
+    for dq in feasible:  # none proved: no worse than a point within the limits
+        better = polish(hierarchy, dq)
+        if better is not None and (best is None or compare(hierarchy, better, best) < 0):
+            best = better
+    return None if best is None else _polished_last(hierarchy, lay, best, settings, reuse)
 
 
 #: A level above the last whose residual norm is still between
