@@ -50,6 +50,23 @@ def _span(rows: np.ndarray) -> np.ndarray:
     return vt[: int(np.sum(s > RCOND * max(1.0, s[0])))]
 
 
+def _null_space(rows: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (n, n - rank) of the null space of ``rows`` (r, n), ``r >= 1``,
+    its rank cut at :data:`RCOND` as :func:`_span`'s."""
+    _, s, vt = np.linalg.svd(rows, full_matrices=True)
+    return vt[int(np.sum(s > RCOND * max(1.0, float(s[0]) if s.size else 0.0))) :].T
+
+
+#: A joint within this of a bound, relative to ``max(1, |lb| + |ub|)``, is at it.
+AT_BOUND = 1e-13
+
+
+def _at_bounds(x: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which joints of ``x`` are at their lower and at their upper bound (:data:`AT_BOUND`)."""
+    width = np.maximum(1.0, np.abs(lb) + np.abs(ub))
+    return x <= lb + AT_BOUND * width, x >= ub - AT_BOUND * width
+
+
 def _on_active_set(
     a: np.ndarray,
     b: np.ndarray,
@@ -71,8 +88,7 @@ def _on_active_set(
     x0, null = np.zeros(n_free), np.eye(n_free)
     if lf.shape[0] and n_free:
         x0 = np.linalg.lstsq(lf, target, rcond=None)[0]
-        _, s, vt = np.linalg.svd(lf, full_matrices=True)
-        null = vt[int(np.sum(s > RCOND * max(1.0, float(s[0])))) :].T
+        null = _null_space(lf)
     if float(np.linalg.norm(lf @ x0 - target)) > 1e-12 * max(1.0, float(np.linalg.norm(target))):
         return None
     if null.shape[1]:
@@ -123,7 +139,7 @@ def _proved(
     least squares looks for others (its residual must vanish; ``lock`` has orthonormal
     rows, :func:`_span`)."""
     width = np.maximum(1.0, np.abs(lb) + np.abs(ub))
-    if np.any(x < lb - 1e-13 * width) or np.any(x > ub + 1e-13 * width):
+    if np.any(x < lb - AT_BOUND * width) or np.any(x > ub + AT_BOUND * width):
         return False
     grad, basis, y, tol = _multipliers(a, b, lock, x, at_lb, at_ub)
     if float(np.abs(basis @ y + grad).max(initial=0.0)) > tol:
@@ -148,8 +164,7 @@ def _face_step(
     d = np.zeros(x.size)
     lf = lock[:, free]
     if lf.shape[0]:
-        _, s, vt = np.linalg.svd(lf, full_matrices=True)
-        null = vt[int(np.sum(s > RCOND * max(1.0, float(s[0]) if s.size else 0.0))) :].T
+        null = _null_space(lf)
     else:
         null = np.eye(int(np.count_nonzero(free)))
     if null.shape[1]:
@@ -174,8 +189,7 @@ def _active_set(
     once :func:`_proved` holds, None if it does not within :data:`ACTIVE_ROUNDS` times
     the joints or the multipliers do not tell which joint to let go."""
     x = x.copy()
-    width = np.maximum(1.0, np.abs(lb) + np.abs(ub))
-    at_lb, at_ub = x <= lb + 1e-13 * width, x >= ub - 1e-13 * width
+    at_lb, at_ub = _at_bounds(x, lb, ub)
     x[at_lb], x[at_ub] = lb[at_lb], ub[at_ub]
     if release is not None:
         at_lb[release] = at_ub[release] = False
@@ -218,9 +232,8 @@ def _improved(
     fuzzed unitree_h1 step the feet and CoM held a hip at a bound with a multiplier of
     -7e-16 (proved, at 4.16e-9) and reached 3.14e-9 with it free, 6 mm away."""
     value = float(np.linalg.norm(a @ x - b))
-    width = np.maximum(1.0, np.abs(lb) + np.abs(ub))
     for _ in range(x.size):
-        at_lb, at_ub = x <= lb + 1e-13 * width, x >= ub - 1e-13 * width
+        at_lb, at_ub = _at_bounds(x, lb, ub)
         held = np.flatnonzero(at_lb | at_ub)
         if not held.size:
             return x

@@ -35,6 +35,7 @@ import diffik
 import diffik.solve.backends.cascade_qp as cascade_qp
 from diffik.exceptions import SolverFailure
 from diffik.hqp.problem import Hierarchy
+from diffik.hqp.results import level_residuals
 from diffik.solve.backends.cascade_qp import solve_qp
 from tests.helpers.hqp_helpers import box_hierarchy
 from tests.helpers.lexicographic import lexicographic_box
@@ -53,10 +54,6 @@ def _qp(n: int) -> tuple[np.ndarray, ...]:
 def _hierarchy(z: Any) -> Hierarchy:
     levels = [(z[f"A{k}"], z[f"b{k}"]) for k in range(int(z["nlevels"]))]
     return box_hierarchy(levels, z["lb"], z["ub"])
-
-
-def _residuals(hierarchy: Hierarchy, dq: np.ndarray) -> list[float]:
-    return [float(np.linalg.norm(lv.A @ dq - lv.b)) for lv in hierarchy.levels]
 
 
 @pytest.mark.parametrize(
@@ -168,7 +165,7 @@ def test_the_degenerate_step_is_solved_and_its_levels_are_hdaqps() -> None:
     exact = diffik.solve_hierarchy(hierarchy, "hdaqp", fallback=False).dq
     lb, ub = DEGENERATE["lb"], DEGENERATE["ub"]
     assert float(np.maximum(lb - dq, dq - ub).max()) <= 1e-7
-    mine, theirs = _residuals(hierarchy, dq), _residuals(hierarchy, exact)
+    mine, theirs = level_residuals(hierarchy, dq), level_residuals(hierarchy, exact)
     assert mine[0] <= 1e-15 and theirs[0] <= 1e-15
     assert abs(mine[1] - theirs[1]) <= 1e-12  # measured 4.7e-15
 
@@ -178,7 +175,7 @@ def test_an_answer_over_the_box_is_clipped_before_the_polish() -> None:
     hierarchy = _hierarchy(z)
     dq = diffik.solve_hierarchy(hierarchy, "daqp", fallback=False).dq
     exact = diffik.solve_hierarchy(hierarchy, "hdaqp", fallback=False).dq
-    mine, theirs = _residuals(hierarchy, dq), _residuals(hierarchy, exact)
+    mine, theirs = level_residuals(hierarchy, dq), level_residuals(hierarchy, exact)
     assert mine[0] <= 1e-15  # 1.4e-8 before, the polish refusing a point over the box
     assert abs(mine[1] - theirs[1]) <= 1e-15 and abs(mine[2] - theirs[2]) <= 1e-12
     assert float(np.maximum(z["lb"] - dq, dq - z["ub"]).max()) <= 0.0

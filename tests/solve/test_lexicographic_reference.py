@@ -27,13 +27,9 @@ from tests.solve.test_cascade_property import _problem
 DEGENERATE = 169
 
 
-def _box(seed: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
-    return _problem(seed)
-
-
 @pytest.mark.parametrize("seed", [3, 43, DEGENERATE, 452])
 def test_level_1_is_bounded_least_squares(seed: int) -> None:
-    levels, vel = _box(seed)
+    levels, vel = _problem(seed)
     a1, b1 = levels[0]
     best = scipy.optimize.lsq_linear(a1, b1, bounds=(-vel, vel), method="bvls", tol=1e-15)
     ref = lexicographic_box(levels, -vel, vel)
@@ -45,7 +41,7 @@ def test_level_2_is_the_equality_locked_optimum_of_an_interior_point_solver() ->
     """Clarabel at 1e-13 on ``min |A2 dq - b2|`` over ``A1 dq = A1 dq1*`` and the box (the
     equality form, not the reference's null-space solve): the same level 2 to 1e-12, while
     the weighted reference (level 1 locked by a weight of 1e6) is 6.1e-11 off."""
-    levels, vel = _box(DEGENERATE)
+    levels, vel = _problem(DEGENERATE)
     nv = vel.size
     (a1, b1), (a2, b2) = levels
     x1 = scipy.optimize.lsq_linear(a1, b1, bounds=(-vel, vel), method="bvls", tol=1e-15).x
@@ -83,7 +79,7 @@ def test_the_kkt_test_rejects_a_point_off_the_optimum() -> None:
     """Level 1 of a box problem (seed 0: seven of eight joints held, multipliers 2.7e-2 and
     up): the optimum passes, the optimum moved along its free joint by 1e-6 does not, nor
     does a joint held at the wrong bound."""
-    levels, vel = _box(0)
+    levels, vel = _problem(0)
     a1, b1 = levels[0]
     lb, ub = -vel, vel
     best = scipy.optimize.lsq_linear(a1, b1, bounds=(lb, ub), method="bvls", tol=1e-15).x
@@ -103,10 +99,10 @@ def test_the_kkt_test_rejects_a_point_off_the_optimum() -> None:
     assert not _proved(a1, b1, lock, lb, ub, flipped, swap_lb, swap_ub)
 
 
-def test_every_level_of_the_three_level_seeds_is_proved() -> None:
+def test_every_level_of_seeds_0_to_99_is_proved() -> None:
     """Seeds 0 to 99 of the property test: every level proved (no None)."""
     for seed in range(100):
-        levels, vel = _box(seed)
+        levels, vel = _problem(seed)
         assert None not in lexicographic_box(levels, -vel, vel), seed
 
 

@@ -155,7 +155,6 @@ is accepted only through the cascade and the closed form (here it is refused).
 
 from __future__ import annotations
 
-import math
 from typing import Any, Literal
 
 import daqp
@@ -177,15 +176,12 @@ from .elimination import (
 )
 from .hdaqp_layout import Layout, fill
 from .hdaqp_polish import (
-    CANDIDATE_GAIN,
     POLISH_FEASIBLE_TOL,
-    POLISH_TIE,
     compare,
     hard_excess,
-    level_value,
+    met_to_round_off,
     nearly_met,
     polish,
-    tie,
 )
 from .hdaqp_reduce import GUESS, last_level_qp, one_direction_step, reduced
 from .separable import grouped_first, separable_step
@@ -377,8 +373,7 @@ def _exact_last(
     if len(levels) == 1:
         return dq
     last = levels[-1]
-    eps, _ = tie(last, math.sqrt(float(dq @ dq)))
-    if level_value(last, dq) <= (eps * (CANDIDATE_GAIN / POLISH_TIE)) ** 2:
+    if met_to_round_off(last, dq):
         return dq  # met to its round-off (compare's gain), not merely to MET_TOL
     x0, basis = leading_optimum(levels[:-1], memo=_memo(hierarchy))
     found = _eliminated(hierarchy, len(levels) - 1, x0, basis, settings, reuse, feasible=True)

@@ -106,7 +106,7 @@ def compare(
         after = math.sqrt(level_value(lv, new))
         gap = after - before
         eps, norm_a = tie(lv, size)
-        if -eps * (CANDIDATE_GAIN / POLISH_TIE) <= gap <= eps:
+        if -eps * _GAIN_OF_TIE <= gap <= eps:
             continue
         gain = gap < 0.0  # new is the better one at this level
         over = _excess(hierarchy, excess, gain, new if gain else old)
@@ -132,6 +132,18 @@ def tie(lv: Level, size: float) -> tuple[float, float]:
     norm_a = math.sqrt(float(np.vdot(lv.A, lv.A)) + float(np.vdot(lv.C, lv.C)))
     norm_b = math.sqrt(float(lv.b @ lv.b) + float(lv.d @ lv.d))
     return POLISH_TIE * (norm_a * size + norm_b), norm_a
+
+
+#: :func:`compare`'s least gain of a level (:data:`CANDIDATE_GAIN` of its round-off scale)
+#: relative to its tie (:data:`POLISH_TIE` of it).
+_GAIN_OF_TIE = CANDIDATE_GAIN / POLISH_TIE
+
+
+def met_to_round_off(lv: Level, dq: np.ndarray) -> bool:
+    """Whether level ``lv``'s residual norm at ``dq`` is within :func:`compare`'s least
+    gain (its round-off), so that no answer can be told better on it."""
+    eps, _ = tie(lv, math.sqrt(float(dq @ dq)))
+    return level_value(lv, dq) <= (eps * _GAIN_OF_TIE) ** 2
 
 
 def hard_excess(hierarchy: Hierarchy, dq: np.ndarray) -> float:
