@@ -229,13 +229,37 @@ def _triangle_proves(tri: np.ndarray, x: np.ndarray, norm_a: float = 0.0) -> boo
     smallest singular value above :data:`FULL_RANK_MARGIN` times the cut ``RCOND
     max(|x|_F, norm_a)`` (at least the closed form's, ``RCOND max(sigma_1, norm_a)``):
     ``sigma_min >= rc max|R_ii| / sqrt(k)`` (dtrcon's ``rc``; ``|R|_1`` is at least the
-    largest diagonal entry), as :func:`constrained_step` and :func:`tall_step` need it."""
+    largest diagonal entry), as :func:`constrained_step` and :func:`tall_step` need it.
+
+    A triangle of one or two rows has its smallest singular value computed exactly in
+    Python floats instead (``|r_00|``; ``|r_00 r_11| / sigma_1`` with ``sigma_1^2`` the
+    larger root of ``s^2 - |R|_F^2 s + (r_00 r_11)^2``): no estimate, and no LAPACK call
+    (0.6 against 2.4 us; the seed's planar3 and a 7-dof arm under a 6-d pose have such a
+    block at every step)."""
+    k = tri.shape[0]
+    cut = FULL_RANK_MARGIN * RCOND * max(math.sqrt(float(np.vdot(x, x))), norm_a)
+    if k <= 2:
+        return _small_sigma_min(tri, k) > cut
     rc, info = lapack.dtrcon(tri, norm="1")
     if info != 0:
         return False
     top = max(abs(v) for v in tri.diagonal().tolist())
-    cut = FULL_RANK_MARGIN * RCOND * max(math.sqrt(float(np.vdot(x, x))), norm_a)
-    return top * float(rc) / math.sqrt(tri.shape[0]) > cut
+    return top * float(rc) / math.sqrt(k) > cut
+
+
+def _small_sigma_min(tri: np.ndarray, k: int) -> float:
+    """The smallest singular value of the upper triangle ``tri`` (k, k), ``k`` 1 or 2
+    (NaN for a non-finite entry: then no proof)."""
+    if k == 1:
+        one = abs(float(tri[0, 0]))
+        return one if one < math.inf else math.nan
+    (a, b), c = tri[0].tolist(), float(tri[1, 1])
+    det = abs(a * c)
+    total = a * a + b * b + c * c  # |R|_F^2 = sigma_1^2 + sigma_2^2
+    # sigma_1^2 = (total + sqrt(total^2 - 4 det^2)) / 2; sigma_2 = det / sigma_1 (stable).
+    gap = (total - 2.0 * det) * (total + 2.0 * det)
+    big = math.sqrt(0.5 * (total + math.sqrt(gap if gap > 0.0 else 0.0)))
+    return det / big if big > 0.0 else 0.0
 
 
 def tall_step(x: np.ndarray, res: np.ndarray, norm_a: float) -> np.ndarray | None:

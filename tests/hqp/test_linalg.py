@@ -267,3 +267,68 @@ def test_near_the_cut_the_constrained_step_leaves_it_to_the_svd(small: float, pr
     if x is not None:
         ref = _svd_constrained(a, c, b, d)
         np.testing.assert_allclose(x, ref, rtol=0, atol=1e-15 / small * np.abs(ref).max())
+
+
+def test_a_small_triangle_has_its_smallest_singular_value_exactly() -> None:
+    """The proof of a one- or two-row triangle (planar3's tip under its joint target; an
+    arm's one free direction under a 6-d pose) computes its smallest singular value in
+    Python floats: LAPACK's SVD's to 1e-13 relative over triangles whose entries span 11
+    decades; a non-finite entry proves nothing."""
+    rng = np.random.default_rng(5)
+    for i in range(4000):
+        k = 1 + i % 2
+        tri = np.triu(rng.standard_normal((k, k)) * 10.0 ** rng.uniform(-8, 3, (k, k)))
+        ref = np.linalg.svd(tri, compute_uv=False)[-1]
+        assert abs(linalg._small_sigma_min(tri, k) - ref) <= 1e-13 * ref
+    for bad in (np.nan, np.inf):
+        tri = np.array([[bad, 1.0], [0.0, 1.0]])
+        assert not linalg._triangle_proves(tri, np.ones((2, 3)))
+        assert not linalg._triangle_proves(tri[:1, :1], np.ones((1, 3)))
+
+
+@pytest.mark.parametrize("factor", [2.0, 0.5])
+def test_planar3s_constrained_step_is_proved_exactly_down_to_the_margin(factor: float) -> None:
+    """planar3's shape (the tip's 2 rows stacked over 3 joints, the joint target's 3 rows
+    below). The stacked rows' smallest singular value at ``factor`` times the margin's cut
+    (FULL_RANK_MARGIN * RCOND times their Frobenius norm): at twice the cut it is proved
+    and the step is the SVD recursion's; at half of it, not proved. The 2 x 2 triangle is
+    exact: an estimate of the condition would have to be within a factor of two of the
+    truth to decide both the same way."""
+    rng = np.random.default_rng(8)
+    margin = linalg.FULL_RANK_MARGIN * RCOND
+    b = _with_singular_values(rng, 3, np.array([1.0, factor * margin])).T  # (2, 3), |b|_F ~ 1
+    d = rng.standard_normal(2)
+    a, c = np.eye(3) + 0.1 * rng.standard_normal((3, 3)), rng.standard_normal(3)
+    s_b = np.linalg.svd(b, compute_uv=False)
+    assert s_b[-1] == pytest.approx(factor * margin * np.linalg.norm(b), rel=1e-6)
+    x = constrained_step(a, c, b, d)
+    assert (x is not None) is (factor > 1.0)
+    if x is not None:
+        ref = _svd_constrained(a, c, b, d)
+        np.testing.assert_allclose(x, ref, rtol=0, atol=1e-15 / s_b[-1] * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("factor", [2.0, 0.5])
+def test_the_last_levels_one_free_direction_is_proved_exactly(factor: float) -> None:
+    """The last level on the one direction ``z`` two stacked rows leave of 3 (its 1 x 1
+    triangle is ``|a z|``): at twice the margin's cut (FULL_RANK_MARGIN * RCOND |a|_F)
+    proved, at half of it not. Where proved, the stacked rows are met and the last
+    level's residual is the SVD recursion's (the steps themselves lie apart as the
+    problem's condition, 5e6, allows)."""
+    rng = np.random.default_rng(9)
+    margin = linalg.FULL_RANK_MARGIN * RCOND
+    b = _with_singular_values(rng, 3, np.array([1.0, 0.5])).T
+    z = np.linalg.svd(b)[2][-1]  # b z = 0, |z| = 1
+    a_perp = rng.standard_normal((3, 3))
+    a_perp -= np.outer(a_perp @ z, z)  # nothing along z
+    u = rng.standard_normal(3)
+    u /= np.linalg.norm(u)
+    a = a_perp + factor * margin * np.linalg.norm(a_perp) * np.outer(u, z)
+    assert np.linalg.norm(a @ z) == pytest.approx(factor * margin * np.linalg.norm(a), rel=1e-6)
+    c, d = rng.standard_normal(3), rng.standard_normal(2)
+    x = constrained_step(a, c, b, d)
+    assert (x is not None) is (factor > 1.0)
+    if x is not None:  # a least squares of condition 5e6: compare what it minimizes
+        ref = _svd_constrained(a, c, b, d)
+        np.testing.assert_allclose(b @ x, d, rtol=0, atol=1e-12 * np.abs(ref).max())
+        assert np.linalg.norm(a @ x - c) == pytest.approx(np.linalg.norm(a @ ref - c), rel=1e-12)
