@@ -243,7 +243,7 @@ def _triangle_proves(tri: np.ndarray, x: np.ndarray, norm_a: float = 0.0) -> boo
     rc, info = lapack.dtrcon(tri, norm="1")
     if info != 0:
         return False
-    top = max(abs(v) for v in tri.diagonal().tolist())
+    top = max(map(abs, tri.diagonal().tolist()))
     return top * float(rc) / math.sqrt(k) > cut
 
 
