@@ -113,7 +113,8 @@ class HierarchyBuilder:
         self.keep = keep
         # Per equality task: (task, where, e shape, J shape, kept rows, has feed-forward,
         # its A rows, its b rows, its fast rows or None), the rows being views into
-        # self._rows; fast rows (task_rows.py) for mink's Frame/Com/Posture/DampingTask.
+        # self._rows; fast rows (task_rows.py) for mink's Frame/Com/Posture/DampingTask and
+        # diffik's VelocityTask and JointTargetTask.
         self._fast: list[tuple[Any, ...]] = []
         # Per objective-only task: (task, where, its A rows, its b rows), views as above.
         self._objectives: list[tuple[Any, tuple[int, int], np.ndarray, np.ndarray]] = []
@@ -168,7 +169,7 @@ class HierarchyBuilder:
         try:
             for task, where, e_shape, j_shape, keep, has_ff, a, b, fast in self._fast:
                 if fast is not None:  # a known mink task's rows, from MuJoCo in place
-                    done = fast.fill(configuration)
+                    done = fast.fill(configuration, dt)
                     if done:
                         continue
                     if done is False:
@@ -246,11 +247,7 @@ class HierarchyBuilder:
                 fill_equality_rows(e, jac, cost, float(task.gain), ff, keep, a, b)
                 if not math.isfinite(np.add.reduce(a, None) + np.add.reduce(b)):
                     raise non_finite_rows(task, (k, i), e, jac, cost, ff)
-                fast = (
-                    None
-                    if ff is not None
-                    else plan_task_rows(task, configuration.model, keep, a, b)
-                )
+                fast = plan_task_rows(task, configuration.model, keep, a, b, ff is not None)
                 self._fast.append(
                     (task, (k, i), e.shape, jac.shape, keep, ff is not None, a, b, fast)
                 )

@@ -1,4 +1,4 @@
-r"""Rows of mink's common tasks, computed straight from MuJoCo and written in place.
+r"""Rows of the common tasks (mink's four, diffik's two), written in place.
 
 The generic path of :class:`~diffik.hqp.build.HierarchyBuilder` calls a task's
 ``compute_error`` and ``compute_jacobian`` and then forms its rows
@@ -25,6 +25,13 @@ about 40 us for one ``SE3`` right-minus, the compiled one 0.5 us.
   zeroed, ``J = I`` with their columns zeroed (the task's own ``_v_ids``); bitwise.
 - ``DampingTask``: ``e = 0``, ``J`` as the posture's; bitwise.
 
+diffik's own :class:`~diffik.tasks.velocity.VelocityTask` (with its feed-forward ``dt
+xdot_ref``) and :class:`~diffik.tasks.joint_target.JointTargetTask` write their error and
+Jacobian into buffers made once (their ``error_into`` and ``jacobian_into``, the code their
+``compute_error`` and ``compute_jacobian`` run): bitwise, without the generic path's
+allocations and checks (the seed's planar3 build 22.5 -> 20.9 us, arm7's 21.6 -> 20.2,
+interleaved in one process).
+
 mink's ``lm_damping`` is not used (priorities replace weights, as in
 :mod:`diffik.tasks.kinds`). The task's ``cost``, ``gain`` and target are read at every
 step (users change them between steps). :meth:`TaskRows.fill` answers ``True`` (rows
@@ -50,6 +57,9 @@ import numpy as np
 from mink import constants as mink_constants
 from mink.tasks import frame_task as mink_frame_task
 
+from ..exceptions import TargetNotSet
+from ..tasks.joint_target import JointTargetTask
+from ..tasks.velocity import VelocityTask
 from .rows import fill_equality_rows
 
 __all__ = ["TaskRows", "plan_task_rows"]
@@ -113,8 +123,9 @@ class TaskRows:
         m = self.m
         return c if np.count_nonzero(c) == m and np.count_nonzero(cost) == m else False
 
-    def fill(self, configuration: mink.Configuration) -> bool | None:
-        """Write this step's rows; False: plan again; None: take the generic path."""
+    def fill(self, configuration: mink.Configuration, dt: float) -> bool | None:
+        """Write this step's rows for the time step ``dt`` [s] (checked by the caller);
+        False: plan again; None: take the generic path."""
         raise NotImplementedError
 
 
@@ -149,7 +160,7 @@ class FrameRows(TaskRows):
         self.xpos = getattr(data, self.pos_attr)[self.id]
         self.xmat = getattr(data, self.xmat_attr)[self.id]
 
-    def fill(self, configuration: mink.Configuration) -> bool | None:
+    def fill(self, configuration: mink.Configuration, dt: float) -> bool | None:
         task = self.task
         target = task.transform_target_to_world
         if type(target) is not mink.SE3:
@@ -208,7 +219,7 @@ class ComRows(TaskRows):
         self.data = data
         self.com = data.subtree_com[1]
 
-    def fill(self, configuration: mink.Configuration) -> bool | None:
+    def fill(self, configuration: mink.Configuration, dt: float) -> bool | None:
         task = self.task
         target = task.target_com
         if type(target) is not np.ndarray or target.shape != (3,):
@@ -259,7 +270,7 @@ class PostureRows(TaskRows):
         self.data = data
         self.qpos = data.qpos
 
-    def fill(self, configuration: mink.Configuration) -> bool | None:
+    def fill(self, configuration: mink.Configuration, dt: float) -> bool | None:
         task = self.task
         e = self.e
         if not self.damping:
@@ -293,6 +304,78 @@ class PostureRows(TaskRows):
         return True
 
 
+class VelocityRows(TaskRows):
+    """diffik's :class:`~diffik.tasks.velocity.VelocityTask`: its error and Jacobian
+    written by the task into buffers made once (``error_into``, ``jacobian_into``), the
+    feed-forward ``dt xdot_ref``, then :func:`~diffik.hqp.rows.fill_equality_rows`'s
+    arithmetic."""
+
+    def __init__(
+        self,
+        task: Any,
+        model: mujoco.MjModel,
+        keep: np.ndarray | None,
+        a: np.ndarray,
+        b: np.ndarray,
+    ):
+        self.k = int(task.k)
+        super().__init__(task, model, keep, a, b)
+        self.e = np.empty(self.k)
+        self.jac = np.empty((self.k, model.nv))
+        self.ff = np.empty(self.k)
+
+    def fill(self, configuration: mink.Configuration, dt: float) -> bool | None:
+        task = self.task
+        if task.k != self.k:
+            return False
+        c = self.weights()
+        if c is None or c is False:
+            return c
+        try:
+            task.error_into(configuration, self.e)
+        except TargetNotSet:
+            return None  # the generic path raises it, naming the entry
+        task.jacobian_into(configuration, self.jac)
+        np.multiply(dt, task.feedforward_velocity, out=self.ff)
+        fill_equality_rows(
+            self.e, self.jac, task.cost, float(task.gain), self.ff, self.keep, self.a, self.b
+        )
+        return True
+
+
+class JointTargetRows(TaskRows):
+    """diffik's :class:`~diffik.tasks.joint_target.JointTargetTask`: its error written by
+    the task into a buffer made once (``error_into``), its constant Jacobian, then
+    :func:`~diffik.hqp.rows.fill_equality_rows`'s arithmetic."""
+
+    def __init__(
+        self,
+        task: Any,
+        model: mujoco.MjModel,
+        keep: np.ndarray | None,
+        a: np.ndarray,
+        b: np.ndarray,
+    ):
+        self.k = int(task.jacobian.shape[0])
+        super().__init__(task, model, keep, a, b)
+        self.e = np.empty(self.k)
+        self.scratch = np.empty(model.nv)
+
+    def fill(self, configuration: mink.Configuration, dt: float) -> bool | None:
+        task = self.task
+        jac = task.jacobian
+        if jac.shape[0] != self.k:
+            return False  # a new mask changed the masked formulation's rows
+        c = self.weights()
+        if c is None or c is False:
+            return c
+        task.error_into(configuration, self.e, self.scratch)
+        fill_equality_rows(
+            self.e, jac, task.cost, float(task.gain), None, self.keep, self.a, self.b
+        )
+        return True
+
+
 def _frame_id(model: mujoco.MjModel, name: Any, frame_type: Any) -> int | None:
     """The frame's id as mink resolves it, or None (the generic path reports it)."""
     if frame_type not in mink_constants.SUPPORTED_FRAMES:
@@ -314,13 +397,21 @@ def plan_task_rows(
     keep: np.ndarray | None,
     a: np.ndarray,
     b: np.ndarray,
+    has_ff: bool = False,
 ) -> TaskRows | None:
-    """The fast rows of ``task`` (its type exactly one of the four above), else None.
+    """The fast rows of ``task`` (its type exactly one of the six above), else None.
 
     Called once the task has been evaluated through the validated path at this
     configuration; ``a`` (m, nv) and ``b`` (m,) are its blocks of the row buffer.
+    ``has_ff``: the task has a feed-forward (only a ``VelocityTask``'s is written here).
     """
     kind = type(task)
+    if kind is VelocityTask:
+        return VelocityRows(task, model, keep, a, b)
+    if has_ff:
+        return None
+    if kind is JointTargetTask:
+        return JointTargetRows(task, model, keep, a, b)
     if kind is mink.FrameTask:
         if _NATIVE is None:
             return None

@@ -114,9 +114,28 @@ class JointTargetTask(mink.Task):
             return diff
         return diff[self.indices]
 
+    def error_into(
+        self, configuration: mink.Configuration, e: np.ndarray, scratch: np.ndarray
+    ) -> None:
+        """:meth:`compute_error` written into ``e`` (k,), with ``scratch`` (nv,) for the
+        masked formulation's ``q - q_des`` (the builder's buffers,
+        :mod:`diffik.hqp.task_rows`)."""
+        q = self._q(configuration)
+        if self.formulation == "seed":
+            np.subtract(q, self.q_des, out=e)
+            e *= self.mask
+        else:
+            np.subtract(q, self.q_des, out=scratch)
+            np.take(scratch, self.indices, out=e)
+
     def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
         """``I`` (nv, nv) for "seed", ``I[M]`` (k, nv) for "masked" (read-only)."""
         self._q(configuration)
+        return self._jac
+
+    @property
+    def jacobian(self) -> np.ndarray:
+        """The constant Jacobian :meth:`compute_jacobian` returns (read-only)."""
         return self._jac
 
     def __repr__(self) -> str:

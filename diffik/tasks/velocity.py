@@ -189,6 +189,12 @@ class VelocityTask(mink.Task):
         """The selected rows of ``[p - p_ref; log(R R_ref^T)]`` (k,) [m; rad], the position
         part clamped to norm ``max_move``."""
         e = np.empty(self.k)
+        self.error_into(configuration, e)
+        return e
+
+    def error_into(self, configuration: mink.Configuration, e: np.ndarray) -> None:
+        """:meth:`compute_error` written into ``e`` (k,) (the builder's buffer,
+        :mod:`diffik.hqp.task_rows`)."""
         if self._has_pos:
             if self._p_ref is None:
                 raise TargetNotSet(self._missing("position"))
@@ -204,19 +210,23 @@ class VelocityTask(mink.Task):
                 e[out] = ep
         if self._has_rot:
             e[self._rot_out] = self._phi(configuration)[self._rot_sel]
-        return e
 
     def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
         """``d e / d q`` of the unclamped error (k, nv): rows of ``[J_p; J_l^-1(phi) J_w]``."""
+        out = np.empty((self.k, configuration.model.nv))
+        self.jacobian_into(configuration, out)
+        return out
+
+    def jacobian_into(self, configuration: mink.Configuration, out: np.ndarray) -> None:
+        """:meth:`compute_jacobian` written into ``out`` (k, nv)."""
         jac = self.frame.jacobian(configuration)
-        out = np.array(jac[self._rows])
+        out[...] = jac[self._rows]
         if self._has_rot:
             if self._jrot.shape[1] != jac.shape[1]:
                 self._jrot = np.empty((3, jac.shape[1]))
             so3_ljacinv(self._phi(configuration), self._ljinv)
             mujoco.mju_mulMatMat(self._jrot, self._ljinv, jac[3:])
             out[self._rot_out] = self._jrot[self._rot_sel]
-        return out
 
     def compute_feedforward(self, configuration: mink.Configuration, dt: float) -> np.ndarray:
         """``dt * xdot_ref`` on the selected rows (k,) [m; rad]."""
@@ -224,6 +234,12 @@ class VelocityTask(mink.Task):
         if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
             raise InvalidInput(f"dt must be positive and finite [s], got {dt!r}")
         return dt * self._ff
+
+    @property
+    def feedforward_velocity(self) -> np.ndarray:
+        """``xdot_ref`` on the selected rows (k,) [m/s; rad/s] (the task's own array:
+        read, never written)."""
+        return self._ff
 
     def __repr__(self) -> str:
         return (

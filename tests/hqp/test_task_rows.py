@@ -25,10 +25,19 @@ import pytest
 import diffik
 from diffik.hqp.build import HierarchyBuilder
 from diffik.hqp.rows import equality_rows
+from diffik.tasks.joint_target import JointTargetTask
+from diffik.tasks.velocity import VelocityTask
 
 ROBOTS = ["unitree_g1", "unitree_h1", "kuka_iiwa_14", "aloha"]
 DT = 0.01
-FAST_TYPES = (mink.FrameTask, mink.ComTask, mink.PostureTask, mink.DampingTask)
+FAST_TYPES = (
+    mink.FrameTask,
+    mink.ComTask,
+    mink.PostureTask,
+    mink.DampingTask,
+    VelocityTask,
+    JointTargetTask,
+)
 
 XML = """
 <mujoco>
@@ -411,3 +420,115 @@ def test_without_minks_compiled_lie_ops_a_frame_task_keeps_the_generic_path(
     monkeypatch.setattr(mink.FrameTask, "compute_error", counted)
     assert_replanned_equal(builder, levels, cfg)
     assert sum(c is frame for c in calls) == 2  # once for the reference, once by the build
+
+
+def diffik_levels(model: mujoco.MjModel) -> list[list[Any]]:
+    """diffik's own tasks on arm7: a pose, a position with a clamp and a cost with a zero,
+    a planar subset of both kinds of rows, the seed's joint target with a mask, the
+    masked formulation with nonuniform costs."""
+    pose = VelocityTask("tip", axes="pose", gain=0.7, cost=[1.0, 2.0, 0.5, 1.0, 0.3, 0.2])
+    clamped = VelocityTask("flange", axes="xyz", gain=1.0, cost=[1.0, 0.0, 3.0], max_move=0.02)
+    mixed = VelocityTask("tip", axes="x y rz", gain=0.4, cost=[0.5, 1.5, 2.0])
+    q_des = 0.3 * np.ones(model.nq)
+    seed = JointTargetTask(model, q_des, mask=[1, 0, 1, 1, 0, 1, 1], gain=0.6, formulation="seed")
+    masked = JointTargetTask(
+        model,
+        q_des,
+        mask=[0, 1, 1, 0, 1, 0, 1],
+        gain=0.9,
+        cost=np.linspace(0.5, 2.0, model.nv),
+        formulation="masked",
+    )
+    return [[pose], [clamped, mixed], [seed, masked]]
+
+
+def diffik_targets(levels: Sequence[Sequence[Any]], rng: np.random.Generator, step: int) -> None:
+    """New targets: positions near and far (the clamp on and off), rotations, velocities
+    (the feed-forward) on every other step, joint targets."""
+    for level in levels:
+        for task in level:
+            if isinstance(task, VelocityTask):
+                task.set_target(
+                    position=np.array([0.3, 0.1, 0.6]) + 0.3 * rng.standard_normal(3),
+                    orientation=random_rotation(rng).as_matrix(),
+                    velocity=rng.standard_normal(6) if step % 2 else None,
+                )
+            else:
+                task.set_target(rng.uniform(-1.0, 1.0, task.model.nq))
+
+
+@pytest.fixture(scope="module")
+def arm7() -> mujoco.MjModel:
+    return diffik.load_scene("arm7")
+
+
+def test_diffik_task_rows_are_the_generic_rows(arm7) -> None:
+    """diffik's VelocityTask (error, Jacobian and feed-forward) and JointTargetTask (both
+    formulations) written in place: bitwise the generic path's rows over random
+    configurations and targets, the clamp active and not."""
+    levels = diffik_levels(arm7)
+    cfg = mink.Configuration(arm7)
+    rng = np.random.default_rng(4)
+    diffik_targets(levels, rng, 0)
+    builder = HierarchyBuilder(arm7, levels, [], keep=True)
+    builder.build(cfg, DT)
+    clamped = levels[1][0]
+    far = 0
+    for step in range(12):
+        cfg.update(random_q(arm7, rng, arm7.qpos0))
+        diffik_targets(levels, rng, step)
+        err = np.linalg.norm(clamped.frame.position(cfg) - clamped.target_position)
+        far += err > clamped.max_move
+        assert_fast_rows_equal(builder, levels, cfg)
+    assert far >= 6  # the clamp was on
+
+
+def test_diffik_tasks_changed_between_steps(arm7) -> None:
+    """Gains, costs of the same zero pattern, the clamp, the seed formulation's mask: read
+    each step (fast rows, bitwise). A new mask of the masked formulation changes its rows
+    and a zero cost drops one: the builder plans again, then takes the fast rows."""
+    levels = diffik_levels(arm7)
+    (pose,), (clamped, mixed), (seed, masked) = levels
+    cfg = mink.Configuration(arm7)
+    rng = np.random.default_rng(6)
+    diffik_targets(levels, rng, 1)
+    builder = HierarchyBuilder(arm7, levels, [], keep=True)
+    builder.build(cfg, DT)
+    pose.gain, mixed.gain, seed.gain = 0.2, 1.0, 0.1
+    pose.cost[2] = 4.0
+    seed.cost[3] = 0.25
+    clamped.max_move = 1e-3
+    seed.set_target(seed.q_des, mask=[0, 0, 1, 1, 1, 1, 0])
+    assert_fast_rows_equal(builder, levels, cfg)
+    masked.set_target(masked.q_des, mask=[1, 1, 1, 0, 1, 0, 1])  # 5 rows, not 4
+    assert_replanned_equal(builder, levels, cfg)
+    assert builder.hierarchy is not None
+    assert builder.hierarchy.levels[2].A.shape == (7 + 5, arm7.nv)
+    cfg.update(random_q(arm7, rng, arm7.qpos0))
+    assert_fast_rows_equal(builder, levels, cfg)
+    mixed.cost[1] = 0.0  # a zero: one row fewer
+    assert_replanned_equal(builder, levels, cfg)
+    assert builder.hierarchy is not None
+    assert builder.hierarchy.levels[1].A.shape == (2 + 2, arm7.nv)
+    assert_fast_rows_equal(builder, levels, cfg)
+
+
+def test_a_velocity_task_without_its_orientation_names_the_entry(arm7) -> None:
+    """A pose task whose orientation target is missing (its position set): at the plan
+    (the generic path) and at a fast-rows step (white box: the target dropped after the
+    plan, which the fast rows leave to the generic path), TargetNotSet with the label."""
+    levels = diffik_levels(arm7)
+    cfg = mink.Configuration(arm7)
+    diffik_targets(levels, np.random.default_rng(7), 0)
+    fresh = VelocityTask("tip", axes="pose")
+    fresh.set_target(position=np.zeros(3))
+    levels[1][1] = fresh
+    builder = HierarchyBuilder(arm7, levels, [], keep=True)
+    with pytest.raises(diffik.TargetNotSet, match=r"^level 2, entry 2 \(VelocityTask\)"):
+        builder.build(cfg, DT)
+    fresh.set_target(orientation=np.eye(3))
+    assert_replanned_equal(builder, levels, cfg)
+    assert_fast_rows_equal(builder, levels, cfg)
+    fresh._r_ref = None  # no public way to unset it: the fast rows' guard, white box
+    with pytest.raises(diffik.TargetNotSet, match=r"^level 2, entry 2 \(VelocityTask\)"):
+        builder.build(cfg, DT)
