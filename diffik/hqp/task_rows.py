@@ -93,6 +93,7 @@ class TaskRows:
         self.task = task
         self.model = model
         self.keep = keep
+        self.k = self.rows_of(task, model)
         self.m = self.k if keep is None else int(keep.size)
         # The kept rows as an index: a slice when they are a run (a position-only frame
         # task's 0:3, a posture's actuated dofs), which numpy takes far faster.
@@ -105,6 +106,15 @@ class TaskRows:
             self.sel = slice(int(keep[0]), int(keep[-1]) + 1)
         self.a, self.b = a, b
         self.data: mujoco.MjData | None = None
+        self.setup(model)
+
+    @classmethod
+    def rows_of(cls, task: Any, model: mujoco.MjModel) -> int:
+        """The task's number of rows ``k`` (before the kept ones are taken)."""
+        return cls.k
+
+    def setup(self, model: mujoco.MjModel) -> None:
+        """Make the buffers the rows are computed in (once, at the plan)."""
 
     def bind(self, data: mujoco.MjData) -> None:
         """Take the views of ``data`` the rows read (once per data object)."""
@@ -202,15 +212,7 @@ class ComRows(TaskRows):
 
     k = 3
 
-    def __init__(
-        self,
-        task: Any,
-        model: mujoco.MjModel,
-        keep: np.ndarray | None,
-        a: np.ndarray,
-        b: np.ndarray,
-    ):
-        super().__init__(task, model, keep, a, b)
+    def setup(self, model: mujoco.MjModel) -> None:
         self.e = np.empty(3)
         self.jac = np.empty((3, model.nv))
         self.com = np.empty(0)
@@ -250,7 +252,6 @@ class PostureRows(TaskRows):
         b: np.ndarray,
         free_dofs: np.ndarray | None,
     ):
-        self.k = int(model.nv)
         super().__init__(task, model, keep, a, b)
         self.damping = type(task) is mink.DampingTask
         # The free joints' dofs (zeroed in e), a slice when they are a run (one free base).
@@ -265,6 +266,10 @@ class PostureRows(TaskRows):
             jac[:, free_dofs] = 0.0
         self.jac = jac if keep is None else jac[keep]  # the kept rows of J, constant
         self.qpos = np.empty(0)
+
+    @classmethod
+    def rows_of(cls, task: Any, model: mujoco.MjModel) -> int:
+        return int(model.nv)
 
     def bind(self, data: mujoco.MjData) -> None:
         self.data = data
@@ -310,16 +315,11 @@ class VelocityRows(TaskRows):
     feed-forward ``dt xdot_ref``, then :func:`~diffik.hqp.rows.fill_equality_rows`'s
     arithmetic."""
 
-    def __init__(
-        self,
-        task: Any,
-        model: mujoco.MjModel,
-        keep: np.ndarray | None,
-        a: np.ndarray,
-        b: np.ndarray,
-    ):
-        self.k = int(task.k)
-        super().__init__(task, model, keep, a, b)
+    @classmethod
+    def rows_of(cls, task: Any, model: mujoco.MjModel) -> int:
+        return int(task.k)
+
+    def setup(self, model: mujoco.MjModel) -> None:
         self.e = np.empty(self.k)
         self.jac = np.empty((self.k, model.nv))
         self.ff = np.empty(self.k)
@@ -348,16 +348,11 @@ class JointTargetRows(TaskRows):
     the task into a buffer made once (``error_into``), its constant Jacobian, then
     :func:`~diffik.hqp.rows.fill_equality_rows`'s arithmetic."""
 
-    def __init__(
-        self,
-        task: Any,
-        model: mujoco.MjModel,
-        keep: np.ndarray | None,
-        a: np.ndarray,
-        b: np.ndarray,
-    ):
-        self.k = int(task.jacobian.shape[0])
-        super().__init__(task, model, keep, a, b)
+    @classmethod
+    def rows_of(cls, task: Any, model: mujoco.MjModel) -> int:
+        return int(task.jacobian.shape[0])
+
+    def setup(self, model: mujoco.MjModel) -> None:
         self.e = np.empty(self.k)
         self.scratch = np.empty(model.nv)
 
