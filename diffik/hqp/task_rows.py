@@ -27,10 +27,10 @@ about 40 us for one ``SE3`` right-minus, the compiled one 0.5 us.
 
 diffik's own :class:`~diffik.tasks.velocity.VelocityTask` (with its feed-forward ``dt
 xdot_ref``) and :class:`~diffik.tasks.joint_target.JointTargetTask` write their error and
-Jacobian into buffers made once (their ``error_into`` and ``jacobian_into``, the code their
-``compute_error`` and ``compute_jacobian`` run): bitwise, without the generic path's
-allocations and checks (the seed's planar3 build 22.5 -> 20.9 us, arm7's 21.6 -> 20.2,
-interleaved in one process).
+Jacobian into buffers made once (their internal ``_error_into``, ``_jacobian_into`` and
+``_feedforward_into``, the code their ``compute_*`` methods run): bitwise, without the
+generic path's allocations and checks (the seed's planar3 build 22.5 -> 20.9 us, arm7's
+21.6 -> 20.2, interleaved in one process).
 
 mink's ``lm_damping`` is not used (priorities replace weights, as in
 :mod:`diffik.tasks.kinds`). The task's ``cost``, ``gain`` and target are read at every
@@ -310,10 +310,9 @@ class PostureRows(TaskRows):
 
 
 class VelocityRows(TaskRows):
-    """diffik's :class:`~diffik.tasks.velocity.VelocityTask`: its error and Jacobian
-    written by the task into buffers made once (``error_into``, ``jacobian_into``), the
-    feed-forward ``dt xdot_ref``, then :func:`~diffik.hqp.rows.fill_equality_rows`'s
-    arithmetic."""
+    """diffik's :class:`~diffik.tasks.velocity.VelocityTask`: its error, Jacobian and
+    feed-forward ``dt xdot_ref`` written by the task into buffers made once, then
+    :func:`~diffik.hqp.rows.fill_equality_rows`'s arithmetic."""
 
     @classmethod
     def rows_of(cls, task: Any, model: mujoco.MjModel) -> int:
@@ -332,11 +331,11 @@ class VelocityRows(TaskRows):
         if c is None or c is False:
             return c
         try:
-            task.error_into(configuration, self.e)
+            task._error_into(configuration, self.e)
         except TargetNotSet:
             return None  # the generic path raises it, naming the entry
-        task.jacobian_into(configuration, self.jac)
-        np.multiply(dt, task.feedforward_velocity, out=self.ff)
+        task._jacobian_into(configuration, self.jac)
+        task._feedforward_into(dt, self.ff)
         fill_equality_rows(
             self.e, self.jac, task.cost, float(task.gain), self.ff, self.keep, self.a, self.b
         )
@@ -345,7 +344,7 @@ class VelocityRows(TaskRows):
 
 class JointTargetRows(TaskRows):
     """diffik's :class:`~diffik.tasks.joint_target.JointTargetTask`: its error written by
-    the task into a buffer made once (``error_into``), its constant Jacobian, then
+    the task into a buffer made once, its constant Jacobian, then
     :func:`~diffik.hqp.rows.fill_equality_rows`'s arithmetic."""
 
     @classmethod
@@ -364,7 +363,7 @@ class JointTargetRows(TaskRows):
         c = self.weights()
         if c is None or c is False:
             return c
-        task.error_into(configuration, self.e, self.scratch)
+        task._error_into(configuration, self.e, self.scratch)
         fill_equality_rows(
             self.e, jac, task.cost, float(task.gain), None, self.keep, self.a, self.b
         )

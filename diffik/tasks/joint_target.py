@@ -114,12 +114,12 @@ class JointTargetTask(mink.Task):
             return diff
         return diff[self.indices]
 
-    def error_into(
+    def _error_into(
         self, configuration: mink.Configuration, e: np.ndarray, scratch: np.ndarray
     ) -> None:
         """:meth:`compute_error` written into ``e`` (k,), with ``scratch`` (nv,) for the
-        masked formulation's ``q - q_des`` (the builder's buffers,
-        :mod:`diffik.hqp.task_rows`)."""
+        masked formulation's ``q - q_des``: the builder's buffers
+        (:mod:`diffik.hqp.task_rows`, which makes them of the right shapes)."""
         q = self._q(configuration)
         if self.formulation == "seed":
             np.subtract(q, self.q_des, out=e)

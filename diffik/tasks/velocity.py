@@ -189,12 +189,12 @@ class VelocityTask(mink.Task):
         """The selected rows of ``[p - p_ref; log(R R_ref^T)]`` (k,) [m; rad], the position
         part clamped to norm ``max_move``."""
         e = np.empty(self.k)
-        self.error_into(configuration, e)
+        self._error_into(configuration, e)
         return e
 
-    def error_into(self, configuration: mink.Configuration, e: np.ndarray) -> None:
-        """:meth:`compute_error` written into ``e`` (k,) (the builder's buffer,
-        :mod:`diffik.hqp.task_rows`)."""
+    def _error_into(self, configuration: mink.Configuration, e: np.ndarray) -> None:
+        """:meth:`compute_error` written into ``e`` (k,): the builder's buffer
+        (:mod:`diffik.hqp.task_rows`, which makes it of the right shape)."""
         if self._has_pos:
             if self._p_ref is None:
                 raise TargetNotSet(self._missing("position"))
@@ -214,11 +214,11 @@ class VelocityTask(mink.Task):
     def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
         """``d e / d q`` of the unclamped error (k, nv): rows of ``[J_p; J_l^-1(phi) J_w]``."""
         out = np.empty((self.k, configuration.model.nv))
-        self.jacobian_into(configuration, out)
+        self._jacobian_into(configuration, out)
         return out
 
-    def jacobian_into(self, configuration: mink.Configuration, out: np.ndarray) -> None:
-        """:meth:`compute_jacobian` written into ``out`` (k, nv)."""
+    def _jacobian_into(self, configuration: mink.Configuration, out: np.ndarray) -> None:
+        """:meth:`compute_jacobian` written into ``out`` (k, nv), the builder's buffer."""
         jac = self.frame.jacobian(configuration)
         out[...] = jac[self._rows]
         if self._has_rot:
@@ -233,13 +233,14 @@ class VelocityTask(mink.Task):
         del configuration  # The reference does not depend on q.
         if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
             raise InvalidInput(f"dt must be positive and finite [s], got {dt!r}")
-        return dt * self._ff
+        out = np.empty(self.k)
+        self._feedforward_into(dt, out)
+        return out
 
-    @property
-    def feedforward_velocity(self) -> np.ndarray:
-        """``xdot_ref`` on the selected rows (k,) [m/s; rad/s] (the task's own array:
-        read, never written)."""
-        return self._ff
+    def _feedforward_into(self, dt: float, out: np.ndarray) -> None:
+        """:meth:`compute_feedforward` written into ``out`` (k,), the builder's buffer
+        (``dt`` checked by the builder's caller)."""
+        np.multiply(dt, self._ff, out=out)
 
     def __repr__(self) -> str:
         return (
