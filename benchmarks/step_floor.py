@@ -37,7 +37,7 @@ from typing import Any
 import daqp
 import numpy as np
 
-from diffik.bench.methods import make_method
+import diffik
 from diffik.bench.robots import MinkStack, RobotEpisode, robot_scenarios, unavailable
 
 PARTS = ("mink", "IKSolver", "update", "build", "one QP")
@@ -49,7 +49,7 @@ def _best(call: Callable[[], Any], number: int, repeat: int) -> float:
 
 
 def _calls(
-    peer: MinkStack, ik: Any, episode: RobotEpisode, robot: str
+    peer: MinkStack, ik: diffik.IKSolver, episode: RobotEpisode, robot: str
 ) -> dict[str, Callable[[], Any]]:
     """The parts of :data:`PARTS` at the episode's current state, as calls."""
     cfg, dt = episode.configuration, episode.dt
@@ -84,9 +84,7 @@ def measure(
         raise SystemExit(f"{robot}: {len(episode.levels)} levels; this floor is for two")
     peer = MinkStack()
     peer.prepare(episode)
-    ours = make_method("hdaqp", "hdaqp")
-    ours.prepare(episode)
-    ik = ours._ik
+    ik = diffik.IKSolver(episode.model, episode.levels, episode.dt, "hdaqp", episode.limits)
     times: dict[str, list[float]] = {part: [] for part in PARTS}
     gap, solved = 0.0, 0
     for k in range(scenario.steps):
@@ -100,7 +98,7 @@ def measure(
                 solved += 1
                 dq = ik.solve_v(episode.configuration, episode.dt) * episode.dt
                 gap = max(gap, float(np.abs(np.asarray(x) - dq).max()))
-        episode.advance(ours.step(episode))
+        episode.advance(ik.solve_v(episode.configuration, episode.dt) * episode.dt)
     return times, gap, solved
 
 

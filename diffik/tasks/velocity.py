@@ -220,7 +220,11 @@ class VelocityTask(mink.Task):
     def _jacobian_into(self, configuration: mink.Configuration, out: np.ndarray) -> None:
         """:meth:`compute_jacobian` written into ``out`` (k, nv), the builder's buffer."""
         jac = self.frame.jacobian(configuration)
-        out[...] = jac[self._rows]
+        rows = self._rows
+        if type(rows) is slice:
+            out[...] = jac[rows]
+        else:  # selected rows not a run ("x y rz"): taken straight into out, no temporary
+            np.take(jac, rows, axis=0, out=out)
         if self._has_rot:
             if self._jrot.shape[1] != jac.shape[1]:
                 self._jrot = np.empty((3, jac.shape[1]))
